@@ -1,0 +1,41 @@
+"""``ieds bench``: run every benchmark module and print one table (or one JSON object)."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+import sys
+import time
+
+from ieds_bench_bridge import benchmarks
+
+NAME = "bench"
+HELP = "measure speed targets (plant real-time factor, speedups, ROS/CAN rates) in one run"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="shorter runs (smoke test)")
+    p.add_argument("--only", nargs="*", default=None, help="benchmark modules to run")
+
+
+def main(args: argparse.Namespace) -> int:
+    results: dict[str, float] = {}
+    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if not m.name.startswith("_")]
+    for name in sorted(names):
+        if args.only and name not in args.only:
+            continue
+        mod = importlib.import_module(f"{benchmarks.__name__}.{name}")
+        t0 = time.perf_counter()
+        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
+        out = mod.run(quick=args.quick)
+        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        results.update(out)
+    if args.json:
+        print(json.dumps(results, indent=2, sort_keys=True))
+    else:
+        width = max((len(k) for k in results), default=10)
+        for key, val in sorted(results.items()):
+            print(f"{key:<{width}}  {val:.6g}" if isinstance(val, float) else f"{key:<{width}}  {val}")
+    return 0
