@@ -1,0 +1,94 @@
+# IEDS plant parameters, set "paper": Tables 1-3 of Mo et al. (Processes 2026, 14, 1929) as
+# printed, plus documented defaults for what the paper leaves out. Units are in the keys or the
+# comments; every field is validated on load (ieds_plant/params.py gives units and ranges).
+#
+# Table 3 prints base radii (16.21, 49.88, 30.53, 93.78 mm) whose ratios (3.077, 3.072) disagree
+# with the tooth ratios (69/23 = 3.0, 85/30 = 2.833). This set keeps the printed radii: they
+# reproduce Table 4 and the paper's mean half-shaft torque (40 N·m x 9.45). Loading it warns.
+name: paper
+
+motor:              # Table 1
+  ld_h: 0.9e-3      # H
+  lq_h: 1.8e-3      # H
+  psi_f_wb: 0.150   # Wb
+  pole_pairs: 4
+  rs_ohm: 0.035     # ohm
+  torque_max_nm: 180.0   # N·m (printed as "maximum motor power 180 N·m")
+  current_max_a: 400.0   # A peak (not in the paper)
+  viscous_b_nms: 0.0     # N·m·s/rad, eq. (5) B (not given)
+
+harmonics:          # sources of the 5th/7th current harmonics (not given: calibrated, see docs/model.md)
+  psi5_wb: 0.0047   # Wb, 5th harmonic PM flux (3.1 % of psi_f)
+  phi5_rad: 0.0
+  psi7_wb: 0.0006   # Wb, 7th harmonic PM flux (0.4 % of psi_f)
+  phi7_rad: 0.0
+  cogging_nm: 0.3   # N·m amplitude
+  cogging_order: 48 # per mechanical revolution (48 slots, 8 poles)
+  phi_cog_rad: 0.0
+
+inverter:           # the motor controller's current loop (part of the plant)
+  v_dc_v: 350.0     # V, Table 1 rated voltage taken as the DC bus
+  voltage_margin: 0.85
+  f_sample_hz: 10000.0
+  bandwidth_hz: 400.0
+  dead_time_s: 1.0e-6
+  dead_time_i_band_a: 1.0
+  harmonic_lpf_hz: 50.0
+
+drivetrain:         # Table 2
+  i_m: 0.025        # kg·m²
+  i_1: 6.5e-4
+  i_2: 2.5e-2
+  i_3: 6.0e-3
+  i_4: 1.4e-1
+  i_w: 0.9          # each wheel
+  i_v: 160.0
+  k_mot: 1.2e+5      # N·m/rad
+  k_mid: 2.5e5
+  k_a: 8.5e+3        # each half shaft
+  k_w: 4.8e+4        # each tyre
+  c_mot: 2.5        # N·m·s/rad
+  c_mid: 5.0
+  c_a: 12.0
+  c_w: 25.0
+
+vehicle:            # Table 2
+  mass_kg: 1565.0
+  rolling_f: 0.013
+  frontal_area_m2: 2.25
+  drag_cd: 0.237
+  tyre_radius_m: 0.315
+  grade_rad: 0.0
+  wind_kmh: 0.0
+
+stage1:             # Table 3, first stage
+  z_p: 23
+  z_g: 69
+  module_mm: 1.41
+  helix_deg: 20.0
+  pressure_deg: 18.0
+  face_width_mm: 45.0
+  rb_p_mm: 16.21    # as printed
+  rb_g_mm: 49.88    # as printed
+  e0_um: 6.0        # GB/T 10095.1 grade 5
+  backlash_um: 25.0 # half backlash b (not given)
+  mesh_damping_ratio: 0.05   # not given
+  stiffness_scale: 1.0
+
+stage2:             # Table 3, second stage
+  z_p: 30
+  z_g: 85
+  module_mm: 2.16
+  helix_deg: 20.4
+  pressure_deg: 20.0
+  face_width_mm: 48.0
+  rb_p_mm: 30.53
+  rb_g_mm: 93.78
+  e0_um: 8.0
+  backlash_um: 35.0
+  mesh_damping_ratio: 0.05
+  stiffness_scale: 1.0
+
+solver:
+  dt_s: 20.0e-6         # RK4 sub-step
+  loop_period_s: 1.0e-3 # one chunk = one loop period
