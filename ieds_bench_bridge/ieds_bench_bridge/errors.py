@@ -8,3 +8,34 @@ from __future__ import annotations
 
 class IedsBridgeError(Exception):
     """Base class of every deliberate error in ``ieds_bench_bridge``."""
+
+
+# --- bags (ieds_bench_bridge.bags) ----------------------------------------------------------
+
+
+class BagError(IedsBridgeError):
+    """A bag cannot be written, opened or read (names the bag and what failed)."""
+
+
+class BagTruncatedError(BagError):
+    """A bag was cut off mid-write (no MCAP footer, no metadata.yaml, or a truncated tail).
+
+    ``health`` holds the :class:`ieds_bench_bridge.bags.recover.BagHealth` of the inspection, so a
+    caller can tell the user how much was readable and how much was lost.
+    """
+
+    def __init__(self, message: str, health: object = None) -> None:
+        super().__init__(message)
+        self.health = health
+
+
+class MissingTopicError(BagError):
+    """A bag lacks topics that the caller needs (names the bag, the missing and present topics)."""
+
+    def __init__(self, bag: str, missing: list[str], present: list[str]) -> None:
+        self.bag = bag
+        self.missing = list(missing)
+        self.present = list(present)
+        super().__init__(
+            f"bag {bag} lacks {', '.join(self.missing)} (has: {', '.join(self.present) or 'none'})"
+        )

@@ -8,3 +8,7 @@ from __future__ import annotations
 
 class IedsControllerError(Exception):
     """Base class of every deliberate error in ``ieds_controller``."""
+
+
+class MetricsError(IedsControllerError):
+    """A metric cannot be computed from the given signal (too short, empty window, zero mean...)."""
