@@ -39,3 +39,23 @@ class MissingTopicError(BagError):
         super().__init__(
             f"bag {bag} lacks {', '.join(self.missing)} (has: {', '.join(self.present) or 'none'})"
         )
+
+
+class DbcError(IedsBridgeError):
+    """The bench DBC cannot be loaded or breaks a bench rule (counter, CRC, ranges)."""
+
+
+class CanCodecError(IedsBridgeError):
+    """A value cannot be encoded: unknown message or signal, NaN/inf, out of range."""
+
+
+class FrameRejected(IedsBridgeError):
+    """A received frame was rejected (only raised by the explicitly strict decode helper)."""
+
+
+class BusLoadError(IedsBridgeError):
+    """The configured cycle times do not fit the bus (load over the limit)."""
+
+
+class ProfileError(IedsBridgeError):
+    """A bench profile (YAML) is invalid; the message names the file, the key and the value."""
