@@ -1,0 +1,549 @@
+"""Bench codec: cantools encode/decode plus alive counter, CRC-8 and range protection.
+
+No bus, no ROS. :meth:`BenchCodec.encode` fills the 4-bit alive counter and the CRC itself and
+refuses NaN/inf or out-of-range values (or clamps them, reporting what it clamped).
+:meth:`BenchCodec.decode` never raises for bus input: every bad frame comes back as a
+:class:`Rejection` with a :class:`RejectReason`, counted in :attr:`BenchCodec.stats`.
+
+CRC (documented in docs/can.md): CRC-8/SAE-J1850 (AUTOSAR ``Crc_CalculateCRC8``): polynomial 0x1D,
+initial value 0xFF, final XOR 0xFF, no reflection; check value 0x4B for ``b"123456789"``.
+It runs over the 11-bit frame id as two bytes little-endian (low byte first), then every payload
+byte except the last, which holds the CRC.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from cantools.database.can import Database, Message
+
+from ieds_bench_bridge.can.dbc import (
+    COUNTER_MODULO,
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    MessageSpec,
+    SignalSpec,
+    load_dbc,
+    message_specs,
+)
+from ieds_bench_bridge.errors import CanCodecError, FrameRejected
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOROUT = 0xFF
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE = _crc8_table()
+
+
+def crc8_sae_j1850(data: bytes | bytearray) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (poly 0x1D, init 0xFF, xorout 0xFF).
+
+    Args:
+        data: bytes to protect.
+
+    Returns:
+        The CRC, 0..255.
+    """
+    crc = CRC8_INIT
+    for byte in data:
+        crc = _CRC8_TABLE[crc ^ byte]
+    return crc ^ CRC8_XOROUT
+
+
+def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
+    """CRC of a bench frame: over the id (2 bytes, little-endian) and ``payload[:-1]``.
+
+    Args:
+        frame_id: 11-bit arbitration id.
+        payload: the whole payload; its last byte (the CRC byte) is not covered.
+
+    Returns:
+        The CRC byte value.
+    """
+    return crc8_sae_j1850(frame_id.to_bytes(2, "little") + bytes(payload[:-1]))
+
+
+class RejectReason(enum.Enum):
+    """Why a received frame was rejected (checked in this order)."""
+
+    UNKNOWN_ID = "unknown_id"
+    WRONG_FORMAT = "wrong_format"  # a CAN FD message arrived in a classic frame
+    WRONG_LENGTH = "wrong_length"
+    BAD_CRC = "bad_crc"
+    RESERVED_BITS = "reserved_bits"  # bits no signal owns are not zero: not our encoding
+    UNDECODABLE = "undecodable"
+    OUT_OF_RANGE = "out_of_range"
+    REPEATED_COUNTER = "repeated_counter"  # same counter as the last accepted one (frozen sender)
+    STALE_COUNTER = "stale_counter"  # counter went backwards (older frame)
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """An accepted frame.
+
+    Attributes:
+        name: message name.
+        frame_id: arbitration id.
+        signals: physical values by signal name (counter and CRC excluded), read-only.
+        counter: the alive counter, 0..15.
+        lost_frames: frames missing since the previous accepted one of this id (counter gap).
+    """
+
+    name: str
+    frame_id: int
+    signals: Mapping[str, float]
+    counter: int
+    lost_frames: int = 0
+
+    accepted = True
+
+    def __getitem__(self, signal: str) -> float:
+        return self.signals[signal]
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A rejected frame.
+
+    Attributes:
+        frame_id: arbitration id as received.
+        reason: why.
+        detail: human-readable detail naming the message, signal and value where known.
+        name: message name if the id is known.
+    """
+
+    frame_id: int
+    reason: RejectReason
+    detail: str
+    name: str | None = None
+
+    accepted = False
+
+
+@dataclass(frozen=True)
+class ClampEvent:
+    """One value clamped during encoding (``clamp=True``)."""
+
+    message: str
+    signal: str
+    requested: float
+    applied: float
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """An encoded frame ready for the bus.
+
+    Attributes:
+        name: message name.
+        arbitration_id: 11-bit id.
+        data: payload with counter and CRC filled.
+        is_fd: the message is a CAN FD message (must go out as an FD frame).
+        counter: the alive counter used.
+        signals: the physical values actually encoded (after clamping and wrapping).
+        clamped: values that were out of range and clamped.
+    """
+
+    name: str
+    arbitration_id: int
+    data: bytes
+    is_fd: bool
+    counter: int
+    signals: Mapping[str, float]
+    clamped: tuple[ClampEvent, ...] = ()
+
+
+@dataclass
+class CodecStats:
+    """Counters of a codec (all mutation under the codec's lock).
+
+    Attributes:
+        accepted: accepted frames by id.
+        rejected: rejected frames by reason.
+        rejected_by_id: rejected frames by id and reason.
+        lost_frames: frames missing by id (counter gaps of accepted frames).
+        encoded: encoded frames by message name.
+        clamped: clamped values by ``message.signal``.
+    """
+
+    accepted: dict[int, int] = field(default_factory=dict)
+    rejected: dict[RejectReason, int] = field(default_factory=dict)
+    rejected_by_id: dict[int, dict[RejectReason, int]] = field(default_factory=dict)
+    lost_frames: dict[int, int] = field(default_factory=dict)
+    encoded: dict[str, int] = field(default_factory=dict)
+    clamped: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def total_accepted(self) -> int:
+        """Accepted frames, all ids."""
+        return sum(self.accepted.values())
+
+    @property
+    def total_rejected(self) -> int:
+        """Rejected frames, all reasons."""
+        return sum(self.rejected.values())
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-able copy (ids as ``0x...`` strings, reasons by value)."""
+        return {
+            "accepted": {f"0x{k:03X}": v for k, v in sorted(self.accepted.items())},
+            "rejected": {r.value: n for r, n in self.rejected.items()},
+            "rejected_by_id": {
+                f"0x{k:03X}": {r.value: n for r, n in v.items()}
+                for k, v in sorted(self.rejected_by_id.items())
+            },
+            "lost_frames": {f"0x{k:03X}": v for k, v in sorted(self.lost_frames.items())},
+            "encoded": dict(self.encoded),
+            "clamped": dict(self.clamped),
+            "total_accepted": self.total_accepted,
+            "total_rejected": self.total_rejected,
+        }
+
+
+def _bump(counts: dict, key: Any, n: int = 1) -> None:
+    counts[key] = counts.get(key, 0) + n
+
+
+class BenchCodec:
+    """Encode and decode bench frames with cantools (strict), counter, CRC and range checks.
+
+    Thread-safe: the bus listener decodes while periodic send tasks encode.
+
+    Args:
+        dbc_path: DBC file; None uses the one shipped with the package.
+        max_counter_delta: largest accepted counter step (1 = no lost frame tolerated);
+            steps above it (the counter went backwards) are rejected as stale.
+        db: an already loaded database (``dbc_path`` is then ignored).
+    """
+
+    def __init__(
+        self,
+        dbc_path: str | Path | None = None,
+        *,
+        max_counter_delta: int = 7,
+        db: Database | None = None,
+    ) -> None:
+        if not 1 <= max_counter_delta <= COUNTER_MODULO - 2:
+            raise CanCodecError(
+                f"max_counter_delta must be in 1..{COUNTER_MODULO - 2}, got {max_counter_delta}"
+            )
+        self.db: Database = db if db is not None else load_dbc(dbc_path)
+        self.max_counter_delta = max_counter_delta
+        self.specs: dict[str, MessageSpec] = message_specs(self.db)
+        self._by_id: dict[int, MessageSpec] = {s.frame_id: s for s in self.specs.values()}
+        self._msgs: dict[str, Message] = {m.name: m for m in self.db.messages}
+        # cantools' own raw -> physical conversion, per payload signal.
+        self._conv = {
+            s.name: tuple(
+                (sig.name, self._msgs[s.name].get_signal_by_name(sig.name).conversion)
+                for sig in s.signals
+            )
+            for s in self.specs.values()
+        }
+        self._unused: dict[int, bytes] = {
+            s.frame_id: bytes(0xFF ^ b for b in s.used_mask) for s in self.specs.values()
+        }
+        self._tx_counter: dict[str, int] = {}
+        self._rx_counter: dict[int, int] = {}
+        self._lock = threading.Lock()
+        self.stats = CodecStats()
+
+    # ---- lookup -----------------------------------------------------------------------------
+
+    def message(self, name: str) -> MessageSpec:
+        """Spec of message ``name`` (CanCodecError if the DBC lacks it)."""
+        try:
+            return self.specs[name]
+        except KeyError:
+            raise CanCodecError(
+                f"unknown message {name!r} (DBC has: {', '.join(self.specs)})"
+            ) from None
+
+    def message_by_id(self, frame_id: int) -> MessageSpec | None:
+        """Spec of the message with ``frame_id``, or None."""
+        return self._by_id.get(frame_id)
+
+    def _physical(self, name: str, raws: Mapping[str, int]) -> dict[str, float]:
+        # cantools' conversion: physical value of each raw value (int for 1:1 signals).
+        return {sname: conv.raw_to_scaled(raws[sname], False) for sname, conv in self._conv[name]}
+
+    # ---- encode -----------------------------------------------------------------------------
+
+    def _raw_for(
+        self, spec: MessageSpec, sig: SignalSpec, value: Any, clamp: bool
+    ) -> tuple[int, ClampEvent | None]:
+        where = f"{spec.name}.{sig.name}"
+        if isinstance(value, str):
+            labels = {label: raw for raw, label in sig.choices}
+            if value not in labels:
+                raise CanCodecError(
+                    f"{where}: {value!r} is not one of {', '.join(labels) or 'no labels'}"
+                )
+            value = labels[value]
+        if isinstance(value, bool):
+            value = int(value)
+        if not isinstance(value, (int, float)):
+            raise CanCodecError(f"{where}: value {value!r} is not a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise CanCodecError(f"{where}: value {value} is not finite")
+        if sig.wraps:
+            span = (sig.raw_max - sig.raw_min + 1) * sig.scale
+            value = math.fmod(value - sig.minimum, span)
+            value = value + span if value < 0.0 else value
+            raw = round(value / sig.scale) + sig.raw_min
+            return (sig.raw_min if raw > sig.raw_max else raw), None
+        raw = round((value - sig.offset) / sig.scale)
+        if sig.raw_min <= raw <= sig.raw_max:
+            return raw, None
+        if not clamp:
+            raise CanCodecError(
+                f"{where}: value {value:g} {sig.unit} outside [{sig.minimum:g}, {sig.maximum:g}]"
+            )
+        raw = min(max(raw, sig.raw_min), sig.raw_max)
+        return raw, ClampEvent(spec.name, sig.name, value, raw * sig.scale + sig.offset)
+
+    def encode_frame(
+        self,
+        name: str,
+        signals: Mapping[str, Any],
+        *,
+        clamp: bool = False,
+        counter: int | None = None,
+    ) -> EncodedFrame:
+        """Encode message ``name`` with counter and CRC.
+
+        Args:
+            name: message name.
+            signals: physical value of every payload signal (numbers, bools or enum labels);
+                counter and CRC are filled here.
+            clamp: clamp out-of-range values to the signal's range and report them instead of
+                raising (NaN/inf are refused either way).
+            counter: force this alive counter (fault injection); the message's own counter is
+                then not advanced.
+
+        Returns:
+            The encoded frame.
+
+        Raises:
+            CanCodecError: unknown message or signal, missing signal, NaN/inf, out of range
+                (``clamp=False``), bad counter.
+        """
+        spec = self.message(name)
+        given = set(signals)
+        known = {s.name for s in spec.signals}
+        extra = given - known
+        if extra:
+            raise CanCodecError(
+                f"message {name}: unknown signal(s) {', '.join(sorted(extra))} "
+                f"(payload signals: {', '.join(s.name for s in spec.signals)}; "
+                f"{COUNTER_SIGNAL} and {CRC_SIGNAL} are filled by the codec)"
+            )
+        missing = known - given
+        if missing:
+            raise CanCodecError(f"message {name}: missing signal(s) {', '.join(sorted(missing))}")
+        raws: dict[str, int] = {}
+        clamped: list[ClampEvent] = []
+        for sig in spec.signals:
+            raw, event = self._raw_for(spec, sig, signals[sig.name], clamp)
+            raws[sig.name] = raw
+            if event is not None:
+                clamped.append(event)
+        if counter is not None and not (
+            isinstance(counter, int) and 0 <= counter < COUNTER_MODULO
+        ):
+            raise CanCodecError(f"message {name}: counter must be 0..15, got {counter!r}")
+        msg = self._msgs[name]
+        with self._lock:
+            if counter is None:
+                counter = self._tx_counter.get(name, 0)
+                self._tx_counter[name] = (counter + 1) % COUNTER_MODULO
+            _bump(self.stats.encoded, name)
+            for ev in clamped:
+                _bump(self.stats.clamped, f"{ev.message}.{ev.signal}")
+        physical = self._physical(name, raws)
+        values: dict[str, float | int] = dict(physical)
+        values[COUNTER_SIGNAL] = counter
+        values[CRC_SIGNAL] = 0
+        try:
+            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
+        except Exception as exc:  # cantools' own strict check: should not trigger after ours
+            raise CanCodecError(f"message {name}: cantools refused {values}: {exc}") from exc
+        # The DBC check guarantees the CRC signal is exactly the last byte.
+        data[-1] = frame_crc(spec.frame_id, data)
+        return EncodedFrame(
+            name=name,
+            arbitration_id=spec.frame_id,
+            data=bytes(data),
+            is_fd=spec.is_fd,
+            counter=counter,
+            signals=MappingProxyType(physical),
+            clamped=tuple(clamped),
+        )
+
+    def encode(
+        self,
+        name: str,
+        signals: Mapping[str, Any],
+        *,
+        clamp: bool = False,
+        counter: int | None = None,
+    ) -> tuple[int, bytes]:
+        """Like :meth:`encode_frame` but return only ``(arbitration_id, data)``."""
+        frame = self.encode_frame(name, signals, clamp=clamp, counter=counter)
+        return frame.arbitration_id, frame.data
+
+    def reset_tx(self, name: str | None = None) -> None:
+        """Restart the alive counter of one message (or all) at 0."""
+        with self._lock:
+            if name is None:
+                self._tx_counter.clear()
+            else:
+                self._tx_counter.pop(self.message(name).name, None)
+
+    # ---- decode -----------------------------------------------------------------------------
+
+    def _reject(
+        self, frame_id: int, reason: RejectReason, detail: str, name: str | None
+    ) -> Rejection:
+        with self._lock:
+            _bump(self.stats.rejected, reason)
+            _bump(self.stats.rejected_by_id.setdefault(frame_id, {}), reason)
+        return Rejection(frame_id=frame_id, reason=reason, detail=detail, name=name)
+
+    def decode(
+        self, arbitration_id: int, data: bytes | bytearray, *, is_fd: bool = False
+    ) -> DecodedFrame | Rejection:
+        """Decode a received frame; never raises.
+
+        Args:
+            arbitration_id: id as received.
+            data: payload as received.
+            is_fd: the frame arrived as a CAN FD frame.
+
+        Returns:
+            A :class:`DecodedFrame`, or a :class:`Rejection` (counted in :attr:`stats`).
+            A rejection changes nothing but the statistics: the next good frame is judged
+            against the last accepted counter.
+        """
+        try:
+            fid = int(arbitration_id)
+            payload = bytes(data)
+        except Exception as exc:  # garbage from a driver: still no exception out of here
+            return self._reject(-1, RejectReason.UNDECODABLE, f"not a frame: {exc}", None)
+        spec = self._by_id.get(fid)
+        if spec is None:
+            return self._reject(fid, RejectReason.UNKNOWN_ID, f"id 0x{fid:X} not in the DBC", None)
+        name = spec.name
+        if spec.is_fd and not is_fd:
+            return self._reject(
+                fid, RejectReason.WRONG_FORMAT, f"{name} is CAN FD, got a classic frame", name
+            )
+        if len(payload) != spec.length_bytes:
+            return self._reject(
+                fid,
+                RejectReason.WRONG_LENGTH,
+                f"{name}: {len(payload)} bytes, expected {spec.length_bytes}",
+                name,
+            )
+        crc = frame_crc(fid, payload)
+        if payload[-1] != crc:
+            return self._reject(
+                fid,
+                RejectReason.BAD_CRC,
+                f"{name}: CRC 0x{payload[-1]:02X}, expected 0x{crc:02X}",
+                name,
+            )
+        unused = self._unused[fid]
+        if any(b & m for b, m in zip(payload, unused, strict=True)):
+            return self._reject(
+                fid, RejectReason.RESERVED_BITS, f"{name}: reserved bits set", name
+            )
+        msg = self._msgs[name]
+        try:
+            raws = msg.decode(
+                payload,
+                decode_choices=False,
+                scaling=False,
+                allow_truncated=False,
+                allow_excess=False,
+            )
+        except Exception as exc:
+            return self._reject(fid, RejectReason.UNDECODABLE, f"{name}: {exc}", name)
+        for sig in spec.signals:
+            raw = raws[sig.name]
+            if not sig.raw_min <= raw <= sig.raw_max:
+                value = raw * sig.scale + sig.offset
+                return self._reject(
+                    fid,
+                    RejectReason.OUT_OF_RANGE,
+                    f"{name}.{sig.name}: {value:g} {sig.unit} outside "
+                    f"[{sig.minimum:g}, {sig.maximum:g}]",
+                    name,
+                )
+        counter = int(raws[COUNTER_SIGNAL])
+        with self._lock:
+            last = self._rx_counter.get(fid)
+            lost = 0
+            if last is not None:
+                delta = (counter - last) % COUNTER_MODULO
+                if delta == 0 or delta > self.max_counter_delta:
+                    reason = (
+                        RejectReason.REPEATED_COUNTER if delta == 0 else RejectReason.STALE_COUNTER
+                    )
+                    _bump(self.stats.rejected, reason)
+                    _bump(self.stats.rejected_by_id.setdefault(fid, {}), reason)
+                    return Rejection(
+                        frame_id=fid,
+                        reason=reason,
+                        detail=f"{name}: counter {counter} after {last}",
+                        name=name,
+                    )
+                lost = delta - 1
+            self._rx_counter[fid] = counter
+            _bump(self.stats.accepted, fid)
+            if lost:
+                _bump(self.stats.lost_frames, fid, lost)
+        signals = self._physical(name, raws)
+        return DecodedFrame(
+            name=name,
+            frame_id=fid,
+            signals=MappingProxyType(signals),
+            counter=counter,
+            lost_frames=lost,
+        )
+
+    def decode_strict(
+        self, arbitration_id: int, data: bytes | bytearray, *, is_fd: bool = False
+    ) -> DecodedFrame:
+        """Like :meth:`decode` but raise :class:`FrameRejected` (tests, tools; not the bridge)."""
+        result = self.decode(arbitration_id, data, is_fd=is_fd)
+        if isinstance(result, Rejection):
+            raise FrameRejected(f"frame 0x{result.frame_id:X} rejected: {result.reason.value}: "
+                                f"{result.detail}")
+        return result
+
+    def reset(self, frame_id: int | None = None) -> None:
+        """Forget the last accepted counter of one id (or all): the next frame is accepted."""
+        with self._lock:
+            if frame_id is None:
+                self._rx_counter.clear()
+            else:
+                self._rx_counter.pop(frame_id, None)
