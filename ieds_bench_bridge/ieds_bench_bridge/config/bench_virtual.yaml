@@ -1,0 +1,42 @@
+# Bench profile: python-can "virtual" bus (one process: bridge + bench emulator), modelled as the
+# CAN FD bench (1 Mbit/s arbitration, 4 Mbit/s data) so the bus-load check means something.
+# Times in milliseconds. Load: see docs/can.md (about 60 % with everything at 1 kHz).
+name: virtual-fd
+interface: virtual          # never udp_multicast: it leaves the machine and is refused
+channel: ieds_bench         # tests use a unique channel per test
+bitrate: 1000000
+fd: true
+data_bitrate: 4000000
+brs: true
+dbc: null                   # null: the DBC shipped with the package (config/ieds_bench.dbc)
+bus_load_limit_pct: 70
+watchdog_age_ms: 50         # ROS command older than this: zero torque, disarm, ERROR
+max_counter_delta: 7        # accept up to 6 lost frames; a backwards counter is stale
+cycle_times_ms:
+  # host -> motor controller / dynamometer
+  MC_Command: 1
+  MC_HarmonicVoltage: 1
+  DYN_Command: 10
+  HOST_Heartbeat: 100
+  # motor controller / dynamometer -> host
+  MC_Feedback1: 1
+  MC_CurrentDQ: 1
+  MC_HarmonicCurrent: 1
+  MC_PhaseCurrentFD: 1      # 10 samples per frame: 10 kHz phase-current sampling
+  MC_Status: 10
+  DYN_Feedback: 1
+  DYN_Status: 10
+staleness_ms:               # default: 5 cycles, at least 20 ms
+  MC_Feedback1: 20
+  MC_Status: 50
+  DYN_Feedback: 20
+arming:
+  required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]
+  max_torque_nm: 1.0        # refuse to arm into a torque step larger than this
+  require_no_fault: true
+drivetrain:
+  gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
+  pole_pairs: 4
+can_log: blf                # asc | blf | none, written beside the bag
+periodic: auto              # auto/bus: bus.send_periodic; thread: own steady-clock thread
+bus_options: {}             # extra can.Bus keyword arguments
