@@ -81,9 +81,11 @@ class _Validated:
             unit = f.metadata.get("unit", "")
             if lo is not None and (val < lo or (f.metadata.get("lo_open") and val == lo)):
                 op = ">" if f.metadata.get("lo_open") else ">="
-                raise ParameterError(f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
+                raise ParameterError(
+                    f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
             if hi is not None and val > hi:
-                raise ParameterError(f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
+                raise ParameterError(
+                    f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
         self._check()
 
     def _check(self) -> None:
@@ -135,14 +137,17 @@ class InverterParams(_Validated):
                                doc="share of Vdc/sqrt(3) the fundamental may use (rest: headroom "
                                    "for harmonic injection); beyond it the reference weakens flux")
     f_sample_hz: float = _f(10_000.0, "Hz", 100.0, 1e6,
-                            doc="current-loop sampling = PWM frequency (voltage held between)")
+                            doc="current-loop sampling = PWM frequency (voltage held between)",
+                            )
     bandwidth_hz: float = _f(400.0, "Hz", 1.0, 5000.0,
-                             doc="current-loop bandwidth; PI by internal-model design Kp=a*L, Ki=a*R")
+                             doc="current-loop bandwidth; internal-model PI Kp=a L, Ki=a R")
     dead_time_s: float = _f(1.0e-6, "s", 0.0, 20e-6, doc="dead time per switching event")
-    dead_time_i_band_a: float = _f(1.0, "A", 0.0, lo_open=True,
-                                   doc="current width of the smoothed sign() in the dead-time model")
+    dead_time_i_band_a: float = _f(5.0, "A", 0.0, lo_open=True,
+                                   doc="current width of the smoothed sign() in the dead-time "
+                                       "model (zero-crossing clamp region)")
     harmonic_lpf_hz: float = _f(50.0, "Hz", 0.1, 1000.0,
-                                doc="low-pass filter of the harmonic-frame current extraction")
+                                doc="corner of the two cascaded first-order low-pass stages of "
+                                    "the harmonic-frame current extraction")
 
 
 @dataclass(frozen=True)
@@ -210,8 +215,8 @@ class GearStageParams(_Validated):
     e0_um: float = _f(6.0, "µm", 0.0, 1000.0, doc="mesh error amplitude e0 (GB/T 10095.1 grade 5)")
     em_um: float = _f(0.0, "µm", -1000.0, 1000.0, doc="mean mesh error em")
     error_phase_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi, doc="mesh error phase")
-    backlash_um: float = _f(25.0, "µm", 0.0, 1000.0, doc="half backlash b along the line of action")
-    mesh_damping_ratio: float = _f(0.05, "-", 0.0, 1.0,
+    backlash_um: float = _f(25.0, "µm", 0.0, 1000.0, doc="half backlash b (line of action)")
+    mesh_damping_ratio: float = _f(0.1, "-", 0.0, 1.0,
                                    doc="mesh damping ratio zeta: cg = 2 zeta sqrt(km me)")
     cm_correction: float = _f(0.8, "-", 0.1, 1.5, doc="ISO 6336 theoretical correction CM")
     cr_blank: float = _f(1.0, "-", 0.1, 1.5, doc="ISO 6336 gear blank factor CR (solid)")
@@ -265,8 +270,8 @@ class GearStageParams(_Validated):
 class SolverParams(_Validated):
     """Fixed-step integration: RK4 sub-steps inside one loop period."""
 
-    dt_s: float = _f(20e-6, "s", 1e-7, 1e-3,
-                     doc="RK4 sub-step; 20 µs puts omega*dt = 0.54 for the 4.3 kHz mode")
+    dt_s: float = _f(25e-6, "s", 1e-7, 1e-3,
+                     doc="RK4 sub-step; 25 µs puts omega dt = 0.68 on the 4.3 kHz mode")
     loop_period_s: float = _f(1e-3, "s", 1e-5, 1.0, doc="loop period (one plant chunk)")
 
     def _check(self) -> None:
@@ -360,7 +365,8 @@ class PlantParams:
         for key, val in overrides.items():
             sec, _, fname = key.partition(".")
             if sec not in SECTIONS or not fname:
-                raise ParameterError(f"unknown parameter {key!r} (sections: {', '.join(SECTIONS)})")
+                raise ParameterError(
+                    f"unknown parameter {key!r} (sections: {', '.join(SECTIONS)})")
             names = {f.name for f in dataclasses.fields(getattr(self, sec))}
             if fname not in names:
                 raise ParameterError(

@@ -32,7 +32,7 @@ inverter:           # the motor controller's current loop (part of the plant)
   f_sample_hz: 10000.0
   bandwidth_hz: 400.0
   dead_time_s: 1.0e-6
-  dead_time_i_band_a: 1.0
+  dead_time_i_band_a: 5.0
   harmonic_lpf_hz: 50.0
 
 drivetrain:         # Table 2
@@ -72,8 +72,12 @@ stage1:             # Table 3, first stage
   rb_g_mm: 49.88    # as printed
   e0_um: 6.0        # GB/T 10095.1 grade 5
   backlash_um: 25.0 # half backlash b (not given)
-  mesh_damping_ratio: 0.05   # not given
-  stiffness_scale: 1.0
+  mesh_damping_ratio: 0.1    # not given; literature range 0.03-0.17
+  # Mesh stiffness: ISO 6336-1 method B mean km = 9.005e8 N/m (scale 1). ISO alone puts modes
+  # 4-6 at 998.7 / 2408 / 3855 Hz (Table 4: 1114.69 / 1771.65 / 4319.99; -10 / +36 / -11 %).
+  # The two scales are the fit of `ieds analyze --calibrate-mesh` (minimax of the relative
+  # error of Table 4 modes 3-6, both stages together: max 8.70 %); test_analysis.py re-runs it.
+  stiffness_scale: 1.67385   # fitted by `ieds analyze --calibrate-mesh` (km = 1.507e9 N/m)
 
 stage2:             # Table 3, second stage
   z_p: 30
@@ -86,9 +90,10 @@ stage2:             # Table 3, second stage
   rb_g_mm: 93.78
   e0_um: 8.0
   backlash_um: 35.0
-  mesh_damping_ratio: 0.05
-  stiffness_scale: 1.0
+  mesh_damping_ratio: 0.1
+  # ISO 6336-1 method B mean km = 9.594e8 N/m (scale 1); see stage1 for the calibration.
+  stiffness_scale: 0.567128  # fitted by `ieds analyze --calibrate-mesh` (km = 5.441e8 N/m)
 
 solver:
-  dt_s: 20.0e-6         # RK4 sub-step
+  dt_s: 25.0e-6         # RK4 sub-step (omega dt = 0.7 at 4.4 kHz; see docs/model.md)
   loop_period_s: 1.0e-3 # one chunk = one loop period

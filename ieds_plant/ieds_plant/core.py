@@ -1,0 +1,512 @@
+"""Compiled (numba) kernels of the plant: the ODE right-hand side and the chunked RK4 integrator.
+
+Everything here works on flat float64 arrays with the named indices below, so a loop period is a
+single call into compiled code. The Python-facing API is :mod:`ieds_plant.plant`.
+
+Continuous state ``y`` (RK4): 7 angles, 7 speeds, i_d, i_q.
+Discrete state ``z`` (updated at the inverter's sampling instants or once per sub-step): the
+current-loop PI integrators, the held dq voltage, the harmonic-frame current filters.
+
+Frame convention (shared with :mod:`ieds_plant.frames` and the controller): a dq vector x_dq
+seen in the harmonic frames is x_5 = R(+6 th_e) x_dq and x_7 = R(-6 th_e) x_dq; the dq5 frame
+turns at -5 w_e and the dq7 frame at +7 w_e in the stationary frame.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- continuous state y -------------------------------------------------------------------
+TH_M, TH_1, TH_2, TH_3, TH_4, TH_W, TH_V = range(7)
+W_M, W_1, W_2, W_3, W_4, W_W, W_V = range(7, 14)
+I_D, I_Q = 14, 15
+NY = 16
+
+# ---- discrete state z ----------------------------------------------------------------------
+Z_INT_D, Z_INT_Q = 0, 1          # PI integrators [V]
+Z_U_D, Z_U_Q = 2, 3              # voltage held over the PWM period [V]
+Z_H_D5, Z_H_Q5, Z_H_D7, Z_H_Q7 = 4, 5, 6, 7   # low-pass-filtered harmonic-frame currents [A]
+Z_ID_REF, Z_IQ_REF = 8, 9        # current references of this loop period [A]
+Z_T_SAMPLE = 10                  # time to the next inverter sample [s]
+Z_SAT = 11                       # 1 while the voltage limit was active in this period
+Z_TIME = 12                      # plant time [s]
+Z_TH0 = 13                       # 7 angles at the start of the period (period-mean speeds)
+Z_H1 = 20                        # first stage of the harmonic filters (4 values)
+NZ = 24
+
+# ---- packed parameters p -------------------------------------------------------------------
+(P_LD, P_LQ, P_PSIF, P_PN, P_RS, P_TMAX, P_IMAX, P_B,
+ P_PSI5, P_PHI5, P_PSI7, P_PHI7, P_TCOG, P_NCOG, P_PHICOG,
+ P_VDC, P_VMARGIN, P_TS, P_KPD, P_KID, P_KPQ, P_KIQ, P_DT_GAIN, P_DT_IBAND, P_HLPF_W,
+ P_IM, P_I1, P_I2, P_I3, P_I4, P_IW, P_IV,
+ P_KMOT, P_KMID, P_KA, P_KW, P_CMOT, P_CMID, P_CA, P_CW,
+ P_MASS, P_FROLL, P_AREA, P_CD, P_RTYRE, P_GRADE, P_WIND, P_G, P_VEPS,
+ P_R1, P_R2, P_CB1, P_Z1, P_E01, P_EM1, P_EPH1, P_BL1, P_CG1,
+ P_R3, P_R4, P_CB2, P_Z3, P_E02, P_EM2, P_EPH2, P_BL2, P_CG2,
+ P_RATIO, P_ROAD, P_ELEC, P_KM1, P_KM2, P_C5, P_S5, P_C7, P_S7,
+ P_COGM, P_CCOG, P_SCOG) = range(79)
+NP = 79
+
+# ---- inputs u (per loop period) -----------------------------------------------------------
+U_TREF, U_VD5, U_VQ5, U_VD7, U_VQ7, U_LOAD = range(6)
+NU = 6
+
+# ---- batch channels (per sub-step) ---------------------------------------------------------
+B_IA, B_IB, B_IC, B_TE, B_WM, B_TSHAFT = range(6)
+NB = 6
+
+TWO_PI_3 = 2.0 * math.pi / 3.0
+
+
+def _jit(**kw):
+    """njit with the plant's options: cached, no Python division checks, fast math."""
+    return njit(cache=True, fastmath=True, error_model="numpy", **kw)
+SQRT3 = math.sqrt(3.0)
+
+
+@_jit(inline="always")
+def backlash(x: float, b: float) -> float:
+    """Dead zone of half-width b: x - b (x > b), 0 (|x| <= b), x + b (x < -b)."""
+    if x > b:
+        return x - b
+    if x < -b:
+        return x + b
+    return 0.0
+
+
+@_jit(inline="always")
+def mesh_lookup(table: np.ndarray, angle: float, z: float) -> tuple[float, float, float]:
+    """Periodic linear interpolation of a one-mesh-period table at pinion angle ``angle``.
+
+    ``table`` is (n, 3): stiffness k [N/m], mesh error e [m] and de/d(th_p) [m/rad] over one
+    mesh period (phase z th_p / 2pi). Tabulating the error avoids two trig calls per mesh per
+    right-hand side; with n = 1024 the interpolation error of the sine is below 1e-5 e0.
+    """
+    n = table.shape[0]
+    ph = z * angle * (0.5 / math.pi)
+    ph = (ph - math.floor(ph)) * n
+    k0 = int(ph)
+    fr = ph - k0
+    if k0 >= n:
+        k0 = 0
+    k1 = k0 + 1
+    if k1 >= n:
+        k1 = 0
+    return (table[k0, 0] + fr * (table[k1, 0] - table[k0, 0]),
+            table[k0, 1] + fr * (table[k1, 1] - table[k0, 1]),
+            table[k0, 2] + fr * (table[k1, 2] - table[k0, 2]))
+
+
+@_jit(inline="always")
+def ipow_cs(c: float, s: float, m: int) -> tuple[float, float]:
+    """cos(m th), sin(m th) from cos(th), sin(th) by repeated squaring (m >= 1)."""
+    rc, rs = 1.0, 0.0
+    bc, bs = c, s
+    while m > 0:
+        if m & 1:
+            rc, rs = rc * bc - rs * bs, rc * bs + rs * bc
+        bc, bs = bc * bc - bs * bs, 2.0 * bc * bs
+        m >>= 1
+    return rc, rs
+
+
+@_jit(inline="always")
+def pm_flux_cs(p: np.ndarray, c6: float, s6: float) -> tuple[float, float, float, float]:
+    """PM flux in dq and its derivative w.r.t. th_e, given cos/sin(6 th_e).
+
+    Phase-a flux psi_f cos(th) + psi5 cos(5th + phi5) + psi7 cos(7th + phi7); the 5th is a
+    negative-sequence, the 7th a positive-sequence set, so in dq both are 6th-order terms:
+    psi_d = psi_f + psi5 cos(6th + phi5) + psi7 cos(6th + phi7),
+    psi_q = -psi5 sin(6th + phi5) + psi7 sin(6th + phi7).
+
+    Returns:
+        (psi_d, psi_q, dpsi_d/dth_e, dpsi_q/dth_e) [Wb, Wb, Wb/rad, Wb/rad].
+    """
+    # cos/sin(6th + phi) by rotating (c6, s6) by the precomputed phase
+    c5 = c6 * p[P_C5] - s6 * p[P_S5]
+    s5 = s6 * p[P_C5] + c6 * p[P_S5]
+    c7 = c6 * p[P_C7] - s6 * p[P_S7]
+    s7 = s6 * p[P_C7] + c6 * p[P_S7]
+    psi5, psi7 = p[P_PSI5], p[P_PSI7]
+    psd = p[P_PSIF] + psi5 * c5 + psi7 * c7
+    psq = -psi5 * s5 + psi7 * s7
+    dpsd = -6.0 * psi5 * s5 - 6.0 * psi7 * s7
+    dpsq = -6.0 * psi5 * c5 + 6.0 * psi7 * c7
+    return psd, psq, dpsd, dpsq
+
+
+@_jit(inline="always")
+def sixth(c: float, s: float) -> tuple[float, float]:
+    """cos(6 th), sin(6 th) from cos(th), sin(th) by complex powers (no trig calls)."""
+    c2 = c * c - s * s
+    s2 = 2.0 * c * s
+    c3 = c2 * c - s2 * s
+    s3 = c2 * s + s2 * c
+    return c3 * c3 - s3 * s3, 2.0 * c3 * s3
+
+
+def pm_flux(p: np.ndarray, th_e: float) -> tuple[float, float, float, float]:
+    """:func:`pm_flux_cs` at an angle (Python helper for tests and analysis)."""
+    return pm_flux_cs(p, math.cos(6.0 * th_e), math.sin(6.0 * th_e))
+
+
+@_jit(inline="always")
+def torque_cs(p: np.ndarray, i_d: float, i_q: float, c6: float, s6: float,
+              th_m: float) -> float:
+    """Te [N·m]: reluctance + PM torque incl. flux-harmonic terms (co-energy) + cogging."""
+    psd, psq, dpsd, dpsq = pm_flux_cs(p, c6, s6)
+    te = 1.5 * p[P_PN] * ((p[P_LD] - p[P_LQ]) * i_d * i_q + psd * i_q - psq * i_d
+                          + i_d * dpsd + i_q * dpsq)
+    if p[P_TCOG] != 0.0:
+        te += p[P_TCOG] * math.sin(p[P_NCOG] * th_m + p[P_PHICOG])
+    return te
+
+
+@_jit()
+def electromagnetic_torque(p: np.ndarray, i_d: float, i_q: float, th_e: float,
+                           th_m: float) -> float:
+    """Te [N·m] at an electrical angle (see :func:`torque_cs`)."""
+    return torque_cs(p, i_d, i_q, math.cos(6.0 * th_e), math.sin(6.0 * th_e), th_m)
+
+
+@_jit(inline="always")
+def abc_cs(x_d: float, x_q: float, c: float, s: float) -> tuple[float, float, float]:
+    """Inverse Park (amplitude-invariant) given cos/sin(th_e)."""
+    h = SQRT3 / 2.0
+    xa = x_d * c - x_q * s
+    # phase b at th - 2pi/3, phase c at th + 2pi/3
+    xb = x_d * (-0.5 * c + h * s) - x_q * (-0.5 * s - h * c)
+    xc = x_d * (-0.5 * c - h * s) - x_q * (-0.5 * s + h * c)
+    return xa, xb, xc
+
+
+@_jit()
+def dq_to_abc(i_d: float, i_q: float, th_e: float) -> tuple[float, float, float]:
+    """Inverse Park (amplitude-invariant)."""
+    return abc_cs(i_d, i_q, math.cos(th_e), math.sin(th_e))
+
+
+@_jit(inline="always")
+def dead_time_cs(p: np.ndarray, i_d: float, i_q: float, c: float,
+                 s: float) -> tuple[float, float]:
+    """Average dead-time voltage error in dq [V].
+
+    Each phase loses Td fsw Vdc volts against the sign of its current, the sign smoothed as
+    i / sqrt(i² + band²) so the ODE stays smooth through zero crossings. The square-wave error
+    carries the 5th, 7th, 11th, 13th ... harmonics of the fundamental.
+    """
+    g = p[P_DT_GAIN]
+    if g == 0.0:
+        return 0.0, 0.0
+    ia, ib, ic = abc_cs(i_d, i_q, c, s)
+    b2 = p[P_DT_IBAND] * p[P_DT_IBAND]
+    va = -g * ia / math.sqrt(ia * ia + b2)
+    vb = -g * ib / math.sqrt(ib * ib + b2)
+    vc = -g * ic / math.sqrt(ic * ic + b2)
+    h = SQRT3 / 2.0
+    # Park of the phase errors (the common mode drops out)
+    vd = (2.0 / 3.0) * (va * c + vb * (-0.5 * c + h * s) + vc * (-0.5 * c - h * s))
+    vq = -(2.0 / 3.0) * (va * s + vb * (-0.5 * s - h * c) + vc * (-0.5 * s + h * c))
+    return vd, vq
+
+
+@_jit()
+def road_load(p: np.ndarray, w_v: float, load_nm: float) -> float:
+    """Road-load torque at the wheels Tl [N·m] incl. the external load (motor side x ratio)."""
+    tl = load_nm * p[P_RATIO]
+    if p[P_ROAD] != 0.0:
+        v = w_v * p[P_RTYRE]                       # m/s
+        fr = p[P_MASS] * p[P_G] * p[P_FROLL] * math.cos(p[P_GRADE]) * math.tanh(v / p[P_VEPS])
+        fg = p[P_MASS] * p[P_G] * math.sin(p[P_GRADE])
+        vrel = v * 3.6 + p[P_WIND]                  # km/h in the paper's aero term
+        fa = p[P_CD] * p[P_AREA] * vrel * abs(vrel) / 21.15
+        tl += (fr + fg + fa) * p[P_RTYRE]
+    return tl
+
+
+@_jit(inline="always")
+def mesh(k: float, e: float, de: float, r_p: float, r_g: float, cb: float, bl: float, cg: float,
+         th_p: float, th_g: float, w_p: float, w_g: float) -> float:
+    """Mesh force F [N] of one pair: k f(x) + cg x' (damping only while teeth are in contact).
+
+    x = cos(beta) (rp th_p - rg th_g) - e(th_p), with e and de/dth_p from the mesh table.
+    """
+    x = cb * (r_p * th_p - r_g * th_g) - e
+    fx = backlash(x, bl)
+    xd = cb * (r_p * w_p - r_g * w_g) - de * w_p
+    return k * fx + cg * xd
+
+
+@_jit(inline="always")
+def cogging(p: np.ndarray, th_m: float, c: float, s: float) -> float:
+    """Cogging torque T_cog sin(N th_m + phi) [N·m]; trig-free when N is a multiple of Pn."""
+    m = int(p[P_COGM])
+    if m > 0:
+        cm, sm = ipow_cs(c, s, m)
+        return p[P_TCOG] * (sm * p[P_CCOG] + cm * p[P_SCOG])
+    return p[P_TCOG] * math.sin(p[P_NCOG] * th_m + p[P_PHICOG])
+
+
+@_jit()
+def rhs(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, u_d: float, u_q: float,
+        load_nm: float, dy: np.ndarray, aux: np.ndarray) -> None:
+    """dy/dt of the continuous state.
+
+    ``aux`` (9,) receives [Te, Ts1, F1, Ts2, F2, Ta, Tl, cos th_e, sin th_e].
+    """
+    th_m = y[TH_M]
+    w_m = y[W_M]
+    pn = p[P_PN]
+    th_e = pn * th_m
+    w_e = pn * w_m
+    i_d, i_q = y[I_D], y[I_Q]
+
+    if p[P_ELEC] != 0.0:
+        c, s = math.cos(th_e), math.sin(th_e)
+        c6, s6 = sixth(c, s)
+        psd, psq, dpsd, dpsq = pm_flux_cs(p, c6, s6)
+        vdt_d, vdt_q = dead_time_cs(p, i_d, i_q, c, s)
+        ld, lq = p[P_LD], p[P_LQ]
+        # u = R i + L di/dt + w_e dpsi_pm/dth + w_e J (L i + psi_pm)
+        dy[I_D] = (u_d + vdt_d - p[P_RS] * i_d - w_e * dpsd + w_e * (lq * i_q + psq)) / ld
+        dy[I_Q] = (u_q + vdt_q - p[P_RS] * i_q - w_e * dpsq - w_e * (ld * i_d + psd)) / lq
+        te = 1.5 * p[P_PN] * ((ld - lq) * i_d * i_q + psd * i_q - psq * i_d
+                              + i_d * dpsd + i_q * dpsq)
+        if p[P_TCOG] != 0.0:
+            te += cogging(p, th_m, c, s)
+        aux[7] = c
+        aux[8] = s
+    else:
+        dy[I_D] = 0.0
+        dy[I_Q] = 0.0
+        te = 0.0
+        aux[7] = math.cos(th_e)
+        aux[8] = math.sin(th_e)
+
+    ts1 = p[P_KMOT] * (th_m - y[TH_1]) + p[P_CMOT] * (w_m - y[W_1])
+    k1, e1, de1 = mesh_lookup(t1, y[TH_1], p[P_Z1])
+    f1 = mesh(k1, e1, de1, p[P_R1], p[P_R2], p[P_CB1], p[P_BL1], p[P_CG1], y[TH_1], y[TH_2],
+              y[W_1], y[W_2])
+    ts2 = p[P_KMID] * (y[TH_2] - y[TH_3]) + p[P_CMID] * (y[W_2] - y[W_3])
+    k2, e2, de2 = mesh_lookup(t2, y[TH_3], p[P_Z3])
+    f2 = mesh(k2, e2, de2, p[P_R3], p[P_R4], p[P_CB2], p[P_BL2], p[P_CG2], y[TH_3], y[TH_4],
+              y[W_3], y[W_4])
+    ta = p[P_KA] * (y[TH_4] - y[TH_W]) + p[P_CA] * (y[W_4] - y[W_W])
+    tw = p[P_KW] * (y[TH_W] - y[TH_V]) + p[P_CW] * (y[W_W] - y[W_V])
+    tl = road_load(p, y[W_V], load_nm)
+
+    for i in range(7):
+        dy[i] = y[7 + i]
+    dy[W_M] = (te - ts1 - p[P_B] * w_m) / p[P_IM]
+    dy[W_1] = (ts1 - p[P_R1] * f1) / p[P_I1]
+    dy[W_2] = (p[P_R2] * f1 - ts2) / p[P_I2]
+    dy[W_3] = (ts2 - p[P_R3] * f2) / p[P_I3]
+    dy[W_4] = (p[P_R4] * f2 - 2.0 * ta) / p[P_I4]
+    dy[W_W] = (ta - tw) / p[P_IW]
+    dy[W_V] = (2.0 * tw - tl) / p[P_IV]
+
+    aux[0] = te
+    aux[1] = ts1
+    aux[2] = f1
+    aux[3] = ts2
+    aux[4] = f2
+    aux[5] = ta
+    aux[6] = tl
+
+
+@_jit()
+def current_reference(p: np.ndarray, t_ref: float, w_e: float) -> tuple[float, float, float]:
+    """MTPA current references for a torque, with flux weakening at the voltage limit.
+
+    Returns:
+        (i_d*, i_q*, torque actually requested after the torque/current limits) [A, A, N·m].
+    """
+    tmax = p[P_TMAX]
+    t = min(max(t_ref, -tmax), tmax)
+    ld, lq, psf, k = p[P_LD], p[P_LQ], p[P_PSIF], 1.5 * p[P_PN]
+    dl = lq - ld
+    i_d = 0.0
+    i_q = t / (k * psf)
+    for _ in range(8):
+        i_q = t / (k * (psf - dl * i_d))
+        if dl > 0.0:
+            i_d = psf / (2.0 * dl) - math.sqrt(psf * psf / (4.0 * dl * dl) + i_q * i_q)
+    # flux weakening: keep the steady voltage inside the margin of the hexagon's circle
+    vmax = p[P_VMARGIN] * p[P_VDC] / SQRT3
+    we = abs(w_e)
+    if we > 1.0:
+        for _ in range(8):
+            ud = p[P_RS] * i_d - w_e * lq * i_q
+            uq = p[P_RS] * i_q + w_e * (ld * i_d + psf)
+            if ud * ud + uq * uq <= vmax * vmax * 1.0000001:
+                break
+            lim = (vmax / we) ** 2 - (lq * i_q) ** 2
+            if lim < 0.0:
+                lim = 0.0
+            i_d_fw = (math.sqrt(lim) - psf) / ld
+            if i_d_fw < i_d:
+                i_d = i_d_fw
+            i_q = t / (k * (psf - dl * i_d))
+    imax = p[P_IMAX]
+    mag = math.sqrt(i_d * i_d + i_q * i_q)
+    if mag > imax:
+        i_d *= imax / mag
+        i_q *= imax / mag
+    return i_d, i_q, k * (psf - dl * i_d) * i_q
+
+
+@_jit()
+def inverter_sample(p: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray) -> None:
+    """One current-loop sample: dq PI + decoupling + harmonic voltages, voltage limit, hold."""
+    pn = p[P_PN]
+    th_e = pn * y[TH_M]
+    w_e = pn * y[W_M]
+    i_d, i_q = y[I_D], y[I_Q]
+    ts = p[P_TS]
+    e_d = z[Z_ID_REF] - i_d
+    e_q = z[Z_IQ_REF] - i_q
+    # decoupling feed-forward of the fundamental
+    ff_d = -w_e * p[P_LQ] * i_q
+    ff_q = w_e * (p[P_LD] * i_d + p[P_PSIF])
+    int_d = z[Z_INT_D] + p[P_KID] * ts * e_d
+    int_q = z[Z_INT_Q] + p[P_KIQ] * ts * e_q
+    u_d = p[P_KPD] * e_d + int_d + ff_d
+    u_q = p[P_KPQ] * e_q + int_q + ff_q
+    # harmonic-frame voltages back to dq at the mid-period angle (the voltage is held for Ts)
+    th_mid = 6.0 * (th_e + 0.5 * w_e * ts)
+    c6, s6 = math.cos(th_mid), math.sin(th_mid)
+    # dq = R(-6th) x5 + R(+6th) x7
+    u_d += c6 * u[U_VD5] + s6 * u[U_VQ5] + c6 * u[U_VD7] - s6 * u[U_VQ7]
+    u_q += -s6 * u[U_VD5] + c6 * u[U_VQ5] + s6 * u[U_VD7] + c6 * u[U_VQ7]
+    vlim = p[P_VDC] / SQRT3
+    mag = math.sqrt(u_d * u_d + u_q * u_q)
+    if mag > vlim:
+        sc = vlim / mag
+        u_d *= sc
+        u_q *= sc
+        z[Z_SAT] = 1.0          # saturated: hold the integrators (anti-windup)
+    else:
+        z[Z_INT_D] = int_d
+        z[Z_INT_Q] = int_q
+    z[Z_U_D] = u_d
+    z[Z_U_Q] = u_q
+
+
+@_jit()
+def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.ndarray,
+            u: np.ndarray, dt: float, n_sub: int, batch: np.ndarray, out_aux: np.ndarray) -> None:
+    """Advance one loop period: ``n_sub`` RK4 steps of ``dt`` with the inverter sampling inside.
+
+    Args:
+        p: packed parameters (NP,).
+        t1, t2: (n, 3) mesh tables of stage 1 and 2 (see :func:`mesh_lookup`).
+        y: continuous state (NY,), updated in place.
+        z: discrete state (NZ,), updated in place.
+        u: inputs of this period (NU,).
+        dt: RK4 step [s].
+        n_sub: sub-steps per period.
+        batch: (n_sub, NB) output samples at the start of each sub-step.
+        out_aux: (7,) torques at the last sample [Te, Ts1, F1, Ts2, F2, Ta, Tl].
+    """
+    ny = y.shape[0]
+    k1 = np.empty(ny)
+    k2 = np.empty(ny)
+    k3 = np.empty(ny)
+    k4 = np.empty(ny)
+    yt = np.empty(ny)
+    aux = np.empty(9)
+    load = u[U_LOAD]
+    i_ref_d, i_ref_q, _ = current_reference(p, u[U_TREF], p[P_PN] * y[W_M])
+    z[Z_ID_REF] = i_ref_d
+    z[Z_IQ_REF] = i_ref_q
+    z[Z_SAT] = 0.0
+    for i in range(7):
+        z[Z_TH0 + i] = y[i]
+    a_lpf = 1.0 - math.exp(-p[P_HLPF_W] * dt)
+    for s in range(n_sub):
+        if z[Z_T_SAMPLE] <= 1e-3 * dt:       # an inverter sampling instant
+            inverter_sample(p, y, z, u)
+            z[Z_T_SAMPLE] += p[P_TS]
+        z[Z_T_SAMPLE] -= dt
+        ud, uq = z[Z_U_D], z[Z_U_Q]
+        rhs(p, t1, t2, y, ud, uq, load, k1, aux)
+        # samples are taken at the start of each sub-step (k1 is the rhs there)
+        c, sn = aux[7], aux[8]
+        ia, ib, ic = abc_cs(y[I_D], y[I_Q], c, sn)
+        batch[s, B_IA] = ia
+        batch[s, B_IB] = ib
+        batch[s, B_IC] = ic
+        batch[s, B_TE] = aux[0]
+        batch[s, B_WM] = y[W_M]
+        batch[s, B_TSHAFT] = 2.0 * p[P_KA] * (y[TH_4] - y[TH_W])   # elastic, as measured
+        for i in range(7):
+            out_aux[i] = aux[i]
+        # harmonic-frame extraction: x5 = R(+6th) x_dq, x7 = R(-6th) x_dq, then first-order LPF
+        c6, s6 = sixth(c, sn)
+        d5 = c6 * y[I_D] - s6 * y[I_Q]
+        q5 = s6 * y[I_D] + c6 * y[I_Q]
+        d7 = c6 * y[I_D] + s6 * y[I_Q]
+        q7 = -s6 * y[I_D] + c6 * y[I_Q]
+        # two cascaded first-order stages: the fundamental, at 6 w_e in these frames, is
+        # attenuated by (f_c / 6 f_e)² (0.2 % at 3000 rpm), the other harmonic at 12 w_e more
+        z[Z_H1] += a_lpf * (d5 - z[Z_H1])
+        z[Z_H1 + 1] += a_lpf * (q5 - z[Z_H1 + 1])
+        z[Z_H1 + 2] += a_lpf * (d7 - z[Z_H1 + 2])
+        z[Z_H1 + 3] += a_lpf * (q7 - z[Z_H1 + 3])
+        for i in range(4):
+            z[Z_H_D5 + i] += a_lpf * (z[Z_H1 + i] - z[Z_H_D5 + i])
+        for i in range(ny):
+            yt[i] = y[i] + 0.5 * dt * k1[i]
+        rhs(p, t1, t2, yt, ud, uq, load, k2, aux)
+        for i in range(ny):
+            yt[i] = y[i] + 0.5 * dt * k2[i]
+        rhs(p, t1, t2, yt, ud, uq, load, k3, aux)
+        for i in range(ny):
+            yt[i] = y[i] + dt * k3[i]
+        rhs(p, t1, t2, yt, ud, uq, load, k4, aux)
+        for i in range(ny):
+            y[i] += dt * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0
+        z[Z_TIME] += dt
+
+
+# ---- packed output vector o (one copy per period for the Python side) ----------------------
+O_POS, O_VEL, O_EFF = 0, 7, 14
+O_IDQ, O_THE, O_WE, O_IABC, O_HARM, O_IREF, O_SAT = 21, 23, 24, 25, 28, 32, 34
+NO = 35
+
+
+@_jit()
+def pack_output(p: np.ndarray, y: np.ndarray, z: np.ndarray, aux: np.ndarray,
+                period_s: float, o: np.ndarray) -> None:
+    """Fill the output vector as the bench's sensors would report one loop period.
+
+    Speeds are period means (angle difference over the period, as an encoder differenced at the
+    loop rate: no aliasing of the kHz mesh vibration into the 1 kHz stream). Shaft torques are
+    the elastic (strain-gauge) torques k·twist; mesh torques r·F; Te and Tl as computed.
+    """
+    for i in range(7):
+        o[O_POS + i] = y[i]
+        o[O_VEL + i] = (y[i] - z[Z_TH0 + i]) / period_s
+    o[O_EFF + 0] = aux[0]
+    o[O_EFF + 1] = p[P_KMOT] * (y[TH_M] - y[TH_1])
+    o[O_EFF + 2] = p[P_R2] * aux[2]
+    o[O_EFF + 3] = p[P_KMID] * (y[TH_2] - y[TH_3])
+    o[O_EFF + 4] = p[P_R4] * aux[4]
+    o[O_EFF + 5] = 2.0 * p[P_KA] * (y[TH_4] - y[TH_W])
+    o[O_EFF + 6] = aux[6]
+    o[O_IDQ] = y[I_D]
+    o[O_IDQ + 1] = y[I_Q]
+    th_e = p[P_PN] * y[TH_M]
+    o[O_THE] = th_e
+    o[O_WE] = p[P_PN] * o[O_VEL]
+    ia, ib, ic = dq_to_abc(y[I_D], y[I_Q], th_e)
+    o[O_IABC] = ia
+    o[O_IABC + 1] = ib
+    o[O_IABC + 2] = ic
+    for i in range(4):
+        o[O_HARM + i] = z[Z_H_D5 + i]
+    o[O_IREF] = z[Z_ID_REF]
+    o[O_IREF + 1] = z[Z_IQ_REF]
+    o[O_SAT] = z[Z_SAT]

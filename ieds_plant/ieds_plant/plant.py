@@ -1,0 +1,321 @@
+"""The IEDS plant: IPMSM + its motor controller (current loop) + 7-DOF drivetrain + road load.
+
+Composed from parts the way a bench is: a motor (dq model with PM-flux harmonics and cogging),
+an inverter / current loop (MTPA + flux-weakening references, dq PI with decoupling, voltage
+limit, dead time, harmonic-frame extraction and injection), two helical meshes (time-varying
+stiffness, mesh error, backlash), shafts, wheels and the vehicle's road load. The numerics live
+in :mod:`ieds_plant.core`; this module packs parameters, keeps the state and advances the plant
+one loop period per :meth:`Plant.step`, so a ROS node (or the offline runner) can call it each
+period.
+
+Example:
+    >>> plant = Plant(load_params("paper"))
+    >>> plant.reset(omega_m_rad_s=314.16, load_torque_nm=40.0, road_load=False)
+    >>> out = plant.step(40.0, np.zeros(4), 40.0)
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ieds_plant import core
+from ieds_plant.errors import SimulationError
+from ieds_plant.gears import mesh_damping, mesh_stiffness
+from ieds_plant.params import GearStageParams, PlantParams
+
+#: Joint names of /ieds/drivetrain/joint_states, in state order.
+JOINT_NAMES = ("motor", "stage1_pinion", "stage1_gear", "stage2_pinion", "stage2_gear", "wheel",
+               "vehicle")
+#: Samples of the tabulated mesh stiffness and error over one mesh period.
+MESH_TABLE_SAMPLES = 1024
+#: Harmonic-frame channel names.
+HARMONIC_NAMES = ("d5", "q5", "d7", "q7")
+
+
+class PlantOutput:
+    """Everything the plant reports at the end of one loop period (SI units), read-only.
+
+    Attributes:
+        t_s: plant time at the end of the period [s].
+        position: (7,) angles [rad] in ``JOINT_NAMES`` order.
+        velocity: (7,) speeds [rad/s], mean over the period (encoder differenced at the loop
+            rate, so kHz vibration does not alias into the loop-rate stream).
+        effort: (7,) torques [N·m]: Te, motor-shaft kmot·twist, r2 F1, intermediate-shaft
+            kmid·twist, r4 F2, half shafts 2 ka·twist (both; elastic = what a strain-gauge
+            torque sensor reads), Tl.
+        i_dq: (2,) i_d, i_q [A].
+        theta_e: electrical angle [rad] (unwrapped).
+        omega_e: electrical speed [rad/s].
+        i_abc: (3,) phase currents [A].
+        harmonic_current: (4,) low-pass-filtered d5, q5, d7, q7 [A].
+        current_ref_dq: (2,) current references of the period [A].
+        voltage_saturated: the current loop hit the voltage limit in this period.
+        batch_dt_s: sample period of the batches [s].
+        i_abc_batch: (N, 3) phase currents at every sub-step [A].
+        torque_batch: (N, 3) Te [N·m], motor speed [rad/s], half-shaft torque 2 ka·twist [N·m].
+
+    The fields are views of one packed vector (``vector``, ``core.O_*`` layout), built lazily
+    so a step costs one copy.
+    """
+
+    __slots__ = ("t_s", "vector", "batch", "batch_dt_s")
+
+    def __init__(self, t_s: float, vector: np.ndarray, batch: np.ndarray,
+                 batch_dt_s: float) -> None:
+        self.t_s = t_s
+        self.vector = vector
+        self.batch = batch
+        self.batch_dt_s = batch_dt_s
+
+    position = property(lambda self: self.vector[core.O_POS:core.O_POS + 7])
+    velocity = property(lambda self: self.vector[core.O_VEL:core.O_VEL + 7])
+    effort = property(lambda self: self.vector[core.O_EFF:core.O_EFF + 7])
+    i_dq = property(lambda self: self.vector[core.O_IDQ:core.O_IDQ + 2])
+    theta_e = property(lambda self: float(self.vector[core.O_THE]))
+    omega_e = property(lambda self: float(self.vector[core.O_WE]))
+    i_abc = property(lambda self: self.vector[core.O_IABC:core.O_IABC + 3])
+    harmonic_current = property(lambda self: self.vector[core.O_HARM:core.O_HARM + 4])
+    current_ref_dq = property(lambda self: self.vector[core.O_IREF:core.O_IREF + 2])
+    voltage_saturated = property(lambda self: bool(self.vector[core.O_SAT]))
+    i_abc_batch = property(lambda self: self.batch[:, 0:3])
+    torque_batch = property(lambda self: self.batch[:, 3:6])
+
+    def __repr__(self) -> str:
+        return (f"PlantOutput(t_s={self.t_s:.6f}, omega_m={self.velocity[0]:.3f} rad/s, "
+                f"Te={self.effort[0]:.3f} N·m, half_shaft={self.effort[5]:.3f} N·m)")
+
+
+def pack_params(params: PlantParams, *, electrical: bool = True,
+                road_load: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flatten parameters into the core's array and build the two mesh-stiffness tables.
+
+    Returns:
+        (p, table1, table2): p has ``core.NP`` entries; tables are stiffness [N/m] over one mesh
+        period of each pinion.
+    """
+    m, h, inv, d, v = params.motor, params.harmonics, params.inverter, params.drivetrain, \
+        params.vehicle
+    s1, s2 = params.stage1, params.stage2
+    ms1, ms2 = mesh_stiffness(s1), mesh_stiffness(s2)
+    r1, r2 = s1.base_radii_m
+    r3, r4 = s2.base_radii_m
+    p = np.zeros(core.NP)
+    a = 2.0 * math.pi * inv.bandwidth_hz
+    vals = {
+        core.P_LD: m.ld_h, core.P_LQ: m.lq_h, core.P_PSIF: m.psi_f_wb, core.P_PN: m.pole_pairs,
+        core.P_RS: m.rs_ohm, core.P_TMAX: m.torque_max_nm, core.P_IMAX: m.current_max_a,
+        core.P_B: m.viscous_b_nms,
+        core.P_PSI5: h.psi5_wb, core.P_PHI5: h.phi5_rad, core.P_PSI7: h.psi7_wb,
+        core.P_PHI7: h.phi7_rad, core.P_TCOG: h.cogging_nm, core.P_NCOG: h.cogging_order,
+        core.P_PHICOG: h.phi_cog_rad,
+        core.P_VDC: inv.v_dc_v, core.P_VMARGIN: inv.voltage_margin,
+        core.P_TS: 1.0 / inv.f_sample_hz,
+        # internal-model PI: the loop L s + R becomes a first-order lag of bandwidth a
+        core.P_KPD: a * m.ld_h, core.P_KID: a * m.rs_ohm,
+        core.P_KPQ: a * m.lq_h, core.P_KIQ: a * m.rs_ohm,
+        core.P_DT_GAIN: inv.dead_time_s * inv.f_sample_hz * inv.v_dc_v,
+        core.P_DT_IBAND: inv.dead_time_i_band_a,
+        core.P_HLPF_W: 2.0 * math.pi * inv.harmonic_lpf_hz,
+        core.P_IM: d.i_m, core.P_I1: d.i_1, core.P_I2: d.i_2, core.P_I3: d.i_3, core.P_I4: d.i_4,
+        core.P_IW: d.i_w, core.P_IV: d.i_v,
+        core.P_KMOT: d.k_mot, core.P_KMID: d.k_mid, core.P_KA: d.k_a, core.P_KW: d.k_w,
+        core.P_CMOT: d.c_mot, core.P_CMID: d.c_mid, core.P_CA: d.c_a, core.P_CW: d.c_w,
+        core.P_MASS: v.mass_kg, core.P_FROLL: v.rolling_f, core.P_AREA: v.frontal_area_m2,
+        core.P_CD: v.drag_cd, core.P_RTYRE: v.tyre_radius_m, core.P_GRADE: v.grade_rad,
+        core.P_WIND: v.wind_kmh, core.P_G: v.g_m_s2, core.P_VEPS: v.rolling_v_eps_m_s,
+        core.P_R1: r1, core.P_R2: r2, core.P_CB1: math.cos(math.radians(s1.helix_deg)),
+        core.P_Z1: s1.z_p, core.P_E01: s1.e0_um * 1e-6, core.P_EM1: s1.em_um * 1e-6,
+        core.P_EPH1: s1.error_phase_rad, core.P_BL1: s1.backlash_um * 1e-6,
+        core.P_CG1: mesh_damping(s1, ms1.mean_n_per_m, d.i_1, d.i_2),
+        core.P_R3: r3, core.P_R4: r4, core.P_CB2: math.cos(math.radians(s2.helix_deg)),
+        core.P_Z3: s2.z_p, core.P_E02: s2.e0_um * 1e-6, core.P_EM2: s2.em_um * 1e-6,
+        core.P_EPH2: s2.error_phase_rad, core.P_BL2: s2.backlash_um * 1e-6,
+        core.P_CG2: mesh_damping(s2, ms2.mean_n_per_m, d.i_3, d.i_4),
+        core.P_RATIO: params.kinematic_ratio, core.P_ROAD: float(road_load),
+        core.P_ELEC: float(electrical), core.P_KM1: ms1.mean_n_per_m, core.P_KM2: ms2.mean_n_per_m,
+        core.P_C5: math.cos(h.phi5_rad), core.P_S5: math.sin(h.phi5_rad),
+        core.P_C7: math.cos(h.phi7_rad), core.P_S7: math.sin(h.phi7_rad),
+        core.P_COGM: h.cogging_order // m.pole_pairs if h.cogging_order % m.pole_pairs == 0
+        else 0,
+        core.P_CCOG: math.cos(h.phi_cog_rad), core.P_SCOG: math.sin(h.phi_cog_rad),
+    }
+    for k, val in vals.items():
+        p[k] = val
+    return p, mesh_table(s1, ms1.table), mesh_table(s2, ms2.table)
+
+
+def mesh_table(st: GearStageParams, stiffness: np.ndarray, n: int = MESH_TABLE_SAMPLES
+               ) -> np.ndarray:
+    """(n, 3) table over one mesh period: stiffness [N/m], error e [m], de/dth_p [m/rad].
+
+    e(th_p) = em + e0 sin(z th_p + phi); the stiffness table is resampled periodically.
+    """
+    ph = np.arange(n) / n                                    # mesh phase z th_p / 2pi
+    src = np.arange(stiffness.size + 1) / stiffness.size
+    k = np.interp(ph, src, np.append(stiffness, stiffness[0]))
+    ang = 2.0 * math.pi * ph + st.error_phase_rad
+    e = st.em_um * 1e-6 + st.e0_um * 1e-6 * np.sin(ang)
+    de = st.e0_um * 1e-6 * st.z_p * np.cos(ang)
+    return np.ascontiguousarray(np.stack([k, e, de], axis=1))
+
+
+class Plant:
+    """The plant, advanced one loop period at a time.
+
+    Args:
+        params: validated plant parameters.
+        electrical: simulate the motor and inverter (False: mechanics only, Te = 0; used by the
+            energy-conservation test).
+    """
+
+    def __init__(self, params: PlantParams, *, electrical: bool = True) -> None:
+        self.params = params
+        self.dt_s = params.solver.dt_s
+        self.loop_period_s = params.solver.loop_period_s
+        self.n_sub = params.solver.substeps
+        self._electrical = electrical
+        self._p, self._t1, self._t2 = pack_params(params, electrical=electrical)
+        self._y = np.zeros(core.NY)
+        self._z = np.zeros(core.NZ)
+        self._u = np.zeros(core.NU)
+        self._aux = np.zeros(9)
+        self._o = np.zeros(core.NO)
+        self._batch = np.zeros((self.n_sub, core.NB))
+        self._steps = 0
+        self.reset()
+
+    # ---- state ------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Plant time [s]."""
+        return self._steps * self.loop_period_s
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the continuous state (``core.NY``,) in ``core`` index order."""
+        return self._y.copy()
+
+    def set_state(self, y: np.ndarray) -> None:
+        """Overwrite the continuous state (tests, replay)."""
+        y = np.asarray(y, dtype=float)
+        if y.shape != (core.NY,) or not np.all(np.isfinite(y)):
+            raise SimulationError(f"state must be {core.NY} finite values, got shape {y.shape}")
+        self._y[:] = y
+
+    def reset(self, omega_m_rad_s: float = 0.0, load_torque_nm: float = 0.0,
+              road_load: bool = True) -> None:
+        """Start from the steady operating point at a motor speed and load.
+
+        Speeds follow the kinematic ratios; shafts and meshes carry the static torque of the
+        operating point (deflections, backlash closed on the loaded flank); the current loop
+        starts at the MTPA currents of that torque with its integrators pre-loaded.
+
+        Args:
+            omega_m_rad_s: motor speed [rad/s].
+            load_torque_nm: external (dynamometer) load, motor side [N·m].
+            road_load: include the vehicle's road load (False on a dynamometer bench).
+        """
+        for name, val in (("omega_m_rad_s", omega_m_rad_s), ("load_torque_nm", load_torque_nm)):
+            if not math.isfinite(val):
+                raise SimulationError(f"Plant.reset: {name} must be finite, got {val!r}")
+        self._p[core.P_ROAD] = float(road_load)
+        p = self._p
+        s1, s2 = self.params.stage1, self.params.stage2
+        r1, r2 = s1.base_radii_m
+        r3, r4 = s2.base_radii_m
+        w = np.empty(7)
+        w[0] = w[1] = omega_m_rad_s
+        w[2] = w[3] = omega_m_rad_s * r1 / r2
+        w[4] = w[5] = w[6] = w[3] * r3 / r4
+        y = np.zeros(core.NY)
+        y[7:14] = w
+        tl = core.road_load(p, w[6], load_torque_nm)   # at the wheels
+        t_wheel = tl                                 # 2 Tw = 2 Ta = r4 F2 = Tl in steady state
+        ta, tw = t_wheel / 2, t_wheel / 2
+        f2 = t_wheel / r4
+        ts2 = r3 * f2
+        f1 = ts2 / r2
+        ts1 = r1 * f1
+        t_motor = ts1 + self.params.motor.viscous_b_nms * omega_m_rad_s
+        # shaft twists, then mesh compressions x = F/k +- b; angles from the wheel upwards
+        d = self.params.drivetrain
+        y[core.TH_V] = 0.0
+        y[core.TH_W] = tw / d.k_w
+        y[core.TH_4] = y[core.TH_W] + ta / d.k_a
+        x2 = f2 / p[core.P_KM2] + math.copysign(p[core.P_BL2], f2) if f2 != 0 else 0.0
+        y[core.TH_3] = (x2 / p[core.P_CB2] + r4 * y[core.TH_4]) / r3
+        y[core.TH_2] = y[core.TH_3] + ts2 / d.k_mid
+        x1 = f1 / p[core.P_KM1] + math.copysign(p[core.P_BL1], f1) if f1 != 0 else 0.0
+        y[core.TH_1] = (x1 / p[core.P_CB1] + r2 * y[core.TH_2]) / r1
+        y[core.TH_M] = y[core.TH_1] + ts1 / d.k_mot
+        z = np.zeros(core.NZ)
+        if self._electrical:
+            w_e = self.params.motor.pole_pairs * omega_m_rad_s
+            i_d, i_q, _ = core.current_reference(p, t_motor, w_e)
+            y[core.I_D], y[core.I_Q] = i_d, i_q
+            z[core.Z_ID_REF], z[core.Z_IQ_REF] = i_d, i_q
+            m = self.params.motor
+            # integrators hold the resistive drop: u = R i + decoupling terms
+            z[core.Z_INT_D] = m.rs_ohm * i_d
+            z[core.Z_INT_Q] = m.rs_ohm * i_q
+            z[core.Z_U_D] = m.rs_ohm * i_d - w_e * m.lq_h * i_q
+            z[core.Z_U_Q] = m.rs_ohm * i_q + w_e * (m.ld_h * i_d + m.psi_f_wb)
+            # harmonic filters start at the DC value of the fundamental seen in those frames: 0
+        self._y[:] = y
+        self._z[:] = z
+        self._steps = 0
+        self._load0 = load_torque_nm
+
+    # ---- stepping ---------------------------------------------------------------------------
+    def step(self, torque_ref_nm: float, harmonic_v: np.ndarray | None = None,
+             load_torque_nm: float = 0.0) -> PlantOutput:
+        """Advance one loop period.
+
+        Args:
+            torque_ref_nm: torque reference to the motor controller [N·m].
+            harmonic_v: (4,) harmonic-frame voltage commands d5, q5, d7, q7 [V] (DC).
+            load_torque_nm: external load torque, motor side [N·m].
+
+        Raises:
+            SimulationError: a non-finite input (named, with its value) or a diverged state.
+        """
+        u = self._u
+        u[core.U_TREF] = torque_ref_nm
+        u[core.U_LOAD] = load_torque_nm
+        if harmonic_v is None:
+            u[core.U_VD5:core.U_VQ7 + 1] = 0.0
+        else:
+            u[core.U_VD5:core.U_VQ7 + 1] = harmonic_v
+        if not math.isfinite(u.sum()):
+            raise SimulationError(
+                f"Plant.step: inputs must be finite: torque_ref_nm = {torque_ref_nm!r}, "
+                f"harmonic_v = {harmonic_v!r}, load_torque_nm = {load_torque_nm!r}")
+        core.advance(self._p, self._t1, self._t2, self._y, self._z, u, self.dt_s, self.n_sub,
+                     self._batch, self._aux)
+        self._steps += 1
+        if not math.isfinite(self._y.sum()):
+            raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
+                                  f"(dt_s = {self.dt_s}); reduce solver.dt_s")
+        return self._output()
+
+    def _output(self) -> PlantOutput:
+        core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, self._o)
+        return PlantOutput(self.t_s, self._o.copy(), self._batch.copy(), self.dt_s)
+
+    def energy_j(self) -> float:
+        """Mechanical energy [J]: kinetic + shafts + meshes (mean stiffness, no backlash/error).
+
+        Conserved by the undamped, unforced mechanics with constant mesh stiffness, no mesh
+        error and no backlash (the energy-conservation test).
+        """
+        y, p, d = self._y, self._p, self.params.drivetrain
+        inert = np.array([d.i_m, d.i_1, d.i_2, d.i_3, d.i_4, 2 * d.i_w, d.i_v])
+        ke = 0.5 * float(np.sum(inert * y[7:14] ** 2))
+        pe = 0.5 * d.k_mot * (y[0] - y[1]) ** 2 + 0.5 * d.k_mid * (y[2] - y[3]) ** 2
+        pe += 0.5 * 2 * d.k_a * (y[4] - y[5]) ** 2 + 0.5 * 2 * d.k_w * (y[5] - y[6]) ** 2
+        # mesh: torque r F with x = cb (rp th_p - rg th_g) -> potential k cb (rp th_p - rg th_g)²/2
+        q1 = p[core.P_R1] * y[1] - p[core.P_R2] * y[2]
+        q2 = p[core.P_R3] * y[3] - p[core.P_R4] * y[4]
+        pe += 0.5 * p[core.P_KM1] * p[core.P_CB1] * q1**2 + 0.5 * p[core.P_KM2] * p[core.P_CB2] * q2**2
+        return ke + pe
