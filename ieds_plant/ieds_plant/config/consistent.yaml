@@ -6,6 +6,8 @@ name: consistent
 stage1:
   rb_p_mm: null
   rb_g_mm: null
+  stiffness_scale: 1.0   # pure ISO 6336-1 mean mesh stiffness (paper's fit is not inherited)
 stage2:
   rb_p_mm: null
   rb_g_mm: null
+  stiffness_scale: 1.0   # pure ISO 6336-1 mean mesh stiffness
