@@ -249,12 +249,29 @@ def cogging(p: np.ndarray, th_m: float, c: float, s: float) -> float:
     return p[P_TCOG] * math.sin(p[P_NCOG] * th_m + p[P_PHICOG])
 
 
+@_jit(inline="always")
+def cos_sin_near(th: float, th0: float, c0: float, s0: float) -> tuple[float, float]:
+    """cos/sin(th) from cos/sin(th0) for |th - th0| small (< 0.1 rad: error < 1e-12).
+
+    Within one RK4 step the electrical angle moves by w_e dt (0.03 rad at 3000 rpm), so the
+    stages reuse one trig evaluation per step.
+    """
+    d = th - th0
+    d2 = d * d
+    cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 / 720.0))
+    sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 / 5040.0)))
+    return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+
+
 @_jit()
 def rhs(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, u_d: float, u_q: float,
-        load_nm: float, dy: np.ndarray, aux: np.ndarray) -> None:
+        load_nm: float, dy: np.ndarray, aux: np.ndarray, th0: float = 0.0, c0: float = 1.0,
+        s0: float = 0.0) -> None:
     """dy/dt of the continuous state.
 
     ``aux`` (9,) receives [Te, Ts1, F1, Ts2, F2, Ta, Tl, cos th_e, sin th_e].
+    ``th0, c0, s0``: an electrical angle near th_e with its cos/sin (see :func:`cos_sin_near`);
+    if th_e is more than 0.1 rad away, cos/sin are computed directly.
     """
     th_m = y[TH_M]
     w_m = y[W_M]
@@ -264,7 +281,10 @@ def rhs(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, u_d: float
     i_d, i_q = y[I_D], y[I_Q]
 
     if p[P_ELEC] != 0.0:
-        c, s = math.cos(th_e), math.sin(th_e)
+        if abs(th_e - th0) < 0.1:
+            c, s = cos_sin_near(th_e, th0, c0, s0)
+        else:
+            c, s = math.cos(th_e), math.sin(th_e)
         c6, s6 = sixth(c, s)
         psd, psq, dpsd, dpsq = pm_flux_cs(p, c6, s6)
         vdt_d, vdt_q = dead_time_cs(p, i_d, i_q, c, s)
@@ -431,7 +451,9 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
             z[Z_T_SAMPLE] += p[P_TS]
         z[Z_T_SAMPLE] -= dt
         ud, uq = z[Z_U_D], z[Z_U_Q]
-        rhs(p, t1, t2, y, ud, uq, load, k1, aux)
+        th0 = p[P_PN] * y[TH_M]
+        c0, s0 = math.cos(th0), math.sin(th0)
+        rhs(p, t1, t2, y, ud, uq, load, k1, aux, th0, c0, s0)
         # samples are taken at the start of each sub-step (k1 is the rhs there)
         c, sn = aux[7], aux[8]
         ia, ib, ic = abc_cs(y[I_D], y[I_Q], c, sn)
@@ -459,13 +481,13 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
             z[Z_H_D5 + i] += a_lpf * (z[Z_H1 + i] - z[Z_H_D5 + i])
         for i in range(ny):
             yt[i] = y[i] + 0.5 * dt * k1[i]
-        rhs(p, t1, t2, yt, ud, uq, load, k2, aux)
+        rhs(p, t1, t2, yt, ud, uq, load, k2, aux, th0, c0, s0)
         for i in range(ny):
             yt[i] = y[i] + 0.5 * dt * k2[i]
-        rhs(p, t1, t2, yt, ud, uq, load, k3, aux)
+        rhs(p, t1, t2, yt, ud, uq, load, k3, aux, th0, c0, s0)
         for i in range(ny):
             yt[i] = y[i] + dt * k3[i]
-        rhs(p, t1, t2, yt, ud, uq, load, k4, aux)
+        rhs(p, t1, t2, yt, ud, uq, load, k4, aux, th0, c0, s0)
         for i in range(ny):
             y[i] += dt * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0
         z[Z_TIME] += dt

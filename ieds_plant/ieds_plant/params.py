@@ -449,7 +449,12 @@ def load_params(spec: str | Path = "paper", *, warn: bool = True) -> PlantParams
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ParameterError(f"{path}: invalid YAML: {exc}") from None
-    data = dict(data or {})
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ParameterError(f"{path}: top level must be a mapping of sections, got "
+                             f"{type(data).__name__}")
+    data = dict(data)
     base_name = data.pop("base", None)
     base = None
     if base_name is not None:

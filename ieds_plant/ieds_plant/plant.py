@@ -317,5 +317,6 @@ class Plant:
         # mesh: torque r F with x = cb (rp th_p - rg th_g) -> potential k cb (rp th_p - rg th_g)²/2
         q1 = p[core.P_R1] * y[1] - p[core.P_R2] * y[2]
         q2 = p[core.P_R3] * y[3] - p[core.P_R4] * y[4]
-        pe += 0.5 * p[core.P_KM1] * p[core.P_CB1] * q1**2 + 0.5 * p[core.P_KM2] * p[core.P_CB2] * q2**2
+        pe += 0.5 * p[core.P_KM1] * p[core.P_CB1] * q1**2
+        pe += 0.5 * p[core.P_KM2] * p[core.P_CB2] * q2**2
         return ke + pe

@@ -69,11 +69,7 @@ def test_yaml_invalid_value_names_file_field_and_value(tmp_path):
     ("motor:\n  ld_h: abc\n", "'abc'"),                          # bad type (string)
     ("motor:\n  pole_pairs: [4]\n", "[4]"),                      # bad type (list)
     ("motor: 3\n", "'motor' must be a mapping"),                  # section not a mapping
-    pytest.param("- 1\n- 2\n", "top level must be a mapping",   # not a mapping at all
-                 marks=pytest.mark.xfail(
-                     raises=TypeError, strict=True,
-                     reason="known bug: load_params calls dict(data) before params_from_dict "
-                            "checks for a mapping, so a YAML list raises TypeError")),
+    ("- 1\n- 2\n", "top level must be a mapping"),              # not a mapping at all
     ("motor: {ld_h: [\n", "invalid YAML"),                       # syntax error
     ("base: nonsense\n", "base must be one of"),                 # bad base
 ])

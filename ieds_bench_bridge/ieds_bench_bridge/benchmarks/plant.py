@@ -1,0 +1,108 @@
+"""Plant benchmarks: real-time factor, and speed-up over scipy's solve_ivp at equal accuracy.
+
+Both integrate the same right-hand side (:func:`ieds_plant.core.rhs`) with the same inverter
+sampling; scipy's tolerance is tightened until its error against a fine-step reference is no
+larger than ours, and only then is it timed.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from ieds_plant import core
+from ieds_plant.params import PlantParams, load_params
+from ieds_plant.plant import Plant
+
+OMEGA_3000RPM = 3000 * math.pi / 30
+
+
+def _params() -> PlantParams:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_params("paper")
+
+
+def _ours(params: PlantParams, n_periods: int) -> tuple[np.ndarray, float]:
+    plant = Plant(params)
+    plant.reset(OMEGA_3000RPM, 40.0, road_load=False)
+    plant.step(40.0, None, 40.0)      # compile / warm up
+    plant.reset(OMEGA_3000RPM, 40.0, road_load=False)
+    t0 = time.perf_counter()
+    for _ in range(n_periods):
+        plant.step(40.0, None, 40.0)
+    wall = time.perf_counter() - t0
+    return plant.state, wall
+
+
+def _scipy(params: PlantParams, n_periods: int, rtol: float) -> tuple[np.ndarray, float]:
+    from scipy.integrate import solve_ivp
+
+    plant = Plant(params)
+    plant.reset(OMEGA_3000RPM, 40.0, road_load=False)
+    p, t1, t2 = plant._p, plant._t1, plant._t2
+    y = plant.state
+    z = plant._z.copy()
+    u = np.zeros(core.NU)
+    u[core.U_TREF] = 40.0
+    u[core.U_LOAD] = 40.0
+    aux = np.zeros(9)
+    ts = p[core.P_TS]
+    per_period = int(round(params.solver.loop_period_s / ts))
+    holder = {"ud": 0.0, "uq": 0.0}
+
+    def f(_t: float, yy: np.ndarray) -> np.ndarray:
+        dy = np.empty(core.NY)
+        core.rhs(p, t1, t2, yy, holder["ud"], holder["uq"], 40.0, dy, aux)
+        return dy
+
+    t0 = time.perf_counter()
+    t = 0.0
+    for _ in range(n_periods):
+        i_d, i_q, _ = core.current_reference(p, 40.0, p[core.P_PN] * y[core.W_M])
+        z[core.Z_ID_REF], z[core.Z_IQ_REF] = i_d, i_q
+        for _ in range(per_period):
+            core.inverter_sample(p, y, z, u)
+            holder["ud"], holder["uq"] = z[core.Z_U_D], z[core.Z_U_Q]
+            sol = solve_ivp(f, (t, t + ts), y, method="RK45", rtol=rtol, atol=rtol * 1e-3)
+            y = sol.y[:, -1].copy()
+            t += ts
+    return y, time.perf_counter() - t0
+
+
+def _error(y: np.ndarray, ref: np.ndarray) -> float:
+    """Largest error in the speeds relative to the motor speed, and in i_d, i_q per 100 A."""
+    e_w = np.max(np.abs(y[core.W_M:core.W_V + 1] - ref[core.W_M:core.W_V + 1])) / OMEGA_3000RPM
+    e_i = np.max(np.abs(y[core.I_D:core.I_Q + 1] - ref[core.I_D:core.I_Q + 1])) / 100.0
+    return float(max(e_w, e_i))
+
+
+def run(quick: bool = False) -> dict[str, float]:
+    """Return plant_realtime_factor, plant_vs_scipy_speedup and their accuracy figures."""
+    params = _params()
+    n_rtf = 1000 if quick else 5000
+    _, wall = _ours(params, n_rtf)
+    rtf = n_rtf * params.solver.loop_period_s / wall
+
+    n_cmp = 5 if quick else 20                       # periods compared with scipy
+    ref_params = params.with_overrides({"solver.dt_s": params.solver.dt_s / 8})
+    ref, _ = _ours(ref_params, n_cmp)
+    ours, wall_ours = _ours(params, n_cmp)
+    err_ours = _error(ours, ref)
+    wall_sp, err_sp, rtol_used = math.nan, math.nan, math.nan
+    for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
+        y_sp, wall_sp = _scipy(params, n_cmp, rtol)
+        err_sp = _error(y_sp, ref)
+        rtol_used = rtol
+        if err_sp <= err_ours:
+            break
+    return {
+        "plant_realtime_factor": rtf,
+        "plant_vs_scipy_speedup": wall_sp / wall_ours,
+        "plant_error_vs_fine_step": err_ours,
+        "scipy_error_vs_fine_step": err_sp,
+        "scipy_rtol": rtol_used,
+        "plant_dt_us": params.solver.dt_s * 1e6,
+    }
