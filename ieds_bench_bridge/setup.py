@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer="IEDS HIL developers",
     maintainer_email="ieds-hil@example.org",
-    description="DBC/CAN codec, bench bridge, bench emulator, bag tools, the ieds command line and the bridge rclpy node.",
+    description=(
+        "DBC/CAN codec, bench bridge, bench emulator, bag tools, the ieds command line an"
+        "d the bridge rclpy node."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer="IEDS HIL developers",
     maintainer_email="ieds-hil@example.org",
-    description="ROS-free PD pole-placement + 5th/7th harmonic current injection (PD-HCI) controller core, metrics and its rclpy node.",
+    description=(
+        "ROS-free PD pole-placement + 5th/7th harmonic current injection (PD-HCI) control"
+        "ler core, metrics and its rclpy node."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -19,7 +19,10 @@ setup(
     zip_safe=True,
     maintainer="IEDS HIL developers",
     maintainer_email="ieds-hil@example.org",
-    description="ROS-free 7-DOF electromechanical IEDS plant core (IPMSM, current loop, gear meshes, shafts, road load) and its rclpy node.",
+    description=(
+        "ROS-free 7-DOF electromechanical IEDS plant core (IPMSM, current loop, gear mesh"
+        "es, shafts, road load) and its rclpy node."
+    ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -1,7 +1,7 @@
 """Exceptions of the plant core (parameters, model, analysis).
 
-Every error raised on purpose by this package derives from :class:`IedsPlantError`; messages name what
-failed, where, and the offending value.
+Every error raised on purpose by this package derives from :class:`IedsPlantError`;
+messages name what failed, where, and the offending value.
 """
 from __future__ import annotations
 
