@@ -17,12 +17,16 @@ motor:              # Table 1
   current_max_a: 400.0   # A peak (not in the paper)
   viscous_b_nms: 0.0     # N·m·s/rad, eq. (5) B (not given)
 
-harmonics:          # sources of the 5th/7th current harmonics (not given: calibrated, see docs/model.md)
-  psi5_wb: 0.0047   # Wb, 5th harmonic PM flux (3.1 % of psi_f)
+harmonics:          # sources of the 5th/7th current harmonics (not in the paper)
+  # psi5/psi7 are fitted by ieds_plant.calibration.calibrate_harmonic_sources so that the
+  # uncontrolled i_a at 3000 rpm / 40 N·m has the paper's 5th (8.28 %) and 7th (1.68 %);
+  # test_calibration.py re-runs the fit. Saliency turns psi5 into a 7th current too, hence
+  # psi7 in anti-phase. Model THD: 8.45 % (paper 8.693 %; the rest needs 11th/13th sources).
+  psi5_wb: 6.52977e-3   # Wb, 5th harmonic PM flux (4.35 % of psi_f)
   phi5_rad: 0.0
-  psi7_wb: 0.0006   # Wb, 7th harmonic PM flux (0.4 % of psi_f)
-  phi7_rad: 0.0
-  cogging_nm: 0.3   # N·m amplitude
+  psi7_wb: 0.670578e-3  # Wb, 7th harmonic PM flux (0.45 % of psi_f)
+  phi7_rad: 3.141592653589793
+  cogging_nm: 0.3   # N·m amplitude (not given)
   cogging_order: 48 # per mechanical revolution (48 slots, 8 poles)
   phi_cog_rad: 0.0
 
@@ -31,7 +35,7 @@ inverter:           # the motor controller's current loop (part of the plant)
   voltage_margin: 0.85
   f_sample_hz: 10000.0
   bandwidth_hz: 400.0
-  dead_time_s: 1.0e-6
+  dead_time_s: 2.0e-6       # s, typical for EV IGBT inverters (not given)
   dead_time_i_band_a: 5.0
   harmonic_lpf_hz: 50.0
 

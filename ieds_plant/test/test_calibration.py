@@ -1,0 +1,32 @@
+"""The harmonic-source defaults are the output of the documented fit, not typed-in numbers."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from ieds_plant.calibration import calibrate_harmonic_sources, steady_spectrum
+from ieds_plant.params import load_params
+
+
+def _paper():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_params("paper")
+
+
+def test_shipped_flux_harmonics_equal_the_fit():
+    params = _paper()
+    psi5, psi7, spec = calibrate_harmonic_sources(params)
+    np.testing.assert_allclose([params.harmonics.psi5_wb, params.harmonics.psi7_wb],
+                               [psi5, psi7], rtol=1e-4)
+    np.testing.assert_allclose([spec.harmonic_5_pct, spec.harmonic_7_pct], [8.28, 1.68],
+                               atol=1e-3)
+
+
+def test_uncontrolled_spectrum_close_to_paper():
+    """THD 8.69 ± 1.5 %, 5th 8.28 ± 1.5 %, 7th 1.68 ± 0.7 % (issue 3 tolerances)."""
+    spec = steady_spectrum(_paper())
+    assert abs(spec.thd_pct - 8.693) < 1.5
+    assert abs(spec.harmonic_5_pct - 8.28) < 1.5
+    assert abs(spec.harmonic_7_pct - 1.68) < 0.7
