@@ -1,0 +1,795 @@
+"""Safety state machine of the CAN bench bridge: pure logic, no bus, no ROS.
+
+The ROS bridge node wraps a :class:`BridgeCore`; :mod:`ieds_bench_bridge.can.bus` feeds it
+received frames and sends what it returns. Every method takes ``now_s`` from a steady clock
+(``time.monotonic()``), never sim time.
+
+States::
+
+    DISARMED --arm()--> ARMED --disarm() / watchdog / feedback lost / MC fault--> DISARMED
+    any --estop()--> ESTOP (latched) --reset()--> DISARMED
+    any --on_bus_error(BUS_OFF)--> FAULT --on_bus_recovered()--> DISARMED (re-arm required)
+
+Guarantees (tested in test_bridge_core.py):
+
+- No torque leaves unless ARMED: torque frames carry 0 N·m and ``enable=0`` otherwise, and a
+  command that arrived while not armed is never sent (after ``arm()`` the torque stays 0 until
+  a command arrives while armed).
+- Watchdog: once the last command (or the arming, if no command came since) is
+  ``watchdog_age_s`` old, every frame carries 0 N·m, the bridge disarms and reports ERROR.
+- ``arm()`` is refused (with the reason) while required feedback is stale, in ESTOP or FAULT,
+  while the motor controller or dynamometer reports a fault, or while the commanded torque is
+  outside the arming window.
+- NaN/inf commands are refused and counted; out-of-range commands are clamped and counted.
+- Staleness of each received frame id is reported once per transition.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from ieds_bench_bridge.can.codec import DecodedFrame
+from ieds_bench_bridge.can.dbc import MessageSpec
+from ieds_bench_bridge.can.profile import ArmingRules, BenchProfile
+from ieds_bench_bridge.errors import IedsBridgeError
+
+TWO_PI = 2.0 * math.pi
+
+#: Joint names of ``/ieds/drivetrain/joint_states`` (docs/interfaces.md), in order.
+JOINT_NAMES = (
+    "motor", "stage1_pinion", "stage1_gear", "stage2_pinion", "stage2_gear", "wheel", "vehicle",
+)
+HARMONIC_NAMES = ("d5", "q5", "d7", "q7")
+
+MC_FAULT_SIGNALS = (
+    "fault_overcurrent", "fault_overvoltage", "fault_undervoltage", "fault_overtemp",
+    "fault_overspeed", "fault_position_sensor", "fault_cmd_timeout", "fault_cmd_crc",
+)
+DYN_FAULT_SIGNALS = (
+    "dyn_fault_overspeed", "dyn_fault_overtorque", "dyn_fault_cmd_timeout", "dyn_fault_drive",
+)
+MC_STATE_FAULT, MC_STATE_ESTOP = 4, 5
+DYN_STATE_FAULT = 4
+DYN_MODES = {"OFF": 0, "TORQUE": 1, "SPEED": 2}
+
+
+class BridgeState(enum.Enum):
+    """Safety state (value = ``host_state`` in HOST_Heartbeat)."""
+
+    DISARMED = 0
+    ARMED = 1
+    ESTOP = 2
+    FAULT = 3
+
+
+class Level(enum.IntEnum):
+    """Diagnostic level; values equal diagnostic_msgs/DiagnosticStatus OK, WARN, ERROR."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+class BusErrorKind(enum.Enum):
+    """Bus problems the glue reports; only BUS_OFF is a FAULT."""
+
+    BUS_OFF = "bus_off"
+    ERROR_PASSIVE = "error_passive"
+    ERROR_WARNING = "error_warning"
+    TX_FAILED = "tx_failed"
+    RX_ERROR = "rx_error"
+
+
+@dataclass(frozen=True)
+class ArmResult:
+    """Answer of :meth:`BridgeCore.arm` / :meth:`BridgeCore.reset` (truthy when done)."""
+
+    ok: bool
+    reason: str
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Answer of :meth:`BridgeCore.on_command`.
+
+    Attributes:
+        accepted: the command was stored (possibly clamped).
+        clamped: ``"name: requested -> applied"`` for each clamped value.
+        reason: why it was refused (empty if accepted).
+        reaches_bus: the bridge is armed, so the command goes into the next frames.
+    """
+
+    accepted: bool
+    clamped: tuple[str, ...] = ()
+    reason: str = ""
+    reaches_bus: bool = False
+
+
+@dataclass(frozen=True)
+class StalenessEvent:
+    """A received frame id went stale or became fresh again.
+
+    Attributes:
+        name: message name.
+        frame_id: arbitration id.
+        stale: True = went stale, False = fresh again.
+        age_s: age of the last frame [s] (None: never received).
+        limit_s: staleness age of this message [s].
+        now_s: when the transition was seen [s, steady clock].
+    """
+
+    name: str
+    frame_id: int
+    stale: bool
+    age_s: float | None
+    limit_s: float
+    now_s: float
+
+    def describe(self) -> str:
+        """One line for a log."""
+        if not self.stale:
+            return f"{self.name} (0x{self.frame_id:03X}) fresh again"
+        age = "never received" if self.age_s is None else f"age {self.age_s:.3f} s"
+        return f"{self.name} (0x{self.frame_id:03X}) stale: {age} > {self.limit_s:.3f} s"
+
+
+@dataclass(frozen=True)
+class CoreConfig:
+    """What the core needs from a bench profile and its DBC.
+
+    Attributes:
+        watchdog_age_s: command age that trips the watchdog [s].
+        staleness_s: staleness age per received message [s].
+        frame_ids: arbitration id per message name.
+        host_cycle_times_s: cycle time per message the bridge sends [s].
+        arming: arming rules.
+        torque_limit_nm: |torque reference| limit [N·m] (from the DBC range).
+        harmonic_limit_v: |harmonic-frame voltage| limit [V].
+        dyn_torque_limit_nm: |dynamometer load torque| limit, wheel side [N·m].
+        dyn_speed_limit_radps: |dynamometer speed set-point| limit [rad/s].
+        gear_ratio: motor-side torque times this = wheel-side torque.
+        pole_pairs: motor pole pairs.
+    """
+
+    watchdog_age_s: float
+    staleness_s: Mapping[str, float]
+    frame_ids: Mapping[str, int]
+    host_cycle_times_s: Mapping[str, float]
+    arming: ArmingRules = field(default_factory=ArmingRules)
+    torque_limit_nm: float = 180.0
+    harmonic_limit_v: float = 50.0
+    dyn_torque_limit_nm: float = 3000.0
+    dyn_speed_limit_radps: float = 250.0
+    gear_ratio: float = 8.5
+    pole_pairs: int = 4
+
+    def __post_init__(self) -> None:
+        for key in ("watchdog_age_s", "torque_limit_nm", "harmonic_limit_v",
+                    "dyn_torque_limit_nm", "dyn_speed_limit_radps", "gear_ratio"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise IedsBridgeError(f"CoreConfig.{key} = {value!r}: must be finite and > 0")
+        for name in list(self.staleness_s) + list(self.host_cycle_times_s):
+            if name not in self.frame_ids:
+                raise IedsBridgeError(f"CoreConfig: no frame id for message {name!r}")
+        for name in self.arming.required_feedback:
+            if name not in self.staleness_s:
+                raise IedsBridgeError(
+                    f"CoreConfig: required feedback {name!r} has no staleness age"
+                )
+        object.__setattr__(self, "staleness_s", MappingProxyType(dict(self.staleness_s)))
+        object.__setattr__(self, "frame_ids", MappingProxyType(dict(self.frame_ids)))
+        object.__setattr__(
+            self, "host_cycle_times_s", MappingProxyType(dict(self.host_cycle_times_s))
+        )
+
+    @classmethod
+    def from_profile(cls, profile: BenchProfile) -> CoreConfig:
+        """Take ages, rates and arming rules from the profile and limits from its DBC."""
+        specs: Mapping[str, MessageSpec] = profile.specs
+
+        def limit(msg: str, sig: str, default: float) -> float:
+            if msg not in specs:
+                return default
+            s = specs[msg].signal(sig)
+            return min(abs(s.minimum), abs(s.maximum))
+
+        return cls(
+            watchdog_age_s=profile.watchdog_age_s,
+            staleness_s=profile.staleness_s,
+            frame_ids={n: s.frame_id for n, s in specs.items()},
+            host_cycle_times_s={n: profile.cycle_times_s[n] for n in profile.sent_by_host},
+            arming=profile.arming,
+            torque_limit_nm=limit("MC_Command", "torque_ref_nm", 180.0),
+            harmonic_limit_v=limit("MC_HarmonicVoltage", "u_d5_v", 50.0),
+            dyn_torque_limit_nm=limit("DYN_Command", "dyn_load_torque_nm", 3000.0),
+            dyn_speed_limit_radps=limit("DYN_Command", "dyn_speed_setpoint_radps", 250.0),
+            gear_ratio=profile.gear_ratio,
+            pole_pairs=profile.pole_pairs,
+        )
+
+
+@dataclass(frozen=True)
+class JointStateSample:
+    """Bench values for ``/ieds/drivetrain/joint_states`` (NaN where the bench has no sensor)."""
+
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class _Unwrapper:
+    """Continuous angle from a wrapped one, using the measured speed to pick the revolution."""
+
+    def __init__(self) -> None:
+        self.angle: float | None = None
+        self.t_s = 0.0
+        self.speed = 0.0
+
+    def update(self, wrapped: float, speed: float, t_s: float) -> float:
+        if self.angle is None:
+            self.angle = wrapped
+        else:
+            predicted = self.angle + 0.5 * (speed + self.speed) * (t_s - self.t_s)
+            self.angle = wrapped + TWO_PI * round((predicted - wrapped) / TWO_PI)
+        self.t_s, self.speed = t_s, speed
+        return self.angle
+
+
+def _finite(values: Iterable[float]) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def _clamp(name: str, value: float, limit: float, notes: list[str]) -> float:
+    if abs(value) <= limit:
+        return float(value)
+    applied = math.copysign(limit, value)
+    notes.append(f"{name}: {value:g} -> {applied:g}")
+    return applied
+
+
+class BridgeCore:
+    """The bridge's safety logic (thread-safe).
+
+    Args:
+        config: a :class:`CoreConfig`, or a :class:`BenchProfile` to derive it from.
+    """
+
+    def __init__(self, config: CoreConfig | BenchProfile) -> None:
+        self.config = config if isinstance(config, CoreConfig) else CoreConfig.from_profile(config)
+        self._lock = threading.RLock()
+        self._state = BridgeState.DISARMED
+        self._bus_off = False
+        self._estop_source = ""
+        self._error = ""  # latched ERROR reason (cleared by a successful arm or reset)
+        self._notice = ""  # latched WARN reason (e.g. recovered from bus-off)
+        self._start_s: float | None = None
+        # the latest accepted command, and whether it arrived while armed
+        self._torque_nm = 0.0
+        self._harmonic_v = (0.0, 0.0, 0.0, 0.0)
+        self._cmd_s: float | None = None
+        self._cmd_usable = False
+        self._armed_at_s = 0.0
+        self._dyn_mode = "OFF"
+        self._dyn_torque_nm = 0.0  # wheel side
+        self._dyn_speed_radps = 0.0
+        # feedback
+        self._last_rx: dict[str, float] = {}
+        self._stale: dict[str, bool | None] = {n: None for n in self.config.staleness_s}
+        self._events: list[StalenessEvent] = []
+        self._values: dict[str, Mapping[str, float]] = {}
+        self._mc_faults: tuple[str, ...] = ()
+        self._dyn_faults: tuple[str, ...] = ()
+        self._motor_angle = _Unwrapper()
+        self._wheel_angle = _Unwrapper()
+        self._bus_warnings: dict[str, str] = {}
+        self._next_due: dict[str, float] = {}
+        self.counters: dict[str, int] = dict.fromkeys(
+            (
+                "commands_accepted", "commands_refused_nonfinite", "commands_refused_malformed",
+                "commands_clamped", "commands_while_disarmed", "watchdog_trips", "estops",
+                "arms", "arm_refused", "feedback_lost", "bus_off", "bus_recovered",
+                "mc_fault_disarms", "foreign_frames", "feedback_frames", "torque_frames",
+                "torque_frames_nonzero",
+            ),
+            0,
+        )
+        self._bus_error_counts: dict[str, int] = {}
+        self._diag_seen: dict[str, int] = {}
+        self.last_clamp = ""
+        self.last_refusal = ""
+        self.last_disarm_reason = ""
+
+    # ---- state --------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> BridgeState:
+        """Current safety state."""
+        return self._state
+
+    @property
+    def armed(self) -> bool:
+        """True while torque may leave."""
+        return self._state is BridgeState.ARMED
+
+    def _touch(self, now_s: float) -> None:
+        if self._start_s is None:
+            self._start_s = now_s
+
+    def _disarm(self, error: str) -> None:
+        if self._state is BridgeState.ARMED:
+            self._state = BridgeState.DISARMED
+        self._cmd_usable = False
+        if error:
+            self._error = error
+
+    def _update(self, now_s: float) -> None:
+        """Watchdog and staleness at ``now_s`` (called by every public method)."""
+        self._touch(now_s)
+        cfg = self.config
+        if self._state is BridgeState.ARMED:
+            usable = self._cmd_usable and self._cmd_s is not None
+            ref_s = self._cmd_s if usable else self._armed_at_s
+            age = now_s - ref_s
+            if age >= cfg.watchdog_age_s:
+                self.counters["watchdog_trips"] += 1
+                what = "last command" if self._cmd_usable else "no command since arming,"
+                self._disarm(
+                    f"watchdog: {what} {age:.3f} s old >= {cfg.watchdog_age_s:.3f} s: "
+                    "zero torque, disarmed"
+                )
+        for name, limit in cfg.staleness_s.items():
+            last = self._last_rx.get(name)
+            age = None if last is None else now_s - last
+            stale = age is None or age > limit
+            prev = self._stale[name]
+            if prev is None and stale and now_s - self._start_s < limit:
+                continue  # start-up grace: not received yet, not late yet
+            if prev is None or prev != stale:
+                self._stale[name] = stale
+                self._events.append(
+                    StalenessEvent(name, cfg.frame_ids[name], stale, age, limit, now_s)
+                )
+            if stale and self._state is BridgeState.ARMED and (
+                name in cfg.arming.required_feedback
+            ):
+                self.counters["feedback_lost"] += 1
+                lost = "never received" if age is None else f"age {age:.3f} s > {limit:.3f} s"
+                self._disarm(f"feedback lost while armed: {name} {lost}: zero torque, disarmed")
+
+    def _stale_required(self, now_s: float) -> list[str]:
+        out = []
+        for name in self.config.arming.required_feedback:
+            last = self._last_rx.get(name)
+            limit = self.config.staleness_s[name]
+            if last is None:
+                out.append(f"{name} (never received)")
+            elif now_s - last > limit:
+                out.append(f"{name} (age {now_s - last:.3f} s > {limit:.3f} s)")
+        return out
+
+    def arm(self, now_s: float) -> ArmResult:
+        """Allow torque. Refused with the reason while any arming rule fails."""
+        with self._lock:
+            self._update(now_s)
+            result = self._arm_check(now_s)
+            if not result.ok:
+                self.counters["arm_refused"] += 1
+                self.last_refusal = result.reason
+                return result
+            if self._state is BridgeState.ARMED:
+                return ArmResult(True, "already armed")
+            self._state = BridgeState.ARMED
+            self._armed_at_s = now_s
+            self._cmd_usable = False  # a command that arrived while disarmed is never sent
+            self._error = ""
+            self._notice = ""
+            self.counters["arms"] += 1
+            return ArmResult(True, "armed")
+
+    def _arm_check(self, now_s: float) -> ArmResult:
+        if self._state is BridgeState.ESTOP:
+            return ArmResult(False, f"e-stop latched ({self._estop_source}): reset() first")
+        if self._state is BridgeState.FAULT:
+            return ArmResult(False, f"bus fault ({self._error}): wait for the bus to recover")
+        stale = self._stale_required(now_s)
+        if stale:
+            return ArmResult(False, "stale feedback: " + ", ".join(stale))
+        if self.config.arming.require_no_fault and (self._mc_faults or self._dyn_faults):
+            return ArmResult(
+                False, "faults reported: " + ", ".join(self._mc_faults + self._dyn_faults)
+            )
+        window = self.config.arming.max_torque_nm
+        fresh = self._cmd_s is not None and now_s - self._cmd_s < self.config.watchdog_age_s
+        if fresh and abs(self._torque_nm) > window:
+            return ArmResult(
+                False,
+                f"commanded torque {self._torque_nm:g} N·m is outside the arming window "
+                f"±{window:g} N·m",
+            )
+        return ArmResult(True, "")
+
+    def disarm(self, now_s: float, reason: str = "operator") -> None:
+        """Stop torque (no error: an ordinary disarm)."""
+        with self._lock:
+            self._update(now_s)
+            self.last_disarm_reason = reason  # an ordinary disarm is not an error
+            self._disarm("")
+
+    def estop(self, now_s: float, source: str = "operator") -> None:
+        """Emergency stop, latched until :meth:`reset`."""
+        with self._lock:
+            self._update(now_s)
+            if self._state is not BridgeState.ESTOP:
+                self.counters["estops"] += 1
+            self._disarm("")
+            self._state = BridgeState.ESTOP
+            self._estop_source = source
+            self._error = f"e-stop ({source}) latched until reset"
+
+    def reset(self, now_s: float) -> ArmResult:
+        """Leave ESTOP (explicit). Returns to DISARMED; re-arming is separate."""
+        with self._lock:
+            self._update(now_s)
+            if self._state is BridgeState.ESTOP:
+                if MC_STATE_ESTOP == self._mc_state():
+                    return ArmResult(False, "the motor controller still reports ESTOP")
+                self._state = BridgeState.FAULT if self._bus_off else BridgeState.DISARMED
+                self._error = "bus-off: disarmed" if self._bus_off else ""
+                return ArmResult(True, "e-stop reset")
+            if self._state is BridgeState.FAULT:
+                return ArmResult(False, "bus is still off: wait for on_bus_recovered()")
+            cleared = self._error or self._notice
+            self._error = ""
+            self._notice = ""
+            return ArmResult(True, f"cleared: {cleared}" if cleared else "nothing latched")
+
+    # ---- bus ----------------------------------------------------------------------------------
+
+    def on_bus_error(self, kind: BusErrorKind | str, now_s: float, detail: str = "") -> None:
+        """A bus problem; BUS_OFF disarms and enters FAULT."""
+        kind = BusErrorKind(kind)
+        with self._lock:
+            self._update(now_s)
+            self._bus_error_counts[kind.value] = self._bus_error_counts.get(kind.value, 0) + 1
+            if kind is BusErrorKind.BUS_OFF:
+                if not self._bus_off:
+                    self.counters["bus_off"] += 1
+                self._bus_off = True
+                self._disarm("")
+                if self._state is not BridgeState.ESTOP:  # a latched e-stop stays on top
+                    self._state = BridgeState.FAULT
+                    self._error = f"bus-off{': ' + detail if detail else ''}: disarmed"
+            else:
+                self._bus_warnings[kind.value] = detail or kind.value
+
+    def on_bus_recovered(self, now_s: float) -> None:
+        """The bus is back (explicit call by the glue): FAULT -> DISARMED, re-arm required."""
+        with self._lock:
+            self._update(now_s)
+            self._bus_warnings.clear()
+            if not self._bus_off:
+                return
+            self._bus_off = False
+            self.counters["bus_recovered"] += 1
+            if self._state is BridgeState.FAULT:
+                self._state = BridgeState.DISARMED
+                self._error = ""
+                self._notice = "recovered from bus-off: re-arm required"
+
+    # ---- commands -----------------------------------------------------------------------------
+
+    def on_command(
+        self, torque_nm: float, harmonic_v4: Sequence[float] | None, now_s: float
+    ) -> CommandResult:
+        """Store the controller's command (T_ref [N·m], harmonic voltages d5, q5, d7, q7 [V]).
+
+        NaN/inf refuse the whole command (the stored one and the watchdog are not refreshed);
+        out-of-range values are clamped to the DBC limits and reported.
+        """
+        with self._lock:
+            self._update(now_s)
+            harmonic = tuple(harmonic_v4) if harmonic_v4 is not None else (0.0,) * 4
+            if len(harmonic) != 4:
+                self.counters["commands_refused_malformed"] += 1
+                return CommandResult(
+                    False, reason=f"harmonic_v4 needs 4 values (d5, q5, d7, q7), got {harmonic}"
+                )
+            if not _finite((torque_nm, *harmonic)):
+                self.counters["commands_refused_nonfinite"] += 1
+                self.last_refusal = (
+                    f"non-finite command: torque_nm={torque_nm}, harmonic_v4={harmonic}"
+                )
+                return CommandResult(False, reason=self.last_refusal)
+            notes: list[str] = []
+            lim_t, lim_v = self.config.torque_limit_nm, self.config.harmonic_limit_v
+            self._torque_nm = _clamp("torque_nm", torque_nm, lim_t, notes)
+            self._harmonic_v = tuple(
+                _clamp(f"u_{n}_v", v, lim_v, notes)
+                for n, v in zip(HARMONIC_NAMES, harmonic, strict=True)
+            )
+            if notes:
+                self.counters["commands_clamped"] += 1
+                self.last_clamp = "; ".join(notes)
+            self._cmd_s = now_s
+            self.counters["commands_accepted"] += 1
+            armed = self._state is BridgeState.ARMED
+            self._cmd_usable = armed
+            if not armed:
+                self.counters["commands_while_disarmed"] += 1
+            return CommandResult(True, tuple(notes), reaches_bus=armed)
+
+    def on_load_torque(self, torque_motor_side_nm: float, now_s: float) -> CommandResult:
+        """Dynamometer in torque mode: motor-side load torque [N·m] times the gear ratio."""
+        with self._lock:
+            self._update(now_s)
+            if not _finite((torque_motor_side_nm,)):
+                self.counters["commands_refused_nonfinite"] += 1
+                self.last_refusal = f"load torque {torque_motor_side_nm} not finite"
+                return CommandResult(False, reason=self.last_refusal)
+            notes: list[str] = []
+            self._dyn_torque_nm = _clamp(
+                "dyn_load_torque_nm", torque_motor_side_nm * self.config.gear_ratio,
+                self.config.dyn_torque_limit_nm, notes,
+            )
+            self._dyn_mode = "TORQUE"
+            if notes:
+                self.counters["commands_clamped"] += 1
+                self.last_clamp = "; ".join(notes)
+            return CommandResult(True, tuple(notes), reaches_bus=self.armed)
+
+    def on_dyn_speed(self, speed_radps: float, now_s: float) -> CommandResult:
+        """Dynamometer in speed mode: wheel speed set-point [rad/s]."""
+        with self._lock:
+            self._update(now_s)
+            if not _finite((speed_radps,)):
+                self.counters["commands_refused_nonfinite"] += 1
+                self.last_refusal = f"dyn speed {speed_radps} not finite"
+                return CommandResult(False, reason=self.last_refusal)
+            notes: list[str] = []
+            self._dyn_speed_radps = _clamp(
+                "dyn_speed_setpoint_radps", speed_radps, self.config.dyn_speed_limit_radps, notes
+            )
+            self._dyn_mode = "SPEED"
+            if notes:
+                self.counters["commands_clamped"] += 1
+                self.last_clamp = "; ".join(notes)
+            return CommandResult(True, tuple(notes), reaches_bus=self.armed)
+
+    def command_age_s(self, now_s: float) -> float | None:
+        """Age of the last accepted command [s] (None if none yet)."""
+        with self._lock:
+            return None if self._cmd_s is None else now_s - self._cmd_s
+
+    # ---- frames out ---------------------------------------------------------------------------
+
+    def frame_signals(self, name: str, now_s: float) -> dict[str, Any]:
+        """Signals of host message ``name`` as it must go out at ``now_s`` (watchdog applied).
+
+        Used by the periodic send callback; :meth:`frames_due` uses it for its schedule.
+        """
+        with self._lock:
+            self._update(now_s)
+            live = self._state is BridgeState.ARMED
+            use_cmd = live and self._cmd_usable
+            estop = self._state is BridgeState.ESTOP
+            if name == "MC_Command":
+                torque = self._torque_nm if use_cmd else 0.0
+                self.counters["torque_frames"] += 1
+                if torque != 0.0:
+                    self.counters["torque_frames_nonzero"] += 1
+                return {"torque_ref_nm": torque, "enable": int(live), "estop": int(estop)}
+            if name == "MC_HarmonicVoltage":
+                u = self._harmonic_v if use_cmd else (0.0, 0.0, 0.0, 0.0)
+                return {f"u_{n}_v": v for n, v in zip(HARMONIC_NAMES, u, strict=True)}
+            if name == "DYN_Command":
+                mode = self._dyn_mode if live else "OFF"
+                return {
+                    "dyn_load_torque_nm": self._dyn_torque_nm if mode == "TORQUE" else 0.0,
+                    "dyn_speed_setpoint_radps": self._dyn_speed_radps if mode == "SPEED" else 0.0,
+                    "dyn_mode": DYN_MODES[mode],
+                    "dyn_enable": int(live),
+                }
+            if name == "HOST_Heartbeat":
+                return {"host_state": self._state.value, "host_estop": int(estop)}
+            raise IedsBridgeError(
+                f"{name!r} is not a message the bridge sends "
+                "(MC_Command, MC_HarmonicVoltage, DYN_Command, HOST_Heartbeat)"
+            )
+
+    def frames_due(self, now_s: float) -> list[tuple[str, dict[str, Any]]]:
+        """Host messages whose cycle time has come, with their signals (for a send loop).
+
+        The first call returns every configured host message; a late call returns each due
+        message once (no burst to catch up).
+        """
+        with self._lock:
+            out = []
+            for name, period in self.config.host_cycle_times_s.items():
+                due = self._next_due.get(name, now_s)
+                if now_s + 1e-9 < due:
+                    continue
+                out.append((name, self.frame_signals(name, now_s)))
+                due += period
+                self._next_due[name] = due if due > now_s else now_s + period
+            return out
+
+    # ---- feedback in --------------------------------------------------------------------------
+
+    def on_feedback(self, frame: DecodedFrame, now_s: float) -> None:
+        """An accepted frame from the bus (host receive time ``now_s``, steady clock)."""
+        with self._lock:
+            self._touch(now_s)
+            name = frame.name
+            if name not in self.config.staleness_s:
+                # a command id from someone else, or a message this profile does not watch
+                self.counters["foreign_frames"] += 1
+                self._update(now_s)
+                return
+            self.counters["feedback_frames"] += 1
+            self._last_rx[name] = now_s
+            sig = frame.signals
+            self._values[name] = sig
+            if name == "MC_Feedback1":
+                self._motor_angle.update(sig["motor_angle_rad"], sig["motor_speed_radps"], now_s)
+            elif name == "DYN_Feedback":
+                self._wheel_angle.update(sig["wheel_angle_rad"], sig["wheel_speed_radps"], now_s)
+            elif name == "MC_Status":
+                self._on_mc_status(sig, now_s)
+            elif name == "DYN_Status":
+                self._on_dyn_status(sig)
+            self._update(now_s)
+
+    def _mc_state(self) -> int | None:
+        status = self._values.get("MC_Status")
+        return None if status is None else int(status["mc_state"])
+
+    def _on_mc_status(self, sig: Mapping[str, float], now_s: float) -> None:
+        faults = tuple(n[len("fault_"):] for n in MC_FAULT_SIGNALS if sig.get(n))
+        if int(sig["mc_state"]) == MC_STATE_FAULT and not faults:
+            faults = ("state FAULT",)
+        self._mc_faults = tuple(f"motor controller {f}" for f in faults)
+        if int(sig["mc_state"]) == MC_STATE_ESTOP and self._state is not BridgeState.ESTOP:
+            self.counters["estops"] += 1
+            self._disarm("")
+            self._state = BridgeState.ESTOP
+            self._estop_source = "motor controller"
+            self._error = "e-stop (motor controller) latched until reset"
+        elif self._mc_faults and self._state is BridgeState.ARMED:
+            self.counters["mc_fault_disarms"] += 1
+            self._disarm(", ".join(self._mc_faults) + ": zero torque, disarmed")
+
+    def _on_dyn_status(self, sig: Mapping[str, float]) -> None:
+        faults = tuple(n[len("dyn_fault_"):] for n in DYN_FAULT_SIGNALS if sig.get(n))
+        if int(sig["dyn_state"]) == DYN_STATE_FAULT and not faults:
+            faults = ("state FAULT",)
+        self._dyn_faults = tuple(f"dynamometer {f}" for f in faults)
+        if self._dyn_faults and self._state is BridgeState.ARMED:
+            self.counters["mc_fault_disarms"] += 1
+            self._disarm(", ".join(self._dyn_faults) + ": zero torque, disarmed")
+
+    def staleness_events(self, now_s: float) -> list[StalenessEvent]:
+        """Stale/fresh transitions since the last call, each reported once."""
+        with self._lock:
+            self._update(now_s)
+            events, self._events = self._events, []
+            return events
+
+    def stale_messages(self, now_s: float) -> list[str]:
+        """Watched messages that are stale now (never received counts after its age)."""
+        with self._lock:
+            self._update(now_s)
+            return [n for n, s in self._stale.items() if s]
+
+    # ---- state for the ROS topics -------------------------------------------------------------
+
+    def latest(self, name: str) -> Mapping[str, float] | None:
+        """Signals of the last accepted frame of message ``name`` (None if none yet)."""
+        with self._lock:
+            return self._values.get(name)
+
+    def joint_states(self) -> JointStateSample:
+        """joint_states from the bench sensors.
+
+        motor: unwrapped encoder angle, speed, Te estimate (MC_Feedback1). wheel: unwrapped
+        dynamometer angle, speed, half-shaft torque (total of both shafts, DYN_Feedback).
+        vehicle: the dynamometer emulates the vehicle on the wheel shaft, so position and
+        velocity equal the wheel's; effort = the road-load torque it applies (DYN_Status).
+        The four gear stages have no sensors: NaN.
+        """
+        nan = math.nan
+        with self._lock:
+            fb = self._values.get("MC_Feedback1")
+            dyn = self._values.get("DYN_Feedback")
+            dst = self._values.get("DYN_Status")
+            m_pos = self._motor_angle.angle if fb is not None else nan
+            m_vel = fb["motor_speed_radps"] if fb is not None else nan
+            m_eff = fb["te_nm"] if fb is not None else nan
+            w_pos = self._wheel_angle.angle if dyn is not None else nan
+            w_vel = dyn["wheel_speed_radps"] if dyn is not None else nan
+            w_eff = dyn["dyn_shaft_torque_nm"] if dyn is not None else nan
+            v_eff = dst["dyn_road_load_nm"] if dst is not None else nan
+        return JointStateSample(
+            name=JOINT_NAMES,
+            position=(m_pos, nan, nan, nan, nan, w_pos, w_pos),
+            velocity=(m_vel, nan, nan, nan, nan, w_vel, w_vel),
+            effort=(m_eff, nan, nan, nan, nan, w_eff, v_eff),
+        )
+
+    def omega_e_radps(self) -> float:
+        """Electrical speed = pole pairs x motor speed [rad/s] (NaN before MC_Feedback1)."""
+        with self._lock:
+            fb = self._values.get("MC_Feedback1")
+        return math.nan if fb is None else self.config.pole_pairs * fb["motor_speed_radps"]
+
+    # ---- diagnostics --------------------------------------------------------------------------
+
+    def diagnostics(self, now_s: float) -> dict[str, Any]:
+        """Health as a plain dict for diagnostic_msgs/DiagnosticStatus.
+
+        Returns:
+            ``level`` (``OK``/``WARN``/``ERROR``), ``level_code`` (0/1/2), ``message``,
+            ``state`` and ``values`` (flat name -> number/string; the node stringifies them).
+            WARN when feedback is stale, the bus reports errors, or commands were clamped or
+            refused since the previous call.
+        """
+        with self._lock:
+            self._update(now_s)
+            stale = [n for n, s in self._stale.items() if s]
+            counts = dict(self.counters)
+            new_clamps = counts["commands_clamped"] - self._diag_seen.get("commands_clamped", 0)
+            refused = counts["commands_refused_nonfinite"] + counts["commands_refused_malformed"]
+            new_refused = refused - self._diag_seen.get("refused", 0)
+            self._diag_seen = {"commands_clamped": counts["commands_clamped"], "refused": refused}
+            warns = []
+            if stale:
+                warns.append("stale feedback: " + ", ".join(stale))
+            if self._bus_warnings:
+                warns.append("bus: " + ", ".join(sorted(self._bus_warnings)))
+            if new_clamps:
+                warns.append(f"{new_clamps} command(s) clamped ({self.last_clamp})")
+            if new_refused:
+                warns.append(f"{new_refused} command(s) refused ({self.last_refusal})")
+            if self._notice:
+                warns.append(self._notice)
+            if self._state in (BridgeState.ESTOP, BridgeState.FAULT) or self._error:
+                level = Level.ERROR
+                message = self._error or self._state.name
+            elif warns:
+                level = Level.WARN
+                message = "; ".join(warns)
+            else:
+                level = Level.OK
+                message = "armed" if self.armed else "disarmed, ready"
+            values: dict[str, Any] = {
+                "state": self._state.name,
+                "error": self._error,
+                "warnings": "; ".join(warns),
+                "command_age_s": (
+                    "none" if self._cmd_s is None else round(now_s - self._cmd_s, 6)
+                ),
+                "stale": ",".join(stale),
+                "faults": ",".join(self._mc_faults + self._dyn_faults),
+            }
+            values.update(counts)
+            for kind, n in sorted(self._bus_error_counts.items()):
+                values[f"bus_errors.{kind}"] = n
+            for name in self.config.staleness_s:
+                last = self._last_rx.get(name)
+                values[f"age_s.{name}"] = "never" if last is None else round(now_s - last, 6)
+            return {
+                "level": level.name,
+                "level_code": int(level),
+                "message": message,
+                "state": self._state.name,
+                "values": values,
+            }

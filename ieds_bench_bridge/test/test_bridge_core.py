@@ -1,0 +1,512 @@
+"""Safety behaviour of the bridge core: arming, watchdog, e-stop, bus-off, staleness, clamping."""
+from __future__ import annotations
+
+import functools
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ieds_bench_bridge.can.bridge_core import (
+    JOINT_NAMES,
+    BridgeCore,
+    BridgeState,
+    BusErrorKind,
+    CoreConfig,
+)
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_bench_bridge.can.profile import load_profile
+
+PROFILE = load_profile("bench_virtual.yaml")
+CODEC = BenchCodec(PROFILE.dbc_path)
+WATCHDOG = PROFILE.watchdog_age_s  # 50 ms
+
+FEEDBACK = {
+    "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 40.0, "motor_angle_rad": 1.0},
+    "MC_Status": {
+        "mc_state": 3, "mc_armed": 1, "fault_overcurrent": 0, "fault_overvoltage": 0,
+        "fault_undervoltage": 0, "fault_overtemp": 0, "fault_overspeed": 0,
+        "fault_position_sensor": 0, "fault_cmd_timeout": 0, "fault_cmd_crc": 0,
+        "dc_bus_voltage_v": 650.0, "inverter_temp_c": 40,
+    },
+    "DYN_Feedback": {"dyn_shaft_torque_nm": 340.0, "wheel_speed_radps": 36.9,
+                     "wheel_angle_rad": 2.0},
+    "DYN_Status": {"dyn_state": 2, "dyn_fault_overspeed": 0, "dyn_fault_overtorque": 0,
+                   "dyn_fault_cmd_timeout": 0, "dyn_fault_drive": 0, "dyn_road_load_nm": 12.5},
+    "MC_CurrentDQ": {"i_d_a": -20.0, "i_q_a": 80.0, "theta_e_rad": 0.5},
+    "MC_HarmonicCurrent": {"i_d5_a": 1.0, "i_q5_a": -2.0, "i_d7_a": 0.5, "i_q7_a": 0.25},
+    "MC_PhaseCurrentFD": {
+        **{f"i_{p}_{k}_a": 10.0 * k for p in "abc" for k in range(10)}, "sample_period_us": 100
+    },
+}
+WATCHED = tuple(PROFILE.staleness_s)  # every received message of the profile
+
+
+@functools.lru_cache(maxsize=4096)
+def _decoded(name: str, changes: tuple[tuple[str, float], ...]) -> DecodedFrame:
+    frame = CODEC.encode_frame(name, {**FEEDBACK[name], **dict(changes)})
+    CODEC.reset()
+    result = CODEC.decode(frame.arbitration_id, frame.data, is_fd=frame.is_fd)
+    assert isinstance(result, DecodedFrame)
+    return result
+
+
+def decoded(name: str, **changes) -> DecodedFrame:
+    """A real frame through the codec (encode -> decode), as the bus listener would give it."""
+    return _decoded(name, tuple(sorted(changes.items())))
+
+
+def feed_all(core: BridgeCore, now_s: float, *, skip: tuple[str, ...] = (), **status) -> None:
+    """Every watched feedback message at ``now_s`` (MC_Status with ``status`` changes)."""
+    for name in WATCHED:
+        if name not in skip:
+            core.on_feedback(decoded(name, **(status if name == "MC_Status" else {})), now_s)
+
+
+def torque_frames(core: BridgeCore, now_s: float) -> list[dict]:
+    return [s for n, s in core.frames_due(now_s) if n == "MC_Command"]
+
+
+def armed_core(now_s: float = 1.0) -> BridgeCore:
+    core = BridgeCore(PROFILE)
+    feed_all(core, now_s)
+    assert core.arm(now_s), core.arm(now_s).reason
+    return core
+
+
+def test_config_limits_come_from_the_dbc() -> None:
+    cfg = CoreConfig.from_profile(PROFILE)
+    assert (cfg.torque_limit_nm, cfg.harmonic_limit_v) == (180.0, 50.0)
+    assert (cfg.dyn_torque_limit_nm, cfg.dyn_speed_limit_radps) == (3000.0, 250.0)
+    assert set(cfg.host_cycle_times_s) == {
+        "MC_Command", "MC_HarmonicVoltage", "DYN_Command", "HOST_Heartbeat"
+    }
+
+
+def test_disarmed_command_never_produces_torque() -> None:
+    core = BridgeCore(PROFILE)
+    t = 1.0
+    for k in range(200):
+        feed_all(core, t)
+        res = core.on_command(50.0, [1.0, 2.0, 3.0, 4.0], t)
+        assert res.accepted and not res.reaches_bus
+        for name, sig in core.frames_due(t):
+            if name == "MC_Command":
+                assert sig == {"torque_ref_nm": 0.0, "enable": 0, "estop": 0}
+            if name == "MC_HarmonicVoltage":
+                assert set(sig.values()) == {0.0}
+        t = 1.0 + (k + 1) * 1e-3
+    assert core.counters["commands_while_disarmed"] == 200
+    assert core.counters["torque_frames_nonzero"] == 0
+
+
+def test_command_from_before_arming_is_not_sent() -> None:
+    core = BridgeCore(PROFILE)
+    feed_all(core, 1.0)
+    core.on_command(0.8, None, 1.0)  # inside the arming window, but arrived disarmed
+    assert core.arm(1.0)
+    assert torque_frames(core, 1.0) == [{"torque_ref_nm": 0.0, "enable": 1, "estop": 0}]
+    feed_all(core, 1.001)
+    assert core.on_command(20.0, None, 1.001).reaches_bus
+    assert torque_frames(core, 1.001) == [{"torque_ref_nm": 20.0, "enable": 1, "estop": 0}]
+
+
+def test_arm_refused_outside_the_torque_window() -> None:
+    core = BridgeCore(PROFILE)
+    feed_all(core, 1.0)
+    core.on_command(50.0, None, 1.0)
+    result = core.arm(1.0)
+    assert not result
+    assert result.reason == "commanded torque 50 N·m is outside the arming window ±1 N·m"
+    # an old command (beyond the watchdog age) does not block arming
+    feed_all(core, 1.2)
+    assert core.arm(1.2)
+
+
+def test_watchdog_zero_torque_within_the_watchdog_age() -> None:
+    core = armed_core(1.0)
+    core.on_command(20.0, [1.0, 0.0, 0.0, 0.0], 1.0)
+    sent = []
+    t = 1.0
+    while t < 1.2:
+        feed_all(core, t)  # feedback stays fresh: only the command stops
+        for name, sig in core.frames_due(t):
+            if name == "MC_Command":
+                sent.append((round(t - 1.0, 6), sig["torque_ref_nm"], sig["enable"]))
+        t = round(t + 1e-3, 9)
+    nonzero = [age for age, torque, _ in sent if torque != 0.0]
+    assert nonzero and max(nonzero) < WATCHDOG  # last torque frame before the age
+    zero_after = [(age, torque, en) for age, torque, en in sent if age >= WATCHDOG]
+    assert zero_after and all(torque == 0.0 and en == 0 for _, torque, en in zero_after)
+    assert zero_after[0][0] == pytest.approx(WATCHDOG)  # first frame at the age is zero
+    assert core.state is BridgeState.DISARMED
+    diag = core.diagnostics(t)
+    assert diag["level"] == "ERROR" and diag["level_code"] == 2
+    assert diag["message"].startswith("watchdog: last command 0.050 s old >= 0.050 s")
+    assert core.counters["watchdog_trips"] == 1
+    # a new command does not re-arm: the operator must
+    core.on_command(0.5, None, t)
+    feed_all(core, t + 0.01)
+    assert torque_frames(core, t + 0.01)[0]["torque_ref_nm"] == 0.0
+    assert core.arm(t + 0.01) and core.diagnostics(t + 0.01)["level"] == "OK"
+
+
+def test_watchdog_when_no_command_follows_arming() -> None:
+    core = armed_core(1.0)
+    for k in range(1, 50):
+        feed_all(core, 1.0 + k * 1e-3)
+    core.frames_due(1.049)
+    assert core.armed
+    feed_all(core, 1.05)
+    assert torque_frames(core, 1.05)[0]["enable"] == 0
+    assert "no command since arming" in core.diagnostics(1.05)["message"]
+
+
+def test_nan_refused_and_does_not_feed_the_watchdog() -> None:
+    core = armed_core(1.0)
+    assert core.on_command(10.0, None, 1.0).accepted
+    res = core.on_command(math.nan, None, 1.001)
+    assert not res.accepted and "non-finite command: torque_nm=nan" in res.reason
+    res = core.on_command(1.0, [0.0, math.inf, 0.0, 0.0], 1.002)
+    assert not res.accepted
+    assert not core.on_command(1.0, [0.0, 0.0], 1.002).accepted  # wrong length
+    assert core.counters["commands_refused_nonfinite"] == 2
+    assert core.counters["commands_refused_malformed"] == 1
+    feed_all(core, 1.003)
+    assert torque_frames(core, 1.003)[0]["torque_ref_nm"] == 10.0  # last good command holds
+    t = 1.003
+    while t < 1.06:  # a NaN stream does not keep the watchdog alive
+        core.on_command(math.nan, None, t)
+        feed_all(core, t)
+        t += 1e-3
+    assert not core.armed and core.counters["watchdog_trips"] == 1
+    assert "refused" in core.diagnostics(t)["values"]["warnings"]
+
+
+def test_out_of_range_clamped_and_reported() -> None:
+    core = armed_core(1.0)
+    res = core.on_command(250.0, [60.0, -70.0, 1.0, 2.0], 1.0)
+    assert res.accepted and res.reaches_bus
+    assert res.clamped == ("torque_nm: 250 -> 180", "u_d5_v: 60 -> 50", "u_q5_v: -70 -> -50")
+    frames = dict(core.frames_due(1.0))
+    assert frames["MC_Command"]["torque_ref_nm"] == 180.0
+    assert frames["MC_HarmonicVoltage"] == {
+        "u_d5_v": 50.0, "u_q5_v": -50.0, "u_d7_v": 1.0, "u_q7_v": 2.0
+    }
+    for name, sig in frames.items():
+        CODEC.encode(name, sig)  # in range for the strict codec
+    diag = core.diagnostics(1.0)
+    assert diag["level"] == "WARN" and "1 command(s) clamped (torque_nm: 250 -> 180" in diag[
+        "message"
+    ]
+    assert diag["values"]["commands_clamped"] == 1
+    feed_all(core, 1.001)
+    core.on_command(1.0, None, 1.001)
+    assert core.diagnostics(1.001)["level"] == "OK"  # reported once, not forever
+
+
+def test_arm_refused_with_stale_feedback() -> None:
+    core = BridgeCore(PROFILE)
+    r = core.arm(1.0)
+    assert not r and r.reason == (
+        "stale feedback: MC_Feedback1 (never received), MC_Status (never received), "
+        "DYN_Feedback (never received)"
+    )
+    core.on_feedback(decoded("MC_Feedback1"), 1.0)
+    core.on_feedback(decoded("MC_Status"), 1.0)
+    r = core.arm(1.0)
+    assert not r and r.reason == "stale feedback: DYN_Feedback (never received)"
+    core.on_feedback(decoded("DYN_Feedback"), 1.0)
+    core.on_feedback(decoded("MC_Feedback1"), 1.03)
+    core.on_feedback(decoded("MC_Status"), 1.03)
+    r = core.arm(1.03)
+    assert not r and r.reason == "stale feedback: DYN_Feedback (age 0.030 s > 0.020 s)"
+    assert core.counters["arm_refused"] == 3 and core.state is BridgeState.DISARMED
+    feed_all(core, 1.031)
+    assert core.arm(1.031)
+
+
+def test_feedback_lost_while_armed_disarms() -> None:
+    core = armed_core(1.0)
+    core.on_command(5.0, None, 1.0)
+    core.on_command(5.0, None, 1.015)
+    core.on_feedback(decoded("MC_Feedback1"), 1.015)
+    core.on_feedback(decoded("MC_Status"), 1.015)
+    assert torque_frames(core, 1.015)[0]["torque_ref_nm"] == 5.0
+    core.on_command(5.0, None, 1.021)  # DYN_Feedback last seen at 1.000: 21 ms > 20 ms
+    assert torque_frames(core, 1.021)[0]["torque_ref_nm"] == 0.0
+    assert not core.armed
+    msg = core.diagnostics(1.021)["message"]
+    assert msg.startswith("feedback lost while armed: DYN_Feedback age 0.021 s > 0.020 s")
+
+
+def test_estop_latched_until_reset() -> None:
+    core = armed_core(1.0)
+    core.on_command(30.0, None, 1.0)
+    core.estop(1.0)
+    assert core.state is BridgeState.ESTOP
+    t = 1.0
+    for _ in range(300):
+        feed_all(core, t)
+        core.on_command(0.0, None, t)
+        for sig in torque_frames(core, t):
+            assert sig == {"torque_ref_nm": 0.0, "enable": 0, "estop": 1}
+        assert not core.arm(t)
+        t += 1e-3
+    assert core.arm(t).reason.startswith("e-stop latched (operator): reset() first")
+    assert core.diagnostics(t)["level"] == "ERROR"
+    hb = dict(core.frames_due(t + 1.0))["HOST_Heartbeat"]
+    assert hb == {"host_state": 2, "host_estop": 1}
+    assert core.reset(t)
+    assert core.state is BridgeState.DISARMED
+    feed_all(core, t)
+    assert core.arm(t) and core.diagnostics(t)["level"] == "OK"
+
+
+def test_estop_from_the_motor_controller_latched() -> None:
+    core = armed_core(1.0)
+    core.on_feedback(decoded("MC_Status", mc_state=5, mc_armed=0), 1.001)
+    assert core.state is BridgeState.ESTOP
+    r = core.reset(1.002)
+    assert not r and r.reason == "the motor controller still reports ESTOP"
+    core.on_feedback(decoded("MC_Status", mc_state=2), 1.003)
+    assert core.state is BridgeState.ESTOP  # still latched after the MC released it
+    assert core.reset(1.004) and core.state is BridgeState.DISARMED
+
+
+def test_mc_fault_disarms_and_blocks_arming() -> None:
+    core = armed_core(1.0)
+    core.on_command(10.0, None, 1.0)
+    core.on_feedback(decoded("MC_Status", mc_state=4, fault_overcurrent=1), 1.001)
+    assert not core.armed
+    assert torque_frames(core, 1.001)[0]["torque_ref_nm"] == 0.0
+    assert "motor controller overcurrent" in core.diagnostics(1.001)["message"]
+    feed_all(core, 1.002, mc_state=4, fault_overcurrent=1)
+    core.on_command(0.0, None, 1.002)
+    r = core.arm(1.002)
+    assert not r and r.reason == "faults reported: motor controller overcurrent"
+    feed_all(core, 1.003)
+    assert core.arm(1.003)
+
+
+def test_bus_off_fault_disarm_error_then_recovery() -> None:
+    core = armed_core(1.0)
+    core.on_command(10.0, None, 1.0)
+    core.on_bus_error(BusErrorKind.BUS_OFF, 1.001, "error frame")
+    assert core.state is BridgeState.FAULT and not core.armed
+    diag = core.diagnostics(1.001)
+    assert diag["level"] == "ERROR" and diag["message"] == "bus-off: error frame: disarmed"
+    assert torque_frames(core, 1.001)[0] == {"torque_ref_nm": 0.0, "enable": 0, "estop": 0}
+    feed_all(core, 1.002)
+    assert core.arm(1.002).reason.startswith("bus fault (bus-off: error frame")
+    assert not core.reset(1.002)
+    core.on_bus_recovered(1.1)
+    assert core.state is BridgeState.DISARMED
+    diag = core.diagnostics(1.1)
+    assert diag["level"] == "WARN" and "recovered from bus-off: re-arm required" in diag["message"]
+    feed_all(core, 1.1)
+    assert core.arm(1.1)
+    core.on_command(3.0, None, 1.1)
+    assert torque_frames(core, 1.101)[0]["torque_ref_nm"] == 3.0
+    assert core.diagnostics(1.101)["level"] == "OK"
+    assert core.counters["bus_off"] == 1 and core.counters["bus_recovered"] == 1
+
+
+def test_other_bus_errors_warn_only() -> None:
+    core = armed_core(1.0)
+    core.on_bus_error("error_passive", 1.0)
+    assert core.armed
+    d = core.diagnostics(1.0)
+    assert d["level"] == "WARN" and d["values"]["bus_errors.error_passive"] == 1
+
+
+def test_estop_survives_bus_off_and_recovery() -> None:
+    core = armed_core(1.0)
+    core.estop(1.0)
+    core.on_bus_error(BusErrorKind.BUS_OFF, 1.01)
+    assert core.state is BridgeState.ESTOP
+    assert core.reset(1.02) and core.state is BridgeState.FAULT
+    core.on_bus_recovered(1.03)
+    assert core.state is BridgeState.DISARMED
+
+
+def test_staleness_reported_once_per_transition() -> None:
+    core = BridgeCore(PROFILE)
+    t = 1.0
+    events = []
+    for _ in range(100):  # 100 ms of all feedback at 1 kHz, polled every ms
+        feed_all(core, t)
+        events += core.staleness_events(t)
+        t += 1e-3
+    assert sorted(e.name for e in events) == sorted(WATCHED)  # one "fresh" each
+    assert all(not e.stale for e in events)
+    events = []
+    for _ in range(100):  # MC_Feedback1 stops
+        feed_all(core, t, skip=("MC_Feedback1",))
+        events += core.staleness_events(t)
+        t += 1e-3
+    assert [(e.name, e.stale) for e in events] == [("MC_Feedback1", True)]
+    assert events[0].age_s == pytest.approx(0.021, abs=1.5e-3)
+    assert events[0].describe().startswith("MC_Feedback1 (0x120) stale: age 0.02")
+    assert core.stale_messages(t) == ["MC_Feedback1"]
+    feed_all(core, t)
+    again = core.staleness_events(t) + core.staleness_events(t + 1e-4)
+    assert [(e.name, e.stale) for e in again] == [("MC_Feedback1", False)]
+
+
+def test_never_received_reported_once_after_its_age() -> None:
+    core = BridgeCore(PROFILE)
+    assert core.staleness_events(1.0) == []  # start-up grace
+    assert core.staleness_events(1.019) == []
+    events = core.staleness_events(1.021)
+    names = {e.name for e in events}
+    assert "MC_Feedback1" in names and "MC_Status" not in names  # MC_Status has 50 ms
+    assert names == {n for n, age in PROFILE.staleness_s.items() if age < 0.021}
+    assert all(e.age_s is None and "never received" in e.describe() for e in events)
+    later = core.staleness_events(1.06)
+    assert {e.name for e in later} == {"MC_Status", "DYN_Status"}
+    assert core.staleness_events(2.0) == []
+
+
+def test_frames_due_schedule_rates() -> None:
+    core = BridgeCore(PROFILE)
+    counts: dict[str, int] = {}
+    for k in range(2000):  # 1 s polled every 0.5 ms
+        for name, _ in core.frames_due(k * 0.5e-3):
+            counts[name] = counts.get(name, 0) + 1
+    assert counts == {
+        "MC_Command": 1000, "MC_HarmonicVoltage": 1000, "DYN_Command": 100, "HOST_Heartbeat": 10
+    }
+    # a late poll returns each message once, no burst
+    late = core.frames_due(5.0)
+    assert sorted(n for n, _ in late) == sorted(counts)
+    assert core.frames_due(5.0) == []
+
+
+def test_dynamometer_commands_follow_arming() -> None:
+    core = BridgeCore(PROFILE)
+    core.on_load_torque(40.0, 1.0)  # motor side
+    dyn = dict(core.frames_due(1.0))["DYN_Command"]
+    assert dyn == {"dyn_load_torque_nm": 0.0, "dyn_speed_setpoint_radps": 0.0, "dyn_mode": 0,
+                   "dyn_enable": 0}
+    feed_all(core, 1.0)
+    assert core.arm(1.0)
+    dyn = dict(core.frames_due(1.01))["DYN_Command"]
+    assert dyn == {"dyn_load_torque_nm": pytest.approx(340.0), "dyn_speed_setpoint_radps": 0.0,
+                   "dyn_mode": 1, "dyn_enable": 1}
+    res = core.on_load_torque(400.0, 1.01)  # 3400 N·m at the wheel: clamped
+    assert res.clamped == ("dyn_load_torque_nm: 3400 -> 3000",)
+    core.on_dyn_speed(30.0, 1.01)
+    feed_all(core, 1.01)
+    core.on_command(0.0, None, 1.015)
+    dyn = dict(core.frames_due(1.02))["DYN_Command"]
+    assert (dyn["dyn_mode"], dyn["dyn_speed_setpoint_radps"]) == (2, 30.0)
+    assert not core.on_load_torque(math.nan, 1.02).accepted
+    CODEC.encode("DYN_Command", dyn)
+
+
+def test_joint_states_from_bench_sensors_with_nan() -> None:
+    core = BridgeCore(PROFILE)
+    js = core.joint_states()
+    assert js.name == JOINT_NAMES and all(math.isnan(v) for v in js.velocity)
+    speed = 1500.0  # rad/s: 1.5 rad per 1 ms frame, several wraps per 10 ms
+    for k in range(200):
+        t = 1.0 + k * 1e-3
+        true_angle = 0.3 + speed * (t - 1.0)
+        core.on_feedback(
+            decoded("MC_Feedback1", motor_speed_radps=speed,
+                    motor_angle_rad=math.fmod(true_angle, 2 * math.pi)),
+            t,
+        )
+    core.on_feedback(decoded("DYN_Feedback"), t)
+    core.on_feedback(decoded("DYN_Status"), t)
+    js = core.joint_states()
+    assert js.position[0] == pytest.approx(true_angle, abs=2e-4)
+    assert js.velocity[0] == pytest.approx(speed)
+    assert js.effort[0] == pytest.approx(40.0)
+    assert all(math.isnan(js.position[i]) for i in (1, 2, 3, 4))
+    assert all(math.isnan(js.effort[i]) for i in (1, 2, 3, 4))
+    assert js.velocity[5] == js.velocity[6] == pytest.approx(36.9)
+    assert js.effort[5] == pytest.approx(340.0) and js.effort[6] == pytest.approx(12.5)
+    assert core.omega_e_radps() == pytest.approx(4 * speed)
+
+
+def test_diagnostics_is_plain_json() -> None:
+    core = armed_core(1.0)
+    d = core.diagnostics(1.001)
+    json.dumps(d)
+    assert d["level"] == "OK" and d["message"] == "armed" and d["values"]["state"] == "ARMED"
+    assert d["values"]["age_s.MC_Feedback1"] == pytest.approx(0.001)
+
+
+def test_foreign_command_frames_counted_not_used() -> None:
+    core = BridgeCore(PROFILE)
+    codec = BenchCodec(db=CODEC.db)
+    f = codec.encode_frame("MC_Command", {"torque_ref_nm": 5.0, "enable": 1, "estop": 0})
+    core.on_feedback(codec.decode(f.arbitration_id, f.data), 1.0)
+    assert core.counters["foreign_frames"] == 1
+
+
+# ---- random operation sequences: torque only when armed, from a post-arm fresh command ------
+
+OPS = st.lists(
+    st.tuples(
+        st.sampled_from(
+            ["feed+cmd"] * 8 + ["arm"] * 4 + ["reset", "recover"] * 2
+            + ["cmd", "nan", "disarm", "estop", "feed", "bus_off", "mc_fault"]
+        ),
+        st.one_of(st.floats(-1.0, 1.0), st.floats(-300, 300)),
+        st.sampled_from([0.0, 0.0005, 0.001, 0.001, 0.002, 0.005, 0.01, 0.03, 0.06]),
+    ),
+    max_size=80,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(OPS)
+def test_random_sequences_never_leak_torque(ops) -> None:
+    core = BridgeCore(PROFILE)
+    t = 1.0
+    last_arm_t = None  # model: time of the last successful arm while not armed
+    last_cmd = None  # model: (time, torque) of the last command accepted while armed
+    # start armed half of the time, so the random operations act on a live bridge
+    prefix = [("feed+cmd", 0.0, 0.0), ("arm", 0.0, 0.0)] if len(ops) % 2 else []
+    for op, value, dt in prefix + list(ops):
+        t += dt
+        was_armed = core.armed
+        if op == "feed+cmd":
+            feed_all(core, t)
+        if op in ("cmd", "feed+cmd"):
+            if core.on_command(value, None, t).reaches_bus:
+                last_cmd = (t, max(-180.0, min(180.0, value)))
+        elif op == "nan":
+            core.on_command(math.nan, None, t)
+        elif op == "arm":
+            if core.arm(t) and not was_armed:
+                last_arm_t, last_cmd = t, None
+        elif op == "disarm":
+            core.disarm(t)
+        elif op == "estop":
+            core.estop(t)
+        elif op == "reset":
+            core.reset(t)
+        elif op == "feed":
+            feed_all(core, t)
+        elif op == "bus_off":
+            core.on_bus_error(BusErrorKind.BUS_OFF, t)
+        elif op == "recover":
+            core.on_bus_recovered(t)
+        elif op == "mc_fault":
+            core.on_feedback(decoded("MC_Status", mc_state=4, fault_overtemp=1), t)
+        for name, sig in core.frames_due(t):
+            if name != "MC_Command" or sig["torque_ref_nm"] == 0.0:
+                continue
+            assert core.state is BridgeState.ARMED and sig["enable"] == 1
+            assert last_arm_t is not None and last_cmd is not None
+            cmd_t, torque = last_cmd
+            assert cmd_t >= last_arm_t and t - cmd_t < WATCHDOG
+            assert sig["torque_ref_nm"] == pytest.approx(torque)
+        if not core.armed:
+            last_cmd = None
