@@ -391,6 +391,11 @@ def test_rejected_frames_do_not_move_the_counter(codec: BenchCodec) -> None:
     assert isinstance(ok, DecodedFrame) and ok.lost_frames == 0
 
 
+def test_extended_id_is_unknown_even_if_the_number_matches(codec: BenchCodec) -> None:
+    r = codec.decode(0x0A0, _cmd_frame(1), is_extended_id=True)
+    assert r.reason is RejectReason.UNKNOWN_ID and r.detail == "29-bit id 0xA0 not in the DBC"
+
+
 def test_classic_message_accepted_in_fd_frame(codec: BenchCodec) -> None:
     assert isinstance(codec.decode(0x0A0, _cmd_frame(1), is_fd=True), DecodedFrame)
 

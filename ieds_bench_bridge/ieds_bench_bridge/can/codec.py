@@ -429,7 +429,12 @@ class BenchCodec:
         return Rejection(frame_id=frame_id, reason=reason, detail=detail, name=name)
 
     def decode(
-        self, arbitration_id: int, data: bytes | bytearray, *, is_fd: bool = False
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray,
+        *,
+        is_fd: bool = False,
+        is_extended_id: bool = False,
     ) -> DecodedFrame | Rejection:
         """Decode a received frame; never raises.
 
@@ -437,6 +442,7 @@ class BenchCodec:
             arbitration_id: id as received.
             data: payload as received.
             is_fd: the frame arrived as a CAN FD frame.
+            is_extended_id: the frame has a 29-bit id (the bench DBC has none: unknown id).
 
         Returns:
             A :class:`DecodedFrame`, or a :class:`Rejection` (counted in :attr:`stats`).
@@ -448,9 +454,12 @@ class BenchCodec:
             payload = bytes(data)
         except Exception as exc:  # garbage from a driver: still no exception out of here
             return self._reject(-1, RejectReason.UNDECODABLE, f"not a frame: {exc}", None)
-        spec = self._by_id.get(fid)
+        spec = None if is_extended_id else self._by_id.get(fid)
         if spec is None:
-            return self._reject(fid, RejectReason.UNKNOWN_ID, f"id 0x{fid:X} not in the DBC", None)
+            kind = "29-bit id" if is_extended_id else "id"
+            return self._reject(
+                fid, RejectReason.UNKNOWN_ID, f"{kind} 0x{fid:X} not in the DBC", None
+            )
         name = spec.name
         if spec.is_fd and not is_fd:
             return self._reject(
@@ -531,10 +540,15 @@ class BenchCodec:
         )
 
     def decode_strict(
-        self, arbitration_id: int, data: bytes | bytearray, *, is_fd: bool = False
+        self,
+        arbitration_id: int,
+        data: bytes | bytearray,
+        *,
+        is_fd: bool = False,
+        is_extended_id: bool = False,
     ) -> DecodedFrame:
         """Like :meth:`decode` but raise :class:`FrameRejected` (tests, tools; not the bridge)."""
-        result = self.decode(arbitration_id, data, is_fd=is_fd)
+        result = self.decode(arbitration_id, data, is_fd=is_fd, is_extended_id=is_extended_id)
         if isinstance(result, Rejection):
             raise FrameRejected(f"frame 0x{result.frame_id:X} rejected: {result.reason.value}: "
                                 f"{result.detail}")
