@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     results: dict[str, float] = {}
-    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__) if not m.name.startswith("_")]
+    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__)
+             if not m.name.startswith("_")]
     for name in sorted(names):
         if args.only and name not in args.only:
             continue
@@ -37,5 +38,6 @@ def main(args: argparse.Namespace) -> int:
     else:
         width = max((len(k) for k in results), default=10)
         for key, val in sorted(results.items()):
-            print(f"{key:<{width}}  {val:.6g}" if isinstance(val, float) else f"{key:<{width}}  {val}")
+            shown = f"{val:.6g}" if isinstance(val, float) else str(val)
+            print(f"{key:<{width}}  {shown}")
     return 0
