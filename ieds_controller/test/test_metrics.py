@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from ieds_controller.errors import MetricsError
 from ieds_controller.metrics import (
     error_metrics,

@@ -6,8 +6,9 @@ Procedure (``A`` is the reference, e.g. the simulation; ``B`` the other run, e.g
    speed [km/h], motor speed [rpm], vehicle acceleration [m/s^2], half-shaft torque [N*m].
 2. **Alignment** (``align="speed-command"``, default): in each bag, the start of the speed
    command is the first time the speed reference (``/ieds/command/speed_reference`` x) leaves its
-   initial value by more than a threshold (default 1 % of the reference's range in that bag;
-   the crossing is interpolated linearly between the two samples around it). B is shifted in time
+   initial value by more than a threshold (default 1 % of the range of A's reference;
+   the crossing is interpolated linearly between the two samples around it; B uses A's
+   threshold, so both bags are cut at the same level). B is shifted in time
    so its command start falls on A's: ``delay_s = t_cmd(B) - t_cmd(A)``. ``align="load-step"``
    does the same with the scenario load torque (speed_reference y), for runs at constant speed;
    ``align="none"`` keeps the stamps.
@@ -208,12 +209,13 @@ def compare_signals(
     t_cmd_a = None
     if o.align in ("speed-command", "load-step"):
         ra, rb = _align_reference(sa, o.align), _align_reference(sb, o.align)
-        t_cmd_a, thr_a = command_start(ra, o.align_threshold)
-        t_cmd_b, thr_b = command_start(rb, o.align_threshold)
+        # one threshold for both bags (from A's range unless given): the same crossing is found
+        t_cmd_a, thr = command_start(ra, o.align_threshold)
+        t_cmd_b, _ = command_start(rb, thr)
         shift = t_cmd_a - t_cmd_b
         align.update(
             t_start_a=t_cmd_a, t_start_b=t_cmd_b, delay_s=t_cmd_b - t_cmd_a,
-            threshold_a=thr_a, threshold_b=thr_b, unit=ra.unit,
+            threshold=thr, unit=ra.unit,
         )
     elif o.align != "none":
         raise BagError(f"align must be speed-command, load-step or none, got {o.align!r}")
@@ -232,10 +234,12 @@ def compare_signals(
             f"({tb[0]:.6g}..{tb[-1]:.6g} s) do not overlap"
             + (f" within the window {o.window[0]}..{o.window[1]} s" if o.window else "")
         )
-    mask = (ta >= lo) & (ta <= hi)
+    eps = 1e-9  # 1 ns, the stamp resolution: B shifted by a float is not "outside" by 1e-16 s
+    mask = (ta >= lo - eps) & (ta <= hi + eps)
     t = ta[mask]
     if t.size < 2:
         raise BagError(f"only {t.size} common sample(s) in {lo:.6g}..{hi:.6g} s")
+    lo, hi = float(t[0]), float(t[-1])  # the common span, on A's samples
 
     offsets: dict[str, dict[str, object]] = {}
     off_sigs = o.offset_signals()

@@ -243,6 +243,11 @@ class BagReader:
         return (self.end_ns - self.start_ns) / 1e9
 
     @property
+    def backend(self) -> str:
+        """``"rosbags"`` (AnyReader; indexed block reads for MCAP) or ``"scan"`` (sequential)."""
+        return "scan" if self._scan else "rosbags"
+
+    @property
     def recovered(self) -> bool:
         """True if this bag is a repaired copy (``ieds.recovered_from`` in its metadata)."""
         return "ieds.recovered_from" in self.custom_data
