@@ -332,6 +332,13 @@ def install_signal_close(
     SIGINT raises KeyboardInterrupt; the default of SIGTERM terminates the process with that
     signal) unless ``then(signum)`` is given, which replaces that step. Must be called from the
     main thread. Returns a function that restores the previous handlers.
+
+    With rclpy: ``rclpy.init()`` installs its SIGINT/SIGTERM handlers in C (Python still sees the
+    defaults), and ``signal.signal`` here replaces them. So either init rclpy with
+    ``signal_handler_options=SignalHandlerOptions.NO`` and pass ``then=lambda s:
+    rclpy.try_shutdown()``, spinning with a timeout (``spin_once(timeout_sec=0.1)``) so the
+    Python handler gets to run; or keep rclpy's handlers and call ``writer.close()`` in the
+    node's shutdown path (``close`` is idempotent).
     """
     if threading.current_thread() is not threading.main_thread():
         raise BagError("install_signal_close must be called from the main thread")
@@ -339,7 +346,8 @@ def install_signal_close(
 
     def restore() -> None:
         for s, h in previous.items():
-            signal.signal(s, h)
+            # None: the previous handler was installed from C (e.g. by rclpy); use the default
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
 
     def handler(signum: int, frame: object) -> None:
         if then is not None:
