@@ -1,10 +1,16 @@
-"""Safety behaviour of the bridge core: arming, watchdog, e-stop, bus-off, staleness, clamping."""
+"""Safety behaviour of the bridge core (arming, watchdog, e-stop, bus-off, staleness, clamping),
+pure-logic first, then over two python-can virtual buses in this process with a CAN log."""
 from __future__ import annotations
 
 import functools
 import json
 import math
+import sys
+import threading
+import time
+import uuid
 
+import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -16,10 +22,23 @@ from ieds_bench_bridge.can.bridge_core import (
     BusErrorKind,
     CoreConfig,
 )
+from ieds_bench_bridge.can.bus import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_RESTARTED,
+    BenchBus,
+    FrameListener,
+    PeriodicSender,
+    ReceivedFrame,
+    open_bus,
+)
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_bench_bridge.can.profile import load_profile
+from ieds_bench_bridge.errors import IedsBridgeError
 
-PROFILE = load_profile("bench_virtual.yaml")
+# the pure-logic tests pin the hardware staleness ages (20 ms at 1 kHz), whatever the YAML says
+PROFILE = load_profile("bench_virtual.yaml").with_changes(
+    staleness_s={"MC_Feedback1": 0.020, "MC_Status": 0.050, "DYN_Feedback": 0.020}
+)
 CODEC = BenchCodec(PROFILE.dbc_path)
 WATCHDOG = PROFILE.watchdog_age_s  # 50 ms
 
@@ -510,3 +529,179 @@ def test_random_sequences_never_leak_torque(ops) -> None:
             assert sig["torque_ref_nm"] == pytest.approx(torque)
         if not core.armed:
             last_cmd = None
+
+
+# ---- over a python-can virtual bus (two buses in this process, unique channel per test) -----
+
+
+
+def _virtual_profile(channel_suffix: str = "", **changes):
+    # generous feedback ages: these tests are about the wire, the watchdog and the log, and must
+    # not fail because a loaded CI machine delays a thread (feedback loss is tested above)
+    stale = {n: 0.5 for n in WATCHED}
+    return PROFILE.with_changes(
+        channel=f"ieds-test-{uuid.uuid4().hex}{channel_suffix}", staleness_s=stale, **changes
+    )
+
+
+@pytest.fixture(autouse=False)
+def short_gil_switch():
+    """Shorter GIL switch interval while bus threads run (as the sim-can process should)."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(old)
+
+
+class Emulator:
+    """Minimal motor controller + dynamometer: periodic feedback, records received commands."""
+
+    def __init__(self, profile) -> None:
+        self.bus = open_bus(profile)
+        self.codec = BenchCodec(db=CODEC.db)
+        self.received: list[tuple[float, ReceivedFrame]] = []
+        self.listener = FrameListener(
+            self.codec, on_frame=lambda f: self.received.append((time.monotonic(), f))
+        )
+        self.notifier = can.Notifier(self.bus, [self.listener], timeout=0.02)
+        self.sender = PeriodicSender(
+            self.bus, self.codec, {n: profile.cycle_times_s[n] for n in WATCHED},
+            lambda name, now: FEEDBACK[name], fd=profile.fd, mode="thread",
+        )
+        self.sender.start()
+
+    def torque_frames(self) -> list[tuple[float, float, int]]:
+        return [
+            (t, f.frame.signals["torque_ref_nm"], f.frame.signals["enable"])
+            for t, f in list(self.received) if f.frame.name == "MC_Command"
+        ]
+
+    def stop(self) -> None:
+        self.sender.stop()
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+def _wait(cond, timeout_s: float = 2.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.002)
+    return cond()
+
+
+def test_virtual_bus_periodic_frames_watchdog_and_can_log(tmp_path, short_gil_switch) -> None:
+    profile = _virtual_profile("-1234567")  # trailing digits once broke the log writers
+    log = tmp_path / "can.blf"
+    emu = Emulator(profile)
+    host = BenchBus(profile, log_path=log).start()
+    try:
+        core = host.core
+        assert host.sender.mode == "bus"  # python-can's send_periodic machinery
+        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+        # the controller runs at ~1 kHz for 0.2 s, then stops
+        stop_cmd = threading.Event()
+        last_cmd_wall = [0.0]
+
+        def controller() -> None:
+            while not stop_cmd.is_set():
+                last_cmd_wall[0] = time.time()  # taken before the command's steady stamp
+                core.on_command(12.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
+                time.sleep(0.001)
+
+        worker = threading.Thread(target=controller)
+        worker.start()
+        time.sleep(0.2)
+        stop_cmd.set()
+        worker.join()
+        assert _wait(lambda: not core.armed, 1.0)
+        time.sleep(0.05)
+    finally:
+        host.stop()
+        emu.stop()
+    frames = emu.torque_frames()
+    live = [f for f in frames if f[1] == 12.5]
+    assert len(live) > 50  # ~1 kHz for 0.2 s (fewer on a loaded machine), decoded by the emulator
+    assert all(en == 1 for _, _, en in live)
+    # send time of the last torque frame (virtual bus stamp, wall clock): within the watchdog
+    # age of the last command, plus the few microseconds between filling and sending a frame
+    sent_live = [f.hw_stamp_s for _, f in emu.received
+                 if f.frame.name == "MC_Command" and f.frame["torque_ref_nm"] != 0.0]
+    assert max(sent_live) - last_cmd_wall[0] < WATCHDOG + 0.005
+    last_live = max(t for t, _, _ in live)
+    assert [f for f in frames if f[0] > last_live][-1][1:] == (0.0, 0)
+    assert "watchdog" in core.diagnostics(time.monotonic())["message"]
+    # every frame the emulator received passed counter and CRC checks
+    stats = emu.codec.stats
+    assert stats.total_rejected == 0 and stats.accepted[0x0A0] == len(frames)
+    # the host decoded the emulator's feedback
+    assert host.codec.stats.accepted[0x120] > 20 and host.codec.stats.total_rejected == 0
+    # the CAN log beside the bag reads back with python-can's reader: Tx commands and Rx feedback
+    logged = list(can.LogReader(str(log)))
+    assert host.log.errors == 0
+    assert len(logged) == host.log.frames > 200
+    ids = {m.arbitration_id for m in logged}
+    assert {0x0A0, 0x0A1, 0x120, 0x130, 0x124} <= ids
+    reader_codec = BenchCodec(db=CODEC.db)
+    cmd = [m for m in logged if m.arbitration_id == 0x0A0]
+    decoded_cmds = [reader_codec.decode(m.arbitration_id, m.data, is_fd=m.is_fd) for m in cmd]
+    assert all(isinstance(d, DecodedFrame) for d in decoded_cmds)
+    assert {d["torque_ref_nm"] for d in decoded_cmds} >= {0.0, 12.5}
+    assert any(m.is_fd and len(m.data) == 64 for m in logged)
+
+
+def test_virtual_bus_thread_mode_asc_log_and_bus_off_error_frames(
+    tmp_path, short_gil_switch
+) -> None:
+    profile = _virtual_profile(periodic="thread")
+    log = tmp_path / "can.asc"
+    emu = Emulator(profile)
+    host = BenchBus(profile, log_path=log).start()
+    try:
+        core = host.core
+        assert host.sender.mode == "thread"
+        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+        emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8))
+        assert _wait(lambda: core.state is BridgeState.FAULT)
+        assert core.diagnostics(time.monotonic())["level"] == "ERROR"
+        host.poll()
+        emu.bus.send(can.Message(arbitration_id=CAN_ERR_RESTARTED, is_error_frame=True, dlc=8))
+        assert _wait(lambda: core.state is BridgeState.DISARMED)
+        host.poll()
+        host.poll()
+        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+    finally:
+        host.stop()
+        emu.stop()
+    assert core.counters["bus_off"] == 1 and core.counters["bus_recovered"] == 1
+    assert host.listener.error_frames == 2
+    logged = list(can.LogReader(str(log)))
+    assert len(logged) > 50
+    assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
+
+
+def test_open_bus_refuses_udp_multicast() -> None:
+    with pytest.raises(IedsBridgeError, match="'udp_multicast' is refused"):
+        open_bus(PROFILE, interface="udp_multicast")
+
+
+def test_periodic_sender_counter_sequence_on_the_wire() -> None:
+    profile = _virtual_profile()
+    rx = open_bus(profile)
+    tx = open_bus(profile)
+    codec = BenchCodec(db=CODEC.db)
+    sender = PeriodicSender(
+        tx, codec, {"MC_Command": 0.002}, lambda n, now: {"torque_ref_nm": 0.0, "enable": 0,
+                                                          "estop": 0},
+    )
+    sender.start()
+    try:
+        msgs = [rx.recv(timeout=1.0) for _ in range(20)]
+    finally:
+        sender.stop()
+        rx.shutdown()
+        tx.shutdown()
+    counters = [m.data[6] & 0x0F for m in msgs]
+    first = counters[0]
+    assert counters == [(first + k) % 16 for k in range(20)]

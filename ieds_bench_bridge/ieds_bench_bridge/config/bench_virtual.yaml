@@ -27,9 +27,12 @@ cycle_times_ms:
   DYN_Feedback: 1
   DYN_Status: 10
 staleness_ms:               # default: 5 cycles, at least 20 ms
-  MC_Feedback1: 20
-  MC_Status: 50
-  DYN_Feedback: 20
+  # Wider than on hardware (bench_socketcan.yaml: 20 ms): on the virtual bus the bridge and the
+  # emulator share one Python process, and thread scheduling under the GIL delays frames by up to
+  # ~45 ms on a loaded 2-core machine (~7 ms with sys.setswitchinterval(0.0005)); see docs/can.md.
+  MC_Feedback1: 50
+  MC_Status: 100
+  DYN_Feedback: 50
 arming:
   required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]
   max_torque_nm: 1.0        # refuse to arm into a torque step larger than this
