@@ -1,10 +1,33 @@
 """CAN layer of the bench bridge (no ROS): DBC, codec, bus load, bench profile, bridge core, bus.
 
-Only :mod:`ieds_bench_bridge.can.bus` imports python-can; everything else is pure logic that the
-ROS bridge node and the bench emulator wrap.
+Everything importable from here is pure logic that the ROS bridge node and the bench emulator
+wrap. :mod:`ieds_bench_bridge.can.bus` (python-can glue: open_bus, FrameListener,
+PeriodicSender, CanLog, BenchBus) is imported explicitly, so that this package does not pull in
+python-can. See docs/can.md.
 """
 from __future__ import annotations
 
+from ieds_bench_bridge.can.bridge_core import (
+    HARMONIC_NAMES,
+    JOINT_NAMES,
+    ArmResult,
+    BridgeCore,
+    BridgeState,
+    BusErrorKind,
+    CommandResult,
+    CoreConfig,
+    JointStateSample,
+    Level,
+    StalenessEvent,
+)
+from ieds_bench_bridge.can.busload import (
+    BusLoadReport,
+    MessageLoad,
+    check_bus_load,
+    classic_frame_bits,
+    compute_bus_load,
+    fd_frame_bits,
+)
 from ieds_bench_bridge.can.codec import (
     BenchCodec,
     ClampEvent,
@@ -16,20 +39,58 @@ from ieds_bench_bridge.can.codec import (
     crc8_sae_j1850,
     frame_crc,
 )
-from ieds_bench_bridge.can.dbc import DEFAULT_DBC_PATH, MessageSpec, SignalSpec, load_dbc
+from ieds_bench_bridge.can.dbc import (
+    DEFAULT_DBC_PATH,
+    MessageSpec,
+    SignalSpec,
+    load_dbc,
+    message_specs,
+)
+from ieds_bench_bridge.can.profile import (
+    CONFIG_DIR,
+    ArmingRules,
+    BenchProfile,
+    ProfileWarning,
+    load_profile,
+    profile_from_mapping,
+)
 
 __all__ = [
+    "CONFIG_DIR",
     "DEFAULT_DBC_PATH",
+    "HARMONIC_NAMES",
+    "JOINT_NAMES",
+    "ArmResult",
+    "ArmingRules",
     "BenchCodec",
+    "BenchProfile",
+    "BridgeCore",
+    "BridgeState",
+    "BusErrorKind",
+    "BusLoadReport",
     "ClampEvent",
     "CodecStats",
+    "CommandResult",
+    "CoreConfig",
     "DecodedFrame",
     "EncodedFrame",
+    "JointStateSample",
+    "Level",
+    "MessageLoad",
     "MessageSpec",
+    "ProfileWarning",
     "RejectReason",
     "Rejection",
     "SignalSpec",
+    "StalenessEvent",
+    "check_bus_load",
+    "classic_frame_bits",
+    "compute_bus_load",
     "crc8_sae_j1850",
+    "fd_frame_bits",
     "frame_crc",
     "load_dbc",
+    "load_profile",
+    "message_specs",
+    "profile_from_mapping",
 ]
