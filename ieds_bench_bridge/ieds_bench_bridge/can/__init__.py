@@ -1,9 +1,9 @@
 """CAN layer of the bench bridge (no ROS): DBC, codec, bus load, bench profile, bridge core, bus.
 
-Everything importable from here is pure logic that the ROS bridge node and the bench emulator
-wrap. :mod:`ieds_bench_bridge.can.bus` (python-can glue: open_bus, FrameListener,
-PeriodicSender, CanLog, BenchBus) is imported explicitly, so that this package does not pull in
-python-can. See docs/can.md.
+Everything importable from here is pure logic (no bus object, no threads) that the ROS bridge
+node and the bench emulator wrap. The python-can glue (open_bus, FrameListener, PeriodicSender,
+CanLog, BenchBus) lives in :mod:`ieds_bench_bridge.can.bus` and is imported explicitly.
+See docs/can.md.
 """
 from __future__ import annotations
 
