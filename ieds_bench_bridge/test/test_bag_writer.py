@@ -304,3 +304,30 @@ def test_sigkill_leaves_a_recoverable_bag(tmp_path):
     assert h.messages_readable >= 200  # flushed before "ready"
     with pytest.raises(BagError, match="INCOMPLETE"):
         BagReader(path)
+
+
+def test_fixed_layouts_decode_what_rclpy_serializes():
+    """rclpy's own CDR bytes (uninitialised padding and all) decode through the layouts, so the
+    recorder's raw=True bytes take the vectorised path (no DDS started: serialization only)."""
+    from geometry_msgs.msg import Vector3Stamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = 12, 345
+    m.header.frame_id = "dt_ns=50000"
+    m.name = list(T.ABC_BATCH_NAMES)
+    m.position, m.velocity, m.effort = [1.5] * 20, [2.5] * 20, [-3.5] * 20
+    raw = serialize_message(m)
+    lay = T.joint_state_layout(T.ABC_BATCH_NAMES, 20, 20, 20, "dt_ns=50000")
+    rows = np.frombuffer(raw[: lay.size], dtype=np.uint8)[None, :]
+    assert len(raw) >= lay.size and lay.matches(rows).all()
+    assert lay.decode(rows, "stamp_ns")[0] == 12 * 10**9 + 345
+    np.testing.assert_array_equal(lay.decode(rows, "effort")[0], [-3.5] * 20)
+    assert list(T.decode_cdr(raw, T.JOINT_STATE).velocity) == [2.5] * 20
+    v = Vector3Stamped()
+    v.vector.x, v.vector.y, v.vector.z = 1.0, 2.0, 3.0
+    vrows = np.frombuffer(serialize_message(v), dtype=np.uint8)[None, :]
+    vl = T.vector3_stamped_layout()
+    assert vl.matches(vrows[:, : vl.size]).all()
+    np.testing.assert_array_equal(vl.decode(vrows[:, : vl.size], "vector")[0], [1.0, 2.0, 3.0])

@@ -262,3 +262,24 @@ def test_benchmark_generator_writes_every_contract_topic_and_compares(tmp_path):
     assert res.offsets["half_shaft_torque"]["offset"] == pytest.approx(5.0, abs=0.5)
     assert res.signals["motor_speed"]["rmse"] == pytest.approx(0.5, rel=0.1)
     assert res.metrics["a"]["thd_ia"]["h5_pct"] == pytest.approx(8.28, rel=0.01)
+
+
+def test_cli_refuses_a_truncated_bag_unless_recover(bags, tmp_path, capsys):
+    import shutil
+
+    cut = tmp_path / "b_cut"
+    shutil.copytree(bags["b"], cut)
+    mcap = cut / "b.mcap"
+    (cut / "metadata.yaml").unlink()  # the recorder was killed
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.7)])
+    assert cli_main(["compare", str(bags["a"]), str(cut)]) == 1
+    err = capsys.readouterr().err
+    assert "INCOMPLETE" in err and "--recover" in err
+    assert cli_main(["compare", str(bags["a"]), str(cut), "--recover", "--json"]) == 0
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert "B recovered" in cap.err and "Readable:" in d["health"]["b"]["lost"]
+    assert not d["health"]["b"]["complete"]
+    assert d["align"]["delay_s"] == pytest.approx(0.2503, abs=1e-9)
+    assert 0 < d["n_points"] < N

@@ -330,9 +330,10 @@ def serialize(msg: object, msgtype: str | None = None) -> bytes:
 def decode_cdr(data: bytes | memoryview, msgtype: str, typestore: object = TYPESTORE) -> object:
     """Decode CDR bytes into a typestore message, tolerating trailing bytes.
 
-    rclpy's ``serialize_message`` (and so a raw subscription fed by it) can hand out buffers a few
-    bytes longer than the message; ``Typestore.deserialize_cdr`` rejects more than 3 trailing
-    bytes, so this calls the generated deserializer directly.
+    rclpy's ``serialize_message`` can hand out buffers longer than the message (8 bytes for a
+    JointState with an empty array; raw subscriptions delivered exact lengths);
+    ``Typestore.deserialize_cdr`` rejects more than 3 trailing bytes, so this calls the generated
+    deserializer directly.
     """
     if len(data) < 4 or bytes(data[:2]) not in (b"\x00\x00", b"\x00\x01"):
         raise BagError(f"{msgtype}: invalid or unsupported CDR encapsulation")
