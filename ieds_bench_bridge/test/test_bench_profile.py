@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from ieds_bench_bridge.can.dbc import DEFAULT_DBC_PATH
 from ieds_bench_bridge.can.profile import (
     CONFIG_DIR,

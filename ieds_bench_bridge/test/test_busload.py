@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import pytest
+
 from ieds_bench_bridge.can.busload import (
     check_bus_load,
     classic_frame_bits,

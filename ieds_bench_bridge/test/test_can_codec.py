@@ -11,6 +11,7 @@ import random
 from pathlib import Path
 
 import pytest
+
 from ieds_bench_bridge.can.codec import (
     BenchCodec,
     DecodedFrame,

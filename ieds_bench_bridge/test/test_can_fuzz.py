@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame, Rejection
 from ieds_bench_bridge.can.dbc import load_dbc
 
