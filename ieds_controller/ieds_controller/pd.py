@@ -1,0 +1,248 @@
+"""Discrete PD pole-placement torque controller at the loop rate.
+
+Law (paper Fig. 14, DESIGN.md section 5):
+
+    e     = T_target - Gain a_w            a_w: estimated wheel angular acceleration [rad/s²]
+    T_ref = sat(T_target + Kp e + Kd D{.})  D: filtered derivative
+
+``derivative_on="error"`` (default) differentiates the whole error, the paper's literal
+``(Kp + Kd s) e``; ``"measurement"`` differentiates ``-Gain a_w`` only. Both have the same
+closed-loop poles (same feedback path); they differ in what T_target steps and the speed loop's
+output do. On the 2-DOF model of the ``paper`` set with the 1 kHz filters and a 1 Hz speed loop
+in front (load reversal 40 -> -40 N·m, 2 % band of the half-shaft torque step): ``error``
+settles in 0.07 s (uncontrolled: 1.8 s), ``measurement`` in 0.35 s -- the slower tail is the
+speed loop removing the momentum the PD's transient left, which the derivative of the speed
+PI's output does quickly in the error form. The price of ``error``: the derivative acts on the
+speed PI's output, so the speed loop's gain margin drops from ~44 dB to ~8 dB (with the
+derivative filter; :func:`ieds_controller.synthesis.synthesize_speed_pi`) and speed-sensor noise
+reaches T_ref amplified by ~Kp_w Kd/tau. On a bench with a noisy speed signal use
+``measurement``.
+
+Filters (both Tustin, cut-offs pre-warped, so the digital cut-off equals the analog one):
+
+* wheel acceleration estimate: ``a_w = s wa^2/(s^2 + 2 za wa s + wa^2) omega_wheel``, a
+  second-order low-pass on the derivative of the measured wheel speed (default 100 Hz,
+  za = 0.7). It uses the current sample (no extra delay).
+* derivative: ``s/(tau s + 1)``, ``tau = 1/(2 pi f_d)`` (default f_d = 150 Hz).
+
+Phase lag with the defaults at 1 kHz, against the ideal derivative (:meth:`WheelAccelEstimator.
+phase_lag_deg`, tested): 7.5 deg at 9.6 Hz (the Table 5 mode, 60.2 rad/s) and 9.1 deg at
+11.6 Hz (the ``paper`` set's kinematic reduction, 73.2 rad/s); the derivative filter adds
+3.4 deg / 4.1 deg. Amplitude error at those frequencies < 0.1 %. A critically damped double
+pole is sensitive to such lags: in the discrete closed loop on the 2-DOF model (ZOH, filters,
+0-1 period of extra delay; ``test_pd.py``) the target double pole at -wn splits into two real
+poles, about -0.6 wn and -3 wn (Table 5: -36.7 and -206 rad/s) -- still no overshoot, the
+torsional mode decays with a time constant of ~27 ms instead of the plant's 0.6 s.
+
+Torque limit ``|T_ref| <= torque_max``; the PD has no integrator, so saturation needs no
+anti-windup here (the speed loop in front has one and is told when T_ref saturates).
+:meth:`PdController.reset` re-initialises the filters from the current measurement (estimated
+acceleration 0, derivative 0), so a restarted node continues without a torque jump.
+"""
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+from ieds_controller.errors import ControllerConfigError
+from ieds_controller.synthesis import PdGains
+
+__all__ = ["DERIVATIVE_ON", "FilteredDerivative", "PdController", "PdOutput",
+           "WheelAccelEstimator"]
+
+DERIVATIVE_ON = ("error", "measurement")
+
+
+def _check_filter(name: str, f_hz: float, dt: float) -> None:
+    if not (math.isfinite(f_hz) and f_hz > 0):
+        raise ControllerConfigError(f"{name} must be > 0 Hz, got {f_hz!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ControllerConfigError(f"loop period must be > 0 s, got {dt!r}")
+    if f_hz >= 0.45 / dt:
+        raise ControllerConfigError(
+            f"{name} = {f_hz!r} Hz must be below 0.45 x the loop rate ({0.45 / dt:g} Hz)")
+
+
+class WheelAccelEstimator:
+    """Second-order filtered derivative of the wheel speed (Tustin, pre-warped).
+
+    Args:
+        cutoff_hz: filter natural frequency f_a [Hz].
+        zeta: filter damping ratio [-].
+        dt: sample period [s].
+    """
+
+    def __init__(self, cutoff_hz: float = 100.0, zeta: float = 0.7, dt: float = 1e-3) -> None:
+        _check_filter("acceleration filter cut-off", cutoff_hz, dt)
+        if not (math.isfinite(zeta) and zeta > 0):
+            raise ControllerConfigError(f"acceleration filter zeta must be > 0, got {zeta!r}")
+        self.cutoff_hz, self.zeta, self.dt = float(cutoff_hz), float(zeta), float(dt)
+        w = 2.0 / dt * math.tan(math.pi * cutoff_hz * dt)       # pre-warped
+        h = 0.5 * dt
+        # x' = A x + B u, A = [[0, 1], [-w², -2 z w]], B = [0, w²]; trapezoidal step
+        a11, a12, a21, a22 = 0.0, 1.0, -w * w, -2.0 * zeta * w
+        # M = I - A h, N = I + A h
+        m11, m12, m21, m22 = 1.0 - a11 * h, -a12 * h, -a21 * h, 1.0 - a22 * h
+        det = m11 * m22 - m12 * m21
+        i11, i12, i21, i22 = m22 / det, -m12 / det, -m21 / det, m11 / det
+        n11, n12, n21, n22 = 1.0 + a11 * h, a12 * h, a21 * h, 1.0 + a22 * h
+        self._ad = (i11 * n11 + i12 * n21, i11 * n12 + i12 * n22,
+                    i21 * n11 + i22 * n21, i21 * n12 + i22 * n22)
+        bh = w * w * h              # B h = [0, w² h]
+        self._bd = (i12 * bh, i22 * bh)
+        self.reset(0.0)
+
+    def reset(self, omega: float) -> None:
+        """Steady state at the wheel speed ``omega`` [rad/s] (estimate 0)."""
+        self._x1, self._x2, self._u = float(omega), 0.0, float(omega)
+
+    @property
+    def value(self) -> float:
+        """Last acceleration estimate [rad/s²]."""
+        return self._x2
+
+    def step(self, omega: float) -> float:
+        """Feed the wheel speed sample [rad/s]; return the acceleration estimate [rad/s²]."""
+        ad, bd = self._ad, self._bd
+        us = self._u + omega
+        x1 = ad[0] * self._x1 + ad[1] * self._x2 + bd[0] * us
+        x2 = ad[2] * self._x1 + ad[3] * self._x2 + bd[1] * us
+        self._x1, self._x2, self._u = x1, x2, omega
+        return x2
+
+    def frequency_response(self, f_hz: float) -> complex:
+        """Discrete response acceleration-estimate / speed at ``f_hz`` [1/s]."""
+        z = cmath.exp(2j * math.pi * f_hz * self.dt)
+        ad, bd = self._ad, self._bd
+        # X (z I - Ad) = Bd (1 + z^-1) U z ... x[k+1] = Ad x[k] + Bd (u[k] + u[k+1])
+        m11, m12, m21, m22 = z - ad[0], -ad[1], -ad[2], z - ad[3]
+        det = m11 * m22 - m12 * m21
+        g = 1.0 + z
+        x2 = (-m21 * bd[0] * g + m11 * bd[1] * g) / det
+        return x2
+
+    def phase_lag_deg(self, f_hz: float) -> float:
+        """Phase lag against the ideal derivative ``j 2 pi f`` at ``f_hz`` [deg]."""
+        h = self.frequency_response(f_hz) / (2j * math.pi * f_hz)
+        return -math.degrees(cmath.phase(h))
+
+    def gain_error(self, f_hz: float) -> float:
+        """``|H / (j w)| - 1`` at ``f_hz`` [-]."""
+        return abs(self.frequency_response(f_hz) / (2j * math.pi * f_hz)) - 1.0
+
+
+class FilteredDerivative:
+    """``s/(tau s + 1)`` by Tustin with the pole pre-warped; cut-off ``1/(2 pi tau)``.
+
+    Args:
+        cutoff_hz: derivative filter cut-off f_d [Hz].
+        dt: sample period [s].
+    """
+
+    def __init__(self, cutoff_hz: float = 150.0, dt: float = 1e-3) -> None:
+        _check_filter("derivative filter cut-off", cutoff_hz, dt)
+        self.cutoff_hz, self.dt = float(cutoff_hz), float(dt)
+        w = 2.0 / dt * math.tan(math.pi * cutoff_hz * dt)
+        tau = 1.0 / w
+        self._b = 2.0 / (2.0 * tau + dt)
+        self._a = (2.0 * tau - dt) / (2.0 * tau + dt)
+        self.reset(0.0)
+
+    def reset(self, x: float) -> None:
+        """Steady state at input ``x`` (output 0)."""
+        self._x, self._y = float(x), 0.0
+
+    def step(self, x: float) -> float:
+        """Feed a sample; return the filtered derivative [unit of x per s]."""
+        y = self._b * (x - self._x) + self._a * self._y
+        self._x, self._y = x, y
+        return y
+
+    def frequency_response(self, f_hz: float) -> complex:
+        """Discrete response at ``f_hz``."""
+        zi = cmath.exp(-2j * math.pi * f_hz * self.dt)
+        return self._b * (1.0 - zi) / (1.0 - self._a * zi)
+
+    def phase_lag_deg(self, f_hz: float) -> float:
+        """Phase lag against the ideal derivative at ``f_hz`` [deg]."""
+        return -math.degrees(cmath.phase(self.frequency_response(f_hz) / (2j * math.pi * f_hz)))
+
+
+@dataclass(frozen=True)
+class PdOutput:
+    """One PD step.
+
+    Attributes:
+        torque_ref_nm: saturated torque reference T_ref [N·m].
+        correction_nm: T_ref - T_target (after saturation) [N·m].
+        wheel_accel_rad_s2: acceleration estimate a_w [rad/s²].
+        saturation: -1 / 0 / +1: T_ref limited at -T_max / not / +T_max.
+    """
+
+    torque_ref_nm: float
+    correction_nm: float
+    wheel_accel_rad_s2: float
+    saturation: int
+
+
+class PdController:
+    """The discrete PD law of the module docstring.
+
+    Args:
+        gains: PD gains (:func:`ieds_controller.synthesis.synthesize_pd`).
+        torque_limit_nm: |T_ref| limit [N·m].
+        dt: loop period [s].
+        accel_cutoff_hz, accel_zeta: wheel-acceleration estimator.
+        deriv_cutoff_hz: derivative filter cut-off [Hz].
+        derivative_on: ``"error"`` (paper) or ``"measurement"``.
+        enabled: ``False`` makes T_ref = T_target (the estimator still runs, so enabling later
+            is bumpless).
+    """
+
+    def __init__(self, gains: PdGains, torque_limit_nm: float, dt: float = 1e-3, *,
+                 accel_cutoff_hz: float = 100.0, accel_zeta: float = 0.7,
+                 deriv_cutoff_hz: float = 150.0, derivative_on: str = "error",
+                 enabled: bool = True) -> None:
+        if derivative_on not in DERIVATIVE_ON:
+            raise ControllerConfigError(
+                f"derivative_on must be one of {DERIVATIVE_ON}, got {derivative_on!r}")
+        if not (math.isfinite(torque_limit_nm) and torque_limit_nm > 0):
+            raise ControllerConfigError(f"torque limit must be > 0 N·m, got {torque_limit_nm!r}")
+        self.gains = gains
+        self.torque_limit_nm = float(torque_limit_nm)
+        self.dt = float(dt)
+        self.derivative_on = derivative_on
+        self.enabled = bool(enabled)
+        self.accel = WheelAccelEstimator(accel_cutoff_hz, accel_zeta, dt)
+        self.deriv = FilteredDerivative(deriv_cutoff_hz, dt)
+        self.reset(0.0, 0.0)
+
+    def reset(self, omega_wheel_rad_s: float, torque_target_nm: float = 0.0) -> None:
+        """Bumpless restart at the current wheel speed (estimate and derivative start at 0)."""
+        self.accel.reset(omega_wheel_rad_s)
+        self.deriv.reset(torque_target_nm if self.derivative_on == "error" else 0.0)
+
+    def step(self, torque_target_nm: float, omega_wheel_rad_s: float) -> PdOutput:
+        """One loop period.
+
+        Args:
+            torque_target_nm: T_target [N·m].
+            omega_wheel_rad_s: measured wheel speed [rad/s].
+        """
+        a = self.accel.step(omega_wheel_rad_s)
+        g = self.gains
+        fb = g.gain * a
+        e = torque_target_nm - fb
+        d = self.deriv.step(e if self.derivative_on == "error" else -fb)
+        if self.enabled:
+            t = torque_target_nm + g.kp * e + g.kd * d
+        else:
+            t = torque_target_nm
+        lim = self.torque_limit_nm
+        sat = 0
+        if t > lim:
+            t, sat = lim, 1
+        elif t < -lim:
+            t, sat = -lim, -1
+        return PdOutput(t, t - torque_target_nm, a, sat)
