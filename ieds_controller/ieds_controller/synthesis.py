@@ -102,6 +102,7 @@ __all__ = [
     "speed_loop_poles",
     "torque_ref_over_target",
     "two_dof_discrete",
+    "two_dof_speed_response",
     "two_dof_state_space",
     "expm",
 ]
@@ -313,7 +314,12 @@ def loop_margins(loop, w_lo: float, w_hi: float, n: int = 20000) -> dict[str, fl
         phase never reaches -180 deg in the range).
     """
     w = np.logspace(math.log10(w_lo), math.log10(w_hi), n)
-    lw = np.array([loop(x) for x in w])
+    try:
+        lw = np.asarray(loop(w), dtype=complex)         # vectorised loop functions
+        if lw.shape != w.shape:
+            raise TypeError
+    except (TypeError, ValueError):
+        lw = np.array([loop(x) for x in w], dtype=complex)
     mag = np.abs(lw)
     ph = np.unwrap(np.angle(lw))
     below = np.nonzero(mag < 1.0)[0]
@@ -428,7 +434,7 @@ def synthesize_hci(params: PlantParams, *, bandwidth_hz: float = 5.0,
         c = r_h * (kpr + wc / s) + kpl
         filt = wf / (s + wf) if lpf_order == 1 else wf * wf / (s * s + math.sqrt(2) * wf * s
                                                              + wf * wf)
-        return c / (r_h + l_h * s) * filt * cmath.exp(-s * td)
+        return c / (r_h + l_h * s) * filt * np.exp(-s * td)
 
     mg = loop_margins(loop, 1e-2, math.pi / loop_period_s)
     vlim = ((1.0 - inv.voltage_margin) * inv.v_dc_v / math.sqrt(3.0)
@@ -448,8 +454,8 @@ def rigid_body_inertia(red: Reduction2Dof) -> float:
 def rigid_body_weights(red: Reduction2Dof) -> tuple[float, float]:
     """Weights ``(w_m, w_w)`` of ``w_fb = w_m omega_m + w_w omega_wheel`` (motor units).
 
-    ``w_m = Ime/J``, ``w_w = Ive/(ig J)``; ``w_m + w_w ig = 1`` (a rigid rotation reads the motor
-    speed) and ``Ime dw_m + (Ive/ig) dw_v = 0`` for the torsional mode (it is not seen).
+    ``w_m = Ime/J``, ``w_w = Ive/(ig J)``; ``w_m + w_w/ig = 1`` (a rigid rotation, w_v = w_m/ig,
+    reads the motor speed) and the torsional mode, ``Ime w_m + (Ive/ig) w_v = 0``, reads 0.
     """
     j = rigid_body_inertia(red)
     return red.Ime / j, red.Ive / (red.ig * j)
@@ -543,13 +549,25 @@ def speed_feedback_row(red: Reduction2Dof, feedback: str) -> np.ndarray:
     raise SynthesisError(f"speed feedback must be one of {SPEED_FEEDBACKS}, got {feedback!r}")
 
 
-def _speed_plant(red: Reduction2Dof, feedback: str):
-    a, b, _ = two_dof_state_space(red)
-    c = speed_feedback_row(red, feedback)
-    eye = np.eye(3)
+def two_dof_speed_response(red: Reduction2Dof, s):
+    """``(w_m/T_m, w_v/T_m)`` of the 2-DOF model at complex frequency ``s`` (arrays allowed).
 
-    def resp(s: complex) -> complex:
-        return complex(c @ np.linalg.solve(s * eye - a, b))
+    With the shaft torque ``T_s = (ke + ce s)/s (w_m/ig - w_v)``: ``Ime s w_m = T_m - T_s/ig``,
+    ``Ive s w_v = T_s``.
+    """
+    s = np.asarray(s, dtype=complex)
+    k = (red.ke + red.ce * s) / s
+    d = 1.0 + k / (red.Ime * s * red.ig**2) + k / (red.Ive * s)
+    ts = k / (red.Ime * s * red.ig * d)             # T_s / T_m
+    return (1.0 - ts / red.ig) / (red.Ime * s), ts / (red.Ive * s)
+
+
+def _speed_plant(red: Reduction2Dof, feedback: str):
+    c = speed_feedback_row(red, feedback)
+
+    def resp(s):
+        wm, wv = two_dof_speed_response(red, s)
+        return c[0] * wm + c[1] * wv
     return resp
 
 
@@ -584,7 +602,7 @@ def synthesize_speed_pi(red: Reduction2Dof, pd: PdGains | None = None, *,
     def plant(w: float) -> complex:
         s = 1j * w
         return (torque_ref_over_target(red, pd, s, derivative_on=derivative_on,
-                                       deriv_tau_s=tau) * mech(s) * cmath.exp(-s * td))
+                                       deriv_tau_s=tau) * mech(s) * np.exp(-s * td))
 
     wi = integral_ratio * wc
     # rigid-body magnitude at w_c (the torsional mode must not set the gain)
