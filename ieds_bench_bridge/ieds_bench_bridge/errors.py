@@ -59,3 +59,22 @@ class BusLoadError(IedsBridgeError):
 
 class ProfileError(IedsBridgeError):
     """A bench profile (YAML) is invalid; the message names the file, the key and the value."""
+
+
+# --- replay (ieds_bench_bridge.replay, ieds replay) -------------------------------------------
+
+
+class ReplayError(IedsBridgeError):
+    """A bag cannot be replayed or re-run: invalid option, unknown controller mode, repeated
+    stamps, nothing to compare (the message names the bag and what to do)."""
+
+
+# --- bench emulator and bridge node ---------------------------------------------------------
+
+
+class EmulatorError(IedsBridgeError):
+    """The bench emulator cannot run as configured (names the setting and the value)."""
+
+
+class BridgeConfigError(IedsBridgeError):
+    """The bridge node's parameters are invalid (names the parameter and the value)."""

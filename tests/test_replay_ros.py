@@ -1,0 +1,218 @@
+"""``ieds replay`` over DDS: a player process republishes a small bag; a subscriber in the test
+(its own rclpy context on the same, test-unique domain, localhost only) receives every message
+byte for byte, the recorded QoS, and /clock (a use_sim_time node ends on the bag's last time);
+SIGINT stops a looping player cleanly."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from ieds_bench_bridge.bags import topics as T
+from ieds_bench_bridge.bags.reader import BagReader
+from ieds_bench_bridge.bags.writer import BagWriter
+
+pytestmark = pytest.mark.ros
+
+MS = 1_000_000
+N = 400  # 2 s at 200 Hz
+PERIOD_NS = 5 * MS
+T0_NS = 10 * MS
+
+
+def _domain(i: int) -> int:
+    """A domain id of this test alone (pid- and time-derived, 1..230)."""
+    return 1 + (os.getpid() * 31 + i * 7 + int(time.time()) // 60) % 230
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain)
+    return env
+
+
+def _write_bag(path) -> dict[str, list[bytes]]:
+    """joint_states (best-effort recorded), motor_torque, harmonic_current and a recorded
+    /clock; returns the CDR bytes per topic in bag order."""
+    qos = {T.JOINT_STATES: T.make_qos("best_effort", 20)}
+    topics = [T.JOINT_STATES, T.MOTOR_TORQUE, T.HARMONIC_CURRENT, T.CLOCK]
+    with BagWriter(path, topics, qos=qos) as w:
+        for k in range(N):
+            st = T0_NS + k * PERIOD_NS
+            w.write(T.CLOCK, st, T.clock_msg(st))
+            w.write(T.JOINT_STATES, st, T.joint_state_msg(
+                st, T.JOINT_NAMES, np.full(7, k * 0.1), np.full(7, 1.0 + k), np.zeros(7)))
+            w.write(T.MOTOR_TORQUE, st, T.wrench_stamped(st, torque=(0, 0, float(k))))
+            w.write(T.HARMONIC_CURRENT, st, T.joint_state_msg(
+                st, T.HARMONIC_NAMES, [k, -k, 0.5 * k, 0], [100.0]))
+    out: dict[str, list[bytes]] = {t: [] for t in topics}
+    with BagReader(path) as r:
+        for m in r.messages():
+            out[m.topic].append(bytes(m.data))
+    return out
+
+
+class Listener:
+    """Raw subscriptions on the contract topics + /clock, and a use_sim_time node, in their own
+    context; spun in a thread."""
+
+    def __init__(self, domain: int, topics: dict[str, str]) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("replay_listener", context=self.ctx)
+        self.sim = rclpy.create_node(
+            "replay_sim_time", context=self.ctx,
+            parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.got: dict[str, list[bytes]] = {t: [] for t in topics}
+        self.clock: list[int] = []
+        self.lock = threading.Lock()
+        for name, msgtype in topics.items():
+            pkg, _, cls = msgtype.partition("/msg/")
+            mcls = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
+            # best effort matches any publisher; deep history so nothing is overwritten
+            qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.node.create_subscription(mcls, name, self._cb(name), qos, raw=True)
+        self.node.create_subscription(Clock, T.CLOCK, self._on_clock,
+                                      QoSProfile(depth=5000), raw=True)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.ex.add_node(self.sim)
+        self.running = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _cb(self, name):
+        def cb(data: bytes) -> None:
+            with self.lock:
+                self.got[name].append(bytes(data))
+        return cb
+
+    def _on_clock(self, data: bytes) -> None:
+        sec, nsec = np.frombuffer(data[4:12], dtype="<i4")[0], np.frombuffer(
+            data[8:12], dtype="<u4")[0]
+        with self.lock:
+            self.clock.append(int(sec) * 1_000_000_000 + int(nsec))
+
+    def _spin(self) -> None:
+        while self.running and self.rclpy.ok(context=self.ctx):
+            self.ex.spin_once(timeout_sec=0.02)
+
+    def wait(self, cond, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            with self.lock:
+                if cond():
+                    return True
+            time.sleep(0.02)
+        return False
+
+    def publisher_qos(self, topic: str):
+        infos = [i for i in self.node.get_publishers_info_by_topic(topic)
+                 if i.node_name == "ieds_replay"]
+        return infos[0].qos_profile if infos else None
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(2.0)
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.sim.destroy_node()
+        self.rclpy.try_shutdown(context=self.ctx)
+
+
+def _player(bag, domain: int, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "ieds_bench_bridge.replay_node", str(bag), "--json", *args]
+    return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    path = tmp_path_factory.mktemp("replay") / "small"
+    return path, _write_bag(path)
+
+
+def test_replay_at_10x_delivers_every_message_qos_and_clock(bag):
+    path, recorded = bag
+    domain = _domain(1)
+    data_topics = {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED,
+                   T.HARMONIC_CURRENT: T.JOINT_STATE}
+    lis = Listener(domain, data_topics)
+    try:
+        p = _player(path, domain, "--rate", "10", "--wait-subscribers", "10", "--delay", "0.3")
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+        summary = json.loads(out)
+        assert summary["sent"] == {t: N for t in data_topics}
+        assert summary["clock_ticks"] == N and not summary["interrupted"]
+        # 2 s of bag at 10x: about 0.2 s of wall time
+        assert 0.15 < summary["wall_s"] < 1.5, summary
+        assert "100.0 %" in err and "msg/s" in err
+        assert lis.wait(lambda: all(len(lis.got[t]) == N for t in data_topics), 10.0), {
+            t: len(v) for t, v in lis.got.items()}
+        for t in data_topics:  # byte for byte, in order
+            assert lis.got[t] == recorded[t], t
+        assert lis.wait(lambda: lis.clock and lis.clock[-1] == T0_NS + (N - 1) * PERIOD_NS, 5)
+        assert np.all(np.diff(lis.clock) > 0) and len(lis.clock) >= 0.9 * N
+        # a use_sim_time node's clock follows the bag
+        assert lis.sim.get_clock().now().nanoseconds == T0_NS + (N - 1) * PERIOD_NS
+    finally:
+        lis.close()
+
+
+def test_recorded_qos_and_rate_zero(bag):
+    path, recorded = bag
+    domain = _domain(2)
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    lis = Listener(domain, {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED})
+    try:
+        # --loop so the publishers live long enough to inspect; SIGINT ends it
+        p = _player(path, domain, "--rate", "1", "--loop", "--topics", T.JOINT_STATES,
+                    T.MOTOR_TORQUE, "--wait-subscribers", "10")
+        assert lis.wait(lambda: len(lis.got[T.JOINT_STATES]) > 5, 20.0), p.stderr
+        q_js, q_mt = lis.publisher_qos(T.JOINT_STATES), lis.publisher_qos(T.MOTOR_TORQUE)
+        assert q_js.reliability == ReliabilityPolicy.BEST_EFFORT  # as recorded
+        assert q_mt.reliability == ReliabilityPolicy.RELIABLE  # contract default, as recorded
+        assert q_js.durability == DurabilityPolicy.VOLATILE
+        assert lis.publisher_qos(T.HARMONIC_CURRENT) is None  # filtered out
+        t_sig = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=10)
+        assert time.monotonic() - t_sig < 3.0
+        assert p.returncode == 0, err
+        summary = json.loads(out)
+        assert summary["interrupted"] is True and "interrupted" in err
+        assert 0 < summary["sent"][T.JOINT_STATES] < N
+        # the messages received are the bag's first ones, in order
+        n = len(lis.got[T.JOINT_STATES])
+        assert lis.got[T.JOINT_STATES] == recorded[T.JOINT_STATES][:n]
+        # rate 0: as fast as possible; the reliable topic still arrives complete
+        lis.got[T.MOTOR_TORQUE].clear()
+        lis.got[T.JOINT_STATES].clear()
+        p = _player(path, domain, "--rate", "0", "--topics", T.JOINT_STATES, T.MOTOR_TORQUE,
+                    "--wait-subscribers", "10", "--delay", "0.3")
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+        summary = json.loads(out)
+        assert summary["wall_s"] < 2.0 and summary["msgs_per_s"] > 1000
+        assert lis.wait(lambda: len(lis.got[T.MOTOR_TORQUE]) == N, 10.0), len(
+            lis.got[T.MOTOR_TORQUE])
+        assert lis.got[T.MOTOR_TORQUE] == recorded[T.MOTOR_TORQUE]
+    finally:
+        lis.close()
