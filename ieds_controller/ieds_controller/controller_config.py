@@ -105,9 +105,9 @@ class PdConfig(_Validated):
     derivative_on: str = _f("error", choices=("error", "measurement"),
                             doc="differentiate the whole error e (paper) or -Gain a_w only")
     accel_cutoff_hz: float = _f(100.0, "Hz", 0.0, lo_open=True,
-                                doc="wheel-acceleration estimator (2nd-order) natural frequency")
-    accel_zeta: float = _f(0.7, "-", 0.05, 5.0, doc="wheel-acceleration estimator damping")
-    deriv_cutoff_hz: float = _f(150.0, "Hz", 0.0, lo_open=True, doc="derivative filter cut-off")
+                                doc="acceleration/jerk estimator (3rd-order Butterworth) cut-off")
+    deriv_cutoff_hz: float = _f(150.0, "Hz", 0.0, lo_open=True,
+                                doc="derivative filter on T_target (derivative_on: error)")
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,8 @@ class HciConfig(_Validated):
     lpf_hz: float = _f(0.0, "Hz", 0.0, 1e4, doc="extraction filter cut-off; 0: plant's value")
     lpf_order: float = _f(1.0, "-", 1.0, 2.0, doc="extraction filter order assumed (1 or 2)")
     voltage_limit_v: float = _f(0.0, "V", 0.0, 1e4,
-                                doc="|u5|+|u7| limit; 0: (1 - voltage_margin) Vdc/sqrt(3)")
+                                doc="|u5|+|u7| limit; 0: headroom Vdc/sqrt(3) - |u_fund| from "
+                                    "i_dq (without i_dq: (1 - voltage_margin) Vdc/sqrt(3))")
     emf_feedforward: bool = _f(False, doc="add the PM-harmonic EMF from the plant parameters")
     enable_rpm: float = _f(600.0, "rpm", 0.0, 1e5, doc="run above this motor speed")
     fade_s: float = _f(0.05, "s", 0.0, 10.0, lo_open=True, doc="output fade in/out time")
@@ -148,6 +149,8 @@ class SpeedConfig(_Validated):
     inertia_feedforward: bool = _f(True, doc="feed J dw_ref/dt forward")
     ref_rate_filter_hz: float = _f(10.0, "Hz", 0.0, 1e3, lo_open=True,
                                    doc="filter of the reference rate")
+    feedback_filter_hz: float = _f(20.0, "Hz", 0.0, 1e3,
+                                   doc="2nd-order low-pass of the speed feedback; 0: none")
 
 
 @dataclass(frozen=True)

@@ -53,12 +53,17 @@ unstable. ``R_h eps`` contains ``R_h i*``, the resistive feed-forward of the ref
 state ``u_h`` is the model voltage of :func:`harmonic_voltage_model` for ``i_h = i_h*`` plus
 whatever the integrator learns (EMF, dead-time, model error).
 
-Output limit ``|u5| + |u7| <= voltage_limit_v`` (the peak of the injected voltage), both scaled
-together; anti-windup by conditional integration (the integrators hold while the output is
-limited and the new value would push it further). Below ``enable_rpm`` (with 10 % hysteresis)
-the frames no longer separate the fundamental from the harmonics (6 f_e approaches the filter
-cut-off), so the regulator is disabled: its output ramps to zero over ``fade_s`` and its
-integrators reset; above, it fades in the same way.
+Output limit ``|u5| + |u7| <= limit`` (the peak of the injected voltage: the three vectors
+rotate against each other, so the peak of the sum is the sum of the magnitudes), both scaled
+together. With ``bus_limit_v`` (the inverter's linear range, Vdc/sqrt(3)) the limit is the
+headroom the fundamental leaves, ``bus_limit_v - |u_fund|``, with ``|u_fund|`` from the steady dq
+model at the measured (low-pass-filtered) fundamental currents; without it, or before ``i_dq``
+has been seen, the fixed ``gains.voltage_limit_v``. Anti-windup: the integrators advance only
+up to the limit (interpolated) and hold while the output is limited and the error would push it
+further.
+Below ``enable_rpm`` (with 10 % hysteresis) the frames no longer separate the fundamental from
+the harmonics (6 f_e approaches the filter cut-off), so the regulator is disabled: its output
+ramps to zero over ``fade_s`` and its integrators reset; above, it fades in the same way.
 
 Modes
 -----
@@ -251,14 +256,16 @@ class HarmonicCurrentController:
         emf_feedforward: add the PM-harmonic EMF computed from ``harmonics``.
         enable_rpm: motor speed above which the regulator runs [rpm] (hysteresis 10 %).
         fade_s: fade-in/out time of the output [s].
-        ref_filter_hz: low-pass on the fundamental currents used for ``ripple`` references [Hz].
+        ref_filter_hz: low-pass on the fundamental currents (ripple references, headroom) [Hz].
+        bus_limit_v: inverter voltage range Vdc/sqrt(3) [V] for the dynamic limit, or ``None``
+            for the fixed ``gains.voltage_limit_v``.
     """
 
     def __init__(self, motor: MotorParams, harmonics: HarmonicSourceParams, gains: HciGains, *,
                  loop_period_s: float = 1e-3, mode: str = "suppress",
                  decoupling: str = "exact", coupling_input: str = "estimate",
                  emf_feedforward: bool = False, enable_rpm: float = 600.0, fade_s: float = 0.05,
-                 ref_filter_hz: float = 5.0) -> None:
+                 ref_filter_hz: float = 5.0, bus_limit_v: float | None = None) -> None:
         if mode not in HCI_MODES:
             raise ControllerConfigError(f"HCI mode must be one of {HCI_MODES}, got {mode!r}")
         if decoupling not in DECOUPLING:
@@ -283,6 +290,9 @@ class HarmonicCurrentController:
         self._w_off = 0.9 * self._w_on
         self._fade_step = self.dt / fade_s
         self._ref_alpha = 1.0 - math.exp(-2.0 * math.pi * ref_filter_hz * self.dt)
+        if bus_limit_v is not None and not (math.isfinite(bus_limit_v) and bus_limit_v > 0):
+            raise ControllerConfigError(f"HCI bus_limit_v must be > 0 V, got {bus_limit_v!r}")
+        self.bus_limit_v = bus_limit_v
         self.reset()
 
     # -- model --
@@ -346,20 +356,30 @@ class HarmonicCurrentController:
         return self._enabled
 
     def _update_refs(self, i_dq) -> None:
+        if i_dq is not None:
+            i_d, i_q = float(i_dq[0]), float(i_dq[1])
+            if self._i0 is None:
+                self._i0 = [i_d, i_q]
+            else:
+                a = self._ref_alpha
+                self._i0[0] += a * (i_d - self._i0[0])
+                self._i0[1] += a * (i_q - self._i0[1])
         if self.mode != "ripple":
             self._ref5 = self._ref7 = 0j
-            return
-        if i_dq is None:
-            return
-        i_d, i_q = float(i_dq[0]), float(i_dq[1])
-        if self._i0 is None:
-            self._i0 = [i_d, i_q]
-        else:
-            a = self._ref_alpha
-            self._i0[0] += a * (i_d - self._i0[0])
-            self._i0[1] += a * (i_q - self._i0[1])
-        self._ref5, self._ref7 = ripple_references(self._i0[0], self._i0[1], self.motor,
-                                                   self.harmonics)
+        elif self._i0 is not None:
+            self._ref5, self._ref7 = ripple_references(self._i0[0], self._i0[1], self.motor,
+                                                       self.harmonics)
+
+    def voltage_limit(self, omega_e_rad_s: float) -> float:
+        """The current limit on ``|u5| + |u7|`` [V] (module docstring)."""
+        if self.bus_limit_v is None or self._i0 is None:
+            return self.gains.voltage_limit_v
+        m = self.motor
+        i_d, i_q = self._i0
+        w = omega_e_rad_s
+        u_d = m.rs_ohm * i_d - w * m.lq_h * i_q
+        u_q = m.rs_ohm * i_q + w * (m.ld_h * i_d + m.psi_f_wb)
+        return max(0.0, self.bus_limit_v - math.sqrt(u_d * u_d + u_q * u_q))
 
     def _output(self, e5, e7, z5, z7, r5, r7, i5, i7, w):
         g = self.gains
@@ -414,16 +434,22 @@ class HarmonicCurrentController:
         else:                       # fading out: hold the integrators
             n5, n7 = self._z5, self._z7
         u5, u7 = self._output(e5, e7, n5, n7, r5, r7, i5, i7, w)
-        lim = self.gains.voltage_limit_v
+        lim = self.voltage_limit(w)
         mag = abs(u5) + abs(u7)
         saturated = mag > lim
         if saturated:
-            # conditional integration: keep the new integrator only if it does not push the
-            # (unlimited) output further out
+            # anti-windup: integrate only up to the limit (the output is affine in the
+            # integrator and |u5| + |u7| convex, so interpolate between the old and new value)
             o5, o7 = self._output(e5, e7, self._z5, self._z7, r5, r7, i5, i7, w)
-            if abs(o5) + abs(o7) < mag:
+            m0 = abs(o5) + abs(o7)
+            if m0 < lim:
+                lam = (lim - m0) / (mag - m0)
+                n5 = self._z5 + lam * (n5 - self._z5)
+                n7 = self._z7 + lam * (n7 - self._z7)
+                u5, u7 = self._output(e5, e7, n5, n7, r5, r7, i5, i7, w)
+            elif m0 < mag:
                 n5, n7, u5, u7 = self._z5, self._z7, o5, o7
-                mag = abs(u5) + abs(u7)
+            mag = abs(u5) + abs(u7)
             if mag > lim:
                 scale = lim / mag
                 u5, u7 = u5 * scale, u7 * scale

@@ -1,38 +1,46 @@
 """Discrete PD pole-placement torque controller at the loop rate.
 
-Law (paper Fig. 14, DESIGN.md section 5):
+Law (paper Fig. 14, DESIGN.md section 5), on the vehicle-side speed w_v of the 2-DOF model
+(the wheel speed, or the inertia-weighted wheel/vehicle speed when the vehicle speed is
+measured, see :class:`ieds_controller.pdhci.Measurement`):
 
-    e     = T_target - Gain a_w            a_w: estimated wheel angular acceleration [rad/s²]
-    T_ref = sat(T_target + Kp e + Kd D{.})  D: filtered derivative
+    e     = T_target - Gain a_v                    a_v = w_v' (estimated) [rad/s²]
+    T_ref = sat(T_target + Kp e + Kd e')           e' = D{T_target} - Gain j_v,  j_v = w_v''
 
-``derivative_on="error"`` (default) differentiates the whole error, the paper's literal
-``(Kp + Kd s) e``; ``"measurement"`` differentiates ``-Gain a_w`` only. Both have the same
-closed-loop poles (same feedback path); they differ in what T_target steps and the speed loop's
-output do. On the 2-DOF model of the ``paper`` set with the 1 kHz filters and a 1 Hz speed loop
-in front (load reversal 40 -> -40 N·m, 2 % band of the half-shaft torque step): ``error``
-settles in 0.07 s (uncontrolled: 1.8 s), ``measurement`` in 0.35 s -- the slower tail is the
-speed loop removing the momentum the PD's transient left, which the derivative of the speed
-PI's output does quickly in the error form. The price of ``error``: the derivative acts on the
-speed PI's output, so the speed loop's gain margin drops from ~44 dB to ~8 dB (with the
-derivative filter; :func:`ieds_controller.synthesis.synthesize_speed_pi`) and speed-sensor noise
-reaches T_ref amplified by ~Kp_w Kd/tau. On a bench with a noisy speed signal use
-``measurement``.
+``derivative_on="error"`` (default) keeps the derivative of T_target in e' (the paper's literal
+``(Kp + Kd s) e``); ``"measurement"`` drops it (e' = -Gain j_v). Both have the same closed-loop
+poles (same feedback path); they differ in what T_target steps and the speed loop's output do.
+On the 2-DOF model of the ``paper`` set with a 1 Hz speed loop in front (load reversal
+40 -> -40 N·m, 2 % band of the half-shaft torque step) ``error`` settles in 0.07 s
+(uncontrolled 1.8 s), ``measurement`` in 0.35 s -- the slower tail is the speed loop removing
+the momentum the PD's transient left, which the derivative of the speed PI's output does quickly
+in the error form. On the 7-DOF plant (load reversal, 2 % bands): speed 1.54 -> 0.24 s, torque
+1.13 -> 0.09 s with ``error``; 0.83 s / 0.37 s with ``measurement``. The price of ``error``: the
+speed loop's gain margin drops from ~44 dB to ~8 dB
+(:func:`ieds_controller.synthesis.synthesize_speed_pi`) and speed-sensor noise reaches T_ref
+through Kp_w Kd/tau -- hence the speed loop's feedback low-pass (:mod:`.speed_loop`). On a
+bench with a noisy speed signal consider ``measurement``.
 
-Filters (both Tustin, cut-offs pre-warped, so the digital cut-off equals the analog one):
+Filters (Tustin, cut-offs pre-warped):
 
-* wheel acceleration estimate: ``a_w = s wa^2/(s^2 + 2 za wa s + wa^2) omega_wheel``, a
-  second-order low-pass on the derivative of the measured wheel speed (default 100 Hz,
-  za = 0.7). It uses the current sample (no extra delay).
-* derivative: ``s/(tau s + 1)``, ``tau = 1/(2 pi f_d)`` (default f_d = 150 Hz).
+* acceleration and jerk: one third-order Butterworth low-pass on the speed,
+  ``w_f = wa^3/((s + wa)(s^2 + wa s + wa^2)) w_v`` (default f_a = 100 Hz), whose state is
+  ``(w_f, a_v, j_v)`` (:class:`AccelJerkEstimator`). Relative degree 3 keeps the jerk path
+  rolling off, and Tustin puts a triple zero at the 500 Hz Nyquist frequency: the ``paper``
+  set's third drivetrain mode (~488 Hz, excited by the stage-2 mesh at 3000 rpm) sits just
+  below it, and a first design (2nd-order acceleration filter + differentiated acceleration)
+  made the loop oscillate there at +-T_max on the 7-DOF plant (spill-over).
+* derivative of T_target (``error`` only): ``s/(tau s + 1)``, ``tau = 1/(2 pi f_d)``, f_d = 150 Hz.
 
-Phase lag with the defaults at 1 kHz, against the ideal derivative (:meth:`WheelAccelEstimator.
-phase_lag_deg`, tested): 7.5 deg at 9.6 Hz (the Table 5 mode, 60.2 rad/s) and 9.1 deg at
-11.6 Hz (the ``paper`` set's kinematic reduction, 73.2 rad/s); the derivative filter adds
-3.4 deg / 4.1 deg. Amplitude error at those frequencies < 0.1 %. A critically damped double
-pole is sensitive to such lags: in the discrete closed loop on the 2-DOF model (ZOH, filters,
-0-1 period of extra delay; ``test_pd.py``) the target double pole at -wn splits into two real
-poles, about -0.6 wn and -3 wn (Table 5: -36.7 and -206 rad/s) -- still no overshoot, the
-torsional mode decays with a time constant of ~27 ms instead of the plant's 0.6 s.
+Phase lag of the acceleration estimate at 1 kHz against the ideal derivative
+(:meth:`AccelJerkEstimator.phase_lag_deg`, tested): 10.7 deg at 9.6 Hz (the Table 5 mode,
+60.2 rad/s), 12.9 deg at 11.6 Hz (the ``paper`` set's kinematic reduction, 73.2 rad/s). Jerk
+gain at 487 Hz: 5.6e3 (rad/s³)/(rad/s), 64 dB below the ideal second derivative (2 pi 487)².
+A critically damped double pole is sensitive to such lags: in the discrete closed loop on the
+2-DOF model (ZOH, filters, 0-1 period of extra delay; ``test_pd.py``) the target double pole
+at -wn becomes a dominant real pole near -0.6 wn (Table 5: -37 rad/s; ``paper`` set: -43 rad/s)
+plus faster ones -- no overshoot; the torsional mode decays with a time constant of ~25 ms
+instead of the plant's ~0.5 s.
 
 Torque limit ``|T_ref| <= torque_max``; the PD has no integrator, so saturation needs no
 anti-windup here (the speed loop in front has one and is told when T_ref saturates).
@@ -45,11 +53,13 @@ import cmath
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from ieds_controller.errors import ControllerConfigError
 from ieds_controller.synthesis import PdGains
 
-__all__ = ["DERIVATIVE_ON", "FilteredDerivative", "PdController", "PdOutput",
-           "WheelAccelEstimator"]
+__all__ = ["DERIVATIVE_ON", "AccelJerkEstimator", "FilteredDerivative", "PdController",
+           "PdOutput", "WheelAccelEstimator"]
 
 DERIVATIVE_ON = ("error", "measurement")
 
@@ -132,6 +142,69 @@ class WheelAccelEstimator:
         return abs(self.frequency_response(f_hz) / (2j * math.pi * f_hz)) - 1.0
 
 
+class AccelJerkEstimator:
+    """Acceleration and jerk of a sampled speed from one third-order low-pass (Tustin).
+
+    The speed passes ``w_f = wa^3/((s + wa)(s^2 + wa s + wa^2)) w`` (third-order Butterworth,
+    pre-warped at ``cutoff_hz``); its state is ``(w_f, w_f', w_f'')``, so the acceleration and the
+    jerk come out of the same filter. Relative degree 3 means the jerk path still rolls off at high
+    frequency (~wa^3/s) and the Tustin map puts a triple zero at the Nyquist frequency -- needed
+    because the 7-DOF drivetrain has modes near the 500 Hz Nyquist frequency of a 1 kHz loop
+    (the ``paper`` set's third mode, ~460-490 Hz) that a differentiated, lightly filtered
+    acceleration would destabilise (spill-over), see :class:`PdController`.
+
+    Args:
+        cutoff_hz: Butterworth cut-off f_a [Hz].
+        dt: sample period [s].
+    """
+
+    def __init__(self, cutoff_hz: float = 100.0, dt: float = 1e-3) -> None:
+        _check_filter("acceleration filter cut-off", cutoff_hz, dt)
+        self.cutoff_hz, self.dt = float(cutoff_hz), float(dt)
+        w = 2.0 / dt * math.tan(math.pi * cutoff_hz * dt)
+        # (s + w)(s² + w s + w²) = s³ + 2w s² + 2w² s + w³
+        a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-w**3, -2.0 * w * w, -2.0 * w]])
+        b = np.array([0.0, 0.0, w**3])
+        h = 0.5 * dt
+        m_inv = np.linalg.inv(np.eye(3) - a * h)
+        self._ad = tuple(float(v) for v in (m_inv @ (np.eye(3) + a * h)).ravel())
+        self._bd = tuple(float(v) for v in (m_inv @ b * h))
+        self.reset(0.0)
+
+    def reset(self, omega: float) -> None:
+        """Steady state at speed ``omega`` (acceleration and jerk 0).
+
+        The filter runs on the deviation from this speed, so a constant speed gives exactly 0.
+        """
+        self._w0 = float(omega)
+        self._x = [0.0, 0.0, 0.0]
+        self._u = 0.0
+
+    def step(self, omega: float) -> tuple[float, float]:
+        """Feed a speed sample [rad/s]; return ``(acceleration [rad/s²], jerk [rad/s³])``."""
+        ad, bd, (x1, x2, x3) = self._ad, self._bd, self._x
+        omega = omega - self._w0
+        us = self._u + omega
+        n1 = ad[0] * x1 + ad[1] * x2 + ad[2] * x3 + bd[0] * us
+        n2 = ad[3] * x1 + ad[4] * x2 + ad[5] * x3 + bd[1] * us
+        n3 = ad[6] * x1 + ad[7] * x2 + ad[8] * x3 + bd[2] * us
+        self._x = [n1, n2, n3]
+        self._u = omega
+        return n2, n3
+
+    def frequency_response(self, f_hz: float) -> tuple[complex, complex]:
+        """Discrete responses (acceleration/speed, jerk/speed) at ``f_hz``."""
+        z = cmath.exp(2j * math.pi * f_hz * self.dt)
+        ad = np.array(self._ad).reshape(3, 3)
+        x = np.linalg.solve(z * np.eye(3) - ad, np.array(self._bd) * (1.0 + z))
+        return complex(x[1]), complex(x[2])
+
+    def phase_lag_deg(self, f_hz: float) -> float:
+        """Phase lag of the acceleration against the ideal ``j 2 pi f`` at ``f_hz`` [deg]."""
+        acc, _ = self.frequency_response(f_hz)
+        return -math.degrees(cmath.phase(acc / (2j * math.pi * f_hz)))
+
+
 class FilteredDerivative:
     """``s/(tau s + 1)`` by Tustin with the pole pre-warped; cut-off ``1/(2 pi tau)``.
 
@@ -193,17 +266,16 @@ class PdController:
         gains: PD gains (:func:`ieds_controller.synthesis.synthesize_pd`).
         torque_limit_nm: |T_ref| limit [N·m].
         dt: loop period [s].
-        accel_cutoff_hz, accel_zeta: wheel-acceleration estimator.
-        deriv_cutoff_hz: derivative filter cut-off [Hz].
+        accel_cutoff_hz: cut-off of the third-order acceleration/jerk estimator [Hz].
+        deriv_cutoff_hz: cut-off of the derivative filter on T_target (``"error"``) [Hz].
         derivative_on: ``"error"`` (paper) or ``"measurement"``.
         enabled: ``False`` makes T_ref = T_target (the estimator still runs, so enabling later
             is bumpless).
     """
 
     def __init__(self, gains: PdGains, torque_limit_nm: float, dt: float = 1e-3, *,
-                 accel_cutoff_hz: float = 100.0, accel_zeta: float = 0.7,
-                 deriv_cutoff_hz: float = 150.0, derivative_on: str = "error",
-                 enabled: bool = True) -> None:
+                 accel_cutoff_hz: float = 100.0, deriv_cutoff_hz: float = 150.0,
+                 derivative_on: str = "error", enabled: bool = True) -> None:
         if derivative_on not in DERIVATIVE_ON:
             raise ControllerConfigError(
                 f"derivative_on must be one of {DERIVATIVE_ON}, got {derivative_on!r}")
@@ -214,29 +286,31 @@ class PdController:
         self.dt = float(dt)
         self.derivative_on = derivative_on
         self.enabled = bool(enabled)
-        self.accel = WheelAccelEstimator(accel_cutoff_hz, accel_zeta, dt)
+        self.accel = AccelJerkEstimator(accel_cutoff_hz, dt)
         self.deriv = FilteredDerivative(deriv_cutoff_hz, dt)
         self.reset(0.0, 0.0)
 
-    def reset(self, omega_wheel_rad_s: float, torque_target_nm: float = 0.0) -> None:
-        """Bumpless restart at the current wheel speed (estimate and derivative start at 0)."""
-        self.accel.reset(omega_wheel_rad_s)
-        self.deriv.reset(torque_target_nm if self.derivative_on == "error" else 0.0)
+    def reset(self, omega_rad_s: float, torque_target_nm: float = 0.0) -> None:
+        """Bumpless restart at the current speed (acceleration, jerk, derivative start at 0)."""
+        self.accel.reset(omega_rad_s)
+        self.deriv.reset(torque_target_nm)
 
-    def step(self, torque_target_nm: float, omega_wheel_rad_s: float) -> PdOutput:
+    def step(self, torque_target_nm: float, omega_rad_s: float) -> PdOutput:
         """One loop period.
 
         Args:
             torque_target_nm: T_target [N·m].
-            omega_wheel_rad_s: measured wheel speed [rad/s].
+            omega_rad_s: measured vehicle-side (wheel) speed [rad/s].
         """
-        a = self.accel.step(omega_wheel_rad_s)
+        a, j = self.accel.step(omega_rad_s)
         g = self.gains
-        fb = g.gain * a
-        e = torque_target_nm - fb
-        d = self.deriv.step(e if self.derivative_on == "error" else -fb)
+        e = torque_target_nm - g.gain * a
+        de = -g.gain * j
+        dt_target = self.deriv.step(torque_target_nm)
+        if self.derivative_on == "error":
+            de += dt_target
         if self.enabled:
-            t = torque_target_nm + g.kp * e + g.kd * d
+            t = torque_target_nm + g.kp * e + g.kd * de
         else:
             t = torque_target_nm
         lim = self.torque_limit_nm

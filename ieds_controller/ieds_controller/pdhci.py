@@ -72,6 +72,10 @@ class Measurement:
         speed_ref_rad_s: motor-speed reference [rad/s].
         load_torque_nm: known (commanded) load torque, motor side [N·m] (feed-forward).
         i_dq_a: fundamental ``(i_d, i_q)`` [A] or ``None`` (needed by HCI ``ripple`` mode).
+        omega_vehicle_rad_s: vehicle (dynamometer) speed at the wheels [rad/s] or ``None``.
+            When given, the controller uses the vehicle-side speed of the 2-DOF model,
+            ``(2 Iw w_wheel + Iv w_vehicle)/(2 Iw + Iv)``, in which the wheel-against-vehicle
+            mode (~40 Hz, tyres) cancels; without it the wheel speed (that mode included).
     """
 
     t_s: float
@@ -82,8 +86,13 @@ class Measurement:
     speed_ref_rad_s: float
     load_torque_nm: float = 0.0
     i_dq_a: tuple[float, float] | None = None
+    omega_vehicle_rad_s: float | None = None
 
     def __post_init__(self) -> None:
+        wv = self.omega_vehicle_rad_s
+        if wv is not None and not math.isfinite(wv):
+            raise ControllerConfigError(
+                f"Measurement.omega_vehicle_rad_s must be finite, got {wv!r}")
         for name in ("t_s", "omega_m_rad_s", "omega_wheel_rad_s", "omega_e_rad_s",
                      "speed_ref_rad_s", "load_torque_nm"):
             v = getattr(self, name)
@@ -203,7 +212,8 @@ class PdHciController:
         self.speed_gains: SpeedPiGains = synthesize_speed_pi(
             red, pd_for_speed, bandwidth_hz=sc.bandwidth_hz, integral_ratio=sc.integral_ratio,
             loop_period_s=self.dt, derivative_on=pdc.derivative_on,
-            deriv_cutoff_hz=pdc.deriv_cutoff_hz, feedback=sc.feedback)
+            deriv_cutoff_hz=pdc.deriv_cutoff_hz, feedback=sc.feedback,
+            feedback_filter_hz=sc.feedback_filter_hz)
         self.hci_gains: HciGains = synthesize_hci(
             params, bandwidth_hz=hc.bandwidth_hz, loop_period_s=self.dt,
             inner_loop_resistance_ohm=(None if hc.inner_loop_resistance_ohm < 0
@@ -211,21 +221,26 @@ class PdHciController:
             lpf_hz=hc.lpf_hz or None, lpf_order=int(hc.lpf_order),
             voltage_limit_v=hc.voltage_limit_v or None)
         self.pd = PdController(self.pd_gains, self.torque_limit_nm, self.dt,
-                               accel_cutoff_hz=pdc.accel_cutoff_hz, accel_zeta=pdc.accel_zeta,
+                               accel_cutoff_hz=pdc.accel_cutoff_hz,
                                deriv_cutoff_hz=pdc.deriv_cutoff_hz,
                                derivative_on=pdc.derivative_on, enabled=self.pd_active)
+        d = params.drivetrain
+        self._vw = 2.0 * d.i_w / (2.0 * d.i_w + d.i_v)      # wheel share of the vehicle side
         self.ratio = params.kinematic_ratio
         dc = 1.0 + self.pd_gains.kp if self.pd_active else 1.0
         self.speed = SpeedLoop(self.speed_gains, self.torque_limit_nm / dc, self.dt,
                                pd=pd_for_speed, ratio=self.ratio,
                                load_feedforward=sc.load_feedforward,
                                inertia_feedforward=sc.inertia_feedforward,
-                               ref_rate_filter_hz=sc.ref_rate_filter_hz)
+                               ref_rate_filter_hz=sc.ref_rate_filter_hz,
+                               feedback_filter_hz=sc.feedback_filter_hz)
         self.hci = HarmonicCurrentController(
             params.motor, params.harmonics, self.hci_gains, loop_period_s=self.dt, mode=hc.mode,
             decoupling=hc.decoupling, coupling_input=hc.coupling_input,
             emf_feedforward=hc.emf_feedforward, enable_rpm=hc.enable_rpm, fade_s=hc.fade_s,
-            ref_filter_hz=hc.ref_filter_hz)
+            ref_filter_hz=hc.ref_filter_hz,
+            bus_limit_v=(params.inverter.v_dc_v / math.sqrt(3.0) if hc.voltage_limit_v == 0
+                         else None))
         # speed feedback weights (motor units), with the plant's kinematic ratio
         if sc.feedback == "rigid_body":
             wm, _ = rigid_body_weights(red)
@@ -239,9 +254,18 @@ class PdHciController:
         self._started = False
 
     # -- helpers --
-    def speed_feedback(self, omega_m_rad_s: float, omega_wheel_rad_s: float) -> float:
+    def vehicle_side_speed(self, omega_wheel_rad_s: float,
+                           omega_vehicle_rad_s: float | None = None) -> float:
+        """Speed of the 2-DOF model's vehicle-side inertia [rad/s] (see :class:`Measurement`)."""
+        if omega_vehicle_rad_s is None:
+            return omega_wheel_rad_s
+        return self._vw * omega_wheel_rad_s + (1.0 - self._vw) * omega_vehicle_rad_s
+
+    def speed_feedback(self, omega_m_rad_s: float, omega_wheel_rad_s: float,
+                       omega_vehicle_rad_s: float | None = None) -> float:
         """The speed the speed loop regulates, in motor units [rad/s]."""
-        return self._w_m * omega_m_rad_s + self._w_w * omega_wheel_rad_s
+        wv = self.vehicle_side_speed(omega_wheel_rad_s, omega_vehicle_rad_s)
+        return self._w_m * omega_m_rad_s + self._w_w * wv
 
     def summary(self) -> dict:
         """Gains and settings as a JSON-ready dict."""
@@ -299,7 +323,8 @@ class PdHciController:
         (t_ref, t_tgt, corr, hv, sat_t, sat_s, sat_h, acc, fb,
          hon) = self.step_values(meas.t_s, meas.omega_m_rad_s, meas.omega_wheel_rad_s,
                                  meas.harmonic_current, meas.omega_e_rad_s,
-                                 meas.speed_ref_rad_s, meas.load_torque_nm, meas.i_dq_a)
+                                 meas.speed_ref_rad_s, meas.load_torque_nm, meas.i_dq_a,
+                                 meas.omega_vehicle_rad_s)
         return Command(t_s=meas.t_s, torque_ref_nm=t_ref, torque_target_nm=t_tgt,
                        pd_correction_nm=corr, harmonic_v=hv,
                        saturated=Saturation(sat_t, sat_s, sat_h), wheel_accel_rad_s2=acc,
@@ -307,7 +332,8 @@ class PdHciController:
 
     def step_values(self, t_s: float, omega_m_rad_s: float, omega_wheel_rad_s: float,
                     harmonic_current, omega_e_rad_s: float, speed_ref_rad_s: float,
-                    load_torque_nm: float = 0.0, i_dq_a=None) -> tuple:
+                    load_torque_nm: float = 0.0, i_dq_a=None,
+                    omega_vehicle_rad_s: float | None = None) -> tuple:
         """:meth:`step` on plain numbers, without building the dataclasses (offline runner).
 
         Inputs are not validated (the caller guarantees finite values).
@@ -319,10 +345,15 @@ class PdHciController:
         """
         if not self._started:
             self.reset(Measurement(t_s, omega_m_rad_s, omega_wheel_rad_s, harmonic_current,
-                                   omega_e_rad_s, speed_ref_rad_s, load_torque_nm))
-        fb = self._w_m * omega_m_rad_s + self._w_w * omega_wheel_rad_s
+                                   omega_e_rad_s, speed_ref_rad_s, load_torque_nm,
+                                   omega_vehicle_rad_s=omega_vehicle_rad_s))
+        if omega_vehicle_rad_s is None:
+            wv = omega_wheel_rad_s
+        else:
+            wv = self._vw * omega_wheel_rad_s + (1.0 - self._vw) * omega_vehicle_rad_s
+        fb = self._w_m * omega_m_rad_s + self._w_w * wv
         sp = self.speed.step(speed_ref_rad_s, fb, load_torque_nm, self._last_sat)
-        pdo = self.pd.step(sp.torque_target_nm, omega_wheel_rad_s)
+        pdo = self.pd.step(sp.torque_target_nm, wv)
         self._last_sat = pdo.saturation
         if self.hci_active:
             ho = self.hci.step(harmonic_current, omega_e_rad_s, i_dq_a)

@@ -22,6 +22,13 @@ acceleration: ``T_ff = (T_m* + Kp Gain a_w*)/(1 + Kp)`` with ``a_w* = w_ref'/ig`
 PD). ``w_ref'`` is a first-order-filtered difference of the reference (cut-off
 ``ref_rate_filter_hz``), so a reference step does not make an impulse.
 
+Feedback filter: the feedback passes a second-order Butterworth low-pass (``feedback_filter_hz``,
+default 20 Hz; 0 disables it) before the PI. The loop needs only ~1 Hz, and the measured speeds
+carry drivetrain vibration (in the ``paper`` set the stage-2 mesh at 3000 rpm, 487.5 Hz, sits on
+the third mode) that the PD's derivative of T_target (``derivative_on: error``) would otherwise
+amplify into T_ref. Filtering the rigid-body combination keeps the torsional mode unobservable
+(filter and linear combination commute); it costs ~4 deg of phase at a 1 Hz crossover.
+
 Anti-windup: conditional integration -- the integrator holds while the output is at its limit
 (``torque_limit_nm``, normally T_max/(1 + Kp)) or while T_ref downstream is saturated
 (``downstream_saturation``) in the direction the error would drive it. :meth:`SpeedLoop.reset`
@@ -34,6 +41,7 @@ from dataclasses import dataclass
 
 from ieds_controller.errors import ControllerConfigError
 from ieds_controller.synthesis import PdGains, SpeedPiGains
+from ieds_plant.frames import lpf2_coeffs
 
 __all__ = ["SpeedLoop", "SpeedLoopOutput"]
 
@@ -69,11 +77,13 @@ class SpeedLoop:
         load_feedforward: add the known load torque.
         inertia_feedforward: add J w_ref'.
         ref_rate_filter_hz: cut-off of the reference-rate filter [Hz].
+        feedback_filter_hz: cut-off of the feedback low-pass [Hz] (0: none).
     """
 
     def __init__(self, gains: SpeedPiGains, torque_limit_nm: float, dt: float = 1e-3, *,
                  pd: PdGains | None = None, ratio: float = 1.0, load_feedforward: bool = True,
-                 inertia_feedforward: bool = True, ref_rate_filter_hz: float = 10.0) -> None:
+                 inertia_feedforward: bool = True, ref_rate_filter_hz: float = 10.0,
+                 feedback_filter_hz: float = 20.0) -> None:
         for name, v in (("torque_limit_nm", torque_limit_nm), ("dt", dt), ("ratio", ratio),
                         ("ref_rate_filter_hz", ref_rate_filter_hz)):
             if not (math.isfinite(v) and v > 0):
@@ -86,6 +96,12 @@ class SpeedLoop:
         self.load_feedforward = bool(load_feedforward)
         self.inertia_feedforward = bool(inertia_feedforward)
         self._rate_alpha = 1.0 - math.exp(-2.0 * math.pi * ref_rate_filter_hz * dt)
+        if not (math.isfinite(feedback_filter_hz) and 0.0 <= feedback_filter_hz < 0.45 / dt):
+            raise ControllerConfigError(
+                f"speed loop feedback_filter_hz must be in [0, {0.45 / dt:g}) Hz, "
+                f"got {feedback_filter_hz!r}")
+        self.feedback_filter_hz = float(feedback_filter_hz)
+        self._fb_b = lpf2_coeffs(feedback_filter_hz, dt) if feedback_filter_hz > 0 else None
         self.reset(0.0, 0.0)
 
     def feedforward(self, load_torque_nm: float, ref_rate_rad_s2: float) -> float:
@@ -104,6 +120,7 @@ class SpeedLoop:
         """Bumpless restart: the next output (same inputs) equals ``torque_target_nm``."""
         self._ref_prev = float(speed_ref_rad_s)
         self._rate = 0.0
+        self._fb = [float(speed_fb_rad_s)] * 4          # x1, x2, y1, y2 of the biquad
         ff = self.feedforward(load_torque_nm, 0.0)
         err = speed_ref_rad_s - speed_fb_rad_s
         self._int = float(torque_target_nm) - ff - self.gains.kp_nms_per_rad * err
@@ -127,6 +144,12 @@ class SpeedLoop:
         self._ref_prev = speed_ref_rad_s
         self._rate += self._rate_alpha * (raw - self._rate)
         ff = self.feedforward(load_torque_nm, self._rate)
+        if self._fb_b is not None:
+            b0, b1, b2, a1, a2 = self._fb_b
+            x1, x2, y1, y2 = self._fb
+            y = b0 * speed_fb_rad_s + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
+            self._fb = [speed_fb_rad_s, x1, y, y1]
+            speed_fb_rad_s = y
         err = speed_ref_rad_s - speed_fb_rad_s
         g = self.gains
         p = g.kp_nms_per_rad * err

@@ -575,7 +575,8 @@ def synthesize_speed_pi(red: Reduction2Dof, pd: PdGains | None = None, *,
                         bandwidth_hz: float = 1.0, integral_ratio: float = 0.25,
                         loop_period_s: float = 1e-3, derivative_on: str = "error",
                         deriv_cutoff_hz: float | None = None,
-                        feedback: str = "rigid_body") -> SpeedPiGains:
+                        feedback: str = "rigid_body",
+                        feedback_filter_hz: float = 0.0) -> SpeedPiGains:
     """Speed PI (module docstring): PI zero at ``integral_ratio w_c``, ``|PI P|(j w_c) = 1``.
 
     Args:
@@ -587,6 +588,7 @@ def synthesize_speed_pi(red: Reduction2Dof, pd: PdGains | None = None, *,
         derivative_on: PD derivative placement (``"error"`` or ``"measurement"``).
         deriv_cutoff_hz: PD derivative filter cut-off for the margins (``None``: ideal).
         feedback: ``"rigid_body"`` (default), ``"motor"`` or ``"wheel"`` speed.
+        feedback_filter_hz: second-order Butterworth on the feedback (0: none), for the margins.
 
     Returns:
         Gains and the margins of the loop with the 2-DOF model (torsional mode included).
@@ -599,10 +601,13 @@ def synthesize_speed_pi(red: Reduction2Dof, pd: PdGains | None = None, *,
     mech = _speed_plant(red, feedback)
     tau = 0.0 if deriv_cutoff_hz is None else 1.0 / (2.0 * math.pi * deriv_cutoff_hz)
 
+    wfb = 2.0 * math.pi * feedback_filter_hz
+
     def plant(w: float) -> complex:
         s = 1j * w
+        filt = 1.0 if wfb <= 0 else wfb * wfb / (s * s + math.sqrt(2.0) * wfb * s + wfb * wfb)
         return (torque_ref_over_target(red, pd, s, derivative_on=derivative_on,
-                                       deriv_tau_s=tau) * mech(s) * np.exp(-s * td))
+                                       deriv_tau_s=tau) * mech(s) * filt * np.exp(-s * td))
 
     wi = integral_ratio * wc
     # rigid-body magnitude at w_c (the torsional mode must not set the gain)

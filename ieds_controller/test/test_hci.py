@@ -407,3 +407,26 @@ def test_ripple_mode_in_the_dq_simulation(params) -> None:
     assert got == pytest.approx([r5.real, r5.imag, r7.real, r7.imag], abs=0.05)
     assert res["ripple"][0] < 0.1 * res["suppress"][0]
     assert res["ripple"][0] < 0.1 * res["none"]
+
+
+def test_dynamic_voltage_limit_is_the_headroom_of_the_fundamental(params) -> None:
+    g = synthesize_hci(params)
+    bus = params.inverter.v_dc_v / math.sqrt(3)
+    c = HarmonicCurrentController(params.motor, params.harmonics, g, bus_limit_v=bus)
+    c.reset(enabled=True)
+    we = 3000 * math.pi / 30 * 4
+    assert c.voltage_limit(we) == g.voltage_limit_v            # no i_dq seen yet: fixed value
+    c.step((0.0, 0.0, 0.0, 0.0), we, (-45.0, 34.0))
+    m = params.motor
+    u = complex(m.rs_ohm * -45 - we * m.lq_h * 34,
+                m.rs_ohm * 34 + we * (m.ld_h * -45 + m.psi_f_wb))
+    assert c.voltage_limit(we) == pytest.approx(bus - abs(u))
+    assert 30.0 < c.voltage_limit(we) < 50.0                   # ~42 V at 3000 rpm, 40 N·m
+    # a large disturbance current: the output is held at the headroom
+    for _ in range(300):
+        out = c.step((8.0, -3.0, 1.0, 0.5), we, (-45.0, 34.0))
+    assert out.saturated
+    assert abs(complex(*out.harmonic_v[:2])) + abs(complex(*out.harmonic_v[2:])) == \
+        pytest.approx(bus - abs(u), rel=1e-9)
+    with pytest.raises(ControllerConfigError, match="bus_limit_v"):
+        HarmonicCurrentController(params.motor, params.harmonics, g, bus_limit_v=0.0)

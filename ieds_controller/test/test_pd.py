@@ -115,36 +115,37 @@ def test_target_step_kick_depends_on_derivative_placement() -> None:
 
 
 def _closed_loop_matrix(red: Reduction2Dof, pd: PdController, extra_delay: int) -> np.ndarray:
-    """Linear map of the discrete loop state (plant, estimator, derivative, delay)."""
+    """Linear map of the discrete loop state (plant, estimator, derivative filter, delay)."""
     ad, bd, _ = two_dof_discrete(red, DT)
+    pd.reset(0.0, 0.0)
 
     def step(z: np.ndarray) -> np.ndarray:
         xp = z[:3]
-        pd.accel._x1, pd.accel._x2, pd.accel._u = z[3], z[4], z[5]
-        pd.deriv._x, pd.deriv._y = z[6], z[7]
+        pd.accel._x = [z[3], z[4], z[5]]
+        pd.accel._u = z[6]
+        pd.deriv._x, pd.deriv._y = z[7], z[8]
         t = pd.step(0.0, xp[1]).torque_ref_nm
-        buf = list(z[8:])
+        buf = list(z[9:])
         applied = t
         if extra_delay:
             applied, buf = buf[0], buf[1:] + [t]
         xn = ad @ xp + bd * applied
-        return np.r_[xn, pd.accel._x1, pd.accel._x2, pd.accel._u, pd.deriv._x, pd.deriv._y,
-                     buf]
+        return np.r_[xn, pd.accel._x, pd.accel._u, pd.deriv._x, pd.deriv._y, buf]
 
-    n = 8 + extra_delay
+    n = 9 + extra_delay
     return np.column_stack([step(np.eye(n)[k]) for k in range(n)])
 
 
 @pytest.mark.parametrize("which", ["table5", "paper"])
 @pytest.mark.parametrize("extra_delay", [0, 1])
 def test_discrete_closed_loop_on_the_2dof_model(which: str, extra_delay: int, red_paper) -> None:
-    """With the filters and ZOH (plus one period of delay) the loop stays stable and damped:
-    the target double pole at -wn splits into two real poles near -0.55 wn and -2.8 wn."""
+    """With the filters and ZOH (plus one period of delay) the loop stays stable and damped."""
     red = Reduction2Dof.table5() if which == "table5" else red_paper
     g = synthesize_pd(red)
     pd = PdController(g, 1e9, DT)
     ev = np.linalg.eigvals(_closed_loop_matrix(red, pd, extra_delay))
     assert np.all(np.abs(ev) < 1.0 + 1e-9)            # stable (one rigid-body pole at z = 1)
+    ev = ev[np.abs(ev) > 1e-12]
     s = np.log(ev.astype(complex)) / DT
     slow = sorted((p for p in s if 1.0 < abs(p) < 4 * red.wn), key=abs)
     # no lightly damped pole is left near the torsional mode
@@ -176,3 +177,25 @@ def test_step_response_of_the_discrete_loop_settles_fast(red_paper) -> None:
         outside = np.nonzero(np.abs(shaft - final) > 0.05 * abs(final))[0]
         res[enabled] = (outside[-1] + 1) * DT if outside.size else 0.0
     assert res[False] > 1.0 and res[True] < 0.15, res
+
+
+def test_accel_jerk_estimator() -> None:
+    from ieds_controller.pd import AccelJerkEstimator
+
+    est = AccelJerkEstimator(100.0, DT)
+    est.reset(50.0)
+    assert est.step(50.0) == (0.0, 0.0)            # exact steady state
+    # a parabola w = 50 + 2 t + 1.5 t²: a = w' = 2 + 3 t, j = w'' = 3
+    for k in range(1, 600):
+        t = k * DT
+        a, j = est.step(50.0 + 0.5 * 3.0 * t * t + 2.0 * t)
+    assert j == pytest.approx(3.0, rel=1e-6)
+    group_delay = 2.0 / (2 * math.pi * 100.0)        # 3rd-order Butterworth at DC: 2/wa
+    assert a == pytest.approx(2.0 + 3.0 * (599 * DT - group_delay), rel=1e-3)
+    # documented phase lags and the roll-off near Nyquist
+    assert 10.0 < est.phase_lag_deg(9.6) < 11.5
+    assert 12.0 < est.phase_lag_deg(11.64) < 13.8
+    _, j487 = est.frequency_response(487.0)
+    assert abs(j487) < 1e-3 * (2 * math.pi * 487.0) ** 2
+    _, jlow = est.frequency_response(5.0)
+    assert abs(jlow) == pytest.approx((2 * math.pi * 5.0) ** 2, rel=0.01)

@@ -163,3 +163,20 @@ def test_step_is_fast_enough_for_the_realtime_factor(params) -> None:
         c.step_values(k * DT, W0, W0 / 9.45, hc, 4 * W0, W0, 40.0)
     per_step = (time.perf_counter() - t0) / n
     assert per_step < 100e-6          # typically ~10 us; loose bound for slow CI machines
+
+
+def test_vehicle_speed_measurement_is_used_when_given(params) -> None:
+    c = PdHciController(params)
+    d = params.drivetrain
+    share = 2 * d.i_w / (2 * d.i_w + d.i_v)
+    assert c.vehicle_side_speed(30.0) == 30.0
+    assert c.vehicle_side_speed(30.0, 32.0) == pytest.approx(share * 30 + (1 - share) * 32)
+    # rigid rotation reads the motor speed whichever speeds are given
+    wv = W0 / params.kinematic_ratio
+    assert c.speed_feedback(W0, wv) == pytest.approx(W0)
+    assert c.speed_feedback(W0, wv, wv) == pytest.approx(W0)
+    m = Measurement(0.0, W0, wv, np.zeros(4), 4 * W0, W0, 40.0, omega_vehicle_rad_s=wv)
+    c.reset(m, torque_nm=40.0)
+    assert c.step(m).torque_ref_nm == pytest.approx(40.0)
+    with pytest.raises(ControllerConfigError, match="omega_vehicle_rad_s"):
+        Measurement(0.0, W0, wv, np.zeros(4), 4 * W0, W0, 40.0, omega_vehicle_rad_s=float("nan"))

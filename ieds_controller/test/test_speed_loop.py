@@ -86,13 +86,15 @@ def _rigid_sim(loop: SpeedLoop, j: float, n: int, ref, load, *, sat_fn=None, w0=
 def test_tracks_ramp_and_rejects_unknown_load(red) -> None:
     g = syn.synthesize_speed_pi(red, None, bandwidth_hz=1.0)
     j = g.inertia_kgm2
-    loop = SpeedLoop(g, 180.0, DT, ratio=red.ig)
-    loop.reset(0.0, 0.0)
     ramp = 20.0        # rad/s²
-    res = _rigid_sim(loop, j, 6000, lambda t: ramp * min(t, 4.0), lambda t: 0.0)
-    # inertia feed-forward: the ramp is followed with a small lag error, then the hold
-    err = ramp * np.minimum(res[:, 0] + DT, 4.0) - res[:, 1]
-    assert abs(err[3500]) < 0.05 and abs(err[-1]) < 0.01
+    for fb_hz, tol in ((0.0, 0.05), (20.0, 0.3)):
+        loop = SpeedLoop(g, 180.0, DT, ratio=red.ig, feedback_filter_hz=fb_hz)
+        loop.reset(0.0, 0.0)
+        res = _rigid_sim(loop, j, 6000, lambda t: ramp * min(t, 4.0), lambda t: 0.0)
+        # inertia feed-forward: the ramp is followed with a small error (the feedback filter's
+        # group delay, sqrt(2)/(2 pi 20 Hz) = 11 ms, costs 0.22 rad/s at 20 rad/s²), then held
+        err = ramp * np.minimum(res[:, 0] + DT, 4.0) - res[:, 1]
+        assert abs(err[3500]) < tol and abs(err[-1]) < 0.01
     # an unknown load step (no feed-forward) is integrated away
     loop2 = SpeedLoop(g, 180.0, DT, ratio=red.ig, load_feedforward=False)
     loop2.reset(100.0, 100.0)

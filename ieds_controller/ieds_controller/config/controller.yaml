@@ -14,9 +14,8 @@
       zeta: 1.0                # target damping ratio
       omega_rad_s: 0.0         # target natural frequency; 0: the plant's wn
       derivative_on: error     # error: (Kp + Kd s) e as the paper | measurement: Kd on -Gain a only
-      accel_cutoff_hz: 100.0   # wheel-acceleration estimator, 2nd order
-      accel_zeta: 0.7
-      deriv_cutoff_hz: 150.0   # derivative filter s/(tau s + 1)
+      accel_cutoff_hz: 100.0   # acceleration/jerk estimator, 3rd-order Butterworth
+      deriv_cutoff_hz: 150.0   # derivative filter s/(tau s + 1) on T_target
     hci:                       # 5th/7th harmonic current injection (paper Section 3.1)
       mode: suppress           # suppress (references 0: THD) | ripple (cancel 6th-order torque)
       bandwidth_hz: 5.0        # crossover of the frame current loops (robust choice, see
@@ -26,7 +25,8 @@
       inner_loop_resistance_ohm: -1.0  # inverter loop seen as R; -1: 2 pi f_bw (Ld+Lq)/2
       lpf_hz: 0.0              # extraction LPF assumed; 0: inverter.harmonic_lpf_hz
       lpf_order: 1             # its order (1 or 2), for the design margins
-      voltage_limit_v: 0.0     # |u5| + |u7| limit; 0: (1 - voltage_margin) Vdc/sqrt(3)
+      voltage_limit_v: 0.0     # |u5| + |u7| limit; 0: headroom Vdc/sqrt(3) - |u_fund(i_dq)|
+                               # (no i_dq given: (1 - voltage_margin) Vdc/sqrt(3))
       emf_feedforward: false   # add the PM-harmonic EMF from the plant parameters
       enable_rpm: 600.0        # run above this speed (10 % hysteresis)
       fade_s: 0.05             # output fade in/out
@@ -38,3 +38,4 @@
       load_feedforward: true   # the dynamometer's commanded load torque
       inertia_feedforward: true
       ref_rate_filter_hz: 10.0
+      feedback_filter_hz: 20.0 # 2nd-order low-pass of the feedback (drivetrain vibration)
