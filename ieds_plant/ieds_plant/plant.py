@@ -204,7 +204,7 @@ class Plant:
         self._y[:] = y
 
     def reset(self, omega_m_rad_s: float = 0.0, load_torque_nm: float = 0.0,
-              road_load: bool = True) -> None:
+              road_load: bool = True) -> float:
         """Start from the steady operating point at a motor speed and load.
 
         Speeds follow the kinematic ratios; shafts and meshes carry the static torque of the
@@ -215,6 +215,9 @@ class Plant:
             omega_m_rad_s: motor speed [rad/s].
             load_torque_nm: external (dynamometer) load, motor side [N·m].
             road_load: include the vehicle's road load (False on a dynamometer bench).
+
+        Returns:
+            The steady motor torque of the operating point [N·m].
         """
         for name, val in (("omega_m_rad_s", omega_m_rad_s), ("load_torque_nm", load_torque_nm)):
             if not math.isfinite(val):
@@ -265,7 +268,7 @@ class Plant:
         self._y[:] = y
         self._z[:] = z
         self._steps = 0
-        self._load0 = load_torque_nm
+        return t_motor
 
     # ---- stepping ---------------------------------------------------------------------------
     def step(self, torque_ref_nm: float, harmonic_v: np.ndarray | None = None,

@@ -1,0 +1,76 @@
+"""Offline closed loop (plant + controller cores): the CLI's JSON contract and basic physics."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from ieds_controller.paper_results import run_metrics
+from ieds_controller.scenarios import load_scenario
+from ieds_controller.simulate import run_scenario
+from ieds_plant.params import load_params
+
+
+@pytest.fixture(scope="module")
+def paper():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_params("paper")
+
+
+@pytest.fixture(scope="module")
+def steady_runs(paper):
+    scn = load_scenario("steady_3000rpm_40Nm")
+    return scn, {m: run_scenario(paper, scn, m) for m in ("none", "pd-hci")}
+
+
+def test_steady_run_holds_speed_and_torque(paper, steady_runs):
+    scn, runs = steady_runs
+    for run in runs.values():
+        m = run_metrics(run, scn, paper)
+        np.testing.assert_allclose(m["speed_mean_rpm"], 3000.0, rtol=1e-3)
+        # 40 N·m motor side through the printed radii (9.45), both half shafts
+        np.testing.assert_allclose(m["torque_mean_nm"], 40.0 * paper.kinematic_ratio, rtol=0.02)
+        assert run.i_abc_full.shape == (len(run.t_s) * 40, 3)
+
+
+def test_uncontrolled_spectrum_matches_paper(paper, steady_runs):
+    scn, runs = steady_runs
+    m = run_metrics(runs["none"], scn, paper)
+    assert abs(m["thd_pct"] - 8.693) < 1.5
+    assert abs(m["harmonic_5_pct"] - 8.28) < 1.5
+    assert abs(m["harmonic_7_pct"] - 1.68) < 0.7
+    assert abs(m["torque_fluctuation_pct"] - 3.11) < 1.0
+
+
+def test_hci_lowers_thd(paper, steady_runs):
+    scn, runs = steady_runs
+    none = run_metrics(runs["none"], scn, paper)
+    ctl = run_metrics(runs["pd-hci"], scn, paper)
+    assert ctl["thd_pct"] < 0.5 * none["thd_pct"]
+    assert ctl["harmonic_5_pct"] < 0.5 * none["harmonic_5_pct"]
+
+
+def test_cli_json_contract(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+         "--controller", "pd-hci", "--json", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300, check=True)
+    obj = json.loads(out.stdout)
+    for key in ("torque_fluctuation_pct", "speed_fluctuation_pct", "thd_pct", "harmonic_5_pct",
+                "harmonic_7_pct"):
+        assert np.isfinite(obj["metrics"][key])
+    assert (tmp_path / "steady_3000rpm_40Nm_figure17.png").stat().st_size > 10_000
+    assert obj["runs"]["pd-hci"]["controller"]["pd"]["Gain"] == 1.5
+
+
+def test_bad_controller_mode_is_a_clear_error():
+    out = subprocess.run(
+        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+         "--controller", "pid"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert "'pid'" in out.stderr and "pd-hci" in out.stderr
