@@ -18,6 +18,7 @@ import numpy as np
 from ieds_controller.controller_config import ControllerConfig
 from ieds_controller.pdhci import Measurement, PdHciController
 from ieds_controller.scenarios import Scenario
+from ieds_plant import core
 from ieds_plant.params import PlantParams
 from ieds_plant.plant import Plant
 
@@ -116,45 +117,44 @@ def run_scenario(params: PlantParams, scenario: Scenario, mode: str = "pd-hci", 
                           out.omega_e, w0, l0, i_dq_a=out.i_dq,
                           omega_vehicle_rad_s=out.velocity[6]), torque_nm=t_motor)
     n_sub = plant.n_sub
-    vel = np.empty((n, 7))
-    eff = np.empty((n, 7))
-    idq = np.empty((n, 2))
-    harm = np.empty((n, 4))
+    vec = np.empty((n, core.NO))            # packed loop-rate outputs, core.O_* layout
+    full = np.empty((n * n_sub, core.NB))   # full-rate samples
     sref = np.empty(n)
     load = np.empty(n)
     tref = np.empty(n)
     ttgt = np.empty(n)
     corr = np.empty(n)
     hv_all = np.empty((n, 4))
-    iabc = np.empty((n * n_sub, 3))
-    tq = np.empty((n * n_sub, 3))
     t = np.arange(1, n + 1) * dt + out.t_s
     every = max(1, int(round(0.5 / dt)))
+    o = out.vector
+    step_ctl, step_plant = ctl.step_values, plant.step_into
+    speed_ref, load_at = scenario.speed_ref, scenario.load_torque
     t0 = time.perf_counter()
+    tk = out.t_s
     for k in range(n):
-        tk = out.t_s
-        ref = scenario.speed_ref(tk)
-        lk = scenario.load_torque(tk)
-        (t_ref, t_tgt, pd_corr, hv, *_rest) = ctl.step_values(
-            tk, out.velocity[0], out.velocity[5], out.harmonic_current, out.omega_e, ref, lk,
-            out.i_dq, out.velocity[6])
-        out = plant.step(t_ref, hv, scenario.load_torque(tk + dt))
-        vel[k] = out.velocity
-        eff[k] = out.effort
-        idq[k] = out.i_dq
-        harm[k] = out.harmonic_current
+        ref = speed_ref(tk)
+        lk = load_at(tk)
+        (t_ref, t_tgt, pd_corr, hv, *_rest) = step_ctl(
+            tk, o[core.O_VEL], o[core.O_VEL + 5], o[core.O_HARM:core.O_HARM + 4],
+            o[core.O_WE], ref, lk, o[core.O_IDQ:core.O_IDQ + 2], o[core.O_VEL + 6])
+        tk = float(t[k])
+        o = vec[k]
+        step_plant(t_ref, hv, load_at(tk), o, full[k * n_sub:(k + 1) * n_sub])
         sref[k], load[k], tref[k], ttgt[k], corr[k] = ref, lk, t_ref, t_tgt, pd_corr
         hv_all[k] = hv
-        b = out.batch
-        iabc[k * n_sub:(k + 1) * n_sub] = b[:, 0:3]
-        tq[k * n_sub:(k + 1) * n_sub] = b[:, 3:6]
         if progress is not None and (k + 1) % every == 0:
-            progress(float(t[k]), scenario.duration_s)
+            progress(tk, scenario.duration_s)
     wall = time.perf_counter() - t0
-    return SimRun(scenario=scenario.name, mode=mode, t_s=t, velocity=vel, effort=eff, i_dq=idq,
-                  harmonic_current=harm, speed_ref_rad_s=sref, load_torque_nm=load,
-                  torque_ref_nm=tref, torque_target_nm=ttgt, pd_correction_nm=corr,
-                  harmonic_v=hv_all, batch_dt_s=plant.dt_s, i_abc_full=iabc, torque_full=tq,
+    return SimRun(scenario=scenario.name, mode=mode, t_s=t,
+                  velocity=vec[:, core.O_VEL:core.O_VEL + 7],
+                  effort=vec[:, core.O_EFF:core.O_EFF + 7],
+                  i_dq=vec[:, core.O_IDQ:core.O_IDQ + 2],
+                  harmonic_current=vec[:, core.O_HARM:core.O_HARM + 4], speed_ref_rad_s=sref,
+                  load_torque_nm=load, torque_ref_nm=tref, torque_target_nm=ttgt,
+                  pd_correction_nm=corr, harmonic_v=hv_all, batch_dt_s=plant.dt_s,
+                  i_abc_full=full[:, core.B_IA:core.B_IC + 1],
+                  torque_full=full[:, core.B_TE:core.B_TSHAFT + 1],
                   tyre_radius_m=params.vehicle.tyre_radius_m, wall_s=wall,
                   summary=ctl.summary())
 

@@ -302,6 +302,31 @@ class Plant:
                                   f"(dt_s = {self.dt_s}); reduce solver.dt_s")
         return self._output()
 
+    def step_into(self, torque_ref_nm: float, harmonic_v, load_torque_nm: float,
+                  vector_out: np.ndarray, batch_out: np.ndarray) -> None:
+        """:meth:`step` writing straight into caller arrays (no copies; offline runners).
+
+        Args:
+            torque_ref_nm, harmonic_v, load_torque_nm: as :meth:`step`.
+            vector_out: (``core.NO``,) packed output (``core.O_*`` layout).
+            batch_out: (n_sub, ``core.NB``) C-contiguous full-rate samples of the period.
+        """
+        u = self._u
+        u[core.U_TREF] = torque_ref_nm
+        u[core.U_LOAD] = load_torque_nm
+        u[core.U_VD5:core.U_VQ7 + 1] = 0.0 if harmonic_v is None else harmonic_v
+        if not math.isfinite(u.sum()):
+            raise SimulationError(
+                f"Plant.step: inputs must be finite: torque_ref_nm = {torque_ref_nm!r}, "
+                f"harmonic_v = {harmonic_v!r}, load_torque_nm = {load_torque_nm!r}")
+        core.advance(self._p, self._t1, self._t2, self._y, self._z, u, self.dt_s, self.n_sub,
+                     batch_out, self._aux)
+        self._steps += 1
+        if not math.isfinite(self._y.sum()):
+            raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
+                                  f"(dt_s = {self.dt_s}); reduce solver.dt_s")
+        core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, vector_out)
+
     def _output(self) -> PlantOutput:
         core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, self._o)
         return PlantOutput(self.t_s, self._o.copy(), self._batch.copy(), self.dt_s)
