@@ -102,8 +102,9 @@ class PdConfig(_Validated):
                      doc="feedback gain on the wheel acceleration (paper: Gain)")
     zeta: float = _f(1.0, "-", 0.0, 10.0, lo_open=True, doc="target damping ratio")
     omega_rad_s: float = _f(0.0, "rad/s", 0.0, 1e4, doc="target natural frequency; 0: plant wn")
-    derivative_on: str = _f("error", choices=("error", "measurement"),
-                            doc="differentiate the whole error e (paper) or -Gain a_w only")
+    derivative_on: str = _f("error", choices=("error", "feedback", "measurement"),
+                            doc="what Kd differentiates: all of e (paper); e without the "
+                                "feed-forward part of T_target; -Gain a_v only")
     accel_cutoff_hz: float = _f(100.0, "Hz", 0.0, lo_open=True,
                                 doc="acceleration/jerk estimator (3rd-order Butterworth) cut-off")
     deriv_cutoff_hz: float = _f(150.0, "Hz", 0.0, lo_open=True,
@@ -147,8 +148,8 @@ class SpeedConfig(_Validated):
                        doc="speed fed back (rigid_body: the torsional mode is not seen)")
     load_feedforward: bool = _f(True, doc="feed the known load torque forward")
     inertia_feedforward: bool = _f(True, doc="feed J dw_ref/dt forward")
-    ref_rate_filter_hz: float = _f(10.0, "Hz", 0.0, 1e3, lo_open=True,
-                                   doc="filter of the reference rate")
+    ref_rate_filter_hz: float = _f(1.0, "Hz", 0.0, 1e3, lo_open=True,
+                                   doc="filter of the reference rate (inertia feed-forward)")
     feedback_filter_hz: float = _f(20.0, "Hz", 0.0, 1e3,
                                    doc="2nd-order low-pass of the speed feedback; 0: none")
 

@@ -8,14 +8,18 @@ measured, see :class:`ieds_controller.pdhci.Measurement`):
     T_ref = sat(T_target + Kp e + Kd e')           e' = D{T_target} - Gain j_v,  j_v = w_v''
 
 ``derivative_on="error"`` (default) keeps the derivative of T_target in e' (the paper's literal
-``(Kp + Kd s) e``); ``"measurement"`` drops it (e' = -Gain j_v). Both have the same closed-loop
-poles (same feedback path); they differ in what T_target steps and the speed loop's output do.
+``(Kp + Kd s) e``); ``"feedback"`` differentiates only the speed loop's feedback part of
+T_target (not its load/inertia feed-forward); ``"measurement"`` drops it (e' = -Gain j_v). All
+have the same closed-loop poles (same feedback path); they differ in what T_target steps and the
+speed loop's output do.
 On the 2-DOF model of the ``paper`` set with a 1 Hz speed loop in front (load reversal
 40 -> -40 N·m, 2 % band of the half-shaft torque step) ``error`` settles in 0.07 s
 (uncontrolled 1.8 s), ``measurement`` in 0.35 s -- the slower tail is the speed loop removing
 the momentum the PD's transient left, which the derivative of the speed PI's output does quickly
 in the error form. On the 7-DOF plant (load reversal, 2 % bands): speed 1.54 -> 0.24 s, torque
-1.13 -> 0.09 s with ``error``; 0.83 s / 0.37 s with ``measurement``. The price of ``error``: the
+1.13 -> 0.09 s with ``error``; 0.40 s / 0.28 s with ``feedback``; 0.83 s / 0.37 s with
+``measurement`` -- the derivative of the load feed-forward step is a useful kick that reverses
+the shaft torque sooner. The price of ``error``: the
 speed loop's gain margin drops from ~44 dB to ~8 dB
 (:func:`ieds_controller.synthesis.synthesize_speed_pi`) and speed-sensor noise reaches T_ref
 through Kp_w Kd/tau -- hence the speed loop's feedback low-pass (:mod:`.speed_loop`). On a
@@ -61,7 +65,7 @@ from ieds_controller.synthesis import PdGains
 __all__ = ["DERIVATIVE_ON", "AccelJerkEstimator", "FilteredDerivative", "PdController",
            "PdOutput", "WheelAccelEstimator"]
 
-DERIVATIVE_ON = ("error", "measurement")
+DERIVATIVE_ON = ("error", "feedback", "measurement")
 
 
 def _check_filter(name: str, f_hz: float, dt: float) -> None:
@@ -268,7 +272,7 @@ class PdController:
         dt: loop period [s].
         accel_cutoff_hz: cut-off of the third-order acceleration/jerk estimator [Hz].
         deriv_cutoff_hz: cut-off of the derivative filter on T_target (``"error"``) [Hz].
-        derivative_on: ``"error"`` (paper) or ``"measurement"``.
+        derivative_on: ``"error"`` (paper), ``"feedback"`` or ``"measurement"``.
         enabled: ``False`` makes T_ref = T_target (the estimator still runs, so enabling later
             is bumpless).
     """
@@ -290,25 +294,32 @@ class PdController:
         self.deriv = FilteredDerivative(deriv_cutoff_hz, dt)
         self.reset(0.0, 0.0)
 
-    def reset(self, omega_rad_s: float, torque_target_nm: float = 0.0) -> None:
+    def reset(self, omega_rad_s: float, torque_target_nm: float = 0.0,
+              torque_ff_nm: float = 0.0) -> None:
         """Bumpless restart at the current speed (acceleration, jerk, derivative start at 0)."""
         self.accel.reset(omega_rad_s)
-        self.deriv.reset(torque_target_nm)
+        self.deriv.reset(torque_target_nm - (torque_ff_nm if self.derivative_on == "feedback"
+                                             else 0.0))
 
-    def step(self, torque_target_nm: float, omega_rad_s: float) -> PdOutput:
+    def step(self, torque_target_nm: float, omega_rad_s: float,
+             torque_ff_nm: float = 0.0) -> PdOutput:
         """One loop period.
 
         Args:
             torque_target_nm: T_target [N·m].
             omega_rad_s: measured vehicle-side (wheel) speed [rad/s].
+            torque_ff_nm: the feed-forward part of T_target (``"feedback"`` does not
+                differentiate it) [N·m].
         """
         a, j = self.accel.step(omega_rad_s)
         g = self.gains
         e = torque_target_nm - g.gain * a
         de = -g.gain * j
-        dt_target = self.deriv.step(torque_target_nm)
-        if self.derivative_on == "error":
-            de += dt_target
+        don = self.derivative_on
+        if don == "error":
+            de += self.deriv.step(torque_target_nm)
+        elif don == "feedback":
+            de += self.deriv.step(torque_target_nm - torque_ff_nm)
         if self.enabled:
             t = torque_target_nm + g.kp * e + g.kd * de
         else:

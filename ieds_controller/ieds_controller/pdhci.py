@@ -353,7 +353,7 @@ class PdHciController:
             wv = self._vw * omega_wheel_rad_s + (1.0 - self._vw) * omega_vehicle_rad_s
         fb = self._w_m * omega_m_rad_s + self._w_w * wv
         sp = self.speed.step(speed_ref_rad_s, fb, load_torque_nm, self._last_sat)
-        pdo = self.pd.step(sp.torque_target_nm, wv)
+        pdo = self.pd.step(sp.torque_target_nm, wv, sp.feedforward_nm)
         self._last_sat = pdo.saturation
         if self.hci_active:
             ho = self.hci.step(harmonic_current, omega_e_rad_s, i_dq_a)

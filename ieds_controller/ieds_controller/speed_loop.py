@@ -20,7 +20,10 @@ Feed-forward (known quantities, no feedback): the load torque the dynamometer is
 through the PD's static law so that T_ref equals T_m* in steady state and at constant
 acceleration: ``T_ff = (T_m* + Kp Gain a_w*)/(1 + Kp)`` with ``a_w* = w_ref'/ig`` (Kp = 0 without
 PD). ``w_ref'`` is a first-order-filtered difference of the reference (cut-off
-``ref_rate_filter_hz``), so a reference step does not make an impulse.
+``ref_rate_filter_hz``, default 1 Hz), so a reference step does not make an impulse and a ramp
+corner does not make a T_target step: with the PD's derivative on the error (the paper's form)
+a 10 Hz filter let the run-up's ramp corners kick T_ref to +-T_max on the 7-DOF plant; at 1 Hz
+T_ref stays within -18..66 N·m.
 
 Feedback filter: the feedback passes a second-order Butterworth low-pass (``feedback_filter_hz``,
 default 20 Hz; 0 disables it) before the PI. The loop needs only ~1 Hz, and the measured speeds
@@ -82,7 +85,7 @@ class SpeedLoop:
 
     def __init__(self, gains: SpeedPiGains, torque_limit_nm: float, dt: float = 1e-3, *,
                  pd: PdGains | None = None, ratio: float = 1.0, load_feedforward: bool = True,
-                 inertia_feedforward: bool = True, ref_rate_filter_hz: float = 10.0,
+                 inertia_feedforward: bool = True, ref_rate_filter_hz: float = 1.0,
                  feedback_filter_hz: float = 20.0) -> None:
         for name, v in (("torque_limit_nm", torque_limit_nm), ("dt", dt), ("ratio", ratio),
                         ("ref_rate_filter_hz", ref_rate_filter_hz)):

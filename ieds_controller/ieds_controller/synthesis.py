@@ -246,10 +246,10 @@ def closed_loop_tf(plant: Reduction2Dof | dict, gains: PdGains, *,
     den = np.array([1.0 + g * kd * b1, a1 + g * (kp * b1 + kd * b0), a0 + g * kp * b0])
     if derivative_on == "error":
         num = np.array([kd * b1, (1.0 + kp) * b1 + kd * b0, (1.0 + kp) * b0])
-    elif derivative_on == "measurement":
+    elif derivative_on in ("measurement", "feedback"):   # from T_target's feed-forward part
         num = np.array([0.0, (1.0 + kp) * b1, (1.0 + kp) * b0])
     else:
-        raise SynthesisError(f"derivative_on must be 'error' or 'measurement', "
+        raise SynthesisError(f"derivative_on must be 'error', 'feedback' or 'measurement', "
                              f"got {derivative_on!r}")
     return num / den[0], den / den[0]
 
@@ -298,7 +298,8 @@ def torque_ref_over_target(plant: Reduction2Dof | dict, gains: PdGains | None, s
     b1, b0, a1, a0 = _coeffs(plant)
     g = (b1 * s + b0) / (s * s + a1 * s + a0)
     c = gains.kp + gains.kd * s / (deriv_tau_s * s + 1.0)
-    top = 1.0 + c if derivative_on == "error" else 1.0 + gains.kp   # speed-PI path
+    # speed-PI path: "feedback" differentiates the PI output like "error"
+    top = 1.0 + c if derivative_on in ("error", "feedback") else 1.0 + gains.kp
     return top / (1.0 + gains.gain * c * g)
 
 

@@ -199,3 +199,16 @@ def test_accel_jerk_estimator() -> None:
     assert abs(j487) < 1e-3 * (2 * math.pi * 487.0) ** 2
     _, jlow = est.frequency_response(5.0)
     assert abs(jlow) == pytest.approx((2 * math.pi * 5.0) ** 2, rel=0.01)
+
+
+def test_feedback_derivative_skips_the_feedforward_part() -> None:
+    g = synthesize_pd(Reduction2Dof.table5())
+    pd = PdController(g, 1e6, DT, derivative_on="feedback")
+    pd.reset(30.0, 10.0, torque_ff_nm=10.0)
+    pd.step(10.0, 30.0, 10.0)
+    # a feed-forward step: proportional only
+    jump = pd.step(20.0, 30.0, 20.0).torque_ref_nm - (1 + g.kp) * 10.0
+    assert jump == pytest.approx((1 + g.kp) * 10.0)
+    # a step of the feedback (speed-PI) part: the derivative kick
+    jump2 = pd.step(25.0, 30.0, 20.0).torque_ref_nm - (1 + g.kp) * 20.0
+    assert jump2 > (1 + g.kp) * 5.0 + 100

@@ -88,7 +88,8 @@ def test_tracks_ramp_and_rejects_unknown_load(red) -> None:
     j = g.inertia_kgm2
     ramp = 20.0        # rad/s²
     for fb_hz, tol in ((0.0, 0.05), (20.0, 0.3)):
-        loop = SpeedLoop(g, 180.0, DT, ratio=red.ig, feedback_filter_hz=fb_hz)
+        loop = SpeedLoop(g, 180.0, DT, ratio=red.ig, feedback_filter_hz=fb_hz,
+                         ref_rate_filter_hz=10.0)
         loop.reset(0.0, 0.0)
         res = _rigid_sim(loop, j, 6000, lambda t: ramp * min(t, 4.0), lambda t: 0.0)
         # inertia feed-forward: the ramp is followed with a small error (the feedback filter's

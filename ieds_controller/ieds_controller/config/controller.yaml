@@ -13,7 +13,8 @@
       gain: 1.5                # Gain on the wheel angular acceleration [N·m per rad/s²]
       zeta: 1.0                # target damping ratio
       omega_rad_s: 0.0         # target natural frequency; 0: the plant's wn
-      derivative_on: error     # error: (Kp + Kd s) e as the paper | measurement: Kd on -Gain a only
+      derivative_on: error     # error: (Kp + Kd s) e as the paper | feedback: e without the
+                               # feed-forward part | measurement: -Gain a only (pd.py)
       accel_cutoff_hz: 100.0   # acceleration/jerk estimator, 3rd-order Butterworth
       deriv_cutoff_hz: 150.0   # derivative filter s/(tau s + 1) on T_target
     hci:                       # 5th/7th harmonic current injection (paper Section 3.1)
@@ -37,5 +38,5 @@
       feedback: rigid_body     # rigid_body (does not see the torsional mode) | motor | wheel
       load_feedforward: true   # the dynamometer's commanded load torque
       inertia_feedforward: true
-      ref_rate_filter_hz: 10.0
+      ref_rate_filter_hz: 1.0  # smooth inertia feed-forward: ramp corners must not kick the PD
       feedback_filter_hz: 20.0 # 2nd-order low-pass of the feedback (drivetrain vibration)
