@@ -84,8 +84,10 @@ class Listener:
         for name, msgtype in topics.items():
             pkg, _, cls = msgtype.partition("/msg/")
             mcls = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
-            # best effort matches any publisher; deep history so nothing is overwritten
-            qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.BEST_EFFORT)
+            # deep history so nothing is overwritten; best effort where the bag recorded it
+            rel = (ReliabilityPolicy.BEST_EFFORT if name == T.JOINT_STATES
+                   else ReliabilityPolicy.RELIABLE)
+            qos = QoSProfile(depth=5000, reliability=rel)
             self.node.create_subscription(mcls, name, self._cb(name), qos, raw=True)
         self.node.create_subscription(Clock, T.CLOCK, self._on_clock,
                                       QoSProfile(depth=5000), raw=True)
@@ -202,7 +204,8 @@ def test_recorded_qos_and_rate_zero(bag):
         # the messages received are the bag's first ones, in order
         n = len(lis.got[T.JOINT_STATES])
         assert lis.got[T.JOINT_STATES] == recorded[T.JOINT_STATES][:n]
-        # rate 0: as fast as possible; the reliable topic still arrives complete
+        # rate 0: as fast as possible; the reliable topic arrives complete (a best-effort one
+        # may lose messages at this rate)
         lis.got[T.MOTOR_TORQUE].clear()
         lis.got[T.JOINT_STATES].clear()
         p = _player(path, domain, "--rate", "0", "--topics", T.JOINT_STATES, T.MOTOR_TORQUE,

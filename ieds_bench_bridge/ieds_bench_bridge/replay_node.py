@@ -10,8 +10,11 @@ the publishers, the waiting and the signals.
 
 - ``rate`` R: R x real time; 0: as fast as possible.
 - SIGINT/SIGTERM set a flag (rclpy's own handlers are not installed); the loop notices within
-  50 ms (at once at rate 0), stops publishing, waits briefly for the reliable publishers' last
-  messages to be acknowledged and exits with status 0. A second signal interrupts at once.
+  50 ms (at once at rate 0), stops publishing, waits at most 0.5 s for the reliable publishers'
+  last messages to be acknowledged and exits with status 0. A second signal interrupts at once.
+- At the end of a complete pass the player waits (up to ``ack_timeout_s``) until the reliable
+  subscribers acknowledged everything: Fast DDS repairs samples lost in a burst on its periodic
+  heartbeat (3 s), so this can add up to ~3 s, and without it the tail of a fast replay is lost.
 - Every process stays on this machine: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to
   ``LOCALHOST``; ``domain_id`` sets ``ROS_DOMAIN_ID``.
 - The bag is opened before rclpy starts, so a missing or truncated bag is a clear error
@@ -47,6 +50,7 @@ from ieds_bench_bridge.replay import (
 
 NS = 1_000_000_000
 MAX_SLEEP_S = 0.05  # longest single wait: signals are noticed within this
+INTERRUPT_ACK_S = 0.5  # acknowledgement wait after SIGINT/SIGTERM [s]
 
 __all__ = ["ReplaySummary", "main", "run_replay", "to_rclpy_qos"]
 
@@ -154,7 +158,8 @@ def run_replay(
     domain_id: int | None = None,
     wait_subscribers_s: float = 0.0,
     delay_s: float = 0.0,
-    ack_timeout_s: float = 2.0,
+    ack_timeout_s: float = 10.0,
+    queue: int = 1000,
     progress: bool = True,
     stream: TextIO | None = None,
     progress_every_s: float = 0.5,
@@ -171,7 +176,16 @@ def run_replay(
             has a subscriber (0: do not wait).
         delay_s: then wait this long [s] (discovery of late subscribers).
         ack_timeout_s: at the end, wait up to this long [s] for the reliable publishers' last
-            messages to be acknowledged.
+            messages to be acknowledged (returns as soon as they are; Fast DDS repairs lost
+            samples on its periodic heartbeat, 3 s, so keep this above that).
+        queue: publisher history depth of the volatile keep-last topics: at least this many
+            messages (the recorded depth if larger). A burst at rate 0 can overflow the
+            receiving side's shared-memory queue; the lost samples are resent from this history
+            when the subscriber asks, so a reliable subscriber loses nothing as long as fewer
+            than ``queue`` messages of a topic are unacknowledged (with the recorded depth of
+            10 they were lost: measured, docs/bags.md). Depth is not part of QoS matching, so
+            this changes nothing about which subscribers connect; transient-local topics keep
+            their recorded depth (it is what a late joiner receives).
         progress: print the progress line on ``stream`` (default stderr).
         stream: where the progress and notes go.
         progress_every_s: wall time between progress lines [s].
@@ -189,6 +203,8 @@ def run_replay(
     out = sys.stderr if stream is None else stream
     if wait_subscribers_s < 0 or delay_s < 0:
         raise ReplayError("--wait-subscribers and --delay must be >= 0 s")
+    if queue < 1:
+        raise ReplayError(f"--queue must be >= 1, got {queue}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
         reader = BagReader(bag, recover=recover)
@@ -204,7 +220,7 @@ def run_replay(
                               f"chosen, and --no-clock)")
         return _play(reader, plans, opts, summary, domain_id=domain_id,
                      wait_subscribers_s=wait_subscribers_s, delay_s=delay_s,
-                     ack_timeout_s=ack_timeout_s, progress=progress, out=out,
+                     ack_timeout_s=ack_timeout_s, queue=queue, progress=progress, out=out,
                      progress_every_s=progress_every_s)
     finally:
         reader.close()
@@ -212,7 +228,7 @@ def run_replay(
 
 def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
           summary: ReplaySummary, *, domain_id: int | None, wait_subscribers_s: float,
-          delay_s: float, ack_timeout_s: float, progress: bool, out: TextIO,
+          delay_s: float, ack_timeout_s: float, queue: int, progress: bool, out: TextIO,
           progress_every_s: float) -> ReplaySummary:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if domain_id is not None:
@@ -233,9 +249,15 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
             if cls is None:
                 summary.notes.append(f"{p.name}: type {p.msgtype} not installed here: skipped")
                 continue
-            pubs[p.name] = node.create_publisher(cls, p.name, to_rclpy_qos(p.qos))
-            summary.topics[p.name] = {"type": p.msgtype, "qos": p.qos.as_dict(),
-                                      "qos_source": p.qos_source, "count": p.count}
+            q = p.qos
+            depth = q.depth
+            if q.history == "keep_last" and q.durability == "volatile":
+                depth = max(depth, queue)
+            pubs[p.name] = node.create_publisher(
+                cls, p.name, to_rclpy_qos(QosSpec(q.reliability, q.durability, depth, q.history)))
+            summary.topics[p.name] = {"type": p.msgtype, "qos": q.as_dict(),
+                                      "qos_source": p.qos_source, "count": p.count,
+                                      "publisher_depth": depth}
             summary.sent[p.name] = 0
         clock_pub = None
         if opts.clock:
@@ -262,7 +284,9 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
                     if p.name in pubs and p.qos.reliability == "reliable"]
         if clock_pub is not None:
             reliable.append(clock_pub)
-        summary.acked = _wait_acked(reliable, ack_timeout_s)
+        # interrupted: the user wants out; the unacknowledged tail gets a short grace only
+        summary.acked = _wait_acked(reliable, min(ack_timeout_s, INTERRUPT_ACK_S)
+                                    if summary.interrupted else ack_timeout_s)
     finally:
         stop.restore()
         if node is not None:
@@ -367,7 +391,7 @@ def play_from_args(args: Any) -> int:
     """Run a replay from parsed arguments; prints the JSON summary with ``args.json``."""
     summary = run_replay(args.bag, options_from_args(args), recover=args.recover,
                          domain_id=args.domain_id, wait_subscribers_s=args.wait_subscribers,
-                         delay_s=args.delay, progress=not args.quiet)
+                         delay_s=args.delay, queue=args.queue, progress=not args.quiet)
     if getattr(args, "json", False):
         print(json.dumps(summary.as_dict(), indent=2), flush=True)
     return 0

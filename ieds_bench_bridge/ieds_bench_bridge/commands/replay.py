@@ -45,6 +45,10 @@ def add_playback_arguments(p: argparse.ArgumentParser) -> None:
                    help="wait up to S seconds until every replayed topic has a subscriber")
     p.add_argument("--delay", type=float, default=0.0, metavar="S",
                    help="wait S seconds before playing (discovery)")
+    p.add_argument("--queue", type=int, default=1000, metavar="N",
+                   help="publisher history of volatile topics: at least N messages (default "
+                        "1000), so samples lost in a burst at --rate 0 can be resent to "
+                        "reliable subscribers")
     p.add_argument("--domain-id", type=int, default=None, metavar="N",
                    help="ROS_DOMAIN_ID for the player (default: the environment's)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
