@@ -424,6 +424,9 @@ CUSTOM_MODE = "ieds.controller.mode"
 CUSTOM_CONFIG = "ieds.controller.config"
 CUSTOM_PLANT = "ieds.controller.plant_parameter_set"
 CONTROLLER_DIAG_NAME = "controller_node"
+#: ``ieds launch --record`` stores ``ieds.controller=<mode or 'default'>``.
+LAUNCH_MODE_KEY = "ieds.controller"
+_MODES = ("none", "pd", "hci", "pd-hci")
 
 
 def controller_custom_data(config: Any, plant_parameter_set: str = "paper") -> dict[str, str]:
@@ -468,8 +471,9 @@ def recorded_controller(reader: BagReader) -> RecordedController:
     """The controller mode/configuration a bag recorded.
 
     First the metadata ``custom_data`` (:data:`CUSTOM_MODE`, :data:`CUSTOM_CONFIG`,
-    :data:`CUSTOM_PLANT`), then the controller node's ``/diagnostics`` status (its ``mode`` and
-    ``resets`` values), which every bag recorded with the node has at 1 Hz.
+    :data:`CUSTOM_PLANT`; or ``ieds.controller`` as ``ieds launch --record`` writes it), then
+    the controller node's ``/diagnostics`` status (its ``mode`` and ``resets`` values), which
+    every bag recorded with the node has at 1 Hz.
     """
     rec = RecordedController()
     cd = reader.custom_data
@@ -488,6 +492,8 @@ def recorded_controller(reader: BagReader) -> RecordedController:
             rec.mode, rec.source = flat["mode"], "custom_data"
     if cd.get(CUSTOM_PLANT):
         rec.plant_parameter_set = cd[CUSTOM_PLANT]
+    if rec.mode is None and cd.get(LAUNCH_MODE_KEY) in _MODES:
+        rec.mode, rec.source = cd[LAUNCH_MODE_KEY], "custom_data"   # written by ieds launch
     info = reader.topics.get(T.DIAGNOSTICS)
     if info is None or not info.count:
         return rec

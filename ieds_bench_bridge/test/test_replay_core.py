@@ -214,6 +214,18 @@ def test_mode_from_diagnostics_or_the_option(tmp_path):
     write_recording(p_none, s, cmds, mode=None)
     with pytest.raises(ReplayError, match="--controller"):
         rerun_controller(p_none)
+    # what `ieds launch --record` stores
+    p_launch = tmp_path / "launch"
+    with BagWriter(p_launch, [T.DIAGNOSTICS],
+                   custom_data={"ieds.controller": "pd", "ieds.mode": "lockstep"}) as w:
+        w.write(T.DIAGNOSTICS, 0, T.diagnostic_array(0))
+    with BagReader(p_launch) as r:
+        assert recorded_controller(r).mode == "pd"
+    with BagWriter(tmp_path / "launch_default", [T.DIAGNOSTICS],
+                   custom_data={"ieds.controller": "default"}) as w:
+        w.write(T.DIAGNOSTICS, 0, T.diagnostic_array(0))
+    with BagReader(tmp_path / "launch_default") as r:
+        assert recorded_controller(r).mode is None
     res = rerun_controller(p_none, RerunOptions(controller="pd", params="paper"))
     assert res.passed and res.setup.mode_source == "--controller"
     assert res.setup.plant_source == "--params"
