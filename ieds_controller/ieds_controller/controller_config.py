@@ -107,7 +107,7 @@ class PdConfig(_Validated):
                                 "feed-forward part of T_target; -Gain a_v only")
     accel_cutoff_hz: float = _f(100.0, "Hz", 0.0, lo_open=True,
                                 doc="acceleration/jerk estimator (3rd-order Butterworth) cut-off")
-    deriv_cutoff_hz: float = _f(150.0, "Hz", 0.0, lo_open=True,
+    deriv_cutoff_hz: float = _f(60.0, "Hz", 0.0, lo_open=True,
                                 doc="derivative filter on T_target (derivative_on: error)")
 
 

@@ -16,14 +16,15 @@ On the 2-DOF model of the ``paper`` set with a 1 Hz speed loop in front (load re
 40 -> -40 N·m, 2 % band of the half-shaft torque step) ``error`` settles in 0.07 s
 (uncontrolled 1.8 s), ``measurement`` in 0.35 s -- the slower tail is the speed loop removing
 the momentum the PD's transient left, which the derivative of the speed PI's output does quickly
-in the error form. On the 7-DOF plant (load reversal, 2 % bands): speed 1.54 -> 0.24 s, torque
-1.13 -> 0.09 s with ``error``; 0.40 s / 0.28 s with ``feedback``; 0.83 s / 0.37 s with
-``measurement`` -- the derivative of the load feed-forward step is a useful kick that reverses
-the shaft torque sooner. The price of ``error``: the
-speed loop's gain margin drops from ~44 dB to ~8 dB
-(:func:`ieds_controller.synthesis.synthesize_speed_pi`) and speed-sensor noise reaches T_ref
-through Kp_w Kd/tau -- hence the speed loop's feedback low-pass (:mod:`.speed_loop`). On a
-bench with a noisy speed signal consider ``measurement``.
+in the error form. On the 7-DOF plant (``ieds simulate load_reversal``, its metrics: torque
++-2 % of the step, speed oscillation 3-40 Hz within 3 rpm): torque 1.13 -> 0.09 s, speed
+1.33 -> 0.13 s with ``error`` (f_d = 60 Hz); ``feedback`` and ``measurement`` settle 3-4x
+slower -- the derivative of the load feed-forward step is a useful kick that reverses the shaft
+torque sooner. The price of ``error``: the derivative also acts on the speed PI's output, so
+the speed loop's gain margin drops from ~44 dB to ~19 dB (with the 60 Hz derivative filter and
+the 20 Hz feedback filter; :func:`ieds_controller.synthesis.synthesize_speed_pi`) and
+speed-sensor noise reaches T_ref through Kp_w Kd/tau -- hence the speed loop's feedback
+low-pass (:mod:`.speed_loop`). On a bench with a noisy speed signal consider ``measurement``.
 
 Filters (Tustin, cut-offs pre-warped):
 
@@ -34,7 +35,10 @@ Filters (Tustin, cut-offs pre-warped):
   set's third drivetrain mode (~488 Hz, excited by the stage-2 mesh at 3000 rpm) sits just
   below it, and a first design (2nd-order acceleration filter + differentiated acceleration)
   made the loop oscillate there at +-T_max on the 7-DOF plant (spill-over).
-* derivative of T_target (``error`` only): ``s/(tau s + 1)``, ``tau = 1/(2 pi f_d)``, f_d = 150 Hz.
+* derivative of T_target (``error``/``feedback``): ``s/(tau s + 1)``, ``tau = 1/(2 pi f_d)``,
+  f_d = 60 Hz. It shapes the kick a load feed-forward step gives: on the 7-DOF plant
+  (``ieds simulate load_reversal``, official metrics) the half-shaft torque settles in
+  0.09-0.11 s for f_d = 50-65 Hz, 0.20 s at 70-80 Hz and 0.28-0.33 s at 100-150 Hz.
 
 Phase lag of the acceleration estimate at 1 kHz against the ideal derivative
 (:meth:`AccelJerkEstimator.phase_lag_deg`, tested): 10.7 deg at 9.6 Hz (the Table 5 mode,
@@ -278,7 +282,7 @@ class PdController:
     """
 
     def __init__(self, gains: PdGains, torque_limit_nm: float, dt: float = 1e-3, *,
-                 accel_cutoff_hz: float = 100.0, deriv_cutoff_hz: float = 150.0,
+                 accel_cutoff_hz: float = 100.0, deriv_cutoff_hz: float = 60.0,
                  derivative_on: str = "error", enabled: bool = True) -> None:
         if derivative_on not in DERIVATIVE_ON:
             raise ControllerConfigError(

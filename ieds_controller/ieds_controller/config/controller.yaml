@@ -16,7 +16,7 @@
       derivative_on: error     # error: (Kp + Kd s) e as the paper | feedback: e without the
                                # feed-forward part | measurement: -Gain a only (pd.py)
       accel_cutoff_hz: 100.0   # acceleration/jerk estimator, 3rd-order Butterworth
-      deriv_cutoff_hz: 150.0   # derivative filter s/(tau s + 1) on T_target
+      deriv_cutoff_hz: 60.0    # derivative filter s/(tau s + 1) on T_target (pd.py)
     hci:                       # 5th/7th harmonic current injection (paper Section 3.1)
       mode: suppress           # suppress (references 0: THD) | ripple (cancel 6th-order torque)
       bandwidth_hz: 5.0        # crossover of the frame current loops (robust choice, see
