@@ -127,7 +127,8 @@ class HciConfig(_Validated):
                                           doc="inverter current loop seen as R; <0: from its "
                                               "bandwidth, 0: the loop does not see harmonics")
     lpf_hz: float = _f(0.0, "Hz", 0.0, 1e4, doc="extraction filter cut-off; 0: plant's value")
-    lpf_order: float = _f(1.0, "-", 1.0, 2.0, doc="extraction filter order assumed (1 or 2)")
+    lpf_order: float = _f(2.0, "-", 1.0, 2.0,
+                          doc="extraction filter assumed: 1 or 2 cascaded first-order stages")
     voltage_limit_v: float = _f(0.0, "V", 0.0, 1e4,
                                 doc="|u5|+|u7| limit; 0: headroom Vdc/sqrt(3) - |u_fund| from "
                                     "i_dq (without i_dq: (1 - voltage_margin) Vdc/sqrt(3))")

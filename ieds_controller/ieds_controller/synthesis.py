@@ -405,7 +405,8 @@ def synthesize_hci(params: PlantParams, *, bandwidth_hz: float = 5.0,
         inner_loop_resistance_ohm: R_inner; ``None``: ``2 pi f_bw (Ld + Lq)/2`` of the inverter
             current loop.
         lpf_hz: extraction filter cut-off; ``None``: ``params.inverter.harmonic_lpf_hz``.
-        lpf_order: 1 (first-order) or 2 (Butterworth) extraction filter, for the margins.
+        lpf_order: extraction filter as 1 or 2 cascaded first-order stages at ``lpf_hz`` (the
+            plant uses 2), for the margins.
         voltage_limit_v: limit on |u5| + |u7|; ``None``: the voltage headroom the fundamental
             leaves, ``(1 - voltage_margin) Vdc/sqrt(3)``.
     """
@@ -433,8 +434,7 @@ def synthesize_hci(params: PlantParams, *, bandwidth_hz: float = 5.0,
     def loop(w: float) -> complex:
         s = 1j * w
         c = r_h * (kpr + wc / s) + kpl
-        filt = wf / (s + wf) if lpf_order == 1 else wf * wf / (s * s + math.sqrt(2) * wf * s
-                                                             + wf * wf)
+        filt = (wf / (s + wf)) ** lpf_order
         return c / (r_h + l_h * s) * filt * np.exp(-s * td)
 
     mg = loop_margins(loop, 1e-2, math.pi / loop_period_s)

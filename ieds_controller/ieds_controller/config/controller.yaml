@@ -25,7 +25,7 @@
       coupling_input: estimate # estimate (regulator state) | measured (unstable, for comparison)
       inner_loop_resistance_ohm: -1.0  # inverter loop seen as R; -1: 2 pi f_bw (Ld+Lq)/2
       lpf_hz: 0.0              # extraction LPF assumed; 0: inverter.harmonic_lpf_hz
-      lpf_order: 1             # its order (1 or 2), for the design margins
+      lpf_order: 2             # 1 or 2 cascaded first-order stages (the plant: 2), margins
       voltage_limit_v: 0.0     # |u5| + |u7| limit; 0: headroom Vdc/sqrt(3) - |u_fund(i_dq)|
                                # (no i_dq given: (1 - voltage_margin) Vdc/sqrt(3))
       emf_feedforward: false   # add the PM-harmonic EMF from the plant parameters
