@@ -1,0 +1,142 @@
+"""ROS benchmarks: transport baseline, lockstep speed, real-time deadlines (``ieds bench``).
+
+All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``):
+
+- ``ros_pingpong_round_trips_per_s``: bare rclpy ping-pong between two processes with the
+  contract's message types (a 7-joint ``sensor_msgs/JointState`` out, a
+  ``geometry_msgs/WrenchStamped`` back), reliable keep-last 10, the fastest bare way
+  (serialized bytes and a wait set). Also ``..._typed_...`` (message objects, wait set),
+  ``..._executor_...`` (message objects, ``SingleThreadedExecutor.spin_once``) and
+  ``..._best_effort_...`` (raw, best effort).
+- ``ros_lockstep_steps_per_s``: plant + PD-HCI controller nodes in lockstep (steady scenario),
+  loop rate measured by the plant; ``ros_lockstep_vs_pingpong`` is its ratio to the ping-pong
+  rate (target >= 0.5) and ``ros_lockstep_recorded_steps_per_s`` the same with the recorder
+  (lossless flow control).
+- ``ros_realtime_deadline_miss_pct`` and ``ros_command_age_p99_ms``: 60 s at 1 kHz in real time
+  with the recorder on (``quick``: 5 s); ``ros_realtime_recorder_lost`` counts messages the
+  recorder missed.
+
+No rclpy import here: the peers are separate processes (``ieds_plant.ros_common`` and the
+nodes through :mod:`ieds_bench_bridge.launch`).
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from ieds_bench_bridge.launch import RunOptions, launch
+
+
+def _env(domain: int | None = None) -> dict[str, str]:
+    from ieds_plant.ros_common import local_ros_env, pick_domain_id
+
+    env = local_ros_env(domain_id=domain if domain is not None
+                        else pick_domain_id(os.getpid() + 7))
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def pingpong(variant: str, n: int, reliability: str = "reliable",
+             env: dict[str, str] | None = None, timeout_s: float = 120.0) -> float:
+    """Round trips per second of one ping-pong variant (two fresh processes)."""
+    env = env or _env()
+    base = [sys.executable, "-m", "ieds_plant.ros_common", "pingpong"]
+    args = [variant, str(n), reliability, str(timeout_s)]
+    pong = subprocess.Popen(base + ["pong"] + args, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        out = subprocess.run(base + ["ping"] + args, env=env, capture_output=True, text=True,
+                             timeout=timeout_s + 30)
+    finally:
+        try:
+            pong.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+            pong.wait()
+    for line in out.stdout.splitlines():
+        if line.startswith("IEDS_PINGPONG "):
+            return float(line.split()[1])
+    raise RuntimeError(f"ping-pong {variant} failed: {out.stderr.strip()[-500:]}")
+
+
+def lockstep(duration_s: float, record: bool, env: dict[str, str],
+             controller: str = "pd-hci") -> dict[str, Any]:
+    """Plant summary of a lockstep run of the steady scenario (optionally recorded)."""
+    tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-"))
+    try:
+        opts = RunOptions(scenario="steady_3000rpm_40Nm", controller=controller,
+                          mode="lockstep", duration_s=duration_s,
+                          record=str(tmp / "bag") if record else None)
+        res = launch("sim", opts, tmp / "logs", env=env, progress=False,
+                     timeout_s=120 + 20 * duration_s)
+        if res.returncode != 0:
+            raise RuntimeError(f"lockstep run failed: {res.message}")
+        out = dict(res.summary("plant_node") or {})
+        rec = res.summary("recorder_node") or {}
+        out["recorder_lost"] = rec.get("lost_in_transport", 0)
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0) -> dict[str, Any]:
+    """Plant summary of a real-time run with the recorder on."""
+    tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-rt-"))
+    try:
+        opts = RunOptions(scenario="steady_3000rpm_40Nm", controller="pd-hci",
+                          mode="realtime", duration_s=duration_s, rate_hz=rate_hz,
+                          record=str(tmp / "bag"))
+        res = launch("sim", opts, tmp / "logs", env=env, progress=False,
+                     timeout_s=120 + 2 * duration_s)
+        if res.returncode != 0:
+            raise RuntimeError(f"real-time run failed: {res.message}")
+        out = dict(res.summary("plant_node") or {})
+        rec = res.summary("recorder_node") or {}
+        out["recorder_lost"] = rec.get("lost_in_transport", 0)
+        out["recorder_messages"] = rec.get("messages", 0)
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run(quick: bool) -> dict[str, float]:
+    """The ROS benchmark numbers (module docstring)."""
+    env = _env()
+    n = 2000 if quick else 10000
+    res: dict[str, float] = {}
+    res["ros_pingpong_round_trips_per_s"] = pingpong("raw", n, env=env)
+    res["ros_pingpong_typed_round_trips_per_s"] = pingpong("typed", n, env=env)
+    res["ros_pingpong_executor_round_trips_per_s"] = pingpong("executor", n // 2, env=env)
+    res["ros_pingpong_best_effort_round_trips_per_s"] = pingpong("raw", n, "best_effort",
+                                                                 env=env)
+    ls = lockstep(2.0 if quick else 5.0, False, env)
+    res["ros_lockstep_steps_per_s"] = float(ls.get("steps_per_s") or 0.0)
+    # the same run's baseline, measured right after (the machine's load changes)
+    pp_after = pingpong("raw", n, env=env)
+    pp = max(res["ros_pingpong_round_trips_per_s"], pp_after)
+    res["ros_pingpong_round_trips_per_s"] = pp
+    res["ros_lockstep_vs_pingpong"] = res["ros_lockstep_steps_per_s"] / pp if pp else 0.0
+    lr = lockstep(2.0 if quick else 5.0, True, env)
+    res["ros_lockstep_recorded_steps_per_s"] = float(lr.get("steps_per_s") or 0.0)
+    res["ros_lockstep_recorder_lost"] = float(lr.get("recorder_lost") or 0)
+    rt = realtime(5.0 if quick else 60.0, env)
+    res["ros_realtime_duration_s"] = float(rt.get("sim_time_s") or 0.0)
+    res["ros_realtime_deadline_miss_pct"] = float(rt.get("deadline_miss_pct") or 0.0)
+    res["ros_realtime_late_commands"] = float(rt.get("late_commands") or 0)
+    res["ros_realtime_overruns"] = float(rt.get("overruns") or 0)
+    res["ros_command_age_p99_ms"] = float(rt.get("command_age_ms_p99") or 0.0)
+    res["ros_command_age_p50_ms"] = float(rt.get("command_age_ms_p50") or 0.0)
+    res["ros_round_trip_p99_ms"] = float(rt.get("round_trip_ms_p99") or 0.0)
+    res["ros_realtime_recorder_lost"] = float(rt.get("recorder_lost") or 0)
+    return res
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(quick="--quick" in sys.argv), indent=2))

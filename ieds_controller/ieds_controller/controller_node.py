@@ -1,0 +1,380 @@
+"""rclpy controller node: :class:`ieds_controller.pdhci.PdHciController` over ROS.
+
+Per state (``/ieds/drivetrain/joint_states`` and ``/ieds/motor/harmonic_current`` with the same
+stamp t_k) the node evaluates the scenario at the scenario time, runs one controller step and
+answers, all stamped t_k, in this order:
+
+1. ``/ieds/bench/load_torque`` (only when the scenario's load changes: the dynamometer command),
+2. ``/ieds/command/speed_reference`` (x = speed reference, y = scenario load),
+3. ``/ieds/command/harmonic_voltage``,
+4. ``/ieds/command/motor_torque`` (torque.z = T_ref, force.x = T_target, force.y = PD
+   correction).
+
+The control law is all in :mod:`ieds_controller.pdhci`; the node translates and keeps time.
+Scenario time is ``stamp - first stamp``: sim time from 0 in lockstep (``use_sim_time``), wall
+time since the first state in real time (a restarted controller restarts the scenario there).
+When the state stamps jump by more than ``state_timeout_s`` (periods missing) or go backwards
+(plant restarted) the controller is reset bumplessly: the integrators restart so that the first
+T_ref equals the motor torque being measured (joint_states effort[motor]).
+
+Every setting is a ROS parameter: the controller configuration (``config/controller.yaml``,
+:class:`ieds_controller.controller_config.ControllerConfig`, validated on set with its
+message) and the node settings (``config/controller_node.yaml``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from ieds_controller.controller_config import (
+    ControllerConfig,
+    load_controller_config,
+)
+from ieds_controller.errors import ControllerConfigError, IedsControllerError, ScenarioError
+from ieds_controller.pdhci import Measurement, PdHciController
+from ieds_controller.scenarios import Scenario, load_scenario
+from ieds_plant import ros_common as rc
+from ieds_plant.errors import ParameterError
+from ieds_plant.params import load_params
+
+NS = rc.NS
+EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
+_SECTIONS = ("pd", "hci", "speed")
+
+
+class ConfigError(IedsControllerError):
+    """Invalid node configuration (exit code 2)."""
+
+
+def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
+    """``{"pd.gain": (value, ParameterDescriptor)}`` from the configuration's field metadata."""
+    out: dict[str, tuple[Any, Any]] = {}
+
+    def add(prefix: str, obj: Any) -> None:
+        for f in dataclasses.fields(obj):
+            if f.name in _SECTIONS and prefix == "":
+                add(f"{f.name}.", getattr(obj, f.name))
+                continue
+            md = f.metadata
+            val = getattr(obj, f.name)
+            desc = f"{md.get('doc', f.name)} [{md.get('unit', '-')}]"
+            if isinstance(f.default, bool):
+                out[prefix + f.name] = (bool(val), rc.descriptor(desc))
+            elif isinstance(f.default, str):
+                out[prefix + f.name] = (val, rc.descriptor(desc, choices=md.get("choices")))
+            elif isinstance(f.default, int):
+                out[prefix + f.name] = (int(val), rc.descriptor(
+                    desc, lo=md.get("lo"), hi=md.get("hi"), integer=True))
+            else:
+                out[prefix + f.name] = (float(val), rc.descriptor(
+                    desc, lo=md.get("lo"), hi=md.get("hi"),
+                    additional="lower bound excluded" if md.get("lo_open") else ""))
+
+    add("", cfg)
+    return out
+
+
+class ControllerNode(Node):
+    """The controller node (module docstring)."""
+
+    def __init__(self, stop: rc.StopFlag) -> None:
+        super().__init__("controller_node")
+        self.stop = stop
+        d = rc.declare
+        self.scenario_name = d(self, "scenario", "",
+                               "scenario name or YAML path (speed reference and load "
+                               "profiles); empty: constant speed_reference_rad_s and "
+                               "load_torque_nm", read_only=True)
+        self.plant_set = d(self, "plant_parameter_set", "paper",
+                           "plant parameters the gains are synthesised for (paper | "
+                           "consistent | YAML path); must match the plant", read_only=True)
+        self.const_ref = d(self, "speed_reference_rad_s", 0.0,
+                           "speed reference without a scenario [rad/s]", lo=-2000.0, hi=2000.0)
+        self.const_load = d(self, "load_torque_nm", 0.0,
+                            "load torque without a scenario, motor side [N·m]",
+                            lo=-1000.0, hi=1000.0)
+        self.state_timeout = d(self, "state_timeout_s", 0.05,
+                               "a gap this long in the state stamps (periods missing) -> "
+                               "bumpless reset [s]; stamp time, so a paused lockstep run "
+                               "stays deterministic", lo=0.001, hi=60.0)
+        self.diag_period = d(self, "diagnostics_period_s", 1.0,
+                             "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
+        self.publish_load = d(self, "publish_load_torque", True,
+                              "publish the scenario's load on /ieds/bench/load_torque (the "
+                              "dynamometer command) when it changes", read_only=True)
+        # controller configuration, every field a parameter
+        base = load_controller_config()
+        self._cfg_keys: list[str] = []
+        for key, (val, desc) in config_descriptors(base).items():
+            rc.coerce_override(self, key, val)
+            try:
+                self.declare_parameter(key, val, desc)
+            except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
+                raise ConfigError(f"parameter {key}: {exc} (expected a {type(val).__name__} "
+                                  f"like {val!r})") from None
+            self._cfg_keys.append(key)
+        try:
+            self.cfg = ControllerConfig.from_flat(self._cfg_values({}))
+            self.plant_params = load_params(self.plant_set, warn=False)
+            self.scenario: Scenario | None = (load_scenario(self.scenario_name)
+                                              if self.scenario_name else None)
+            self.ctrl = PdHciController(self.plant_params, config=self.cfg)
+        except (ControllerConfigError, ParameterError, ScenarioError) as exc:
+            raise ConfigError(str(exc)) from None
+        self._pending_cfg: ControllerConfig | None = None
+        self._warm_up()
+        self.add_on_set_parameters_callback(self._on_set)
+        self._make_io()
+        self.t0 = -1
+        self.answered = -1
+        self.last_state_rx = 0
+        self.resets = 0
+        self.states = 0
+        self.commands = 0
+        self.unmatched = 0
+        self.compute = rc.RingStats(8192)
+        self.sat_torque = 0
+        self.last_load: float | None = None
+        self.t_ref = 0.0
+        self.last = None
+
+    def _warm_up(self) -> None:
+        """Run the step path on a scratch controller so the first real periods are not slow
+        (first-call costs of numpy and the scenario lookups)."""
+        c = PdHciController(self.plant_params, config=self.cfg)
+        w = 300.0
+        meas = Measurement(0.0, w, w / self.plant_params.kinematic_ratio, np.zeros(4), 4 * w,
+                           w, 0.0)
+        c.reset(meas, torque_nm=0.0)
+        for k in range(200):
+            t = k * self.cfg.loop_period_s
+            if self.scenario is not None:
+                self.scenario.speed_ref(t)
+                self.scenario.load_torque(t)
+            c.step_values(t, w, meas.omega_wheel_rad_s, self.hc if hasattr(self, "hc")
+                          else np.zeros(4), 4 * w, w, 0.0, None)
+
+    def _cfg_values(self, new: dict[str, Any]) -> dict[str, Any]:
+        return {k: new[k] if k in new else self.get_parameter(k).value for k in self._cfg_keys}
+
+    def _on_set(self, params: list[Parameter]) -> Any:
+        new = {p.name: p.value for p in params if p.name in self._cfg_keys}
+        if new:
+            try:
+                cfg = ControllerConfig.from_flat(self._cfg_values(new))
+                PdHciController(self.plant_params, config=cfg)   # gains must synthesise
+            except (ControllerConfigError, ValueError) as exc:
+                return rc.refuse(str(exc))
+            self._pending_cfg = cfg
+        for p in params:
+            if p.name == "speed_reference_rad_s":
+                self.const_ref = p.value
+            elif p.name == "load_torque_nm":
+                self.const_load = p.value
+            elif p.name == "state_timeout_s":
+                self.state_timeout = p.value
+        return rc.accept()
+
+    # ---- io --------------------------------------------------------------------------------
+    def _make_io(self) -> None:
+        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from sensor_msgs.msg import JointState
+
+        cp = self.create_publisher
+        self.pub_load = cp(WrenchStamped, rc.LOAD_TORQUE, rc.COMMAND_QOS)
+        self.pub_sr = cp(Vector3Stamped, rc.SPEED_REFERENCE, rc.COMMAND_QOS)
+        self.pub_hv = cp(JointState, rc.HARMONIC_VOLTAGE, rc.COMMAND_QOS)
+        self.pub_tq = cp(WrenchStamped, rc.MOTOR_TORQUE, rc.COMMAND_QOS)
+        self.diag = rc.Diagnostics(self, "ieds/controller_node")
+        self.m_load = rc.wrench_stamped_layout().buffer()
+        self.m_sr = rc.vector3_stamped_layout().buffer()
+        self.m_hv = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 0, 0).buffer()
+        self.m_tq = rc.wrench_stamped_layout().buffer()
+        self.loop = rc.FastLoop(self)
+        self.r_js = rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7)
+        self.r_hc = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 1, 0)
+        self.r_dq = rc.Vector3StampedReader()
+        self.js_stamp = -1
+        self.hc_stamp = -1
+        self.dq_stamp = -1
+        self.w_m = self.w_w = self.te = self.w_e = 0.0
+        self.hc = np.zeros(4)
+        self.i_dq: tuple[float, float] | None = None
+        self.need_dq = self.cfg.hci.mode == "ripple"
+        self.bad = 0
+        state_qos = rc.STATE_QOS
+        self.sub_js = self.loop.subscribe(JointState, rc.JOINT_STATES, self._on_js, state_qos)
+        # harmonic_current is published right after joint_states: the trigger
+        self.sub_hc = self.loop.subscribe(JointState, rc.HARMONIC_CURRENT, self._on_hc,
+                                          state_qos, trigger=True)
+        self.sub_dq = (self.loop.subscribe(Vector3Stamped, rc.CURRENT_DQ, self._on_dq,
+                                           state_qos) if self.need_dq else None)
+        # the time source's /clock subscription (use_sim_time) is served in the hot loop too
+        for sub in self.subscriptions:
+            if sub.topic_name == rc.CLOCK and sub.handle.pointer not in self.loop._handlers:
+                self.loop.add(sub, lambda m, i, s=sub: s.callback(m))
+
+    def _on_js(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, pos, vel, eff = self.r_js.read(data)
+        except ValueError:
+            self.bad += 1
+            return
+        self.js_stamp = stamp
+        self.w_m, self.w_w, self.te = float(vel[0]), float(vel[5]), float(eff[0])
+        self._maybe_answer()
+
+    def _on_hc(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, pos, vel, _ = self.r_hc.read(data)
+        except ValueError:
+            self.bad += 1
+            return
+        self.hc_stamp = stamp
+        self.hc[:] = pos
+        self.w_e = float(vel[0]) if vel.size else 0.0
+        self._maybe_answer()
+
+    def _on_dq(self, data: bytes, info: dict | None) -> None:
+        stamp, v = self.r_dq.read(data)
+        self.dq_stamp = stamp
+        self.i_dq = (float(v[0]), float(v[1]))
+        self._maybe_answer()
+
+    # ---- the step --------------------------------------------------------------------------
+    def _maybe_answer(self) -> None:
+        st = self.js_stamp
+        if st != self.hc_stamp or (self.need_dq and st != self.dq_stamp):
+            return
+        if st == self.answered:
+            return
+        now = time.monotonic_ns()
+        c0 = time.perf_counter_ns()
+        restart = False
+        if st < self.answered:                # stamps went back: the plant restarted
+            restart = True
+            self.t0 = -1
+        elif self.answered >= 0 and st - self.answered > self.state_timeout * NS:
+            restart = True                    # states came back after a gap (in their time)
+        if self.t0 < 0:
+            self.t0 = st
+        self.last_state_rx = now
+        self.answered = st
+        self.states += 1
+        t_s = (st - self.t0) / NS
+        sc = self.scenario
+        if sc is not None:
+            ref, load = sc.speed_ref(t_s), sc.load_torque(t_s)
+        else:
+            ref, load = self.const_ref, self.const_load
+        if self._pending_cfg is not None:
+            self.cfg, self._pending_cfg = self._pending_cfg, None
+            self.ctrl = PdHciController(self.plant_params, config=self.cfg)
+            restart = True
+        if restart or self.states == 1:
+            meas = Measurement(t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load,
+                               self.i_dq)
+            self.ctrl.reset(meas, torque_nm=self.te)
+            if self.states > 1:
+                self.resets += 1
+                self.get_logger().warning(
+                    f"t = {t_s:.3f} s: states resumed/restarted: controller reset bumplessly "
+                    f"at T = {self.te:.2f} N·m")
+        (t_ref, t_tgt, corr, hv, sat_t, _, _, _, _, _) = self.ctrl.step_values(
+            t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq)
+        if sat_t:
+            self.sat_torque += 1
+        # answer: load (on change), speed reference, harmonic voltage, torque (last)
+        if self.publish_load and load != self.last_load:
+            m = self.m_load
+            m.set_stamp(st)
+            m["torque"][2] = load
+            self.pub_load.publish(m.tobytes())
+            self.last_load = load
+        m = self.m_sr
+        m.set_stamp(st)
+        v = m["vector"]
+        v[0], v[1] = ref, load
+        self.pub_sr.publish(m.tobytes())
+        m = self.m_hv
+        m.set_stamp(st)
+        m["position"][:] = hv
+        self.pub_hv.publish(m.tobytes())
+        m = self.m_tq
+        m.set_stamp(st)
+        f = m["force"]
+        f[0], f[1] = t_tgt, corr
+        m["torque"][2] = t_ref
+        self.pub_tq.publish(m.tobytes())
+        self.commands += 1
+        self.t_ref = t_ref
+        self.compute.add(time.perf_counter_ns() - c0)
+
+    # ---- run -------------------------------------------------------------------------------
+    def _stats(self) -> dict[str, Any]:
+        return {"mode": self.cfg.mode, "scenario": self.scenario_name or "(constant)",
+                "states": self.states, "commands": self.commands, "resets": self.resets,
+                "bad_messages": self.bad, "torque_saturated_steps": self.sat_torque,
+                "torque_ref_nm": self.t_ref,
+                "scenario_time_s": (self.answered - self.t0) / NS if self.t0 >= 0 else 0.0,
+                "compute_us_p50": self.compute.percentile(50) / 1e3,
+                "compute_us_p99": self.compute.percentile(99) / 1e3}
+
+    def run(self) -> int:
+        loop = self.loop
+        next_diag = time.monotonic() + self.diag_period
+        while not self.stop and rclpy.ok(context=self.context):
+            # wake on harmonic_current; a state still incomplete then waits on every topic
+            complete = self.js_stamp == self.hc_stamp
+            loop.spin_once(rc.MAX_WAIT_NS if complete else 2_000_000, triggers_only=complete)
+            now = time.monotonic()
+            if now >= next_diag:
+                next_diag = now + self.diag_period
+                stamp = self.answered if self.answered >= 0 else 0
+                self.diag.publish(stamp, rc.OK, "running", self._stats())
+                loop.housekeeping(force=True)
+            else:
+                loop.housekeeping()
+        stamp = self.answered if self.answered >= 0 else 0
+        self.diag.publish(stamp, rc.OK, "stopped", self._stats())
+        summary = {"node": "controller_node", **rc.json_safe(self._stats())}
+        print("IEDS_SUMMARY " + json.dumps(summary), flush=True)
+        return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``controller_node`` (``--ros-args --params-file controller.yaml``)."""
+    rc.init_ros(argv if argv is not None else sys.argv)
+    stop = rc.StopFlag()
+    node = None
+    code = EXIT_OK
+    try:
+        node = ControllerNode(stop)
+        code = node.run()
+    except ConfigError as exc:
+        print(f"controller_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_PARAMS
+    except KeyboardInterrupt:
+        code = EXIT_OK
+    except IedsControllerError as exc:
+        print(f"controller_node: error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_ERROR
+    finally:
+        if node is not None:
+            if hasattr(node, "loop"):
+                node.loop.destroy()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

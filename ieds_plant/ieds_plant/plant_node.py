@@ -1,0 +1,847 @@
+"""rclpy plant node: :class:`ieds_plant.plant.Plant` behind the ROS interface contract v1.
+
+The node translates messages to and from the plant core and paces it; the physics is all in
+:mod:`ieds_plant.plant`. Run modes (``mode`` parameter, docs/ros.md):
+
+``lockstep``
+    Publishes ``/clock`` and the states of period k stamped t_k, then waits until the
+    controller's answer stamped t_k has arrived on ``/ieds/command/motor_torque``,
+    ``/ieds/command/harmonic_voltage`` and ``/ieds/command/speed_reference`` (matched on the
+    stamps), applies it for one loop period and publishes period k+1. Deterministic and as fast
+    as the loop allows. The load is the latest ``/ieds/bench/load_torque`` stamped <= t_k; since
+    DDS does not order messages across topics, a load that disagrees with the scenario load the
+    controller reports in ``speed_reference.y`` is waited for (``load_sync_timeout_s``). A
+    controller that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3.
+``realtime``
+    Paced by the steady clock at 1 / ``solver.loop_period_s``; each period applies the newest
+    command (held if none came), stamps are wall time, no ``/clock``. Deadline misses (the
+    answer to the previous state had not arrived by the tick, or the tick started more than
+    half a period late) and the command age (state publication -> command applied, steady
+    clock) are measured and reported in ``/diagnostics``. When commands stop for
+    ``command_timeout_periods`` the node reports it at once in ``/diagnostics`` and ramps the
+    torque to the fallback; when they come back it ramps to the command (bumpless).
+
+Every setting is a declared parameter (``config/plant_node.yaml``); every plant parameter of
+:class:`ieds_plant.params.PlantParams` is one too (``motor.rs_ohm``, ``stage1.backlash_um``...),
+validated on set by ``PlantParams.with_overrides`` (refused with its message).
+
+Exit codes: 0 run complete or stopped by SIGINT/SIGTERM, 2 invalid parameters, 3 lockstep
+controller timeout, 4 startup timeout (controller or recorder never appeared), 1 other errors.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from ieds_plant import core
+from ieds_plant import ros_common as rc
+from ieds_plant.errors import IedsPlantError, ParameterError
+from ieds_plant.params import SECTIONS, PlantParams, load_params
+from ieds_plant.plant import Plant, PlantOutput
+
+NS = rc.NS
+EXIT_OK, EXIT_ERROR, EXIT_PARAMS, EXIT_LOCKSTEP_TIMEOUT, EXIT_STARTUP = 0, 1, 2, 3, 4
+MODES = ("lockstep", "realtime")
+#: Plant parameters that fix the loop structure: settable only at start.
+READ_ONLY_PLANT = ("solver.dt_s", "solver.loop_period_s")
+
+
+class ConfigError(IedsPlantError):
+    """Invalid node configuration (exit code 2)."""
+
+
+class LockstepTimeout(IedsPlantError):
+    """The controller did not answer in lockstep (exit code 3)."""
+
+
+class StartupTimeout(IedsPlantError):
+    """A peer never appeared (exit code 4)."""
+
+
+def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
+    """``{"section.field": (ROS default value, ParameterDescriptor)}`` from the field metadata.
+
+    ``None`` (base radius "from the geometry") is spelled 0.0 (ROS parameters cannot be null).
+    """
+    out: dict[str, tuple[Any, Any]] = {}
+    for sec in SECTIONS:
+        obj = getattr(params, sec)
+        for f in dataclasses.fields(obj):
+            key = f"{sec}.{f.name}"
+            val = getattr(obj, f.name)
+            md = f.metadata
+            unit = md.get("unit", "")
+            desc = f"{md.get('doc', f.name)} [{unit}]"
+            if isinstance(f.default, bool):
+                out[key] = (bool(val), rc.descriptor(desc))
+                continue
+            lo, hi = md.get("lo"), md.get("hi")
+            integer = isinstance(f.default, int)
+            extra = "lower bound excluded" if md.get("lo_open") else ""
+            if val is None:
+                val = 0.0
+                desc += " (0 = compute from the gear geometry)"
+                lo = 0.0
+            val = int(val) if integer else float(val)
+            out[key] = (val, rc.descriptor(desc, lo=lo, hi=hi, integer=integer,
+                                           read_only=key in READ_ONLY_PLANT, additional=extra))
+    return out
+
+
+def ros_to_plant_value(key: str, value: Any, params: PlantParams) -> Any:
+    """ROS parameter value -> PlantParams field value (0.0 base radius -> None)."""
+    sec, _, name = key.partition(".")
+    default = next(f.default for f in dataclasses.fields(getattr(params, sec)) if f.name == name)
+    if default is None and value == 0.0:
+        return None
+    return value
+
+
+class PlantNode(Node):
+    """The plant node (module docstring)."""
+
+    def __init__(self, stop: rc.StopFlag) -> None:
+        super().__init__("plant_node")
+        self.stop = stop
+        d = rc.declare
+        self.mode = rc.declare_choice(self, "mode", "lockstep", MODES,
+                                      "lockstep: advance when the answer arrived; realtime: "
+                                      "steady-clock paced", read_only=True)
+        self.parameter_set = d(self, "parameter_set", "paper",
+                               "plant parameter set: paper | consistent | a YAML path; the "
+                               "section.field parameters override it", read_only=True)
+        self.initial_speed = d(self, "initial_speed_rad_s", 0.0,
+                               "motor speed of the initial steady state [rad/s]",
+                               lo=-2000.0, hi=2000.0, read_only=True)
+        self.initial_load = d(self, "initial_load_nm", 0.0,
+                              "external load of the initial steady state, motor side [N·m]",
+                              lo=-1000.0, hi=1000.0, read_only=True)
+        self.road_load = d(self, "road_load", True,
+                           "apply the road-load model (false: dynamometer bench)", read_only=True)
+        self.duration_s = d(self, "duration_s", 0.0,
+                            "run length [s] of plant time; 0 = until stopped", lo=0.0, hi=1e6)
+        self.timeout_periods = d(self, "command_timeout_periods", 2.0,
+                                 "realtime: commands older than this many loop periods are a "
+                                 "fault (detected within one more period)", lo=0.5, hi=1000.0)
+        self.fallback = rc.declare_choice(self, "fallback", "zero_ramp", rc.FALLBACKS,
+                                          "torque while commands are missing")
+        self.fallback_ramp = d(self, "fallback_ramp_nm_per_s", 400.0,
+                               "zero_ramp fallback: torque slope towards 0 [N·m/s]",
+                               lo=1.0, hi=1e6)
+        self.resume_ramp = d(self, "resume_ramp_nm_per_s", 400.0,
+                             "after a fault: slope from the fallback torque to the command "
+                             "[N·m/s] (bumpless return)", lo=1.0, hi=1e6)
+        self.lockstep_timeout = d(self, "lockstep_timeout_s", 5.0,
+                                  "lockstep: wall time to wait for the answer to a state before "
+                                  "giving up (exit 3)", lo=0.01, hi=3600.0)
+        self.load_sync_timeout = d(self, "load_sync_timeout_s", 0.5,
+                                   "lockstep: wait this long for a load_torque message that "
+                                   "agrees with speed_reference.y", lo=0.0, hi=60.0)
+        self.startup_timeout = d(self, "startup_timeout_s", 30.0,
+                                 "wait this long for the controller (and recorder) to appear",
+                                 lo=0.1, hi=3600.0)
+        self.settle_s = d(self, "discovery_settle_s", 0.3,
+                          "extra wait after the peers were discovered (both sides match)",
+                          lo=0.0, hi=10.0)
+        self.wait_for_recorder = d(self, "wait_for_recorder", False,
+                                   "wait for the recorder before the first state; in lockstep "
+                                   "also never run more than recorder_window_periods ahead of "
+                                   "it (lossless bags)", read_only=True)
+        self.recorder_window = d(self, "recorder_window_periods", 200,
+                                 "lockstep flow control: periods the plant may run ahead of "
+                                 "the recorder (below the recorder's queue depth)",
+                                 lo=1, hi=100000)
+        self.publish_batches = d(self, "publish_batches", True,
+                                 "publish the full-rate current_abc_batch and torque_batch",
+                                 read_only=True)
+        self.state_reliability = rc.declare_choice(
+            self, "state_qos.reliability", "reliable", ("reliable", "best_effort"),
+            "QoS reliability of the state topics (lockstep needs reliable)", read_only=True)
+        self.state_depth = d(self, "state_qos.depth", 10, "keep-last depth of the state topics",
+                             lo=1, hi=10000, read_only=True)
+        self.diag_period = d(self, "diagnostics_period_s", 1.0,
+                             "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
+        self.progress_period = d(self, "progress_period_s", 0.5,
+                                 "period of the IEDS_PROGRESS line on stdout (0 = off) [s]",
+                                 lo=0.0, hi=60.0)
+        if self.mode == "lockstep" and self.state_reliability != "reliable":
+            raise ConfigError("lockstep needs reliable state topics: the state the controller "
+                              "answers must arrive (state_qos.reliability: reliable)")
+        # plant parameters
+        try:
+            base = load_params(self.parameter_set, warn=False)
+        except ParameterError as exc:
+            raise ConfigError(str(exc)) from None
+        for msg in base.ratio_mismatches():
+            self.get_logger().warning(msg)
+        self._plant_keys = []
+        for key, (val, desc) in plant_param_descriptors(base).items():
+            rc.coerce_override(self, key, val)
+            try:
+                self.declare_parameter(key, val, desc)
+            except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
+                raise ConfigError(f"parameter {key}: {exc} (expected a "
+                                  f"{type(val).__name__} like {val!r})") from None
+            self._plant_keys.append(key)
+        self._base = base
+        try:
+            self.params = base.with_overrides(self._plant_overrides({}))
+        except ParameterError as exc:
+            raise ConfigError(str(exc)) from None
+        self._pending_params: PlantParams | None = None
+        self.add_on_set_parameters_callback(self._on_set)
+        self.period_s = self.params.solver.loop_period_s
+        self.period_ns = int(round(self.period_s * NS))
+        self.plant = Plant(self.params)
+        self._warm_up()
+        self._make_io()
+        self.supervisor = rc.TorqueSupervisor(
+            self.period_s, self.timeout_periods * self.period_s, self.fallback,
+            self.fallback_ramp, self.resume_ramp)
+        # statistics
+        self.steps = 0
+        self.deadline_misses = 0
+        self.overruns = 0
+        self.late_commands = 0
+        self.skipped_periods = 0
+        self.command_age = rc.RingStats()
+        self.round_trip = rc.RingStats()
+        self.lockstep_wait = rc.RingStats()
+        self.work = rc.RingStats()          # realtime: tick -> states published [ns]
+        self.tick_late = rc.RingStats()     # realtime: tick lateness [ns]
+        self.recorder_waits = 0
+        self.saturated_periods = 0
+        self.events: list[dict[str, Any]] = []
+        self._loop_t0: float | None = None
+        self._loop_t1: float | None = None
+
+    # ---- parameters ------------------------------------------------------------------------
+    def _plant_overrides(self, new: dict[str, Any]) -> dict[str, Any]:
+        out = {}
+        for key in self._plant_keys:
+            val = new[key] if key in new else self.get_parameter(key).value
+            out[key] = ros_to_plant_value(key, val, self._base)
+        return out
+
+    def _on_set(self, params: list[Parameter]) -> Any:
+        new_plant: dict[str, Any] = {}
+        for p in params:
+            if p.name in self._plant_keys:
+                new_plant[p.name] = p.value
+            elif p.name == "fallback":
+                try:
+                    rc.check_choice("fallback", p.value, rc.FALLBACKS)
+                except ValueError as exc:
+                    return rc.refuse(str(exc))
+        if new_plant:
+            try:
+                cand = self._base.with_overrides(self._plant_overrides(new_plant))
+            except ParameterError as exc:
+                return rc.refuse(str(exc))
+            self._pending_params = cand
+        for p in params:
+            if p.name == "fallback":
+                self.supervisor.fallback = p.value
+            elif p.name == "fallback_ramp_nm_per_s":
+                self.supervisor.ramp = p.value * self.period_s
+            elif p.name == "resume_ramp_nm_per_s":
+                self.supervisor.resume = p.value * self.period_s
+            elif p.name == "duration_s":
+                self.duration_s = p.value
+            elif p.name == "lockstep_timeout_s":
+                self.lockstep_timeout = p.value
+            elif p.name == "command_timeout_periods":
+                self.supervisor.timeout_ns = int(p.value * self.period_s * NS)
+        return rc.accept()
+
+    def _apply_pending_params(self) -> None:
+        """Rebuild the plant with accepted new parameters, keeping its continuous state."""
+        params, self._pending_params = self._pending_params, None
+        if params is None:
+            return
+        y = self.plant.state
+        steps = self.plant._steps
+        plant = Plant(params)
+        plant.reset(self.initial_speed, self.initial_load, self.road_load)
+        plant.set_state(y)
+        plant._steps = steps
+        self.plant, self.params = plant, params
+        self.get_logger().info("plant parameters changed: plant rebuilt at t = "
+                               f"{plant.t_s:.4f} s (current-loop states restart)")
+
+    def _warm_up(self) -> None:
+        """Compile the numba core (cached) before the clock starts, then reset."""
+        self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
+        self.plant.step(0.0, None, self.initial_load)
+        self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
+
+    # ---- publishers, subscriptions, layouts -------------------------------------------------
+    def _make_io(self) -> None:
+        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+
+        sq = rc.qos(self.state_reliability, self.state_depth)
+        self.lockstep = self.mode == "lockstep"
+        cp = self.create_publisher
+        self.pub_js = cp(JointState, rc.JOINT_STATES, sq)
+        self.pub_hc = cp(JointState, rc.HARMONIC_CURRENT, sq)
+        self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
+        self.pub_dq = cp(Vector3Stamped, rc.CURRENT_DQ, sq)
+        self.pub_abc = cp(Vector3Stamped, rc.CURRENT_ABC, sq)
+        self.pub_ab = cp(JointState, rc.CURRENT_ABC_BATCH, sq) if self.publish_batches else None
+        self.pub_tb = cp(JointState, rc.TORQUE_BATCH, sq) if self.publish_batches else None
+        self.diag = rc.Diagnostics(self, "ieds/plant_node")
+        n = self.plant.n_sub
+        dt_ns = int(round(self.plant.dt_s * NS))
+        self.m_js = rc.joint_state_layout(rc.JOINT_NAMES, 7, 7, 7).buffer()
+        self.m_hc = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 1, 0).buffer()
+        self.m_clock = rc.clock_layout().buffer()
+        self.m_dq = rc.vector3_stamped_layout().buffer()
+        self.m_abc = rc.vector3_stamped_layout().buffer()
+        fid = rc.batch_frame_id(dt_ns)
+        self.m_ab = rc.joint_state_layout(rc.ABC_BATCH_NAMES, n, n, n, fid).buffer()
+        self.m_tb = rc.joint_state_layout(rc.TORQUE_BATCH_NAMES, n, n, n, fid).buffer()
+        # inputs
+        self.loop = rc.FastLoop(self)
+        self.r_wrench = rc.WrenchStampedReader()
+        self.r_vec = rc.Vector3StampedReader()
+        self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
+        self.cmd_torque = 0.0
+        self.cmd_stamp = -1
+        self.cmd_rx_ns = 0
+        self.cmd_count = 0
+        self.hv = np.zeros(4)
+        self.hv_stamp = -1
+        self.sr_stamp = -1
+        self.sr_load = 0.0
+        self.sr_speed = 0.0
+        self.loads: list[tuple[int, float]] = []     # pending (stamp, torque), stamp order
+        self.load = self.initial_load
+        self.load_stamp = -1
+        self.recorder_progress = -1
+        self.bad_messages = 0
+        # motor_torque is the controller's last message of an answer: the trigger
+        self.sub_tq = self.loop.subscribe(WrenchStamped, rc.MOTOR_TORQUE, self._on_torque,
+                                          rc.COMMAND_QOS, trigger=True)
+        self.sub_hv = self.loop.subscribe(JointState, rc.HARMONIC_VOLTAGE, self._on_hv,
+                                          rc.COMMAND_QOS)
+        self.sub_sr = self.loop.subscribe(Vector3Stamped, rc.SPEED_REFERENCE, self._on_sr,
+                                          rc.COMMAND_QOS)
+        self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
+                                            rc.COMMAND_QOS)
+        self.sub_rec = None
+        if self.wait_for_recorder:
+            self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_progress,
+                                               rc.qos("reliable", 1, "transient_local"))
+        self.publishers_all = [p for p in (self.pub_js, self.pub_hc, self.pub_clock,
+                                           self.pub_dq, self.pub_abc, self.pub_ab, self.pub_tb)
+                               if p is not None]
+
+    # handlers: raw CDR bytes in, plain numbers stored
+    def _on_torque(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, force, torque = self.r_wrench.read(data)
+            tz = float(torque[2])
+        except Exception:  # noqa: BLE001 - a malformed message is counted, never fatal
+            self.bad_messages += 1
+            return
+        if not math.isfinite(tz) or stamp < self.cmd_stamp:
+            self.bad_messages += 1
+            return
+        self.cmd_torque = tz
+        self.cmd_stamp = stamp
+        self.cmd_rx_ns = time.monotonic_ns()
+        self.cmd_count += 1
+
+    def _on_hv(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, pos, _, _ = self.r_hv.read(data)
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        if stamp < self.hv_stamp or not np.all(np.isfinite(pos)):
+            self.bad_messages += 1
+            return
+        self.hv[:] = pos
+        self.hv_stamp = stamp
+
+    def _on_sr(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, v = self.r_vec.read(data)
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        if stamp >= self.sr_stamp:
+            self.sr_stamp, self.sr_speed, self.sr_load = stamp, float(v[0]), float(v[1])
+
+    def _on_load(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, _, torque = self.r_wrench.read(data)
+            tz = float(torque[2])
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        if not math.isfinite(tz):
+            self.bad_messages += 1
+            return
+        self.loads.append((stamp, tz))
+        self.loads.sort(key=lambda x: x[0])
+
+    def _on_progress(self, data: bytes, info: dict | None) -> None:
+        self.recorder_progress = max(self.recorder_progress, rc.read_stamp_ns(data))
+
+    def _update_load(self, t_ns: int) -> None:
+        """Apply the latest pending load whose stamp is <= t_ns."""
+        loads = self.loads
+        while loads and loads[0][0] <= t_ns:
+            self.load_stamp, self.load = loads.pop(0)
+
+    # ---- publishing ------------------------------------------------------------------------
+    def _publish(self, out: PlantOutput, stamp: int, with_batch: bool = True) -> None:
+        m = self.m_js
+        m.set_stamp(stamp)
+        m["position"][:] = out.position
+        m["velocity"][:] = out.velocity
+        m["effort"][:] = out.effort
+        self.pub_js.publish(m.tobytes())
+        m = self.m_hc
+        m.set_stamp(stamp)
+        m["position"][:] = out.harmonic_current
+        m["velocity"][0] = out.omega_e
+        self.pub_hc.publish(m.tobytes())
+        # the controller's inputs are out: the rest overlaps with its computation
+        if self.pub_clock is not None:
+            self.m_clock.set_stamp(stamp)
+            self.pub_clock.publish(self.m_clock.tobytes())
+        m = self.m_dq
+        m.set_stamp(stamp)
+        v = m["vector"]
+        v[0], v[1] = out.i_dq
+        v[2] = out.theta_e
+        self.pub_dq.publish(m.tobytes())
+        m = self.m_abc
+        m.set_stamp(stamp)
+        m["vector"][:] = out.i_abc
+        self.pub_abc.publish(m.tobytes())
+        if with_batch and self.pub_ab is not None:
+            b = out.batch
+            first = stamp - self.period_ns          # samples at the start of each sub-step
+            m = self.m_ab
+            m.set_stamp(first)
+            m["position"][:] = b[:, 0]
+            m["velocity"][:] = b[:, 1]
+            m["effort"][:] = b[:, 2]
+            self.pub_ab.publish(m.tobytes())
+            m = self.m_tb
+            m.set_stamp(first)
+            m["position"][:] = b[:, 3]
+            m["velocity"][:] = b[:, 4]
+            m["effort"][:] = b[:, 5]
+            self.pub_tb.publish(m.tobytes())
+        if out.voltage_saturated:
+            self.saturated_periods += 1
+
+    def _initial_output(self) -> PlantOutput:
+        """The reset operating point as a PlantOutput (state 0, before any step).
+
+        Speeds are the exact initial speeds (a period-mean speed needs a period); Te reads the
+        static torque of the operating point (the motor-shaft torque plus viscous friction,
+        what ``Plant.reset`` balanced), so a controller can start bumplessly from it. The mesh
+        torques and the road load read 0 until the first step.
+        """
+        out = self.plant._output()
+        y = self.plant.state
+        v = out.vector
+        v[core.O_VEL:core.O_VEL + 7] = y[7:14]
+        v[core.O_WE] = self.params.motor.pole_pairs * y[7]
+        v[core.O_EFF] = v[core.O_EFF + 1] + self.params.motor.viscous_b_nms * y[7]
+        return out
+
+    # ---- diagnostics -----------------------------------------------------------------------
+    def _stats(self) -> dict[str, Any]:
+        n = max(self.steps, 1)
+        t0, t1 = self._loop_t0, self._loop_t1 or time.monotonic()
+        rate = self.steps / (t1 - t0) if t0 is not None and t1 > t0 else 0.0
+        return {
+            "steps_per_s": rate, "loop_wall_s": (t1 - t0) if t0 is not None else 0.0,
+            "mode": self.mode, "state": self.supervisor.state, "steps": self.steps,
+            "sim_time_s": self.steps * self.period_s,
+            "loop_rate_hz": 1.0 / self.period_s,
+            "deadline_misses": self.deadline_misses,
+            "deadline_miss_pct": 100.0 * self.deadline_misses / n,
+            "overruns": self.overruns, "late_commands": self.late_commands,
+            "skipped_periods": self.skipped_periods,
+            "command_age_ms_p50": self.command_age.percentile(50) / 1e6,
+            "command_age_ms_p99": self.command_age.percentile(99) / 1e6,
+            "command_age_ms_max": self.command_age.max / 1e6,
+            "round_trip_ms_p50": self.round_trip.percentile(50) / 1e6,
+            "round_trip_ms_p99": self.round_trip.percentile(99) / 1e6,
+            "lockstep_wait_ms_p99": self.lockstep_wait.percentile(99) / 1e6,
+            "work_ms_p50": self.work.percentile(50) / 1e6,
+            "work_ms_p99": self.work.percentile(99) / 1e6,
+            "work_ms_max": self.work.max / 1e6,
+            "tick_late_ms_p50": self.tick_late.percentile(50) / 1e6,
+            "tick_late_ms_p99": self.tick_late.percentile(99) / 1e6,
+            "command_timeouts": self.supervisor.faults,
+            "commands_received": self.cmd_count,
+            "bad_messages": self.bad_messages,
+            "applied_torque_nm": self.supervisor.applied,
+            "load_torque_nm": self.load,
+            "voltage_saturated_periods": self.saturated_periods,
+            "recorder_waits": self.recorder_waits,
+        }
+
+    def _diagnose(self, stamp: int, level: int | None = None, message: str | None = None,
+                  extra: dict[str, Any] | None = None) -> None:
+        st = self._stats()
+        if level is None:
+            sv = self.supervisor.state
+            level = rc.ERROR if sv == "fault" else rc.WARN if sv == "resuming" else rc.OK
+            message = {"ok": "running", "fault": "commands timed out: fallback "
+                       + self.supervisor.fallback, "resuming": "commands back: ramping"}[sv]
+        if extra:
+            st.update(extra)
+        self.diag.publish(stamp, level, message or "", st)
+
+    def _progress(self, t_s: float, rate: float) -> None:
+        print(f"IEDS_PROGRESS node=plant_node t={t_s:.3f} duration={self.duration_s:.3f} "
+              f"rate={rate:.0f} mode={self.mode}", flush=True)
+
+    # ---- startup ---------------------------------------------------------------------------
+    def _peers_ready(self) -> bool:
+        ctrl = (self.sub_tq.get_publisher_count() >= 1 and self.sub_hv.get_publisher_count() >= 1
+                and self.sub_sr.get_publisher_count() >= 1
+                and self.pub_js.get_subscription_count() >= 1
+                and self.pub_hc.get_subscription_count() >= 1)
+        if not ctrl or not self.wait_for_recorder:
+            return ctrl
+        # the recorder announced itself and subscribes to joint_states next to the controller
+        # (the other topics it records are covered by discovery_settle_s)
+        return self.recorder_progress >= 0 and self.pub_js.get_subscription_count() >= 2
+
+    def _wait_for_peers(self) -> None:
+        who = "controller_node" + (" and recorder_node" if self.wait_for_recorder else "")
+        self.get_logger().info(f"{self.mode}: waiting for {who}")
+        if not rc.wait_until(self._peers_ready, self.startup_timeout, self.loop, self.stop):
+            if self.stop:
+                return
+            ctrl_ok = (self.sub_tq.get_publisher_count() >= 1
+                       and self.sub_hv.get_publisher_count() >= 1
+                       and self.sub_sr.get_publisher_count() >= 1
+                       and self.pub_js.get_subscription_count() >= 1)
+            missing = "recorder_node" if ctrl_ok else who
+            raise StartupTimeout(
+                f"{missing} did not appear within startup_timeout_s = {self.startup_timeout} "
+                f"s (ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE must match; command "
+                f"publishers seen: torque {self.sub_tq.get_publisher_count()}, harmonic "
+                f"{self.sub_hv.get_publisher_count()}, speed_reference "
+                f"{self.sub_sr.get_publisher_count()}; joint_states subscribers "
+                f"{self.pub_js.get_subscription_count()}; recorder ready "
+                f"{self.recorder_progress >= 0})")
+        end = time.monotonic() + self.settle_s
+        while time.monotonic() < end and not self.stop:
+            self.loop.spin_once(int(0.01 * NS))
+
+    # ---- the run ---------------------------------------------------------------------------
+    def run(self) -> int:
+        self._wait_for_peers()
+        if self.stop:
+            return EXIT_OK
+        if self.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+        return EXIT_OK
+
+    def _finish(self, stamp: int, reason: str) -> None:
+        """Final diagnostics and summary; with a recorder, wait until it has everything."""
+        st = self._stats()
+        st["reason"] = reason
+        self._diagnose(stamp, rc.OK, f"run complete: {reason}", {"reason": reason})
+        if self.wait_for_recorder:
+            # lockstep: the last answer was awaited; real time: only what was answered
+            target = stamp if self.lockstep else min(stamp, self.cmd_stamp)
+            ok = rc.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop)
+            if not ok:
+                self.get_logger().warning(
+                    f"the recorder reached t = {self.recorder_progress / NS:.4f} s of "
+                    f"{target / NS:.4f} s before the plant stopped")
+        print("IEDS_SUMMARY " + json.dumps({"node": "plant_node", **rc.json_safe(st)}),
+              flush=True)
+
+    def _wait_answer(self, t_ns: int) -> None:
+        """Lockstep: spin until the three answers stamped t_ns are in (or time out)."""
+        loop = self.loop
+        t0 = time.monotonic_ns()
+        deadline = t0 + int(self.lockstep_timeout * NS)
+        warned = False
+        first = True
+        while not (self.cmd_stamp == t_ns and self.hv_stamp == t_ns and self.sr_stamp == t_ns):
+            now = time.monotonic_ns()
+            if now >= deadline:
+                missing = [name for name, st in (("motor_torque", self.cmd_stamp),
+                                                 ("harmonic_voltage", self.hv_stamp),
+                                                 ("speed_reference", self.sr_stamp))
+                           if st != t_ns]
+                raise LockstepTimeout(
+                    f"lockstep: no answer to the state at t = {t_ns / NS:.6f} s on "
+                    f"{', '.join(missing)} within lockstep_timeout_s = {self.lockstep_timeout}"
+                    f" s: is controller_node running (same ROS_DOMAIN_ID)? Stopping the run.")
+            if not warned and now - t0 > 3 * self.period_ns and now - t0 > 50_000_000:
+                warned = True
+                self._diagnose(t_ns, rc.WARN, "lockstep: waiting for the controller",
+                               {"waiting_for_stamp_s": t_ns / NS})
+            if self.stop:
+                return
+            # wake on the torque (sent last); then wait on every topic for a straggler
+            loop.spin_once(min(deadline - now, 20_000_000), triggers_only=first)
+            first = self.cmd_stamp != t_ns
+        self.lockstep_wait.add(time.monotonic_ns() - t0)
+
+    def _sync_load(self, t_ns: int) -> None:
+        """Lockstep: make sure the load change the scenario announced has arrived."""
+        self._update_load(t_ns)
+        if abs(self.load - self.sr_load) <= 1e-9 * max(1.0, abs(self.sr_load)):
+            return
+        end = time.monotonic() + self.load_sync_timeout
+        while time.monotonic() < end and not self.stop:
+            self.loop.spin_once(int(0.005 * NS))
+            self._update_load(t_ns)
+            if abs(self.load - self.sr_load) <= 1e-9 * max(1.0, abs(self.sr_load)):
+                return
+        if not getattr(self, "_load_warned", False):
+            self._load_warned = True
+            self.get_logger().warning(
+                f"t = {t_ns / NS:.4f} s: /ieds/bench/load_torque ({self.load} N·m) disagrees "
+                f"with speed_reference.y ({self.sr_load} N·m); applying load_torque "
+                f"(an operator override, or a scenario publisher that skipped a change)")
+
+    def _wait_recorder(self, t_ns: int) -> None:
+        """Lockstep flow control: stay within recorder_window_periods of the recorder."""
+        window = self.recorder_window * self.period_ns
+        if t_ns - self.recorder_progress <= window:
+            return
+        self.recorder_waits += 1
+        deadline = time.monotonic_ns() + int(self.lockstep_timeout * NS)
+        while t_ns - self.recorder_progress > window // 2:
+            now = time.monotonic_ns()
+            if now >= deadline:
+                raise LockstepTimeout(
+                    f"lockstep: the recorder is stuck at t = {self.recorder_progress / NS:.4f}"
+                    f" s (plant at {t_ns / NS:.4f} s) for lockstep_timeout_s = "
+                    f"{self.lockstep_timeout} s: is recorder_node running?")
+            if self.stop:
+                return
+            self.loop.spin_once(deadline - now)
+
+    def _run_lockstep(self) -> None:
+        plant, loop = self.plant, self.loop
+        period = self.period_ns
+        n_end = int(round(self.duration_s / self.period_s)) if self.duration_s > 0 else -1
+        k = 0
+        t_ns = 0
+        self._publish(self._initial_output(), 0, with_batch=False)
+        wall0 = time.monotonic()
+        self._loop_t0 = wall0
+        next_diag = wall0 + self.diag_period
+        next_prog = wall0 + (self.progress_period or 1e9)
+        last_k, last_wall = 0, wall0
+        rate = 0.0
+        reason = "duration reached"
+        try:
+            while True:
+                self._wait_answer(t_ns)
+                if self.stop:
+                    reason = "stopped by signal"
+                    break
+                if k == n_end:
+                    break
+                self._sync_load(t_ns)
+                if self._pending_params is not None:
+                    self._apply_pending_params()
+                    plant = self.plant
+                out = plant.step(self.cmd_torque, self.hv, self.load)
+                self.supervisor.applied = self.cmd_torque
+                k += 1
+                self.steps = k
+                t_ns = k * period
+                if self.wait_for_recorder:
+                    self._wait_recorder(t_ns)
+                self._publish(out, t_ns)
+                now = time.monotonic()
+                if now >= next_diag:
+                    rate = (k - last_k) / (now - last_wall)
+                    last_k, last_wall = k, now
+                    next_diag = now + self.diag_period
+                    self._diagnose(t_ns, extra={"steps_per_s": rate})
+                    loop.housekeeping(force=True)
+                if now >= next_prog:
+                    next_prog = now + self.progress_period
+                    self._progress(t_ns / NS, (k / (now - wall0)) if now > wall0 else 0.0)
+                loop.housekeeping()
+        except LockstepTimeout:
+            self._diagnose(t_ns, rc.ERROR, "lockstep: controller timeout")
+            rc.wait_all_acked([self.diag.pub], 1.0)
+            raise
+        self._loop_t1 = time.monotonic()
+        wall = self._loop_t1 - wall0
+        self._finish(t_ns, reason if k != n_end else "duration reached")
+        self.get_logger().info(f"lockstep: {k} steps in {wall:.2f} s = "
+                               f"{k / wall if wall > 0 else 0:.0f} steps/s")
+
+    def _run_realtime(self) -> None:
+        plant, loop, sv = self.plant, self.loop, self.supervisor
+        period = self.period_ns
+        n_end = int(round(self.duration_s / self.period_s)) if self.duration_s > 0 else -1
+        epoch = time.time_ns()
+        pub_steady = np.zeros(4096, dtype=np.int64)     # state k published at (steady)
+        mask = pub_steady.size - 1
+        self._publish(self._initial_output(), epoch, with_batch=False)
+        pub_steady[0] = time.monotonic_ns()
+        # start handshake: the answer to state 0
+        deadline = time.monotonic_ns() + int(self.startup_timeout * NS)
+        while self.cmd_stamp != epoch:
+            now = time.monotonic_ns()
+            if now >= deadline:
+                raise StartupTimeout(f"realtime: no answer to the first state within "
+                                     f"startup_timeout_s = {self.startup_timeout} s")
+            if self.stop:
+                return
+            loop.spin_once(deadline - now)
+        sv.start(self.cmd_torque)
+        k = 0
+        t_next = time.monotonic_ns() + period
+        wall0 = time.monotonic()
+        self._loop_t0 = wall0
+        next_diag = wall0 + self.diag_period
+        next_prog = wall0 + (self.progress_period or 1e9)
+        last_rx_seen = self.cmd_rx_ns
+        reason = "duration reached"
+        half = period // 2
+        while True:
+            # wait for the tick, taking commands as they come
+            while True:
+                now = time.monotonic_ns()
+                if now >= t_next:
+                    break
+                loop.spin_once(t_next - now)
+            if self.stop:
+                reason = "stopped by signal"
+                break
+            if k == n_end:
+                break
+            late = now - t_next
+            miss = False
+            if late > half:
+                self.overruns += 1
+                miss = True
+            # which state does the command answer?
+            j = (self.cmd_stamp - epoch) // period
+            if j != k:
+                self.late_commands += 1
+                miss = True
+            if 0 <= k - j <= mask:
+                self.command_age.add(now - pub_steady[j & mask])
+            if self.cmd_rx_ns != last_rx_seen:
+                last_rx_seen = self.cmd_rx_ns
+                if 0 <= k - j <= mask:
+                    self.round_trip.add(self.cmd_rx_ns - pub_steady[j & mask])
+            if miss:
+                self.deadline_misses += 1
+            torque, ev = sv.update(now, self.cmd_torque, self.cmd_rx_ns)
+            self._update_load(epoch + k * period)
+            hv = self.hv if sv.harmonics_enabled else None
+            if self._pending_params is not None:
+                self._apply_pending_params()
+                plant = self.plant
+            out = plant.step(torque, hv, self.load)
+            k += 1
+            self.steps = k
+            stamp = epoch + k * period
+            self._publish(out, stamp)
+            done = time.monotonic_ns()
+            pub_steady[k & mask] = done
+            self.work.add(done - now)
+            self.tick_late.add(late)
+            if ev is not None:
+                self._event(ev, stamp, k)
+            t_next += period
+            now2 = time.monotonic_ns()
+            if now2 - t_next > 10 * period:      # far behind (suspended?): resynchronise
+                skipped = (now2 - t_next) // period
+                self.skipped_periods += int(skipped)
+                t_next += skipped * period
+            wall = time.monotonic()
+            if wall >= next_diag:
+                next_diag = wall + self.diag_period
+                self._diagnose(stamp)
+                loop.housekeeping(force=True)
+            if wall >= next_prog:
+                next_prog = wall + self.progress_period
+                self._progress(k * self.period_s, k / (wall - wall0) if wall > wall0 else 0.0)
+        self._loop_t1 = time.monotonic()
+        self._finish(epoch + k * period, reason)
+
+    def _event(self, ev: rc.SupervisorEvent, stamp: int, k: int) -> None:
+        """Report a supervisor state change in /diagnostics at once (not at the next 1 Hz)."""
+        pub_ns = time.monotonic_ns()
+        extra = {"event": ev.kind, "event_steady_ns": ev.now_ns,
+                 "last_command_steady_ns": ev.last_rx_ns,
+                 "detect_latency_ms": (ev.now_ns - ev.last_rx_ns) / 1e6,
+                 "detect_latency_periods": (ev.now_ns - ev.last_rx_ns) / self.period_ns,
+                 "published_steady_ns": pub_ns, "fallback": self.supervisor.fallback,
+                 "applied_torque_nm": self.supervisor.applied,
+                 "fault_max_step_nm": self.supervisor.fault_max_step}
+        level = rc.ERROR if ev.kind == "timeout" else rc.WARN if ev.kind == "resumed" else rc.OK
+        self._diagnose(stamp, level, ev.message, extra)
+        self.events.append({"k": k, **extra})
+        text = f"t = {k * self.period_s:.3f} s: {ev.message}"
+        if ev.kind == "timeout":
+            self.get_logger().error(text)
+        else:
+            self.get_logger().info(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``plant_node`` (``--ros-args --params-file plant_node.yaml``)."""
+    rc.init_ros(argv if argv is not None else sys.argv)
+    stop = rc.StopFlag()
+    node = None
+    code = EXIT_OK
+    try:
+        node = PlantNode(stop)
+        code = node.run()
+    except (ConfigError, ParameterError) as exc:
+        print(f"plant_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_PARAMS
+    except LockstepTimeout as exc:
+        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_LOCKSTEP_TIMEOUT
+    except StartupTimeout as exc:
+        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_STARTUP
+    except KeyboardInterrupt:
+        code = EXIT_OK
+    except IedsPlantError as exc:
+        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_ERROR
+    finally:
+        if node is not None:
+            node.loop.destroy() if hasattr(node, "loop") else None
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

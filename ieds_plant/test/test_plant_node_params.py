@@ -1,0 +1,211 @@
+"""ROS helpers without a ROS graph: CDR layouts vs rclpy's serializer, parameter descriptors,
+and the torque supervisor (watchdog, fallback ramp, bumpless resume)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from ieds_plant import ros_common as rc  # noqa: E402
+from ieds_plant.params import SECTIONS, load_params  # noqa: E402
+from ieds_plant.plant_node import plant_param_descriptors, ros_to_plant_value  # noqa: E402
+
+P = 1e-3
+PNS = 1_000_000
+
+
+def _js(names, pos, vel, eff, frame_id="", stamp=(3, 250)) -> JointState:
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = stamp
+    m.header.frame_id = frame_id
+    m.name = list(names)
+    m.position, m.velocity, m.effort = list(pos), list(vel), list(eff)
+    return m
+
+
+@pytest.mark.parametrize("names,n", [(rc.JOINT_NAMES, (7, 7, 7)), (rc.HARMONIC_NAMES, (4, 1, 0)),
+                                     (rc.HARMONIC_NAMES, (4, 0, 0)),
+                                     (rc.ABC_BATCH_NAMES, (40, 40, 40))])
+def test_joint_state_layout_is_what_rclpy_reads(names, n) -> None:
+    rng = np.random.default_rng(1)
+    fid = "dt_ns=25000" if n[0] == 40 else ""
+    lay = rc.joint_state_layout(names, *n, frame_id=fid)
+    buf = lay.buffer()
+    buf.set_stamp(3 * rc.NS + 250)
+    vals = [rng.normal(size=c) for c in n]
+    for key, v in zip(("position", "velocity", "effort"), vals):
+        buf[key][:] = v
+    msg = deserialize_message(buf.tobytes(), JointState)     # our bytes, rclpy's reader
+    assert list(msg.name) == list(names) and msg.header.frame_id == fid
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (3, 250)
+    for got, v in zip((msg.position, msg.velocity, msg.effort), vals):
+        np.testing.assert_array_equal(np.asarray(got), v)
+    ref = serialize_message(_js(names, *vals, frame_id=fid))  # rclpy's bytes, our reader
+    assert lay.matches(ref)
+    assert rc.read_stamp_ns(ref) == 3 * rc.NS + 250
+    for key, v in zip(("position", "velocity", "effort"), vals):
+        np.testing.assert_array_equal(lay.read(ref, key), v)
+
+
+def test_vector_wrench_clock_layouts() -> None:
+    v = rc.vector3_stamped_layout().buffer()
+    v.set_stamp(7 * rc.NS + 9)
+    v["vector"][:] = (1.5, -2.0, 3.25)
+    m = deserialize_message(v.tobytes(), Vector3Stamped)
+    assert (m.vector.x, m.vector.y, m.vector.z) == (1.5, -2.0, 3.25)
+    w = rc.wrench_stamped_layout().buffer()
+    w.set_stamp(1)
+    w["force"][:] = (40.0, 2.0, 0.0)
+    w["torque"][2] = 41.5
+    m = deserialize_message(w.tobytes(), WrenchStamped)
+    assert m.wrench.force.x == 40.0 and m.wrench.force.y == 2.0 and m.wrench.torque.z == 41.5
+    assert m.header.stamp.nanosec == 1
+    ref = WrenchStamped()
+    ref.wrench.torque.z = -3.0
+    ref.header.stamp.sec = 2
+    stamp, force, torque = rc.WrenchStampedReader().read(serialize_message(ref))
+    assert stamp == 2 * rc.NS and torque[2] == -3.0
+    c = rc.clock_layout().buffer()
+    c.set_stamp(12 * rc.NS + 5)
+    m = deserialize_message(c.tobytes(), Clock)
+    assert (m.clock.sec, m.clock.nanosec) == (12, 5)
+
+
+def test_readers_fall_back_to_names_and_frame_ids() -> None:
+    names = list(rc.JOINT_NAMES)[::-1]                   # another publisher's order
+    pos = np.arange(7.0)
+    msg = _js(names, pos, pos * 2, pos * 3, frame_id="bench")
+    stamp, p, v, e = rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7).read(serialize_message(msg))
+    np.testing.assert_array_equal(p, pos[::-1])
+    np.testing.assert_array_equal(e, 3 * pos[::-1])
+    bad = _js(["a", "b"], [1.0, 2.0], [], [])
+    with pytest.raises(ValueError, match="lack"):
+        rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7).read(serialize_message(bad))
+    vs = Vector3Stamped()
+    vs.header.frame_id = "dyno"
+    vs.vector.y = 4.0
+    assert rc.Vector3StampedReader().read(serialize_message(vs))[1][1] == 4.0
+
+
+def test_every_plant_parameter_has_a_descriptor_with_its_range() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        params = load_params("paper")
+    desc = plant_param_descriptors(params)
+    flat = params.to_flat()
+    assert set(desc) == set(flat) - {"name"}
+    for sec in SECTIONS:
+        for f in dataclasses.fields(getattr(params, sec)):
+            key = f"{sec}.{f.name}"
+            val, d = desc[key]
+            assert d.description, key
+            lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+            if isinstance(f.default, bool):
+                assert isinstance(val, bool)
+                continue
+            rng = d.integer_range or d.floating_point_range
+            if lo is not None or hi is not None or f.default is None:
+                assert rng, key
+                if lo is not None:
+                    assert rng[0].from_value == pytest.approx(lo), key
+                if hi is not None:
+                    assert rng[0].to_value == pytest.approx(hi), key
+    assert desc["solver.loop_period_s"][1].read_only
+    # "computed from the geometry" is 0.0 in ROS, None in PlantParams
+    cons = load_params("consistent", warn=False)
+    assert plant_param_descriptors(cons)["stage1.rb_p_mm"][0] == 0.0
+    assert ros_to_plant_value("stage1.rb_p_mm", 0.0, cons) is None
+    assert ros_to_plant_value("stage1.rb_p_mm", 16.2, cons) == 16.2
+
+
+def test_controller_config_parameters_cover_the_configuration() -> None:
+    from ieds_controller.controller_config import load_controller_config
+    from ieds_controller.controller_node import config_descriptors
+
+    cfg = load_controller_config()
+    desc = config_descriptors(cfg)
+    assert set(desc) == set(cfg.to_flat())
+    for key, (val, d) in desc.items():
+        assert d.description, key
+        assert type(val) in (bool, int, float, str), key
+
+
+# --- the supervisor ----------------------------------------------------------------------------
+
+def _run(sv, cmd, rx_times, n, t0=0, step=PNS):
+    """Tick every `step` ns from t0; commands `cmd(t)` last received at the latest rx <= t."""
+    out, events = [], []
+    for k in range(n):
+        now = t0 + k * step
+        rx = max((r for r in rx_times if r <= now), default=0)
+        a, ev = sv.update(now, cmd(now), rx)
+        out.append(a)
+        if ev:
+            events.append((k, ev))
+    return np.array(out), events
+
+
+def test_timeout_is_reported_within_three_periods() -> None:
+    # commands arrive 0.3 ms after each tick until they stop; worst case phases included
+    for phase in (0.05, 0.3, 0.7, 0.99):
+        sv = rc.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 400.0)
+        sv.start(40.0)
+        stop_ns = 100 * PNS
+        rx = [int((k + phase) * PNS) for k in range(100)]
+        _, events = _run(sv, lambda t: 40.0, rx, 200)
+        kind = [e for _, e in events if e.kind == "timeout"]
+        assert len(kind) == 1
+        assert kind[0].now_ns - kind[0].last_rx_ns <= 3 * PNS
+        assert kind[0].now_ns - stop_ns <= 3 * PNS
+
+
+def test_fallback_ramp_and_bumpless_resume() -> None:
+    sv = rc.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 300.0)
+    sv.start(40.0)
+    rx = [k * PNS for k in range(50)] + [k * PNS for k in range(400, 600)]
+    applied, events = _run(sv, lambda t: 40.0 if t < 400 * PNS else 25.0, rx, 600)
+    steps = np.abs(np.diff(applied))
+    assert steps.max() <= 0.4 + 1e-9                   # max(ramp, resume) x period
+    assert applied[52] < 40.0 and np.all(applied[160:400] == 0.0)   # 40 N·m / 0.4 per ms
+    kinds = [e.kind for _, e in events]
+    assert kinds == ["timeout", "resumed", "resume_done"]
+    assert applied[-1] == 25.0 and sv.state == "ok"
+    k_done = [k for k, e in events if e.kind == "resume_done"][0]
+    assert k_done - 400 == pytest.approx(25.0 / 0.3, abs=2)
+
+
+@pytest.mark.parametrize("mode,expect", [("zero", 0.0), ("hold", 40.0)])
+def test_other_fallbacks(mode, expect) -> None:
+    sv = rc.TorqueSupervisor(P, 2 * P, mode)
+    sv.start(40.0)
+    applied, _ = _run(sv, lambda t: 40.0, [0], 20)
+    assert applied[-1] == expect and not sv.harmonics_enabled
+    with pytest.raises(ValueError, match="fallback"):
+        rc.TorqueSupervisor(P, 2 * P, "brake")
+
+
+def test_ring_stats_and_json_safe() -> None:
+    r = rc.RingStats(8)
+    assert math.isnan(r.percentile(99))
+    for x in range(20):
+        r.add(float(x))
+    assert r.n == 20 and r.max == 19.0 and r.percentile(50) == pytest.approx(15.5)
+    assert rc.json_safe({"a": float("nan"), "b": 1.0}) == {"a": None, "b": 1.0}
+
+
+def test_local_env_keeps_ros_on_this_machine() -> None:
+    env = rc.local_ros_env({"PATH": "/bin"}, domain_id=42)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "42"
+    env = rc.local_ros_env({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert env["ROS_DOMAIN_ID"] == "7" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert 1 <= rc.pick_domain_id(12345) <= 99

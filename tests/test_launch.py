@@ -1,0 +1,270 @@
+"""Launch profiles, parameter files, the ROS launch file's consistency with the profile, and
+parameter validation on the running nodes (refusals with a reason)."""
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ieds_bench_bridge.launch import (
+    LaunchError,
+    RunOptions,
+    load_profile,
+    node_command,
+    resolve_param_file,
+    run_options,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+BRINGUP = ROOT / "ros_ws" / "src" / "ieds_bringup"
+_COUNTER = itertools.count()
+
+
+def domain_id() -> int:
+    """A ROS domain of this test's own (200..232, apart from the session's 100..199)."""
+    return 200 + (os.getpid() * 7 + next(_COUNTER)) % 33
+
+
+def test_sim_profile_nodes_and_parameter_files() -> None:
+    prof = load_profile("sim")
+    assert prof.primary == "plant_node"
+    assert [n.name for n in prof.nodes] == ["plant_node", "controller_node", "recorder_node"]
+    assert prof.node("recorder_node").when == "record"
+    for spec in prof.nodes:
+        files = [resolve_param_file(r) for r in spec.parameters]
+        assert files, spec.name
+        for f in files:
+            data = yaml.safe_load(f.read_text())
+            assert list(data) == [f"/{spec.name}"], f
+            assert isinstance(data[f"/{spec.name}"]["ros__parameters"], dict), f
+        cmd = node_command(spec, files)
+        assert cmd[:2] == [sys.executable, "-m"] and "--ros-args" in cmd
+        assert importlib.util.find_spec(cmd[2]) is not None
+    with pytest.raises(LaunchError, match="unknown launch profile"):
+        load_profile("nope")
+
+
+def test_profile_validation(tmp_path) -> None:
+    bad = tmp_path / "p.yaml"
+    bad.write_text("profile: x\nnodes:\n  - {name: a, package: ieds_plant}\n")
+    with pytest.raises(LaunchError, match="lacks executable"):
+        load_profile(bad)
+    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
+                   "parameters: [nocolon.yaml]}\n")
+    with pytest.raises(LaunchError, match="package:path"):
+        load_profile(bad)
+
+
+def test_options_become_node_parameters() -> None:
+    prof = load_profile("sim")
+    over = run_options(RunOptions(scenario="load_reversal", controller="pd", mode="lockstep",
+                                  rate_hz=500.0, record="/tmp/x"), prof)
+    p, c, r = over["plant_node"], over["controller_node"], over["recorder_node"]
+    assert p["mode"] == "lockstep" and p["duration_s"] == 6.0 and p["road_load"] is False
+    assert p["initial_speed_rad_s"] == pytest.approx(314.159265, rel=1e-6)
+    assert p["initial_load_nm"] == 40.0 and p["wait_for_recorder"] is True
+    assert p["solver.loop_period_s"] == c["loop_period_s"] == 0.002
+    assert c["use_sim_time"] is True and c["mode"] == "pd" and c["scenario"] == "load_reversal"
+    assert r["bag_path"] == "/tmp/x" and "/clock" not in r.get("topics", ["/clock"])[:0]
+    rt = run_options(RunOptions(scenario="steady_3000rpm_40Nm", mode="realtime",
+                                duration_s=1.5), prof)
+    assert "recorder_node" not in rt and rt["plant_node"]["duration_s"] == 1.5
+    assert rt["controller_node"]["use_sim_time"] is False
+    assert rt["plant_node"]["wait_for_recorder"] is False
+    rtr = run_options(RunOptions(mode="realtime", record="/tmp/y"), prof)
+    assert "/clock" not in rtr["recorder_node"]["topics"]
+    for bad, match in ((RunOptions(mode="fast"), "--mode"),
+                       (RunOptions(controller="pid"), "--controller"),
+                       (RunOptions(scenario="nope"), "nope"),
+                       (RunOptions(duration_s=-1.0), "--duration"),
+                       (RunOptions(rate_hz=0.5), "--rate")):
+        with pytest.raises(LaunchError, match=match):
+            run_options(bad, prof)
+
+
+# --- the ROS launch file against the profile (launch / launch_ros stubbed) --------------------
+
+class _Action:
+    def __init__(self, *args, **kwargs) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+def _stub_modules(monkeypatch) -> None:
+    mods = {
+        "launch": {"LaunchDescription": type("LaunchDescription", (_Action,), {})},
+        "launch.actions": {n: type(n, (_Action,), {}) for n in (
+            "DeclareLaunchArgument", "EmitEvent", "OpaqueFunction", "RegisterEventHandler",
+            "SetEnvironmentVariable")},
+        "launch.event_handlers": {"OnProcessExit": type("OnProcessExit", (_Action,), {})},
+        "launch.events": {"Shutdown": type("Shutdown", (_Action,), {})},
+        "launch_ros": {},
+        "launch_ros.actions": {"Node": type("Node", (_Action,), {})},
+    }
+    for name, attrs in mods.items():
+        m = types.ModuleType(name)
+        for k, v in attrs.items():
+            setattr(m, k, v)
+        monkeypatch.setitem(sys.modules, name, m)
+
+
+def _launch_module(monkeypatch):
+    _stub_modules(monkeypatch)
+    spec = importlib.util.spec_from_file_location("sim_launch", BRINGUP / "launch" /
+                                                  "sim.launch.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("cfg", [
+    {"scenario": "steady_3000rpm_40Nm", "controller": "pd-hci", "mode": "lockstep",
+     "record": "b1", "bag_dir": "/tmp/bags"},
+    {"scenario": "load_reversal", "controller": "none", "mode": "realtime", "rate": "500",
+     "duration": "2.0"},
+    {},
+])
+def test_launch_file_matches_the_profile(monkeypatch, cfg) -> None:
+    mod = _launch_module(monkeypatch)
+    ld = mod.generate_launch_description()
+    acts = ld.args[0]
+    declared = {a.args[0] for a in acts if type(a).__name__ == "DeclareLaunchArgument"}
+    assert declared == {"scenario", "controller", "mode", "rate", "duration", "record",
+                        "bag_dir"}
+    opaque = [a for a in acts if type(a).__name__ == "OpaqueFunction"][0]
+    ctx = types.SimpleNamespace(launch_configurations=cfg)
+    nodes = [a for a in opaque.kwargs["function"](ctx) if type(a).__name__ == "Node"]
+    # what `ieds launch` would start
+    prof = load_profile("sim")
+    opts = mod.options_from(cfg)
+    expect = run_options(opts, prof)
+    enabled = [n for n in prof.nodes if n.enabled(opts.conditions())]
+    assert [n.kwargs["name"] for n in nodes] == [n.name for n in enabled]
+    for node, spec in zip(nodes, enabled):
+        kw = node.kwargs
+        assert (kw["package"], kw["executable"]) == (spec.package, spec.executable)
+        files = [p for p in kw["parameters"] if isinstance(p, str)]
+        assert files == [str(resolve_param_file(r)) for r in spec.parameters]
+        dicts = [p for p in kw["parameters"] if isinstance(p, dict)]
+        assert (dicts[0] if dicts else {}) == expect.get(spec.name, {})
+    handlers = [a for a in opaque.kwargs["function"](ctx)
+                if type(a).__name__ == "RegisterEventHandler"]
+    assert handlers and handlers[0].args[0].kwargs["target_action"].kwargs["name"] == \
+        "plant_node"
+
+
+def test_bringup_package_is_complete() -> None:
+    assert (BRINGUP / "resource" / "ieds_bringup").is_file()
+    xml = (BRINGUP / "package.xml").read_text()
+    assert "<name>ieds_bringup</name>" in xml and "ament_python" in xml
+    for dep in ("launch_ros", "ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+        assert f"<exec_depend>{dep}</exec_depend>" in xml
+    setup = (BRINGUP / "setup.py").read_text()
+    assert "launch/*.launch.py" in setup and "resource/" in setup
+    for pkg in ("ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+        assert (ROOT / "ros_ws" / "src" / pkg / "package.xml").is_file()
+
+
+# --- parameters on the running nodes ------------------------------------------------------------
+
+def _ros_env(dom: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(dom)
+    return env
+
+
+NODES_IN_PROCESS = r'''
+import json, sys
+import rclpy
+from rclpy.parameter import Parameter
+from ieds_plant import ros_common as rc
+from ieds_plant.plant_node import PlantNode
+from ieds_controller.controller_node import ControllerNode
+from ieds_bench_bridge.launch import load_profile, resolve_param_file
+import yaml
+
+def flat(d, pre=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from flat(v, pre + k + ".")
+        else:
+            yield pre + k
+out = {}
+prof = load_profile("sim")
+for name, cls in (("plant_node", PlantNode), ("controller_node", ControllerNode)):
+    files = [resolve_param_file(r) for r in prof.node(name).parameters]
+    args = ["x", "--ros-args"] + sum((["--params-file", str(f)] for f in files), [])
+    rc.init_ros(args)
+    node = cls(rc.StopFlag())
+    keys = set()
+    for f in files:
+        keys |= set(flat(yaml.safe_load(f.read_text())["/" + name]["ros__parameters"]))
+    out[name] = {"undeclared": sorted(k for k in keys if not node.has_parameter(k))}
+    trials = {
+        "plant_node": [Parameter("stage1.rb_p_mm", value=0.0),
+                       Parameter("motor.rs_ohm", value=-1.0),
+                       Parameter("solver.dt_s", value=1e-5),
+                       Parameter("fallback", value="brake"),
+                       Parameter("motor.rs_ohm", value=0.04)],
+        "controller_node": [Parameter("pd.derivative_on", value="sometimes"),
+                            Parameter("pd.zeta", value=-1.0),
+                            Parameter("scenario", value="runup"),
+                            Parameter("pd.zeta", value=0.9)],
+    }[name]
+    res = node.set_parameters(trials)
+    out[name]["results"] = [[r.successful, r.reason] for r in res]
+    desc = node.describe_parameters(["motor.rs_ohm" if name == "plant_node" else "pd.zeta"])[0]
+    out[name]["range"] = [desc.floating_point_range[0].from_value,
+                          desc.floating_point_range[0].to_value]
+    node.destroy_node()
+    rclpy.shutdown()
+print("RESULT " + json.dumps(out))
+'''
+
+
+@pytest.mark.ros
+def test_param_files_are_declared_and_bad_sets_are_refused_with_a_reason() -> None:
+    res = subprocess.run([sys.executable, "-c", NODES_IN_PROCESS], env=_ros_env(domain_id()),
+                         capture_output=True, text=True, timeout=120)
+    line = [x for x in res.stdout.splitlines() if x.startswith("RESULT ")]
+    assert line, res.stderr[-3000:]
+    import json
+
+    out = json.loads(line[0][7:])
+    p, c = out["plant_node"], out["controller_node"]
+    assert p["undeclared"] == [] and c["undeclared"] == []
+    (ok1, r1), (ok2, r2), (ok3, r3), (ok4, r4), (ok5, _) = p["results"]
+    assert not ok1 and "rb_p_mm and rb_g_mm" in r1          # PlantParams cross-field check
+    assert not ok2 and "rs_ohm" in r2                       # the descriptor's range
+    assert not ok3 and "read-only" in r3.lower()
+    assert not ok4 and "zero_ramp" in r4
+    assert ok5
+    assert p["range"][0] == 0.0
+    (c1, s1), (c2, s2), (c3, s3), (c4, _) = c["results"]
+    assert not c1 and "measurement" in s1                   # the choices, from the config
+    assert not c2 and "zeta" in s2
+    assert not c3 and "read-only" in s3.lower()
+    assert c4
+
+
+@pytest.mark.ros
+def test_invalid_parameter_file_exits_2_with_the_reason(tmp_path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/plant_node:\n  ros__parameters:\n    inverter:\n      v_dc_v: 0.0\n")
+    res = subprocess.run([sys.executable, "-m", "ieds_plant.plant_node", "--ros-args",
+                          "--params-file", str(bad)], env=_ros_env(domain_id()),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert "v_dc_v" in res.stderr and "invalid parameters" in res.stderr
+    bad.write_text("/controller_node:\n  ros__parameters:\n    scenario: no_such_scenario\n")
+    res = subprocess.run([sys.executable, "-m", "ieds_controller.controller_node",
+                          "--ros-args", "--params-file", str(bad)], env=_ros_env(domain_id()),
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "no_such_scenario" in res.stderr, res.stderr[-2000:]

@@ -1,0 +1,199 @@
+"""End to end over DDS: the real plant, controller and recorder nodes as processes.
+
+The loop closes (the speed reaches the set point, every command answers a state with its
+stamp, the load steps at the scenario's instant), the bag reads back with an independent reader
+(``mcap_ros2``), lockstep runs are reproducible, and SIGINT leaves a complete bag.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytestmark = pytest.mark.ros
+
+mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
+
+_COUNTER = itertools.count()
+RPM = math.pi / 30
+#: Controller mode of the loop test. The full 7-DOF plant with the PD path (pd, pd-hci) does not
+#: settle yet (integration issue reported); "none" is the speed loop alone.
+LOOP_CONTROLLER = "none"
+SCENARIO = {
+    "name": "ros_test_step", "description": "1000 -> 1100 rpm, load 20 -> 10 N·m",
+    "duration_s": 1.2, "road_load": False,
+    "initial": {"speed_rpm": 1000.0, "load_torque_nm": 20.0},
+    "speed_reference": [{"t_s": 0.0, "speed_rpm": 1000.0}, {"t_s": 0.1, "speed_rpm": 1000.0},
+                        {"t_s": 0.4, "speed_rpm": 1100.0}],
+    "load_torque": [{"t_s": 0.0, "torque_nm": 20.0}, {"t_s": 0.6, "torque_nm": 10.0}],
+}
+CONTRACT = ["/clock", "/ieds/drivetrain/joint_states", "/ieds/motor/current_dq",
+            "/ieds/motor/current_abc", "/ieds/motor/harmonic_current",
+            "/ieds/motor/current_abc_batch", "/ieds/drivetrain/torque_batch",
+            "/ieds/command/motor_torque", "/ieds/command/harmonic_voltage",
+            "/ieds/command/speed_reference", "/ieds/bench/load_torque", "/diagnostics"]
+
+
+def ros_env() -> dict[str, str]:
+    """LOCALHOST and a domain of this test's own (200..232)."""
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(200 + (os.getpid() * 11 + next(_COUNTER)) % 33)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def ieds_launch(args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", "sim",
+                             "--no-progress", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def read_bag(bag: Path) -> dict[str, list]:
+    """{topic: [(stamp_ns, log_time_ns, msg)]} through mcap_ros2 (independent of our reader)."""
+    mcaps = sorted(bag.glob("*.mcap"))
+    assert len(mcaps) == 1, list(bag.iterdir())
+    out: dict[str, list] = defaultdict(list)
+    for m in mcap_ros2_reader.read_ros2_messages(str(mcaps[0])):
+        msg = m.ros_msg
+        t = msg.header.stamp if hasattr(msg, "header") else msg.clock
+        out[m.channel.topic].append((t.sec * 10**9 + t.nanosec, m.log_time_ns, msg))
+    return out
+
+
+def write_scenario(path: Path, **changes) -> Path:
+    data = dict(SCENARIO, **changes)
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def lockstep_bag(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ros_nodes")
+    sc = write_scenario(tmp / "scenario.yaml")
+    env = ros_env()
+    p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--mode",
+                     "lockstep", "--record", "run1", "--bag-dir", str(tmp)], env)
+    out, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err[-3000:]
+    return tmp / "run1", err, sc, tmp
+
+
+def test_lockstep_loop_closes_and_bag_reads_back(lockstep_bag) -> None:
+    bag, err, _, _ = lockstep_bag
+    assert "scenario complete" in err
+    assert (bag / "metadata.yaml").is_file()
+    data = read_bag(bag)
+    assert set(CONTRACT) <= set(data), sorted(set(CONTRACT) - set(data))
+    n = 1200
+    js = data["/ieds/drivetrain/joint_states"]
+    st = np.array([s for s, _, _ in js])
+    assert len(js) == n + 1 and np.all(np.diff(st) == 1_000_000) and st[0] == 0
+    # every command answers a state, with its stamp, exactly once
+    for topic in ("/ieds/command/motor_torque", "/ieds/command/harmonic_voltage",
+                  "/ieds/command/speed_reference", "/clock"):
+        stamps = [s for s, _, _ in data[topic]]
+        assert stamps == st.tolist(), topic
+    # bag time is the header stamp (sim time)
+    assert all(s == t for s, t, _ in js)
+    # the speed reaches the set point
+    w = np.array([m.velocity[0] for _, _, m in js])
+    ref = np.array([m.vector.x for _, _, m in data["/ieds/command/speed_reference"]])
+    assert ref[-1] == pytest.approx(1100 * RPM)
+    assert abs(w[-200:].mean() / (1100 * RPM) - 1) < 0.01, w[-200:].mean() / RPM
+    # commands answer the states: T_ref follows the speed error (more torque on the ramp)
+    tq = np.array([m.wrench.torque.z for _, _, m in data["/ieds/command/motor_torque"]])
+    assert tq[250:400].mean() > tq[:100].mean() + 5.0
+    # the dynamometer load steps exactly at 0.6 s (stamp <= t rule, lockstep determinism)
+    loads = [(s, m.wrench.torque.z) for s, _, m in data["/ieds/bench/load_torque"]]
+    assert loads == [(0, 20.0), (600_000_000, 10.0)]
+    tl = np.array([m.effort[6] for _, _, m in js])
+    k = int(np.argmax(np.abs(tl - tl[590]) > 0.5 * abs(tl[590]) * 0.5))
+    assert k == 601, (k, tl[595:605])
+    # batches: 40 samples of 25 µs per period, stamped at the period's first sample
+    for topic in ("/ieds/motor/current_abc_batch", "/ieds/drivetrain/torque_batch"):
+        b = data[topic]
+        assert len(b) == n
+        assert [s for s, _, _ in b] == (st[1:] - 1_000_000).tolist()
+        m = b[10][2]
+        assert m.header.frame_id == "dt_ns=25000"
+        assert len(m.position) == len(m.velocity) == len(m.effort) == 40
+    tb = data["/ieds/drivetrain/torque_batch"]
+    assert tb[-1][2].velocity[-1] == pytest.approx(w[-1], rel=0.01)
+    # recorder: nothing lost; QoS and definitions in the metadata
+    rep = json.loads((bag / "recorder.json").read_text())
+    assert rep["lost_in_transport"] == {} and rep["write_dropped"] == 0
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert topics["/ieds/drivetrain/joint_states"]["message_count"] == n + 1
+    qos = topics["/ieds/command/motor_torque"]["topic_metadata"]["offered_qos_profiles"]
+    assert qos[0]["reliability"] == "reliable" and qos[0]["depth"] == 10
+    assert topics["/clock"]["topic_metadata"]["type"] == "rosgraph_msgs/msg/Clock"
+    assert meta["custom_data"]["ieds.mode"] == "lockstep"
+    # diagnostics of every node
+    names = {s.name for _, _, m in data["/diagnostics"] for s in m.status}
+    assert {"ieds/plant_node", "ieds/controller_node"} <= names
+
+
+def test_lockstep_runs_are_reproducible(lockstep_bag) -> None:
+    bag, _, sc, tmp = lockstep_bag
+    env = ros_env()
+    p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--duration",
+                     "0.7", "--record", "run2", "--bag-dir", str(tmp)], env)
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err[-3000:]
+    a = read_bag(bag)
+    b = read_bag(tmp / "run2")
+    for topic in ("/ieds/drivetrain/joint_states", "/ieds/command/motor_torque"):
+        xa = [(s, bytes(np.asarray(getattr(m, "effort", [m.wrench.torque.z]
+                                           if hasattr(m, "wrench") else []), float)))
+              for s, _, m in a[topic][:701]]
+        xb = [(s, bytes(np.asarray(getattr(m, "effort", [m.wrench.torque.z]
+                                           if hasattr(m, "wrench") else []), float)))
+              for s, _, m in b[topic]]
+        assert len(xb) == 701 and xa == xb, topic     # bit for bit
+
+
+def test_sigint_leaves_a_complete_bag(tmp_path) -> None:
+    sc = write_scenario(tmp_path / "scenario.yaml", duration_s=30.0)
+    env = ros_env()
+    p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--mode",
+                     "realtime", "--record", "cut", "--bag-dir", str(tmp_path)], env)
+    log = tmp_path / "cut.launch" / "plant_node.log"
+    end = time.monotonic() + 60
+    while time.monotonic() < end and "IEDS_PROGRESS" not in (
+            log.read_text() if log.exists() else ""):
+        time.sleep(0.2)
+    time.sleep(1.5)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err[-3000:]
+    bag = tmp_path / "cut"
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    data = read_bag(bag)                      # the whole file reads: summary written
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["topics_with_message_count"]}
+    assert {k: len(v) for k, v in data.items()} == {k: v for k, v in counts.items() if v}
+    js = data["/ieds/drivetrain/joint_states"]
+    assert len(js) > 500
+    assert "/clock" not in counts                       # real time: wall stamps, no /clock
+    st = np.array([s for s, _, _ in js])
+    assert abs(st[0] / 1e9 - time.time()) < 600         # wall time
+    diag = [s for _, _, m in data["/diagnostics"] for s in m.status
+            if s.name == "ieds/plant_node"]
+    keys = {kv.key for s in diag for kv in s.values}
+    assert {"deadline_miss_pct", "command_age_ms_p99", "late_commands", "overruns",
+            "command_timeouts"} <= keys
+    rep = json.loads((bag / "recorder.json").read_text())
+    assert rep["messages"] == sum(counts.values())
