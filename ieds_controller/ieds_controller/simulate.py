@@ -140,7 +140,8 @@ def run_scenario(params: PlantParams, scenario: Scenario, mode: str = "pd-hci", 
             o[core.O_WE], ref, lk, o[core.O_IDQ:core.O_IDQ + 2], o[core.O_VEL + 6])
         tk = float(t[k])
         o = vec[k]
-        step_plant(t_ref, hv, load_at(tk), o, full[k * n_sub:(k + 1) * n_sub])
+        # the load of this period is the one the controller saw at its start
+        step_plant(t_ref, hv, lk, o, full[k * n_sub:(k + 1) * n_sub])
         sref[k], load[k], tref[k], ttgt[k], corr[k] = ref, lk, t_ref, t_tgt, pd_corr
         hv_all[k] = hv
         if progress is not None and (k + 1) % every == 0:

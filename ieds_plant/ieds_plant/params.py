@@ -133,7 +133,7 @@ class InverterParams(_Validated):
     """The motor controller: dq PI current loop, voltage limit, dead time (part of the plant)."""
 
     v_dc_v: float = _f(350.0, "V", 0.0, lo_open=True, doc="DC bus voltage (Table 1 rated voltage)")
-    voltage_margin: float = _f(0.85, "-", 0.1, 1.0,
+    voltage_margin: float = _f(0.75, "-", 0.1, 1.0,
                                doc="share of Vdc/sqrt(3) the fundamental may use (rest: headroom "
                                    "for harmonic injection); beyond it the reference weakens flux")
     f_sample_hz: float = _f(10_000.0, "Hz", 100.0, 1e6,

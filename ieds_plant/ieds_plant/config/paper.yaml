@@ -22,9 +22,9 @@ harmonics:          # sources of the 5th/7th current harmonics (not in the paper
   # uncontrolled i_a at 3000 rpm / 40 N·m has the paper's 5th (8.28 %) and 7th (1.68 %);
   # test_calibration.py re-runs the fit. Saliency turns psi5 into a 7th current too, hence
   # psi7 in anti-phase. Model THD: 8.45 % (paper 8.693 %; the rest needs 11th/13th sources).
-  psi5_wb: 6.52977e-3   # Wb, 5th harmonic PM flux (4.35 % of psi_f)
+  psi5_wb: 8.11344e-3   # Wb, 5th harmonic PM flux (5.4 % of psi_f)
   phi5_rad: 0.0
-  psi7_wb: 0.670578e-3  # Wb, 7th harmonic PM flux (0.45 % of psi_f)
+  psi7_wb: 0.829639e-3  # Wb, 7th harmonic PM flux (0.55 % of psi_f)
   phi7_rad: 3.141592653589793
   cogging_nm: 0.3   # N·m amplitude (not given)
   cogging_order: 48 # per mechanical revolution (48 slots, 8 poles)
@@ -32,7 +32,7 @@ harmonics:          # sources of the 5th/7th current harmonics (not in the paper
 
 inverter:           # the motor controller's current loop (part of the plant)
   v_dc_v: 350.0     # V, Table 1 rated voltage taken as the DC bus
-  voltage_margin: 0.85
+  voltage_margin: 0.75   # fundamental <= 75 % of Vdc/sqrt(3): headroom for the HCI
   f_sample_hz: 10000.0
   bandwidth_hz: 400.0
   dead_time_s: 2.0e-6       # s, typical for EV IGBT inverters (not given)
