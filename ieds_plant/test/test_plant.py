@@ -149,7 +149,8 @@ def test_flux_harmonics_make_5th_and_7th_currents(paper):
 
 def test_harmonic_voltage_injection_cancels_harmonic_current(paper):
     """A DC dq5 voltage command moves the DC dq5 current (the injection path is wired right)."""
-    plant = Plant(_smooth(paper, **{"inverter.dead_time_s": 0.0}))
+    # a huge vehicle inertia holds the speed, so the electrical response alone is compared
+    plant = Plant(_smooth(paper, **{"inverter.dead_time_s": 0.0, "drivetrain.i_v": 1e7}))
     plant.reset(3000 * RPM, 40.0, road_load=False)
     for _ in range(200):
         base = plant.step(40.0, None, 40.0).harmonic_current.copy()
