@@ -111,3 +111,21 @@ def test_bad_params_is_one_clear_error(tmp_path):
     proc = _run("--params", str(tmp_path / "missing.yaml"), check=False)
     assert proc.returncode == 1
     assert "missing.yaml" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_analyze_json_has_pd_synthesis():
+    """Issue 3 item 6: Table 5 gains within 5 % of the paper's, poles at the target (ξ = 1)."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "analyze", "--json"],
+                         capture_output=True, text=True, timeout=120, check=True)
+    d = json.loads(out.stdout)
+    g = d["pd_gains_table5"]
+    assert abs(g["Kp"] / 1.51 - 1) < 0.05 and abs(g["Kd"] / 0.46 - 1) < 0.05
+    assert g["Gain"] == 1.5
+    poles = d["closed_loop_poles_table5"]
+    wn = (3628.46) ** 0.5
+    for re, im in poles:
+        assert abs(re + wn) < 0.05 * wn and abs(im) < 1e-3

@@ -46,8 +46,14 @@ def main(args: argparse.Namespace) -> int:
 
             plots = write_plots(result, args.out)
     others = [f"{w.category.__name__}: {w.message}" for w in caught]
+    # PD pole-placement synthesis (issue 3): the controller package owns it, the plant's
+    # analysis must not import the controller, so it is merged here.
+    from ieds_controller.synthesis import analysis_summary
+
+    pd = analysis_summary(result.params)
     if args.json:
         data = to_json_dict(result)
+        data.update(pd)
         data["warnings"] = data["warnings"] + others
         data["plots"] = {k: str(v) for k, v in plots.items()}
         print(json.dumps(data, indent=2, allow_nan=False))
@@ -55,9 +61,30 @@ def main(args: argparse.Namespace) -> int:
     for w in others:
         print(f"ieds analyze: warning: {w}", file=sys.stderr)
     print(format_report(result))
+    print("")
+    print(format_pd(pd))
     if plots:
         print("")
         print("Plots:")
         for path in plots.values():
             print(f"  {path}")
     return 0
+
+
+def format_pd(pd: dict) -> str:
+    """PD gains and closed-loop poles for Table 5 and ours, beside the paper's Kp, Kd."""
+    lines = ["PD pole placement (Gain = 1.5, ξ = 1 at the plant's ωn;",
+             "paper: Kp = 1.51, Kd = 0.46, closed loop s² + 120.41 s + 3628.4)",
+             f"{'plant':22s} {'Kp':>8s} {'Kd':>8s}  closed-loop poles"]
+    for key, label in (("table5", "Table 5"), ("paper_tf", "Table 5 TF as printed"),
+                       ("ours_tooth", "ours (ig = 8.5)"),
+                       ("ours_kinematic", "ours (radii, 9.45)")):
+        g = pd.get(f"pd_gains_{key}")
+        if g is None:
+            continue
+        poles = ", ".join(f"{re:.2f}{im:+.2f}j" for re, im in pd[f"closed_loop_poles_{key}"])
+        lines.append(f"{label:22s} {g['Kp']:8.4f} {g['Kd']:8.4f}  {poles}")
+    if "closed_loop_poles_paper_gains" in pd:
+        poles = ", ".join(f"{re:.2f}{im:+.2f}j" for re, im in pd["closed_loop_poles_paper_gains"])
+        lines.append(f"{'paper gains on Table 5':22s} {1.51:8.4f} {0.46:8.4f}  {poles}")
+    return "\n".join(lines)
