@@ -46,6 +46,7 @@ class SimRun:
         i_abc_full: (N, 3) phase currents [A].
         torque_full: (N, 3) Te [N·m], motor speed [rad/s], half-shaft torque [N·m].
         tyre_radius_m: for vehicle speed.
+        full_t0_s: time of the first full-rate sample [s] (default: one period before t_s[0]).
         wall_s: wall time of the run [s].
         summary: controller gains and settings.
     """
@@ -69,6 +70,7 @@ class SimRun:
     tyre_radius_m: float
     wall_s: float = 0.0
     summary: dict = field(default_factory=dict)
+    full_t0_s: float | None = None
 
     @property
     def realtime_factor(self) -> float:
@@ -78,9 +80,11 @@ class SimRun:
     @property
     def t_full_s(self) -> np.ndarray:
         """(N,) time of the full-rate samples [s] (start of each sub-step)."""
-        n_sub = self.i_abc_full.shape[0] // len(self.t_s)
-        period = float(self.t_s[1] - self.t_s[0]) if len(self.t_s) > 1 else n_sub * self.batch_dt_s
-        return (np.arange(self.i_abc_full.shape[0]) * self.batch_dt_s) + (self.t_s[0] - period)
+        t0 = self.full_t0_s
+        if t0 is None:     # offline runs: the first sample opens the first period
+            n_sub = self.i_abc_full.shape[0] // len(self.t_s)
+            t0 = float(self.t_s[0]) - n_sub * self.batch_dt_s
+        return np.arange(self.i_abc_full.shape[0]) * self.batch_dt_s + t0
 
     @property
     def vehicle_speed_kmh(self) -> np.ndarray:

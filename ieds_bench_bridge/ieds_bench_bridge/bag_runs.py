@@ -1,0 +1,80 @@
+"""Rebuild a closed-loop run from a recorded bag, in the shape of
+:class:`ieds_controller.simulate.SimRun`, so the paper's metrics and plots are computed from bags
+with exactly the code the offline runner uses (:mod:`ieds_controller.paper_results`,
+:mod:`ieds_controller.plots`)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ieds_bench_bridge.bags import topics as T
+from ieds_bench_bridge.bags.reader import BagReader
+from ieds_bench_bridge.bags.signals import extract_waveforms
+from ieds_bench_bridge.errors import BagError
+from ieds_controller.simulate import SimRun
+
+
+def _stamp_s(msg: object) -> float:
+    st = msg.header.stamp  # type: ignore[attr-defined]
+    return st.sec + st.nanosec * 1e-9
+
+
+def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str = "?",
+                 tyre_radius_m: float = 0.315, recover: bool = False) -> SimRun:
+    """Read joint states, speed reference and the full-rate batches of a bag into a SimRun.
+
+    Times are the messages' header stamps (sim time in lockstep). Loop-rate signals the bag does
+    not carry (controller internals) are NaN.
+
+    Raises:
+        MissingTopicError: the bag lacks joint states or a batch topic.
+    """
+    reader = BagReader(path, recover=recover)
+    reader.require([T.JOINT_STATES, T.TORQUE_BATCH, T.CURRENT_ABC_BATCH])
+    t, vel, eff = [], [], []
+    ref_t, ref_v, load_v = [], [], []
+    for m in reader.messages([T.JOINT_STATES, T.SPEED_REFERENCE]
+                             if T.SPEED_REFERENCE in reader.topics else [T.JOINT_STATES]):
+        msg = m.decode()
+        if m.topic == T.JOINT_STATES:
+            t.append(_stamp_s(msg))
+            vel.append(np.asarray(msg.velocity, dtype=float))
+            eff.append(np.asarray(msg.effort, dtype=float))
+        else:
+            ref_t.append(_stamp_s(msg))
+            ref_v.append(msg.vector.x)
+            load_v.append(msg.vector.y)
+    if not t:
+        raise BagError(f"bag {path}: no joint states")
+    t_s = np.asarray(t)
+    order = np.argsort(t_s, kind="stable")
+    t_s = t_s[order]
+    velocity = np.asarray(vel)[order]
+    effort = np.asarray(eff)[order]
+    if ref_t:
+        rt = np.asarray(ref_t)
+        speed_ref = np.interp(t_s, rt, np.asarray(ref_v))
+        load = np.interp(t_s, rt, np.asarray(load_v))
+    else:
+        speed_ref = np.full(len(t_s), np.nan)
+        load = np.full(len(t_s), np.nan)
+    lo, hi = float(t_s[0]) - 0.01, float(t_s[-1]) + 0.01
+    tq = extract_waveforms(reader, T.TORQUE_BATCH, lo, hi)
+    ia = extract_waveforms(reader, T.CURRENT_ABC_BATCH, lo, hi)
+    names_t = list(tq)
+    names_i = list(ia)
+    torque_full = np.stack([tq[n].v for n in names_t[:3]], axis=1)
+    i_abc_full = np.stack([ia[n].v for n in names_i[:3]], axis=1)
+    n_full = min(len(torque_full), len(i_abc_full))
+    dt_full = float(tq[names_t[0]].dt_s)
+    nan = np.full(len(t_s), np.nan)
+    run = SimRun(scenario=scenario, mode=mode, t_s=t_s, velocity=velocity, effort=effort,
+                 i_dq=np.full((len(t_s), 2), np.nan), harmonic_current=np.full((len(t_s), 4),
+                                                                              np.nan),
+                 speed_ref_rad_s=speed_ref, load_torque_nm=load, torque_ref_nm=nan,
+                 torque_target_nm=nan, pd_correction_nm=nan,
+                 harmonic_v=np.full((len(t_s), 4), np.nan), batch_dt_s=dt_full,
+                 i_abc_full=i_abc_full[:n_full], torque_full=torque_full[:n_full],
+                 tyre_radius_m=tyre_radius_m, full_t0_s=float(tq[names_t[0]].t[0]))
+    return run
