@@ -412,6 +412,8 @@ class BenchEmulator:
         self.initial = (float(initial_speed_rad_s), float(initial_load_nm), bool(road_load))
         self._check_config(self.config)
         self._cycles = self._feedback_cycles()
+        stride = int(round(self.config.sample_period_us * 1e-6 / self.plant.dt_s))
+        self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(_FD_SAMPLES - 1, -1, -1)
         self._rng = np.random.default_rng(self.config.seed)
         self.faults: set[str] = set(self.config.faults)
         self.reset()
@@ -462,8 +464,10 @@ class BenchEmulator:
     def configure(self, config: EmulatorConfig) -> None:
         """Replace the deviations at run time (faults listed in it are added)."""
         self._check_config(config)
+        stride = int(round(config.sample_period_us * 1e-6 / self.plant.dt_s))
         with self._lock:
             self.config = config
+            self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(_FD_SAMPLES - 1, -1, -1)
             self.faults |= set(config.faults)
 
     def set_fault(self, name: str, active: bool = True) -> None:
@@ -797,10 +801,8 @@ class BenchEmulator:
             i = out.i_abc
             return {f"i_{p}_a": sen(f"i_{p}_a", float(i[k])) for k, p in enumerate("abc")}
         if name == "MC_PhaseCurrentFD":
-            stride = int(round(self.config.sample_period_us * 1e-6 / self.plant.dt_s))
             batch = out.i_abc_batch
-            n = batch.shape[0]
-            rows = batch[n - 1 - stride * np.arange(_FD_SAMPLES - 1, -1, -1)]  # oldest first
+            rows = batch[self._fd_rows]                # oldest first, the last one at the end
             values = rows.ravel().tolist()            # i_a_0, i_b_0, i_c_0, i_a_1, ...
             sig = dict(zip(_FD_NAMES, values, strict=True))
             if self._sensor_active:

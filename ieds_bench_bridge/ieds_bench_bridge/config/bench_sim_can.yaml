@@ -1,12 +1,17 @@
 # Bench profile of `ieds launch sim-can`: the python-can "virtual" bus with the bench emulator in
 # the bridge's process (one process: python-can's virtual bus does not leave it), modelled as the
-# CAN FD bench (1 Mbit/s arbitration, 4 Mbit/s data) like bench_virtual.yaml. Two differences:
+# CAN FD bench (1 Mbit/s arbitration, 4 Mbit/s data) like bench_virtual.yaml. Differences:
 #   arming.max_torque_nm: 60 -- the emulator holds the scenario's initial operating point until
 #     the bridge arms (docs/can.md, "Bridge node and bench emulator"), and the controller starts
 #     bumplessly at that point's motor torque (about 40 N·m in the paper scenarios), so arming at
 #     that torque is no torque step. A real bench keeps 1 N·m (bench_socketcan.yaml).
 #   periodic: thread -- one steady-clock send thread instead of python-can's four (one per
-#     message): measured 15.5 % instead of 24 % of a core in the shared process.
+#     message): measured 15.5 % instead of 24 % of a core in the shared process (with
+#     bus_thread: shared the emulator's thread sends the host frames and this is not used).
+#   watchdog_age_ms: 100 and staleness 100/200 ms -- bridge, emulator and their bus share one
+#     Python process (one GIL) on a 2-core machine shared with the controller and the recorder;
+#     the bridge's main loop was measured to stall up to 50-150 ms under load (docs/can.md).
+#     The hardware profiles keep 50 ms and 20 ms.
 name: sim-can-virtual-fd
 interface: virtual          # never udp_multicast: it leaves the machine and is refused
 channel: ieds_sim_can       # bridge_sim_can.yaml overrides it: "unique" per process
@@ -16,7 +21,7 @@ data_bitrate: 4000000
 brs: true
 dbc: null                   # null: the DBC shipped with the package (config/ieds_bench.dbc)
 bus_load_limit_pct: 70
-watchdog_age_ms: 50         # ROS command older than this: zero torque, disarm, ERROR
+watchdog_age_ms: 100        # ROS command older than this: zero torque, disarm, ERROR
 max_counter_delta: 7        # accept up to 6 lost frames; a backwards counter is stale
 cycle_times_ms:
   # host -> motor controller / dynamometer
@@ -32,17 +37,14 @@ cycle_times_ms:
   MC_Status: 10
   DYN_Feedback: 1
   DYN_Status: 10
-staleness_ms:               # default: 5 cycles, at least 20 ms
-  # Wider than on hardware (bench_socketcan.yaml: 20 ms): on the virtual bus the bridge and the
-  # emulator share one Python process, and thread scheduling under the GIL delays frames by up to
-  # ~45 ms on a loaded 2-core machine (~7 ms with sys.setswitchinterval(0.0005)); see docs/can.md.
-  MC_Feedback1: 50
-  MC_CurrentDQ: 50
-  MC_HarmonicCurrent: 50
-  MC_PhaseCurrentFD: 50
-  MC_Status: 100
-  DYN_Feedback: 50
-  DYN_Status: 100
+staleness_ms:               # default: 5 cycles, at least 20 ms; see the header
+  MC_Feedback1: 100
+  MC_CurrentDQ: 100
+  MC_HarmonicCurrent: 100
+  MC_PhaseCurrentFD: 100
+  MC_Status: 200
+  DYN_Feedback: 100
+  DYN_Status: 200
 arming:
   required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]
   max_torque_nm: 60.0       # see the header: the emulator holds the operating point

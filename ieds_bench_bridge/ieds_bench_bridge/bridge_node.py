@@ -1,0 +1,1181 @@
+"""rclpy bridge node: the controller's ROS commands onto the bench CAN bus, the bench's feedback
+frames onto the contract's state topics (docs/interfaces.md), so a controller cannot tell the
+simulated plant from the bench. The safety logic is :class:`ieds_bench_bridge.can.BridgeCore`;
+the bus glue is :class:`ieds_bench_bridge.can.bus.BenchBus`; this node only translates.
+
+Bus and rates come from one validated bench profile (``profile`` parameter, e.g.
+``bench_virtual.yaml``, ``bench_socketcan.yaml``); the node's own settings from
+``config/bridge_node.yaml`` (``/bridge_node: ros__parameters:``). With ``emulator.enabled`` the
+bench emulator (:class:`ieds_bench_bridge.emulator.BenchEmulator`) runs in this process on the
+same bus channel -- the only way with python-can's ``virtual`` interface, which connects buses
+of one process only (``ieds launch sim-can``).
+
+Commands in (reliable, keep-last 10): ``/ieds/command/motor_torque`` (torque.z = T_ref [N·m]),
+``/ieds/command/harmonic_voltage`` (d5, q5, d7, q7 [V]; the latest one goes out with each torque
+command) and ``/ieds/bench/load_torque`` (torque.z, motor side [N·m]; x gear ratio on the bus).
+NaN/inf commands are refused whole and out-of-range ones clamped to the DBC ranges; both are
+counted, logged (rate-limited) and reported in ``/diagnostics`` (WARN). Frames go out at the
+profile's cycle times through :class:`~ieds_bench_bridge.can.bus.PeriodicSender`; each frame's
+content is taken from the core at send time, so the watchdog (steady clock, ``watchdog_age_ms``
+of the profile) acts on the very next frame: commands older than that -> 0 N·m, disarmed,
+ERROR.
+
+States out: every loop period the feedback frames of one period form a *set* (the profile's
+received messages with the shortest cycle: MC_Feedback1, MC_CurrentDQ, MC_HarmonicCurrent,
+MC_PhaseCurrentFD, DYN_Feedback on the FD bench). When every member has arrived -- or one
+arrives a second time, i.e. a frame was lost (counted as an incomplete set) -- the node
+publishes ``/ieds/drivetrain/joint_states`` (:meth:`BridgeCore.joint_states`: gear stages NaN),
+``/ieds/motor/harmonic_current`` (velocity[0] = ωe), ``/ieds/motor/current_dq`` (z = θe),
+``/ieds/motor/current_abc`` (the newest phase-current sample) and, from MC_PhaseCurrentFD,
+``/ieds/motor/current_abc_batch`` (10 samples, ``dt_ns=100000``). The bench has no full-rate
+torque signal: no ``torque_batch``.
+
+Stamps: ``header.stamp`` of every state message of a set = the **host receive time** of the
+frame that completed the set (the listener's steady-clock stamp mapped onto the ROS system
+clock by an offset fixed at start), so the states of one period share one stamp, as the
+controller requires. The **hardware (interface) stamp** of that frame is kept in
+``/ieds/bench/time_reference`` (sensor_msgs/TimeReference, one per set: header.stamp = the
+set's host stamp, time_ref = the interface's ``can.Message.timestamp`` of the frame that
+completed the set, source = ``<interface>:<channel>``); the CAN log beside the bag keeps the
+interface stamp of every frame; ``/diagnostics`` reports the host - hardware delay
+(p50/p99/max).
+
+Arming (std_srvs/srv/Trigger, answered with the core's reason): ``~/arm`` (refused while
+feedback is stale, in ESTOP/FAULT, with MC/dyno faults or a commanded torque outside the
+profile's arming window), ``~/disarm``, ``~/estop`` (latched), ``~/reset`` (leave ESTOP or
+clear a latched error), ``~/recover`` (explicit recovery after bus-off). ``auto_arm``
+(``off`` | ``once`` | ``always``) arms without an operator once commands arrive (and, with
+``wait_for_recorder``, the recorder is ready): for the emulated bench; ``hil`` keeps it ``off``.
+
+``/diagnostics`` (``ieds/bridge_node``): at ``diagnostics_period_s`` and at once on every safety
+state change and staleness transition (each transition reported once, never repeated):
+the core's level and message plus bus statistics, latencies and the emulator's state.
+
+Exit codes: 0 run complete (``duration_s``) or stopped by SIGINT/SIGTERM, 2 invalid parameters
+or profile, 3 a safety trip ended the run (``end_on_trip``), 1 other errors (e.g. the bus
+cannot be opened).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+
+from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, StalenessEvent
+from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, open_bus
+from ieds_bench_bridge.can.profile import CONFIG_DIR, BenchProfile, load_profile
+from ieds_bench_bridge.emulator import (
+    BenchEmulator,
+    EmulatorConfig,
+    emulator_config_from_mapping,
+    load_emulator_config,
+    perturbed_params,
+)
+from ieds_bench_bridge.errors import BridgeConfigError, EmulatorError, IedsBridgeError
+from ieds_plant import ros_common as rc
+
+NS = rc.NS
+EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
+AUTO_ARM = ("off", "once", "always")
+#: Core counters whose change is a safety transition (logged and reported at once).
+_TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops",
+                        "bus_off", "bus_recovered")
+_TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
+EXIT_TRIP = 3
+TIME_REFERENCE = "/ieds/bench/time_reference"
+FD_SAMPLES = 10
+
+
+def parse_pairs(items: Iterable[str], what: str) -> dict[str, float]:
+    """``["key=1.5", ...]`` -> ``{"key": 1.5}`` (empty strings ignored).
+
+    Raises:
+        BridgeConfigError: an item without ``=`` or with a non-numeric value.
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        item = str(item).strip()
+        if not item:
+            continue
+        key, eq, val = item.partition("=")
+        try:
+            if not eq or not key:
+                raise ValueError
+            out[key.strip()] = float(val)
+        except ValueError:
+            raise BridgeConfigError(f"{what}: {item!r} must be NAME=NUMBER") from None
+    return out
+
+
+class TimeReferenceBuffer:
+    """A pre-serialized sensor_msgs/TimeReference (CDR, little endian, ``frame_id`` empty and a
+    fixed ``source``): two stamps are patched per message instead of building a message."""
+
+    def __init__(self, source: str) -> None:
+        import struct
+
+        self._struct = struct
+        buf = bytearray(b"\x00\x01\x00\x00")         # encapsulation: CDR little endian
+        buf += struct.pack("<iI", 0, 0)               # header.stamp at offset 4
+        buf += struct.pack("<I", 1) + b"\x00"         # header.frame_id = ""
+        buf += b"\x00" * ((-(len(buf) - 4)) % 4)       # align 4 (relative to the payload)
+        self.time_ref_offset = len(buf)
+        buf += struct.pack("<iI", 0, 0)               # time_ref
+        raw = source.encode() + b"\x00"
+        buf += struct.pack("<I", len(raw)) + raw      # source
+        self.buf = buf
+
+    def bytes_for(self, stamp_ns: int, time_ref_ns: int) -> bytes:
+        """The message with ``header.stamp`` and ``time_ref`` set [ns since the epoch]."""
+        pack = self._struct.pack_into
+        pack("<iI", self.buf, 4, *divmod(int(stamp_ns), NS))
+        pack("<iI", self.buf, self.time_ref_offset, *divmod(int(time_ref_ns), NS))
+        return bytes(self.buf)
+
+
+class SharedBusHost:
+    """The host side of the one-process virtual bench, run by the emulator's thread.
+
+    Same duties as :class:`~ieds_bench_bridge.can.bus.BenchBus` (the hardware path) without
+    threads of its own: before every emulator tick it sends the host frames that are due
+    (:meth:`BridgeCore.frames_due`: content taken at send time, fresh counter and CRC, clamped
+    by the codec) and after every flush of feedback it takes what arrived and hands it to a
+    :class:`~ieds_bench_bridge.can.bus.FrameListener` (decode -> core -> ``on_frame``). One
+    thread instead of four (emulator, Notifier, send thread, ...) under one GIL: measured about
+    a third less CPU, and the host frames keep a fixed phase to the emulator's tick.
+
+    Args:
+        profile: the bench profile.
+        core: the bridge core.
+        bus: the host's bus (shut down by :meth:`stop`).
+        log_path: CAN log (``.asc``/``.blf``) or None.
+        on_frame: called with each accepted :class:`ReceivedFrame`.
+    """
+
+    def __init__(self, profile: BenchProfile, core: BridgeCore, bus: Any,
+                 log_path: Path | None, on_frame: Any) -> None:
+        import can
+
+        from ieds_bench_bridge.can.bus import CanLog, FrameListener
+        from ieds_bench_bridge.can.codec import BenchCodec
+
+        self._can = can
+        self.profile = profile
+        self.core = core
+        self.bus = bus
+        self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
+        self.listener = FrameListener(self.codec, core, on_frame=on_frame)
+        self.log_path = log_path
+        self.log = CanLog(log_path) if log_path is not None else None
+        self.sent: dict[str, int] = dict.fromkeys(core.config.host_cycle_times_s, 0)
+        self.on_sent: Any = None        # called with every frame sent (tests, tools)
+        self.tx_errors = 0
+        self.fill_errors = 0
+        self.last_error = ""
+        self._specs = {n: self.codec.message(n) for n in self.sent}
+
+    def before_tick(self, now_s: float) -> None:
+        """Send the host frames due at ``now_s`` (called by the emulator's thread)."""
+        can = self._can
+        fd, brs = self.profile.fd, self.profile.brs
+        for name, signals in self.core.frames_due(now_s):
+            try:
+                frame = self.codec.encode_frame(name, signals, clamp=True)
+                is_fd = fd or frame.is_fd
+                msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                                  is_extended_id=False, is_fd=is_fd,
+                                  bitrate_switch=is_fd and brs, timestamp=time.time())
+                self.bus.send(msg)
+            except Exception as exc:  # noqa: BLE001 - keep the bench running; counted
+                self.tx_errors += 1
+                self.last_error = f"{name}: {exc}"
+                continue
+            self.sent[name] += 1
+            if self.log is not None:
+                self.log.log_tx(msg)
+            if self.on_sent is not None:
+                self.on_sent(msg)
+
+    def after_tick(self, now_s: float) -> None:
+        """Take every frame waiting on the host's bus."""
+        bus, listener, log = self.bus, self.listener, self.log
+        while True:
+            msg = bus.recv(0.0)
+            if msg is None:
+                return
+            if log is not None:
+                log.on_message_received(msg)
+            listener.on_message_received(msg)
+
+    def poll(self) -> None:
+        """Nothing to supervise: the virtual bus has no bus state (errors come as frames)."""
+
+    def recover(self) -> None:
+        """Explicit recovery after bus-off."""
+        self.codec.reset()
+        self.core.on_bus_recovered(time.monotonic())
+
+    def stats(self) -> dict[str, Any]:
+        """Counters with the keys of :meth:`BenchBus.stats`."""
+        return {
+            "codec": self.codec.stats.as_dict(),
+            "sent": dict(self.sent),
+            "periodic_mode": "shared (emulator thread)",
+            "tx_errors": self.tx_errors,
+            "error_frames": self.listener.error_frames,
+            "callback_errors": self.listener.callback_errors,
+            "log_frames": self.log.frames if self.log is not None else 0,
+            "log_errors": self.log.errors if self.log is not None else 0,
+            "log_path": str(self.log_path) if self.log_path is not None else "",
+        }
+
+    def stop(self) -> None:
+        """Close the log and the bus (idempotent)."""
+        if self.log is not None:
+            self.log.stop()
+            self.log = None
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+
+class TimedCore(BridgeCore):
+    """:class:`BridgeCore` that also measures ROS command in -> CAN frame out.
+
+    ``frame_signals`` runs in the send path just before the frame is encoded and sent, so the
+    time from :meth:`on_command` to the first MC_Command frame computed after it is the
+    bridge's own latency (the frame reaches the bus some 30 µs later: encoding and the send).
+    """
+
+    def __init__(self, config: Any) -> None:
+        super().__init__(config)
+        self.latency = rc.RingStats(65536)
+        self._pending_ns = 0
+
+    def on_command(self, torque_nm: float, harmonic_v4: Sequence[float] | None,
+                   now_s: float) -> Any:
+        result = super().on_command(torque_nm, harmonic_v4, now_s)
+        if result.accepted and result.reaches_bus and not self._pending_ns:
+            self._pending_ns = time.monotonic_ns()
+        return result
+
+    def frame_signals(self, name: str, now_s: float) -> dict[str, Any]:
+        sig = super().frame_signals(name, now_s)
+        if name == "MC_Command" and self._pending_ns:
+            self.latency.add(time.monotonic_ns() - self._pending_ns)
+            self._pending_ns = 0
+        return sig
+
+
+class BridgeNode(Node):
+    """The bridge node (module docstring).
+
+    Args:
+        stop: anything truthy when the node must stop (a :class:`rc.StopFlag`, or a test's
+            flag).
+        context: rclpy context (tests: one per test, with its own domain id).
+        parameter_overrides: parameters that win over the files (tests).
+    """
+
+    def __init__(self, stop: Any, *, context: Any = None,
+                 parameter_overrides: list[Any] | None = None) -> None:
+        super().__init__("bridge_node", context=context, parameter_overrides=parameter_overrides)
+        self.stop = stop
+        self._declare()
+        self._apply_scenario()
+        self.profile = self._load_profile()
+        self._check_params()
+        self.core = TimedCore(self.profile)
+        self.bench: BenchBus | SharedBusHost | None = None
+        self.emulator: BenchEmulator | None = None
+        self._make_io()
+        self._set_names = self._state_set()
+        self._set_seen: set[str] = set()
+        self._set_last: ReceivedFrame | None = None
+        self._mono_to_wall_ns = time.time_ns() - time.monotonic_ns()
+        self.sets = 0
+        self.incomplete_sets = 0
+        self.hw_delay = rc.RingStats(65536)
+        self.cmd_gap = rc.RingStats(65536)
+        self._last_cmd_rx = 0.0
+        self.loop_gap_max_s = 0.0
+        self.publish_errors = 0
+        self.bad_messages = 0
+        self.refused_logged: dict[str, float] = {}
+        self.recorder_ready = False
+        self.armed_once = False
+        self.first_arm_s: float | None = None
+        self._last_state = self.core.state
+        self._last_counts = tuple(self.core.counters[k] for k in _TRANSITION_COUNTERS)
+        self.trip_reason: str | None = None
+        self._last_arm_try = 0.0
+        self._last_arm_log = 0.0
+        self._last_error = ""
+        self.events: list[str] = []
+
+    # ---- parameters ----------------------------------------------------------------------------
+    def _declare(self) -> None:
+        d = rc.declare
+        self.profile_path = d(self, "profile", "bench_virtual.yaml",
+                              "bench profile YAML (bus, DBC, cycle times, safety rules); a bare "
+                              "name is looked up in the package's config directory",
+                              read_only=True)
+        self.channel = d(self, "channel", "",
+                         "CAN channel overriding the profile's ('' = the profile's; 'unique' = "
+                         "a fresh virtual channel name for this process)", read_only=True)
+        self.can_log_path = d(self, "can_log_path", "",
+                              "CAN log beside the bag: a .asc/.blf file, or a directory (then "
+                              "<dir>/can.<can_log of the profile>); '' = none", read_only=True)
+        self.auto_arm = rc.declare_choice(
+            self, "auto_arm", "off", AUTO_ARM,
+            "arm without an operator once commands arrive: off (hardware), once, always "
+            "(re-arm after a watchdog/feedback disarm; never after e-stop)")
+        self.wait_for_recorder = d(self, "wait_for_recorder", False,
+                                   "publish states and auto-arm only after the recorder "
+                                   "announced itself on /ieds/recorder/progress (the bag then "
+                                   "starts with the controller's first state)", read_only=True)
+        self.end_on_trip = d(self, "end_on_trip", False,
+                             "end the run (exit 3) when a safety trip (watchdog, lost feedback, "
+                             "fault, e-stop, bus-off) disarms the bridge after arming: a run "
+                             "without an operator must not wait forever", read_only=True)
+        self.duration_s = d(self, "duration_s", 0.0,
+                            "run length [s]: plant time of the in-process emulator, else wall "
+                            "time since the first arming; 0 = until stopped", lo=0.0, hi=1e6)
+        self.diag_period = d(self, "diagnostics_period_s", 1.0,
+                             "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
+        self.progress_period = d(self, "progress_period_s", 0.5,
+                                 "period of the IEDS_PROGRESS line on stdout (0 = off) [s]",
+                                 lo=0.0, hi=60.0)
+        self.supervise_period = d(self, "supervise_period_s", 0.01,
+                                  "staleness/state-change checks and auto-arm attempts [s]",
+                                  lo=0.001, hi=1.0)
+        self.state_reliability = rc.declare_choice(
+            self, "state_qos.reliability", "reliable", ("reliable", "best_effort"),
+            "QoS reliability of the state topics", read_only=True)
+        self.state_depth = d(self, "state_qos.depth", 10, "keep-last depth of the state topics",
+                             lo=1, hi=10000, read_only=True)
+        self.publish_batches = d(self, "publish_batches", True,
+                                 "publish current_abc_batch from MC_PhaseCurrentFD",
+                                 read_only=True)
+        self.publish_time_ref = d(self, "publish_time_reference", True,
+                                  "publish the hardware stamp of each set on "
+                                  "/ieds/bench/time_reference", read_only=True)
+        self.state_set_param = list(d(self, "state_set", [""],
+                                      "feedback messages forming one state set ('' = the "
+                                      "profile's received messages with the shortest cycle)",
+                                      read_only=True))
+        self.bus_thread = rc.declare_choice(
+            self, "bus_thread", "auto", ("auto", "shared", "separate"),
+            "with the in-process emulator: shared = the emulator's thread also sends and takes "
+            "the host's frames (one thread under one GIL); separate = BenchBus (Notifier + "
+            "PeriodicSender) as on hardware; auto = shared on a virtual bus",
+            read_only=True)
+        self.switch_interval = d(self, "switch_interval_s", 0.0,
+                                 "sys.setswitchinterval for this process (0 = keep Python's "
+                                 "5 ms; the one-process virtual bench runs better at 0.001)",
+                                 lo=0.0, hi=0.1, read_only=True)
+        # the in-process bench emulator
+        self.emu_enabled = d(self, "emulator.enabled", False,
+                             "run the bench emulator in this process on the same bus "
+                             "(virtual interface: the only way it can answer)", read_only=True)
+        self.emu_params = d(self, "emulator.parameter_set", "paper",
+                            "plant parameters of the emulated bench (paper | consistent | "
+                            "YAML path)", read_only=True)
+        self.emu_scales = list(d(self, "emulator.plant_scales", [""],
+                                 "section.field=FACTOR perturbations, e.g. drivetrain.i_m=1.03",
+                                 read_only=True))
+        self.emu_sets = list(d(self, "emulator.plant_overrides", [""],
+                               "section.field=VALUE plant parameter overrides", read_only=True))
+        self.emu_config = d(self, "emulator.config", "",
+                            "emulator configuration YAML (latency, noise, bias, faults...); "
+                            "'' = an ideal bench", read_only=True)
+        self.emu_scenario = d(self, "emulator.scenario", "",
+                              "scenario name or YAML: its initial operating point and road load "
+                              "(and its duration if duration_s is 0); '' = the values below",
+                              read_only=True)
+        self.emu_speed = d(self, "emulator.initial_speed_rad_s", 0.0,
+                           "motor speed of the initial operating point [rad/s]",
+                           lo=-2000.0, hi=2000.0, read_only=True)
+        self.emu_load = d(self, "emulator.initial_load_nm", 0.0,
+                          "external load of the initial operating point, motor side [N·m]",
+                          lo=-1000.0, hi=1000.0, read_only=True)
+        self.emu_road = d(self, "emulator.road_load", True,
+                          "the emulated plant's road load (false: dynamometer bench)",
+                          read_only=True)
+        self.emu_latency = d(self, "emulator.latency_ms", -1.0,
+                             "feedback latency [ms] (-1 = the configuration file's)",
+                             lo=-1.0, hi=1000.0, read_only=True)
+        self.emu_jitter = d(self, "emulator.jitter_ms", -1.0,
+                            "feedback jitter [ms] (-1 = the configuration file's)",
+                            lo=-1.0, hi=1000.0, read_only=True)
+        self.emu_drop = d(self, "emulator.drop_rate", -1.0,
+                          "feedback frame drop probability (-1 = the configuration file's)",
+                          lo=-1.0, hi=1.0, read_only=True)
+        self.emu_noise = list(d(self, "emulator.noise", [""],
+                                "SIGNAL=STD sensor noise (adds to the file's)", read_only=True))
+        self.emu_bias = list(d(self, "emulator.bias", [""],
+                               "SIGNAL=OFFSET sensor bias (adds to the file's)", read_only=True))
+        self.emu_seed = d(self, "emulator.seed", -1, "random seed (-1 = the file's)",
+                          lo=-1, hi=2**31 - 1, read_only=True)
+        self.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params: list[Any]) -> Any:
+        for p in params:
+            if p.name == "auto_arm":
+                try:
+                    rc.check_choice("auto_arm", p.value, AUTO_ARM)
+                except ValueError as exc:
+                    return rc.refuse(str(exc))
+        for p in params:
+            if p.name == "auto_arm":
+                self.auto_arm = p.value
+            elif p.name == "duration_s":
+                self.duration_s = p.value
+            elif p.name == "diagnostics_period_s":
+                self.diag_period = p.value
+        return rc.accept()
+
+    def _apply_scenario(self) -> None:
+        if not self.emu_scenario:
+            return
+        from ieds_controller.errors import ScenarioError
+        from ieds_controller.scenarios import load_scenario
+
+        try:
+            sc = load_scenario(self.emu_scenario)
+        except ScenarioError as exc:
+            raise BridgeConfigError(f"emulator.scenario: {exc}") from None
+        self.emu_speed = float(sc.initial_speed_rad_s)
+        self.emu_load = float(sc.initial_load_nm)
+        self.emu_road = bool(sc.road_load)
+        if self.duration_s <= 0:
+            self.duration_s = float(sc.duration_s)
+
+    def _load_profile(self) -> BenchProfile:
+        profile = load_profile(self.profile_path)
+        if self.channel:
+            channel: str | int = self.channel
+            if self.channel == "unique":
+                channel = f"ieds-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+            profile = profile.with_changes(channel=channel)
+        return profile
+
+    def _check_params(self) -> None:
+        if self.emu_enabled and self.profile.interface not in ("virtual",):
+            self.get_logger().warning(
+                f"emulator.enabled with interface {self.profile.interface!r}: the emulator "
+                "shares the bus with real nodes; make sure no motor controller is connected")
+        if not self.emu_enabled and self.profile.interface == "virtual":
+            self.get_logger().warning(
+                "virtual bus without emulator.enabled: nobody answers in this process "
+                "(python-can's virtual bus does not leave the process)")
+
+    def emulator_config(self) -> EmulatorConfig:
+        """The emulator configuration: the file, then the single-value overrides."""
+        path = Path(self.emu_config)
+        if self.emu_config and not path.is_file() and (CONFIG_DIR / path).is_file():
+            path = CONFIG_DIR / path               # a bare name: the package's config dir
+        cfg = load_emulator_config(path) if self.emu_config else (
+            emulator_config_from_mapping(None))
+        changes: dict[str, Any] = {}
+        if self.emu_latency >= 0:
+            changes["latency_s"] = self.emu_latency / 1000.0
+        if self.emu_jitter >= 0:
+            changes["jitter_s"] = self.emu_jitter / 1000.0
+        if self.emu_drop >= 0:
+            changes["drop_rate"] = float(self.emu_drop)
+        if self.emu_seed >= 0:
+            changes["seed"] = int(self.emu_seed)
+        noise = parse_pairs(self.emu_noise, "emulator.noise")
+        bias = parse_pairs(self.emu_bias, "emulator.bias")
+        if noise:
+            changes["noise"] = {**cfg.noise, **noise}
+        if bias:
+            changes["bias"] = {**cfg.bias, **bias}
+        return cfg.replace(**changes) if changes else cfg
+
+    # ---- io ------------------------------------------------------------------------------------
+    def _make_io(self) -> None:
+        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from sensor_msgs.msg import JointState, TimeReference
+        from std_srvs.srv import Trigger
+
+        sq = rc.qos(self.state_reliability, self.state_depth)
+        cp = self.create_publisher
+        self.pub_js = cp(JointState, rc.JOINT_STATES, sq)
+        self.pub_hc = cp(JointState, rc.HARMONIC_CURRENT, sq)
+        self.pub_dq = cp(Vector3Stamped, rc.CURRENT_DQ, sq)
+        self.pub_abc = cp(Vector3Stamped, rc.CURRENT_ABC, sq)
+        self.pub_ab = (cp(JointState, rc.CURRENT_ABC_BATCH, sq)
+                       if self.publish_batches else None)
+        self.pub_tref = cp(TimeReference, TIME_REFERENCE, sq) if self.publish_time_ref else None
+        self.diag = rc.Diagnostics(self, "ieds/bridge_node",
+                                   hardware_id=f"{self.profile.interface}:{self.profile.channel}")
+        self.m_js = rc.joint_state_layout(rc.JOINT_NAMES, 7, 7, 7).buffer()
+        self.m_hc = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 1, 0).buffer()
+        self.m_dq = rc.vector3_stamped_layout().buffer()
+        self.m_abc = rc.vector3_stamped_layout().buffer()
+        self.m_ab: Any = None
+        self.batch_dt_ns = 100_000
+        self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
+        self.loop = rc.FastLoop(self, housekeeping_s=0.01)
+        self.r_wrench = rc.WrenchStampedReader()
+        self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
+        self.hv = (0.0, 0.0, 0.0, 0.0)
+        self.command_stamps: dict[int, int] | None = None   # benchmark: torque x 100 -> stamp
+        self.commands = 0
+        self.loads = 0
+        self.sub_tq = self.loop.subscribe(WrenchStamped, rc.MOTOR_TORQUE, self._on_torque,
+                                          rc.COMMAND_QOS)
+        self.sub_hv = self.loop.subscribe(JointState, rc.HARMONIC_VOLTAGE, self._on_hv,
+                                          rc.COMMAND_QOS)
+        self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
+                                            rc.COMMAND_QOS)
+        from rosgraph_msgs.msg import Clock
+
+        self.sub_rec = self.create_subscription(
+            Clock, rc.RECORDER_PROGRESS, self._on_recorder,
+            rc.qos("reliable", 1, "transient_local"))
+        for name, fn in (("~/arm", self._srv_arm), ("~/disarm", self._srv_disarm),
+                         ("~/estop", self._srv_estop), ("~/reset", self._srv_reset),
+                         ("~/recover", self._srv_recover)):
+            self.create_service(Trigger, name, fn)
+
+    def _state_set(self) -> frozenset[str]:
+        names = [n for n in self.state_set_param if n]
+        received = self.profile.received_by_host
+        if names:
+            bad = [n for n in names if n not in received]
+            if bad:
+                raise BridgeConfigError(
+                    f"state_set: {', '.join(bad)} not received on this bench (received: "
+                    f"{', '.join(received)})")
+            return frozenset(names)
+        cycles = {n: self.profile.cycle_times_s[n] for n in received}
+        fastest = min(cycles.values())
+        return frozenset(n for n, c in cycles.items() if c <= fastest * 1.0001)
+
+    # ---- commands in ---------------------------------------------------------------------------
+    def _report_refusal(self, result: Any) -> None:
+        now = time.monotonic()
+        key = result.reason or "; ".join(result.clamped)
+        kind = "refused" if not result.accepted else "clamped"
+        last = self.refused_logged.get(kind, 0.0)
+        if now - last >= 1.0:               # log and report at once, at most 1/s per kind
+            self.refused_logged[kind] = now
+            self.get_logger().warning(f"command {kind}: {key}")
+            self._diagnose(now)
+
+    def _on_torque(self, data: bytes, info: dict | None) -> None:
+        try:
+            _, _, torque = self.r_wrench.read(data)
+            tz = float(torque[2])
+        except Exception:  # noqa: BLE001 - a malformed message is counted, never fatal
+            self.bad_messages += 1
+            return
+        self.commands += 1
+        t_rx = time.monotonic()
+        if self._last_cmd_rx:
+            self.cmd_gap.add(t_rx - self._last_cmd_rx)
+        self._last_cmd_rx = t_rx
+        if self.command_stamps is not None:
+            self.command_stamps[int(round(tz * 100))] = rc.read_stamp_ns(data)
+        result = self.core.on_command(tz, self.hv, time.monotonic())
+        if not result.accepted or result.clamped:
+            self._report_refusal(result)
+
+    def _on_hv(self, data: bytes, info: dict | None) -> None:
+        try:
+            _, pos, _, _ = self.r_hv.read(data)
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        self.hv = tuple(float(v) for v in pos)
+
+    def _on_load(self, data: bytes, info: dict | None) -> None:
+        try:
+            _, _, torque = self.r_wrench.read(data)
+            tz = float(torque[2])
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        self.loads += 1
+        result = self.core.on_load_torque(tz, time.monotonic())
+        if not result.accepted or result.clamped:
+            self._report_refusal(result)
+
+    def _on_recorder(self, msg: Any) -> None:
+        self.recorder_ready = True
+
+    # ---- services ------------------------------------------------------------------------------
+    def _answer(self, response: Any, ok: bool, message: str) -> Any:
+        response.success = bool(ok)
+        response.message = message
+        self.get_logger().info(f"service: {message}")
+        self._supervise(time.monotonic())
+        return response
+
+    def _srv_arm(self, request: Any, response: Any) -> Any:
+        res = self.core.arm(time.monotonic())
+        if res.ok:
+            self._on_armed()
+        return self._answer(response, res.ok, res.reason or "armed")
+
+    def _srv_disarm(self, request: Any, response: Any) -> Any:
+        self.core.disarm(time.monotonic(), "operator (service)")
+        return self._answer(response, True, "disarmed")
+
+    def _srv_estop(self, request: Any, response: Any) -> Any:
+        self.core.estop(time.monotonic(), "operator (service)")
+        return self._answer(response, True, "e-stop latched until reset")
+
+    def _srv_reset(self, request: Any, response: Any) -> Any:
+        res = self.core.reset(time.monotonic())
+        return self._answer(response, res.ok, res.reason)
+
+    def _srv_recover(self, request: Any, response: Any) -> Any:
+        if self.bench is None:
+            return self._answer(response, False, "bus not started")
+        was = self.core.state
+        self.bench.recover()
+        ok = was is not BridgeState.FAULT or self.core.state is not BridgeState.FAULT
+        return self._answer(response, ok, f"recover: {was.name} -> {self.core.state.name}")
+
+    def _on_armed(self) -> None:
+        self.armed_once = True
+        if self.first_arm_s is None:
+            self.first_arm_s = time.monotonic()
+
+    # ---- feedback out (in the bus listener's thread) -------------------------------------------
+    def _on_frame(self, rf: ReceivedFrame) -> None:
+        if self.wait_for_recorder and not self.recorder_ready:
+            return                           # the bag shall start with the first state
+        name = rf.frame.name
+        wall_ns = rf.host_stamp_ns + self._mono_to_wall_ns
+        self.hw_delay.add(wall_ns - rf.hw_stamp_s * 1e9)
+        if name in self._set_names:
+            if name in self._set_seen:       # a member came twice: the set lost a frame
+                self.incomplete_sets += 1
+                self._publish_set()
+            self._set_seen.add(name)
+            self._set_last = rf
+            if len(self._set_seen) == len(self._set_names):
+                self._publish_set()
+        elif name == "MC_PhaseCurrent":
+            self._publish_abc(wall_ns)
+
+    def _publish_abc(self, stamp: int) -> None:
+        sig = self.core.latest("MC_PhaseCurrent")
+        if sig is None:
+            return
+        m = self.m_abc
+        m.set_stamp(stamp)
+        m["vector"][:] = (sig["i_a_a"], sig["i_b_a"], sig["i_c_a"])
+        self.pub_abc.publish(m.tobytes())
+
+    def _publish_set(self) -> None:
+        rf = self._set_last
+        seen = self._set_seen
+        self._set_seen = set()
+        if rf is None:
+            return
+        stamp = rf.host_stamp_ns + self._mono_to_wall_ns
+        core = self.core
+        try:
+            js = core.joint_states()
+            m = self.m_js
+            m.set_stamp(stamp)
+            m["position"][:] = js.position
+            m["velocity"][:] = js.velocity
+            m["effort"][:] = js.effort
+            self.pub_js.publish(m.tobytes())
+            hc = core.latest("MC_HarmonicCurrent")
+            m = self.m_hc
+            m.set_stamp(stamp)
+            if hc is not None:
+                m["position"][:] = (hc["i_d5_a"], hc["i_q5_a"], hc["i_d7_a"], hc["i_q7_a"])
+            else:
+                m["position"][:] = math.nan
+            m["velocity"][0] = core.omega_e_radps()
+            self.pub_hc.publish(m.tobytes())
+            dq = core.latest("MC_CurrentDQ")
+            if dq is not None and ("MC_CurrentDQ" in seen or "MC_CurrentDQ" not in
+                                   self._set_names):
+                m = self.m_dq
+                m.set_stamp(stamp)
+                m["vector"][:] = (dq["i_d_a"], dq["i_q_a"], dq["theta_e_rad"])
+                self.pub_dq.publish(m.tobytes())
+            if "MC_PhaseCurrentFD" in seen:
+                self._publish_fd(stamp)
+            self.sets += 1
+            if self.pub_tref is not None:
+                self.pub_tref.publish(self.m_tref.bytes_for(stamp, int(rf.hw_stamp_s * 1e9)))
+        except Exception as exc:  # noqa: BLE001 - never into the Notifier (it stops receiving)
+            self.publish_errors += 1
+            self._last_error = f"publish: {exc}"
+
+    def _publish_fd(self, stamp: int) -> None:
+        fd = self.core.latest("MC_PhaseCurrentFD")
+        if fd is None:
+            return
+        ia = [fd[f"i_a_{j}_a"] for j in range(FD_SAMPLES)]
+        ib = [fd[f"i_b_{j}_a"] for j in range(FD_SAMPLES)]
+        ic = [fd[f"i_c_{j}_a"] for j in range(FD_SAMPLES)]
+        m = self.m_abc
+        m.set_stamp(stamp)
+        m["vector"][:] = (ia[-1], ib[-1], ic[-1])
+        self.pub_abc.publish(m.tobytes())
+        if self.pub_ab is None:
+            return
+        dt_ns = int(fd["sample_period_us"]) * 1000
+        if self.m_ab is None or dt_ns != self.batch_dt_ns:
+            self.batch_dt_ns = dt_ns
+            self.m_ab = rc.joint_state_layout(rc.ABC_BATCH_NAMES, FD_SAMPLES, FD_SAMPLES,
+                                              FD_SAMPLES, rc.batch_frame_id(dt_ns)).buffer()
+        m = self.m_ab
+        m.set_stamp(stamp - (FD_SAMPLES - 1) * dt_ns)   # the last sample is at the stamp
+        m["position"][:] = ia
+        m["velocity"][:] = ib
+        m["effort"][:] = ic
+        self.pub_ab.publish(m.tobytes())
+
+    # ---- supervision (main thread) -------------------------------------------------------------
+    def _supervise(self, now: float) -> None:
+        core = self.core
+        for ev in core.staleness_events(now):
+            self._staleness(ev)
+        state = core.state
+        counts = tuple(core.counters[k] for k in _TRANSITION_COUNTERS)
+        if state is not self._last_state or counts != self._last_counts:
+            diag = core.diagnostics(now)
+            changed = [k for k, a, b in zip(_TRANSITION_COUNTERS, counts, self._last_counts)
+                       if a != b]
+            text = (f"{self._last_state.name} -> {state.name}"
+                    + (f" ({', '.join(changed)})" if changed else "") + f": {diag['message']}")
+            self.events.append(text)
+            if diag["level_code"] >= rc.ERROR:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().info(text)
+            tripped = self.armed_once and state is not BridgeState.ARMED and any(
+                k in _TRIP_COUNTERS for k in changed)
+            if tripped and self.trip_reason is None:
+                self.trip_reason = diag["message"]
+            self._last_state = state
+            self._last_counts = counts
+            self._diagnose(now, diag)
+        if self.auto_arm != "off" and state is BridgeState.DISARMED:
+            self._maybe_auto_arm(now)
+
+    def _staleness(self, ev: StalenessEvent) -> None:
+        text = ev.describe()
+        self.events.append(text)
+        if ev.stale:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+        self._diagnose(ev.now_s)
+
+    def _maybe_auto_arm(self, now: float) -> None:
+        if self.auto_arm == "once" and self.armed_once:
+            return
+        if now - self._last_arm_try < 0.02:
+            return
+        self._last_arm_try = now
+        now = time.monotonic()           # fresh: the loop's time may be old under load
+        age = self.core.command_age_s(now)
+        if age is None or age > 0.5 * self.profile.watchdog_age_s:
+            return
+        if self.wait_for_recorder and not self.recorder_ready:
+            return
+        res = self.core.arm(now)
+        if res.ok:
+            self._on_armed()
+            self.get_logger().info("auto-arm: armed")
+        elif now - self._last_arm_log > 2.0:
+            self._last_arm_log = now
+            self.get_logger().warning(f"auto-arm refused: {res.reason}")
+
+    def _stats(self, now: float) -> dict[str, Any]:
+        st: dict[str, Any] = {
+            "profile": self.profile.name,
+            "interface": self.profile.interface,
+            "channel": str(self.profile.channel),
+            "bus_load_pct": round(self.profile.bus_load.load_pct, 2) if self.profile.bus_load
+            else "",
+            "sets_published": self.sets,
+            "incomplete_sets": self.incomplete_sets,
+            "ros_commands": self.commands,
+            "ros_load_commands": self.loads,
+            "bad_messages": self.bad_messages,
+            "publish_errors": self.publish_errors,
+            "latency_cmd_to_frame_ms_p50": self.core.latency.percentile(50) / 1e6,
+            "latency_cmd_to_frame_ms_p99": self.core.latency.percentile(99) / 1e6,
+            "latency_cmd_to_frame_ms_max": self.core.latency.max / 1e6,
+            "hw_to_host_ms_p50": self.hw_delay.percentile(50) / 1e6,
+            "hw_to_host_ms_p99": self.hw_delay.percentile(99) / 1e6,
+            "hw_to_host_ms_max": self.hw_delay.max / 1e6,
+            "command_gap_ms_p99": self.cmd_gap.percentile(99) * 1e3,
+            "command_gap_ms_max": self.cmd_gap.max * 1e3,
+            "main_loop_gap_ms_max": self.loop_gap_max_s * 1e3,
+            "auto_arm": self.auto_arm,
+        }
+        if self.bench is not None:
+            bs = self.bench.stats()
+            codec = bs["codec"]
+            st["frames_rx_accepted"] = codec["total_accepted"]
+            st["frames_rx_rejected"] = codec["total_rejected"]
+            for reason, n in codec["rejected"].items():
+                st[f"rejected.{reason}"] = n
+            st["frames_lost"] = sum(codec["lost_frames"].values())
+            st["frames_tx"] = sum(bs["sent"].values())
+            st["tx_errors"] = bs["tx_errors"]
+            st["periodic_mode"] = bs["periodic_mode"]
+            st["can_log"] = bs["log_path"]
+            st["can_log_frames"] = bs["log_frames"]
+        if self.emulator is not None:
+            es = self.emulator.status()
+            for k, v in es.items():
+                st[f"emulator.{k}"] = ",".join(v) if isinstance(v, list) else v
+            est = self.emulator.stats()
+            for k in ("late_ticks", "skipped_ticks", "feedback_sent", "feedback_dropped",
+                      "commands_rejected", "tick_late_ms_p99", "tick_late_ms_max"):
+                st[f"emulator.{k}"] = est[k]
+        return st
+
+    def _diagnose(self, now: float, diag: Mapping[str, Any] | None = None) -> None:
+        diag = diag or self.core.diagnostics(now)
+        values = dict(diag["values"])
+        values.update(self._stats(now))
+        if self._last_error:
+            values["last_error"] = self._last_error
+        self.diag.publish(time.time_ns(), int(diag["level_code"]), str(diag["message"]), values)
+
+    def _progress(self, t_s: float, rate: float) -> None:
+        mode = "sim-can" if self.emulator is not None else "hil"
+        print(f"IEDS_PROGRESS node=bridge_node t={t_s:.3f} duration={self.duration_s:.3f} "
+              f"rate={rate:.0f} mode={mode} state={self.core.state.name}", flush=True)
+
+    def run_time_s(self) -> float:
+        """Plant time of the in-process emulator, else wall time since the first arming [s]."""
+        if self.emulator is not None:
+            return self.emulator.plant_time_s
+        return 0.0 if self.first_arm_s is None else time.monotonic() - self.first_arm_s
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the bus (and start the emulator), start receiving and sending."""
+        if self.switch_interval > 0:
+            sys.setswitchinterval(self.switch_interval)
+        log_path = self._can_log_file()
+        shared = self.emu_enabled and (self.bus_thread == "shared" or (
+            self.bus_thread == "auto" and self.profile.interface == "virtual"))
+        bus = open_bus(self.profile)
+        try:
+            if self.emu_enabled:
+                params = perturbed_params(self.emu_params,
+                                          overrides=parse_pairs(self.emu_sets,
+                                                                "emulator.plant_overrides"),
+                                          scales=parse_pairs(self.emu_scales,
+                                                             "emulator.plant_scales"))
+                host = (SharedBusHost(self.profile, self.core, bus, log_path, self._on_frame)
+                        if shared else None)
+                self.emulator = BenchEmulator(
+                    self.profile, params, self.emulator_config(), bus=open_bus(self.profile),
+                    initial_speed_rad_s=self.emu_speed, initial_load_nm=self.emu_load,
+                    road_load=self.emu_road, host=host)
+                self.emulator._own_bus = True
+            if shared:
+                self.bench = host
+            else:
+                self.bench = BenchBus(self.profile, core=self.core, bus=bus, log_path=log_path,
+                                      on_frame=self._on_frame)
+                self.bench._own_bus = True
+                self.bench.start()
+            if self.emulator is not None:
+                self.emulator.start()
+        except Exception:
+            bus.shutdown()
+            if self.emulator is not None:
+                self.emulator.stop()
+            raise
+        mode = (self.bench.sender.mode if isinstance(self.bench, BenchBus)
+                else "shared with the emulator")
+        self.get_logger().info(
+            f"bench {self.profile.name}: {self.profile.interface}:{self.profile.channel}, "
+            f"{'CAN FD' if self.profile.fd else 'classic CAN'}, bus load "
+            f"{self.profile.bus_load.load_pct if self.profile.bus_load else 0:.1f} %, state set "
+            f"{', '.join(sorted(self._set_names))}, host frames: {mode}"
+            + (", emulator in-process" if self.emulator else "")
+            + (f", CAN log {log_path}" if log_path else ""))
+
+    def _can_log_file(self) -> Path | None:
+        """The CAN log file from ``can_log_path`` (None: no log)."""
+        if not self.can_log_path:
+            return None
+        p = Path(self.can_log_path)
+        fmt = self.profile.can_log if self.profile.can_log != "none" else "blf"
+        if p.is_dir():
+            return p / f"can.{fmt}"
+        if p.suffix.lower() not in (".asc", ".blf"):
+            return p.with_name(p.name + f".{fmt}")
+        return p
+
+    def run(self) -> int:
+        """Serve until stopped (or ``duration_s`` of run time); returns the exit code."""
+        if self.bench is None:
+            self.start()
+        loop = self.loop
+        wall0 = time.monotonic()
+        next_diag = wall0 + self.diag_period
+        next_prog = wall0 + (self.progress_period or 1e9)
+        next_sup = wall0
+        next_poll = wall0
+        last_sets, last_wall = 0, wall0
+        last_iter = wall0
+        reason = "stopped by signal"
+        ctx = self.context
+        while not self.stop and ctx.ok():
+            loop.spin_once(int(min(self.supervise_period, 0.01) * NS))
+            now = time.monotonic()
+            gap = now - last_iter
+            last_iter = now
+            if gap > self.loop_gap_max_s:
+                self.loop_gap_max_s = gap
+            if now >= next_sup:
+                next_sup = now + self.supervise_period
+                self._supervise(now)
+            if now >= next_poll and self.bench is not None:
+                next_poll = now + 0.1
+                self.bench.poll()
+            if now >= next_diag:
+                next_diag = now + self.diag_period
+                self._diagnose(now)
+            if now >= next_prog:
+                next_prog = now + self.progress_period
+                rate = (self.sets - last_sets) / max(now - last_wall, 1e-9)
+                last_sets, last_wall = self.sets, now
+                self._progress(self.run_time_s(), rate)
+            if self.duration_s > 0 and self.run_time_s() >= self.duration_s:
+                reason = "duration reached"
+                break
+            if self.end_on_trip and self.trip_reason is not None and (
+                    self.auto_arm != "always" or self.core.state in (BridgeState.ESTOP,
+                                                                     BridgeState.FAULT)):
+                reason = f"safety trip: {self.trip_reason}"
+                self.finish(reason)
+                return EXIT_TRIP
+            loop.housekeeping()
+        self.finish(reason)
+        return EXIT_OK
+
+    def finish(self, reason: str) -> None:
+        """Disarm, final diagnostics and summary line."""
+        now = time.monotonic()
+        if self.core.armed:
+            self.core.disarm(now, f"end of run: {reason}")
+        self._supervise(now)
+        diag = self.core.diagnostics(now)
+        self._diagnose(now, diag)
+        summary = {"node": "bridge_node", "reason": reason, "state": self.core.state.name,
+                   "run_time_s": self.run_time_s(), **self._stats(now),
+                   "counters": dict(self.core.counters)}
+        print("IEDS_SUMMARY " + json.dumps(summary, default=str), flush=True)
+        pubs = [p for p in (self.pub_js, self.pub_hc, self.pub_dq, self.pub_abc, self.pub_ab,
+                            self.diag.pub) if p is not None]
+        rc.wait_all_acked(pubs, 1.0)
+
+    def shutdown(self) -> None:
+        """Stop the emulator, sending, receiving and logging (idempotent)."""
+        if isinstance(self.bench, SharedBusHost) and self.emulator is not None:
+            self.emulator.stop()             # its thread drives the host side
+        if self.bench is not None:
+            self.bench.stop()
+            self.bench = None
+        if self.emulator is not None:
+            self.emulator.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script ``bridge_node`` (``--ros-args --params-file bridge_node.yaml``)."""
+    rc.init_ros(argv if argv is not None else sys.argv)
+    stop = rc.StopFlag()
+    node = None
+    code = EXIT_OK
+    try:
+        node = BridgeNode(stop)
+        node.start()
+        code = node.run()
+    except (BridgeConfigError, EmulatorError) as exc:
+        print(f"bridge_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_PARAMS
+    except IedsBridgeError as exc:
+        kind = type(exc).__name__
+        params = kind in ("ProfileError", "BusLoadError", "DbcError")
+        print(f"bridge_node: {'invalid profile' if params else 'error'}: {exc}",
+              file=sys.stderr, flush=True)
+        code = EXIT_PARAMS if params else EXIT_ERROR
+    except KeyboardInterrupt:
+        code = EXIT_OK
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.loop.destroy()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+# --- benchmark: ROS command in -> CAN frame out ---------------------------------------------
+
+def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
+    """A stand-in controller for the benchmark: torque commands at a rate, stamped with the
+    publish time (ROS system clock), torque = (-1)^k x 0.01 N·m x (k mod 8000 + 1), so that
+    every command within 8 s is distinct on the bus (0.01 N·m resolution) and the mean torque
+    is about 0.
+
+    ``argv``: ``RATE_HZ DURATION_S``. Runs in its own process (own GIL), as the controller does.
+    """
+    args = list(argv if argv is not None else sys.argv[1:])
+    rate, duration = float(args[0]), float(args[1])
+    rc.init_ros([])
+    from geometry_msgs.msg import WrenchStamped
+
+    node = rclpy.create_node("bridge_bench_publisher")
+    pub = node.create_publisher(WrenchStamped, rc.MOTOR_TORQUE, rc.COMMAND_QOS)
+    m = rc.wrench_stamped_layout().buffer()
+    end = time.monotonic() + 20.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < end:
+        time.sleep(0.01)
+    time.sleep(0.2)
+    period = 1.0 / rate
+    t_next = time.monotonic()
+    t_end = t_next + duration
+    k = 0
+    while time.monotonic() < t_end:
+        m.set_stamp(time.time_ns())
+        m["torque"][2] = (-1) ** k * 0.01 * (k % 8000 + 1)
+        pub.publish(m.tobytes())
+        k += 1
+        t_next += period
+        d = t_next - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+    print(f"published {k}", flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0,
+                    domain_id: int | None = None) -> dict[str, float]:
+    """``bridge_latency_p99_ms``: a command published in another process -> its first
+    MC_Command frame on the virtual bus (wall clock of both, same machine); and
+    ``bridge_frames_per_s``: frames the bridge sent and accepted per second meanwhile (the
+    bench_virtual rates, with the emulator answering in this process). Also the bridge-internal
+    part (ROS message taken -> frame computed) and losses.
+
+    Runs rclpy in this process: call it in a fresh process (see benchmarks/bridge.py).
+    """
+    import can
+    from rclpy.parameter import Parameter
+
+    env_domain = domain_id if domain_id is not None else rc.pick_domain_id()
+    os.environ["ROS_DOMAIN_ID"] = str(env_domain)
+    os.environ.setdefault(rc.DISCOVERY_ENV, "LOCALHOST")
+    rc.init_ros([])
+
+    class _Flag:
+        value = False
+
+        def __bool__(self) -> bool:
+            return self.value
+
+    flag = _Flag()
+    overrides = [Parameter("channel", value="unique"), Parameter("emulator.enabled", value=True),
+                 Parameter("auto_arm", value="always"), Parameter("switch_interval_s",
+                                                                  value=0.001),
+                 Parameter("emulator.initial_speed_rad_s", value=100.0)]
+    node = BridgeNode(flag, parameter_overrides=overrides)
+    node.start()
+    sniff = can.Bus(interface="virtual", channel=node.profile.channel,
+                    protocol=can.CanProtocol.CAN_FD)
+    seen: dict[int, float] = {}
+    codec_ids = 0x0A0
+    stamps: dict[int, int] = {}
+    node.command_stamps = stamps
+
+    def sniffer() -> None:
+        from ieds_bench_bridge.can.codec import BenchCodec
+
+        codec = BenchCodec()
+        last = 0
+        while not flag:
+            msg = sniff.recv(0.05)
+            if msg is None or msg.arbitration_id != codec_ids:
+                continue
+            codec.reset()
+            d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+            if getattr(d, "accepted", False):
+                key = int(round(d.signals["torque_ref_nm"] * 100))
+                if key and key != last:      # the first frame of a new command
+                    seen[key] = msg.timestamp
+                last = key
+
+    th = threading.Thread(target=sniffer, daemon=True)
+    th.start()
+    env = rc.local_ros_env(domain_id=env_domain)
+    env["ROS_DOMAIN_ID"] = str(env_domain)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from ieds_bench_bridge.bridge_node import "
+         "bench_publisher_main; sys.exit(bench_publisher_main(sys.argv[1:]))",
+         str(rate_hz), str(duration_s)], env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    runner = threading.Thread(target=node.run, daemon=True)
+    t_start = time.monotonic()
+    runner.start()
+    out, _ = proc.communicate(timeout=duration_s + 60)
+    # frames per second over the command phase
+    bs = node.bench.stats() if node.bench else {"codec": {"total_accepted": 0}, "sent": {}}
+    wall = time.monotonic() - t_start
+    frames = bs["codec"]["total_accepted"] + sum(bs["sent"].values())
+    flag.value = True
+    runner.join(5.0)
+    th.join(1.0)
+    lat = [(seen[k] * 1e9 - stamps[k]) / 1e6 for k in stamps if k in seen]
+    internal = node.core.latency
+    res = {
+        "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat else math.nan,
+        "bridge_latency_p50_ms": float(np.percentile(lat, 50)) if lat else math.nan,
+        "bridge_latency_max_ms": float(max(lat)) if lat else math.nan,
+        "bridge_internal_latency_p99_ms": internal.percentile(99) / 1e6,
+        "bridge_frames_per_s": frames / wall,
+        "bridge_commands_matched": float(len(lat)),
+        "bridge_commands_sent": float(len(stamps)),
+        "bridge_frames_lost": float(sum(bs["codec"].get("lost_frames", {}).values())),
+        "bridge_incomplete_sets": float(node.incomplete_sets),
+    }
+    node.shutdown()
+    sniff.shutdown()
+    node.loop.destroy()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if proc.returncode != 0:
+        raise IedsBridgeError(f"benchmark publisher failed: {out}")
+    return res
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,28 @@
+# Launch profile `sim-can`: the PD-HCI controller + the bridge over a CAN bus without hardware:
+# the bench emulator (the plant behind the bench DBC) runs inside the bridge's process on
+# python-can's virtual bus (which connects buses of one process only), plus the recorder with
+# --record. Real time only (CAN has no lockstep). Read by `ieds launch sim-can`
+# (ieds_bench_bridge/launch.py). Parameter files are `package:path` inside the package.
+profile: sim-can
+description: controller + bridge + in-process bench emulator on a virtual CAN FD bus (real time)
+primary: bridge_node             # the run ends when the bridge has run the scenario's duration
+nodes:
+  - name: bridge_node
+    package: ieds_bench_bridge
+    executable: bridge_node
+    parameters:
+      - ieds_bench_bridge:config/bridge_node.yaml
+      - ieds_bench_bridge:config/bridge_sim_can.yaml
+  - name: controller_node
+    package: ieds_controller
+    executable: controller_node
+    parameters:
+      - ieds_controller:config/controller.yaml
+      - ieds_controller:config/controller_node.yaml
+  - name: recorder_node
+    package: ieds_bench_bridge
+    executable: recorder_node
+    parameters:
+      - ieds_bench_bridge:config/recorder_node.yaml
+      - ieds_bench_bridge:config/recorder_bench.yaml
+    when: record                 # only with --record NAME

@@ -1,0 +1,405 @@
+"""bridge_node over DDS with the bench emulator in the same process, on python-can's virtual bus.
+
+Each test gets its own rclpy context with its own ROS_DOMAIN_ID (LOCALHOST discovery) and its
+own virtual channel. The bridge node runs in a thread of this process (the virtual bus connects
+buses of one process only); a tester node publishes the controller's commands, calls the arming
+services and reads /diagnostics; every CAN frame the bridge sends is recorded at send time
+(``on_sent``, the frame's bytes and wall-clock stamp) and decoded with the strict codec.
+
+Fault tests (issue 5): controller stops -> a zero-torque frame within the watchdog age; bus-off
+-> disarm and ERROR, then recovery when the bus returns; a command arriving while disarmed never
+reaches the bus; NaN / out-of-range commands refused / clamped and reported.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from ieds_bench_bridge.bridge_node import TIME_REFERENCE, BridgeNode  # noqa: E402
+from ieds_bench_bridge.can.bridge_core import BridgeState  # noqa: E402
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
+from ieds_plant import ros_common as rc  # noqa: E402
+
+_COUNTER = itertools.count()
+W3000 = 3000 * 2 * math.pi / 60
+WATCHDOG_S = 0.100          # bench_sim_can.yaml
+CYCLE_S = 0.001             # MC_Command cycle
+#: Scheduling allowance on a loaded 2-core machine: the bus thread (emulator + host frames)
+#: was measured up to ~20 ms late (``emulator.tick_late_ms_max`` in /diagnostics).
+SLACK_S = 0.025
+
+
+class _Flag:
+    def __init__(self) -> None:
+        self.value = False
+
+    def __bool__(self) -> bool:
+        return self.value
+
+
+class Rig:
+    """Bridge node (+ in-process emulator) and a tester node on a private domain."""
+
+    def __init__(self, **params: object) -> None:
+        self.domain = 60 + (os.getpid() * 7 + next(_COUNTER)) % 40
+        os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=self.domain,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        base: dict[str, object] = {
+            "profile": "bench_sim_can.yaml", "channel": "unique", "emulator.enabled": True,
+            "emulator.initial_speed_rad_s": W3000, "emulator.initial_load_nm": 40.0,
+            "emulator.road_load": False, "auto_arm": "off", "switch_interval_s": 0.001,
+            "diagnostics_period_s": 1.0, "progress_period_s": 0.0,
+        }
+        base.update(params)
+        self.flag = _Flag()
+        self.node = BridgeNode(self.flag, context=self.ctx,
+                               parameter_overrides=[Parameter(k, value=v)
+                                                    for k, v in base.items()])
+        self.codec = BenchCodec()
+        self.frames: list[tuple[float, DecodedFrame]] = []
+        self._lock = threading.Lock()
+        self.node.start()
+        bench = self.node.bench
+        if hasattr(bench, "sender"):           # BenchBus: the PeriodicSender's hook
+            bench.sender.on_sent = self._on_sent
+        else:
+            bench.on_sent = self._on_sent
+        self.runner = threading.Thread(target=self.node.run, name="bridge-run", daemon=True)
+        self.runner.start()
+        self.tester = rclpy.create_node("bridge_tester", context=self.ctx)
+        self.pub_tq = self.tester.create_publisher(WrenchStamped, rc.MOTOR_TORQUE,
+                                                   rc.COMMAND_QOS)
+        self.pub_hv = self.tester.create_publisher(JointState, rc.HARMONIC_VOLTAGE,
+                                                   rc.COMMAND_QOS)
+        self.diag: list[tuple[float, int, str, dict[str, str]]] = []
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.tester.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, self._on_diag,
+                                        rc.DIAGNOSTICS_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.tester)
+        self.spinner = threading.Thread(target=self._spin, daemon=True)
+        self.spinner.start()
+        self.m_tq = rc.wrench_stamped_layout().buffer()
+        self.m_hv = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 0, 0).buffer()
+        assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, 10.0)
+        assert self.wait(lambda: not self.node.core.stale_messages(time.monotonic())
+                         and self.node.core.latest("MC_Status") is not None, 10.0)
+
+    # -- plumbing --
+    def _spin(self) -> None:
+        while not self.flag and self.ctx.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+
+    def _on_sent(self, msg) -> None:
+        d = self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+        if isinstance(d, DecodedFrame):
+            with self._lock:
+                self.frames.append((msg.timestamp, d))
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == "ieds/bridge_node":
+                self.diag.append((time.time(), st.level[0] if isinstance(st.level, bytes)
+                                  else int(st.level), st.message,
+                                  {kv.key: kv.value for kv in st.values}))
+
+    @staticmethod
+    def wait(cond: Callable[[], bool], timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            time.sleep(0.01)
+        return cond()
+
+    def command(self, torque: float, hv: tuple[float, ...] | None = None) -> float:
+        """Publish one command (harmonic voltage first, as the controller does)."""
+        if hv is not None:
+            self.m_hv["position"][:] = hv
+            self.pub_hv.publish(self.m_hv.tobytes())
+        self.m_tq.set_stamp(time.time_ns())
+        self.m_tq["torque"][2] = torque
+        t = time.time()
+        self.pub_tq.publish(self.m_tq.tobytes())
+        return t
+
+    def stream(self, torque: float, seconds: float, hv=None, rate: float = 500.0) -> float:
+        """Publish commands at ``rate`` for ``seconds``; returns the last publish time."""
+        end = time.monotonic() + seconds
+        last = 0.0
+        while time.monotonic() < end:
+            last = self.command(torque, hv)
+            time.sleep(1.0 / rate)
+        return last
+
+    def stream_until(self, torque: float, cond: Callable[[], bool], timeout: float,
+                     hv=None) -> bool:
+        """Keep commanding (the watchdog stays fed) until ``cond`` or ``timeout``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.command(torque, hv)
+            time.sleep(0.002)
+        return cond()
+
+    def call(self, service: str) -> tuple[bool, str]:
+        from std_srvs.srv import Trigger
+
+        cli = self.tester.create_client(Trigger, f"/bridge_node/{service}")
+        assert cli.wait_for_service(timeout_sec=5.0)
+        fut = cli.call_async(Trigger.Request())
+        assert self.wait(fut.done, 5.0), f"{service}: no answer"
+        res = fut.result()
+        self.tester.destroy_client(cli)
+        return res.success, res.message
+
+    def arm(self, torque: float = 0.5) -> None:
+        """Arm with fresh commands flowing (so the watchdog does not trip right away)."""
+        self.command(torque)
+        time.sleep(0.02)
+        ok, msg = self.call("arm")
+        assert ok, msg
+
+    def torque_frames(self, since: float = 0.0) -> list[tuple[float, float, int]]:
+        with self._lock:
+            return [(t, d["torque_ref_nm"], int(d["enable"])) for t, d in self.frames
+                    if d.name == "MC_Command" and t >= since]
+
+    def frames_of(self, name: str, since: float = 0.0) -> list[tuple[float, DecodedFrame]]:
+        with self._lock:
+            return [(t, d) for t, d in self.frames if d.name == name and t >= since]
+
+    def diag_since(self, t0: float) -> list[tuple[float, int, str, dict[str, str]]]:
+        return [d for d in self.diag if d[0] >= t0]
+
+    def close(self) -> None:
+        self.flag.value = True
+        self.runner.join(5.0)
+        self.spinner.join(2.0)
+        self.node.shutdown()
+        self.node.loop.destroy()
+        self.executor.shutdown(timeout_sec=1.0)
+        self.tester.destroy_node()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def rig_factory():
+    made: list[Rig] = []
+
+    def make(**params: object) -> Rig:
+        r = Rig(**params)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+@pytest.mark.parametrize("bus_thread", ["shared", "separate"])
+def test_controller_stops_zero_torque_within_watchdog_age(rig_factory, bus_thread) -> None:
+    rig = rig_factory(bus_thread=bus_thread)
+    rig.arm()
+    last = rig.stream(5.0, 0.4)
+    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
+    frames = rig.torque_frames()
+    live = [t for t, tq, _ in frames if tq == pytest.approx(5.0)]
+    assert live, "the command never reached the bus"
+    time.sleep(0.05)
+    frames = rig.torque_frames()
+    zero = [t for t, tq, en in frames if t > live[-1] and tq == 0.0]
+    assert zero, (f"no zero-torque frame after the commands stopped: {len(frames)} frames, "
+                  f"last live {live[-1] - last:+.3f} s after the last command, "
+                  f"{rig.node.bench.stats()}")
+    gap = zero[0] - last
+    # zero at the first frame once the last command (received after its publication) is
+    # watchdog_age old: frame content is computed at send time
+    late = rig.node.emulator.stats()["tick_late_ms_max"]
+    assert WATCHDOG_S - 0.001 <= gap <= WATCHDOG_S + CYCLE_S + SLACK_S, (
+        f"zero torque {gap * 1e3:.1f} ms after the last command (bus thread late up to "
+        f"{late:.1f} ms)")
+    assert all(tq == 0.0 for t, tq, _ in frames if t > zero[0])
+    assert rig.node.core.counters["watchdog_trips"] == 1
+    assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag), 2.0)
+    assert rig.wait(lambda: rig.node.emulator.applied_torque_nm == 0.0, 1.0)
+
+
+def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
+    rig = rig_factory()
+    rig.arm()
+    rig.stream(3.0, 0.2)
+    assert rig.node.core.armed
+    t0 = time.time()
+    rig.node.emulator.set_fault("bus_off")
+    stop = threading.Event()
+
+    def keep_commanding() -> None:
+        while not stop.is_set():
+            rig.command(3.0)
+            time.sleep(0.004)
+
+    th = threading.Thread(target=keep_commanding, daemon=True)
+    th.start()
+    try:
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.FAULT, 2.0)
+        assert not rig.node.core.armed
+        assert rig.wait(lambda: any(lvl == 2 and "bus-off" in m
+                                    for _, lvl, m, _ in rig.diag_since(t0)), 2.0)
+        t_fault = time.time()
+        time.sleep(0.1)
+        assert all(tq == 0.0 and en == 0 for _, tq, en in rig.torque_frames(t_fault + 0.01))
+        ok, msg = rig.call("arm")
+        assert not ok and "bus fault" in msg
+        t1 = time.time()
+        rig.node.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
+        assert rig.wait(lambda: any(lvl == 1 and "recovered" in m
+                                    for _, lvl, m, _ in rig.diag_since(t1)), 2.0)
+        assert rig.wait(lambda: not rig.node.core.stale_messages(time.monotonic()), 2.0)
+        ok, msg = rig.call("arm")
+        assert ok, msg
+        t2 = time.time()
+        assert rig.wait(lambda: any(tq == pytest.approx(3.0) for _, tq, _ in
+                                    rig.torque_frames(t2)), 2.0)
+        assert rig.node.core.counters["bus_off"] == 1
+        assert rig.node.core.counters["bus_recovered"] == 1
+    finally:
+        stop.set()
+        th.join(1.0)
+
+
+def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
+    rig = rig_factory()
+    rig.stream(0.7, 0.3)                                 # disarmed: never on the bus
+    assert rig.node.core.counters["commands_while_disarmed"] > 50
+    ok, msg = rig.call("arm")                            # arming after them...
+    assert ok, msg
+    t_arm = time.time()
+    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)  # watchdog
+    frames = rig.torque_frames()
+    assert frames and all(tq == 0.0 for _, tq, _ in frames)            # ...sends none
+    assert any(en == 1 for t, _, en in frames if t >= t_arm)            # armed: enable 1
+    assert rig.node.emulator.counters["plant_steps"] >= 0
+    assert rig.node.emulator.applied_torque_nm == 0.0
+    # a command that arrives while armed does reach the bus
+    rig.arm(0.8)
+    t3 = time.time()
+    rig.stream(0.8, 0.1)
+    assert any(tq == pytest.approx(0.8) for _, tq, _ in rig.torque_frames(t3))
+    assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
+
+
+def _reported(rig: Rig, t0: float, word: str) -> bool:
+    return any(lvl >= 1 and (word in m or word in v.get("warnings", ""))
+               for _, lvl, m, v in rig.diag_since(t0))
+
+
+def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_factory) -> None:
+    rig = rig_factory()
+    rig.arm()
+    rig.stream(2.0, 0.1, hv=(0.0, 0.0, 0.0, 0.0))
+    t0 = time.time()
+    for _ in range(10):                            # 10 ms of NaN: within the watchdog age
+        rig.command(math.nan)
+        time.sleep(0.001)
+    rig.stream(2.0, 0.05, hv=(0.0, 0.0, 0.0, 0.0))
+    assert rig.node.core.armed
+    assert rig.node.core.counters["commands_refused_nonfinite"] >= 10
+    assert all(tq == pytest.approx(2.0) for _, tq, _ in rig.torque_frames(t0))   # held
+    assert rig.stream_until(2.0, lambda: _reported(rig, t0, "refused"), 2.0)
+    assert rig.stream_until(2.0, lambda: max(int(v["commands_refused_nonfinite"])
+                                             for _, _, _, v in rig.diag_since(t0)) >= 10, 2.0)
+    t1 = time.time()
+    rig.stream(500.0, 0.1, hv=(80.0, 0.0, -80.0, 1.0))   # out of range: clamped
+    tq = [q for _, q, _ in rig.torque_frames(t1 + 0.02)]
+    assert tq and max(tq) == pytest.approx(180.0)
+    hv = [d for _, d in rig.frames_of("MC_HarmonicVoltage", t1 + 0.02)]
+    assert hv and hv[-1]["u_d5_v"] == pytest.approx(50.0)
+    assert hv[-1]["u_d7_v"] == pytest.approx(-50.0) and hv[-1]["u_q7_v"] == pytest.approx(1.0)
+    assert rig.node.core.armed                            # clamping does not disarm
+    assert rig.node.core.counters["commands_clamped"] > 0
+    assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), 2.0)
+
+
+def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
+    rig = rig_factory()
+    got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
+    from sensor_msgs.msg import TimeReference
+
+    for key, topic, typ in (("js", rc.JOINT_STATES, JointState),
+                            ("hc", rc.HARMONIC_CURRENT, JointState),
+                            ("ab", rc.CURRENT_ABC_BATCH, JointState),
+                            ("tr", TIME_REFERENCE, TimeReference)):
+        rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
+            (rc.read_stamp_ns(d), d)), rc.STATE_QOS, raw=True)
+    t0 = time.time()
+    assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, 10.0)
+    from rclpy.serialization import deserialize_message
+
+    js_stamps = {s for s, _ in got["js"]}
+    hc_stamps = {s for s, _ in got["hc"]}
+    common = js_stamps & hc_stamps
+    assert len(common) >= 0.95 * min(len(js_stamps), len(hc_stamps))   # one stamp per set
+    js = deserialize_message(got["js"][-1][1], JointState)
+    assert list(js.name) == list(rc.JOINT_NAMES)
+    assert js.velocity[0] == pytest.approx(W3000, rel=1e-3)            # holding 3000 rpm
+    assert all(math.isnan(v) for v in js.position[1:5])                # no gear sensors
+    assert js.effort[5] == pytest.approx(rig.node.emulator.output.effort[5], abs=0.1)
+    hc = deserialize_message(got["hc"][-1][1], JointState)
+    assert hc.velocity[0] == pytest.approx(4 * W3000, rel=1e-3)         # omega_e
+    ab = deserialize_message(got["ab"][-1][1], JointState)
+    assert ab.header.frame_id == "dt_ns=100000" and len(ab.position) == 10
+    tr = deserialize_message(got["tr"][-1][1], TimeReference)
+    host = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
+    hw = tr.time_ref.sec + tr.time_ref.nanosec * 1e-9
+    assert 0.0 <= host - hw < 0.05                      # host receive after the frame was sent
+    tr_stamps = [s for s, _ in got["tr"][:200]]
+    assert sum(s in js_stamps for s in tr_stamps) >= 190       # the set's stamp
+    assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
+                                for _, _, _, v in rig.diag_since(t0)), 2.5)   # 1 Hz
+    lvl, msg, vals = rig.diag[-1][1:]
+    assert vals["state"] == "DISARMED" and lvl in (0, 1)   # WARN only if a stall made a
+    assert msg == "disarmed, ready" or "stale" in msg       # frame late on a loaded machine
+    assert float(vals["hw_to_host_ms_p50"]) < 20.0
+
+
+def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_factory) -> None:
+    rig = rig_factory()
+    rig.node.emulator.set_fault("mc_silent")
+    time.sleep(0.3)                                      # > the 50/100 ms staleness ages
+    rig.command(0.5)
+    ok, msg = rig.call("arm")
+    assert not ok and "stale feedback" in msg and "MC_Feedback1" in msg
+    time.sleep(0.5)
+    stale = [e for e in rig.node.events if e.startswith("MC_Feedback1") and "stale" in e]
+    assert len(stale) == 1                               # once per transition, not repeated
+    n_events = len(rig.node.events)
+    rig.node.emulator.clear_fault("mc_silent")
+    assert rig.wait(lambda: any(e.startswith("MC_Feedback1") and "fresh again" in e
+                                for e in rig.node.events[n_events:]), 2.0)
+    rig.arm()
+    assert rig.node.core.armed
