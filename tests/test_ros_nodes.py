@@ -99,7 +99,8 @@ def test_lockstep_loop_closes_and_bag_reads_back(lockstep_bag) -> None:
     n = 1200
     js = data["/ieds/drivetrain/joint_states"]
     st = np.array([s for s, _, _ in js])
-    assert len(js) == n + 1 and np.all(np.diff(st) == 1_000_000) and st[0] == 0
+    # plant time: state 0 is one period after the reset (as in the offline runner)
+    assert len(js) == n + 1 and np.all(np.diff(st) == 1_000_000) and st[0] == 1_000_000
     # every command answers a state, with its stamp, exactly once
     for topic in ("/ieds/command/motor_torque", "/ieds/command/harmonic_voltage",
                   "/ieds/command/speed_reference", "/clock"):
@@ -117,15 +118,15 @@ def test_lockstep_loop_closes_and_bag_reads_back(lockstep_bag) -> None:
     assert tq[250:400].mean() > tq[:100].mean() + 5.0
     # the dynamometer load steps exactly at 0.6 s (stamp <= t rule, lockstep determinism)
     loads = [(s, m.wrench.torque.z) for s, _, m in data["/ieds/bench/load_torque"]]
-    assert loads == [(0, 20.0), (600_000_000, 10.0)]
+    assert loads == [(1_000_000, 20.0), (600_000_000, 10.0)]
     tl = np.array([m.effort[6] for _, _, m in js])
     k = int(np.argmax(np.abs(tl - tl[590]) > 0.5 * abs(tl[590]) * 0.5))
-    assert k == 601, (k, tl[595:605])
+    assert st[k] == 601_000_000, (k, tl[595:605])     # the period that starts at 0.600 s
     # batches: 40 samples of 25 µs per period, stamped at the period's first sample
     for topic in ("/ieds/motor/current_abc_batch", "/ieds/drivetrain/torque_batch"):
         b = data[topic]
-        assert len(b) == n
-        assert [s for s, _, _ in b] == (st[1:] - 1_000_000).tolist()
+        assert len(b) == n + 1
+        assert [s for s, _, _ in b] == (st - 1_000_000).tolist()
         m = b[10][2]
         assert m.header.frame_id == "dt_ns=25000"
         assert len(m.position) == len(m.velocity) == len(m.effort) == 40

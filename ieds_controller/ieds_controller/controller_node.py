@@ -11,8 +11,10 @@ answers, all stamped t_k, in this order:
    correction).
 
 The control law is all in :mod:`ieds_controller.pdhci`; the node translates and keeps time.
-Scenario time is ``stamp - first stamp``: sim time from 0 in lockstep (``use_sim_time``), wall
-time since the first state in real time (a restarted controller restarts the scenario there).
+Scenario time is the stamp itself in lockstep (``use_sim_time``: plant time, 0 at the plant's
+reset, so the first state is at one period, as in the offline runner), and ``stamp - first
+stamp`` in real time (wall time since the first state: a restarted controller restarts the
+scenario there).
 When the state stamps jump by more than ``state_timeout_s`` (periods missing) or go backwards
 (plant restarted) the controller is reset bumplessly: the integrators restart so that the first
 T_ref equals the motor torque being measured (joint_states effort[motor]).
@@ -132,6 +134,7 @@ class ControllerNode(Node):
         self._pending_cfg: ControllerConfig | None = None
         self._warm_up()
         self.add_on_set_parameters_callback(self._on_set)
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self._make_io()
         self.t0 = -1
         self.answered = -1
@@ -205,7 +208,7 @@ class ControllerNode(Node):
         self.js_stamp = -1
         self.hc_stamp = -1
         self.dq_stamp = -1
-        self.w_m = self.w_w = self.te = self.w_e = 0.0
+        self.w_m = self.w_w = self.w_v = self.te = self.w_e = 0.0
         self.hc = np.zeros(4)
         self.i_dq: tuple[float, float] | None = None
         self.need_dq = self.cfg.hci.mode == "ripple"
@@ -229,7 +232,8 @@ class ControllerNode(Node):
             self.bad += 1
             return
         self.js_stamp = stamp
-        self.w_m, self.w_w, self.te = float(vel[0]), float(vel[5]), float(eff[0])
+        self.w_m, self.w_w, self.w_v = float(vel[0]), float(vel[5]), float(vel[6])
+        self.te = float(eff[0])
         self._maybe_answer()
 
     def _on_hc(self, data: bytes, info: dict | None) -> None:
@@ -265,7 +269,7 @@ class ControllerNode(Node):
         elif self.answered >= 0 and st - self.answered > self.state_timeout * NS:
             restart = True                    # states came back after a gap (in their time)
         if self.t0 < 0:
-            self.t0 = st
+            self.t0 = 0 if self.sim_time else st
         self.last_state_rx = now
         self.answered = st
         self.states += 1
@@ -281,7 +285,7 @@ class ControllerNode(Node):
             restart = True
         if restart or self.states == 1:
             meas = Measurement(t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load,
-                               self.i_dq)
+                               self.i_dq, omega_vehicle_rad_s=self.w_v)
             self.ctrl.reset(meas, torque_nm=self.te)
             if self.states > 1:
                 self.resets += 1
@@ -289,7 +293,7 @@ class ControllerNode(Node):
                     f"t = {t_s:.3f} s: states resumed/restarted: controller reset bumplessly "
                     f"at T = {self.te:.2f} N·m")
         (t_ref, t_tgt, corr, hv, sat_t, _, _, _, _, _) = self.ctrl.step_values(
-            t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq)
+            t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq, self.w_v)
         if sat_t:
             self.sat_torque += 1
         # answer: load (on change), speed reference, harmonic voltage, torque (last)

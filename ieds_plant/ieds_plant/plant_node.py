@@ -42,7 +42,6 @@ import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ieds_plant import core
 from ieds_plant import ros_common as rc
 from ieds_plant.errors import IedsPlantError, ParameterError
 from ieds_plant.params import SECTIONS, PlantParams, load_params
@@ -156,10 +155,11 @@ class PlantNode(Node):
                                    "wait for the recorder before the first state; in lockstep "
                                    "also never run more than recorder_window_periods ahead of "
                                    "it (lossless bags)", read_only=True)
-        self.recorder_window = d(self, "recorder_window_periods", 200,
+        self.recorder_window = d(self, "recorder_window_periods", 8,
                                  "lockstep flow control: periods the plant may run ahead of "
-                                 "the recorder (below the recorder's queue depth)",
-                                 lo=1, hi=100000)
+                                 "the recorder; below the publishers' keep-last depth (10), so "
+                                 "a sample the recorder has to ask again for is still there",
+                                 lo=1, hi=1000)
         self.publish_batches = d(self, "publish_batches", True,
                                  "publish the full-rate current_abc_batch and torque_batch",
                                  read_only=True)
@@ -173,6 +173,13 @@ class PlantNode(Node):
         self.progress_period = d(self, "progress_period_s", 0.5,
                                  "period of the IEDS_PROGRESS line on stdout (0 = off) [s]",
                                  lo=0.0, hi=60.0)
+        if self.wait_for_recorder and self.recorder_window >= min(self.state_depth,
+                                                                  rc.COMMAND_QOS.depth):
+            raise ConfigError(
+                f"recorder_window_periods = {self.recorder_window} must be below the keep-last "
+                f"depth of the recorded publishers (state_qos.depth = {self.state_depth}, "
+                f"commands {rc.COMMAND_QOS.depth}): a sample the recorder misses must still be "
+                f"in the writer's history")
         if self.mode == "lockstep" and self.state_reliability != "reliable":
             raise ConfigError("lockstep needs reliable state topics: the state the controller "
                               "answers must arrive (state_qos.reliability: reliable)")
@@ -280,8 +287,8 @@ class PlantNode(Node):
 
     def _warm_up(self) -> None:
         """Compile the numba core (cached) before the clock starts, then reset."""
-        self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
-        self.plant.step(0.0, None, self.initial_load)
+        t_motor = self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
+        self.plant.step(t_motor, None, self.initial_load)
         self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
 
     # ---- publishers, subscriptions, layouts -------------------------------------------------
@@ -451,21 +458,13 @@ class PlantNode(Node):
         if out.voltage_saturated:
             self.saturated_periods += 1
 
-    def _initial_output(self) -> PlantOutput:
-        """The reset operating point as a PlantOutput (state 0, before any step).
-
-        Speeds are the exact initial speeds (a period-mean speed needs a period); Te reads the
-        static torque of the operating point (the motor-shaft torque plus viscous friction,
-        what ``Plant.reset`` balanced), so a controller can start bumplessly from it. The mesh
-        torques and the road load read 0 until the first step.
-        """
-        out = self.plant._output()
-        y = self.plant.state
-        v = out.vector
-        v[core.O_VEL:core.O_VEL + 7] = y[7:14]
-        v[core.O_WE] = self.params.motor.pole_pairs * y[7]
-        v[core.O_EFF] = v[core.O_EFF + 1] + self.params.motor.viscous_b_nms * y[7]
-        return out
+    def _first_period(self) -> PlantOutput:
+        """State 0: one period at the operating point's steady torque from the reset state (as
+        the offline runner ``ieds_controller.simulate`` starts), so every published state,
+        state 0 included, is a real period output with its batch."""
+        t_motor = self.plant.reset(self.initial_speed, self.initial_load, self.road_load)
+        self.supervisor.applied = t_motor
+        return self.plant.step(t_motor, None, self.initial_load)
 
     # ---- diagnostics -----------------------------------------------------------------------
     def _stats(self) -> dict[str, Any]:
@@ -486,6 +485,7 @@ class PlantNode(Node):
             "command_age_ms_max": self.command_age.max / 1e6,
             "round_trip_ms_p50": self.round_trip.percentile(50) / 1e6,
             "round_trip_ms_p99": self.round_trip.percentile(99) / 1e6,
+            "lockstep_wait_ms_p50": self.lockstep_wait.percentile(50) / 1e6,
             "lockstep_wait_ms_p99": self.lockstep_wait.percentile(99) / 1e6,
             "work_ms_p50": self.work.percentile(50) / 1e6,
             "work_ms_p99": self.work.percentile(99) / 1e6,
@@ -649,8 +649,9 @@ class PlantNode(Node):
         period = self.period_ns
         n_end = int(round(self.duration_s / self.period_s)) if self.duration_s > 0 else -1
         k = 0
-        t_ns = 0
-        self._publish(self._initial_output(), 0, with_batch=False)
+        base = period                 # stamps are plant time: state 0 is after one period
+        t_ns = base
+        self._publish(self._first_period(), t_ns)
         wall0 = time.monotonic()
         self._loop_t0 = wall0
         next_diag = wall0 + self.diag_period
@@ -674,7 +675,7 @@ class PlantNode(Node):
                 self.supervisor.applied = self.cmd_torque
                 k += 1
                 self.steps = k
-                t_ns = k * period
+                t_ns = base + k * period
                 if self.wait_for_recorder:
                     self._wait_recorder(t_ns)
                 self._publish(out, t_ns)
@@ -703,14 +704,14 @@ class PlantNode(Node):
         plant, loop, sv = self.plant, self.loop, self.supervisor
         period = self.period_ns
         n_end = int(round(self.duration_s / self.period_s)) if self.duration_s > 0 else -1
-        epoch = time.time_ns()
+        base = time.time_ns()                           # wall stamp of state 0
         pub_steady = np.zeros(4096, dtype=np.int64)     # state k published at (steady)
         mask = pub_steady.size - 1
-        self._publish(self._initial_output(), epoch, with_batch=False)
+        self._publish(self._first_period(), base)
         pub_steady[0] = time.monotonic_ns()
         # start handshake: the answer to state 0
         deadline = time.monotonic_ns() + int(self.startup_timeout * NS)
-        while self.cmd_stamp != epoch:
+        while self.cmd_stamp != base:
             now = time.monotonic_ns()
             if now >= deadline:
                 raise StartupTimeout(f"realtime: no answer to the first state within "
@@ -746,7 +747,7 @@ class PlantNode(Node):
                 self.overruns += 1
                 miss = True
             # which state does the command answer?
-            j = (self.cmd_stamp - epoch) // period
+            j = (self.cmd_stamp - base) // period
             if j != k:
                 self.late_commands += 1
                 miss = True
@@ -759,7 +760,7 @@ class PlantNode(Node):
             if miss:
                 self.deadline_misses += 1
             torque, ev = sv.update(now, self.cmd_torque, self.cmd_rx_ns)
-            self._update_load(epoch + k * period)
+            self._update_load(base + k * period)
             hv = self.hv if sv.harmonics_enabled else None
             if self._pending_params is not None:
                 self._apply_pending_params()
@@ -767,7 +768,7 @@ class PlantNode(Node):
             out = plant.step(torque, hv, self.load)
             k += 1
             self.steps = k
-            stamp = epoch + k * period
+            stamp = base + k * period
             self._publish(out, stamp)
             done = time.monotonic_ns()
             pub_steady[k & mask] = done
@@ -790,7 +791,7 @@ class PlantNode(Node):
                 next_prog = wall + self.progress_period
                 self._progress(k * self.period_s, k / (wall - wall0) if wall > wall0 else 0.0)
         self._loop_t1 = time.monotonic()
-        self._finish(epoch + k * period, reason)
+        self._finish(base + k * period, reason)
 
     def _event(self, ev: rc.SupervisorEvent, stamp: int, k: int) -> None:
         """Report a supervisor state change in /diagnostics at once (not at the next 1 Hz)."""

@@ -1017,11 +1017,12 @@ def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = 
     return rate
 
 
-if __name__ == "__main__":  # python -m ieds_plant.ros_common pingpong ping raw 5000
+if __name__ == "__main__":  # python -m ieds_plant.ros_common pingpong ping raw 5000 reliable 60 10
     if len(sys.argv) >= 4 and sys.argv[1] == "pingpong":
         _n = int(sys.argv[4]) if len(sys.argv) > 4 else 5000
         _rel = sys.argv[5] if len(sys.argv) > 5 else "reliable"
         _r = pingpong(sys.argv[2], sys.argv[3], _n, _rel,
+                      depth=int(sys.argv[7]) if len(sys.argv) > 7 else 10,
                       timeout_s=float(sys.argv[6]) if len(sys.argv) > 6 else 60.0)
         if sys.argv[2] == "ping":
             print(f"IEDS_PINGPONG {_r:.1f}", flush=True)

@@ -15,6 +15,7 @@ All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALH
 - ``ros_realtime_deadline_miss_pct`` and ``ros_command_age_p99_ms``: 60 s at 1 kHz in real time
   with the recorder on (``quick``: 5 s); ``ros_realtime_recorder_lost`` counts messages the
   recorder missed.
+- ``ros_rt_priority``: the SCHED_FIFO priority the processes ran at (0: normal scheduler).
 
 No rclpy import here: the peers are separate processes (``ieds_plant.ros_common`` and the
 nodes through :mod:`ieds_bench_bridge.launch`).
@@ -64,14 +65,24 @@ def pingpong(variant: str, n: int, reliability: str = "reliable",
     raise RuntimeError(f"ping-pong {variant} failed: {out.stderr.strip()[-500:]}")
 
 
+def fifo_allowed() -> bool:
+    """SCHED_FIFO is permitted here (root or CAP_SYS_NICE)."""
+    try:
+        return subprocess.run(["chrt", "-f", "1", "true"], capture_output=True,
+                              timeout=10).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
 def lockstep(duration_s: float, record: bool, env: dict[str, str],
-             controller: str = "pd-hci") -> dict[str, Any]:
+             controller: str = "pd-hci", rt_priority: int = 0) -> dict[str, Any]:
     """Plant summary of a lockstep run of the steady scenario (optionally recorded)."""
     tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-"))
     try:
         opts = RunOptions(scenario="steady_3000rpm_40Nm", controller=controller,
                           mode="lockstep", duration_s=duration_s,
-                          record=str(tmp / "bag") if record else None)
+                          record=str(tmp / "bag") if record else None,
+                          rt_priority=rt_priority)
         res = launch("sim", opts, tmp / "logs", env=env, progress=False,
                      timeout_s=120 + 20 * duration_s)
         if res.returncode != 0:
@@ -84,13 +95,14 @@ def lockstep(duration_s: float, record: bool, env: dict[str, str],
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0) -> dict[str, Any]:
+def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0,
+             rt_priority: int = 0) -> dict[str, Any]:
     """Plant summary of a real-time run with the recorder on."""
     tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-rt-"))
     try:
         opts = RunOptions(scenario="steady_3000rpm_40Nm", controller="pd-hci",
                           mode="realtime", duration_s=duration_s, rate_hz=rate_hz,
-                          record=str(tmp / "bag"))
+                          record=str(tmp / "bag"), rt_priority=rt_priority)
         res = launch("sim", opts, tmp / "logs", env=env, progress=False,
                      timeout_s=120 + 2 * duration_s)
         if res.returncode != 0:
@@ -105,30 +117,44 @@ def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0) ->
 
 
 def run(quick: bool) -> dict[str, float]:
-    """The ROS benchmark numbers (module docstring)."""
+    """The ROS benchmark numbers (module docstring).
+
+    The machine may be shared: ping-pong and lockstep alternate for a few rounds and the
+    medians are reported (the ratio is the median of the per-round ratios). All processes
+    run under SCHED_FIFO (``ros_rt_priority``) when that is permitted, the ping-pong peers
+    included, so the comparison stays like with like.
+    """
+    import statistics
+
+    prio = 20 if fifo_allowed() else 0
     env = _env()
-    n = 2000 if quick else 10000
-    res: dict[str, float] = {}
-    res["ros_pingpong_round_trips_per_s"] = pingpong("raw", n, env=env)
-    res["ros_pingpong_typed_round_trips_per_s"] = pingpong("typed", n, env=env)
-    res["ros_pingpong_executor_round_trips_per_s"] = pingpong("executor", n // 2, env=env)
+    pp_env = dict(env, IEDS_RT_PRIORITY=str(prio)) if prio else env
+    n = 2000 if quick else 5000
+    res: dict[str, float] = {"ros_rt_priority": float(prio)}
+    pps, lss, ratios = [], [], []
+    for _ in range(2 if quick else 3):
+        pp = pingpong("raw", n, env=pp_env)
+        ls = float(lockstep(2.0 if quick else 4.0, False, env, rt_priority=prio)
+                   .get("steps_per_s") or 0.0)
+        pps.append(pp)
+        lss.append(ls)
+        ratios.append(ls / pp if pp else 0.0)
+    res["ros_pingpong_round_trips_per_s"] = statistics.median(pps)
+    res["ros_lockstep_steps_per_s"] = statistics.median(lss)
+    res["ros_lockstep_vs_pingpong"] = statistics.median(ratios)
+    res["ros_pingpong_typed_round_trips_per_s"] = pingpong("typed", n, env=pp_env)
+    res["ros_pingpong_executor_round_trips_per_s"] = pingpong("executor", n // 2, env=pp_env)
     res["ros_pingpong_best_effort_round_trips_per_s"] = pingpong("raw", n, "best_effort",
-                                                                 env=env)
-    ls = lockstep(2.0 if quick else 5.0, False, env)
-    res["ros_lockstep_steps_per_s"] = float(ls.get("steps_per_s") or 0.0)
-    # the same run's baseline, measured right after (the machine's load changes)
-    pp_after = pingpong("raw", n, env=env)
-    pp = max(res["ros_pingpong_round_trips_per_s"], pp_after)
-    res["ros_pingpong_round_trips_per_s"] = pp
-    res["ros_lockstep_vs_pingpong"] = res["ros_lockstep_steps_per_s"] / pp if pp else 0.0
-    lr = lockstep(2.0 if quick else 5.0, True, env)
+                                                                 env=pp_env)
+    lr = lockstep(2.0 if quick else 4.0, True, env, rt_priority=prio)
     res["ros_lockstep_recorded_steps_per_s"] = float(lr.get("steps_per_s") or 0.0)
     res["ros_lockstep_recorder_lost"] = float(lr.get("recorder_lost") or 0)
-    rt = realtime(5.0 if quick else 60.0, env)
+    rt = realtime(5.0 if quick else 60.0, env, rt_priority=prio)
     res["ros_realtime_duration_s"] = float(rt.get("sim_time_s") or 0.0)
     res["ros_realtime_deadline_miss_pct"] = float(rt.get("deadline_miss_pct") or 0.0)
     res["ros_realtime_late_commands"] = float(rt.get("late_commands") or 0)
     res["ros_realtime_overruns"] = float(rt.get("overruns") or 0)
+    res["ros_realtime_command_timeouts"] = float(rt.get("command_timeouts") or 0)
     res["ros_command_age_p99_ms"] = float(rt.get("command_age_ms_p99") or 0.0)
     res["ros_command_age_p50_ms"] = float(rt.get("command_age_ms_p50") or 0.0)
     res["ros_round_trip_p99_ms"] = float(rt.get("round_trip_ms_p99") or 0.0)

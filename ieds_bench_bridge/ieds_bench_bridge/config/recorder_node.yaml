@@ -4,8 +4,8 @@
     bag_path: ""                   # rosbag2 directory to create (required)
     storage: mcap                  # mcap | sqlite3
     flush_interval_s: 1.0          # data on disk at least this often
-    queue_depth: 1000              # per subscription; > plant recorder_window_periods
+    queue_depth: 1000              # per subscription (reader side); > recorder_window_periods
     ready_timeout_s: 30.0          # wait for a publisher on every contract topic
     drain_s: 0.3                   # on SIGINT/SIGTERM: take what arrived, then close
     diagnostics_period_s: 1.0
-    progress_period_s: 0.001       # lockstep flow control messages at most this often
+    progress_period_s: 0.0         # lockstep flow control: progress after every pass

@@ -20,7 +20,7 @@
     startup_timeout_s: 30.0        # wait for the controller (and recorder)
     discovery_settle_s: 0.3
     wait_for_recorder: false       # `ieds launch --record` sets it
-    recorder_window_periods: 200   # lockstep flow control (< recorder queue_depth)
+    recorder_window_periods: 8     # lockstep flow control (< the publishers' depth 10)
     publish_batches: true          # full-rate current_abc_batch / torque_batch
     state_qos:
       reliability: reliable        # reliable | best_effort (realtime only); see docs/ros.md
