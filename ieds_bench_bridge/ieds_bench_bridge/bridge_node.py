@@ -95,6 +95,8 @@ _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_dis
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
 EXIT_TRIP = 3
 TIME_REFERENCE = "/ieds/bench/time_reference"
+#: Distinct torque values of the benchmark's stand-in controller (0.01 .. 50 N·m).
+BENCH_KEYS = 5000
 FD_SAMPLES = 10
 
 
@@ -534,7 +536,7 @@ class BridgeNode(Node):
         self.r_wrench = rc.WrenchStampedReader()
         self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
         self.hv = (0.0, 0.0, 0.0, 0.0)
-        self.command_stamps: dict[int, int] | None = None   # benchmark: torque x 100 -> stamp
+        self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
         self.commands = 0
         self.loads = 0
         self.sub_tq = self.loop.subscribe(WrenchStamped, rc.MOTOR_TORQUE, self._on_torque,
@@ -590,9 +592,9 @@ class BridgeNode(Node):
         if self._last_cmd_rx:
             self.cmd_gap.add(t_rx - self._last_cmd_rx)
         self._last_cmd_rx = t_rx
-        if self.command_stamps is not None:
-            self.command_stamps[int(round(tz * 100))] = rc.read_stamp_ns(data)
         result = self.core.on_command(tz, self.hv, time.monotonic())
+        if self.command_stamps is not None and result.reaches_bus:
+            self.command_stamps.append((int(round(tz * 100)), rc.read_stamp_ns(data)))
         if not result.accepted or result.clamped:
             self._report_refusal(result)
 
@@ -1042,9 +1044,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     """A stand-in controller for the benchmark: torque commands at a rate, stamped with the
-    publish time (ROS system clock), torque = (-1)^k x 0.01 N·m x (k mod 8000 + 1), so that
-    every command within 8 s is distinct on the bus (0.01 N·m resolution) and the mean torque
-    is about 0.
+    publish time (ROS system clock), torque = (-1)^k x 0.01 N·m x (k mod 5000 + 1), so that
+    every command within 5 s is distinct on the bus (0.01 N·m resolution), within the
+    emulated bench's arming window (60 N·m) and about 0 on average.
 
     ``argv``: ``RATE_HZ DURATION_S``. Runs in its own process (own GIL), as the controller does.
     """
@@ -1066,7 +1068,7 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     k = 0
     while time.monotonic() < t_end:
         m.set_stamp(time.time_ns())
-        m["torque"][2] = (-1) ** k * 0.01 * (k % 8000 + 1)
+        m["torque"][2] = (-1) ** k * 0.01 * (k % BENCH_KEYS + 1)
         pub.publish(m.tobytes())
         k += 1
         t_next += period
@@ -1079,17 +1081,56 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0,
-                    domain_id: int | None = None) -> dict[str, float]:
-    """``bridge_latency_p99_ms``: a command published in another process -> its first
-    MC_Command frame on the virtual bus (wall clock of both, same machine); and
-    ``bridge_frames_per_s``: frames the bridge sent and accepted per second meanwhile (the
-    bench_virtual rates, with the emulator answering in this process). Also the bridge-internal
-    part (ROS message taken -> frame computed) and losses.
+def _unwrap(keys: Sequence[int], modulo: int = BENCH_KEYS) -> np.ndarray:
+    """Command indices from their keys (|key| - 1 = index mod ``modulo``), in arrival order."""
+    out = np.empty(len(keys), dtype=np.int64)
+    wraps, prev = 0, -1
+    for i, key in enumerate(keys):
+        k = abs(key) - 1
+        if prev >= 0 and k < prev - modulo // 2:
+            wraps += 1
+        prev = k
+        out[i] = k + wraps * modulo
+    return out
 
-    Runs rclpy in this process: call it in a fresh process (see benchmarks/bridge.py).
+
+def _command_latencies_ms(stamps: Sequence[tuple[int, int]],
+                          seen: Sequence[tuple[int, float]]) -> np.ndarray:
+    """Per command: publication -> the first frame carrying it or a newer command [ms].
+
+    A command superseded before the next frame is on the bus with the newer one's frame, so
+    every command counts (not only those a frame happened to carry).
     """
-    import can
+    if not stamps or not seen:
+        return np.zeros(0)
+    c_idx = _unwrap([k for k, _ in stamps])
+    c_t = np.array([s for _, s in stamps], dtype=np.float64) / 1e9
+    f_idx = _unwrap([k for k, _ in seen])
+    f_t = np.array([t for _, t in seen])
+    f_idx = np.maximum.accumulate(f_idx)
+    pos = np.searchsorted(f_idx, c_idx, side="left")
+    ok = pos < f_idx.size
+    return (f_t[pos[ok]] - c_t[ok]) * 1e3
+
+
+def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
+                    profile: str = "bench_sim_can.yaml", bus_thread: str = "separate",
+                    domain_id: int | None = None) -> dict[str, float]:
+    """Benchmark of the bridge on the virtual bus, the emulator answering in this process.
+
+    A stand-in controller in another process (:func:`bench_publisher_main`) publishes torque
+    commands at ``rate_hz``, each stamped with its publication time and carrying a distinct
+    value. Every frame the bridge sends is recorded at send time (the sender's ``on_sent``
+    hook: after encoding, just before ``bus.send``). ``bridge_latency_ms`` = wall time of the
+    first MC_Command frame carrying a command - its publication stamp (both the system clock of
+    this machine): DDS transport + the bridge + the wait for the next periodic frame (uniform
+    0..1 ms at a 1 ms cycle). ``bridge_frames_per_s`` = frames the bridge sent and accepted per
+    second meanwhile (the profile's rates: 7310/s nominal on the 1 kHz FD bench).
+
+    ``bus_thread``: ``separate`` is the hardware path (BenchBus: Notifier + PeriodicSender),
+    ``shared`` the one-process sim-can path. Runs rclpy in this process: call it in a fresh
+    process (benchmarks/bridge.py does).
+    """
     from rclpy.parameter import Parameter
 
     env_domain = domain_id if domain_id is not None else rc.pick_domain_id()
@@ -1104,38 +1145,38 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0,
             return self.value
 
     flag = _Flag()
-    overrides = [Parameter("channel", value="unique"), Parameter("emulator.enabled", value=True),
+    overrides = [Parameter("profile", value=profile), Parameter("channel", value="unique"),
+                 Parameter("emulator.enabled", value=True), Parameter("bus_thread",
+                                                                      value=bus_thread),
                  Parameter("auto_arm", value="always"), Parameter("switch_interval_s",
                                                                   value=0.001),
-                 Parameter("emulator.initial_speed_rad_s", value=100.0)]
+                 Parameter("emulator.initial_speed_rad_s", value=100.0),
+                 Parameter("progress_period_s", value=0.0)]
     node = BridgeNode(flag, parameter_overrides=overrides)
     node.start()
-    sniff = can.Bus(interface="virtual", channel=node.profile.channel,
-                    protocol=can.CanProtocol.CAN_FD)
-    seen: dict[int, float] = {}
-    codec_ids = 0x0A0
-    stamps: dict[int, int] = {}
+    stamps: list[tuple[int, int]] = []   # (key, publication stamp [ns]) of armed commands
     node.command_stamps = stamps
+    seen: list[tuple[int, float]] = []          # (command key, frame send time [s])
+    from ieds_bench_bridge.can.codec import BenchCodec
 
-    def sniffer() -> None:
-        from ieds_bench_bridge.can.codec import BenchCodec
+    codec = BenchCodec()
+    last = [0]
 
-        codec = BenchCodec()
-        last = 0
-        while not flag:
-            msg = sniff.recv(0.05)
-            if msg is None or msg.arbitration_id != codec_ids:
-                continue
-            codec.reset()
-            d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
-            if getattr(d, "accepted", False):
-                key = int(round(d.signals["torque_ref_nm"] * 100))
-                if key and key != last:      # the first frame of a new command
-                    seen[key] = msg.timestamp
-                last = key
+    def on_sent(msg: Any) -> None:
+        if msg.arbitration_id != 0x0A0:
+            return
+        codec.reset()
+        d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+        key = int(round(d.signals["torque_ref_nm"] * 100)) if d.accepted else 0
+        if key and key != last[0]:             # the first frame of a new command
+            seen.append((key, msg.timestamp))
+        last[0] = key
 
-    th = threading.Thread(target=sniffer, daemon=True)
-    th.start()
+    bench = node.bench
+    if isinstance(bench, BenchBus):
+        bench.sender.on_sent = on_sent
+    else:
+        bench.on_sent = on_sent
     env = rc.local_ros_env(domain_id=env_domain)
     env["ROS_DOMAIN_ID"] = str(env_domain)
     proc = subprocess.Popen(
@@ -1144,31 +1185,32 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0,
          str(rate_hz), str(duration_s)], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     runner = threading.Thread(target=node.run, daemon=True)
-    t_start = time.monotonic()
     runner.start()
+    stats0 = node.bench.stats()
+    t0 = time.monotonic()
     out, _ = proc.communicate(timeout=duration_s + 60)
-    # frames per second over the command phase
-    bs = node.bench.stats() if node.bench else {"codec": {"total_accepted": 0}, "sent": {}}
-    wall = time.monotonic() - t_start
-    frames = bs["codec"]["total_accepted"] + sum(bs["sent"].values())
+    wall = time.monotonic() - t0
+    stats1 = node.bench.stats()
+    frames = (stats1["codec"]["total_accepted"] - stats0["codec"]["total_accepted"]
+              + sum(stats1["sent"].values()) - sum(stats0["sent"].values()))
     flag.value = True
     runner.join(5.0)
-    th.join(1.0)
-    lat = [(seen[k] * 1e9 - stamps[k]) / 1e6 for k in stamps if k in seen]
-    internal = node.core.latency
+    lat = _command_latencies_ms(stamps, seen)
+    st = node._stats(time.monotonic())
     res = {
-        "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat else math.nan,
-        "bridge_latency_p50_ms": float(np.percentile(lat, 50)) if lat else math.nan,
-        "bridge_latency_max_ms": float(max(lat)) if lat else math.nan,
-        "bridge_internal_latency_p99_ms": internal.percentile(99) / 1e6,
+        "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else math.nan,
+        "bridge_latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else math.nan,
+        "bridge_latency_max_ms": float(lat.max()) if lat.size else math.nan,
+        "bridge_internal_latency_p99_ms": float(st["latency_cmd_to_frame_ms_p99"]),
         "bridge_frames_per_s": frames / wall,
-        "bridge_commands_matched": float(len(lat)),
-        "bridge_commands_sent": float(len(stamps)),
-        "bridge_frames_lost": float(sum(bs["codec"].get("lost_frames", {}).values())),
-        "bridge_incomplete_sets": float(node.incomplete_sets),
+        "bridge_commands_armed": float(len(stamps)),
+        "bridge_commands_on_bus": float(len(seen)),
+        "bridge_frames_nominal_per_s": float(sum(1.0 / c for c in node.profile.cycle_times_s
+                                                 .values())),
+        "bridge_frames_lost": float(sum(stats1["codec"]["lost_frames"].values())),
+        "bridge_watchdog_trips": float(node.core.counters["watchdog_trips"]),
     }
     node.shutdown()
-    sniff.shutdown()
     node.loop.destroy()
     node.destroy_node()
     rclpy.try_shutdown()

@@ -527,3 +527,43 @@ def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
     finally:
         host.stop()
         emu.stop()
+
+
+# ---- ieds bench-emulator --------------------------------------------------------------------
+
+def test_cli_runs_the_emulator_for_a_duration(capsys, tmp_path) -> None:
+    import json
+
+    from ieds_bench_bridge.cli import main
+    from ieds_bench_bridge.commands import bench_emulator
+
+    log = tmp_path / "emu.blf"
+    code = main(["bench-emulator", "--profile", "bench_virtual.yaml", "--channel",
+                 f"test-cli-{uuid.uuid4().hex[:8]}", "--scenario", "steady_3000rpm_40Nm",
+                 "--scale", "drivetrain.k_a=-5%", "--scale", "drivetrain.i_m=1.03",
+                 "--bias", "dyn_shaft_torque_nm=5", "--latency-ms", "0.5",
+                 "--fault", "mc_estop", "--duration", "0.4", "--status-period", "0",
+                 "--log", str(log), "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"]["mc_state"] == "ESTOP" and out["status"]["faults"] == ["mc_estop"]
+    assert out["stats"]["ticks"] > 200 and out["stats"]["feedback_sent"] > 1000
+    assert log.stat().st_size > 0
+    args = argparse_namespace(bench_emulator, ["--profile", "bench_virtual.yaml", "--scale",
+                                               "drivetrain.k_a=-5%", "--initial-speed-rpm",
+                                               "1000", "--no-road-load"])
+    emu = bench_emulator.build(args)
+    assert emu.params.drivetrain.k_a == pytest.approx(PARAMS.drivetrain.k_a * 0.95)
+    assert emu.initial == (pytest.approx(1000 * math.pi / 30), 0.0, False)
+    with pytest.raises(EmulatorError, match="NAME=NUMBER"):
+        bench_emulator.build(argparse_namespace(bench_emulator, ["--profile",
+                                                                 "bench_virtual.yaml",
+                                                                 "--noise", "te_nm"]))
+
+
+def argparse_namespace(module, argv: list[str]):
+    import argparse
+
+    p = argparse.ArgumentParser()
+    module.add_arguments(p)
+    return p.parse_args(argv)
