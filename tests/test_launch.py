@@ -72,6 +72,9 @@ def test_options_become_node_parameters() -> None:
     assert p["initial_load_nm"] == 40.0 and p["wait_for_recorder"] is True
     assert p["solver.loop_period_s"] == c["loop_period_s"] == 0.002
     assert c["use_sim_time"] is True and c["mode"] == "pd" and c["scenario"] == "load_reversal"
+    # the first command starts from the plant's operating-point torque (no road load: 40 N·m)
+    assert c["start_torque_source"] == "parameter"
+    assert c["initial_torque_nm"] == pytest.approx(40.0, abs=1e-9)
     assert r["bag_path"] == "/tmp/x" and "/clock" not in r.get("topics", ["/clock"])[:0]
     rt = run_options(RunOptions(scenario="steady_3000rpm_40Nm", mode="realtime",
                                 duration_s=1.5), prof)

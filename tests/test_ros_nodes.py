@@ -27,9 +27,8 @@ mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
 
 _COUNTER = itertools.count()
 RPM = math.pi / 30
-#: Controller mode of the loop test. The full 7-DOF plant with the PD path (pd, pd-hci) does not
-#: settle yet (integration issue reported); "none" is the speed loop alone.
-LOOP_CONTROLLER = "none"
+#: Controller mode of the loop tests.
+LOOP_CONTROLLER = "pd-hci"
 SCENARIO = {
     "name": "ros_test_step", "description": "1000 -> 1100 rpm, load 20 -> 10 N·m",
     "duration_s": 1.2, "road_load": False,
@@ -164,6 +163,39 @@ def test_lockstep_runs_are_reproducible(lockstep_bag) -> None:
                                            if hasattr(m, "wrench") else []), float)))
               for s, _, m in b[topic]]
         assert len(xb) == 701 and xa == xb, topic     # bit for bit
+
+
+def test_lockstep_bag_equals_the_offline_runner(tmp_path) -> None:
+    """The nodes run the same controller as the library: bit-identical to ``run_scenario``
+    (so the bag's Section 4.1 metrics equal ``ieds simulate``'s, not just within 5 %)."""
+    import warnings
+
+    from ieds_controller.scenarios import load_scenario
+    from ieds_controller.simulate import run_scenario
+    from ieds_plant.params import load_params
+
+    env = ros_env()
+    p = ieds_launch(["--scenario", "steady_3000rpm_40Nm", "--controller", "pd-hci",
+                     "--duration", "0.4", "--record", "same", "--bag-dir", str(tmp_path)], env)
+    _, err = p.communicate(timeout=180)
+    assert p.returncode == 0, err[-3000:]
+    data = read_bag(tmp_path / "same")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = run_scenario(load_params("paper"), load_scenario("steady_3000rpm_40Nm"),
+                           "pd-hci")
+    js = data["/ieds/drivetrain/joint_states"]
+    tq = data["/ieds/command/motor_torque"]
+    hv = data["/ieds/command/harmonic_voltage"]
+    n = len(js) - 1
+    assert n == 400
+    # bag state k (stamp (k + 1) ms) is the offline output k - 1; command k answers state k
+    np.testing.assert_array_equal(np.array([m.effort for _, _, m in js[1:]]), run.effort[:n])
+    np.testing.assert_array_equal(np.array([m.wrench.torque.z for _, _, m in tq[:n]]),
+                                  run.torque_ref_nm[:n])
+    np.testing.assert_array_equal(np.array([m.position for _, _, m in hv[:n]]),
+                                  run.harmonic_v[:n])
+    assert [s for s, _, _ in js[1:]] == [int(round(t * 1e9)) for t in run.t_s[:n]]
 
 
 def test_sigint_leaves_a_complete_bag(tmp_path) -> None:

@@ -235,6 +235,10 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                          initial_load_nm=float(sc.initial_load_nm), road_load=bool(sc.road_load))
         if ctrl is not None:
             ctrl["scenario"] = opts.scenario
+            ctrl["start_torque_source"] = "parameter"
+            ctrl["initial_torque_nm"] = operating_torque(
+                opts.parameter_set or "paper", sc.initial_speed_rad_s, sc.initial_load_nm,
+                sc.road_load)
     if duration is not None and duration <= 0:
         raise LaunchError(f"--duration must be > 0 s, got {duration}")
     if opts.rate_hz is not None and not 1.0 <= opts.rate_hz <= 100_000.0:
@@ -269,12 +273,33 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                               f"ieds.mode={opts.mode}",
                               f"ieds.rate_hz={opts.rate_hz or 1000.0}",
                               f"ieds.duration_s={duration or 0.0}"]
+        if ctrl is not None and "initial_torque_nm" in ctrl:
+            rec["custom_data"].append(f"ieds.initial_torque_nm={ctrl['initial_torque_nm']!r}")
     for node, params in opts.extra.items():
         if node not in out:
             raise LaunchError(f"parameter override for {node}, which is not in the run "
                               f"({', '.join(sorted(out))})")
         out[node].update(params)
     return out
+
+
+def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
+                     road_load: bool) -> float:
+    """The motor torque of the plant's initial steady state (what ``Plant.reset`` balances), so
+    the controller's first command starts from it -- as the offline runner does."""
+    import warnings
+
+    from ieds_plant.errors import IedsPlantError
+    from ieds_plant.params import load_params
+    from ieds_plant.plant import Plant
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            plant = Plant(load_params(parameter_set, warn=False))
+        return float(plant.reset(speed_rad_s, load_nm, road_load=road_load))
+    except IedsPlantError as exc:
+        raise LaunchError(f"plant parameter set {parameter_set!r}: {exc}") from None
 
 
 def node_command(spec: NodeSpec, param_files: Sequence[Path]) -> list[str]:

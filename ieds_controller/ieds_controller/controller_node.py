@@ -1,8 +1,8 @@
 """rclpy controller node: :class:`ieds_controller.pdhci.PdHciController` over ROS.
 
-Per state (``/ieds/drivetrain/joint_states`` and ``/ieds/motor/harmonic_current`` with the same
-stamp t_k) the node evaluates the scenario at the scenario time, runs one controller step and
-answers, all stamped t_k, in this order:
+Per state (``/ieds/drivetrain/joint_states``, ``/ieds/motor/harmonic_current`` and
+``/ieds/motor/current_dq`` with the same stamp t_k) the node evaluates the scenario at the
+scenario time, runs one controller step and answers, all stamped t_k, in this order:
 
 1. ``/ieds/bench/load_torque`` (only when the scenario's load changes: the dynamometer command),
 2. ``/ieds/command/speed_reference`` (x = speed reference, y = scenario load),
@@ -109,6 +109,14 @@ class ControllerNode(Node):
                                "stays deterministic", lo=0.001, hi=60.0)
         self.diag_period = d(self, "diagnostics_period_s", 1.0,
                              "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
+        self.start_source = rc.declare_choice(
+            self, "start_torque_source", "measured", ("measured", "parameter"),
+            "the torque the first command starts from (bumpless): the measured Te of the first "
+            "state, or initial_torque_nm (the plant's operating-point torque, which `ieds "
+            "launch` computes with the plant core, as the offline runner does)", read_only=True)
+        self.initial_torque = d(self, "initial_torque_nm", 0.0,
+                                "torque of the initial steady state [N·m] (start_torque_source: "
+                                "parameter)", lo=-1000.0, hi=1000.0, read_only=True)
         self.publish_load = d(self, "publish_load_torque", True,
                               "publish the scenario's load on /ieds/bench/load_torque (the "
                               "dynamometer command) when it changes", read_only=True)
@@ -211,15 +219,16 @@ class ControllerNode(Node):
         self.w_m = self.w_w = self.w_v = self.te = self.w_e = 0.0
         self.hc = np.zeros(4)
         self.i_dq: tuple[float, float] | None = None
-        self.need_dq = self.cfg.hci.mode == "ripple"
+        # i_dq feeds the HCI's voltage headroom (and its ripple references): always needed
+        self.need_dq = True
         self.bad = 0
         state_qos = rc.STATE_QOS
         self.sub_js = self.loop.subscribe(JointState, rc.JOINT_STATES, self._on_js, state_qos)
-        # harmonic_current is published right after joint_states: the trigger
         self.sub_hc = self.loop.subscribe(JointState, rc.HARMONIC_CURRENT, self._on_hc,
+                                          state_qos)
+        # current_dq is the plant's last message of a state: the trigger
+        self.sub_dq = self.loop.subscribe(Vector3Stamped, rc.CURRENT_DQ, self._on_dq,
                                           state_qos, trigger=True)
-        self.sub_dq = (self.loop.subscribe(Vector3Stamped, rc.CURRENT_DQ, self._on_dq,
-                                           state_qos) if self.need_dq else None)
         # the time source's /clock subscription (use_sim_time) is served in the hot loop too
         for sub in self.subscriptions:
             if sub.topic_name == rc.CLOCK and sub.handle.pointer not in self.loop._handlers:
@@ -248,7 +257,11 @@ class ControllerNode(Node):
         self._maybe_answer()
 
     def _on_dq(self, data: bytes, info: dict | None) -> None:
-        stamp, v = self.r_dq.read(data)
+        try:
+            stamp, v = self.r_dq.read(data)
+        except ValueError:
+            self.bad += 1
+            return
         self.dq_stamp = stamp
         self.i_dq = (float(v[0]), float(v[1]))
         self._maybe_answer()
@@ -286,7 +299,8 @@ class ControllerNode(Node):
         if restart or self.states == 1:
             meas = Measurement(t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load,
                                self.i_dq, omega_vehicle_rad_s=self.w_v)
-            self.ctrl.reset(meas, torque_nm=self.te)
+            first = self.states == 1 and not restart and self.start_source == "parameter"
+            self.ctrl.reset(meas, torque_nm=self.initial_torque if first else self.te)
             if self.states > 1:
                 self.resets += 1
                 self.get_logger().warning(
@@ -336,8 +350,8 @@ class ControllerNode(Node):
         loop = self.loop
         next_diag = time.monotonic() + self.diag_period
         while not self.stop and rclpy.ok(context=self.context):
-            # wake on harmonic_current; a state still incomplete then waits on every topic
-            complete = self.js_stamp == self.hc_stamp
+            # wake on current_dq; a state still incomplete then waits on every topic
+            complete = self.js_stamp == self.hc_stamp == self.dq_stamp
             loop.spin_once(rc.MAX_WAIT_NS if complete else 2_000_000, triggers_only=complete)
             now = time.monotonic()
             if now >= next_diag:

@@ -426,16 +426,16 @@ class PlantNode(Node):
         m["position"][:] = out.harmonic_current
         m["velocity"][0] = out.omega_e
         self.pub_hc.publish(m.tobytes())
-        # the controller's inputs are out: the rest overlaps with its computation
-        if self.pub_clock is not None:
-            self.m_clock.set_stamp(stamp)
-            self.pub_clock.publish(self.m_clock.tobytes())
         m = self.m_dq
         m.set_stamp(stamp)
         v = m["vector"]
         v[0], v[1] = out.i_dq
         v[2] = out.theta_e
         self.pub_dq.publish(m.tobytes())
+        # the controller's inputs are out: the rest overlaps with its computation
+        if self.pub_clock is not None:
+            self.m_clock.set_stamp(stamp)
+            self.pub_clock.publish(self.m_clock.tobytes())
         m = self.m_abc
         m.set_stamp(stamp)
         m["vector"][:] = out.i_abc
