@@ -10,6 +10,8 @@ scenario time, runs one controller step and answers, all stamped t_k, in this or
 4. ``/ieds/command/motor_torque`` (torque.z = T_ref, force.x = T_target, force.y = PD
    correction).
 
+(In real time 3 and 4 go first: they are what the plant applies at its next tick.)
+
 The control law is all in :mod:`ieds_controller.pdhci`; the node translates and keeps time.
 Scenario time is the stamp itself in lockstep (``use_sim_time``: plant time, 0 at the plant's
 reset, so the first state is at one period, as in the offline runner), and ``stamp - first
@@ -151,7 +153,7 @@ class ControllerNode(Node):
         self.states = 0
         self.commands = 0
         self.unmatched = 0
-        self.compute = rc.RingStats(8192)
+        self.compute = rc.RingStats()
         self.sat_torque = 0
         self.last_load: float | None = None
         self.t_ref = 0.0
@@ -310,18 +312,12 @@ class ControllerNode(Node):
             t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq, self.w_v)
         if sat_t:
             self.sat_torque += 1
-        # answer: load (on change), speed reference, harmonic voltage, torque (last)
-        if self.publish_load and load != self.last_load:
-            m = self.m_load
-            m.set_stamp(st)
-            m["torque"][2] = load
-            self.pub_load.publish(m.tobytes())
-            self.last_load = load
-        m = self.m_sr
-        m.set_stamp(st)
-        v = m["vector"]
-        v[0], v[1] = ref, load
-        self.pub_sr.publish(m.tobytes())
+        # answer. Lockstep: load (on change), speed reference, harmonic voltage, torque (the
+        # plant's trigger) -- the load ahead of the reference that announces it. Real time:
+        # what the plant applies at its next tick first (voltage, torque), then the rest.
+        if self.sim_time:
+            self._send_load(st, load)
+            self._send_sr(st, ref, load)
         m = self.m_hv
         m.set_stamp(st)
         m["position"][:] = hv
@@ -332,9 +328,27 @@ class ControllerNode(Node):
         f[0], f[1] = t_tgt, corr
         m["torque"][2] = t_ref
         self.pub_tq.publish(m.tobytes())
+        if not self.sim_time:
+            self._send_load(st, load)
+            self._send_sr(st, ref, load)
         self.commands += 1
         self.t_ref = t_ref
         self.compute.add(time.perf_counter_ns() - c0)
+
+    def _send_load(self, st: int, load: float) -> None:
+        if self.publish_load and load != self.last_load:
+            m = self.m_load
+            m.set_stamp(st)
+            m["torque"][2] = load
+            self.pub_load.publish(m.tobytes())
+            self.last_load = load
+
+    def _send_sr(self, st: int, ref: float, load: float) -> None:
+        m = self.m_sr
+        m.set_stamp(st)
+        v = m["vector"]
+        v[0], v[1] = ref, load
+        self.pub_sr.publish(m.tobytes())
 
     # ---- run -------------------------------------------------------------------------------
     def _stats(self) -> dict[str, Any]:

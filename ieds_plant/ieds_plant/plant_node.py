@@ -139,6 +139,10 @@ class PlantNode(Node):
         self.resume_ramp = d(self, "resume_ramp_nm_per_s", 400.0,
                              "after a fault: slope from the fallback torque to the command "
                              "[N·m/s] (bumpless return)", lo=1.0, hi=1e6)
+        self.grace = d(self, "command_grace_periods", 0.3,
+                       "real time: at a tick, wait this many periods at most for the answer "
+                       "to the latest state before holding the previous command", lo=0.0,
+                       hi=0.9)
         self.lockstep_timeout = d(self, "lockstep_timeout_s", 5.0,
                                   "lockstep: wall time to wait for the answer to a state before "
                                   "giving up (exit 3)", lo=0.01, hi=3600.0)
@@ -230,6 +234,7 @@ class PlantNode(Node):
         self.events: list[dict[str, Any]] = []
         self._loop_t0: float | None = None
         self._loop_t1: float | None = None
+        self._event_log: dict[str, tuple[float, int]] = {}
 
     # ---- parameters ------------------------------------------------------------------------
     def _plant_overrides(self, new: dict[str, Any]) -> dict[str, Any]:
@@ -348,8 +353,14 @@ class PlantNode(Node):
                                             rc.COMMAND_QOS)
         self.sub_rec = None
         if self.wait_for_recorder:
-            self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_progress,
-                                               rc.qos("reliable", 1, "transient_local"))
+            prog_qos = rc.qos("reliable", 1, "transient_local")
+            if self.lockstep:       # flow control: on the hot path
+                self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS,
+                                                   self._on_progress, prog_qos)
+            else:                   # real time: only start and end need it (housekeeping)
+                self.sub_rec = self.create_subscription(
+                    Clock, rc.RECORDER_PROGRESS, lambda m: self._on_progress(m, None),
+                    prog_qos, raw=True)
         self.publishers_all = [p for p in (self.pub_js, self.pub_hc, self.pub_clock,
                                            self.pub_dq, self.pub_abc, self.pub_ab, self.pub_tb)
                                if p is not None]
@@ -415,6 +426,11 @@ class PlantNode(Node):
 
     # ---- publishing ------------------------------------------------------------------------
     def _publish(self, out: PlantOutput, stamp: int, with_batch: bool = True) -> None:
+        self._publish_inputs(out, stamp)
+        self._publish_rest(out, stamp, with_batch)
+
+    def _publish_inputs(self, out: PlantOutput, stamp: int) -> None:
+        """The controller's inputs: joint_states, harmonic_current, current_dq (last)."""
         m = self.m_js
         m.set_stamp(stamp)
         m["position"][:] = out.position
@@ -432,7 +448,9 @@ class PlantNode(Node):
         v[0], v[1] = out.i_dq
         v[2] = out.theta_e
         self.pub_dq.publish(m.tobytes())
-        # the controller's inputs are out: the rest overlaps with its computation
+
+    def _publish_rest(self, out: PlantOutput, stamp: int, with_batch: bool = True) -> None:
+        """/clock, current_abc and the batches (nobody waits for them)."""
         if self.pub_clock is not None:
             self.m_clock.set_stamp(stamp)
             self.pub_clock.publish(self.m_clock.tobytes())
@@ -467,11 +485,12 @@ class PlantNode(Node):
         return self.plant.step(t_motor, None, self.initial_load)
 
     # ---- diagnostics -----------------------------------------------------------------------
-    def _stats(self) -> dict[str, Any]:
+    def _stats(self, full: bool = True) -> dict[str, Any]:
+        """Counters and (``full``) percentiles; events use ``full=False`` (no sorting)."""
         n = max(self.steps, 1)
         t0, t1 = self._loop_t0, self._loop_t1 or time.monotonic()
         rate = self.steps / (t1 - t0) if t0 is not None and t1 > t0 else 0.0
-        return {
+        st: dict[str, Any] = {
             "steps_per_s": rate, "loop_wall_s": (t1 - t0) if t0 is not None else 0.0,
             "mode": self.mode, "state": self.supervisor.state, "steps": self.steps,
             "sim_time_s": self.steps * self.period_s,
@@ -480,18 +499,6 @@ class PlantNode(Node):
             "deadline_miss_pct": 100.0 * self.deadline_misses / n,
             "overruns": self.overruns, "late_commands": self.late_commands,
             "skipped_periods": self.skipped_periods,
-            "command_age_ms_p50": self.command_age.percentile(50) / 1e6,
-            "command_age_ms_p99": self.command_age.percentile(99) / 1e6,
-            "command_age_ms_max": self.command_age.max / 1e6,
-            "round_trip_ms_p50": self.round_trip.percentile(50) / 1e6,
-            "round_trip_ms_p99": self.round_trip.percentile(99) / 1e6,
-            "lockstep_wait_ms_p50": self.lockstep_wait.percentile(50) / 1e6,
-            "lockstep_wait_ms_p99": self.lockstep_wait.percentile(99) / 1e6,
-            "work_ms_p50": self.work.percentile(50) / 1e6,
-            "work_ms_p99": self.work.percentile(99) / 1e6,
-            "work_ms_max": self.work.max / 1e6,
-            "tick_late_ms_p50": self.tick_late.percentile(50) / 1e6,
-            "tick_late_ms_p99": self.tick_late.percentile(99) / 1e6,
             "command_timeouts": self.supervisor.faults,
             "commands_received": self.cmd_count,
             "bad_messages": self.bad_messages,
@@ -500,10 +507,27 @@ class PlantNode(Node):
             "voltage_saturated_periods": self.saturated_periods,
             "recorder_waits": self.recorder_waits,
         }
+        if full:
+            ms = 1e-6
+            a50, a99 = self.command_age.percentiles((50, 99))
+            r50, r99 = self.round_trip.percentiles((50, 99))
+            l50, l99 = self.lockstep_wait.percentiles((50, 99))
+            w50, w99 = self.work.percentiles((50, 99))
+            t50, t99 = self.tick_late.percentiles((50, 99))
+            st.update({
+                "command_age_ms_p50": a50 * ms, "command_age_ms_p99": a99 * ms,
+                "command_age_ms_max": self.command_age.max * ms,
+                "round_trip_ms_p50": r50 * ms, "round_trip_ms_p99": r99 * ms,
+                "lockstep_wait_ms_p50": l50 * ms, "lockstep_wait_ms_p99": l99 * ms,
+                "work_ms_p50": w50 * ms, "work_ms_p99": w99 * ms,
+                "work_ms_max": self.work.max * ms,
+                "tick_late_ms_p50": t50 * ms, "tick_late_ms_p99": t99 * ms,
+            })
+        return st
 
     def _diagnose(self, stamp: int, level: int | None = None, message: str | None = None,
-                  extra: dict[str, Any] | None = None) -> None:
-        st = self._stats()
+                  extra: dict[str, Any] | None = None, full: bool = True) -> None:
+        st = self._stats(full)
         if level is None:
             sv = self.supervisor.state
             level = rc.ERROR if sv == "fault" else rc.WARN if sv == "resuming" else rc.OK
@@ -729,6 +753,7 @@ class PlantNode(Node):
         last_rx_seen = self.cmd_rx_ns
         reason = "duration reached"
         half = period // 2
+        grace_ns = int(self.grace * period)
         while True:
             # wait for the tick, taking commands as they come
             while True:
@@ -746,6 +771,16 @@ class PlantNode(Node):
             if late > half:
                 self.overruns += 1
                 miss = True
+            # the answer to the latest state: wait for it within the grace time
+            want = base + k * period
+            if self.cmd_stamp != want:
+                grace_end = t_next + grace_ns
+                while self.cmd_stamp != want:
+                    now = time.monotonic_ns()
+                    if now >= grace_end:
+                        break
+                    loop.spin_once(grace_end - now, triggers_only=True)
+                now = time.monotonic_ns()
             # which state does the command answer?
             j = (self.cmd_stamp - base) // period
             if j != k:
@@ -769,11 +804,20 @@ class PlantNode(Node):
             k += 1
             self.steps = k
             stamp = base + k * period
-            self._publish(out, stamp)
+            self._publish_inputs(out, stamp)
             done = time.monotonic_ns()
             pub_steady[k & mask] = done
             self.work.add(done - now)
             self.tick_late.add(late)
+            # let the controller have the CPU: the rest goes out once the answer is in (or
+            # at 60 % of the period)
+            rest_at = t_next + (6 * period) // 10
+            while self.cmd_stamp != stamp:
+                now3 = time.monotonic_ns()
+                if now3 >= rest_at:
+                    break
+                loop.spin_once(rest_at - now3, triggers_only=True)
+            self._publish_rest(out, stamp)
             if ev is not None:
                 self._event(ev, stamp, k)
             t_next += period
@@ -804,9 +848,18 @@ class PlantNode(Node):
                  "applied_torque_nm": self.supervisor.applied,
                  "fault_max_step_nm": self.supervisor.fault_max_step}
         level = rc.ERROR if ev.kind == "timeout" else rc.WARN if ev.kind == "resumed" else rc.OK
-        self._diagnose(stamp, level, ev.message, extra)
+        self._diagnose(stamp, level, ev.message, extra, full=False)
         self.events.append({"k": k, **extra})
-        text = f"t = {k * self.period_s:.3f} s: {ev.message}"
+        # the log is rate-limited (1/s per kind): a stalled reader of stdout must not stall
+        # the loop; /diagnostics has every event
+        now = time.monotonic()
+        last, skipped = self._event_log.get(ev.kind, (0.0, 0))
+        if now - last < 1.0:
+            self._event_log[ev.kind] = (last, skipped + 1)
+            return
+        self._event_log[ev.kind] = (now, 0)
+        more = f" ({skipped} more in the last second)" if skipped else ""
+        text = f"t = {k * self.period_s:.3f} s: {ev.message}{more}"
         if ev.kind == "timeout":
             self.get_logger().error(text)
         else:

@@ -194,12 +194,16 @@ def test_other_fallbacks(mode, expect) -> None:
         rc.TorqueSupervisor(P, 2 * P, "brake")
 
 
-def test_ring_stats_and_json_safe() -> None:
-    r = rc.RingStats(8)
+def test_run_stats_and_json_safe() -> None:
+    r = rc.RingStats(bin_width=1.0, n_bins=100)
     assert math.isnan(r.percentile(99))
-    for x in range(20):
-        r.add(float(x))
-    assert r.n == 20 and r.max == 19.0 and r.percentile(50) == pytest.approx(15.5)
+    for x in range(200):
+        r.add(float(x % 50))
+    assert r.n == 200 and r.max == 49.0 and r.mean == pytest.approx(24.5)
+    assert r.percentile(50) == pytest.approx(24.5, abs=1.0)
+    assert r.percentile(99) == pytest.approx(49.0, abs=1.0)
+    r.add(1e6)                                   # beyond the last bin: reported as the max
+    assert r.percentile(100) == 1e6
     assert rc.json_safe({"a": float("nan"), "b": 1.0}) == {"a": None, "b": 1.0}
 
 

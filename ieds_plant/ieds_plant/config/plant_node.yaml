@@ -12,6 +12,7 @@
     road_load: true
     duration_s: 0.0                # plant time to run; 0 = until stopped
     command_timeout_periods: 2.0   # realtime: no command for 2 periods = fault (reported < 3)
+    command_grace_periods: 0.3     # realtime: wait this long past a tick for the fresh answer
     fallback: zero_ramp            # zero_ramp | hold | zero
     fallback_ramp_nm_per_s: 400.0  # zero_ramp slope
     resume_ramp_nm_per_s: 400.0    # slope back to the command when commands return
