@@ -32,13 +32,15 @@ torque signal: no ``torque_batch``.
 
 Stamps: ``header.stamp`` of every state message of a set = the **host receive time** of the
 frame that completed the set (the listener's steady-clock stamp mapped onto the ROS system
-clock by an offset fixed at start), so the states of one period share one stamp, as the
-controller requires. The **hardware (interface) stamp** of that frame is kept in
-``/ieds/bench/time_reference`` (sensor_msgs/TimeReference, one per set: header.stamp = the
-set's host stamp, time_ref = the interface's ``can.Message.timestamp`` of the frame that
-completed the set, source = ``<interface>:<channel>``); the CAN log beside the bag keeps the
-interface stamp of every frame; ``/diagnostics`` reports the host - hardware delay
-(p50/p99/max).
+clock by an offset fixed at start), de-jittered by :class:`StampSmoother` (``smooth_stamps``:
+the lower envelope of the receive times, one set period apart, so batches join into a
+continuous waveform and the controller sees even periods); the states of one period share one
+stamp, as the controller requires. ``/ieds/bench/time_reference`` (sensor_msgs/TimeReference,
+one per set) keeps the rest: header.stamp = the set's stamp, ``time_ref`` = the **hardware
+(interface) stamp** (``can.Message.timestamp``) of the frame that completed the set,
+``header.frame_id`` = ``host_rx_ns=<raw host receive time, ns>``, source =
+``<interface>:<channel>``. The CAN log beside the bag keeps the interface stamp of every frame;
+``/diagnostics`` reports the host - hardware delay and the smoothing correction (p50/p99).
 
 Arming (std_srvs/srv/Trigger, answered with the core's reason): ``~/arm`` (refused while
 feedback is stale, in ESTOP/FAULT, with MC/dyno faults or a commanded torque outside the
@@ -122,8 +124,11 @@ def parse_pairs(items: Iterable[str], what: str) -> dict[str, float]:
 
 
 class TimeReferenceBuffer:
-    """A pre-serialized sensor_msgs/TimeReference (CDR, little endian, ``frame_id`` empty and a
-    fixed ``source``): two stamps are patched per message instead of building a message."""
+    """A pre-serialized sensor_msgs/TimeReference (CDR, little endian) with a fixed ``source``
+    and ``header.frame_id = "host_rx_ns=<19 digits>"``: three stamps are patched per message
+    instead of building a message."""
+
+    FRAME_ID = "host_rx_ns=" + "0" * 19
 
     def __init__(self, source: str) -> None:
         import struct
@@ -131,7 +136,10 @@ class TimeReferenceBuffer:
         self._struct = struct
         buf = bytearray(b"\x00\x01\x00\x00")         # encapsulation: CDR little endian
         buf += struct.pack("<iI", 0, 0)               # header.stamp at offset 4
-        buf += struct.pack("<I", 1) + b"\x00"         # header.frame_id = ""
+        fid = self.FRAME_ID.encode() + b"\x00"
+        buf += struct.pack("<I", len(fid))
+        self.host_offset = len(buf) + len("host_rx_ns=")
+        buf += fid                                    # header.frame_id
         buf += b"\x00" * ((-(len(buf) - 4)) % 4)       # align 4 (relative to the payload)
         self.time_ref_offset = len(buf)
         buf += struct.pack("<iI", 0, 0)               # time_ref
@@ -139,12 +147,62 @@ class TimeReferenceBuffer:
         buf += struct.pack("<I", len(raw)) + raw      # source
         self.buf = buf
 
-    def bytes_for(self, stamp_ns: int, time_ref_ns: int) -> bytes:
-        """The message with ``header.stamp`` and ``time_ref`` set [ns since the epoch]."""
+    def bytes_for(self, stamp_ns: int, time_ref_ns: int, host_rx_ns: int = 0) -> bytes:
+        """The message with ``header.stamp``, ``time_ref`` and the host receive time in
+        ``header.frame_id`` [ns since the epoch]."""
         pack = self._struct.pack_into
         pack("<iI", self.buf, 4, *divmod(int(stamp_ns), NS))
         pack("<iI", self.buf, self.time_ref_offset, *divmod(int(time_ref_ns), NS))
+        digits = f"{int(host_rx_ns) % 10**19:019d}".encode()
+        self.buf[self.host_offset:self.host_offset + 19] = digits
         return bytes(self.buf)
+
+
+class StampSmoother:
+    """De-jittered stamps for a periodic stream: the lower envelope of the receive times.
+
+    A frame is received some (non-negative, jittery) delay after it was sent, every period.
+    Each stamp is the previous stamp plus the periods elapsed (counted by the caller from the
+    alive counter, not guessed from jittery times), pulled towards the receive
+    time: at once when the frame came *earlier* than expected (less delay: the new envelope),
+    by ``alpha`` of the error when it came later (follows a slower sender clock), and reset to
+    the receive time after a gap of more than ``resync_periods`` of error. Stamps are never
+    later than the receive time and strictly increasing.
+
+    Args:
+        period_ns: nominal period [ns].
+        alpha: share of a positive error taken per sample.
+        resync_periods: an error larger than this many periods restarts at the receive time.
+    """
+
+    def __init__(self, period_ns: int, alpha: float = 0.02, resync_periods: float = 5.0) -> None:
+        self.period_ns = int(period_ns)
+        self.alpha = float(alpha)
+        self.resync_ns = int(resync_periods * period_ns)
+        self.last: int | None = None
+        self.resyncs = 0
+        self.correction = rc.RingStats(65536)     # receive time - stamp [ns]
+
+    def update(self, host_ns: int, periods: int = 1) -> int:
+        """The stamp of a sample received at ``host_ns``, ``periods`` after the previous one
+        (from the senders' alive counters: lost samples count)."""
+        last = self.last
+        if last is None:
+            stamp = host_ns
+        else:
+            expected = last + max(1, int(periods)) * self.period_ns
+            err = host_ns - expected
+            if abs(err) > self.resync_ns:
+                stamp = host_ns
+                self.resyncs += 1
+            elif err <= 0:
+                stamp = host_ns
+            else:
+                stamp = expected + int(self.alpha * err)
+            stamp = max(stamp, last + 1)
+        self.last = stamp
+        self.correction.add(host_ns - stamp)
+        return stamp
 
 
 class SharedBusHost:
@@ -304,6 +362,13 @@ class BridgeNode(Node):
         self.emulator: BenchEmulator | None = None
         self._make_io()
         self._set_names = self._state_set()
+        set_cycle_s = min(self.profile.cycle_times_s[n] for n in self._set_names)
+        self.smoother = (StampSmoother(int(round(set_cycle_s * NS))) if self.smooth_stamps
+                         else None)
+        self._set_ref = ("MC_Feedback1" if "MC_Feedback1" in self._set_names
+                         else sorted(self._set_names)[0])
+        self._ref_counter: int | None = None
+        self._set_periods = 1
         self._set_seen: set[str] = set()
         self._set_last: ReceivedFrame | None = None
         self._mono_to_wall_ns = time.time_ns() - time.monotonic_ns()
@@ -384,6 +449,10 @@ class BridgeNode(Node):
             "the host's frames (one thread under one GIL); separate = BenchBus (Notifier + "
             "PeriodicSender) as on hardware; auto = shared on a virtual bus",
             read_only=True)
+        self.smooth_stamps = d(self, "smooth_stamps", True,
+                               "stamp the state sets with the de-jittered host receive time "
+                               "(lower envelope, one set period apart; StampSmoother) instead "
+                               "of the raw receive time", read_only=True)
         self.switch_interval = d(self, "switch_interval_s", 0.0,
                                  "sys.setswitchinterval for this process (0 = keep Python's "
                                  "5 ms; the one-process virtual bench runs better at 0.001)",
@@ -550,10 +619,11 @@ class BridgeNode(Node):
         self.sub_rec = self.create_subscription(
             Clock, rc.RECORDER_PROGRESS, self._on_recorder,
             rc.qos("reliable", 1, "transient_local"))
-        for name, fn in (("~/arm", self._srv_arm), ("~/disarm", self._srv_disarm),
-                         ("~/estop", self._srv_estop), ("~/reset", self._srv_reset),
-                         ("~/recover", self._srv_recover)):
+        self.safety_services = [
             self.create_service(Trigger, name, fn)
+            for name, fn in (("~/arm", self._srv_arm), ("~/disarm", self._srv_disarm),
+                             ("~/estop", self._srv_estop), ("~/reset", self._srv_reset),
+                             ("~/recover", self._srv_recover))]
 
     def _state_set(self) -> frozenset[str]:
         names = [n for n in self.state_set_param if n]
@@ -655,6 +725,25 @@ class BridgeNode(Node):
         ok = was is not BridgeState.FAULT or self.core.state is not BridgeState.FAULT
         return self._answer(response, ok, f"recover: {was.name} -> {self.core.state.name}")
 
+    def _serve_safety_services(self) -> int:
+        """Answer waiting arm/disarm/estop/reset/recover requests now (the main loop calls
+        this every supervision period: a safety request never waits behind the executor's
+        other work)."""
+        n = 0
+        for srv in self.safety_services:
+            while True:
+                try:
+                    taken = srv.handle.service_take_request(srv.srv_type.Request)
+                except Exception:  # noqa: BLE001 - a shutting-down context
+                    return n
+                if taken is None or taken[0] is None:
+                    break
+                request, header = taken
+                response = srv.callback(request, srv.srv_type.Response())
+                srv.send_response(response, header)
+                n += 1
+        return n
+
     def _on_armed(self) -> None:
         self.armed_once = True
         if self.first_arm_s is None:
@@ -667,6 +756,11 @@ class BridgeNode(Node):
         name = rf.frame.name
         wall_ns = rf.host_stamp_ns + self._mono_to_wall_ns
         self.hw_delay.add(wall_ns - rf.hw_stamp_s * 1e9)
+        if name == self._set_ref:            # periods since the last set, from its counter
+            c = rf.frame.counter
+            if self._ref_counter is not None:
+                self._set_periods = (c - self._ref_counter) % 16 or 16
+            self._ref_counter = c
         if name in self._set_names:
             if name in self._set_seen:       # a member came twice: the set lost a frame
                 self.incomplete_sets += 1
@@ -693,7 +787,9 @@ class BridgeNode(Node):
         self._set_seen = set()
         if rf is None:
             return
-        stamp = rf.host_stamp_ns + self._mono_to_wall_ns
+        host = rf.host_stamp_ns + self._mono_to_wall_ns
+        periods, self._set_periods = self._set_periods, 1
+        stamp = self.smoother.update(host, periods) if self.smoother is not None else host
         core = self.core
         try:
             js = core.joint_states()
@@ -723,7 +819,8 @@ class BridgeNode(Node):
                 self._publish_fd(stamp)
             self.sets += 1
             if self.pub_tref is not None:
-                self.pub_tref.publish(self.m_tref.bytes_for(stamp, int(rf.hw_stamp_s * 1e9)))
+                self.pub_tref.publish(self.m_tref.bytes_for(stamp, int(rf.hw_stamp_s * 1e9),
+                                                            host))
         except Exception as exc:  # noqa: BLE001 - never into the Notifier (it stops receiving)
             self.publish_errors += 1
             self._last_error = f"publish: {exc}"
@@ -829,6 +926,11 @@ class BridgeNode(Node):
             "hw_to_host_ms_p50": self.hw_delay.percentile(50) / 1e6,
             "hw_to_host_ms_p99": self.hw_delay.percentile(99) / 1e6,
             "hw_to_host_ms_max": self.hw_delay.max / 1e6,
+            "stamp_correction_ms_p50": (self.smoother.correction.percentile(50) / 1e6
+                                        if self.smoother else 0.0),
+            "stamp_correction_ms_p99": (self.smoother.correction.percentile(99) / 1e6
+                                        if self.smoother else 0.0),
+            "stamp_resyncs": self.smoother.resyncs if self.smoother else 0,
             "command_gap_ms_p99": self.cmd_gap.percentile(99) * 1e3,
             "command_gap_ms_max": self.cmd_gap.max * 1e3,
             "main_loop_gap_ms_max": self.loop_gap_max_s * 1e3,
@@ -958,6 +1060,7 @@ class BridgeNode(Node):
                 self.loop_gap_max_s = gap
             if now >= next_sup:
                 next_sup = now + self.supervise_period
+                self._serve_safety_services()
                 self._supervise(now)
             if now >= next_poll and self.bench is not None:
                 next_poll = now + 0.1

@@ -88,6 +88,7 @@ __all__ = [
     "DYN_STATES",
     "BenchEmulator",
     "EmulatorConfig",
+    "dyno_bench_params",
     "emulator_config_from_mapping",
     "load_emulator_config",
     "perturbed_params",
@@ -141,6 +142,11 @@ class EmulatorConfig:
         inverter_temp_c: reported inverter temperature [°C].
         error_frames: on bus-off / recovery put SocketCAN-style error frames on the bus.
         sample_period_us: phase-current sample period of MC_PhaseCurrentFD [µs].
+        dyno_bench: the plant is a dynamometer bench (:func:`dyno_bench_params`): the
+            vehicle's inertia sits on the dynamometer at the half shafts, which is what the
+            bench measures (DYN_Feedback: wheel speed = dyno speed, no vehicle speed). False:
+            the full vehicle with tyres behind the wheels, whose vehicle speed no bench frame
+            carries.
     """
 
     latency_s: float = 0.0
@@ -162,6 +168,7 @@ class EmulatorConfig:
     inverter_temp_c: float = 45.0
     error_frames: bool = True
     sample_period_us: int = 100
+    dyno_bench: bool = True
 
     def __post_init__(self) -> None:
         for key in ("latency_s", "jitter_s", "command_latency_s"):
@@ -178,7 +185,7 @@ class EmulatorConfig:
                 raise EmulatorError(f"emulator {key} = {v!r}: must be an int >= 1")
         if self.sample_period_us > 255:
             raise EmulatorError(f"emulator sample_period_us = {self.sample_period_us}: 1..255")
-        for key in ("hold_until_enabled", "error_frames"):
+        for key in ("hold_until_enabled", "error_frames", "dyno_bench"):
             if not isinstance(getattr(self, key), bool):
                 raise EmulatorError(f"emulator {key} = {getattr(self, key)!r}: true or false")
         for key in ("noise", "bias"):
@@ -348,6 +355,32 @@ class _FeedbackEncoder:
         return bytes(data)
 
 
+#: Inertia left behind the tyre spring on the dynamometer bench [kg·m²].
+DYNO_RESIDUAL_INERTIA = 1.0
+
+
+def dyno_bench_params(params: PlantParams,
+                      residual_inertia: float = DYNO_RESIDUAL_INERTIA) -> PlantParams:
+    """The plant as a dynamometer bench: the vehicle's inertia moved onto the wheel hubs.
+
+    On the bench the dynamometer replaces wheels, tyres and vehicle at the half shafts and
+    emulates the vehicle's inertia (docs/can.md: "the dyno emulates the vehicle on the wheel
+    shaft: no tyre"); its speed is the one DYN_Feedback reports. In the 7-DOF model that is
+    ``i_w' = i_w + (i_v - r) / 2`` per wheel hub and ``i_v' = r`` (a small residual behind the
+    unchanged tyre spring, where the load acts): the total inertia and the half-shaft mode stay,
+    the tyre mode (wheel against vehicle) leaves the band of the controller.
+
+    Args:
+        params: plant parameters (possibly perturbed).
+        residual_inertia: what stays on the vehicle node [kg·m²].
+    """
+    d = params.drivetrain
+    if d.i_v <= residual_inertia:
+        return params
+    return params.with_overrides({"drivetrain.i_w": d.i_w + (d.i_v - residual_inertia) / 2,
+                                  "drivetrain.i_v": residual_inertia})
+
+
 @dataclass
 class _Timed:
     """A command frame waiting for its application time."""
@@ -393,8 +426,10 @@ class BenchEmulator:
         host: Any = None,
     ) -> None:
         self.profile = profile
-        self.params = params if params is not None else load_params("paper", warn=False)
         self.config = config or EmulatorConfig()
+        self.model_params = params if params is not None else load_params("paper", warn=False)
+        self.params = (dyno_bench_params(self.model_params) if self.config.dyno_bench
+                       else self.model_params)
         self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
         self.encoder = _FeedbackEncoder(self.codec)
         self.clock = clock

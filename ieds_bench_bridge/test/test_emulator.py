@@ -567,3 +567,17 @@ def argparse_namespace(module, argv: list[str]):
     p = argparse.ArgumentParser()
     module.add_arguments(p)
     return p.parse_args(argv)
+
+
+def test_dyno_bench_moves_the_vehicle_inertia_onto_the_dynamometer() -> None:
+    from ieds_bench_bridge.emulator import DYNO_RESIDUAL_INERTIA, dyno_bench_params
+
+    d = PARAMS.drivetrain
+    b = dyno_bench_params(PARAMS).drivetrain
+    assert b.i_v == DYNO_RESIDUAL_INERTIA
+    assert 2 * b.i_w + b.i_v == pytest.approx(2 * d.i_w + d.i_v)     # total inertia kept
+    assert (b.k_a, b.k_w, b.i_m) == (d.k_a, d.k_w, d.i_m)
+    emu = BenchEmulator(_profile(), PARAMS)
+    assert emu.model_params is PARAMS and emu.params.drivetrain.i_v == DYNO_RESIDUAL_INERTIA
+    full = BenchEmulator(_profile(), PARAMS, EmulatorConfig(dyno_bench=False))
+    assert full.params is PARAMS
