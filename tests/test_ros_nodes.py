@@ -230,3 +230,12 @@ def test_sigint_leaves_a_complete_bag(tmp_path) -> None:
             "command_timeouts"} <= keys
     rep = json.loads((bag / "recorder.json").read_text())
     assert rep["messages"] == sum(counts.values())
+
+
+def test_pingpong_baseline_runs() -> None:
+    """The benchmark's transport baseline (bare rclpy ping-pong, two processes)."""
+    from ieds_bench_bridge.benchmarks.ros import pingpong
+
+    env = ros_env()
+    for variant in ("raw", "typed"):
+        assert pingpong(variant, 200, env=env, timeout_s=60) > 50.0
