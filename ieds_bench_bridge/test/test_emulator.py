@@ -581,3 +581,20 @@ def test_dyno_bench_moves_the_vehicle_inertia_onto_the_dynamometer() -> None:
     assert emu.model_params is PARAMS and emu.params.drivetrain.i_v == DYNO_RESIDUAL_INERTIA
     full = BenchEmulator(_profile(), PARAMS, EmulatorConfig(dyno_bench=False))
     assert full.params is PARAMS
+
+
+def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
+    from ieds_bench_bridge.emulator import run_closed_loop
+
+    a = run_closed_loop("steady_3000rpm_40Nm", "hci", duration_s=0.3)
+    b = run_closed_loop("steady_3000rpm_40Nm", "hci", duration_s=0.3)
+    assert a["metrics"]["bridge_state"] == "ARMED"
+    assert a["metrics"]["torque_saturated_steps"] == 0
+    np.testing.assert_array_equal(a["motor_speed_radps"], b["motor_speed_radps"])
+    assert a["t_s"][-1] > 0.25                      # the plant ran (hold ended at arming)
+    assert np.abs(a["motor_speed_radps"] - W3000).max() < 3.0     # the 6th-order ripple
+    exact = run_closed_loop("steady_3000rpm_40Nm", "hci", duration_s=0.3, feedback="exact")
+    # the feedback quantisation changes the motor speed by well under the ripple here
+    assert np.abs(exact["motor_speed_radps"] - a["motor_speed_radps"]).max() < 0.5
+    with pytest.raises(EmulatorError, match="feedback"):
+        run_closed_loop("steady_3000rpm_40Nm", feedback="ideal")
