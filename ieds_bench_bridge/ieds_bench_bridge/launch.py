@@ -262,6 +262,9 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
             ctrl["plant_parameter_set"] = opts.parameter_set
     if rec is not None:
         rec["bag_path"] = str(opts.record)
+        # lockstep: progress after every pass (the plant's flow control waits on it); real
+        # time: the plant reads it only at the start and the end
+        rec["progress_period_s"] = 0.0 if lockstep else 0.05
         if not lockstep:     # no /clock in real time: do not wait for it, do not record it
             from ieds_bench_bridge.bags.topics import CLOCK, CONTRACT_TOPICS
 

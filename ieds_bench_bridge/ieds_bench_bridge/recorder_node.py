@@ -108,7 +108,7 @@ class RecorderNode(Node):
                              read_only=True))
         self.diag_period = d(self, "diagnostics_period_s", 1.0,
                              "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
-        self.progress_period = d(self, "progress_period_s", 0.001,
+        self.progress_period = d(self, "progress_period_s", 0.0,
                                  "minimum wall time between progress messages [s]",
                                  lo=0.0, hi=10.0)
         if not self.bag_path:

@@ -8,4 +8,4 @@
     ready_timeout_s: 30.0          # wait for a publisher on every contract topic
     drain_s: 0.3                   # on SIGINT/SIGTERM: take what arrived, then close
     diagnostics_period_s: 1.0
-    progress_period_s: 0.001       # progress (lockstep flow control) at most this often
+    progress_period_s: 0.0         # progress at most this often (ieds launch: 0 lockstep, 0.05 rt)
