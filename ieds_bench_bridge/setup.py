@@ -9,11 +9,15 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["config/*.yaml", "config/*.dbc"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.dbc", "config/*/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob(PACKAGE + "/config/*")),
+        ("share/" + PACKAGE + "/config", [f for f in glob(PACKAGE + "/config/*")
+                                          if not f.endswith("/scenarios")
+                                          and not f.endswith("/profiles")]),
+        ("share/" + PACKAGE + "/config/scenarios", glob(PACKAGE + "/config/scenarios/*")),
+        ("share/" + PACKAGE + "/config/profiles", glob(PACKAGE + "/config/profiles/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
