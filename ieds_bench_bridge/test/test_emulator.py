@@ -598,3 +598,27 @@ def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
     assert np.abs(exact["motor_speed_radps"] - a["motor_speed_radps"]).max() < 0.5
     with pytest.raises(EmulatorError, match="feedback"):
         run_closed_loop("steady_3000rpm_40Nm", feedback="ideal")
+
+
+def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None:
+    from ieds_bench_bridge.bags.reader import BagReader
+    from ieds_bench_bridge.bags.signals import extract_signals
+    from ieds_bench_bridge.cli import main
+
+    bags = []
+    for name in ("a", "b"):
+        out = tmp_path / name / "ref"
+        assert main(["bench-emulator", "--reference-bag", str(out), "--duration", "0.4"]) == 0
+        bags.append(out)
+    mcaps = [next(b.glob("*.mcap")).read_bytes() for b in bags]
+    assert mcaps[0] == mcaps[1]                           # byte for byte
+    with BagReader(bags[0]) as r:
+        assert {"/ieds/drivetrain/joint_states", "/ieds/command/motor_torque",
+                "/ieds/command/speed_reference", "/ieds/motor/harmonic_current"} <= set(r.topics)
+        assert r.topics["/ieds/drivetrain/joint_states"].count > 350
+    sig = extract_signals(bags[0])
+    hs = sig.get("half_shaft_torque")
+    assert np.mean(hs.v) == pytest.approx(378.1 * 1.0 + 5.0, abs=3.0)    # the 5 N·m offset
+    assert sig.get("motor_speed").v.mean() == pytest.approx(3000.0, abs=5.0)
+    meta = (bags[0] / "metadata.yaml").read_text()
+    assert "drivetrain.k_a" in meta and "dyn_shaft_torque_nm" in meta   # documented in the bag

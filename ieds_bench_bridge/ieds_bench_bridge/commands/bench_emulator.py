@@ -1,10 +1,18 @@
-"""``ieds bench-emulator``: the bench emulator as its own process on a real bus (vcan, can0...).
+"""``ieds bench-emulator``: the bench emulator as its own process on a real bus (vcan, can0...),
+or (``--reference-bag DIR``) the reference "bench" data set recorded through it.
 
 On a machine with SocketCAN, ``ip link add dev vcan0 type vcan && ip link set up vcan0`` gives
 a virtual CAN bus that connects processes; run ``ieds bench-emulator --profile my_vcan.yaml``
 here and the bridge (``ieds launch hil`` with the same bench profile) against it. python-can's
 ``virtual`` interface connects buses of one process only, so on it the emulator runs inside the
 bridge instead (``ieds launch sim-can``); this command accepts it only for a smoke run.
+
+``--reference-bag DIR`` needs no bus: the controller core runs against the emulated bench
+through the whole CAN path in deterministic lockstep
+(:func:`ieds_bench_bridge.emulator.run_closed_loop`) and what the bridge would publish goes into
+a rosbag2 bag -- a "bench" that is not the model (docs/bags.md, *Reference bench data set*).
+Without ``--config``/``--scale`` it uses the reference bench: ``emulator_reference_bench.yaml``
+and :data:`REFERENCE_SCALES`.
 """
 from __future__ import annotations
 
@@ -16,6 +24,10 @@ import sys
 import time
 
 NAME = "bench-emulator"
+#: Plant perturbations of the reference bench: +3 % inertia, -5 % half-shaft stiffness.
+REFERENCE_SCALES = {"drivetrain.i_m": 1.03, "drivetrain.i_w": 1.03, "drivetrain.i_v": 1.03,
+                    "drivetrain.k_a": 0.95}
+REFERENCE_CONFIG = "emulator_reference_bench.yaml"
 HELP = ("run the bench emulator (plant behind the bench DBC as motor controller + dynamometer) "
         "on a CAN bus, e.g. vcan0")
 
@@ -39,8 +51,9 @@ def _pairs(items: list[str], what: str) -> dict[str, float]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", required=True,
-                   help="bench profile YAML (bus, DBC, cycle times), e.g. bench_socketcan.yaml")
+    p.add_argument("--profile", default=None,
+                   help="bench profile YAML (bus, DBC, cycle times), e.g. bench_socketcan.yaml "
+                        "(required on a bus; --reference-bag: bench_sim_can.yaml)")
     p.add_argument("--channel", default=None, help="override the profile's channel (vcan0)")
     p.add_argument("--params", default="paper", metavar="SET",
                    help="plant parameters of the emulated bench: paper, consistent, a YAML path")
@@ -81,6 +94,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status-period", type=float, default=2.0, metavar="S",
                    help="status line period on stderr [s] (0: none)")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
+    g = p.add_argument_group("reference data set (no bus)")
+    g.add_argument("--reference-bag", default=None, metavar="DIR",
+                   help="record the reference 'bench' bag here instead of running on a bus")
+    g.add_argument("--controller", default="none", choices=("none", "pd", "hci", "pd-hci"),
+                   help="controller mode of the recorded run (default none)")
+    g.add_argument("--all-topics", action="store_true",
+                   help="also current_dq, current_abc, harmonic_voltage and the batch over the "
+                        "whole run (a larger bag)")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing bag")
 
 
 def build(args: argparse.Namespace):  # noqa: ANN201 - returns a BenchEmulator
@@ -146,7 +168,62 @@ def build(args: argparse.Namespace):  # noqa: ANN201 - returns a BenchEmulator
                          road_load=road, log_path=args.log)
 
 
+def record_reference(args: argparse.Namespace) -> int:
+    """``--reference-bag``: the reference bench data set (module docstring)."""
+    import shutil
+    from pathlib import Path
+
+    from ieds_bench_bridge.bags import topics as T
+    from ieds_bench_bridge.emulator import run_closed_loop
+    from ieds_bench_bridge.errors import EmulatorError
+
+    out = Path(args.reference_bag)
+    if out.exists():
+        if not args.overwrite:
+            raise EmulatorError(f"{out} exists (--overwrite replaces it)")
+        shutil.rmtree(out)
+    args.profile = args.profile or "bench_sim_can.yaml"
+    args.scenario = args.scenario or "load_reversal"
+    if not args.config and not any((args.latency_ms, args.jitter_ms, args.noise, args.bias)):
+        args.config = REFERENCE_CONFIG
+    if not args.scale and not args.set:
+        args.scale = [f"{k}={v}" for k, v in REFERENCE_SCALES.items()]
+    emu = build(args)
+    from ieds_controller.scenarios import load_scenario
+
+    sc = load_scenario(args.scenario)
+    topics = None if args.all_topics else [
+        T.JOINT_STATES, T.HARMONIC_CURRENT, T.CURRENT_ABC_BATCH, T.MOTOR_TORQUE,
+        T.SPEED_REFERENCE, T.LOAD_TORQUE, T.DIAGNOSTICS]
+    win = None
+    if not args.all_topics:
+        name = "thd" if "thd" in sc.windows else "fluctuation" if "fluctuation" in sc.windows \
+            else None
+        win = sc.window(name) if name else None
+    t0 = time.monotonic()
+    res = run_closed_loop(args.scenario, args.controller, params=emu.model_params,
+                          config=emu.config, profile=args.profile,
+                          duration_s=args.duration or None, record=out, topics=topics,
+                          batch_window_s=win,
+                          custom_data={"ieds.reference": "bench emulator reference data set"})
+    m = res["metrics"]
+    size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
+    print(f"[bench-emulator] reference bag {out}: {args.scenario}, controller "
+          f"{args.controller}, {size:.1f} MB in {time.monotonic() - t0:.1f} s; "
+          f"{', '.join(f'{k} {v:.4g}' for k, v in m.items() if isinstance(v, float))}",
+          file=sys.stderr)
+    if args.json:
+        print(json.dumps(m, indent=2, default=str))
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
+    if args.reference_bag:
+        return record_reference(args)
+    if not args.profile:
+        from ieds_bench_bridge.errors import EmulatorError
+
+        raise EmulatorError("--profile is required to run on a bus")
     emu = build(args)
     prof = emu.profile
     if prof.interface == "virtual":
