@@ -202,7 +202,12 @@ def test_section41_metrics_match_their_formulas(bags):
     fa, fb = ma["half_shaft_torque"], mb["half_shaft_torque"]
     assert fa["fluctuation_pct"] == pytest.approx(100 * 11.8 / 380.0, rel=1e-9)
     assert fb["fluctuation_pct"] == pytest.approx(100 * 11.8 / 392.0, rel=1e-9)  # B: offset 12
-    assert ma["motor_speed"]["fluctuation_pct"] == pytest.approx(100 * 0.3 / 314.0, rel=1e-6)
+    # motor speed: the loop-rate joint states (as ieds_controller.paper_results defines it)
+    tw = bags["t"][(bags["t"] >= 2.0 - 1e-9) & (bags["t"] <= 2.5 + 1e-9)]
+    w = omega_m(tw)
+    assert ma["motor_speed"]["source"] == T.JOINT_STATES
+    assert ma["motor_speed"]["fluctuation_pct"] == pytest.approx(100 * np.ptp(w) / w.mean(),
+                                                                 rel=1e-6)
     for m in (ma, mb):  # B's window is found through the alignment (its stamps are 0.25 s later)
         thd = m["thd_ia"]
         assert thd["f1_source"] == "omega_e" and thd["f1_hz"] == pytest.approx(F_E)

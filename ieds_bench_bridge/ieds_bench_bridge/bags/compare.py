@@ -300,22 +300,23 @@ def section41_metrics(
         try:
             wf = extract_waveforms(reader, T.TORQUE_BATCH, w0, w1, t0_ns=sig.t0_ns)
             torque = wf["half_shaft"].v
-            speed = wf["omega_m"].v * 60.0 / (2 * math.pi)
             source = T.TORQUE_BATCH
         except BagError:
             torque = speed = None
     if torque is None:
         torque = sig.half_shaft_torque.window(w0, w1).v
-        speed = sig.motor_speed.window(w0, w1).v
-    for key, x, unit in (("half_shaft_torque", torque, "N*m"), ("motor_speed", speed, "rpm")):
+    # motor speed at the loop rate (period means), as ieds_controller.paper_results defines it
+    speed = sig.motor_speed.window(w0, w1).v
+    for key, x, unit, src in (("half_shaft_torque", torque, "N*m", source),
+                              ("motor_speed", speed, "rpm", T.JOINT_STATES)):
         try:
             f = fluctuation(x)
             out[key] = {
                 "fluctuation_pct": f.rate_pct, "peak_to_peak": f.peak_to_peak, "mean": f.mean,
-                "unit": unit, "source": source, "n": f.n,
+                "unit": unit, "source": src, "n": f.n,
             }
         except MetricsError as exc:
-            out[key] = {"error": str(exc), "source": source}
+            out[key] = {"error": str(exc), "source": src}
     if T.CURRENT_ABC_BATCH in reader.topics and reader.topics[T.CURRENT_ABC_BATCH].count:
         h0, h1 = thd_window[0] - shift_s, thd_window[1] - shift_s
         try:
