@@ -1176,19 +1176,22 @@ def run_closed_loop(
                 listener.on_message_received(msg)
             js = core.joint_states()
             hc_sig = core.latest("MC_HarmonicCurrent")
-            if feedback == "exact" or hc_sig is None:
+            dq = core.latest("MC_CurrentDQ")
+            if feedback == "exact" or hc_sig is None or dq is None:
                 out = emu.output
                 wm, ww, we = float(out.velocity[0]), float(out.velocity[5]), float(out.omega_e)
                 hc = np.asarray(out.harmonic_current, dtype=float).copy()
+                i_dq = (float(out.i_dq[0]), float(out.i_dq[1]))
             else:
                 wm, ww, we = js.velocity[0], js.velocity[5], core.omega_e_radps()
                 hc = np.array([hc_sig["i_d5_a"], hc_sig["i_q5_a"], hc_sig["i_d7_a"],
                                hc_sig["i_q7_a"]])
+                i_dq = (dq["i_d_a"], dq["i_q_a"])
             ref, load = sc.speed_ref(t), sc.load_torque(t)
             if k == 0:
-                ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, None,
+                ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, i_dq,
                                        omega_vehicle_rad_s=ww), torque_nm=t_motor)
-            out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, None, ww)
+            out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, i_dq, ww)
             saturated += int(bool(out_c[4]))
             queue.append((out_c[0], tuple(out_c[3])))
             torque, hv = queue.pop(0) if len(queue) > delay_periods else (t_motor, (0.0,) * 4)
