@@ -1216,10 +1216,63 @@ def _command_latencies_ms(stamps: Sequence[tuple[int, int]],
     return (f_t[pos[ok]] - c_t[ok]) * 1e3
 
 
+class FeedbackReplayer:
+    """Pre-encoded feedback frames at the profile's rates on a bus, from one thread (benchmark).
+
+    A stand-in for the motor controller and the dynamometer that costs almost nothing: 16
+    frames per message (one per alive counter) are encoded once from the bench emulator's
+    operating point, then sent in turn. So a benchmark measures the bridge, not the plant.
+    """
+
+    def __init__(self, profile: BenchProfile, bus: Any) -> None:
+        import can
+
+        emu = BenchEmulator(profile, initial_speed_rad_s=100.0)
+        self.bus = bus
+        self.period_s = emu.period_s
+        self.frames: dict[str, list[Any]] = {}
+        for name in emu._cycles:
+            spec = emu.codec.message(name)
+            is_fd = profile.fd or spec.is_fd
+            self.frames[name] = [
+                can.Message(arbitration_id=spec.frame_id,
+                            data=emu.encoder.encode(spec, emu._signals(name)),
+                            is_extended_id=False, is_fd=is_fd,
+                            bitrate_switch=is_fd and profile.brs)
+                for _ in range(16)]
+        self.every = dict(emu._cycles)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ieds-replayer", daemon=True)
+
+    def start(self) -> FeedbackReplayer:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        k = 0
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            for name, every in self.every.items():
+                if k % every == 0:
+                    self.bus.send(self.frames[name][(k // every) % 16])
+            k += 1
+            t_next += self.period_s
+            delay = t_next - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -10 * self.period_s:
+                t_next = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
 def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
                     profile: str = "bench_sim_can.yaml", bus_thread: str = "separate",
+                    feedback: str = "replay",
                     domain_id: int | None = None) -> dict[str, float]:
-    """Benchmark of the bridge on the virtual bus, the emulator answering in this process.
+    """Benchmark of the bridge on the virtual bus.
 
     A stand-in controller in another process (:func:`bench_publisher_main`) publishes torque
     commands at ``rate_hz``, each stamped with its publication time and carrying a distinct
@@ -1230,9 +1283,11 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     0..1 ms at a 1 ms cycle). ``bridge_frames_per_s`` = frames the bridge sent and accepted per
     second meanwhile (the profile's rates: 7310/s nominal on the 1 kHz FD bench).
 
-    ``bus_thread``: ``separate`` is the hardware path (BenchBus: Notifier + PeriodicSender),
-    ``shared`` the one-process sim-can path. Runs rclpy in this process: call it in a fresh
-    process (benchmarks/bridge.py does).
+    ``feedback``: ``replay`` (:class:`FeedbackReplayer`: pre-encoded frames, what the bridge
+    sees from a real bench, almost free) with the hardware path (BenchBus: Notifier +
+    PeriodicSender); ``emulator``: the bench emulator in this process (``bus_thread``
+    ``separate`` or ``shared``, the sim-can path). Runs rclpy in this process: call it in a
+    fresh process (benchmarks/bridge.py does).
     """
     from rclpy.parameter import Parameter
 
@@ -1248,15 +1303,19 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
             return self.value
 
     flag = _Flag()
+    emulated = feedback == "emulator"
     overrides = [Parameter("profile", value=profile), Parameter("channel", value="unique"),
-                 Parameter("emulator.enabled", value=True), Parameter("bus_thread",
-                                                                      value=bus_thread),
+                 Parameter("emulator.enabled", value=emulated),
+                 Parameter("bus_thread", value=bus_thread if emulated else "separate"),
                  Parameter("auto_arm", value="always"), Parameter("switch_interval_s",
                                                                   value=0.001),
                  Parameter("emulator.initial_speed_rad_s", value=100.0),
                  Parameter("progress_period_s", value=0.0)]
     node = BridgeNode(flag, parameter_overrides=overrides)
     node.start()
+    replayer = None
+    if not emulated:
+        replayer = FeedbackReplayer(node.profile, open_bus(node.profile)).start()
     stamps: list[tuple[int, int]] = []   # (key, publication stamp [ns]) of armed commands
     node.command_stamps = stamps
     seen: list[tuple[int, float]] = []          # (command key, frame send time [s])
@@ -1298,6 +1357,9 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
               + sum(stats1["sent"].values()) - sum(stats0["sent"].values()))
     flag.value = True
     runner.join(5.0)
+    if replayer is not None:
+        replayer.stop()
+        replayer.bus.shutdown()
     lat = _command_latencies_ms(stamps, seen)
     st = node._stats(time.monotonic())
     res = {

@@ -1,17 +1,20 @@
 """Benchmark: the bench bridge on python-can's virtual bus (ROS command in -> CAN frame out).
 
 ``run(quick)`` starts a fresh process (its own ``ROS_DOMAIN_ID``, LOCALHOST discovery) that
-runs :func:`ieds_bench_bridge.bridge_node.measure_latency`: the bridge node with the bench
-emulator answering in the same process (the virtual bus connects buses of one process only),
-and a stand-in controller in a third process publishing distinct torque commands at 1 kHz. Each
-command's latency is its publication stamp -> the send time of the first MC_Command frame that
-carries it (DDS transport + bridge + the wait for the next 1 ms periodic frame).
+runs :func:`ieds_bench_bridge.bridge_node.measure_latency`: the bridge node on the hardware
+path (BenchBus: Notifier + PeriodicSender) with pre-encoded feedback frames at the bench
+profile's rates answering in the same process (the virtual bus connects buses of one process
+only; :class:`~ieds_bench_bridge.bridge_node.FeedbackReplayer`), and a stand-in controller in a
+third process publishing distinct torque commands at 1 kHz. Each command's latency is its
+publication stamp -> the send time of the first MC_Command frame that carries it or a newer
+command (DDS transport + bridge + the wait for the next 1 ms periodic frame).
 
 Results: ``bridge_latency_p99_ms`` and ``bridge_frames_per_s`` (frames sent + accepted by the
-bridge per second at the bench profile's rates) on the hardware path (``bus_thread: separate``:
-BenchBus with Notifier and PeriodicSender), plus the p50/max, the bridge-internal part (command
-taken -> frame computed) and, in full runs, the one-process sim-can path
-(``bridge_shared_latency_p99_ms``). quick=True measures 3 s, else 10 s.
+bridge per second at the profile's rates; nominal 7310/s), plus the p50/max, the
+bridge-internal part (command taken -> frame computed) and, in full runs, the one-process
+sim-can path with the bench emulator in the bridge's process
+(``bridge_simcan_latency_p99_ms``, ``bridge_simcan_frames_per_s``). quick=True measures 3 s,
+else 10 s.
 """
 from __future__ import annotations
 
@@ -24,16 +27,18 @@ __all__ = ["run"]
 
 _CODE = (
     "import json, sys; from ieds_bench_bridge.bridge_node import measure_latency; "
-    "r = measure_latency(float(sys.argv[1]), bus_thread=sys.argv[2]); "
+    "r = measure_latency(float(sys.argv[1]), bus_thread=sys.argv[2], feedback=sys.argv[3]); "
     "print('IEDS_BENCH ' + json.dumps(r), flush=True)"
 )
 
 
-def _measure(duration_s: float, bus_thread: str, domain: int) -> dict[str, float]:
+def _measure(duration_s: float, bus_thread: str, domain: int,
+             feedback: str = "replay") -> dict[str, float]:
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(domain)
-    proc = subprocess.run([sys.executable, "-c", _CODE, str(duration_s), bus_thread], env=env,
+    proc = subprocess.run([sys.executable, "-c", _CODE, str(duration_s), bus_thread, feedback],
+                          env=env,
                           capture_output=True, text=True, timeout=duration_s + 120)
     for line in proc.stdout.splitlines():
         if line.startswith("IEDS_BENCH "):
@@ -48,7 +53,7 @@ def run(quick: bool = False) -> dict[str, float]:
     domain = 150 + os.getpid() % 40
     out = _measure(duration, "separate", domain)
     if not quick:
-        shared = _measure(duration, "shared", domain + 40)
-        out["bridge_shared_latency_p99_ms"] = shared["bridge_latency_p99_ms"]
-        out["bridge_shared_frames_per_s"] = shared["bridge_frames_per_s"]
+        shared = _measure(duration, "shared", domain + 40, "emulator")
+        out["bridge_simcan_latency_p99_ms"] = shared["bridge_latency_p99_ms"]
+        out["bridge_simcan_frames_per_s"] = shared["bridge_frames_per_s"]
     return out
