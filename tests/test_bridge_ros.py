@@ -362,12 +362,12 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     if not rig.node.core.armed:                    # a stall longer than the watchdog age
         rig.arm(2.0)
     t1 = time.time()
-    rig.stream(500.0, 0.1, hv=(80.0, 0.0, -80.0, 1.0))   # out of range: clamped
+    rig.stream(500.0, 0.1, hv=(150.0, 0.0, -150.0, 1.0))   # out of range: clamped
     tq = [q for _, q, _ in rig.torque_frames(t1 + 0.02)]
     assert tq and max(tq) == pytest.approx(180.0)
     hv = [d for _, d in rig.frames_of("MC_HarmonicVoltage", t1 + 0.02)]
-    assert hv and hv[-1]["u_d5_v"] == pytest.approx(50.0)
-    assert hv[-1]["u_d7_v"] == pytest.approx(-50.0) and hv[-1]["u_q7_v"] == pytest.approx(1.0)
+    assert hv and hv[-1]["u_d5_v"] == pytest.approx(100.0)
+    assert hv[-1]["u_d7_v"] == pytest.approx(-100.0) and hv[-1]["u_q7_v"] == pytest.approx(1.0)
     assert rig.node.core.armed                            # clamping does not disarm
     assert rig.node.core.counters["commands_clamped"] > 0
     assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), 2.0)

@@ -97,7 +97,7 @@ def armed_core(now_s: float = 1.0) -> BridgeCore:
 
 def test_config_limits_come_from_the_dbc() -> None:
     cfg = CoreConfig.from_profile(PROFILE)
-    assert (cfg.torque_limit_nm, cfg.harmonic_limit_v) == (180.0, 50.0)
+    assert (cfg.torque_limit_nm, cfg.harmonic_limit_v) == (180.0, 100.0)
     assert (cfg.dyn_torque_limit_nm, cfg.dyn_speed_limit_radps) == (3000.0, 250.0)
     assert set(cfg.host_cycle_times_s) == {
         "MC_Command", "MC_HarmonicVoltage", "DYN_Command", "HOST_Heartbeat"
@@ -206,13 +206,13 @@ def test_nan_refused_and_does_not_feed_the_watchdog() -> None:
 
 def test_out_of_range_clamped_and_reported() -> None:
     core = armed_core(1.0)
-    res = core.on_command(250.0, [60.0, -70.0, 1.0, 2.0], 1.0)
+    res = core.on_command(250.0, [110.0, -120.0, 1.0, 2.0], 1.0)
     assert res.accepted and res.reaches_bus
-    assert res.clamped == ("torque_nm: 250 -> 180", "u_d5_v: 60 -> 50", "u_q5_v: -70 -> -50")
+    assert res.clamped == ("torque_nm: 250 -> 180", "u_d5_v: 110 -> 100", "u_q5_v: -120 -> -100")
     frames = dict(core.frames_due(1.0))
     assert frames["MC_Command"]["torque_ref_nm"] == 180.0
     assert frames["MC_HarmonicVoltage"] == {
-        "u_d5_v": 50.0, "u_q5_v": -50.0, "u_d7_v": 1.0, "u_q7_v": 2.0
+        "u_d5_v": 100.0, "u_q5_v": -100.0, "u_d7_v": 1.0, "u_q7_v": 2.0
     }
     for name, sig in frames.items():
         CODEC.encode(name, sig)  # in range for the strict codec

@@ -91,8 +91,8 @@ GOLDEN = [
     ),
     (
         "MC_HarmonicVoltage", 0x0A1, 8,
-        {"u_d5_v": 1.5, "u_q5_v": -2.0125, "u_d7_v": 49.9875, "u_q7_v": -50.0}, 15,
-        [(0, 13, 120, LE), (13, 13, -161, LE), (26, 13, 3999, LE), (39, 13, -4000, LE),
+        {"u_d5_v": 1.5, "u_q5_v": -2.025, "u_d7_v": 99.975, "u_q7_v": -100.0}, 15,
+        [(0, 13, 60, LE), (13, 13, -81, LE), (26, 13, 3999, LE), (39, 13, -4000, LE),
          (52, 4, 15, LE)],
     ),
     (
@@ -135,7 +135,7 @@ GOLDEN = [
         "DYN_Feedback", 0x130, 8,
         {"dyn_shaft_torque_nm": -379.6, "wheel_speed_radps": 36.954, "wheel_angle_rad": 5.0},
         10,
-        [(7, 16, -3796, BE), (23, 19, 36954, BE), (36, 16, 52152, BE), (51, 4, 10, BE)],
+        [(7, 16, -3796, BE), (23, 24, 1478160, BE), (47, 12, 3259, BE), (51, 4, 10, BE)],
     ),
     (
         "DYN_Status", 0x13F, 8,
@@ -180,13 +180,15 @@ def test_literal_frames_computed_once_by_hand() -> None:
     )
     assert (fid, data) == (0x0A0, payload + b"\xa3")
     # DYN_Feedback (Motorola): -1 N.m -> raw -10 = 0xFFF6 in bytes 0-1 (MSB first);
-    # wheel speed raw 1 -> its LSB is byte 4 bit 5 (0x20); counter 15 -> byte 6 low nibble.
+    # wheel speed raw 1 (25 urad/s) -> its LSB is byte 4 bit 0 (0x01); wheel angle raw 1
+    # (2 pi / 4096) -> its LSB is byte 6 bit 4 (0x10); counter 15 -> byte 6 low nibble.
     fid, data = BenchCodec().encode(
         "DYN_Feedback",
-        {"dyn_shaft_torque_nm": -1.0, "wheel_speed_radps": 0.001, "wheel_angle_rad": 0.0},
+        {"dyn_shaft_torque_nm": -1.0, "wheel_speed_radps": 2.5e-5,
+         "wheel_angle_rad": TWO_PI / 4096},
         counter=15,
     )
-    assert data[:7] == bytes.fromhex("fff6000020000f")
+    assert data[:7] == bytes.fromhex("fff6000001001f")
     assert data[7] == crc8_ref(bytes([0x30, 0x01]) + data[:7])
 
 
@@ -212,9 +214,9 @@ def test_big_endian_and_signed_signals_are_covered(codec: BenchCodec) -> None:
     sigs = [s for spec in codec.specs.values() for s in spec.signals]
     assert any(s.big_endian and s.is_signed for s in sigs)
     assert any(not s.big_endian and s.is_signed for s in sigs)
-    # a Motorola field that crosses three bytes without byte alignment
-    wheel = codec.message("DYN_Feedback").signal("wheel_speed_radps")
-    assert wheel.big_endian and wheel.length_bits == 19
+    # a Motorola field that crosses bytes without byte alignment (byte 5 + high nibble of 6)
+    wheel = codec.message("DYN_Feedback").signal("wheel_angle_rad")
+    assert wheel.big_endian and wheel.length_bits == 12
 
 
 def test_auto_counter_increments_mod_16(codec: BenchCodec) -> None:
@@ -274,17 +276,17 @@ def test_encode_refuses_unknown_missing_and_counter(codec: BenchCodec) -> None:
 def test_clamp_mode_reports_what_it_clamped(codec: BenchCodec) -> None:
     f = codec.encode_frame(
         "MC_HarmonicVoltage",
-        {"u_d5_v": 75.0, "u_q5_v": -60.0, "u_d7_v": 1.0, "u_q7_v": 0.0},
+        {"u_d5_v": 150.0, "u_q5_v": -120.0, "u_d7_v": 1.0, "u_q7_v": 0.0},
         clamp=True,
     )
     assert [(c.signal, c.requested, c.applied) for c in f.clamped] == [
-        ("u_d5_v", 75.0, 50.0),
-        ("u_q5_v", -60.0, -50.0),
+        ("u_d5_v", 150.0, 100.0),
+        ("u_q5_v", -120.0, -100.0),
     ]
-    assert f.signals["u_d5_v"] == 50.0 and f.signals["u_d7_v"] == 1.0
+    assert f.signals["u_d5_v"] == 100.0 and f.signals["u_d7_v"] == 1.0
     assert codec.stats.clamped == {"MC_HarmonicVoltage.u_d5_v": 1, "MC_HarmonicVoltage.u_q5_v": 1}
     decoded = codec.decode(f.arbitration_id, f.data)
-    assert isinstance(decoded, DecodedFrame) and decoded["u_d5_v"] == 50.0
+    assert isinstance(decoded, DecodedFrame) and decoded["u_d5_v"] == 100.0
     with pytest.raises(CanCodecError, match="not finite"):
         codec.encode(
             "MC_HarmonicVoltage",
