@@ -313,27 +313,15 @@ class RecorderNode(Node):
             pass
 
 
+def _cleanup(node: RecorderNode) -> None:
+    node._close()
+    node.loop.destroy()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console script ``recorder_node`` (``--ros-args -p bag_path:=bags/NAME``)."""
-    rc.init_ros(argv if argv is not None else sys.argv)
-    stop = rc.StopFlag()
-    node = None
-    code = EXIT_OK
-    try:
-        node = RecorderNode(stop)
-        code = node.run()
-    except BagError as exc:
-        print(f"recorder_node: error: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_PARAMS
-    except KeyboardInterrupt:
-        code = EXIT_OK
-    finally:
-        if node is not None:
-            node._close()
-            node.loop.destroy()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return rc.run_node_main("recorder_node", RecorderNode, argv,
+                            [(BagError, "error", EXIT_PARAMS)], cleanup=_cleanup)
 
 
 if __name__ == "__main__":

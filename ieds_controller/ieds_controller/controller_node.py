@@ -384,28 +384,9 @@ class ControllerNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``controller_node`` (``--ros-args --params-file controller.yaml``)."""
-    rc.init_ros(argv if argv is not None else sys.argv)
-    stop = rc.StopFlag()
-    node = None
-    code = EXIT_OK
-    try:
-        node = ControllerNode(stop)
-        code = node.run()
-    except ConfigError as exc:
-        print(f"controller_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_PARAMS
-    except KeyboardInterrupt:
-        code = EXIT_OK
-    except IedsControllerError as exc:
-        print(f"controller_node: error: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_ERROR
-    finally:
-        if node is not None:
-            if hasattr(node, "loop"):
-                node.loop.destroy()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return rc.run_node_main("controller_node", ControllerNode, argv, [
+        (ConfigError, "invalid parameters", EXIT_PARAMS),
+        (IedsControllerError, "error", EXIT_ERROR)])
 
 
 if __name__ == "__main__":

@@ -38,7 +38,6 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -868,33 +867,11 @@ class PlantNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``plant_node`` (``--ros-args --params-file plant_node.yaml``)."""
-    rc.init_ros(argv if argv is not None else sys.argv)
-    stop = rc.StopFlag()
-    node = None
-    code = EXIT_OK
-    try:
-        node = PlantNode(stop)
-        code = node.run()
-    except (ConfigError, ParameterError) as exc:
-        print(f"plant_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_PARAMS
-    except LockstepTimeout as exc:
-        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_LOCKSTEP_TIMEOUT
-    except StartupTimeout as exc:
-        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_STARTUP
-    except KeyboardInterrupt:
-        code = EXIT_OK
-    except IedsPlantError as exc:
-        print(f"plant_node: error: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_ERROR
-    finally:
-        if node is not None:
-            node.loop.destroy() if hasattr(node, "loop") else None
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return rc.run_node_main("plant_node", PlantNode, argv, [
+        ((ConfigError, ParameterError), "invalid parameters", EXIT_PARAMS),
+        (LockstepTimeout, "error", EXIT_LOCKSTEP_TIMEOUT),
+        (StartupTimeout, "error", EXIT_STARTUP),
+        (IedsPlantError, "error", EXIT_ERROR)])
 
 
 if __name__ == "__main__":

@@ -1046,3 +1046,47 @@ if __name__ == "__main__":  # python -m ieds_plant.ros_common pingpong ping raw 
                       timeout_s=float(sys.argv[6]) if len(sys.argv) > 6 else 60.0)
         if sys.argv[2] == "ping":
             print(f"IEDS_PINGPONG {_r:.1f}", flush=True)
+
+
+def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[str] | None,
+                  errors: Sequence[tuple[type | tuple[type, ...], str, int]],
+                  cleanup: Callable[[Node], None] | None = None) -> int:
+    """The ``main()`` of every node: init, build, run, map errors to exit codes, clean up.
+
+    Args:
+        name: node name for messages (``plant_node: invalid parameters: ...``).
+        make: builds the node from the stop flag.
+        argv: command line (``None``: ``sys.argv``).
+        errors: ``(exception types, label, exit code)``, first match wins; the message is
+            ``"<name>: <label>: <exception>"`` on stderr.
+        cleanup: called with the node before it is destroyed (close bags, buses, wait sets).
+
+    Returns:
+        The node's exit code (``run()``'s return value, or the mapped error code; 0 on Ctrl-C).
+    """
+    init_ros(argv if argv is not None else sys.argv)
+    stop = StopFlag()
+    node = None
+    code = 0
+    try:
+        node = make(stop)
+        code = node.run()
+    except KeyboardInterrupt:
+        code = 0
+    except Exception as exc:  # noqa: BLE001 - mapped below or re-raised
+        for types, label, exit_code in errors:
+            if isinstance(exc, types):
+                print(f"{name}: {label}: {exc}", file=sys.stderr, flush=True)
+                code = exit_code
+                break
+        else:
+            raise
+    finally:
+        if node is not None:
+            if cleanup is not None:
+                cleanup(node)
+            elif hasattr(node, "loop"):
+                node.loop.destroy()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
