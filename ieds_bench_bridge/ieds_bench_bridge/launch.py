@@ -207,10 +207,48 @@ class RunOptions:
         return {"record": self.record is not None}
 
 
-def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]:
-    """Per-node parameter overrides for ``opts`` (applied after the profile's files)."""
+def realtime_only(profile: Profile) -> bool:
+    """A profile with a bridge to a CAN bus and no plant node (``sim-can``, ``hil``) runs in
+    real time only: a bus (and the bench behind it) has no lockstep."""
+    names = {n.executable for n in profile.nodes}
+    return "bridge_node" in names and "plant_node" not in names
+
+
+def effective_mode(opts: RunOptions, profile: Profile) -> tuple[str, str]:
+    """The run mode to use and, when ``opts.mode`` was overridden, why (else "")."""
     if opts.mode not in RUN_MODES:
         raise LaunchError(f"--mode must be one of {', '.join(RUN_MODES)}, got {opts.mode!r}")
+    if opts.mode == "lockstep" and realtime_only(profile):
+        return "realtime", (f"profile {profile.name}: real time only (the CAN bus and the "
+                            f"bench behind it have no lockstep); running --mode realtime")
+    return opts.mode, ""
+
+
+def _bridge_emulated(spec: NodeSpec) -> bool:
+    """Whether the bridge's parameter files enable the in-process bench emulator."""
+    enabled = False
+    for ref in spec.parameters:
+        try:
+            data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
+        except (LaunchError, OSError, yaml.YAMLError):
+            continue
+        for node in data.values() if isinstance(data, Mapping) else ():
+            params = (node or {}).get("ros__parameters", {}) if isinstance(node, Mapping) else {}
+            emu = params.get("emulator") if isinstance(params, Mapping) else None
+            if isinstance(emu, Mapping) and "enabled" in emu:
+                enabled = bool(emu["enabled"])
+    return enabled
+
+
+def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]:
+    """Per-node parameter overrides for ``opts`` (applied after the profile's files).
+
+    Bench profiles (a ``bridge_node``, no ``plant_node``) run in real time whatever
+    ``opts.mode`` says (:func:`effective_mode`); the bridge gets the run's duration, the
+    recorder hand-shake and the CAN log beside the bag, and with the in-process emulator the
+    scenario (its initial operating point and road load) and the parameter set.
+    """
+    mode, _ = effective_mode(opts, profile)
     if opts.controller is not None and opts.controller not in CONTROLLER_MODES:
         raise LaunchError(f"--controller must be one of {', '.join(CONTROLLER_MODES)}, "
                           f"got {opts.controller!r}")
@@ -218,7 +256,8 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
     out: dict[str, dict[str, Any]] = {n: {} for n in names}
     plant, ctrl, rec = (out.get("plant_node"), out.get("controller_node"),
                         out.get("recorder_node"))
-    lockstep = opts.mode == "lockstep"
+    bridge = out.get("bridge_node")
+    lockstep = mode == "lockstep"
     duration = opts.duration_s
     if opts.scenario:
         from ieds_controller.errors import ScenarioError
@@ -244,7 +283,7 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
     if opts.rate_hz is not None and not 1.0 <= opts.rate_hz <= 100_000.0:
         raise LaunchError(f"--rate must be within 1..100000 Hz, got {opts.rate_hz}")
     if plant is not None:
-        plant["mode"] = opts.mode
+        plant["mode"] = mode
         if duration is not None:
             plant["duration_s"] = float(duration)
         if opts.rate_hz:
@@ -252,6 +291,17 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
         if opts.parameter_set:
             plant["parameter_set"] = opts.parameter_set
         plant["wait_for_recorder"] = rec is not None
+    if bridge is not None:
+        if duration is not None:
+            bridge["duration_s"] = float(duration)
+        bridge["wait_for_recorder"] = rec is not None
+        if rec is not None:
+            bridge["can_log_path"] = f"{opts.record}.can.blf"
+        if _bridge_emulated(profile.node("bridge_node")):
+            if opts.scenario:
+                bridge["emulator.scenario"] = opts.scenario
+            if opts.parameter_set:
+                bridge["emulator.parameter_set"] = opts.parameter_set
     if ctrl is not None:
         ctrl["use_sim_time"] = lockstep
         if opts.controller:
@@ -266,14 +316,22 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
         # time: the plant reads it only at the start and the end
         rec["progress_period_s"] = 0.0 if lockstep else 0.05
         if not lockstep:     # no /clock in real time: do not wait for it, do not record it
-            from ieds_bench_bridge.bags.topics import CLOCK, CONTRACT_TOPICS
+            from ieds_bench_bridge.bags.topics import (
+                CLOCK,
+                CONTRACT_TOPICS,
+                DIAGNOSTICS,
+                TORQUE_BATCH,
+            )
 
             topics = [t for t in CONTRACT_TOPICS if t != CLOCK]
             rec["topics"] = topics
-            rec["expect_topics"] = topics
+            # a bench (no plant node) has no full-rate torque signal: do not wait for it
+            # (recorder_bench.yaml's list; /diagnostics is recorded, not waited for)
+            rec["expect_topics"] = topics if plant is not None else [
+                t for t in topics if t not in (TORQUE_BATCH, DIAGNOSTICS)]
         rec["custom_data"] = [f"ieds.scenario={opts.scenario or ''}",
                               f"ieds.controller={opts.controller or 'default'}",
-                              f"ieds.mode={opts.mode}",
+                              f"ieds.mode={mode}",
                               f"ieds.rate_hz={opts.rate_hz or 1000.0}",
                               f"ieds.duration_s={duration or 0.0}"]
         if ctrl is not None and "initial_torque_nm" in ctrl:
@@ -436,6 +494,11 @@ class Launcher:
         self.verbose = verbose
         self.stream = stream or sys.stderr
         self.timeout_s = timeout_s
+        mode, self.mode_note = effective_mode(opts, profile)
+        if mode != opts.mode:
+            import dataclasses
+
+            opts = self.opts = dataclasses.replace(opts, mode=mode)
         self.overrides = run_options(opts, profile)
         self._signal: int | None = None
         self._lock = threading.Lock()
@@ -630,5 +693,5 @@ def launch(profile: str | Profile, opts: RunOptions, log_dir: Path | None = None
 
 
 __all__ = ["LaunchError", "LaunchResult", "Launcher", "NodeSpec", "Profile", "RunOptions",
-           "builtin_profiles", "launch", "load_profile", "node_command",
-           "resolve_param_file", "run_options"]
+           "builtin_profiles", "effective_mode", "launch", "load_profile", "node_command",
+           "realtime_only", "resolve_param_file", "run_options"]

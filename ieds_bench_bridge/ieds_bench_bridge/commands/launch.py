@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="controller mode (default: controller.yaml's, pd-hci)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
                    help="lockstep: deterministic, as fast as the loop allows; realtime: "
-                        "steady-clock paced (default lockstep)")
+                        "steady-clock paced (default lockstep; sim-can and hil always run "
+                        "in real time)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="loop rate [Hz] (default: the parameter files', 1000)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -92,6 +93,8 @@ def main(args: argparse.Namespace) -> int:
         log_dir = Path(tempfile.mkdtemp(prefix=f"ieds-launch-{profile.name}-"))
     launcher = Launcher(profile, opts, log_dir, progress=not args.no_progress,
                         verbose=args.verbose, timeout_s=args.timeout)
+    if launcher.mode_note:
+        print(f"[launch] {launcher.mode_note}", file=sys.stderr, flush=True)
     print(f"[launch] profile {profile.name}: "
           f"{', '.join(n.name for n in profile.nodes if n.enabled(opts.conditions()))}; "
           f"ROS_DOMAIN_ID={launcher.env['ROS_DOMAIN_ID']} "
