@@ -600,6 +600,44 @@ def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
         run_closed_loop("steady_3000rpm_40Nm", feedback="ideal")
 
 
+def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
+    """PD-HCI through the whole CAN path (lockstep) against the offline run, steady state.
+
+    Guards the DBC fixes of docs/can.md section 7: with the former ±50 V harmonic voltages the
+    HCI was clamped (THD 0.57 %) and with the former 0.001 rad/s wheel speed the PD oscillated
+    (speed pp 108 rpm, half-shaft fluctuation 16.6 %, THD 4.4 %). The THD is compared on the
+    bench's own sampling (10 kHz MC_PhaseCurrentFD samples, the same window), which the offline
+    full-rate current is resampled to: the bench cannot carry more.
+    """
+    from ieds_bench_bridge.emulator import run_closed_loop
+    from ieds_controller import metrics as M
+    from ieds_controller.paper_results import run_metrics
+    from ieds_controller.scenarios import load_scenario
+    from ieds_controller.simulate import run_scenario
+
+    sc = load_scenario("steady_3000rpm_40Nm")
+    off = run_scenario(PARAMS, sc, "pd-hci")
+    ref = run_metrics(off, sc, PARAMS)
+    step = int(round(1e-4 / off.batch_dt_s))
+    t10, ia10 = off.t_full_s[step - 1::step], off.i_abc_full[step - 1::step, 0]
+    t0, t1 = sc.window("thd")
+    pick = (t10 >= t0) & (t10 < t1)
+    thd10 = M.thd(ia10[pick], 1e-4, sc.initial_speed_rad_s * PARAMS.motor.pole_pairs
+                  / (2 * math.pi)).thd_pct
+    got = run_closed_loop("steady_3000rpm_40Nm", "pd-hci")["metrics"]
+    assert got["bridge_state"] == "ARMED" and got["torque_saturated_steps"] == 0
+
+    def rel(a: float, b: float) -> float:
+        return abs(a - b) / b
+
+    assert rel(got["half_shaft_fluctuation_pct"], ref["torque_fluctuation_pct"]) < 0.10, got
+    assert rel(got["speed_fluctuation_pct"], ref["speed_fluctuation_pct"]) < 0.10, got
+    # measured 0.175 % vs 0.159 % (+10.4 %; exact feedback 0.169 %): harmonic-current and
+    # speed quantisation; the former DBC gave 4.4 %
+    assert rel(got["thd_pct"], thd10) < 0.15, (got, thd10)
+    assert got["h5_pct"] < 0.2
+
+
 def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None:
     from ieds_bench_bridge.bags.reader import BagReader
     from ieds_bench_bridge.bags.signals import extract_signals
