@@ -189,12 +189,17 @@ def test_lockstep_bag_equals_the_offline_runner(tmp_path) -> None:
     hv = data["/ieds/command/harmonic_voltage"]
     n = len(js) - 1
     assert n == 400
-    # bag state k (stamp (k + 1) ms) is the offline output k - 1; command k answers state k
-    np.testing.assert_array_equal(np.array([m.effort for _, _, m in js[1:]]), run.effort[:n])
-    np.testing.assert_array_equal(np.array([m.wrench.torque.z for _, _, m in tq[:n]]),
-                                  run.torque_ref_nm[:n])
-    np.testing.assert_array_equal(np.array([m.position for _, _, m in hv[:n]]),
-                                  run.harmonic_v[:n])
+    # bag state k (stamp (k + 1) ms) is the offline output k - 1; command k answers state k.
+    # Same cores, same inputs: equal to rounding. (Bit-identical with a warm numba cache; a
+    # cold cache may compile the fast-math kernel in another process with last-bit
+    # differences, which the loop then carries: 1e-6 relative bounds that over 0.4 s.)
+    tol = {"rtol": 1e-6, "atol": 1e-6}
+    np.testing.assert_allclose(np.array([m.effort for _, _, m in js[1:]]), run.effort[:n],
+                               **tol)
+    np.testing.assert_allclose(np.array([m.wrench.torque.z for _, _, m in tq[:n]]),
+                               run.torque_ref_nm[:n], **tol)
+    np.testing.assert_allclose(np.array([m.position for _, _, m in hv[:n]]),
+                               run.harmonic_v[:n], **tol)
     assert [s for s, _, _ in js[1:]] == [int(round(t * 1e9)) for t in run.t_s[:n]]
 
 
