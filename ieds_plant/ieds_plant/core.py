@@ -46,8 +46,8 @@ NZ = 24
  P_R1, P_R2, P_CB1, P_Z1, P_E01, P_EM1, P_EPH1, P_BL1, P_CG1,
  P_R3, P_R4, P_CB2, P_Z3, P_E02, P_EM2, P_EPH2, P_BL2, P_CG2,
  P_RATIO, P_ROAD, P_ELEC, P_KM1, P_KM2, P_C5, P_S5, P_C7, P_S7,
- P_COGM, P_CCOG, P_SCOG) = range(79)
-NP = 79
+ P_COGM, P_CCOG, P_SCOG, P_HLPF_A) = range(80)
+NP = 80
 
 # ---- inputs u (per loop period) -----------------------------------------------------------
 U_TREF, U_VD5, U_VQ5, U_VD7, U_VQ7, U_LOAD = range(6)
@@ -61,8 +61,12 @@ TWO_PI_3 = 2.0 * math.pi / 3.0
 
 
 def _jit(**kw):
-    """njit with the plant's options: cached, no Python division checks, fast math."""
-    return njit(cache=True, fastmath=True, error_model="numpy", **kw)
+    """njit with the plant's options: cached, no Python division checks, fast math.
+
+    Fast math without the no-NaN/no-inf assumptions, so the finiteness checks stay real.
+    """
+    return njit(cache=True, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"},
+                error_model="numpy", **kw)
 SQRT3 = math.sqrt(3.0)
 
 
@@ -412,11 +416,27 @@ def inverter_sample(p: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray) 
         z[Z_INT_Q] = int_q
     z[Z_U_D] = u_d
     z[Z_U_Q] = u_q
+    # harmonic-frame extraction at the current-loop rate, from the sampled currents:
+    # x5 = R(+6th) x_dq, x7 = R(-6th) x_dq, then two cascaded first-order low-pass stages
+    # (the fundamental, at 6 w_e in these frames, is attenuated by (f_c / 6 f_e)²)
+    c6, s6 = math.cos(6.0 * th_e), math.sin(6.0 * th_e)
+    d5 = c6 * i_d - s6 * i_q
+    q5 = s6 * i_d + c6 * i_q
+    d7 = c6 * i_d + s6 * i_q
+    q7 = -s6 * i_d + c6 * i_q
+    a = p[P_HLPF_A]
+    z[Z_H1] += a * (d5 - z[Z_H1])
+    z[Z_H1 + 1] += a * (q5 - z[Z_H1 + 1])
+    z[Z_H1 + 2] += a * (d7 - z[Z_H1 + 2])
+    z[Z_H1 + 3] += a * (q7 - z[Z_H1 + 3])
+    for i in range(4):
+        z[Z_H_D5 + i] += a * (z[Z_H1 + i] - z[Z_H_D5 + i])
 
 
 @_jit()
 def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.ndarray,
-            u: np.ndarray, dt: float, n_sub: int, batch: np.ndarray, out_aux: np.ndarray) -> None:
+            u: np.ndarray, dt: float, n_sub: int, batch: np.ndarray,
+            out_aux: np.ndarray, o: np.ndarray) -> bool:
     """Advance one loop period: ``n_sub`` RK4 steps of ``dt`` with the inverter sampling inside.
 
     Args:
@@ -429,7 +449,15 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
         n_sub: sub-steps per period.
         batch: (n_sub, NB) output samples at the start of each sub-step.
         out_aux: (7,) torques at the last sample [Te, Ts1, F1, Ts2, F2, Ta, Tl].
+        o: (NO,) packed outputs of the period (:func:`pack_output`), written at the end.
+
+    Returns:
+        False (and nothing advanced) if an input is not finite; False after the period if the
+        state became non-finite; True otherwise.
     """
+    for i in range(u.shape[0]):
+        if not math.isfinite(u[i]):
+            return False
     ny = y.shape[0]
     k1 = np.empty(ny)
     k2 = np.empty(ny)
@@ -444,7 +472,6 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
     z[Z_SAT] = 0.0
     for i in range(7):
         z[Z_TH0 + i] = y[i]
-    a_lpf = 1.0 - math.exp(-p[P_HLPF_W] * dt)
     for s in range(n_sub):
         if z[Z_T_SAMPLE] <= 1e-3 * dt:       # an inverter sampling instant
             inverter_sample(p, y, z, u)
@@ -463,22 +490,9 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
         batch[s, B_TE] = aux[0]
         batch[s, B_WM] = y[W_M]
         batch[s, B_TSHAFT] = 2.0 * p[P_KA] * (y[TH_4] - y[TH_W])   # elastic, as measured
-        for i in range(7):
-            out_aux[i] = aux[i]
-        # harmonic-frame extraction: x5 = R(+6th) x_dq, x7 = R(-6th) x_dq, then first-order LPF
-        c6, s6 = sixth(c, sn)
-        d5 = c6 * y[I_D] - s6 * y[I_Q]
-        q5 = s6 * y[I_D] + c6 * y[I_Q]
-        d7 = c6 * y[I_D] + s6 * y[I_Q]
-        q7 = -s6 * y[I_D] + c6 * y[I_Q]
-        # two cascaded first-order stages: the fundamental, at 6 w_e in these frames, is
-        # attenuated by (f_c / 6 f_e)² (0.2 % at 3000 rpm), the other harmonic at 12 w_e more
-        z[Z_H1] += a_lpf * (d5 - z[Z_H1])
-        z[Z_H1 + 1] += a_lpf * (q5 - z[Z_H1 + 1])
-        z[Z_H1 + 2] += a_lpf * (d7 - z[Z_H1 + 2])
-        z[Z_H1 + 3] += a_lpf * (q7 - z[Z_H1 + 3])
-        for i in range(4):
-            z[Z_H_D5 + i] += a_lpf * (z[Z_H1 + i] - z[Z_H_D5 + i])
+        if s == n_sub - 1:
+            for i in range(7):
+                out_aux[i] = aux[i]
         for i in range(ny):
             yt[i] = y[i] + 0.5 * dt * k1[i]
         rhs(p, t1, t2, yt, ud, uq, load, k2, aux, th0, c0, s0)
@@ -491,6 +505,11 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
         for i in range(ny):
             y[i] += dt * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) / 6.0
         z[Z_TIME] += dt
+    for i in range(ny):
+        if not math.isfinite(y[i]):
+            return False
+    pack_output(p, y, z, out_aux, n_sub * dt, o)
+    return True
 
 
 # ---- packed output vector o (one copy per period for the Python side) ----------------------

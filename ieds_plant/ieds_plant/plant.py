@@ -139,6 +139,7 @@ def pack_params(params: PlantParams, *, electrical: bool = True,
         core.P_COGM: h.cogging_order // m.pole_pairs if h.cogging_order % m.pole_pairs == 0
         else 0,
         core.P_CCOG: math.cos(h.phi_cog_rad), core.P_SCOG: math.sin(h.phi_cog_rad),
+        core.P_HLPF_A: 1.0 - math.exp(-2.0 * math.pi * inv.harmonic_lpf_hz / inv.f_sample_hz),
     }
     for k, val in vals.items():
         p[k] = val
@@ -283,23 +284,8 @@ class Plant:
         Raises:
             SimulationError: a non-finite input (named, with its value) or a diverged state.
         """
-        u = self._u
-        u[core.U_TREF] = torque_ref_nm
-        u[core.U_LOAD] = load_torque_nm
-        if harmonic_v is None:
-            u[core.U_VD5:core.U_VQ7 + 1] = 0.0
-        else:
-            u[core.U_VD5:core.U_VQ7 + 1] = harmonic_v
-        if not math.isfinite(u.sum()):
-            raise SimulationError(
-                f"Plant.step: inputs must be finite: torque_ref_nm = {torque_ref_nm!r}, "
-                f"harmonic_v = {harmonic_v!r}, load_torque_nm = {load_torque_nm!r}")
-        core.advance(self._p, self._t1, self._t2, self._y, self._z, u, self.dt_s, self.n_sub,
-                     self._batch, self._aux)
-        self._steps += 1
-        if not math.isfinite(self._y.sum()):
-            raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
-                                  f"(dt_s = {self.dt_s}); reduce solver.dt_s")
+        if not self._advance(torque_ref_nm, harmonic_v, load_torque_nm, self._batch, self._o):
+            self._fail(torque_ref_nm, harmonic_v, load_torque_nm)
         return self._output()
 
     def step_into(self, torque_ref_nm: float, harmonic_v, load_torque_nm: float,
@@ -311,24 +297,35 @@ class Plant:
             vector_out: (``core.NO``,) packed output (``core.O_*`` layout).
             batch_out: (n_sub, ``core.NB``) C-contiguous full-rate samples of the period.
         """
+        if not self._advance(torque_ref_nm, harmonic_v, load_torque_nm, batch_out, vector_out):
+            self._fail(torque_ref_nm, harmonic_v, load_torque_nm)
+
+    def _advance(self, torque_ref_nm: float, harmonic_v, load_torque_nm: float,
+                 batch: np.ndarray, vector: np.ndarray) -> bool:
         u = self._u
         u[core.U_TREF] = torque_ref_nm
         u[core.U_LOAD] = load_torque_nm
-        u[core.U_VD5:core.U_VQ7 + 1] = 0.0 if harmonic_v is None else harmonic_v
-        if not math.isfinite(u.sum()):
+        if harmonic_v is None:
+            u[core.U_VD5] = u[core.U_VQ5] = u[core.U_VD7] = u[core.U_VQ7] = 0.0
+        else:
+            u[core.U_VD5:core.U_VQ7 + 1] = harmonic_v
+        ok = core.advance(self._p, self._t1, self._t2, self._y, self._z, u, self.dt_s,
+                          self.n_sub, batch, self._aux, vector)
+        if ok:
+            self._steps += 1
+        return ok
+
+    def _fail(self, torque_ref_nm: float, harmonic_v, load_torque_nm: float) -> None:
+        """Raise the right error after :meth:`_advance` refused or diverged."""
+        if not np.all(np.isfinite(self._u)):
             raise SimulationError(
                 f"Plant.step: inputs must be finite: torque_ref_nm = {torque_ref_nm!r}, "
                 f"harmonic_v = {harmonic_v!r}, load_torque_nm = {load_torque_nm!r}")
-        core.advance(self._p, self._t1, self._t2, self._y, self._z, u, self.dt_s, self.n_sub,
-                     batch_out, self._aux)
         self._steps += 1
-        if not math.isfinite(self._y.sum()):
-            raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
-                                  f"(dt_s = {self.dt_s}); reduce solver.dt_s")
-        core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, vector_out)
+        raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
+                              f"(dt_s = {self.dt_s}); reduce solver.dt_s")
 
     def _output(self) -> PlantOutput:
-        core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, self._o)
         return PlantOutput(self.t_s, self._o.copy(), self._batch.copy(), self.dt_s)
 
     def energy_j(self) -> float:

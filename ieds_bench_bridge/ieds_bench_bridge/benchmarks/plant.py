@@ -80,10 +80,12 @@ def _error(y: np.ndarray, ref: np.ndarray) -> float:
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    """Return plant_realtime_factor, plant_vs_scipy_speedup and their accuracy figures."""
+    """Return plant_realtime_factor (best of 5 runs of 3 s at 3000 rpm / 40 N·m, one thread),
+    plant_vs_scipy_speedup and their accuracy figures."""
     params = _params()
-    n_rtf = 1000 if quick else 5000
-    _, wall = _ours(params, n_rtf)
+    # best of several runs: the machine's other load only ever slows a run down
+    n_rtf = 1000 if quick else 3000
+    wall = min(_ours(params, n_rtf)[1] for _ in range(2 if quick else 5))
     rtf = n_rtf * params.solver.loop_period_s / wall
 
     n_cmp = 5 if quick else 20                       # periods compared with scipy
