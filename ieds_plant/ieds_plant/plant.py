@@ -269,6 +269,13 @@ class Plant:
         self._y[:] = y
         self._z[:] = z
         self._steps = 0
+        for i in range(7):
+            self._z[core.Z_TH0 + i] = y[i]      # so the period-mean speeds read the reset speed
+        self._aux[:] = 0.0
+        self._aux[0] = t_motor
+        core.pack_output(self._p, self._y, self._z, self._aux, self.loop_period_s, self._o)
+        for i in range(7):
+            self._o[core.O_VEL + i] = w[i]
         return t_motor
 
     # ---- stepping ---------------------------------------------------------------------------
@@ -324,6 +331,10 @@ class Plant:
         self._steps += 1
         raise SimulationError(f"plant state diverged at t = {self.t_s:.6f} s "
                               f"(dt_s = {self.dt_s}); reduce solver.dt_s")
+
+    def output(self) -> PlantOutput:
+        """The latest output (after :meth:`reset`: the operating point, no batch yet)."""
+        return self._output()
 
     def _output(self) -> PlantOutput:
         return PlantOutput(self.t_s, self._o.copy(), self._batch.copy(), self.dt_s)
