@@ -96,7 +96,8 @@ _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_dis
                         "bus_off", "bus_recovered")
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
 EXIT_TRIP = 3
-TIME_REFERENCE = "/ieds/bench/time_reference"
+from ieds_plant.interfaces import TIME_REFERENCE  # noqa: E402
+
 #: Distinct torque values of the benchmark's stand-in controller (0.01 .. 50 N·m).
 BENCH_KEYS = 5000
 FD_SAMPLES = 10

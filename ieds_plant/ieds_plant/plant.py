@@ -22,15 +22,11 @@ import numpy as np
 from ieds_plant import core
 from ieds_plant.errors import SimulationError
 from ieds_plant.gears import mesh_damping, mesh_stiffness
+from ieds_plant.interfaces import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant.params import GearStageParams, PlantParams
 
-#: Joint names of /ieds/drivetrain/joint_states, in state order.
-JOINT_NAMES = ("motor", "stage1_pinion", "stage1_gear", "stage2_pinion", "stage2_gear", "wheel",
-               "vehicle")
 #: Samples of the tabulated mesh stiffness and error over one mesh period.
 MESH_TABLE_SAMPLES = 1024
-#: Harmonic-frame channel names.
-HARMONIC_NAMES = ("d5", "q5", "d7", "q7")
 
 
 class PlantOutput:

@@ -85,42 +85,28 @@ def ensure_local_discovery() -> None:
 
 # --- the contract ---------------------------------------------------------------------------
 
-CLOCK = "/clock"
-JOINT_STATES = "/ieds/drivetrain/joint_states"
-CURRENT_DQ = "/ieds/motor/current_dq"
-CURRENT_ABC = "/ieds/motor/current_abc"
-HARMONIC_CURRENT = "/ieds/motor/harmonic_current"
-CURRENT_ABC_BATCH = "/ieds/motor/current_abc_batch"
-TORQUE_BATCH = "/ieds/drivetrain/torque_batch"
-MOTOR_TORQUE = "/ieds/command/motor_torque"
-HARMONIC_VOLTAGE = "/ieds/command/harmonic_voltage"
-SPEED_REFERENCE = "/ieds/command/speed_reference"
-LOAD_TORQUE = "/ieds/bench/load_torque"
-DIAGNOSTICS = "/diagnostics"
-#: Lockstep flow control between the plant and the recorder (docs/ros.md; not a data topic).
-RECORDER_PROGRESS = "/ieds/recorder/progress"
+from ieds_plant.interfaces import (  # noqa: E402,F401 - re-exported contract names
+    ABC_BATCH_NAMES,
+    CLOCK,
+    CONTRACT_TYPES,
+    CURRENT_ABC,
+    CURRENT_ABC_BATCH,
+    CURRENT_DQ,
+    DIAGNOSTICS,
+    HARMONIC_CURRENT,
+    HARMONIC_NAMES,
+    HARMONIC_VOLTAGE,
+    JOINT_NAMES,
+    JOINT_STATES,
+    LOAD_TORQUE,
+    MOTOR_TORQUE,
+    RECORDER_PROGRESS,
+    SPEED_REFERENCE,
+    TIME_REFERENCE,
+    TORQUE_BATCH,
+    TORQUE_BATCH_NAMES,
+)
 
-JOINT_NAMES: tuple[str, ...] = ("motor", "stage1_pinion", "stage1_gear", "stage2_pinion",
-                                "stage2_gear", "wheel", "vehicle")
-HARMONIC_NAMES: tuple[str, ...] = ("d5", "q5", "d7", "q7")
-ABC_BATCH_NAMES: tuple[str, ...] = ("i_a", "i_b", "i_c")
-TORQUE_BATCH_NAMES: tuple[str, ...] = ("te", "omega_m", "half_shaft")
-
-#: topic -> ROS type name (``pkg/msg/Type``), in contract order.
-CONTRACT_TYPES: dict[str, str] = {
-    CLOCK: "rosgraph_msgs/msg/Clock",
-    JOINT_STATES: "sensor_msgs/msg/JointState",
-    CURRENT_DQ: "geometry_msgs/msg/Vector3Stamped",
-    CURRENT_ABC: "geometry_msgs/msg/Vector3Stamped",
-    HARMONIC_CURRENT: "sensor_msgs/msg/JointState",
-    CURRENT_ABC_BATCH: "sensor_msgs/msg/JointState",
-    TORQUE_BATCH: "sensor_msgs/msg/JointState",
-    MOTOR_TORQUE: "geometry_msgs/msg/WrenchStamped",
-    HARMONIC_VOLTAGE: "sensor_msgs/msg/JointState",
-    SPEED_REFERENCE: "geometry_msgs/msg/Vector3Stamped",
-    LOAD_TORQUE: "geometry_msgs/msg/WrenchStamped",
-    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
-}
 #: Topics published once per loop period (the recorder's progress is their minimum stamp).
 LOOP_RATE_TOPICS: tuple[str, ...] = (CLOCK, JOINT_STATES, CURRENT_DQ, CURRENT_ABC,
                                      HARMONIC_CURRENT, CURRENT_ABC_BATCH, TORQUE_BATCH,

@@ -36,32 +36,24 @@ from rosbags.typesys import Stores, get_typestore
 from ieds_bench_bridge.errors import BagError
 
 # --- names of the contract ----------------------------------------------------------------------
-
-CLOCK = "/clock"
-JOINT_STATES = "/ieds/drivetrain/joint_states"
-CURRENT_DQ = "/ieds/motor/current_dq"
-CURRENT_ABC = "/ieds/motor/current_abc"
-HARMONIC_CURRENT = "/ieds/motor/harmonic_current"
-CURRENT_ABC_BATCH = "/ieds/motor/current_abc_batch"
-TORQUE_BATCH = "/ieds/drivetrain/torque_batch"
-MOTOR_TORQUE = "/ieds/command/motor_torque"
-HARMONIC_VOLTAGE = "/ieds/command/harmonic_voltage"
-SPEED_REFERENCE = "/ieds/command/speed_reference"
-LOAD_TORQUE = "/ieds/bench/load_torque"
-DIAGNOSTICS = "/diagnostics"
-
-JOINT_NAMES: tuple[str, ...] = (
-    "motor",
-    "stage1_pinion",
-    "stage1_gear",
-    "stage2_pinion",
-    "stage2_gear",
-    "wheel",
-    "vehicle",
+from ieds_plant.interfaces import (  # noqa: E402,F401 - re-exported contract names
+    ABC_BATCH_NAMES,
+    CLOCK,
+    CURRENT_ABC,
+    CURRENT_ABC_BATCH,
+    CURRENT_DQ,
+    DIAGNOSTICS,
+    HARMONIC_CURRENT,
+    HARMONIC_NAMES,
+    HARMONIC_VOLTAGE,
+    JOINT_NAMES,
+    JOINT_STATES,
+    LOAD_TORQUE,
+    MOTOR_TORQUE,
+    SPEED_REFERENCE,
+    TORQUE_BATCH,
+    TORQUE_BATCH_NAMES,
 )
-HARMONIC_NAMES: tuple[str, ...] = ("d5", "q5", "d7", "q7")
-ABC_BATCH_NAMES: tuple[str, ...] = ("i_a", "i_b", "i_c")
-TORQUE_BATCH_NAMES: tuple[str, ...] = ("te", "omega_m", "half_shaft")
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
