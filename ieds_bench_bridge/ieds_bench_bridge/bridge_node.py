@@ -76,7 +76,7 @@ import rclpy
 from rclpy.node import Node
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, StalenessEvent
-from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, open_bus
+from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, bus_stats, open_bus
 from ieds_bench_bridge.can.profile import CONFIG_DIR, BenchProfile, load_profile
 from ieds_bench_bridge.emulator import (
     BenchEmulator,
@@ -290,17 +290,9 @@ class SharedBusHost:
 
     def stats(self) -> dict[str, Any]:
         """Counters with the keys of :meth:`BenchBus.stats`."""
-        return {
-            "codec": self.codec.stats.as_dict(),
-            "sent": dict(self.sent),
-            "periodic_mode": "shared (emulator thread)",
-            "tx_errors": self.tx_errors,
-            "error_frames": self.listener.error_frames,
-            "callback_errors": self.listener.callback_errors,
-            "log_frames": self.log.frames if self.log is not None else 0,
-            "log_errors": self.log.errors if self.log is not None else 0,
-            "log_path": str(self.log_path) if self.log_path is not None else "",
-        }
+        return bus_stats(self.codec, self.listener, self.log, self.log_path,
+                         sent=dict(self.sent), periodic_mode="shared (emulator thread)",
+                         tx_errors=self.tx_errors)
 
     def stop(self) -> None:
         """Close the log and the bus (idempotent)."""

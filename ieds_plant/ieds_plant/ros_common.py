@@ -594,6 +594,18 @@ def init_ros(args: Sequence[str] | None = None) -> None:
 Handler = Callable[[Any, dict | None], None]
 
 
+def _drain(sub: Any, handler: Handler) -> int:
+    """Take every message waiting on one subscription and hand each to ``handler``."""
+    handle, cls, raw = sub.handle, sub.msg_type, sub.raw
+    n = 0
+    while True:
+        r = handle.take_message(cls, raw)
+        if r is None:
+            return n
+        handler(r[0], r[1])
+        n += 1
+
+
 class FastLoop:
     """Wait-set loop over a node's hot subscriptions; an executor serves the rest.
 
@@ -640,17 +652,10 @@ class FastLoop:
 
     def take_all(self) -> int:
         """Take every message already waiting on the hot subscriptions (no waiting)."""
-        n = 0
         handlers = self._handlers
+        n = 0
         for sub in self._subs:
-            handle, cls, raw = sub.handle, sub.msg_type, sub.raw
-            h = handlers[handle.pointer][1]
-            while True:
-                r = handle.take_message(cls, raw)
-                if r is None:
-                    break
-                h(r[0], r[1])
-                n += 1
+            n += _drain(sub, handlers[sub.handle.pointer][1])
         self.taken += n
         return n
 
@@ -679,17 +684,11 @@ class FastLoop:
             ws.add_subscription(sub.handle)
         ws.wait(timeout_ns)
         ready = ws.get_ready_entities("subscription")
-        n = 0
         handlers = self._handlers
+        n = 0
         for ptr in ready:
             sub, h = handlers[ptr]
-            handle, cls, raw = sub.handle, sub.msg_type, sub.raw
-            while True:
-                r = handle.take_message(cls, raw)
-                if r is None:
-                    break
-                h(r[0], r[1])
-                n += 1
+            n += _drain(sub, h)
         self.taken += n
         return n
 

@@ -172,20 +172,30 @@ class McapScanner:
             end = pos + 9 + length
             if end > limit:
                 break
-            body = buf[pos + 9:end]
-            if op == OP_MESSAGE:
-                cid, _seq, log, _pub = _MSG_HDR.unpack_from(body, 0)
-                self._count(cid, log, length + 9)
-                yield cid, log, bytes(body[22:])
-            elif op == OP_SCHEMA:
-                rec = _parse_schema(body)
-                self.schemas[rec.id] = rec
-            elif op == OP_CHANNEL:
-                rec = _parse_channel(body)
-                self.channels[rec.id] = rec
+            msg = self._record(op, buf[pos + 9:end], length)
+            if msg is not None:
+                yield msg
             pos = end
             if base >= 0:
                 st.good_bytes = base + pos
+
+    def _record(self, op: int, body: memoryview, length: int) -> tuple[int, int, bytes] | None:
+        """Handle a message, schema or channel record (in or out of chunks); other ops pass.
+
+        Returns:
+            ``(channel_id, log_time_ns, data)`` for a message record, else ``None``.
+        """
+        if op == OP_MESSAGE:
+            cid, _seq, log, _pub = _MSG_HDR.unpack_from(body, 0)
+            self._count(cid, log, length + 9)
+            return cid, log, bytes(body[22:])
+        if op == OP_SCHEMA:
+            rec = _parse_schema(body)
+            self.schemas[rec.id] = rec
+        elif op == OP_CHANNEL:
+            rec = _parse_channel(body)
+            self.channels[rec.id] = rec
+        return None
 
     def _count(self, cid: int, log: int, nbytes: int) -> None:
         st = self.status
@@ -251,16 +261,10 @@ class McapScanner:
                         data = _full_decompress(bytes(body[p + 8:p + 8 + clen]), comp, usize)
                         base = pos + 9 + p + 8 if comp == "" else -1
                         yield from self._inner(memoryview(data), base, len(data))
-                    elif op == OP_MESSAGE:
-                        cid, _seq, log, _pub = _MSG_HDR.unpack_from(body, 0)
-                        self._count(cid, log, length + 9)
-                        yield cid, log, bytes(body[22:])
-                    elif op == OP_SCHEMA:
-                        rec = _parse_schema(body)
-                        self.schemas[rec.id] = rec
-                    elif op == OP_CHANNEL:
-                        rec = _parse_channel(body)
-                        self.channels[rec.id] = rec
+                    elif op in (OP_MESSAGE, OP_SCHEMA, OP_CHANNEL):
+                        msg = self._record(op, body, length)
+                        if msg is not None:
+                            yield msg
                     elif op == OP_DATA_END:
                         st.data_complete = True
                 except (struct.error, UnicodeDecodeError, BagError, ValueError) as exc:

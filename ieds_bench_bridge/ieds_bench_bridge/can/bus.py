@@ -564,17 +564,10 @@ class BenchBus:
     def stats(self) -> dict[str, Any]:
         """Plain counters: codec, sender, listener, log."""
         sender = self.sender
-        return {
-            "codec": self.codec.stats.as_dict(),
-            "sent": dict(sender.sent) if sender is not None else {},
-            "periodic_mode": sender.mode if sender is not None else "",
-            "tx_errors": sender.tx_errors if sender is not None else 0,
-            "error_frames": self.listener.error_frames,
-            "callback_errors": self.listener.callback_errors,
-            "log_frames": self.log.frames if self.log is not None else 0,
-            "log_errors": self.log.errors if self.log is not None else 0,
-            "log_path": str(self.log_path) if self.log_path is not None else "",
-        }
+        return bus_stats(self.codec, self.listener, self.log, self.log_path,
+                         sent=dict(sender.sent) if sender is not None else {},
+                         periodic_mode=sender.mode if sender is not None else "",
+                         tx_errors=sender.tx_errors if sender is not None else 0)
 
     def stop(self) -> None:
         """Stop sending, receiving and logging; shut the bus down if this object opened it."""
@@ -594,3 +587,19 @@ class BenchBus:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def bus_stats(codec: Any, listener: Any, log: Any, log_path: Any, *, sent: dict[str, int],
+              periodic_mode: str, tx_errors: int) -> dict[str, Any]:
+    """The counters a bus owner reports (:meth:`BenchBus.stats` layout, also the bridge's)."""
+    return {
+        "codec": codec.stats.as_dict(),
+        "sent": sent,
+        "periodic_mode": periodic_mode,
+        "tx_errors": tx_errors,
+        "error_frames": listener.error_frames,
+        "callback_errors": listener.callback_errors,
+        "log_frames": log.frames if log is not None else 0,
+        "log_errors": log.errors if log is not None else 0,
+        "log_path": str(log_path) if log_path is not None else "",
+    }
