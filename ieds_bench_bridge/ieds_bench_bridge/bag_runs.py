@@ -25,13 +25,16 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
     """Read joint states, speed reference and the full-rate batches of a bag into a SimRun.
 
     Times are the messages' header stamps (sim time in lockstep). Loop-rate signals the bag does
-    not carry (controller internals) are NaN.
+    not carry (controller internals) are NaN. A bench bag (``sim-can``, ``hil``) has no
+    full-rate torque: its Te, motor speed and half-shaft torque come from joint_states
+    (the loop rate), linearly interpolated onto the phase-current batch's sample times (no new
+    extremes: the peak-to-peak is the loop-rate one).
 
     Raises:
-        MissingTopicError: the bag lacks joint states or a batch topic.
+        MissingTopicError: the bag lacks joint states or the phase-current batch.
     """
     reader = BagReader(path, recover=recover)
-    reader.require([T.JOINT_STATES, T.TORQUE_BATCH, T.CURRENT_ABC_BATCH])
+    reader.require([T.JOINT_STATES, T.CURRENT_ABC_BATCH])
     t, vel, eff = [], [], []
     ref_t, ref_v, load_v = [], [], []
     for m in reader.messages([T.JOINT_STATES, T.SPEED_REFERENCE]
@@ -60,14 +63,25 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
         speed_ref = np.full(len(t_s), np.nan)
         load = np.full(len(t_s), np.nan)
     lo, hi = float(t_s[0]) - 0.01, float(t_s[-1]) + 0.01
-    tq = extract_waveforms(reader, T.TORQUE_BATCH, lo, hi)
     ia = extract_waveforms(reader, T.CURRENT_ABC_BATCH, lo, hi)
-    names_t = list(tq)
     names_i = list(ia)
-    torque_full = np.stack([tq[n].v for n in names_t[:3]], axis=1)
     i_abc_full = np.stack([ia[n].v for n in names_i[:3]], axis=1)
+    info = reader.topics.get(T.TORQUE_BATCH)
+    if info is not None and info.count:
+        tq = extract_waveforms(reader, T.TORQUE_BATCH, lo, hi)
+        names_t = list(tq)
+        torque_full = np.stack([tq[n].v for n in names_t[:3]], axis=1)
+        dt_full = float(tq[names_t[0]].dt_s)
+        t0_full = float(tq[names_t[0]].t[0])
+    else:                   # a bench bag: the loop-rate signals on the current's time base
+        w = ia[names_i[0]]
+        tb = np.asarray(w.t, dtype=float)
+        torque_full = np.stack([np.interp(tb, t_s, effort[:, 0]),
+                                np.interp(tb, t_s, velocity[:, 0]),
+                                np.interp(tb, t_s, effort[:, 5])], axis=1)
+        dt_full = float(w.dt_s)
+        t0_full = float(tb[0])
     n_full = min(len(torque_full), len(i_abc_full))
-    dt_full = float(tq[names_t[0]].dt_s)
     nan = np.full(len(t_s), np.nan)
     run = SimRun(scenario=scenario, mode=mode, t_s=t_s, velocity=velocity, effort=effort,
                  i_dq=np.full((len(t_s), 2), np.nan), harmonic_current=np.full((len(t_s), 4),
@@ -76,5 +90,31 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
                  torque_target_nm=nan, pd_correction_nm=nan,
                  harmonic_v=np.full((len(t_s), 4), np.nan), batch_dt_s=dt_full,
                  i_abc_full=i_abc_full[:n_full], torque_full=torque_full[:n_full],
-                 tyre_radius_m=tyre_radius_m, full_t0_s=float(tq[names_t[0]].t[0]))
+                 tyre_radius_m=tyre_radius_m, full_t0_s=t0_full)
     return run
+
+
+def bench_sampled(run: SimRun, current_dt_s: float = 1e-4) -> SimRun:
+    """``run`` as the bench samples it, to compare a simulated run with a bench (CAN) run like
+    with like: the torque signals at the loop rate only (joint_states: the bench has no
+    full-rate torque, :func:`run_from_bag`) and the phase currents decimated to the bench's
+    MC_PhaseCurrentFD sampling (every ``current_dt_s``, the last sample of each interval).
+
+    Args:
+        run: a full-rate run (offline, or a lockstep bag of the plant node).
+        current_dt_s: the bench's phase-current sample period [s] (a multiple of the run's).
+    """
+    import dataclasses
+
+    step = int(round(current_dt_s / run.batch_dt_s))
+    if step < 1 or abs(step * run.batch_dt_s - current_dt_s) > 1e-3 * current_dt_s:
+        raise BagError(f"bench sampling {current_dt_s} s is not a multiple of the run's "
+                       f"{run.batch_dt_s} s")
+    t_full = run.t_full_s
+    tb = t_full[step - 1::step]
+    ia = run.i_abc_full[step - 1::step]
+    torque = np.stack([np.interp(tb, run.t_s, run.effort[:, 0]),
+                       np.interp(tb, run.t_s, run.velocity[:, 0]),
+                       np.interp(tb, run.t_s, run.effort[:, 5])], axis=1)
+    return dataclasses.replace(run, batch_dt_s=step * run.batch_dt_s, i_abc_full=ia,
+                               torque_full=torque, full_t0_s=float(tb[0]))

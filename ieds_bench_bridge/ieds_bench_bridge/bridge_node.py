@@ -85,7 +85,12 @@ from ieds_bench_bridge.emulator import (
     load_emulator_config,
     perturbed_params,
 )
-from ieds_bench_bridge.errors import BridgeConfigError, EmulatorError, IedsBridgeError
+from ieds_bench_bridge.errors import (
+    BridgeConfigError,
+    EmulatorError,
+    IedsBridgeError,
+    LockstepTimeout,
+)
 from ieds_plant import ros_common as rc
 
 NS = rc.NS
@@ -223,10 +228,11 @@ class SharedBusHost:
         bus: the host's bus (shut down by :meth:`stop`).
         log_path: CAN log (``.asc``/``.blf``) or None.
         on_frame: called with each accepted :class:`ReceivedFrame`.
+        clock: steady clock of the host receive times [s] (lockstep: the simulated one).
     """
 
     def __init__(self, profile: BenchProfile, core: BridgeCore, bus: Any,
-                 log_path: Path | None, on_frame: Any) -> None:
+                 log_path: Path | None, on_frame: Any, clock: Any = time.monotonic) -> None:
         import can
 
         from ieds_bench_bridge.can.bus import CanLog, FrameListener
@@ -237,7 +243,7 @@ class SharedBusHost:
         self.core = core
         self.bus = bus
         self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
-        self.listener = FrameListener(self.codec, core, on_frame=on_frame)
+        self.listener = FrameListener(self.codec, core, on_frame=on_frame, clock=clock)
         self.log_path = log_path
         self.log = CanLog(log_path) if log_path is not None else None
         self.sent: dict[str, int] = dict.fromkeys(core.config.host_cycle_times_s, 0)
@@ -384,6 +390,22 @@ class BridgeNode(Node):
         self._last_arm_log = 0.0
         self._last_error = ""
         self.events: list[str] = []
+        # lockstep: simulated steady clock [s], the stamp of the state set being published
+        # [ns], the answers that arrived for it
+        self._vnow = time.monotonic()
+        self._ls_stamp = 0
+        self._ls_published = False
+        self.cmd_stamp = -1
+        self.hv_stamp = -1
+        self.sr_stamp = -1
+        self.sr_load = 0.0
+        self.last_load = math.nan
+        self._cmd_torque = 0.0
+        self.recorder_progress = -1
+        self.recorder_waits = 0
+        self.republished = 0
+        self.lockstep_wait = rc.RingStats(65536)
+        self.steps = 0
 
     # ---- parameters ----------------------------------------------------------------------------
     def _declare(self) -> None:
@@ -446,6 +468,23 @@ class BridgeNode(Node):
                                "stamp the state sets with the de-jittered host receive time "
                                "(lower envelope, one set period apart; StampSmoother) instead "
                                "of the raw receive time", read_only=True)
+        self.mode = rc.declare_choice(
+            self, "mode", "realtime", ("realtime", "lockstep"),
+            "realtime: the bus and the bench keep wall-clock time (hardware, or the emulator's "
+            "own thread); lockstep (in-process emulator only): this node ticks the emulator one "
+            "loop period when the controller's answer to the last state set has arrived, on a "
+            "simulated steady clock, and publishes /clock -- deterministic, the whole CAN path "
+            "(codec, counters, CRC, DBC quantisation, watchdog, arming) as fast as it goes",
+            read_only=True)
+        self.lockstep = self.mode == "lockstep"
+        self.lockstep_timeout = d(self, "lockstep_timeout_s", 5.0,
+                                  "lockstep: no answer from the controller within this wall "
+                                  "time ends the run with exit code 3 (never a hang) [s]",
+                                  lo=0.01, hi=3600.0, read_only=True)
+        self.recorder_window = d(self, "recorder_window_periods", 5,
+                                 "lockstep with the recorder: stay at most this many periods "
+                                 "ahead of it (below the state topics' keep-last depth)",
+                                 lo=1, hi=1000, read_only=True)
         self.switch_interval = d(self, "switch_interval_s", 0.0,
                                  "sys.setswitchinterval for this process (0 = keep Python's "
                                  "5 ms; the one-process virtual bench runs better at 0.001)",
@@ -493,6 +532,12 @@ class BridgeNode(Node):
                                "SIGNAL=OFFSET sensor bias (adds to the file's)", read_only=True))
         self.emu_seed = d(self, "emulator.seed", -1, "random seed (-1 = the file's)",
                           lo=-1, hi=2**31 - 1, read_only=True)
+        self.emu_vehicle = rc.declare_choice(
+            self, "emulator.vehicle", "config", ("config", "dyno_bench", "road"),
+            "what the dynamometer emulates: dyno_bench (the vehicle inertia on its rotor at the "
+            "half shafts), road (road-load simulation: tyres and vehicle behind the half "
+            "shafts, the paper's road vehicle, its speed in DYN_VehicleSim); config = the "
+            "emulator config file's dyno_bench", read_only=True)
         self.add_on_set_parameters_callback(self._on_set)
 
     def _on_set(self, params: list[Any]) -> Any:
@@ -541,6 +586,14 @@ class BridgeNode(Node):
             self.get_logger().warning(
                 f"emulator.enabled with interface {self.profile.interface!r}: the emulator "
                 "shares the bus with real nodes; make sure no motor controller is connected")
+        if self.mode == "lockstep" and not self.emu_enabled:
+            raise BridgeConfigError(
+                "mode = lockstep needs emulator.enabled = true: a real bench keeps wall-clock "
+                "time (use mode = realtime)")
+        if self.mode == "lockstep" and self.bus_thread == "separate":
+            raise BridgeConfigError(
+                "mode = lockstep ticks the emulator and the host side in this node's loop: "
+                "bus_thread must be auto or shared, got separate")
         if not self.emu_enabled and self.profile.interface == "virtual":
             self.get_logger().warning(
                 "virtual bus without emulator.enabled: nobody answers in this process "
@@ -568,6 +621,8 @@ class BridgeNode(Node):
             changes["noise"] = {**cfg.noise, **noise}
         if bias:
             changes["bias"] = {**cfg.bias, **bias}
+        if self.emu_vehicle != "config":
+            changes["dyno_bench"] = self.emu_vehicle == "dyno_bench"
         return cfg.replace(**changes) if changes else cfg
 
     # ---- io ------------------------------------------------------------------------------------
@@ -596,6 +651,7 @@ class BridgeNode(Node):
         self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
         self.loop = rc.FastLoop(self, housekeeping_s=0.01)
         self.r_wrench = rc.WrenchStampedReader()
+        self.r_v3 = rc.Vector3StampedReader()
         self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
         self.hv = (0.0, 0.0, 0.0, 0.0)
         self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
@@ -607,11 +663,18 @@ class BridgeNode(Node):
                                           rc.COMMAND_QOS)
         self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
                                             rc.COMMAND_QOS)
+        from geometry_msgs.msg import Vector3Stamped as V3
         from rosgraph_msgs.msg import Clock
 
-        self.sub_rec = self.create_subscription(
-            Clock, rc.RECORDER_PROGRESS, self._on_recorder,
-            rc.qos("reliable", 1, "transient_local"))
+        # the recorder's progress (its newest stamp): start hand-shake, lockstep flow control
+        self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_recorder,
+                                           rc.qos("reliable", 1, "transient_local"))
+        self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
+        self.m_clock = rc.clock_layout().buffer()
+        # lockstep: the speed reference carries the load the controller assumes (y): the
+        # dynamometer must apply the same one in the same period
+        self.sub_sr = (self.loop.subscribe(V3, rc.SPEED_REFERENCE, self._on_sr, rc.COMMAND_QOS)
+                       if self.lockstep else None)
         self.safety_services = [
             self.create_service(Trigger, name, fn)
             for name, fn in (("~/arm", self._srv_arm), ("~/disarm", self._srv_disarm),
@@ -651,6 +714,10 @@ class BridgeNode(Node):
             self.bad_messages += 1
             return
         self.commands += 1
+        if self.lockstep:            # applied with its harmonic voltages by the loop
+            self._cmd_torque = tz
+            self.cmd_stamp = rc.read_stamp_ns(data)
+            return
         t_rx = time.monotonic()
         if self._last_cmd_rx:
             self.cmd_gap.add(t_rx - self._last_cmd_rx)
@@ -668,6 +735,7 @@ class BridgeNode(Node):
             self.bad_messages += 1
             return
         self.hv = tuple(float(v) for v in pos)
+        self.hv_stamp = rc.read_stamp_ns(data)
 
     def _on_load(self, data: bytes, info: dict | None) -> None:
         try:
@@ -677,37 +745,52 @@ class BridgeNode(Node):
             self.bad_messages += 1
             return
         self.loads += 1
-        result = self.core.on_load_torque(tz, time.monotonic())
+        self.last_load = tz
+        result = self.core.on_load_torque(tz, self._now())
         if not result.accepted or result.clamped:
             self._report_refusal(result)
 
-    def _on_recorder(self, msg: Any) -> None:
+    def _on_recorder(self, data: bytes, info: dict | None) -> None:
         self.recorder_ready = True
+        self.recorder_progress = max(self.recorder_progress, rc.read_stamp_ns(data))
+
+    def _on_sr(self, data: bytes, info: dict | None) -> None:
+        try:
+            stamp, vec = self.r_v3.read(data)
+        except Exception:  # noqa: BLE001
+            self.bad_messages += 1
+            return
+        if stamp >= self.sr_stamp:
+            self.sr_stamp, self.sr_load = stamp, float(vec[1])
+
+    def _now(self) -> float:
+        """The steady clock of the safety logic [s]: simulated in lockstep."""
+        return self._vnow if self.lockstep else time.monotonic()
 
     # ---- services ------------------------------------------------------------------------------
     def _answer(self, response: Any, ok: bool, message: str) -> Any:
         response.success = bool(ok)
         response.message = message
         self.get_logger().info(f"service: {message}")
-        self._supervise(time.monotonic())
+        self._supervise(self._now())
         return response
 
     def _srv_arm(self, request: Any, response: Any) -> Any:
-        res = self.core.arm(time.monotonic())
+        res = self.core.arm(self._now())
         if res.ok:
             self._on_armed()
         return self._answer(response, res.ok, res.reason or "armed")
 
     def _srv_disarm(self, request: Any, response: Any) -> Any:
-        self.core.disarm(time.monotonic(), "operator (service)")
+        self.core.disarm(self._now(), "operator (service)")
         return self._answer(response, True, "disarmed")
 
     def _srv_estop(self, request: Any, response: Any) -> Any:
-        self.core.estop(time.monotonic(), "operator (service)")
+        self.core.estop(self._now(), "operator (service)")
         return self._answer(response, True, "e-stop latched until reset")
 
     def _srv_reset(self, request: Any, response: Any) -> Any:
-        res = self.core.reset(time.monotonic())
+        res = self.core.reset(self._now())
         return self._answer(response, res.ok, res.reason)
 
     def _srv_recover(self, request: Any, response: Any) -> Any:
@@ -740,7 +823,7 @@ class BridgeNode(Node):
     def _on_armed(self) -> None:
         self.armed_once = True
         if self.first_arm_s is None:
-            self.first_arm_s = time.monotonic()
+            self.first_arm_s = self._now()
 
     # ---- feedback out (in the bus listener's thread) -------------------------------------------
     def _on_frame(self, rf: ReceivedFrame) -> None:
@@ -748,7 +831,8 @@ class BridgeNode(Node):
             return                           # the bag shall start with the first state
         name = rf.frame.name
         wall_ns = rf.host_stamp_ns + self._mono_to_wall_ns
-        self.hw_delay.add(wall_ns - rf.hw_stamp_s * 1e9)
+        if not self.lockstep:                # lockstep: simulated host time
+            self.hw_delay.add(wall_ns - rf.hw_stamp_s * 1e9)
         if name == self._set_ref:            # periods since the last set, from its counter
             c = rf.frame.counter
             if self._ref_counter is not None:
@@ -774,15 +858,22 @@ class BridgeNode(Node):
         m["vector"][:] = (sig["i_a_a"], sig["i_b_a"], sig["i_c_a"])
         self.pub_abc.publish(m.tobytes())
 
-    def _publish_set(self) -> None:
+    def _publish_set(self, resend: bool = False) -> None:
+        """Publish the state set (``resend``: the same stamp and newest values again, without
+        the phase-current batch, which would duplicate samples)."""
         rf = self._set_last
-        seen = self._set_seen
-        self._set_seen = set()
+        seen = self._set_seen if not resend else set(self._set_names) - {"MC_PhaseCurrentFD"}
+        if not resend:
+            self._set_seen = set()
         if rf is None:
             return
         host = rf.host_stamp_ns + self._mono_to_wall_ns
         periods, self._set_periods = self._set_periods, 1
-        stamp = self.smoother.update(host, periods) if self.smoother is not None else host
+        if self.lockstep:                    # sim time: the period being published
+            stamp = self._ls_stamp
+            self._ls_published = True
+        else:
+            stamp = self.smoother.update(host, periods) if self.smoother is not None else host
         core = self.core
         try:
             js = core.joint_states()
@@ -810,7 +901,7 @@ class BridgeNode(Node):
                 self.pub_dq.publish(m.tobytes())
             if "MC_PhaseCurrentFD" in seen:
                 self._publish_fd(stamp)
-            self.sets += 1
+            self.sets += 0 if resend else 1
             if self.pub_tref is not None:
                 self.pub_tref.publish(self.m_tref.bytes_for(stamp, int(rf.hw_stamp_s * 1e9),
                                                             host))
@@ -886,7 +977,7 @@ class BridgeNode(Node):
         if now - self._last_arm_try < 0.02:
             return
         self._last_arm_try = now
-        now = time.monotonic()           # fresh: the loop's time may be old under load
+        now = self._now()                # fresh: the loop's time may be old under load
         age = self.core.command_age_s(now)
         if age is None or age > 0.5 * self.profile.watchdog_age_s:
             return
@@ -928,7 +1019,13 @@ class BridgeNode(Node):
             "command_gap_ms_max": self.cmd_gap.max * 1e3,
             "main_loop_gap_ms_max": self.loop_gap_max_s * 1e3,
             "auto_arm": self.auto_arm,
+            "mode": self.mode,
         }
+        if self.lockstep:
+            st.update(lockstep_periods=self.steps, lockstep_republished=self.republished,
+                      recorder_waits=self.recorder_waits,
+                      lockstep_wait_ms_p50=self.lockstep_wait.percentile(50) / 1e6,
+                      lockstep_wait_ms_p99=self.lockstep_wait.percentile(99) / 1e6)
         if self.bench is not None:
             bs = self.bench.stats()
             codec = bs["codec"]
@@ -958,15 +1055,19 @@ class BridgeNode(Node):
         values.update(self._stats(now))
         if self._last_error:
             values["last_error"] = self._last_error
-        self.diag.publish(time.time_ns(), int(diag["level_code"]), str(diag["message"]), values)
+        stamp = self._ls_stamp if self.lockstep else time.time_ns()
+        self.diag.publish(stamp, int(diag["level_code"]), str(diag["message"]), values)
 
     def _progress(self, t_s: float, rate: float) -> None:
-        mode = "sim-can" if self.emulator is not None else "hil"
+        mode = ("sim-can-lockstep" if self.lockstep else "sim-can") if self.emulator else "hil"
         print(f"IEDS_PROGRESS node=bridge_node t={t_s:.3f} duration={self.duration_s:.3f} "
               f"rate={rate:.0f} mode={mode} state={self.core.state.name}", flush=True)
 
     def run_time_s(self) -> float:
-        """Plant time of the in-process emulator, else wall time since the first arming [s]."""
+        """Lockstep: sim time of the published states; plant time of the in-process emulator;
+        else wall time since the first arming [s]."""
+        if self.lockstep:
+            return self._ls_stamp / NS
         if self.emulator is not None:
             return self.emulator.plant_time_s
         return 0.0 if self.first_arm_s is None else time.monotonic() - self.first_arm_s
@@ -977,8 +1078,9 @@ class BridgeNode(Node):
         if self.switch_interval > 0:
             sys.setswitchinterval(self.switch_interval)
         log_path = self._can_log_file()
-        shared = self.emu_enabled and (self.bus_thread == "shared" or (
+        shared = self.emu_enabled and (self.lockstep or self.bus_thread == "shared" or (
             self.bus_thread == "auto" and self.profile.interface == "virtual"))
+        clock = (lambda: self._vnow) if self.lockstep else time.monotonic
         bus = open_bus(self.profile)
         try:
             if self.emu_enabled:
@@ -987,12 +1089,12 @@ class BridgeNode(Node):
                                                                 "emulator.plant_overrides"),
                                           scales=parse_pairs(self.emu_scales,
                                                              "emulator.plant_scales"))
-                host = (SharedBusHost(self.profile, self.core, bus, log_path, self._on_frame)
-                        if shared else None)
+                host = (SharedBusHost(self.profile, self.core, bus, log_path, self._on_frame,
+                                      clock=clock) if shared else None)
                 self.emulator = BenchEmulator(
                     self.profile, params, self.emulator_config(), bus=open_bus(self.profile),
                     initial_speed_rad_s=self.emu_speed, initial_load_nm=self.emu_load,
-                    road_load=self.emu_road, host=host)
+                    road_load=self.emu_road, host=host, clock=clock)
                 self.emulator._own_bus = True
             if shared:
                 self.bench = host
@@ -1001,8 +1103,8 @@ class BridgeNode(Node):
                                       on_frame=self._on_frame)
                 self.bench._own_bus = True
                 self.bench.start()
-            if self.emulator is not None:
-                self.emulator.start()
+            if self.emulator is not None and not self.lockstep:
+                self.emulator.start()        # lockstep: run() ticks it
         except Exception:
             bus.shutdown()
             if self.emulator is not None:
@@ -1016,6 +1118,8 @@ class BridgeNode(Node):
             f"{self.profile.bus_load.load_pct if self.profile.bus_load else 0:.1f} %, state set "
             f"{', '.join(sorted(self._set_names))}, host frames: {mode}"
             + (", emulator in-process" if self.emulator else "")
+            + (" (lockstep: ticked on the controller's answers, simulated clock)"
+               if self.lockstep else "")
             + (f", CAN log {log_path}" if log_path else ""))
 
     def _can_log_file(self) -> Path | None:
@@ -1034,6 +1138,8 @@ class BridgeNode(Node):
         """Serve until stopped (or ``duration_s`` of run time); returns the exit code."""
         if self.bench is None:
             self.start()
+        if self.lockstep:
+            return self._run_lockstep()
         loop = self.loop
         wall0 = time.monotonic()
         next_diag = wall0 + self.diag_period
@@ -1079,9 +1185,168 @@ class BridgeNode(Node):
         self.finish(reason)
         return EXIT_OK
 
+    # ---- lockstep (in-process emulator) -------------------------------------------------------
+    def _run_lockstep(self) -> int:
+        """Tick the emulator one period per answer of the controller (simulated clock).
+
+        Period k: the state set stamped ``(k+1)·T`` (sim time, the plant node's convention)
+        is published with ``/clock``; once the controller's torque, harmonic voltages and
+        speed reference stamped so have arrived (and the load its reference assumes), the
+        command goes into the core at the simulated time, the clock advances one period and
+        the emulator ticks: the host frames due go out on the bus, the emulated MC and dyno
+        decode and apply them, the plant advances, the feedback frames come back through the
+        strict codec and form the next set. A set that does not complete in its tick (a
+        dropped frame) is published from the newest values and counted.
+        """
+        emu = self.emulator
+        assert emu is not None
+        period_s = emu.period_s
+        period_ns = int(round(period_s * NS))
+        n_end = int(round(self.duration_s / period_s)) if self.duration_s > 0 else -1
+        self._ls_wait_peers()
+        if self.stop:
+            self.finish("stopped by signal")
+            return EXIT_OK
+        loop = self.loop
+        k = 0
+        self._ls_stamp = period_ns
+        self._ls_tick()
+        wall0 = time.monotonic()
+        next_diag = wall0 + self.diag_period
+        next_prog = wall0 + (self.progress_period or 1e9)
+        reason = "duration reached"
+        try:
+            while True:
+                self._ls_wait_answer(self._ls_stamp)
+                if self.stop or not self.context.ok():
+                    reason = "stopped by signal"
+                    break
+                if k == n_end:
+                    break
+                now = self._vnow
+                self.core.on_command(self._cmd_torque, self.hv, now)
+                self._serve_safety_services()
+                self._supervise(now)
+                if self.end_on_trip and self.trip_reason is not None and (
+                        self.auto_arm != "always" or self.core.state in (BridgeState.ESTOP,
+                                                                         BridgeState.FAULT)):
+                    reason = f"safety trip: {self.trip_reason}"
+                    self.finish(reason)
+                    return EXIT_TRIP
+                k += 1
+                self.steps = k
+                self._vnow += period_s
+                self._ls_stamp += period_ns
+                if self.wait_for_recorder:
+                    self._ls_wait_recorder(self._ls_stamp)
+                self._ls_tick()
+                wall = time.monotonic()
+                if wall >= next_diag:
+                    next_diag = wall + self.diag_period
+                    self._diagnose(self._vnow)
+                if wall >= next_prog:
+                    next_prog = wall + self.progress_period
+                    self._progress(self.run_time_s(), k / max(wall - wall0, 1e-9))
+                loop.housekeeping()
+        except LockstepTimeout as exc:
+            self.get_logger().error(str(exc))
+            self._last_error = str(exc)
+            self.finish(f"lockstep timeout: {exc}")
+            return EXIT_TRIP
+        wall = time.monotonic() - wall0
+        self.get_logger().info(f"lockstep: {k} periods in {wall:.2f} s = "
+                               f"{k / wall if wall > 0 else 0:.0f} periods/s")
+        self.finish(reason)
+        return EXIT_OK
+
+    def _ls_tick(self) -> None:
+        """Lockstep: /clock, one emulator tick, the state set of the new period."""
+        m = self.m_clock
+        m.set_stamp(self._ls_stamp)
+        self.pub_clock.publish(m.tobytes())
+        self._ls_published = False
+        self.emulator.tick(self._vnow)
+        if not self._ls_published and self._set_last is not None:
+            self.incomplete_sets += 1      # a member was lost: the newest values go out
+            self._publish_set()
+
+    def _ls_wait_peers(self) -> None:
+        """Lockstep: the first state set must find the controller (and the recorder)."""
+        deadline = time.monotonic() + max(30.0, self.lockstep_timeout)
+        need_subs = 1 + (1 if self.wait_for_recorder else 0)
+        while not self.stop:
+            ok = (self.sub_tq.get_publisher_count() >= 1
+                  and self.sub_hv.get_publisher_count() >= 1
+                  and self.sub_sr.get_publisher_count() >= 1
+                  and self.pub_js.get_subscription_count() >= need_subs
+                  and (self.recorder_ready or not self.wait_for_recorder))
+            if ok:
+                return
+            if time.monotonic() >= deadline:
+                raise LockstepTimeout(
+                    f"lockstep: controller_node{' or recorder_node' if need_subs > 1 else ''}"
+                    f" not seen within {max(30.0, self.lockstep_timeout):.0f} s (publishers: "
+                    f"motor_torque {self.sub_tq.get_publisher_count()}, harmonic_voltage "
+                    f"{self.sub_hv.get_publisher_count()}, speed_reference "
+                    f"{self.sub_sr.get_publisher_count()}; joint_states subscribers "
+                    f"{self.pub_js.get_subscription_count()}): same ROS_DOMAIN_ID?")
+            self.loop.spin_once(int(0.02 * NS))
+            self.loop.housekeeping()
+
+    def _ls_wait_answer(self, stamp: int) -> None:
+        """Lockstep: spin until torque, harmonic voltages and speed reference stamped
+        ``stamp`` are in, and the load they assume has arrived; re-publish the set every
+        100 ms meanwhile (a best-effort state lost on the way is not a dead controller)."""
+        loop = self.loop
+        t0 = time.monotonic_ns()
+        deadline = t0 + int(self.lockstep_timeout * NS)
+        resend = t0 + 100_000_000
+        while not (self.cmd_stamp == stamp and self.hv_stamp == stamp
+                   and self.sr_stamp == stamp):
+            now = time.monotonic_ns()
+            if now >= deadline:
+                missing = [n for n, st in (("motor_torque", self.cmd_stamp),
+                                           ("harmonic_voltage", self.hv_stamp),
+                                           ("speed_reference", self.sr_stamp)) if st != stamp]
+                raise LockstepTimeout(
+                    f"no answer to the state at t = {stamp / NS:.6f} s on "
+                    f"{', '.join(missing)} within lockstep_timeout_s = "
+                    f"{self.lockstep_timeout} s: is controller_node running (same "
+                    f"ROS_DOMAIN_ID)? Stopping the run.")
+            if self.stop:
+                return
+            if now >= resend and self._set_last is not None:
+                resend = now + 100_000_000
+                self.republished += 1
+                self._publish_set(resend=True)
+            loop.spin_once(min(deadline - now, 20_000_000))
+        # the load message ahead of the reference that announces it (another topic: it may
+        # come a little later)
+        end = time.monotonic() + 1.0
+        while (abs(self.last_load - self.sr_load) > 1e-9 * max(1.0, abs(self.sr_load))
+               and time.monotonic() < end and not self.stop):
+            loop.spin_once(5_000_000)
+        self.lockstep_wait.add(time.monotonic_ns() - t0)
+
+    def _ls_wait_recorder(self, stamp: int) -> None:
+        """Lockstep flow control: stay within recorder_window_periods of the recorder."""
+        period_ns = int(round(self.emulator.period_s * NS))
+        window = self.recorder_window * period_ns
+        if stamp - self.recorder_progress <= window:
+            return
+        self.recorder_waits += 1
+        deadline = time.monotonic() + self.lockstep_timeout
+        while stamp - self.recorder_progress > window // 2 and not self.stop:
+            if time.monotonic() >= deadline:
+                raise LockstepTimeout(
+                    f"the recorder is stuck at t = {self.recorder_progress / NS:.4f} s (bridge "
+                    f"at {stamp / NS:.4f} s) for lockstep_timeout_s = {self.lockstep_timeout}"
+                    f" s: is recorder_node running?")
+            self.loop.spin_once(20_000_000)
+
     def finish(self, reason: str) -> None:
         """Disarm, final diagnostics and summary line."""
-        now = time.monotonic()
+        now = self._now()
         if self.core.armed:
             self.core.disarm(now, f"end of run: {reason}")
         self._supervise(now)
@@ -1092,8 +1357,14 @@ class BridgeNode(Node):
                    "counters": dict(self.core.counters)}
         print("IEDS_SUMMARY " + json.dumps(summary, default=str), flush=True)
         pubs = [p for p in (self.pub_js, self.pub_hc, self.pub_dq, self.pub_abc, self.pub_ab,
-                            self.diag.pub) if p is not None]
+                            self.pub_clock, self.diag.pub) if p is not None]
         rc.wait_all_acked(pubs, 1.0)
+        if self.lockstep and self.wait_for_recorder:   # the bag must have the whole run
+            target = min(self._ls_stamp, self.cmd_stamp)
+            if not rc.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop):
+                self.get_logger().warning(
+                    f"the recorder reached t = {self.recorder_progress / NS:.4f} s of "
+                    f"{target / NS:.4f} s before the bridge stopped")
 
     def shutdown(self) -> None:
         """Stop the emulator, sending, receiving and logging (idempotent)."""

@@ -110,7 +110,7 @@ MC_MESSAGES = (
     "MC_Feedback1", "MC_CurrentDQ", "MC_HarmonicCurrent", "MC_PhaseCurrent", "MC_PhaseCurrentFD",
     "MC_Status",
 )
-DYN_MESSAGES = ("DYN_Feedback", "DYN_Status")
+DYN_MESSAGES = ("DYN_Feedback", "DYN_VehicleSim", "DYN_Status")
 #: Convenience noise/bias key for every phase-current signal.
 PHASE_CURRENT_KEY = "phase_current_a"
 _FD_SAMPLES = 10
@@ -145,9 +145,10 @@ class EmulatorConfig:
         sample_period_us: phase-current sample period of MC_PhaseCurrentFD [µs].
         dyno_bench: the plant is a dynamometer bench (:func:`dyno_bench_params`): the
             vehicle's inertia sits on the dynamometer at the half shafts, which is what the
-            bench measures (DYN_Feedback: wheel speed = dyno speed, no vehicle speed). False:
-            the full vehicle with tyres behind the wheels, whose vehicle speed no bench frame
-            carries.
+            bench measures (DYN_Feedback and DYN_VehicleSim: both the dyno speed). False: a
+            road-load simulation -- the dyno controller emulates tyres and vehicle behind the
+            half shafts (the full 7-DOF road vehicle of the paper) and reports the emulated
+            vehicle's speed in DYN_VehicleSim.
     """
 
     latency_s: float = 0.0
@@ -870,6 +871,14 @@ class BenchEmulator:
                 "wheel_speed_radps": sen("wheel_speed_radps", float(out.velocity[5])),
                 "wheel_angle_rad": sen("wheel_angle_rad", float(out.position[5])),
             }
+        if name == "DYN_VehicleSim":
+            # the vehicle the dyno emulates: on the dyno bench its rotor (the wheel node),
+            # in the road-load simulation the model's vehicle behind the tyres
+            j = 5 if self.config.dyno_bench else 6
+            return {
+                "vehicle_speed_radps": sen("vehicle_speed_radps", float(out.velocity[j])),
+                "vehicle_angle_rad": sen("vehicle_angle_rad", float(out.position[j])),
+            }
         if name == "DYN_Status":
             flags = self._dyn_fault_flags
             return {
@@ -1105,7 +1114,7 @@ def run_closed_loop(
         profile: bench profile (cycle times; its bus is a private virtual channel here).
         delay_periods: extra command delay [loop periods].
         feedback: ``can`` (decoded frames, what the bridge publishes) or ``exact`` (the
-            emulated plant's own outputs, vehicle speed = wheel speed as on the bench): the
+            emulated plant's own outputs; vehicle speed as DYN_VehicleSim reports it): the
             difference is the cost of the feedback quantisation.
         duration_s: override the scenario's duration [s].
         record: write a rosbag2 bag (MCAP) there with what the bridge would publish from the
@@ -1180,18 +1189,20 @@ def run_closed_loop(
             if feedback == "exact" or hc_sig is None or dq is None:
                 out = emu.output
                 wm, ww, we = float(out.velocity[0]), float(out.velocity[5]), float(out.omega_e)
+                wv = ww if emu.config.dyno_bench else float(out.velocity[6])
                 hc = np.asarray(out.harmonic_current, dtype=float).copy()
                 i_dq = (float(out.i_dq[0]), float(out.i_dq[1]))
             else:
                 wm, ww, we = js.velocity[0], js.velocity[5], core.omega_e_radps()
+                wv = js.velocity[6]
                 hc = np.array([hc_sig["i_d5_a"], hc_sig["i_q5_a"], hc_sig["i_d7_a"],
                                hc_sig["i_q7_a"]])
                 i_dq = (dq["i_d_a"], dq["i_q_a"])
             ref, load = sc.speed_ref(t), sc.load_torque(t)
             if k == 0:
                 ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, i_dq,
-                                       omega_vehicle_rad_s=ww), torque_nm=t_motor)
-            out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, i_dq, ww)
+                                       omega_vehicle_rad_s=wv), torque_nm=t_motor)
+            out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, i_dq, wv)
             saturated += int(bool(out_c[4]))
             queue.append((out_c[0], tuple(out_c[3])))
             torque, hv = queue.pop(0) if len(queue) > delay_periods else (t_motor, (0.0,) * 4)

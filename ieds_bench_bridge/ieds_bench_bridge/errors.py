@@ -78,3 +78,7 @@ class EmulatorError(IedsBridgeError):
 
 class BridgeConfigError(IedsBridgeError):
     """The bridge node's parameters are invalid (names the parameter and the value)."""
+
+
+class LockstepTimeout(IedsBridgeError):
+    """Lockstep: the controller (or the recorder) did not answer within the timeout."""

@@ -208,10 +208,13 @@ class RunOptions:
 
 
 def realtime_only(profile: Profile) -> bool:
-    """A profile with a bridge to a CAN bus and no plant node (``sim-can``, ``hil``) runs in
-    real time only: a bus (and the bench behind it) has no lockstep."""
+    """A profile with a bridge to a real CAN bench and no plant node (``hil``) runs in real
+    time only: a bus and the hardware behind it have no lockstep. A bridge with the
+    in-process bench emulator (``sim-can``) can: it ticks the emulator itself."""
     names = {n.executable for n in profile.nodes}
-    return "bridge_node" in names and "plant_node" not in names
+    if "bridge_node" not in names or "plant_node" in names:
+        return False
+    return not _bridge_emulated(profile.node("bridge_node"))
 
 
 def effective_mode(opts: RunOptions, profile: Profile) -> tuple[str, str]:
@@ -292,6 +295,8 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
             plant["parameter_set"] = opts.parameter_set
         plant["wait_for_recorder"] = rec is not None
     if bridge is not None:
+        if _bridge_emulated(profile.node("bridge_node")):
+            bridge["mode"] = mode
         if duration is not None:
             bridge["duration_s"] = float(duration)
         bridge["wait_for_recorder"] = rec is not None
@@ -315,20 +320,18 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
         # lockstep: progress after every pass (the plant's flow control waits on it); real
         # time: the plant reads it only at the start and the end
         rec["progress_period_s"] = 0.0 if lockstep else 0.05
-        if not lockstep:     # no /clock in real time: do not wait for it, do not record it
-            from ieds_bench_bridge.bags.topics import (
-                CLOCK,
-                CONTRACT_TOPICS,
-                DIAGNOSTICS,
-                TORQUE_BATCH,
-            )
+        from ieds_bench_bridge.bags.topics import CLOCK, CONTRACT_TOPICS, DIAGNOSTICS, TORQUE_BATCH
 
+        if not lockstep:     # no /clock in real time: do not wait for it, do not record it
             topics = [t for t in CONTRACT_TOPICS if t != CLOCK]
             rec["topics"] = topics
             # a bench (no plant node) has no full-rate torque signal: do not wait for it
             # (recorder_bench.yaml's list; /diagnostics is recorded, not waited for)
             rec["expect_topics"] = topics if plant is not None else [
                 t for t in topics if t not in (TORQUE_BATCH, DIAGNOSTICS)]
+        elif plant is None:  # the emulated bench in lockstep: /clock from the bridge
+            rec["expect_topics"] = [t for t in CONTRACT_TOPICS
+                                    if t not in (TORQUE_BATCH, DIAGNOSTICS)]
         rec["custom_data"] = [f"ieds.scenario={opts.scenario or ''}",
                               f"ieds.controller={opts.controller or 'default'}",
                               f"ieds.mode={mode}",

@@ -38,7 +38,10 @@ def test_virtual_example_loads() -> None:
     )
     assert p.cycle_times_s["MC_Command"] == pytest.approx(1e-3)
     assert p.watchdog_age_s == pytest.approx(0.050)
-    assert p.bus_load is not None and p.bus_load.load_pct == pytest.approx(59.6, abs=0.05)
+    # 59.6 % before DYN_VehicleSim; that 8-byte FD frame at 1 kHz adds 34 nominal bits at
+    # 1 Mbit/s + 113 data bits at 4 Mbit/s = 62.25 us per ms
+    assert p.bus_load is not None and p.bus_load.load_pct == pytest.approx(59.6 + 6.225,
+                                                                          abs=0.05)
     assert p.warnings == ()
     assert p.sent_by_host == ("MC_Command", "MC_HarmonicVoltage", "DYN_Command", "HOST_Heartbeat")
     assert "MC_PhaseCurrentFD" in p.received_by_host

@@ -52,6 +52,7 @@ FEEDBACK = {
     },
     "DYN_Feedback": {"dyn_shaft_torque_nm": 340.0, "wheel_speed_radps": 36.9,
                      "wheel_angle_rad": 2.0},
+    "DYN_VehicleSim": {"vehicle_speed_radps": 36.8, "vehicle_angle_rad": 1.5},
     "DYN_Status": {"dyn_state": 2, "dyn_fault_overspeed": 0, "dyn_fault_overtorque": 0,
                    "dyn_fault_cmd_timeout": 0, "dyn_fault_drive": 0, "dyn_road_load_nm": 12.5},
     "MC_CurrentDQ": {"i_d_a": -20.0, "i_q_a": 80.0, "theta_e_rad": 0.5},
@@ -426,6 +427,39 @@ def test_dynamometer_commands_follow_arming() -> None:
     CODEC.encode("DYN_Command", dyn)
 
 
+def test_dyn_command_goes_out_at_once_when_its_content_changes() -> None:
+    # cyclic and on change: a load step must not wait for the 10 ms DYN_Command cycle
+    core = armed_core(1.0)
+    assert "DYN_Command" in dict(core.frames_due(1.0))       # first call: everything
+    assert "DYN_Command" not in dict(core.frames_due(1.001))  # 10 ms cycle: not yet
+    core.on_load_torque(40.0, 1.0015)
+    due = dict(core.frames_due(1.002))
+    assert due["DYN_Command"]["dyn_load_torque_nm"] == pytest.approx(340.0)
+    assert core.counters["event_frames"] == 1
+    # the cycle restarts at the event; the same value again is no change
+    core.on_load_torque(40.0, 1.0025)
+    assert "DYN_Command" not in dict(core.frames_due(1.003))
+    assert "DYN_Command" not in dict(core.frames_due(1.0115))
+    assert "DYN_Command" in dict(core.frames_due(1.012))
+    sent = []
+    core.on_change = sent.append
+    core.on_dyn_speed(30.0, 1.013)
+    assert sent == ["DYN_Command"] and core.counters["event_frames"] == 2
+
+
+def test_vehicle_speed_from_the_dynamometer_vehicle_emulation() -> None:
+    core = BridgeCore(PROFILE)
+    for k in range(50):
+        t = 1.0 + k * 1e-3
+        core.on_feedback(decoded("DYN_Feedback"), t)
+        core.on_feedback(decoded("DYN_VehicleSim", vehicle_angle_rad=math.fmod(
+            1.5 + 36.8 * k * 1e-3, 2 * math.pi)), t)
+    js = core.joint_states()
+    assert js.velocity[5] == pytest.approx(36.9)                 # wheel: DYN_Feedback
+    assert js.velocity[6] == pytest.approx(36.8, abs=1e-7)        # vehicle: DYN_VehicleSim
+    assert js.position[6] == pytest.approx(1.5 + 36.8 * 49e-3, abs=2e-3)
+
+
 def test_joint_states_from_bench_sensors_with_nan() -> None:
     core = BridgeCore(PROFILE)
     js = core.joint_states()
@@ -589,6 +623,28 @@ def _wait(cond, timeout_s: float = 2.0) -> bool:
             return True
         time.sleep(0.002)
     return cond()
+
+
+def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch) -> None:
+    cycles = dict(PROFILE.cycle_times_s, DYN_Command=1.0)     # a 1 s cycle: only events
+    profile = _virtual_profile(cycle_times_s=cycles)
+    emu = Emulator(profile)
+    host = BenchBus(profile).start()
+    try:
+        core = host.core
+
+        def dyn_frames() -> int:
+            return sum(1 for _, f in list(emu.received) if f.frame.name == "DYN_Command")
+
+        assert _wait(lambda: dyn_frames() == 1)              # the first cyclic frame
+        core.on_load_torque(40.0, time.monotonic())
+        assert _wait(lambda: dyn_frames() == 2, 0.5)         # not 1 s later
+        core.on_load_torque(40.0, time.monotonic())          # no change: no frame
+        time.sleep(0.1)
+        assert dyn_frames() == 2
+    finally:
+        host.stop()
+        emu.stop()
 
 
 def test_virtual_bus_periodic_frames_watchdog_and_can_log(tmp_path, short_gil_switch) -> None:

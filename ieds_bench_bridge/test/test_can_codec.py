@@ -138,6 +138,11 @@ GOLDEN = [
         [(7, 16, -3796, BE), (23, 24, 1478160, BE), (47, 12, 3259, BE), (51, 4, 10, BE)],
     ),
     (
+        "DYN_VehicleSim", 0x131, 8,
+        {"vehicle_speed_radps": -12.5, "vehicle_angle_rad": 1.0}, 9,
+        [(7, 32, -125000000, BE), (39, 12, 652, BE), (51, 4, 9, BE)],
+    ),
+    (
         "DYN_Status", 0x13F, 8,
         {"dyn_state": 2, "dyn_fault_overspeed": 0, "dyn_fault_overtorque": 1,
          "dyn_fault_cmd_timeout": 0, "dyn_fault_drive": 0, "dyn_road_load_nm": 40.5}, 6,

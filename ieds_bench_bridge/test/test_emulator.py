@@ -405,9 +405,9 @@ def test_silent_nodes_and_bad_crc(bench, fault: str) -> None:
     _, frames = _run(emu, host, t, 20)
     names = {d.name for _, d in frames if isinstance(d, DecodedFrame)}
     if fault == "mc_silent":
-        assert names == {"DYN_Feedback", "DYN_Status"}
+        assert names == {"DYN_Feedback", "DYN_VehicleSim", "DYN_Status"}
     elif fault == "dyn_silent":
-        assert names and not names & {"DYN_Feedback", "DYN_Status"}
+        assert names and not names & {"DYN_Feedback", "DYN_VehicleSim", "DYN_Status"}
     else:
         assert not names
         assert host.codec.stats.rejected[RejectReason.BAD_CRC] > 20
@@ -601,13 +601,18 @@ def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
 
 
 def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
-    """PD-HCI through the whole CAN path (lockstep) against the offline run, steady state.
+    """PD-HCI through the whole CAN path (lockstep) against the offline run, both scenarios.
 
+    The bench emulates the road vehicle (``dyno_bench=False``: the dynamometer's road-load
+    simulation, its vehicle speed in DYN_VehicleSim), which is the plant of the offline run.
     Guards the DBC fixes of docs/can.md section 7: with the former ±50 V harmonic voltages the
     HCI was clamped (THD 0.57 %) and with the former 0.001 rad/s wheel speed the PD oscillated
     (speed pp 108 rpm, half-shaft fluctuation 16.6 %, THD 4.4 %). The THD is compared on the
     bench's own sampling (10 kHz MC_PhaseCurrentFD samples, the same window), which the offline
-    full-rate current is resampled to: the bench cannot carry more.
+    full-rate current is resampled to: the bench cannot carry more. The load reversal guards
+    the on-change DYN_Command (a load step that waited for the 10 ms cycle reached the dyno
+    after the controller's feed-forward: peak half-shaft torque -897 instead of -533 N·m) and
+    the vehicle speed (fed the wheel speed, PD-HCI peaks at -1075 N·m on the dyno bench).
     """
     from ieds_bench_bridge.emulator import run_closed_loop
     from ieds_controller import metrics as M
@@ -615,6 +620,7 @@ def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
     from ieds_controller.scenarios import load_scenario
     from ieds_controller.simulate import run_scenario
 
+    road = EmulatorConfig(dyno_bench=False)
     sc = load_scenario("steady_3000rpm_40Nm")
     off = run_scenario(PARAMS, sc, "pd-hci")
     ref = run_metrics(off, sc, PARAMS)
@@ -624,21 +630,28 @@ def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
     pick = (t10 >= t0) & (t10 < t1)
     thd10 = M.thd(ia10[pick], 1e-4, sc.initial_speed_rad_s * PARAMS.motor.pole_pairs
                   / (2 * math.pi)).thd_pct
-    got = run_closed_loop("steady_3000rpm_40Nm", "pd-hci")["metrics"]
+    got = run_closed_loop("steady_3000rpm_40Nm", "pd-hci", config=road)["metrics"]
     assert got["bridge_state"] == "ARMED" and got["torque_saturated_steps"] == 0
 
     def rel(a: float, b: float) -> float:
-        return abs(a - b) / b
+        return abs(a - b) / abs(b)
 
     assert rel(got["half_shaft_fluctuation_pct"], ref["torque_fluctuation_pct"]) < 0.10, got
     # the motor-speed peak-to-peak comes from the stage-1 gear rattle (docs/results.md), a
-    # chaotic signal: the CAN path's quantisation moves it by 8-11 % run to run; 15 % guards
+    # chaotic signal: the CAN path's quantisation moves it by 8-12 % run to run; 15 % guards
     # against the 10x error the quantised wheel speed used to cause
     assert rel(got["speed_fluctuation_pct"], ref["speed_fluctuation_pct"]) < 0.15, got
-    # measured 0.175 % vs 0.159 % (+10.4 %; exact feedback 0.169 %): harmonic-current and
-    # speed quantisation; the former DBC gave 4.4 %
-    assert rel(got["thd_pct"], thd10) < 0.15, (got, thd10)
+    # measured 0.437 % vs 0.427 % (+2.4 %): harmonic-current and speed quantisation
+    assert rel(got["thd_pct"], thd10) < 0.10, (got, thd10)
     assert got["h5_pct"] < 0.5   # HCI over the bench path: 5th 8.2 % -> ~0.4 %
+
+    lr = load_scenario("load_reversal")
+    off = run_scenario(PARAMS, lr, "pd-hci")
+    can_run = run_closed_loop("load_reversal", "pd-hci", config=road)
+    t, hs = can_run["t_s"], can_run["half_shaft_nm"]
+    peak_off = off.effort[off.t_s > 3.0, 5].min()
+    peak_can = hs[t > 3.0].min()
+    assert rel(peak_can, peak_off) < 0.05, (peak_can, peak_off)     # measured -533.1 / -532.8
 
 
 def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None:

@@ -24,6 +24,7 @@ depending on them. Contents:
 """
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -1055,6 +1056,10 @@ def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[st
     code = 0
     try:
         node = make(stop)
+        # everything built so far (rclpy, numba, numpy, the node) lives for the whole run:
+        # move it out of the collector so a full collection cannot stall the loop
+        gc.collect()
+        gc.freeze()
         code = node.run()
     except KeyboardInterrupt:
         code = 0

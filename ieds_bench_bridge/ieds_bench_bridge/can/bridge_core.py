@@ -28,7 +28,7 @@ from __future__ import annotations
 import enum
 import math
 import threading
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -291,15 +291,22 @@ class BridgeCore:
         self._dyn_faults: tuple[str, ...] = ()
         self._motor_angle = _Unwrapper()
         self._wheel_angle = _Unwrapper()
+        self._vehicle_angle = _Unwrapper()
         self._bus_warnings: dict[str, str] = {}
         self._next_due: dict[str, float] = {}
+        # cyclic-and-on-change: a host message whose content changed goes out at once (the
+        # dynamometer's load step must not wait up to a whole DYN_Command cycle)
+        self._changed: set[str] = set()
+        #: called with the message name when its content changed (the hardware path's
+        #: periodic sender sends it at once); called outside the core's lock
+        self.on_change: Callable[[str], None] | None = None
         self.counters: dict[str, int] = dict.fromkeys(
             (
                 "commands_accepted", "commands_refused_nonfinite", "commands_refused_malformed",
                 "commands_clamped", "commands_while_disarmed", "watchdog_trips", "estops",
                 "arms", "arm_refused", "feedback_lost", "bus_off", "bus_recovered",
                 "mc_fault_disarms", "foreign_frames", "feedback_frames", "torque_frames",
-                "torque_frames_nonzero",
+                "torque_frames_nonzero", "event_frames",
             ),
             0,
         )
@@ -537,6 +544,7 @@ class BridgeCore:
                 self.last_refusal = f"load torque {torque_motor_side_nm} not finite"
                 return CommandResult(False, reason=self.last_refusal)
             notes: list[str] = []
+            before = (self._dyn_mode, self._dyn_torque_nm)
             self._dyn_torque_nm = _clamp(
                 "dyn_load_torque_nm", torque_motor_side_nm * self.config.gear_ratio,
                 self.config.dyn_torque_limit_nm, notes,
@@ -545,7 +553,11 @@ class BridgeCore:
             if notes:
                 self.counters["commands_clamped"] += 1
                 self.last_clamp = "; ".join(notes)
-            return CommandResult(True, tuple(notes), reaches_bus=self.armed)
+            changed = self._mark_changed("DYN_Command",
+                                         before != (self._dyn_mode, self._dyn_torque_nm))
+            result = CommandResult(True, tuple(notes), reaches_bus=self.armed)
+        self._notify_change(changed)
+        return result
 
     def on_dyn_speed(self, speed_radps: float, now_s: float) -> CommandResult:
         """Dynamometer in speed mode: wheel speed set-point [rad/s]."""
@@ -556,14 +568,31 @@ class BridgeCore:
                 self.last_refusal = f"dyn speed {speed_radps} not finite"
                 return CommandResult(False, reason=self.last_refusal)
             notes: list[str] = []
+            before = (self._dyn_mode, self._dyn_speed_radps)
             self._dyn_speed_radps = _clamp(
                 "dyn_speed_setpoint_radps", speed_radps, self.config.dyn_speed_limit_radps, notes
             )
+            changed = self._mark_changed("DYN_Command", before != (
+                "SPEED", self._dyn_speed_radps))
             self._dyn_mode = "SPEED"
             if notes:
                 self.counters["commands_clamped"] += 1
                 self.last_clamp = "; ".join(notes)
-            return CommandResult(True, tuple(notes), reaches_bus=self.armed)
+            result = CommandResult(True, tuple(notes), reaches_bus=self.armed)
+        self._notify_change(changed)
+        return result
+
+    def _mark_changed(self, name: str, changed: bool) -> str | None:
+        """Under the lock: remember that ``name``'s content changed (sent at once)."""
+        if not changed or name not in self.config.host_cycle_times_s:
+            return None
+        self._changed.add(name)
+        self.counters["event_frames"] += 1
+        return name
+
+    def _notify_change(self, name: str | None) -> None:
+        if name is not None and self.on_change is not None:
+            self.on_change(name)
 
     def command_age_s(self, now_s: float) -> float | None:
         """Age of the last accepted command [s] (None if none yet)."""
@@ -610,12 +639,17 @@ class BridgeCore:
         """Host messages whose cycle time has come, with their signals (for a send loop).
 
         The first call returns every configured host message; a late call returns each due
-        message once (no burst to catch up).
+        message once (no burst to catch up). A message whose content changed since it last
+        went out (the dynamometer's load or mode) is due at once and its cycle restarts there
+        (cyclic and on change).
         """
         with self._lock:
             out = []
             for name, period in self.config.host_cycle_times_s.items():
                 due = self._next_due.get(name, now_s)
+                if name in self._changed:
+                    self._changed.discard(name)
+                    due = now_s
                 if now_s + 1e-9 < due:
                     continue
                 out.append((name, self.frame_signals(name, now_s)))
@@ -643,6 +677,9 @@ class BridgeCore:
                 self._motor_angle.update(sig["motor_angle_rad"], sig["motor_speed_radps"], now_s)
             elif name == "DYN_Feedback":
                 self._wheel_angle.update(sig["wheel_angle_rad"], sig["wheel_speed_radps"], now_s)
+            elif name == "DYN_VehicleSim":
+                self._vehicle_angle.update(sig["vehicle_angle_rad"], sig["vehicle_speed_radps"],
+                                           now_s)
             elif name == "MC_Status":
                 self._on_mc_status(sig, now_s)
             elif name == "DYN_Status":
@@ -702,8 +739,10 @@ class BridgeCore:
 
         motor: unwrapped encoder angle, speed, Te estimate (MC_Feedback1). wheel: unwrapped
         dynamometer angle, speed, half-shaft torque (total of both shafts, DYN_Feedback).
-        vehicle: the dynamometer emulates the vehicle on the wheel shaft, so position and
-        velocity equal the wheel's; effort = the road-load torque it applies (DYN_Status).
+        vehicle: the vehicle the dynamometer emulates (DYN_VehicleSim: the dyno's own speed on
+        a dyno bench, the emulated vehicle's in a road-load simulation); without that frame
+        on this bench, the wheel's position and velocity. Effort = the road-load torque it
+        applies (DYN_Status).
         The four gear stages have no sensors: NaN.
         """
         nan = math.nan
@@ -711,6 +750,7 @@ class BridgeCore:
             fb = self._values.get("MC_Feedback1")
             dyn = self._values.get("DYN_Feedback")
             dst = self._values.get("DYN_Status")
+            veh = self._values.get("DYN_VehicleSim")
             m_pos = self._motor_angle.angle if fb is not None else nan
             m_vel = fb["motor_speed_radps"] if fb is not None else nan
             m_eff = fb["te_nm"] if fb is not None else nan
@@ -718,10 +758,12 @@ class BridgeCore:
             w_vel = dyn["wheel_speed_radps"] if dyn is not None else nan
             w_eff = dyn["dyn_shaft_torque_nm"] if dyn is not None else nan
             v_eff = dst["dyn_road_load_nm"] if dst is not None else nan
+            v_pos, v_vel = ((self._vehicle_angle.angle, veh["vehicle_speed_radps"])
+                            if veh is not None else (w_pos, w_vel))
         return JointStateSample(
             name=JOINT_NAMES,
-            position=(m_pos, nan, nan, nan, nan, w_pos, w_pos),
-            velocity=(m_vel, nan, nan, nan, nan, w_vel, w_vel),
+            position=(m_pos, nan, nan, nan, nan, w_pos, v_pos),
+            velocity=(m_vel, nan, nan, nan, nan, w_vel, v_vel),
             effort=(m_eff, nan, nan, nan, nan, w_eff, v_eff),
         )
 

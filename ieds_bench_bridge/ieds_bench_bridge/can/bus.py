@@ -321,6 +321,7 @@ class PeriodicSender:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._count_lock = threading.Lock()
+        self._fill_lock = threading.Lock()     # one alive counter per message, two senders
 
     def _message(self, name: str) -> can.Message:
         spec = self.codec.message(name)
@@ -333,10 +334,28 @@ class PeriodicSender:
             bitrate_switch=is_fd and self.brs,
         )
 
+    def send_now(self, name: str) -> None:
+        """Send ``name`` once now, outside its cycle (cyclic and on change: the content just
+        changed); the cyclic frames go on as scheduled. Errors are counted, never raised."""
+        if name not in self.cycle_times_s or not self.mode:
+            return
+        msg = self._message(name)
+        try:
+            self._fill(name, msg)
+            self.bus.send(msg)
+        except Exception as exc:  # noqa: BLE001 - the core hears about it
+            with self._count_lock:
+                self.tx_errors += 1
+                self.last_error = f"{name}: {exc}"
+            if self.on_tx_error is not None:
+                self.on_tx_error(exc)
+
     def _fill(self, name: str, msg: can.Message) -> None:
         """Put the current content, counter and CRC into ``msg`` (in place)."""
         try:
-            frame = self.codec.encode_frame(name, self.signals_fn(name, self.clock()), clamp=True)
+            with self._fill_lock:
+                frame = self.codec.encode_frame(name, self.signals_fn(name, self.clock()),
+                                                clamp=True)
         except Exception as exc:
             with self._count_lock:
                 self.fill_errors += 1
@@ -420,6 +439,11 @@ class PeriodicSender:
                 task.stop()
             except Exception:  # a task of a bus already shut down
                 pass
+            # python-can's task thread may be inside a send: let it finish before the bus
+            # is shut down (else it raises "closed bus" in its thread)
+            thread = getattr(task, "thread", None)
+            if thread is not None and thread is not threading.current_thread():
+                thread.join(timeout=1.0)
         self._tasks.clear()
 
     def stop(self) -> None:
@@ -505,6 +529,7 @@ class BenchBus:
             on_tx_error=self._on_tx_error,
         )
         self.sender.start()
+        self.core.on_change = self.sender.send_now
         return self
 
     def _on_tx_error(self, exc: Exception) -> None:

@@ -17,9 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default=None, choices=("none", "pd", "hci", "pd-hci"),
                    help="controller mode (default: controller.yaml's, pd-hci)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
-                   help="lockstep: deterministic, as fast as the loop allows; realtime: "
-                        "steady-clock paced (default lockstep; sim-can and hil always run "
-                        "in real time)")
+                   help="lockstep: deterministic, as fast as the loop allows (sim: the "
+                        "plant node; sim-can: the bridge ticks its bench emulator); realtime: "
+                        "steady-clock paced (default lockstep; hil always runs in real time)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="loop rate [Hz] (default: the parameter files', 1000)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -104,7 +104,9 @@ def main(args: argparse.Namespace) -> int:
     plant = res.summary(profile.primary) or {}
     if plant:
         keys = ("steps", "sim_time_s", "deadline_miss_pct", "command_age_ms_p99",
-                "command_timeouts")
+                "command_timeouts",          # the plant node; the bridge node:
+                "run_time_s", "mode", "sets_published", "incomplete_sets", "frames_rx_accepted",
+                "frames_rx_rejected", "frames_lost", "emulator.skipped_ticks", "state")
         info = ", ".join(f"{k} {plant[k]:.4g}" if isinstance(plant.get(k), float)
                          else f"{k} {plant.get(k)}" for k in keys if k in plant)
         print(f"[launch] {profile.primary}: {info}", file=sys.stderr)

@@ -36,6 +36,7 @@ cycle_times_ms:
   MC_PhaseCurrentFD: 1      # 10 samples per frame: 10 kHz phase-current sampling
   MC_Status: 10
   DYN_Feedback: 1
+  DYN_VehicleSim: 1         # the emulated vehicle's speed (road-load simulation)
   DYN_Status: 10
 staleness_ms:               # default: 5 cycles, at least 20 ms; see the header
   MC_Feedback1: 100
@@ -44,6 +45,7 @@ staleness_ms:               # default: 5 cycles, at least 20 ms; see the header
   MC_PhaseCurrentFD: 100
   MC_Status: 200
   DYN_Feedback: 100
+  DYN_VehicleSim: 100
   DYN_Status: 200
 arming:
   required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]

@@ -25,6 +25,7 @@ cycle_times_ms:
   MC_PhaseCurrentFD: 1      # 10 samples per frame: 10 kHz phase-current sampling
   MC_Status: 10
   DYN_Feedback: 1
+  DYN_VehicleSim: 1         # the emulated vehicle's speed (road-load simulation)
   DYN_Status: 10
 staleness_ms:               # default: 5 cycles, at least 20 ms
   # Wider than on hardware (bench_socketcan.yaml: 20 ms): on the virtual bus the bridge and the
@@ -33,6 +34,7 @@ staleness_ms:               # default: 5 cycles, at least 20 ms
   MC_Feedback1: 50
   MC_Status: 100
   DYN_Feedback: 50
+  DYN_VehicleSim: 50
 arming:
   required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]
   max_torque_nm: 1.0        # refuse to arm into a torque step larger than this

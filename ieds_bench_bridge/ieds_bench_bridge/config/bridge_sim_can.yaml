@@ -11,3 +11,4 @@
     emulator:
       enabled: true
       config: ""                   # ideal bench; see emulator_reference_bench.yaml
+      vehicle: road                # the dyno's road-load simulation: the paper's vehicle

@@ -1,10 +1,11 @@
 # Launch profile `sim-can`: the PD-HCI controller + the bridge over a CAN bus without hardware:
 # the bench emulator (the plant behind the bench DBC) runs inside the bridge's process on
 # python-can's virtual bus (which connects buses of one process only), plus the recorder with
-# --record. Real time only (CAN has no lockstep). Read by `ieds launch sim-can`
+# --record. Lockstep by default (the bridge ticks the emulator on the controller's answers), or
+# --mode realtime (the emulator's own wall-clock thread). Read by `ieds launch sim-can`
 # (ieds_bench_bridge/launch.py). Parameter files are `package:path` inside the package.
 profile: sim-can
-description: controller + bridge + in-process bench emulator on a virtual CAN FD bus (real time)
+description: controller + bridge + in-process bench emulator on a virtual CAN FD bus (lockstep or real time)
 primary: bridge_node             # the run ends when the bridge has run the scenario's duration
 nodes:
   - name: bridge_node
