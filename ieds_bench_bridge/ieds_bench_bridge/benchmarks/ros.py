@@ -16,6 +16,10 @@ All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALH
   with the recorder on (``quick``: 5 s); ``ros_realtime_recorder_lost`` counts messages the
   recorder missed.
 - ``ros_rt_priority``: the SCHED_FIFO priority the processes ran at (0: normal scheduler).
+- ``machine_timer_miss_pct`` / ``machine_timer_late_p99_ms``: the machine's own floor, side by
+  side -- a bare 1 kHz sleep loop at the same priority (no ROS, no work) for 20 s (quick: 3 s),
+  counting wake-ups more than half a period late (the plant's overrun rule). On this 2-vCPU
+  VM it is not zero even idle, and ``ros_realtime_deadline_miss_pct`` cannot go below it.
 
 No rclpy import here: the peers are separate processes (``ieds_plant.ros_common`` and the
 nodes through :mod:`ieds_bench_bridge.launch`).
@@ -116,6 +120,35 @@ def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0,
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+_TIMER_LOOP = """
+import os, sys, time
+prio, n = int(sys.argv[1]), int(sys.argv[2])
+if prio:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+period = 1_000_000
+t = time.monotonic_ns() + period
+late = []
+for _ in range(n):
+    while (now := time.monotonic_ns()) < t:
+        time.sleep((t - now) / 1e9)
+    late.append(now - t)
+    t += period
+late.sort()
+print(100.0 * sum(v > period // 2 for v in late) / n, late[int(0.99 * n)] / 1e6)
+"""
+
+
+def machine_timer(duration_s: float, rt_priority: int) -> tuple[float, float]:
+    """(% of 1 kHz wake-ups > 0.5 ms late, p99 lateness [ms]) of a bare sleep loop."""
+    n = int(duration_s * 1000)
+    out = subprocess.run([sys.executable, "-c", _TIMER_LOOP, str(rt_priority), str(n)],
+                         capture_output=True, text=True, timeout=duration_s + 30)
+    if out.returncode != 0:
+        raise RuntimeError(f"timer loop failed: {out.stderr.strip()[-300:]}")
+    miss, p99 = out.stdout.split()
+    return float(miss), float(p99)
+
+
 def run(quick: bool) -> dict[str, float]:
     """The ROS benchmark numbers (module docstring).
 
@@ -149,6 +182,8 @@ def run(quick: bool) -> dict[str, float]:
     lr = lockstep(2.0 if quick else 4.0, True, env, rt_priority=prio)
     res["ros_lockstep_recorded_steps_per_s"] = float(lr.get("steps_per_s") or 0.0)
     res["ros_lockstep_recorder_lost"] = float(lr.get("recorder_lost") or 0)
+    res["machine_timer_miss_pct"], res["machine_timer_late_p99_ms"] = machine_timer(
+        3.0 if quick else 20.0, prio)
     rt = realtime(5.0 if quick else 60.0, env, rt_priority=prio)
     res["ros_realtime_duration_s"] = float(rt.get("sim_time_s") or 0.0)
     res["ros_realtime_deadline_miss_pct"] = float(rt.get("deadline_miss_pct") or 0.0)
