@@ -352,14 +352,11 @@ class PlantNode(Node):
                                             rc.COMMAND_QOS)
         self.sub_rec = None
         if self.wait_for_recorder:
-            prog_qos = rc.qos("reliable", 1, "transient_local")
-            if self.lockstep:       # flow control: on the hot path
-                self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS,
-                                                   self._on_progress, prog_qos)
-            else:                   # real time: only start and end need it (housekeeping)
-                self.sub_rec = self.create_subscription(
-                    Clock, rc.RECORDER_PROGRESS, lambda m: self._on_progress(m, None),
-                    prog_qos, raw=True)
+            # lockstep: the flow control; real time: start and end only -- on the hot path
+            # either way: a raw take costs microseconds, an executor pass in housekeeping
+            # (20 times a second in real time) 0.1-0.7 ms
+            self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_progress,
+                                               rc.qos("reliable", 1, "transient_local"))
         self.publishers_all = [p for p in (self.pub_js, self.pub_hc, self.pub_clock,
                                            self.pub_dq, self.pub_abc, self.pub_ab, self.pub_tb)
                                if p is not None]

@@ -491,9 +491,8 @@ class Diagnostics:
     """Publishes one ``diagnostic_msgs/DiagnosticStatus`` per call on ``/diagnostics``."""
 
     def __init__(self, node: Node, name: str, hardware_id: str = "ieds-sim") -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from diagnostic_msgs.msg import DiagnosticArray
 
-        self._Array, self._Status, self._KV = DiagnosticArray, DiagnosticStatus, KeyValue
         self.name = name
         self.hardware_id = hardware_id
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
@@ -501,15 +500,46 @@ class Diagnostics:
 
     def publish(self, stamp_ns: int, level: int, message: str,
                 values: Mapping[str, Any]) -> None:
-        arr = self._Array()
-        sec, nsec = divmod(int(stamp_ns), NS)
-        arr.header.stamp.sec, arr.header.stamp.nanosec = sec, nsec
-        st = self._Status(level=bytes([level]), name=self.name, message=message,
-                          hardware_id=self.hardware_id)
-        st.values = [self._KV(key=str(k), value=_fmt(v)) for k, v in values.items()]
-        arr.status = [st]
-        self.pub.publish(arr)
+        # serialized here (raw CDR, :func:`diagnostic_array_cdr`): building the message
+        # objects took 0.7-1.5 ms once a second, which made the 1 kHz loop miss 2-3 periods
+        self.pub.publish(diagnostic_array_cdr(stamp_ns, level, self.name, message,
+                                              self.hardware_id, values))
         self.count += 1
+
+
+def _cdr_string(buf: bytearray, text: str) -> None:
+    buf.extend(b"\0" * (-(len(buf) - 4) % 4))        # align 4 (after the encapsulation)
+    raw = text.encode("utf-8")
+    buf.extend(struct.pack("<I", len(raw) + 1))
+    buf.extend(raw)
+    buf.append(0)
+
+
+def diagnostic_array_cdr(stamp_ns: int, level: int, name: str, message: str,
+                         hardware_id: str, values: Mapping[str, Any]) -> bytes:
+    """A ``diagnostic_msgs/DiagnosticArray`` with one status as CDR bytes (little endian).
+
+    Args:
+        stamp_ns: header stamp [ns]; frame_id is empty.
+        level: DiagnosticStatus level (0 OK, 1 WARN, 2 ERROR, 3 STALE).
+        name, message, hardware_id: the status strings.
+        values: key -> value (floats with 6 significant digits, the rest ``str``).
+    """
+    sec, nsec = divmod(int(stamp_ns), NS)
+    buf = bytearray(b"\x00\x01\x00\x00")
+    buf.extend(struct.pack("<iI", sec, nsec))
+    _cdr_string(buf, "")                               # header.frame_id
+    buf.extend(b"\0" * (-(len(buf) - 4) % 4))
+    buf.extend(struct.pack("<IB", 1, level & 0xFF))    # one status; its level
+    _cdr_string(buf, name)
+    _cdr_string(buf, message)
+    _cdr_string(buf, hardware_id)
+    buf.extend(b"\0" * (-(len(buf) - 4) % 4))
+    buf.extend(struct.pack("<I", len(values)))
+    for k, v in values.items():
+        _cdr_string(buf, str(k))
+        _cdr_string(buf, _fmt(v))
+    return bytes(buf)
 
 
 def json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
@@ -870,11 +900,15 @@ class RingStats:
         self.n = 0
         self.max = 0.0
         self.sum = 0.0
+        self.top = 0          # highest bin used: percentiles scan only up to it
 
     def add(self, x: float) -> None:
         i = int(x / self.bin)
         last = self.hist.size - 1
-        self.hist[0 if i < 0 else last if i > last else i] += 1
+        i = 0 if i < 0 else last if i > last else i
+        self.hist[i] += 1
+        if i > self.top:
+            self.top = i
         self.n += 1
         self.sum += x
         if x > self.max:
@@ -884,7 +918,7 @@ class RingStats:
         """Several percentiles (bin centres; the overflow bin reports ``max``)."""
         if not self.n:
             return [float("nan")] * len(qs)
-        cum = np.cumsum(self.hist)
+        cum = np.cumsum(self.hist[:self.top + 1])
         out = []
         for q in qs:
             i = int(np.searchsorted(cum, q / 100.0 * self.n, side="left"))

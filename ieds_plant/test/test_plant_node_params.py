@@ -33,6 +33,24 @@ def _js(names, pos, vel, eff, frame_id="", stamp=(3, 250)) -> JointState:
     return m
 
 
+@pytest.mark.parametrize("values", [{}, {"a": 1.5, "n": 3}, {"steps_per_s": 999.87,
+                                     "state": "fault", "nan": math.nan, "é": "ü", "x" * 7: ""}])
+def test_diagnostics_cdr_is_what_rclpy_serializes(values) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    arr = DiagnosticArray()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = 1234, 567890123
+    st = DiagnosticStatus(level=bytes([2]), name="ieds/plant_node", message="timed out",
+                          hardware_id="ieds-sim")
+    st.values = [KeyValue(key=k, value=rc._fmt(v)) for k, v in values.items()]
+    arr.status = [st]
+    raw = rc.diagnostic_array_cdr(1_234_567_890_123, 2, "ieds/plant_node", "timed out",
+                                  "ieds-sim", values)
+    # same layout (rclpy leaves its padding bytes uninitialised: compare length and content)
+    assert len(raw) == len(serialize_message(arr))
+    assert deserialize_message(raw, DiagnosticArray) == arr
+
+
 @pytest.mark.parametrize("names,n", [(rc.JOINT_NAMES, (7, 7, 7)), (rc.HARMONIC_NAMES, (4, 1, 0)),
                                      (rc.HARMONIC_NAMES, (4, 0, 0)),
                                      (rc.ABC_BATCH_NAMES, (40, 40, 40))])
