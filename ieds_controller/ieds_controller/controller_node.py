@@ -119,6 +119,11 @@ class ControllerNode(Node):
         self.initial_torque = d(self, "initial_torque_nm", 0.0,
                                 "torque of the initial steady state [N·m] (start_torque_source: "
                                 "parameter)", lo=-1000.0, hi=1000.0, read_only=True)
+        self.state_reliability = rc.declare_choice(
+            self, "state_qos.reliability", "auto", ("auto", "reliable", "best_effort"),
+            "QoS reliability of the state subscriptions: auto = reliable on sim time "
+            "(lockstep: every state must be answered), best_effort in real time (matches "
+            "both kinds of publisher; a late state is worth nothing)", read_only=True)
         self.publish_load = d(self, "publish_load_torque", True,
                               "publish the scenario's load on /ieds/bench/load_torque (the "
                               "dynamometer command) when it changes", read_only=True)
@@ -224,7 +229,10 @@ class ControllerNode(Node):
         # i_dq feeds the HCI's voltage headroom (and its ripple references): always needed
         self.need_dq = True
         self.bad = 0
-        state_qos = rc.STATE_QOS
+        rel = self.state_reliability
+        if rel == "auto":
+            rel = "reliable" if self.sim_time else "best_effort"
+        state_qos = rc.qos(rel, rc.STATE_QOS.depth)
         self.sub_js = self.loop.subscribe(JointState, rc.JOINT_STATES, self._on_js, state_qos)
         self.sub_hc = self.loop.subscribe(JointState, rc.HARMONIC_CURRENT, self._on_hc,
                                           state_qos)

@@ -167,8 +167,13 @@ class PlantNode(Node):
                                  "publish the full-rate current_abc_batch and torque_batch",
                                  read_only=True)
         self.state_reliability = rc.declare_choice(
-            self, "state_qos.reliability", "reliable", ("reliable", "best_effort"),
-            "QoS reliability of the state topics (lockstep needs reliable)", read_only=True)
+            self, "state_qos.reliability", "auto", ("auto", "reliable", "best_effort"),
+            "QoS reliability of the state topics: auto = reliable in lockstep (every state "
+            "must be answered), best_effort in real time (sensor data: a late state is worth "
+            "nothing; measured 1.0 % instead of 2.4-2.8 % deadline misses with the recorder "
+            "on); lockstep needs reliable", read_only=True)
+        if self.state_reliability == "auto":
+            self.state_reliability = "reliable" if self.mode == "lockstep" else "best_effort"
         self.state_depth = d(self, "state_qos.depth", 10, "keep-last depth of the state topics",
                              lo=1, hi=10000, read_only=True)
         self.diag_period = d(self, "diagnostics_period_s", 1.0,

@@ -11,3 +11,5 @@
     publish_load_torque: true      # the scenario drives the dynamometer (/ieds/bench/load_torque)
     state_timeout_s: 0.05          # a gap this long in the state stamps -> bumpless reset
     diagnostics_period_s: 1.0
+    state_qos:
+      reliability: auto            # sim time (lockstep): reliable, real time: best_effort

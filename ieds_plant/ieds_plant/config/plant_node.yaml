@@ -24,7 +24,7 @@
     recorder_window_periods: 8     # lockstep flow control (< the publishers' depth 10)
     publish_batches: true          # full-rate current_abc_batch / torque_batch
     state_qos:
-      reliability: reliable        # reliable | best_effort (realtime only); see docs/ros.md
+      reliability: auto            # lockstep: reliable, realtime: best_effort; see docs/ros.md
       depth: 10
     diagnostics_period_s: 1.0
     progress_period_s: 0.5
