@@ -397,8 +397,8 @@ class BridgeNode(Node):
         self._ls_published = False
         self.cmd_stamp = -1
         self.hv_stamp = -1
-        self.sr_stamp = -1
-        self.sr_load = 0.0
+        self.cmd_load = 0.0
+        self._load_override = False
         self.last_load = math.nan
         self._cmd_torque = 0.0
         self.recorder_progress = -1
@@ -651,7 +651,6 @@ class BridgeNode(Node):
         self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
         self.loop = rc.FastLoop(self, housekeeping_s=0.01)
         self.r_wrench = rc.WrenchStampedReader()
-        self.r_v3 = rc.Vector3StampedReader()
         self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
         self.hv = (0.0, 0.0, 0.0, 0.0)
         self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
@@ -671,9 +670,9 @@ class BridgeNode(Node):
                                            rc.qos("reliable", 1, "transient_local"))
         self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
         self.m_clock = rc.clock_layout().buffer()
-        # lockstep: the speed reference carries the load the controller assumes (y): the
-        # dynamometer must apply the same one in the same period
-        self.sub_sr = (self.loop.subscribe(V3, rc.SPEED_REFERENCE, self._on_sr, rc.COMMAND_QOS)
+        # lockstep: the controller must be there (its speed reference: a peer check only)
+        self.sub_sr = (self.create_subscription(V3, rc.SPEED_REFERENCE, lambda m: None,
+                                                rc.COMMAND_QOS, raw=True)
                        if self.lockstep else None)
         self.safety_services = [
             self.create_service(Trigger, name, fn)
@@ -708,7 +707,7 @@ class BridgeNode(Node):
 
     def _on_torque(self, data: bytes, info: dict | None) -> None:
         try:
-            _, _, torque = self.r_wrench.read(data)
+            _, force, torque = self.r_wrench.read(data)
             tz = float(torque[2])
         except Exception:  # noqa: BLE001 - a malformed message is counted, never fatal
             self.bad_messages += 1
@@ -716,6 +715,7 @@ class BridgeNode(Node):
         self.commands += 1
         if self.lockstep:            # applied with its harmonic voltages by the loop
             self._cmd_torque = tz
+            self.cmd_load = float(force[2])  # the load the command assumes (motor side)
             self.cmd_stamp = rc.read_stamp_ns(data)
             return
         t_rx = time.monotonic()
@@ -753,15 +753,6 @@ class BridgeNode(Node):
     def _on_recorder(self, data: bytes, info: dict | None) -> None:
         self.recorder_ready = True
         self.recorder_progress = max(self.recorder_progress, rc.read_stamp_ns(data))
-
-    def _on_sr(self, data: bytes, info: dict | None) -> None:
-        try:
-            stamp, vec = self.r_v3.read(data)
-        except Exception:  # noqa: BLE001
-            self.bad_messages += 1
-            return
-        if stamp >= self.sr_stamp:
-            self.sr_stamp, self.sr_load = stamp, float(vec[1])
 
     def _now(self) -> float:
         """The steady clock of the safety logic [s]: simulated in lockstep."""
@@ -1190,8 +1181,8 @@ class BridgeNode(Node):
         """Tick the emulator one period per answer of the controller (simulated clock).
 
         Period k: the state set stamped ``(k+1)·T`` (sim time, the plant node's convention)
-        is published with ``/clock``; once the controller's torque, harmonic voltages and
-        speed reference stamped so have arrived (and the load its reference assumes), the
+        is published with ``/clock``; once the controller's torque and harmonic voltages
+        stamped so have arrived (and the load the torque command assumes, its force.z), the
         command goes into the core at the simulated time, the clock advances one period and
         the emulator ticks: the host frames due go out on the bus, the emulated MC and dyno
         decode and apply them, the plant advances, the feedback frames come back through the
@@ -1294,20 +1285,18 @@ class BridgeNode(Node):
             self.loop.housekeeping()
 
     def _ls_wait_answer(self, stamp: int) -> None:
-        """Lockstep: spin until torque, harmonic voltages and speed reference stamped
-        ``stamp`` are in, and the load they assume has arrived; re-publish the set every
-        100 ms meanwhile (a best-effort state lost on the way is not a dead controller)."""
+        """Lockstep: spin until torque and harmonic voltages stamped ``stamp`` are in, and the
+        load the torque command assumes has arrived; re-publish the set every 100 ms
+        meanwhile (a best-effort state lost on the way is not a dead controller)."""
         loop = self.loop
         t0 = time.monotonic_ns()
         deadline = t0 + int(self.lockstep_timeout * NS)
         resend = t0 + 100_000_000
-        while not (self.cmd_stamp == stamp and self.hv_stamp == stamp
-                   and self.sr_stamp == stamp):
+        while not (self.cmd_stamp == stamp and self.hv_stamp == stamp):
             now = time.monotonic_ns()
             if now >= deadline:
                 missing = [n for n, st in (("motor_torque", self.cmd_stamp),
-                                           ("harmonic_voltage", self.hv_stamp),
-                                           ("speed_reference", self.sr_stamp)) if st != stamp]
+                                           ("harmonic_voltage", self.hv_stamp)) if st != stamp]
                 raise LockstepTimeout(
                     f"no answer to the state at t = {stamp / NS:.6f} s on "
                     f"{', '.join(missing)} within lockstep_timeout_s = "
@@ -1320,12 +1309,23 @@ class BridgeNode(Node):
                 self.republished += 1
                 self._publish_set(resend=True)
             loop.spin_once(min(deadline - now, 20_000_000))
-        # the load message ahead of the reference that announces it (another topic: it may
-        # come a little later)
-        end = time.monotonic() + 1.0
-        while (abs(self.last_load - self.sr_load) > 1e-9 * max(1.0, abs(self.sr_load))
-               and time.monotonic() < end and not self.stop):
-            loop.spin_once(5_000_000)
+        # the load message ahead of the command that announces it (another topic: it may come
+        # a little later)
+        def differ() -> bool:
+            return abs(self.last_load - self.cmd_load) > 1e-9 * max(1.0, abs(self.cmd_load))
+
+        if not differ():
+            self._load_override = False
+        elif not self._load_override:     # a lasting disagreement is waited for once
+            end = time.monotonic() + 1.0
+            while differ() and time.monotonic() < end and not self.stop:
+                loop.spin_once(5_000_000)
+            if differ():
+                self._load_override = True
+                self.get_logger().warning(
+                    f"t = {stamp / NS:.4f} s: /ieds/bench/load_torque ({self.last_load} N·m) "
+                    f"disagrees with the load the command assumes ({self.cmd_load} N·m): "
+                    f"applying load_torque")
         self.lockstep_wait.add(time.monotonic_ns() - t0)
 
     def _ls_wait_recorder(self, stamp: int) -> None:

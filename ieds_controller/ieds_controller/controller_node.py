@@ -5,12 +5,12 @@ Per state (``/ieds/drivetrain/joint_states``, ``/ieds/motor/harmonic_current`` a
 scenario time, runs one controller step and answers, all stamped t_k, in this order:
 
 1. ``/ieds/bench/load_torque`` (only when the scenario's load changes: the dynamometer command),
-2. ``/ieds/command/speed_reference`` (x = speed reference, y = scenario load),
-3. ``/ieds/command/harmonic_voltage``,
-4. ``/ieds/command/motor_torque`` (torque.z = T_ref, force.x = T_target, force.y = PD
-   correction).
-
-(In real time 3 and 4 go first: they are what the plant applies at its next tick.)
+2. ``/ieds/command/harmonic_voltage``,
+3. ``/ieds/command/motor_torque`` (torque.z = T_ref, force.x = T_target, force.y = PD
+   correction, force.z = the scenario load the command assumes: the plant's trigger, and in
+   lockstep its check that the dynamometer load of this period has arrived),
+4. ``/ieds/command/speed_reference`` (x = speed reference, y = scenario load; recorded, nobody
+   waits for it: one message less on the loop's critical path).
 
 The control law is all in :mod:`ieds_controller.pdhci`; the node translates and keeps time.
 Scenario time is the stamp itself in lockstep (``use_sim_time``: plant time, 0 at the plant's
@@ -320,12 +320,10 @@ class ControllerNode(Node):
             t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq, self.w_v)
         if sat_t:
             self.sat_torque += 1
-        # answer. Lockstep: load (on change), speed reference, harmonic voltage, torque (the
-        # plant's trigger) -- the load ahead of the reference that announces it. Real time:
-        # what the plant applies at its next tick first (voltage, torque), then the rest.
-        if self.sim_time:
-            self._send_load(st, load)
-            self._send_sr(st, ref, load)
+        # answer: the load (on change) ahead of the command that announces it (force.z), then
+        # what the plant applies (voltage, torque: its trigger), then the speed reference
+        # (recorded, not waited for)
+        self._send_load(st, load)
         m = self.m_hv
         m.set_stamp(st)
         m["position"][:] = hv
@@ -333,12 +331,10 @@ class ControllerNode(Node):
         m = self.m_tq
         m.set_stamp(st)
         f = m["force"]
-        f[0], f[1] = t_tgt, corr
+        f[0], f[1], f[2] = t_tgt, corr, load
         m["torque"][2] = t_ref
         self.pub_tq.publish(m.tobytes())
-        if not self.sim_time:
-            self._send_load(st, load)
-            self._send_sr(st, ref, load)
+        self._send_sr(st, ref, load)
         self.commands += 1
         self.t_ref = t_ref
         self.compute.add(time.perf_counter_ns() - c0)

@@ -333,6 +333,8 @@ class PlantNode(Node):
         self.r_vec = rc.Vector3StampedReader()
         self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
         self.cmd_torque = 0.0
+        self.cmd_load = 0.0
+        self._load_override = False
         self.cmd_stamp = -1
         self.cmd_rx_ns = 0
         self.cmd_count = 0
@@ -378,6 +380,7 @@ class PlantNode(Node):
             self.bad_messages += 1
             return
         self.cmd_torque = tz
+        self.cmd_load = float(force[2])      # the load the command assumes (motor side)
         self.cmd_stamp = stamp
         self.cmd_rx_ns = time.monotonic_ns()
         self.cmd_count += 1
@@ -605,18 +608,18 @@ class PlantNode(Node):
               flush=True)
 
     def _wait_answer(self, t_ns: int) -> None:
-        """Lockstep: spin until the three answers stamped t_ns are in (or time out)."""
+        """Lockstep: spin until the torque and harmonic voltages stamped t_ns are in (or time
+        out)."""
         loop = self.loop
         t0 = time.monotonic_ns()
         deadline = t0 + int(self.lockstep_timeout * NS)
         warned = False
         first = True
-        while not (self.cmd_stamp == t_ns and self.hv_stamp == t_ns and self.sr_stamp == t_ns):
+        while not (self.cmd_stamp == t_ns and self.hv_stamp == t_ns):
             now = time.monotonic_ns()
             if now >= deadline:
                 missing = [name for name, st in (("motor_torque", self.cmd_stamp),
-                                                 ("harmonic_voltage", self.hv_stamp),
-                                                 ("speed_reference", self.sr_stamp))
+                                                 ("harmonic_voltage", self.hv_stamp))
                            if st != t_ns]
                 raise LockstepTimeout(
                     f"lockstep: no answer to the state at t = {t_ns / NS:.6f} s on "
@@ -634,22 +637,31 @@ class PlantNode(Node):
         self.lockstep_wait.add(time.monotonic_ns() - t0)
 
     def _sync_load(self, t_ns: int) -> None:
-        """Lockstep: make sure the load change the scenario announced has arrived."""
+        """Lockstep: make sure the load the command assumes (its force.z: the scenario's load,
+        sent on /ieds/bench/load_torque ahead of it when it changes) has arrived. A lasting
+        disagreement (an operator override) is warned about once and not waited for again."""
         self._update_load(t_ns)
-        if abs(self.load - self.sr_load) <= 1e-9 * max(1.0, abs(self.sr_load)):
+
+        def agree() -> bool:
+            return abs(self.load - self.cmd_load) <= 1e-9 * max(1.0, abs(self.cmd_load))
+
+        if agree():
+            self._load_override = False
+            return
+        if self._load_override:
             return
         end = time.monotonic() + self.load_sync_timeout
         while time.monotonic() < end and not self.stop:
             self.loop.spin_once(int(0.005 * NS))
             self._update_load(t_ns)
-            if abs(self.load - self.sr_load) <= 1e-9 * max(1.0, abs(self.sr_load)):
+            if agree():
                 return
-        if not getattr(self, "_load_warned", False):
-            self._load_warned = True
-            self.get_logger().warning(
-                f"t = {t_ns / NS:.4f} s: /ieds/bench/load_torque ({self.load} N·m) disagrees "
-                f"with speed_reference.y ({self.sr_load} N·m); applying load_torque "
-                f"(an operator override, or a scenario publisher that skipped a change)")
+        self._load_override = True
+        self.get_logger().warning(
+            f"t = {t_ns / NS:.4f} s: /ieds/bench/load_torque ({self.load} N·m) disagrees with "
+            f"the load the command assumes (motor_torque force.z = {self.cmd_load} N·m); "
+            f"applying load_torque (an operator override, or a publisher that skipped a "
+            f"change)")
 
     def _wait_recorder(self, t_ns: int) -> None:
         """Lockstep flow control: stay within recorder_window_periods of the recorder."""
