@@ -239,10 +239,10 @@ class ControllerNode(Node):
         # current_dq is the plant's last message of a state: the trigger
         self.sub_dq = self.loop.subscribe(Vector3Stamped, rc.CURRENT_DQ, self._on_dq,
                                           state_qos, trigger=True)
-        # the time source's /clock subscription (use_sim_time) is served in the hot loop too
-        for sub in self.subscriptions:
-            if sub.topic_name == rc.CLOCK and sub.handle.pointer not in self.loop._handlers:
-                self.loop.add(sub, lambda m, i, s=sub: s.callback(m))
+        # the time source's /clock subscription (use_sim_time) stays off the hot loop: scenario
+        # time is the state's stamp and nothing here reads the ROS clock, so housekeeping
+        # (after the answer, at most every 50 ms, keep-last 1) keeps it current -- one typed
+        # take and callback less on every period's critical path
 
     def _on_js(self, data: bytes, info: dict | None) -> None:
         try:
