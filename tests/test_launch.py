@@ -92,6 +92,44 @@ def test_options_become_node_parameters() -> None:
             run_options(bad, prof)
 
 
+def test_cpu_pins_put_the_loop_ends_on_cpus_of_their_own(tmp_path, monkeypatch) -> None:
+    from ieds_bench_bridge.launch import Launcher
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3, 1, 6})
+    prof = load_profile("sim")
+
+    def envs(**kw):
+        lau = Launcher(prof, RunOptions(record="/tmp/x", **kw), tmp_path, env={})
+        return {n.name: lau.node_env(n).get("IEDS_CPU_AFFINITY") for n in prof.nodes}
+
+    pinned = {"plant_node": "1", "controller_node": "3", "recorder_node": None}
+    assert envs(mode="lockstep") == pinned                      # auto: on in lockstep
+    assert envs(mode="realtime") == dict.fromkeys(pinned)       # auto: off in real time
+    assert envs(mode="realtime", pin_cpus="on") == pinned
+    assert envs(mode="lockstep", pin_cpus="off") == dict.fromkeys(pinned)
+    simcan = load_profile("sim-can")
+    lau = Launcher(simcan, RunOptions(mode="lockstep"), tmp_path, env={})
+    assert lau.cpu_pins() == {"bridge_node": 1, "controller_node": 3}
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert envs(mode="lockstep") == dict.fromkeys(pinned)       # one CPU: no pins
+    with pytest.raises(LaunchError, match="--pin-cpus"):
+        Launcher(prof, RunOptions(pin_cpus="yes"), tmp_path, env={}).cpu_pins()
+
+
+def test_apply_cpu_affinity_pins_or_warns(capsys) -> None:
+    from ieds_plant.ros_common import apply_cpu_affinity
+
+    before = os.sched_getaffinity(0)
+    try:
+        one = min(before)
+        assert apply_cpu_affinity(str(one)) == {one} and os.sched_getaffinity(0) == {one}
+        assert apply_cpu_affinity("") == set()
+        assert apply_cpu_affinity("x,1") == set()
+        assert "IEDS_CPU_AFFINITY='x,1' not applied" in capsys.readouterr().err
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 # --- the ROS launch file against the profile (launch / launch_ros stubbed) --------------------
 
 class _Action:

@@ -201,6 +201,7 @@ class RunOptions:
     record: str | None = None          # bag directory (absolute path) or None
     parameter_set: str | None = None
     rt_priority: int = 0               # SCHED_FIFO priority of the nodes (0: normal)
+    pin_cpus: str = "auto"             # auto (lockstep: on) | on | off: see Launcher.cpu_pins
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # node -> {param: value}
 
     def conditions(self) -> dict[str, bool]:
@@ -548,15 +549,45 @@ class Launcher:
             files.append(path)
         return files
 
+    def cpu_pins(self) -> dict[str, int]:
+        """Node name -> CPU: the loop's two ends on CPUs of their own.
+
+        ``--pin-cpus on`` (``auto``: in lockstep) puts the primary (plant or bridge) on the
+        first CPU this process may use and the controller on the second; the others (the
+        recorder) stay free. Measured on this 2-core machine, lockstep 1 730-1 960 -> 3 180-
+        3 250 steps/s: unpinned, the scheduler kept moving the two threads that hand the
+        loop to each other (and stacking them on one core). In real time the effect was
+        within the noise (deadline misses 0.45 / 0.85 % pinned, 0.90 / 0.34 % not), so
+        ``auto`` leaves it off there. No pins with fewer than two CPUs."""
+        pin = self.opts.pin_cpus
+        if pin not in ("auto", "on", "off"):
+            raise LaunchError(f"--pin-cpus must be auto, on or off, got {pin!r}")
+        if pin == "off" or (pin == "auto" and self.opts.mode != "lockstep"):
+            return {}
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            return {}
+        out = {self.profile.primary: cpus[0]}
+        for n in self.profile.nodes:
+            if n.executable == "controller_node":
+                out[n.name] = cpus[1]
+        return out
+
     def node_env(self, spec: NodeSpec) -> dict[str, str]:
         """The node's environment: with ``--rt-priority N`` the primary runs at N, the
-        recorder (buffered, not on the loop's path) at N - 10, the others at N - 1."""
+        recorder (buffered, not on the loop's path) at N - 10, the others at N - 1; CPU pins
+        from :meth:`cpu_pins` (``IEDS_CPU_AFFINITY``)."""
         env = dict(self.env)
         n = int(self.opts.rt_priority or 0)
         if n > 0:
             off = 0 if spec.name == self.profile.primary else (
                 10 if spec.executable == "recorder_node" else 1)
             env["IEDS_RT_PRIORITY"] = str(max(1, n - off))
+        cpu = self.cpu_pins().get(spec.name)
+        if cpu is not None:
+            env["IEDS_CPU_AFFINITY"] = str(cpu)
+        else:
+            env.pop("IEDS_CPU_AFFINITY", None)
         return env
 
     # -- run --

@@ -583,6 +583,26 @@ MAX_WAIT_NS = 50_000_000
 
 
 RT_PRIORITY_ENV = "IEDS_RT_PRIORITY"
+CPU_AFFINITY_ENV = "IEDS_CPU_AFFINITY"
+
+
+def apply_cpu_affinity(cpus: str | None = None) -> set[int]:
+    """Pin this process to ``cpus`` (``"0"``, ``"1,3"``; default: ``$IEDS_CPU_AFFINITY``).
+
+    Called before rclpy creates its threads, so the DDS threads inherit it. Empty = leave the
+    affinity. Returns the CPUs applied (empty if none or refused: a warning on stderr).
+    """
+    spec = os.environ.get(CPU_AFFINITY_ENV, "") if cpus is None else cpus
+    if not spec.strip():
+        return set()
+    try:
+        want = {int(c) for c in spec.split(",") if c.strip()}
+        os.sched_setaffinity(0, want)
+    except (ValueError, OSError) as exc:
+        print(f"[WARN] {CPU_AFFINITY_ENV}={spec!r} not applied ({exc}); not pinned",
+              file=sys.stderr)
+        return set()
+    return want
 
 
 def apply_rt_priority(priority: int | None = None) -> int:
@@ -615,8 +635,9 @@ def apply_rt_priority(priority: int | None = None) -> int:
 
 def init_ros(args: Sequence[str] | None = None) -> None:
     """``rclpy.init`` without rclpy's signal handlers (see :class:`StopFlag`), after
-    :func:`apply_rt_priority`."""
+    :func:`apply_cpu_affinity` and :func:`apply_rt_priority`."""
     ensure_local_discovery()
+    apply_cpu_affinity()
     apply_rt_priority()
     rclpy.init(args=list(args) if args is not None else sys.argv,
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

@@ -11,7 +11,9 @@ All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALH
 - ``ros_lockstep_steps_per_s``: plant + PD-HCI controller nodes in lockstep (steady scenario),
   loop rate measured by the plant; ``ros_lockstep_vs_pingpong`` is its ratio to the ping-pong
   rate (target >= 0.5) and ``ros_lockstep_recorded_steps_per_s`` the same with the recorder
-  (lossless flow control).
+  (lossless flow control). Lockstep runs as ``ieds launch`` runs it: plant and controller
+  pinned to CPUs of their own (``--pin-cpus auto``), so the ping-pong peers of the ratio are
+  pinned the same way (like with like); ``..._unpinned_...`` are one round of each unpinned.
 - ``ros_realtime_deadline_miss_pct`` and ``ros_command_age_p99_ms``: 60 s at 1 kHz in real time
   with the recorder on (``quick``: 5 s); ``ros_realtime_recorder_lost`` counts messages the
   recorder missed.
@@ -47,16 +49,22 @@ def _env(domain: int | None = None) -> dict[str, str]:
 
 
 def pingpong(variant: str, n: int, reliability: str = "reliable",
-             env: dict[str, str] | None = None, timeout_s: float = 120.0) -> float:
-    """Round trips per second of one ping-pong variant (two fresh processes)."""
+             env: dict[str, str] | None = None, timeout_s: float = 120.0,
+             pin: bool = False) -> float:
+    """Round trips per second of one ping-pong variant (two fresh processes; ``pin``: ping
+    and pong on the first two CPUs, as ``ieds launch`` pins plant and controller)."""
     env = env or _env()
+    ping_env, pong_env = dict(env), dict(env)
+    cpus = sorted(os.sched_getaffinity(0))
+    if pin and len(cpus) >= 2:
+        ping_env["IEDS_CPU_AFFINITY"], pong_env["IEDS_CPU_AFFINITY"] = str(cpus[0]), str(cpus[1])
     base = [sys.executable, "-m", "ieds_plant.ros_common", "pingpong"]
     args = [variant, str(n), reliability, str(timeout_s)]
-    pong = subprocess.Popen(base + ["pong"] + args, env=env, stdout=subprocess.DEVNULL,
+    pong = subprocess.Popen(base + ["pong"] + args, env=pong_env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
-        out = subprocess.run(base + ["ping"] + args, env=env, capture_output=True, text=True,
-                             timeout=timeout_s + 30)
+        out = subprocess.run(base + ["ping"] + args, env=ping_env, capture_output=True,
+                             text=True, timeout=timeout_s + 30)
     finally:
         try:
             pong.wait(timeout=10)
@@ -79,14 +87,15 @@ def fifo_allowed() -> bool:
 
 
 def lockstep(duration_s: float, record: bool, env: dict[str, str],
-             controller: str = "pd-hci", rt_priority: int = 0) -> dict[str, Any]:
+             controller: str = "pd-hci", rt_priority: int = 0,
+             pin_cpus: str = "auto") -> dict[str, Any]:
     """Plant summary of a lockstep run of the steady scenario (optionally recorded)."""
     tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-"))
     try:
         opts = RunOptions(scenario="steady_3000rpm_40Nm", controller=controller,
                           mode="lockstep", duration_s=duration_s,
                           record=str(tmp / "bag") if record else None,
-                          rt_priority=rt_priority)
+                          rt_priority=rt_priority, pin_cpus=pin_cpus)
         res = launch("sim", opts, tmp / "logs", env=env, progress=False,
                      timeout_s=120 + 20 * duration_s)
         if res.returncode != 0:
@@ -166,7 +175,7 @@ def run(quick: bool) -> dict[str, float]:
     res: dict[str, float] = {"ros_rt_priority": float(prio)}
     pps, lss, ratios = [], [], []
     for _ in range(2 if quick else 3):
-        pp = pingpong("raw", n, env=pp_env)
+        pp = pingpong("raw", n, env=pp_env, pin=True)
         ls = float(lockstep(2.0 if quick else 4.0, False, env, rt_priority=prio)
                    .get("steps_per_s") or 0.0)
         pps.append(pp)
@@ -175,6 +184,10 @@ def run(quick: bool) -> dict[str, float]:
     res["ros_pingpong_round_trips_per_s"] = statistics.median(pps)
     res["ros_lockstep_steps_per_s"] = statistics.median(lss)
     res["ros_lockstep_vs_pingpong"] = statistics.median(ratios)
+    res["ros_pingpong_unpinned_round_trips_per_s"] = pingpong("raw", n, env=pp_env)
+    res["ros_lockstep_unpinned_steps_per_s"] = float(
+        lockstep(2.0 if quick else 4.0, False, env, rt_priority=prio, pin_cpus="off")
+        .get("steps_per_s") or 0.0)
     res["ros_pingpong_typed_round_trips_per_s"] = pingpong("typed", n, env=pp_env)
     res["ros_pingpong_executor_round_trips_per_s"] = pingpong("executor", n // 2, env=pp_env)
     res["ros_pingpong_best_effort_round_trips_per_s"] = pingpong("raw", n, "best_effort",

@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the nodes under SCHED_FIFO priority N (1-99; needs root or "
                         "CAP_SYS_NICE; 0 = normal scheduler, the default)")
+    p.add_argument("--pin-cpus", default="auto", choices=("auto", "on", "off"),
+                   help="put the plant (or bridge) and the controller on CPUs of their own "
+                        "(auto: in lockstep, where it is 1.7x faster on 2 cores)")
     p.add_argument("--set", action="append", default=[], metavar="NODE:PARAM=VALUE",
                    help="extra parameter override, e.g. plant_node:fallback=hold (repeatable)")
     p.add_argument("--log-dir", default=None,
@@ -84,7 +87,8 @@ def main(args: argparse.Namespace) -> int:
     opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
                       rate_hz=args.rate, duration_s=args.duration,
                       record=str(bag) if bag else None, parameter_set=args.parameter_set,
-                      rt_priority=args.rt_priority, extra=_parse_set(args.set))
+                      rt_priority=args.rt_priority, pin_cpus=args.pin_cpus,
+                      extra=_parse_set(args.set))
     if args.log_dir:
         log_dir = Path(args.log_dir)
     elif bag is not None:
