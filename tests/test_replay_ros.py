@@ -123,10 +123,17 @@ class Listener:
             time.sleep(0.02)
         return False
 
-    def publisher_qos(self, topic: str):
-        infos = [i for i in self.node.get_publishers_info_by_topic(topic)
-                 if i.node_name == "ieds_replay"]
-        return infos[0].qos_profile if infos else None
+    def publisher_qos(self, topic: str, wait_s: float = 0.0):
+        """The replay node's offered QoS on ``topic`` (None if it has no publisher there).
+        ``wait_s``: poll that long -- the graph learns a participant's node names a little
+        after its endpoints, so a loaded machine can deliver messages before the name."""
+        end = time.monotonic() + wait_s
+        while True:
+            infos = [i for i in self.node.get_publishers_info_by_topic(topic)
+                     if i.node_name == "ieds_replay"]
+            if infos or time.monotonic() >= end:
+                return infos[0].qos_profile if infos else None
+            time.sleep(0.05)
 
     def close(self) -> None:
         self.running = False
@@ -188,7 +195,8 @@ def test_recorded_qos_and_rate_zero(bag):
         p = _player(path, domain, "--rate", "1", "--loop", "--topics", T.JOINT_STATES,
                     T.MOTOR_TORQUE, "--wait-subscribers", "10")
         assert lis.wait(lambda: len(lis.got[T.JOINT_STATES]) > 5, 20.0), p.stderr
-        q_js, q_mt = lis.publisher_qos(T.JOINT_STATES), lis.publisher_qos(T.MOTOR_TORQUE)
+        q_js = lis.publisher_qos(T.JOINT_STATES, wait_s=5.0)
+        q_mt = lis.publisher_qos(T.MOTOR_TORQUE, wait_s=5.0)
         assert q_js.reliability == ReliabilityPolicy.BEST_EFFORT  # as recorded
         assert q_mt.reliability == ReliabilityPolicy.RELIABLE  # contract default, as recorded
         assert q_js.durability == DurabilityPolicy.VOLATILE
