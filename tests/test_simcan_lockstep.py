@@ -89,3 +89,14 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
                 "settling_time_torque_s", "settling_time_speed_s", "peak_half_shaft_torque_nm"):
         assert math.isfinite(got[key]), key
         assert abs(got[key] - ref[key]) <= 0.10 * abs(ref[key]), (key, got[key], ref[key])
+
+
+@pytest.mark.ros
+def test_sim_can_lockstep_refuses_feedback_slower_than_a_period(tmp_path) -> None:
+    p = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", "sim-can",
+                        "--no-progress", "--scenario", "steady_3000rpm_40Nm", "--duration",
+                        "0.2", "--set", "bridge_node:emulator.latency_ms=2",
+                        "--log-dir", str(tmp_path)],
+                       env=_env(), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr[-2000:]
+    assert "latency + jitter = 2.000 ms must stay below the loop period" in p.stderr

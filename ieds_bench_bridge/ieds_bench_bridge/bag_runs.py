@@ -52,6 +52,11 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
         raise BagError(f"bag {path}: no joint states")
     t_s = np.asarray(t)
     order = np.argsort(t_s, kind="stable")
+    # one sample per stamp: a lockstep bridge re-sends a state set (same stamp) when the
+    # controller is slow to answer; the first copy is the one answered
+    keep = np.ones(len(order), dtype=bool)
+    keep[1:] = np.diff(t_s[order]) != 0
+    order = order[keep]
     t_s = t_s[order]
     velocity = np.asarray(vel)[order]
     effort = np.asarray(eff)[order]

@@ -187,7 +187,7 @@ class StampSmoother:
         self.resync_ns = int(resync_periods * period_ns)
         self.last: int | None = None
         self.resyncs = 0
-        self.correction = rc.RingStats(65536)     # receive time - stamp [ns]
+        self.correction = rc.RingStats()     # receive time - stamp [ns]
 
     def update(self, host_ns: int, periods: int = 1) -> int:
         """The stamp of a sample received at ``host_ns``, ``periods`` after the previous one
@@ -244,6 +244,7 @@ class SharedBusHost:
         self.bus = bus
         self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
         self.listener = FrameListener(self.codec, core, on_frame=on_frame, clock=clock)
+        self.clock = clock
         self.log_path = log_path
         self.log = CanLog(log_path) if log_path is not None else None
         self.sent: dict[str, int] = dict.fromkeys(core.config.host_cycle_times_s, 0)
@@ -292,7 +293,7 @@ class SharedBusHost:
     def recover(self) -> None:
         """Explicit recovery after bus-off."""
         self.codec.reset()
-        self.core.on_bus_recovered(time.monotonic())
+        self.core.on_bus_recovered(self.clock())
 
     def stats(self) -> dict[str, Any]:
         """Counters with the keys of :meth:`BenchBus.stats`."""
@@ -320,7 +321,7 @@ class TimedCore(BridgeCore):
 
     def __init__(self, config: Any) -> None:
         super().__init__(config)
-        self.latency = rc.RingStats(65536)
+        self.latency = rc.RingStats()
         self._pending_ns = 0
 
     def on_command(self, torque_nm: float, harmonic_v4: Sequence[float] | None,
@@ -373,8 +374,8 @@ class BridgeNode(Node):
         self._mono_to_wall_ns = time.time_ns() - time.monotonic_ns()
         self.sets = 0
         self.incomplete_sets = 0
-        self.hw_delay = rc.RingStats(65536)
-        self.cmd_gap = rc.RingStats(65536)
+        self.hw_delay = rc.RingStats()
+        self.cmd_gap = rc.RingStats()
         self._last_cmd_rx = 0.0
         self.loop_gap_max_s = 0.0
         self.publish_errors = 0
@@ -392,9 +393,10 @@ class BridgeNode(Node):
         self.events: list[str] = []
         # lockstep: simulated steady clock [s], the stamp of the state set being published
         # [ns], the answers that arrived for it
-        self._vnow = time.monotonic()
+        self._vnow = 1000.0 if self.lockstep else time.monotonic()
         self._ls_stamp = 0
         self._ls_published = False
+        self._ls_feedback_lag = 0.0
         self.cmd_stamp = -1
         self.hv_stamp = -1
         self.cmd_load = 0.0
@@ -404,7 +406,7 @@ class BridgeNode(Node):
         self.recorder_progress = -1
         self.recorder_waits = 0
         self.republished = 0
-        self.lockstep_wait = rc.RingStats(65536)
+        self.lockstep_wait = rc.RingStats()
         self.steps = 0
 
     # ---- parameters ----------------------------------------------------------------------------
@@ -590,6 +592,10 @@ class BridgeNode(Node):
             raise BridgeConfigError(
                 "mode = lockstep needs emulator.enabled = true: a real bench keeps wall-clock "
                 "time (use mode = realtime)")
+        if self.mode == "lockstep" and self.state_reliability != "reliable":
+            raise BridgeConfigError(
+                "mode = lockstep needs reliable state topics (state_qos.reliability: "
+                "reliable): the state the controller answers must arrive")
         if self.mode == "lockstep" and self.bus_thread == "separate":
             raise BridgeConfigError(
                 "mode = lockstep ticks the emulator and the host side in this node's loop: "
@@ -662,7 +668,6 @@ class BridgeNode(Node):
                                           rc.COMMAND_QOS)
         self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
                                             rc.COMMAND_QOS)
-        from geometry_msgs.msg import Vector3Stamped as V3
         from rosgraph_msgs.msg import Clock
 
         # the recorder's progress (its newest stamp): start hand-shake, lockstep flow control
@@ -670,10 +675,7 @@ class BridgeNode(Node):
                                            rc.qos("reliable", 1, "transient_local"))
         self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
         self.m_clock = rc.clock_layout().buffer()
-        # lockstep: the controller must be there (its speed reference: a peer check only)
-        self.sub_sr = (self.create_subscription(V3, rc.SPEED_REFERENCE, lambda m: None,
-                                                rc.COMMAND_QOS, raw=True)
-                       if self.lockstep else None)
+
         self.safety_services = [
             self.create_service(Trigger, name, fn)
             for name, fn in (("~/arm", self._srv_arm), ("~/disarm", self._srv_disarm),
@@ -696,7 +698,7 @@ class BridgeNode(Node):
 
     # ---- commands in ---------------------------------------------------------------------------
     def _report_refusal(self, result: Any) -> None:
-        now = time.monotonic()
+        now = self._now()
         key = result.reason or "; ".join(result.clamped)
         kind = "refused" if not result.accepted else "clamped"
         last = self.refused_logged.get(kind, 0.0)
@@ -720,7 +722,7 @@ class BridgeNode(Node):
             return
         t_rx = time.monotonic()
         if self._last_cmd_rx:
-            self.cmd_gap.add(t_rx - self._last_cmd_rx)
+            self.cmd_gap.add((t_rx - self._last_cmd_rx) * NS)
         self._last_cmd_rx = t_rx
         result = self.core.on_command(tz, self.hv, time.monotonic())
         if self.command_stamps is not None and result.reaches_bus:
@@ -838,7 +840,7 @@ class BridgeNode(Node):
             if len(self._set_seen) == len(self._set_names):
                 self._publish_set()
         elif name == "MC_PhaseCurrent":
-            self._publish_abc(wall_ns)
+            self._publish_abc(self._ls_stamp if self.lockstep else wall_ns)
 
     def _publish_abc(self, stamp: int) -> None:
         sig = self.core.latest("MC_PhaseCurrent")
@@ -1006,8 +1008,8 @@ class BridgeNode(Node):
             "stamp_correction_ms_p99": (self.smoother.correction.percentile(99) / 1e6
                                         if self.smoother else 0.0),
             "stamp_resyncs": self.smoother.resyncs if self.smoother else 0,
-            "command_gap_ms_p99": self.cmd_gap.percentile(99) * 1e3,
-            "command_gap_ms_max": self.cmd_gap.max * 1e3,
+            "command_gap_ms_p99": self.cmd_gap.percentile(99) / 1e6,
+            "command_gap_ms_max": self.cmd_gap.max / 1e6,
             "main_loop_gap_ms_max": self.loop_gap_max_s * 1e3,
             "auto_arm": self.auto_arm,
             "mode": self.mode,
@@ -1087,6 +1089,17 @@ class BridgeNode(Node):
                     initial_speed_rad_s=self.emu_speed, initial_load_nm=self.emu_load,
                     road_load=self.emu_road, host=host, clock=clock)
                 self.emulator._own_bus = True
+                if self.lockstep:
+                    cfg, period = self.emulator.config, self.emulator.period_s
+                    lag = cfg.latency_s + cfg.jitter_s
+                    if lag >= 0.999 * period:
+                        raise BridgeConfigError(
+                            f"mode = lockstep: emulator feedback latency + jitter = "
+                            f"{lag * 1e3:.3f} ms must stay below the loop period "
+                            f"({period * 1e3:.3f} ms): a state set must arrive within its "
+                            f"period (longer delays: mode = realtime, or run_closed_loop's "
+                            f"delay_periods)")
+                    self._ls_feedback_lag = lag
             if shared:
                 self.bench = host
             else:
@@ -1194,19 +1207,19 @@ class BridgeNode(Node):
         period_s = emu.period_s
         period_ns = int(round(period_s * NS))
         n_end = int(round(self.duration_s / period_s)) if self.duration_s > 0 else -1
-        self._ls_wait_peers()
-        if self.stop:
-            self.finish("stopped by signal")
-            return EXIT_OK
         loop = self.loop
         k = 0
-        self._ls_stamp = period_ns
-        self._ls_tick()
-        wall0 = time.monotonic()
-        next_diag = wall0 + self.diag_period
-        next_prog = wall0 + (self.progress_period or 1e9)
         reason = "duration reached"
         try:
+            self._ls_wait_peers()
+            if self.stop:
+                self.finish("stopped by signal")
+                return EXIT_OK
+            self._ls_stamp = period_ns
+            self._ls_tick()
+            wall0 = time.monotonic()
+            next_diag = wall0 + self.diag_period
+            next_prog = wall0 + (self.progress_period or 1e9)
             while True:
                 self._ls_wait_answer(self._ls_stamp)
                 if self.stop or not self.context.ok():
@@ -1257,8 +1270,14 @@ class BridgeNode(Node):
         self.pub_clock.publish(m.tobytes())
         self._ls_published = False
         self.emulator.tick(self._vnow)
+        # feedback latency and jitter shorter than a period (checked): the frames reach the
+        # host within the period they sample, in their order
+        lag = self._ls_feedback_lag
+        if lag > 0.0:
+            self.emulator.flush(self._vnow + lag)
         if not self._ls_published and self._set_last is not None:
-            self.incomplete_sets += 1      # a member was lost: the newest values go out
+            self.incomplete_sets += 1      # a member was lost: the newest values go out,
+            self._set_seen.add("MC_CurrentDQ")    # with current_dq (the controller's trigger)
             self._publish_set()
 
     def _ls_wait_peers(self) -> None:
@@ -1268,7 +1287,7 @@ class BridgeNode(Node):
         while not self.stop:
             ok = (self.sub_tq.get_publisher_count() >= 1
                   and self.sub_hv.get_publisher_count() >= 1
-                  and self.sub_sr.get_publisher_count() >= 1
+                  and self.count_publishers(rc.SPEED_REFERENCE) >= 1
                   and self.pub_js.get_subscription_count() >= need_subs
                   and (self.recorder_ready or not self.wait_for_recorder))
             if ok:
@@ -1279,7 +1298,7 @@ class BridgeNode(Node):
                     f" not seen within {max(30.0, self.lockstep_timeout):.0f} s (publishers: "
                     f"motor_torque {self.sub_tq.get_publisher_count()}, harmonic_voltage "
                     f"{self.sub_hv.get_publisher_count()}, speed_reference "
-                    f"{self.sub_sr.get_publisher_count()}; joint_states subscribers "
+                    f"{self.count_publishers(rc.SPEED_REFERENCE)}; joint_states subscribers "
                     f"{self.pub_js.get_subscription_count()}): same ROS_DOMAIN_ID?")
             self.loop.spin_once(int(0.02 * NS))
             self.loop.housekeeping()
@@ -1311,8 +1330,9 @@ class BridgeNode(Node):
             loop.spin_once(min(deadline - now, 20_000_000))
         # the load message ahead of the command that announces it (another topic: it may come
         # a little later)
-        def differ() -> bool:
-            return abs(self.last_load - self.cmd_load) > 1e-9 * max(1.0, abs(self.cmd_load))
+        def differ() -> bool:        # (a load never received -- NaN -- differs too)
+            return not abs(self.last_load - self.cmd_load) <= 1e-9 * max(1.0,
+                                                                         abs(self.cmd_load))
 
         if not differ():
             self._load_override = False
@@ -1379,6 +1399,8 @@ class BridgeNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``bridge_node`` (``--ros-args --params-file bridge_node.yaml``)."""
+    import gc
+
     rc.init_ros(argv if argv is not None else sys.argv)
     stop = rc.StopFlag()
     node = None
@@ -1386,6 +1408,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = BridgeNode(stop)
         node.start()
+        gc.collect()                 # as rc.run_node_main: start-up objects out of the GC
+        gc.freeze()
         code = node.run()
     except (BridgeConfigError, EmulatorError) as exc:
         print(f"bridge_node: invalid parameters: {exc}", file=sys.stderr, flush=True)

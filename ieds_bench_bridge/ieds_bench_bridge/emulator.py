@@ -1327,7 +1327,7 @@ class _ReferenceBagWriter:
             w.write(T.HARMONIC_VOLTAGE, stamp, T.joint_state_msg(
                 stamp, ("d5", "q5", "d7", "q7"), out_c[3]))
         if T.MOTOR_TORQUE in want:
-            w.write(T.MOTOR_TORQUE, stamp, T.wrench_stamped(stamp, (out_c[1], out_c[2], 0.0),
+            w.write(T.MOTOR_TORQUE, stamp, T.wrench_stamped(stamp, (out_c[1], out_c[2], load),
                                                             (0.0, 0.0, out_c[0])))
         if now_s >= self.next_diag and T.DIAGNOSTICS in want:
             self.next_diag = now_s + 1.0

@@ -625,9 +625,10 @@ def _wait(cond, timeout_s: float = 2.0) -> bool:
     return cond()
 
 
-def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch) -> None:
+@pytest.mark.parametrize("periodic", ["bus", "thread"])
+def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch, periodic) -> None:
     cycles = dict(PROFILE.cycle_times_s, DYN_Command=1.0)     # a 1 s cycle: only events
-    profile = _virtual_profile(cycle_times_s=cycles)
+    profile = _virtual_profile(cycle_times_s=cycles, periodic=periodic)
     emu = Emulator(profile)
     host = BenchBus(profile).start()
     try:
@@ -642,6 +643,11 @@ def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch) -> None:
         core.on_load_torque(40.0, time.monotonic())          # no change: no frame
         time.sleep(0.1)
         assert dyn_frames() == 2
+        assert host.sender.mode == periodic
+        # one sender per message: the alive counter never goes backwards
+        counters = [f.frame.counter for _, f in list(emu.received)
+                    if f.frame.name == "DYN_Command"]
+        assert counters == sorted(counters) and len(set(counters)) == len(counters)
     finally:
         host.stop()
         emu.stop()

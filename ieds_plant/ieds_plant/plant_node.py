@@ -5,12 +5,12 @@ The node translates messages to and from the plant core and paces it; the physic
 
 ``lockstep``
     Publishes ``/clock`` and the states of period k stamped t_k, then waits until the
-    controller's answer stamped t_k has arrived on ``/ieds/command/motor_torque``,
-    ``/ieds/command/harmonic_voltage`` and ``/ieds/command/speed_reference`` (matched on the
-    stamps), applies it for one loop period and publishes period k+1. Deterministic and as fast
-    as the loop allows. The load is the latest ``/ieds/bench/load_torque`` stamped <= t_k; since
-    DDS does not order messages across topics, a load that disagrees with the scenario load the
-    controller reports in ``speed_reference.y`` is waited for (``load_sync_timeout_s``). A
+    controller's answer stamped t_k has arrived on ``/ieds/command/motor_torque`` and
+    ``/ieds/command/harmonic_voltage`` (matched on the stamps), applies it for one loop period
+    and publishes period k+1. Deterministic and as fast as the loop allows. The load is the
+    latest ``/ieds/bench/load_torque`` stamped <= t_k; since DDS does not order messages across
+    topics, a load that disagrees with the one the command assumes (``motor_torque`` force.z)
+    is waited for (``load_sync_timeout_s``). A
     controller that does not answer within ``lockstep_timeout_s`` ends the run with exit code 3.
 ``realtime``
     Paced by the steady clock at 1 / ``solver.loop_period_s``; each period applies the newest
@@ -147,7 +147,8 @@ class PlantNode(Node):
                                   "giving up (exit 3)", lo=0.01, hi=3600.0)
         self.load_sync_timeout = d(self, "load_sync_timeout_s", 0.5,
                                    "lockstep: wait this long for a load_torque message that "
-                                   "agrees with speed_reference.y", lo=0.0, hi=60.0)
+                                   "agrees with the command's load (motor_torque force.z)",
+                                   lo=0.0, hi=60.0)
         self.startup_timeout = d(self, "startup_timeout_s", 30.0,
                                  "wait this long for the controller (and recorder) to appear",
                                  lo=0.1, hi=3600.0)

@@ -321,7 +321,9 @@ class PeriodicSender:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._count_lock = threading.Lock()
-        self._fill_lock = threading.Lock()     # one alive counter per message, two senders
+        self._due_now: set[str] = set()        # thread mode: send at the next pass
+        self._kick = threading.Event()         # ... and wake the send thread for it
+        self._restart_lock = threading.Lock()  # bus mode: one task restart at a time
 
     def _message(self, name: str) -> can.Message:
         spec = self.codec.message(name)
@@ -335,27 +337,38 @@ class PeriodicSender:
         )
 
     def send_now(self, name: str) -> None:
-        """Send ``name`` once now, outside its cycle (cyclic and on change: the content just
-        changed); the cyclic frames go on as scheduled. Errors are counted, never raised."""
+        """Send ``name`` at once and restart its cycle there (cyclic and on change: its
+        content just changed). Each message keeps one sender, so its alive counter never
+        goes backwards on the bus: thread mode hands it to the send thread; bus mode
+        restarts that message's task (python-can sends a new task's first frame at once).
+        Errors are counted, never raised."""
         if name not in self.cycle_times_s or not self.mode:
             return
-        msg = self._message(name)
-        try:
-            self._fill(name, msg)
-            self.bus.send(msg)
-        except Exception as exc:  # noqa: BLE001 - the core hears about it
-            with self._count_lock:
-                self.tx_errors += 1
-                self.last_error = f"{name}: {exc}"
-            if self.on_tx_error is not None:
-                self.on_tx_error(exc)
+        if self.mode == "thread":
+            self._due_now.add(name)
+            self._kick.set()
+            return
+        with self._restart_lock:
+            task = self._tasks.get(name)
+            if task is None:
+                return
+            try:
+                task.stop()
+                thread = getattr(task, "thread", None)
+                if thread is not None and thread is not threading.current_thread():
+                    thread.join(timeout=1.0)
+                self._tasks[name] = self._bus_task(name)
+            except Exception as exc:  # noqa: BLE001 - the core hears about it
+                with self._count_lock:
+                    self.tx_errors += 1
+                    self.last_error = f"{name}: {exc}"
+                if self.on_tx_error is not None:
+                    self.on_tx_error(exc)
 
     def _fill(self, name: str, msg: can.Message) -> None:
         """Put the current content, counter and CRC into ``msg`` (in place)."""
         try:
-            with self._fill_lock:
-                frame = self.codec.encode_frame(name, self.signals_fn(name, self.clock()),
-                                                clamp=True)
+            frame = self.codec.encode_frame(name, self.signals_fn(name, self.clock()), clamp=True)
         except Exception as exc:
             with self._count_lock:
                 self.fill_errors += 1
@@ -387,23 +400,29 @@ class PeriodicSender:
         self._thread.start()
         self.mode = "thread"
 
-    def _start_bus_tasks(self) -> None:
+    def _bus_task(self, name: str) -> can.broadcastmanager.CyclicSendTaskABC:
+        msg = self._message(name)
+
+        def modify(m: can.Message, _name: str = name) -> None:
+            self._fill(_name, m)
+
         with warnings.catch_warnings():
             # socketcan warns that a modifier callback makes it use a thread: that is intended
             warnings.simplefilter("ignore")
-            for name, period in self.cycle_times_s.items():
-                msg = self._message(name)
+            return self.bus.send_periodic(msg, self.cycle_times_s[name],
+                                          modifier_callback=modify)
 
-                def modify(m: can.Message, _name: str = name) -> None:
-                    self._fill(_name, m)
-
-                self._tasks[name] = self.bus.send_periodic(msg, period, modifier_callback=modify)
+    def _start_bus_tasks(self) -> None:
+        for name in self.cycle_times_s:
+            self._tasks[name] = self._bus_task(name)
 
     def _run(self) -> None:
         msgs = {name: self._message(name) for name in self.cycle_times_s}
         next_due = dict.fromkeys(msgs, time.perf_counter())
         while not self._stop.is_set():
             now = time.perf_counter()
+            while self._due_now:                    # on change: now, and the cycle from here
+                next_due[self._due_now.pop()] = now
             for name, msg in msgs.items():
                 if now < next_due[name]:
                     continue
@@ -421,8 +440,9 @@ class PeriodicSender:
                 if next_due[name] <= now:  # late: skip, no burst
                     next_due[name] = now + period
             delay = min(next_due.values()) - time.perf_counter()
-            if delay > 0:
-                self._stop.wait(delay)
+            if delay > 0 and not self._due_now:
+                self._kick.wait(delay)
+                self._kick.clear()
 
     def dead_tasks(self) -> list[str]:
         """Messages whose ``bus`` mode task thread has stopped (a send raised)."""
@@ -449,6 +469,7 @@ class PeriodicSender:
     def stop(self) -> None:
         """Stop sending (idempotent)."""
         self._stop.set()
+        self._kick.set()
         self.stop_tasks()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
