@@ -196,9 +196,11 @@ class Rig:
         return res.success, res.message
 
     def arm(self, torque: float = 0.5) -> None:
-        """Arm with fresh commands flowing (so the watchdog does not trip right away)."""
+        """Arm with fresh commands flowing (so the watchdog does not trip right away): the
+        command must have reached the bridge first (a loaded machine can take > 20 ms)."""
+        n = self.node.commands
         self.command(torque)
-        time.sleep(0.02)
+        assert self.wait(lambda: self.node.commands > n, 2.0), "command never arrived"
         ok, msg = self.call("arm")
         assert ok, msg
 
