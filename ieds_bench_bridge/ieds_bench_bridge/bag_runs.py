@@ -81,9 +81,7 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
     else:                   # a bench bag: the loop-rate signals on the current's time base
         w = ia[names_i[0]]
         tb = np.asarray(w.t, dtype=float)
-        torque_full = np.stack([np.interp(tb, t_s, effort[:, 0]),
-                                np.interp(tb, t_s, velocity[:, 0]),
-                                np.interp(tb, t_s, effort[:, 5])], axis=1)
+        torque_full = _loop_rate_torque(tb, t_s, velocity, effort)
         dt_full = float(w.dt_s)
         t0_full = float(tb[0])
     n_full = min(len(torque_full), len(i_abc_full))
@@ -97,6 +95,15 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
                  i_abc_full=i_abc_full[:n_full], torque_full=torque_full[:n_full],
                  tyre_radius_m=tyre_radius_m, full_t0_s=t0_full)
     return run
+
+
+def _loop_rate_torque(t_full_s: np.ndarray, t_s: np.ndarray, velocity: np.ndarray,
+                      effort: np.ndarray) -> np.ndarray:
+    """(N, 3) Te, motor speed, half-shaft torque of the loop-rate signals, linearly
+    interpolated onto ``t_full_s`` (the ``torque_full`` columns of a SimRun)."""
+    return np.stack([np.interp(t_full_s, t_s, effort[:, 0]),
+                     np.interp(t_full_s, t_s, velocity[:, 0]),
+                     np.interp(t_full_s, t_s, effort[:, 5])], axis=1)
 
 
 def bench_sampled(run: SimRun, current_dt_s: float = 1e-4) -> SimRun:
@@ -118,8 +125,6 @@ def bench_sampled(run: SimRun, current_dt_s: float = 1e-4) -> SimRun:
     t_full = run.t_full_s
     tb = t_full[step - 1::step]
     ia = run.i_abc_full[step - 1::step]
-    torque = np.stack([np.interp(tb, run.t_s, run.effort[:, 0]),
-                       np.interp(tb, run.t_s, run.velocity[:, 0]),
-                       np.interp(tb, run.t_s, run.effort[:, 5])], axis=1)
+    torque = _loop_rate_torque(tb, run.t_s, run.velocity, run.effort)
     return dataclasses.replace(run, batch_dt_s=step * run.batch_dt_s, i_abc_full=ia,
                                torque_full=torque, full_t0_s=float(tb[0]))

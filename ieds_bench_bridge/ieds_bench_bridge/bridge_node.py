@@ -1179,15 +1179,19 @@ class BridgeNode(Node):
             if self.duration_s > 0 and self.run_time_s() >= self.duration_s:
                 reason = "duration reached"
                 break
-            if self.end_on_trip and self.trip_reason is not None and (
-                    self.auto_arm != "always" or self.core.state in (BridgeState.ESTOP,
-                                                                     BridgeState.FAULT)):
-                reason = f"safety trip: {self.trip_reason}"
-                self.finish(reason)
+            if self._trip_ends_run():
+                self.finish(f"safety trip: {self.trip_reason}")
                 return EXIT_TRIP
             loop.housekeeping()
         self.finish(reason)
         return EXIT_OK
+
+    def _trip_ends_run(self) -> bool:
+        """``end_on_trip``: a safety trip after arming ends the run -- unless ``auto_arm:
+        always`` will re-arm (never out of ESTOP or FAULT)."""
+        return self.end_on_trip and self.trip_reason is not None and (
+            self.auto_arm != "always"
+            or self.core.state in (BridgeState.ESTOP, BridgeState.FAULT))
 
     # ---- lockstep (in-process emulator) -------------------------------------------------------
     def _run_lockstep(self) -> int:
@@ -1208,7 +1212,6 @@ class BridgeNode(Node):
         period_ns = int(round(period_s * NS))
         n_end = int(round(self.duration_s / period_s)) if self.duration_s > 0 else -1
         loop = self.loop
-        k = 0
         reason = "duration reached"
         try:
             self._ls_wait_peers()
@@ -1225,20 +1228,16 @@ class BridgeNode(Node):
                 if self.stop or not self.context.ok():
                     reason = "stopped by signal"
                     break
-                if k == n_end:
+                if self.steps == n_end:
                     break
                 now = self._vnow
                 self.core.on_command(self._cmd_torque, self.hv, now)
                 self._serve_safety_services()
                 self._supervise(now)
-                if self.end_on_trip and self.trip_reason is not None and (
-                        self.auto_arm != "always" or self.core.state in (BridgeState.ESTOP,
-                                                                         BridgeState.FAULT)):
-                    reason = f"safety trip: {self.trip_reason}"
-                    self.finish(reason)
+                if self._trip_ends_run():
+                    self.finish(f"safety trip: {self.trip_reason}")
                     return EXIT_TRIP
-                k += 1
-                self.steps = k
+                self.steps += 1
                 self._vnow += period_s
                 self._ls_stamp += period_ns
                 if self.wait_for_recorder:
@@ -1250,7 +1249,7 @@ class BridgeNode(Node):
                     self._diagnose(self._vnow)
                 if wall >= next_prog:
                     next_prog = wall + self.progress_period
-                    self._progress(self.run_time_s(), k / max(wall - wall0, 1e-9))
+                    self._progress(self.run_time_s(), self.steps / max(wall - wall0, 1e-9))
                 loop.housekeeping()
         except LockstepTimeout as exc:
             self.get_logger().error(str(exc))
@@ -1258,6 +1257,7 @@ class BridgeNode(Node):
             self.finish(f"lockstep timeout: {exc}")
             return EXIT_TRIP
         wall = time.monotonic() - wall0
+        k = self.steps
         self.get_logger().info(f"lockstep: {k} periods in {wall:.2f} s = "
                                f"{k / wall if wall > 0 else 0:.0f} periods/s")
         self.finish(reason)
@@ -1330,17 +1330,13 @@ class BridgeNode(Node):
             loop.spin_once(min(deadline - now, 20_000_000))
         # the load message ahead of the command that announces it (another topic: it may come
         # a little later)
-        def differ() -> bool:        # (a load never received -- NaN -- differs too)
-            return not abs(self.last_load - self.cmd_load) <= 1e-9 * max(1.0,
-                                                                         abs(self.cmd_load))
+        def agree() -> bool:          # (a load never received -- NaN -- does not)
+            return rc.loads_agree(self.last_load, self.cmd_load)
 
-        if not differ():
+        if agree():
             self._load_override = False
         elif not self._load_override:     # a lasting disagreement is waited for once
-            end = time.monotonic() + 1.0
-            while differ() and time.monotonic() < end and not self.stop:
-                loop.spin_once(5_000_000)
-            if differ():
+            if not rc.wait_until(agree, 1.0, loop, self.stop, poll_s=0.005) and not self.stop:
                 self._load_override = True
                 self.get_logger().warning(
                     f"t = {stamp / NS:.4f} s: /ieds/bench/load_torque ({self.last_load} N·m) "
@@ -1350,19 +1346,16 @@ class BridgeNode(Node):
 
     def _ls_wait_recorder(self, stamp: int) -> None:
         """Lockstep flow control: stay within recorder_window_periods of the recorder."""
-        period_ns = int(round(self.emulator.period_s * NS))
-        window = self.recorder_window * period_ns
+        window = self.recorder_window * int(round(self.emulator.period_s * NS))
         if stamp - self.recorder_progress <= window:
             return
         self.recorder_waits += 1
-        deadline = time.monotonic() + self.lockstep_timeout
-        while stamp - self.recorder_progress > window // 2 and not self.stop:
-            if time.monotonic() >= deadline:
-                raise LockstepTimeout(
-                    f"the recorder is stuck at t = {self.recorder_progress / NS:.4f} s (bridge "
-                    f"at {stamp / NS:.4f} s) for lockstep_timeout_s = {self.lockstep_timeout}"
-                    f" s: is recorder_node running?")
-            self.loop.spin_once(20_000_000)
+        if not rc.wait_until(lambda: stamp - self.recorder_progress <= window // 2,
+                             self.lockstep_timeout, self.loop, self.stop) and not self.stop:
+            raise LockstepTimeout(
+                f"the recorder is stuck at t = {self.recorder_progress / NS:.4f} s (bridge "
+                f"at {stamp / NS:.4f} s) for lockstep_timeout_s = {self.lockstep_timeout}"
+                f" s: is recorder_node running?")
 
     def finish(self, reason: str) -> None:
         """Disarm, final diagnostics and summary line."""

@@ -641,22 +641,18 @@ class PlantNode(Node):
         """Lockstep: make sure the load the command assumes (its force.z: the scenario's load,
         sent on /ieds/bench/load_torque ahead of it when it changes) has arrived. A lasting
         disagreement (an operator override) is warned about once and not waited for again."""
-        self._update_load(t_ns)
-
         def agree() -> bool:
-            return abs(self.load - self.cmd_load) <= 1e-9 * max(1.0, abs(self.cmd_load))
+            self._update_load(t_ns)
+            return rc.loads_agree(self.load, self.cmd_load)
 
         if agree():
             self._load_override = False
             return
-        if self._load_override:
+        if self._load_override or rc.wait_until(agree, self.load_sync_timeout, self.loop,
+                                                self.stop, poll_s=0.005):
             return
-        end = time.monotonic() + self.load_sync_timeout
-        while time.monotonic() < end and not self.stop:
-            self.loop.spin_once(int(0.005 * NS))
-            self._update_load(t_ns)
-            if agree():
-                return
+        if self.stop:
+            return
         self._load_override = True
         self.get_logger().warning(
             f"t = {t_ns / NS:.4f} s: /ieds/bench/load_torque ({self.load} N·m) disagrees with "
@@ -670,17 +666,12 @@ class PlantNode(Node):
         if t_ns - self.recorder_progress <= window:
             return
         self.recorder_waits += 1
-        deadline = time.monotonic_ns() + int(self.lockstep_timeout * NS)
-        while t_ns - self.recorder_progress > window // 2:
-            now = time.monotonic_ns()
-            if now >= deadline:
-                raise LockstepTimeout(
-                    f"lockstep: the recorder is stuck at t = {self.recorder_progress / NS:.4f}"
-                    f" s (plant at {t_ns / NS:.4f} s) for lockstep_timeout_s = "
-                    f"{self.lockstep_timeout} s: is recorder_node running?")
-            if self.stop:
-                return
-            self.loop.spin_once(deadline - now)
+        if not rc.wait_until(lambda: t_ns - self.recorder_progress <= window // 2,
+                             self.lockstep_timeout, self.loop, self.stop) and not self.stop:
+            raise LockstepTimeout(
+                f"lockstep: the recorder is stuck at t = {self.recorder_progress / NS:.4f}"
+                f" s (plant at {t_ns / NS:.4f} s) for lockstep_timeout_s = "
+                f"{self.lockstep_timeout} s: is recorder_node running?")
 
     def _run_lockstep(self) -> None:
         plant, loop = self.plant, self.loop

@@ -792,6 +792,11 @@ def wait_until(cond: Callable[[], bool], timeout_s: float, loop: FastLoop | None
             time.sleep(poll_s)
 
 
+def loads_agree(a: float, b: float) -> bool:
+    """Two load torques are the same command (relative 1e-9; NaN -- none yet -- never is)."""
+    return abs(a - b) <= 1e-9 * max(1.0, abs(b))
+
+
 def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
     """``Publisher.wait_for_all_acked`` over several publishers within one time budget."""
     from rclpy.duration import Duration

@@ -86,40 +86,17 @@ def fifo_allowed() -> bool:
         return False
 
 
-def lockstep(duration_s: float, record: bool, env: dict[str, str],
-             controller: str = "pd-hci", rt_priority: int = 0,
-             pin_cpus: str = "auto") -> dict[str, Any]:
-    """Plant summary of a lockstep run of the steady scenario (optionally recorded)."""
+def _sim_run(env: dict[str, str], record: bool, timeout_s: float, **options: Any
+             ) -> dict[str, Any]:
+    """Plant summary (+ the recorder's losses and count) of one ``sim`` run of the steady
+    scenario; ``options`` go to :class:`RunOptions`."""
     tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-"))
     try:
-        opts = RunOptions(scenario="steady_3000rpm_40Nm", controller=controller,
-                          mode="lockstep", duration_s=duration_s,
-                          record=str(tmp / "bag") if record else None,
-                          rt_priority=rt_priority, pin_cpus=pin_cpus)
-        res = launch("sim", opts, tmp / "logs", env=env, progress=False,
-                     timeout_s=120 + 20 * duration_s)
+        opts = RunOptions(scenario="steady_3000rpm_40Nm",
+                          record=str(tmp / "bag") if record else None, **options)
+        res = launch("sim", opts, tmp / "logs", env=env, progress=False, timeout_s=timeout_s)
         if res.returncode != 0:
-            raise RuntimeError(f"lockstep run failed: {res.message}")
-        out = dict(res.summary("plant_node") or {})
-        rec = res.summary("recorder_node") or {}
-        out["recorder_lost"] = rec.get("lost_in_transport", 0)
-        return out
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0,
-             rt_priority: int = 0) -> dict[str, Any]:
-    """Plant summary of a real-time run with the recorder on."""
-    tmp = Path(tempfile.mkdtemp(prefix="ieds-bench-ros-rt-"))
-    try:
-        opts = RunOptions(scenario="steady_3000rpm_40Nm", controller="pd-hci",
-                          mode="realtime", duration_s=duration_s, rate_hz=rate_hz,
-                          record=str(tmp / "bag"), rt_priority=rt_priority)
-        res = launch("sim", opts, tmp / "logs", env=env, progress=False,
-                     timeout_s=120 + 2 * duration_s)
-        if res.returncode != 0:
-            raise RuntimeError(f"real-time run failed: {res.message}")
+            raise RuntimeError(f"{opts.mode} run failed: {res.message}")
         out = dict(res.summary("plant_node") or {})
         rec = res.summary("recorder_node") or {}
         out["recorder_lost"] = rec.get("lost_in_transport", 0)
@@ -127,6 +104,21 @@ def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0,
         return out
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def lockstep(duration_s: float, record: bool, env: dict[str, str],
+             controller: str = "pd-hci", rt_priority: int = 0,
+             pin_cpus: str = "auto") -> dict[str, Any]:
+    """Plant summary of a lockstep run of the steady scenario (optionally recorded)."""
+    return _sim_run(env, record, 120 + 20 * duration_s, controller=controller, mode="lockstep",
+                    duration_s=duration_s, rt_priority=rt_priority, pin_cpus=pin_cpus)
+
+
+def realtime(duration_s: float, env: dict[str, str], rate_hz: float = 1000.0,
+             rt_priority: int = 0) -> dict[str, Any]:
+    """Plant summary of a real-time run with the recorder on."""
+    return _sim_run(env, True, 120 + 2 * duration_s, controller="pd-hci", mode="realtime",
+                    duration_s=duration_s, rate_hz=rate_hz, rt_priority=rt_priority)
 
 
 _TIMER_LOOP = """

@@ -352,12 +352,16 @@ def _submap(raw: Mapping[str, Any], key: str, allowed: set[str]) -> Mapping[str,
     sub = raw.get(key) or {}
     if not isinstance(sub, Mapping):
         raise ProfileError(f"{key} = {sub!r}: must be a mapping")
-    extra = set(sub) - allowed
+    _refuse_unknown_keys(sub, allowed, f"{key}.")
+    return sub
+
+
+def _refuse_unknown_keys(raw: Mapping[str, Any], allowed: set[str], prefix: str = "") -> None:
+    extra = set(raw) - allowed
     if extra:
         raise ProfileError(
-            f"{key}.{sorted(extra)[0]}: unknown key (allowed: {', '.join(sorted(allowed))})"
+            f"{prefix}{sorted(extra)[0]}: unknown key (allowed: {', '.join(sorted(allowed))})"
         )
-    return sub
 
 
 def _resolve_dbc(value: Any, base: Path | None) -> Path:
@@ -393,11 +397,7 @@ def profile_from_mapping(raw: Mapping[str, Any], *, source: Path | None = None) 
     """
     if not isinstance(raw, Mapping):
         raise ProfileError(f"the profile must be a mapping, got {type(raw).__name__}")
-    extra = set(raw) - _TOP_KEYS
-    if extra:
-        raise ProfileError(
-            f"{sorted(extra)[0]}: unknown key (allowed: {', '.join(sorted(_TOP_KEYS))})"
-        )
+    _refuse_unknown_keys(raw, _TOP_KEYS)
     for key in ("interface", "channel", "bitrate", "cycle_times_ms"):
         if key not in raw:
             raise ProfileError(f"{key}: missing")
