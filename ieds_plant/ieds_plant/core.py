@@ -43,11 +43,18 @@ NZ = 24
  P_IM, P_I1, P_I2, P_I3, P_I4, P_IW, P_IV,
  P_KMOT, P_KMID, P_KA, P_KW, P_CMOT, P_CMID, P_CA, P_CW,
  P_MASS, P_FROLL, P_AREA, P_CD, P_RTYRE, P_GRADE, P_WIND, P_G, P_VEPS,
- P_R1, P_R2, P_CB1, P_Z1, P_E01, P_EM1, P_EPH1, P_BL1, P_CG1,
- P_R3, P_R4, P_CB2, P_Z3, P_E02, P_EM2, P_EPH2, P_BL2, P_CG2,
+ P_R1, P_R2, P_CB1, P_Z1, P_LW1, P_BL1, P_CG1,
+ P_R3, P_R4, P_CB2, P_Z3, P_LW2, P_BL2, P_CG2,
  P_RATIO, P_ROAD, P_ELEC, P_KM1, P_KM2, P_C5, P_S5, P_C7, P_S7,
- P_COGM, P_CCOG, P_SCOG, P_HLPF_A) = range(80)
-NP = 80
+ P_COGM, P_CCOG, P_SCOG, P_HLPF_A) = range(76)
+NP = 76
+# P_LW1/2: 1 when the stage's transmission error has revolution-order content (runout or its
+# modulation of the mesh-order error); 0 skips those two table look-ups.
+
+# ---- stage tables (n, 11): see ieds_plant.transmission_error (TE_* columns) ----------------
+# 0-2 over one mesh period (phase z_p th_p): stiffness, mesh-order error e_m, de_m/dth_p;
+# 3-6 over one pinion revolution: runout e_p, de_p/dth_p, modulation a_p, da_p/dth_p;
+# 7-10 over one gear revolution: e_g, de_g/dth_g, a_g, da_g/dth_g.
 
 # ---- inputs u (per loop period) -----------------------------------------------------------
 U_TREF, U_VD5, U_VQ5, U_VD7, U_VQ7, U_LOAD = range(6)
@@ -81,16 +88,10 @@ def backlash(x: float, b: float) -> float:
 
 
 @_jit(inline="always")
-def mesh_lookup(table: np.ndarray, angle: float, z: float) -> tuple[float, float, float]:
-    """Periodic linear interpolation of a one-mesh-period table at pinion angle ``angle``.
-
-    ``table`` is (n, 3): stiffness k [N/m], mesh error e [m] and de/d(th_p) [m/rad] over one
-    mesh period (phase z th_p / 2pi). Tabulating the error avoids two trig calls per mesh per
-    right-hand side; with n = 1024 the interpolation error of the sine is below 1e-5 e0.
-    """
-    n = table.shape[0]
-    ph = z * angle * (0.5 / math.pi)
-    ph = (ph - math.floor(ph)) * n
+def _phase(n: int, cycles: float) -> tuple[int, int, float]:
+    """Rows and fraction of a periodic table of n rows at ``cycles`` periods (any real)."""
+    ph = cycles - math.floor(cycles)
+    ph *= n
     k0 = int(ph)
     fr = ph - k0
     if k0 >= n:
@@ -98,9 +99,43 @@ def mesh_lookup(table: np.ndarray, angle: float, z: float) -> tuple[float, float
     k1 = k0 + 1
     if k1 >= n:
         k1 = 0
-    return (table[k0, 0] + fr * (table[k1, 0] - table[k0, 0]),
-            table[k0, 1] + fr * (table[k1, 1] - table[k0, 1]),
-            table[k0, 2] + fr * (table[k1, 2] - table[k0, 2]))
+    return k0, k1, fr
+
+
+@_jit(inline="always")
+def transmission_error(table: np.ndarray, z: float, lw: float, th_p: float, th_g: float,
+                       w_p: float, w_g: float) -> tuple[float, float, float]:
+    """Mesh stiffness, transmission error and its time derivative of one stage.
+
+    e = e_m(z th_p) (1 + a_p(th_p) + a_g(th_g)) + e_p(th_p) + e_g(th_g), each term read from
+    the stage table by periodic linear interpolation (n = 1024: the error of a sine is below
+    5e-6 of its amplitude); ``lw`` = 0 skips the revolution blocks.
+
+    Returns:
+        (k [N/m], e [m], de/dt [m/s]).
+    """
+    n = table.shape[0]
+    r = 0.5 / math.pi
+    k0, k1, fr = _phase(n, z * th_p * r)
+    k = table[k0, 0] + fr * (table[k1, 0] - table[k0, 0])
+    em = table[k0, 1] + fr * (table[k1, 1] - table[k0, 1])
+    dem = table[k0, 2] + fr * (table[k1, 2] - table[k0, 2])
+    if lw == 0.0:
+        return k, em, dem * w_p
+    j0, j1, gr = _phase(n, th_p * r)
+    ep = table[j0, 3] + gr * (table[j1, 3] - table[j0, 3])
+    dep = table[j0, 4] + gr * (table[j1, 4] - table[j0, 4])
+    ap = table[j0, 5] + gr * (table[j1, 5] - table[j0, 5])
+    dap = table[j0, 6] + gr * (table[j1, 6] - table[j0, 6])
+    g0, g1, hr = _phase(n, th_g * r)
+    eg = table[g0, 7] + hr * (table[g1, 7] - table[g0, 7])
+    deg = table[g0, 8] + hr * (table[g1, 8] - table[g0, 8])
+    ag = table[g0, 9] + hr * (table[g1, 9] - table[g0, 9])
+    dag = table[g0, 10] + hr * (table[g1, 10] - table[g0, 10])
+    m = 1.0 + ap + ag
+    e = em * m + ep + eg
+    edot = (dem * m + em * dap + dep) * w_p + (em * dag + deg) * w_g
+    return k, e, edot
 
 
 @_jit(inline="always")
@@ -231,15 +266,15 @@ def road_load(p: np.ndarray, w_v: float, load_nm: float) -> float:
 
 
 @_jit(inline="always")
-def mesh(k: float, e: float, de: float, r_p: float, r_g: float, cb: float, bl: float, cg: float,
-         th_p: float, th_g: float, w_p: float, w_g: float) -> float:
-    """Mesh force F [N] of one pair: k f(x) + cg x' (damping only while teeth are in contact).
+def mesh(k: float, e: float, edot: float, r_p: float, r_g: float, cb: float, bl: float,
+         cg: float, th_p: float, th_g: float, w_p: float, w_g: float) -> float:
+    """Mesh force F [N] of one pair: k f(x) + cg x'.
 
-    x = cos(beta) (rp th_p - rg th_g) - e(th_p), with e and de/dth_p from the mesh table.
+    x = cos(beta) (rp th_p - rg th_g) - e, with e and de/dt from :func:`transmission_error`.
     """
     x = cb * (r_p * th_p - r_g * th_g) - e
     fx = backlash(x, bl)
-    xd = cb * (r_p * w_p - r_g * w_g) - de * w_p
+    xd = cb * (r_p * w_p - r_g * w_g) - edot
     return k * fx + cg * xd
 
 
@@ -310,11 +345,11 @@ def rhs(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, u_d: float
         aux[8] = math.sin(th_e)
 
     ts1 = p[P_KMOT] * (th_m - y[TH_1]) + p[P_CMOT] * (w_m - y[W_1])
-    k1, e1, de1 = mesh_lookup(t1, y[TH_1], p[P_Z1])
+    k1, e1, de1 = transmission_error(t1, p[P_Z1], p[P_LW1], y[TH_1], y[TH_2], y[W_1], y[W_2])
     f1 = mesh(k1, e1, de1, p[P_R1], p[P_R2], p[P_CB1], p[P_BL1], p[P_CG1], y[TH_1], y[TH_2],
               y[W_1], y[W_2])
     ts2 = p[P_KMID] * (y[TH_2] - y[TH_3]) + p[P_CMID] * (y[W_2] - y[W_3])
-    k2, e2, de2 = mesh_lookup(t2, y[TH_3], p[P_Z3])
+    k2, e2, de2 = transmission_error(t2, p[P_Z3], p[P_LW2], y[TH_3], y[TH_4], y[W_3], y[W_4])
     f2 = mesh(k2, e2, de2, p[P_R3], p[P_R4], p[P_CB2], p[P_BL2], p[P_CG2], y[TH_3], y[TH_4],
               y[W_3], y[W_4])
     ta = p[P_KA] * (y[TH_4] - y[TH_W]) + p[P_CA] * (y[W_4] - y[W_W])
@@ -441,7 +476,7 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
 
     Args:
         p: packed parameters (NP,).
-        t1, t2: (n, 3) mesh tables of stage 1 and 2 (see :func:`mesh_lookup`).
+        t1, t2: (n, 11) tables of stage 1 and 2 (see :func:`transmission_error`).
         y: continuous state (NY,), updated in place.
         z: discrete state (NZ,), updated in place.
         u: inputs of this period (NU,).

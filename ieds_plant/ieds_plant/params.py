@@ -30,6 +30,8 @@ CONFIG_DIR = Path(__file__).resolve().parent / "config"
 BUILTIN_SETS = ("paper", "consistent")
 #: A pair whose base-radius ratio and tooth ratio differ by more than this warns.
 RATIO_MISMATCH_TOL = 5e-3
+#: Transmission-error models of a gear stage (:mod:`ieds_plant.transmission_error`).
+TE_MODELS = ("spectrum", "literal")
 
 
 def _f(default: Any, unit: str, lo: float | None = None, hi: float | None = None,
@@ -212,9 +214,36 @@ class GearStageParams(_Validated):
     face_width_mm: float = _f(45.0, "mm", 0.0, lo_open=True, doc="face width b")
     rb_p_mm: float | None = _f(None, "mm", 0.0, lo_open=True, doc="pinion base radius")
     rb_g_mm: float | None = _f(None, "mm", 0.0, lo_open=True, doc="gear base radius")
-    e0_um: float = _f(6.0, "µm", 0.0, 1000.0, doc="mesh error amplitude e0 (GB/T 10095.1 grade 5)")
+    e0_um: float = _f(6.0, "µm", 0.0, 1000.0,
+                      doc="TE amplitude e0: F'i budget (spectrum) or eq. 10 sine (literal)")
     em_um: float = _f(0.0, "µm", -1000.0, 1000.0, doc="mean mesh error em")
-    error_phase_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi, doc="mesh error phase")
+    error_phase_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi,
+                                doc="phase of the mesh-order error (1st mesh harmonic)")
+    te_model: str = _f("spectrum", "-", doc="transmission-error model: spectrum | literal "
+                       "(eq. 10 as printed); see ieds_plant.transmission_error")
+    te_long_wave_share: float | None = _f(None, "-", 0.0, 1.0,
+                                          doc="share of e0 in the once-per-revolution "
+                                              "components (None: ISO 1328-1 ratio)")
+    te_pinion_share: float | None = _f(None, "-", 0.0, 1.0,
+                                       doc="pinion's share of the long wave (None: ISO F_p "
+                                           "ratio of pinion and gear)")
+    te_runout_phase_p_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi,
+                                      doc="phase of the pinion's once-per-revolution TE")
+    te_runout_phase_g_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi,
+                                      doc="phase of the gear's once-per-revolution TE")
+    te_mesh_h2_ratio: float = _f(0.0, "-", 0.0, 10.0,
+                                 doc="2nd mesh harmonic, relative to the 1st (unloaded)")
+    te_mesh_h2_phase_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi,
+                                     doc="2nd mesh harmonic phase")
+    te_mesh_h3_ratio: float = _f(0.0, "-", 0.0, 10.0,
+                                 doc="3rd mesh harmonic, relative to the 1st (unloaded)")
+    te_mesh_h3_phase_rad: float = _f(0.0, "rad", -2 * math.pi, 2 * math.pi,
+                                     doc="3rd mesh harmonic phase")
+    te_am_index: float = _f(0.0, "-", 0.0, 1.0,
+                            doc="amplitude modulation of the mesh-order TE by each runout")
+    loaded_te_factor: float | None = _f(None, "-", 0.0, 1.0,
+                                        doc="loaded-TE factor on the mesh harmonics (None: "
+                                            "helical |sinc(h eps_beta)|)")
     backlash_um: float = _f(25.0, "µm", 0.0, 1000.0, doc="half backlash b (line of action)")
     mesh_damping_ratio: float = _f(0.1, "-", 0.0, 1.0,
                                    doc="mesh damping ratio zeta: cg = 2 zeta sqrt(km me)")
@@ -227,6 +256,9 @@ class GearStageParams(_Validated):
     time_varying: bool = _f(True, "-", doc="time-varying mesh stiffness on/off")
 
     def _check(self) -> None:
+        if self.te_model not in TE_MODELS:
+            raise ParameterError(f"GearStageParams.te_model = {self.te_model!r} is not a "
+                                 f"transmission-error model (one of: {', '.join(TE_MODELS)})")
         if (self.rb_p_mm is None) != (self.rb_g_mm is None):
             raise ParameterError(
                 "GearStageParams: give both rb_p_mm and rb_g_mm or neither "

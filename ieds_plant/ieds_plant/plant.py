@@ -23,9 +23,10 @@ from ieds_plant import core
 from ieds_plant.errors import SimulationError
 from ieds_plant.gears import mesh_damping, mesh_stiffness
 from ieds_plant.interfaces import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
-from ieds_plant.params import GearStageParams, PlantParams
+from ieds_plant.params import PlantParams
+from ieds_plant.transmission_error import te_spectrum, te_table, te_value
 
-#: Samples of the tabulated mesh stiffness and error over one mesh period.
+#: Rows of the stage tables (one mesh period / one revolution each).
 MESH_TABLE_SAMPLES = 1024
 
 
@@ -84,16 +85,17 @@ class PlantOutput:
 
 def pack_params(params: PlantParams, *, electrical: bool = True,
                 road_load: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flatten parameters into the core's array and build the two mesh-stiffness tables.
+    """Flatten parameters into the core's array and build the two stage tables.
 
     Returns:
-        (p, table1, table2): p has ``core.NP`` entries; tables are stiffness [N/m] over one mesh
-        period of each pinion.
+        (p, table1, table2): p has ``core.NP`` entries; tables (n, 11) hold the mesh stiffness
+        and the transmission error of each stage (:func:`ieds_plant.transmission_error.te_table`).
     """
     m, h, inv, d, v = params.motor, params.harmonics, params.inverter, params.drivetrain, \
         params.vehicle
     s1, s2 = params.stage1, params.stage2
     ms1, ms2 = mesh_stiffness(s1), mesh_stiffness(s2)
+    te1, te2 = te_spectrum(s1), te_spectrum(s2)
     r1, r2 = s1.base_radii_m
     r3, r4 = s2.base_radii_m
     p = np.zeros(core.NP)
@@ -121,12 +123,12 @@ def pack_params(params: PlantParams, *, electrical: bool = True,
         core.P_CD: v.drag_cd, core.P_RTYRE: v.tyre_radius_m, core.P_GRADE: v.grade_rad,
         core.P_WIND: v.wind_kmh, core.P_G: v.g_m_s2, core.P_VEPS: v.rolling_v_eps_m_s,
         core.P_R1: r1, core.P_R2: r2, core.P_CB1: math.cos(math.radians(s1.helix_deg)),
-        core.P_Z1: s1.z_p, core.P_E01: s1.e0_um * 1e-6, core.P_EM1: s1.em_um * 1e-6,
-        core.P_EPH1: s1.error_phase_rad, core.P_BL1: s1.backlash_um * 1e-6,
+        core.P_Z1: s1.z_p, core.P_LW1: float(te1.has_long_wave),
+        core.P_BL1: s1.backlash_um * 1e-6,
         core.P_CG1: mesh_damping(s1, ms1.mean_n_per_m, d.i_1, d.i_2),
         core.P_R3: r3, core.P_R4: r4, core.P_CB2: math.cos(math.radians(s2.helix_deg)),
-        core.P_Z3: s2.z_p, core.P_E02: s2.e0_um * 1e-6, core.P_EM2: s2.em_um * 1e-6,
-        core.P_EPH2: s2.error_phase_rad, core.P_BL2: s2.backlash_um * 1e-6,
+        core.P_Z3: s2.z_p, core.P_LW2: float(te2.has_long_wave),
+        core.P_BL2: s2.backlash_um * 1e-6,
         core.P_CG2: mesh_damping(s2, ms2.mean_n_per_m, d.i_3, d.i_4),
         core.P_RATIO: params.kinematic_ratio, core.P_ROAD: float(road_load),
         core.P_ELEC: float(electrical), core.P_KM1: ms1.mean_n_per_m, core.P_KM2: ms2.mean_n_per_m,
@@ -139,22 +141,8 @@ def pack_params(params: PlantParams, *, electrical: bool = True,
     }
     for k, val in vals.items():
         p[k] = val
-    return p, mesh_table(s1, ms1.table), mesh_table(s2, ms2.table)
-
-
-def mesh_table(st: GearStageParams, stiffness: np.ndarray, n: int = MESH_TABLE_SAMPLES
-               ) -> np.ndarray:
-    """(n, 3) table over one mesh period: stiffness [N/m], error e [m], de/dth_p [m/rad].
-
-    e(th_p) = em + e0 sin(z th_p + phi); the stiffness table is resampled periodically.
-    """
-    ph = np.arange(n) / n                                    # mesh phase z th_p / 2pi
-    src = np.arange(stiffness.size + 1) / stiffness.size
-    k = np.interp(ph, src, np.append(stiffness, stiffness[0]))
-    ang = 2.0 * math.pi * ph + st.error_phase_rad
-    e = st.em_um * 1e-6 + st.e0_um * 1e-6 * np.sin(ang)
-    de = st.e0_um * 1e-6 * st.z_p * np.cos(ang)
-    return np.ascontiguousarray(np.stack([k, e, de], axis=1))
+    return (p, te_table(te1, s1.z_p, ms1.table, MESH_TABLE_SAMPLES),
+            te_table(te2, s2.z_p, ms2.table, MESH_TABLE_SAMPLES))
 
 
 class Plant:
@@ -173,6 +161,7 @@ class Plant:
         self.n_sub = params.solver.substeps
         self._electrical = electrical
         self._p, self._t1, self._t2 = pack_params(params, electrical=electrical)
+        self._te = (te_spectrum(params.stage1), te_spectrum(params.stage2))
         self._y = np.zeros(core.NY)
         self._z = np.zeros(core.NZ)
         self._u = np.zeros(core.NU)
@@ -243,11 +232,20 @@ class Plant:
         y[core.TH_V] = 0.0
         y[core.TH_W] = tw / d.k_w
         y[core.TH_4] = y[core.TH_W] + ta / d.k_a
+        # x = cb (rp th_p - rg th_g) - e(th_p, th_g): the pinion angle also carries the
+        # transmission error at the start (a fixed point; e varies by < 1e-4 over the step)
+        te1, te2 = self._te
         x2 = f2 / p[core.P_KM2] + math.copysign(p[core.P_BL2], f2) if f2 != 0 else 0.0
-        y[core.TH_3] = (x2 / p[core.P_CB2] + r4 * y[core.TH_4]) / r3
+        y[core.TH_3] = 0.0
+        for _ in range(3):
+            e2 = float(te_value(te2, s2.z_p, y[core.TH_3], y[core.TH_4]))
+            y[core.TH_3] = ((x2 + e2) / p[core.P_CB2] + r4 * y[core.TH_4]) / r3
         y[core.TH_2] = y[core.TH_3] + ts2 / d.k_mid
         x1 = f1 / p[core.P_KM1] + math.copysign(p[core.P_BL1], f1) if f1 != 0 else 0.0
-        y[core.TH_1] = (x1 / p[core.P_CB1] + r2 * y[core.TH_2]) / r1
+        y[core.TH_1] = 0.0
+        for _ in range(3):
+            e1 = float(te_value(te1, s1.z_p, y[core.TH_1], y[core.TH_2]))
+            y[core.TH_1] = ((x1 + e1) / p[core.P_CB1] + r2 * y[core.TH_2]) / r1
         y[core.TH_M] = y[core.TH_1] + ts1 / d.k_mot
         z = np.zeros(core.NZ)
         if self._electrical:

@@ -68,7 +68,9 @@ class StartupTimeout(IedsPlantError):
 def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
     """``{"section.field": (ROS default value, ParameterDescriptor)}`` from the field metadata.
 
-    ``None`` (base radius "from the geometry") is spelled 0.0 (ROS parameters cannot be null).
+    ``None`` (ROS parameters cannot be null) is spelled 0.0 for a base radius ("from the gear
+    geometry") and -1.0 for the other optional fields ("the documented rule": the ISO split of
+    the transmission error, the helical loaded-TE factor). String fields are string parameters.
     """
     out: dict[str, tuple[Any, Any]] = {}
     for sec in SECTIONS:
@@ -82,13 +84,18 @@ def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
             if isinstance(f.default, bool):
                 out[key] = (bool(val), rc.descriptor(desc))
                 continue
+            if isinstance(f.default, str):
+                out[key] = (str(val), rc.descriptor(desc, read_only=key in READ_ONLY_PLANT))
+                continue
             lo, hi = md.get("lo"), md.get("hi")
             integer = isinstance(f.default, int)
             extra = "lower bound excluded" if md.get("lo_open") else ""
-            if val is None:
-                val = 0.0
-                desc += " (0 = compute from the gear geometry)"
-                lo = 0.0
+            if val is None or f.default is None:
+                sentinel = _none_sentinel(f.name)
+                val = sentinel if val is None else val
+                desc += (" (0 = compute from the gear geometry)" if sentinel == 0.0
+                         else " (-1 = the documented rule, see docs/model.md)")
+                lo = sentinel
             val = int(val) if integer else float(val)
             out[key] = (val, rc.descriptor(desc, lo=lo, hi=hi, integer=integer,
                                            read_only=key in READ_ONLY_PLANT, additional=extra))
@@ -99,9 +106,14 @@ def ros_to_plant_value(key: str, value: Any, params: PlantParams) -> Any:
     """ROS parameter value -> PlantParams field value (0.0 base radius -> None)."""
     sec, _, name = key.partition(".")
     default = next(f.default for f in dataclasses.fields(getattr(params, sec)) if f.name == name)
-    if default is None and value == 0.0:
+    if default is None and value == _none_sentinel(name):
         return None
     return value
+
+
+def _none_sentinel(field_name: str) -> float:
+    """The ROS spelling of ``None`` for an optional plant field (see plant_param_descriptors)."""
+    return 0.0 if field_name.startswith("rb_") else -1.0
 
 
 class PlantNode(Node):

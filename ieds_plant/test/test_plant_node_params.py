@@ -131,9 +131,14 @@ def test_every_plant_parameter_has_a_descriptor_with_its_range() -> None:
             if isinstance(f.default, bool):
                 assert isinstance(val, bool)
                 continue
+            if isinstance(f.default, str):
+                assert isinstance(val, str) and not d.floating_point_range, key
+                continue
             rng = d.integer_range or d.floating_point_range
             if lo is not None or hi is not None or f.default is None:
                 assert rng, key
+                if f.default is None:      # None spelled 0.0 (base radii) or -1.0 (rules)
+                    lo = 0.0 if f.name.startswith("rb_") else -1.0
                 if lo is not None:
                     assert rng[0].from_value == pytest.approx(lo), key
                 if hi is not None:
@@ -144,6 +149,9 @@ def test_every_plant_parameter_has_a_descriptor_with_its_range() -> None:
     assert plant_param_descriptors(cons)["stage1.rb_p_mm"][0] == 0.0
     assert ros_to_plant_value("stage1.rb_p_mm", 0.0, cons) is None
     assert ros_to_plant_value("stage1.rb_p_mm", 16.2, cons) == 16.2
+    # "the ISO split" is -1.0 in ROS, None in PlantParams; 0.0 stays a share of zero
+    assert ros_to_plant_value("stage1.te_pinion_share", -1.0, cons) is None
+    assert ros_to_plant_value("stage1.te_pinion_share", 0.0, cons) == 0.0
 
 
 def test_controller_config_parameters_cover_the_configuration() -> None:

@@ -22,9 +22,9 @@ harmonics:          # sources of the 5th/7th current harmonics (not in the paper
   # uncontrolled i_a at 3000 rpm / 40 N·m has the paper's 5th (8.28 %) and 7th (1.68 %);
   # test_calibration.py re-runs the fit. Saliency turns psi5 into a 7th current too, hence
   # psi7 in anti-phase. Model THD: 8.45 % (paper 8.693 %; the rest needs 11th/13th sources).
-  psi5_wb: 8.11344e-3   # Wb, 5th harmonic PM flux (5.4 % of psi_f)
+  psi5_wb: 8.10604e-3   # Wb, 5th harmonic PM flux (5.4 % of psi_f)
   phi5_rad: 0.0
-  psi7_wb: 0.829639e-3  # Wb, 7th harmonic PM flux (0.55 % of psi_f)
+  psi7_wb: 0.831070e-3  # Wb, 7th harmonic PM flux (0.55 % of psi_f)
   phi7_rad: 3.141592653589793
   cogging_nm: 0.3   # N·m amplitude (not given)
   cogging_order: 48 # per mechanical revolution (48 slots, 8 poles)
@@ -74,7 +74,16 @@ stage1:             # Table 3, first stage
   face_width_mm: 45.0
   rb_p_mm: 16.21    # as printed
   rb_g_mm: 49.88    # as printed
-  e0_um: 6.0        # GB/T 10095.1 grade 5
+  # Transmission error (docs/model.md, "Mesh excitation"): e0 is the amplitude of F'i, the total
+  # tangential composite deviation of GB/T 10095.1 / ISO 1328-1 grade 5, given to each gear;
+  # te_model: literal selects eq. 10 as printed (e0 sin(z_p th_p), mesh order only).
+  e0_um: 6.0
+  te_model: spectrum
+  # The split is fitted by `ieds simulate --calibrate-te` on the UNCONTROLLED steady run only
+  # (3.11 % torque, 0.10 % motor speed); test_te_calibration.py re-runs the fit. ISO 1328-1
+  # alone: long-wave share 0.738, pinion share 0.485. Phases 0 (aligned, the worst case).
+  te_long_wave_share: 1.0
+  te_pinion_share: 1.0
   backlash_um: 25.0 # half backlash b (not given)
   mesh_damping_ratio: 0.1    # not given; literature range 0.03-0.17
   # Mesh stiffness: ISO 6336-1 method B mean km = 9.005e8 N/m (scale 1). ISO alone puts modes
@@ -93,6 +102,9 @@ stage2:             # Table 3, second stage
   rb_p_mm: 30.53
   rb_g_mm: 93.78
   e0_um: 8.0
+  te_model: spectrum
+  te_long_wave_share: 1.0    # fitted with stage1's (one value for both stages)
+  te_pinion_share: 0.6359    # fitted (ISO 1328-1: 0.486)
   backlash_um: 35.0
   mesh_damping_ratio: 0.1
   # ISO 6336-1 method B mean km = 9.594e8 N/m (scale 1); see stage1 for the calibration.
