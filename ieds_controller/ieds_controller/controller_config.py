@@ -40,6 +40,8 @@ DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent / "config" / "controller.y
 NODE_KEY = "/controller_node"
 CONTROLLER_MODES = ("none", "pd", "hci", "pd-hci")
 PLANT_MODELS = ("kinematic", "tooth", "table5")
+#: PD variants: the paper's law, or it with an order-tracking notch on the correction.
+PD_VARIANTS = ("paper", "order_notch")
 _SECTION_NAMES = ("pd", "hci", "speed")
 
 
@@ -109,6 +111,13 @@ class PdConfig(_Validated):
                                 doc="acceleration/jerk estimator (3rd-order Butterworth) cut-off")
     deriv_cutoff_hz: float = _f(60.0, "Hz", 0.0, lo_open=True,
                                 doc="derivative filter on T_target (derivative_on: error)")
+    variant: str = _f("paper", choices=PD_VARIANTS,
+                      doc="paper: the paper's PD | order_notch: the PD correction through an "
+                          "order-tracking notch at notch_order x the motor rotation")
+    notch_order: float = _f(1.0, "-", 0.0, 100.0, lo_open=True,
+                            doc="rotation order of the notch (variant order_notch)")
+    notch_zeta: float = _f(0.3, "-", 0.0, 5.0, lo_open=True,
+                           doc="damping of the notch poles (variant order_notch)")
 
 
 @dataclass(frozen=True)

@@ -250,6 +250,61 @@ class FilteredDerivative:
         return -math.degrees(cmath.phase(self.frequency_response(f_hz) / (2j * math.pi * f_hz)))
 
 
+class OrderNotch:
+    """Order-tracking notch: a biquad whose centre follows ``order`` x the motor rotation.
+
+    ``H(s) = (s² + w0²)/(s² + 2 zeta w0 s + w0²)`` discretised by Tustin with the centre
+    pre-warped, re-tuned every period from the measured motor speed (so the notch follows a
+    run-up). Centres at or above 0.45 of the sampling rate pass the signal unchanged.
+
+    Args:
+        order: rotation order of the centre (1: once per motor revolution).
+        zeta: damping of the notch poles (width: about 2 zeta f0 at -3 dB).
+        dt: loop period [s].
+    """
+
+    def __init__(self, order: float, zeta: float = 0.3, dt: float = 1e-3) -> None:
+        if not (math.isfinite(order) and order > 0):
+            raise ControllerConfigError(f"notch order must be > 0, got {order!r}")
+        if not (math.isfinite(zeta) and zeta > 0):
+            raise ControllerConfigError(f"notch zeta must be > 0, got {zeta!r}")
+        self.order, self.zeta, self.dt = float(order), float(zeta), float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the filter memory."""
+        self._x1 = self._x2 = self._y1 = self._y2 = 0.0
+
+    def _coeffs(self, f0_hz: float) -> tuple[float, float, float, float]:
+        w0 = 2.0 * math.pi * f0_hz
+        k = w0 / math.tan(0.5 * w0 * self.dt)
+        a0 = k * k + 2.0 * self.zeta * w0 * k + w0 * w0
+        b0 = (k * k + w0 * w0) / a0
+        b1 = 2.0 * (w0 * w0 - k * k) / a0
+        a2 = (k * k - 2.0 * self.zeta * w0 * k + w0 * w0) / a0
+        return b0, b1, b1, a2      # b2 = b0 and a1 = b1 for this notch
+
+    def step(self, x: float, omega_motor_rad_s: float) -> float:
+        """Filter one sample at the notch centre of the current motor speed."""
+        f0 = self.order * abs(omega_motor_rad_s) / (2.0 * math.pi)
+        if f0 <= 1e-3 or f0 >= 0.45 / self.dt:
+            y = x
+        else:
+            b0, b1, a1, a2 = self._coeffs(f0)
+            y = b0 * (x + self._x2) + b1 * self._x1 - a1 * self._y1 - a2 * self._y2
+        self._x2, self._x1, self._y2, self._y1 = self._x1, x, self._y1, y
+        return y
+
+    def frequency_response(self, f_hz: float, omega_motor_rad_s: float) -> complex:
+        """H(e^{j w dt}) at ``f_hz`` with the centre of a steady motor speed."""
+        f0 = self.order * abs(omega_motor_rad_s) / (2.0 * math.pi)
+        if f0 <= 1e-3 or f0 >= 0.45 / self.dt:
+            return 1.0 + 0.0j
+        b0, b1, a1, a2 = self._coeffs(f0)
+        zi = cmath.exp(-2j * math.pi * f_hz * self.dt)
+        return (b0 + b1 * zi + b0 * zi * zi) / (1.0 + a1 * zi + a2 * zi * zi)
+
+
 @dataclass(frozen=True)
 class PdOutput:
     """One PD step.
@@ -279,11 +334,15 @@ class PdController:
         derivative_on: ``"error"`` (paper), ``"feedback"`` or ``"measurement"``.
         enabled: ``False`` makes T_ref = T_target (the estimator still runs, so enabling later
             is bumpless).
+        notch_order: ``0`` (the paper's PD) or the rotation order of an order-tracking notch on
+            the PD correction (``variant: order_notch``; see docs/results.md).
+        notch_zeta: damping of that notch.
     """
 
     def __init__(self, gains: PdGains, torque_limit_nm: float, dt: float = 1e-3, *,
                  accel_cutoff_hz: float = 100.0, deriv_cutoff_hz: float = 60.0,
-                 derivative_on: str = "error", enabled: bool = True) -> None:
+                 derivative_on: str = "error", enabled: bool = True,
+                 notch_order: float = 0.0, notch_zeta: float = 0.3) -> None:
         if derivative_on not in DERIVATIVE_ON:
             raise ControllerConfigError(
                 f"derivative_on must be one of {DERIVATIVE_ON}, got {derivative_on!r}")
@@ -296,6 +355,7 @@ class PdController:
         self.enabled = bool(enabled)
         self.accel = AccelJerkEstimator(accel_cutoff_hz, dt)
         self.deriv = FilteredDerivative(deriv_cutoff_hz, dt)
+        self.notch = OrderNotch(notch_order, notch_zeta, dt) if notch_order > 0 else None
         self.reset(0.0, 0.0)
 
     def reset(self, omega_rad_s: float, torque_target_nm: float = 0.0,
@@ -304,9 +364,11 @@ class PdController:
         self.accel.reset(omega_rad_s)
         self.deriv.reset(torque_target_nm - (torque_ff_nm if self.derivative_on == "feedback"
                                              else 0.0))
+        if self.notch is not None:
+            self.notch.reset()
 
     def step(self, torque_target_nm: float, omega_rad_s: float,
-             torque_ff_nm: float = 0.0) -> PdOutput:
+             torque_ff_nm: float = 0.0, omega_motor_rad_s: float = 0.0) -> PdOutput:
         """One loop period.
 
         Args:
@@ -314,6 +376,7 @@ class PdController:
             omega_rad_s: measured vehicle-side (wheel) speed [rad/s].
             torque_ff_nm: the feed-forward part of T_target (``"feedback"`` does not
                 differentiate it) [N·m].
+            omega_motor_rad_s: measured motor speed [rad/s] (centre of the order notch).
         """
         a, j = self.accel.step(omega_rad_s)
         g = self.gains
@@ -325,7 +388,12 @@ class PdController:
         elif don == "feedback":
             de += self.deriv.step(torque_target_nm - torque_ff_nm)
         if self.enabled:
-            t = torque_target_nm + g.kp * e + g.kd * de
+            corr = g.kp * e + g.kd * de
+            if self.notch is not None:
+                # the correction's DC part (kp T_target) passes: the notch only removes the
+                # order it is centred on
+                corr = self.notch.step(corr, omega_motor_rad_s)
+            t = torque_target_nm + corr
         else:
             t = torque_target_nm
         lim = self.torque_limit_nm

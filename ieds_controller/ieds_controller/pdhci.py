@@ -223,7 +223,9 @@ class PdHciController:
         self.pd = PdController(self.pd_gains, self.torque_limit_nm, self.dt,
                                accel_cutoff_hz=pdc.accel_cutoff_hz,
                                deriv_cutoff_hz=pdc.deriv_cutoff_hz,
-                               derivative_on=pdc.derivative_on, enabled=self.pd_active)
+                               derivative_on=pdc.derivative_on, enabled=self.pd_active,
+                               notch_order=(pdc.notch_order if pdc.variant == "order_notch"
+                                            else 0.0), notch_zeta=pdc.notch_zeta)
         d = params.drivetrain
         self._vw = 2.0 * d.i_w / (2.0 * d.i_w + d.i_v)      # wheel share of the vehicle side
         self.ratio = params.kinematic_ratio
@@ -353,7 +355,7 @@ class PdHciController:
             wv = self._vw * omega_wheel_rad_s + (1.0 - self._vw) * omega_vehicle_rad_s
         fb = self._w_m * omega_m_rad_s + self._w_w * wv
         sp = self.speed.step(speed_ref_rad_s, fb, load_torque_nm, self._last_sat)
-        pdo = self.pd.step(sp.torque_target_nm, wv, sp.feedforward_nm)
+        pdo = self.pd.step(sp.torque_target_nm, wv, sp.feedforward_nm, omega_m_rad_s)
         self._last_sat = pdo.saturation
         if self.hci_active:
             ho = self.hci.step(harmonic_current, omega_e_rad_s, i_dq_a)

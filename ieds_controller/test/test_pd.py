@@ -212,3 +212,37 @@ def test_feedback_derivative_skips_the_feedforward_part() -> None:
     # a step of the feedback (speed-PI) part: the derivative kick
     jump2 = pd.step(25.0, 30.0, 20.0).torque_ref_nm - (1 + g.kp) * 20.0
     assert jump2 > (1 + g.kp) * 5.0 + 100
+
+
+# ---- order-tracking notch (variant order_notch) ---------------------------------------------
+def test_order_notch_removes_its_order_and_passes_the_torsional_band():
+    from ieds_controller.pd import OrderNotch
+
+    dt, w_m = 1e-3, 2 * math.pi * 50.0          # 3000 rpm: 1x order at 50 Hz
+    notch = OrderNotch(1.0, 0.3, dt)
+    assert abs(notch.frequency_response(50.0, w_m)) < 1e-9        # pre-warped: exact zero
+    assert abs(notch.frequency_response(11.3, w_m)) > 0.95        # mode 1 keeps its damping
+    assert abs(abs(notch.frequency_response(0.0, w_m)) - 1.0) < 1e-12
+    # time domain: a 50 Hz sine dies out, a 10 Hz sine passes with the predicted gain
+    t = np.arange(4000) * dt
+    for f, expect in ((50.0, 0.0), (10.0, abs(notch.frequency_response(10.0, w_m)))):
+        notch.reset()
+        y = np.array([notch.step(math.sin(2 * math.pi * f * tk), w_m) for tk in t])
+        np.testing.assert_allclose(0.5 * np.ptp(y[-1000:]), expect, atol=2e-3)
+
+
+def test_order_notch_follows_the_motor_speed_and_bypasses_near_nyquist():
+    from ieds_controller.pd import OrderNotch
+
+    notch = OrderNotch(1.0, 0.3, 1e-3)
+    assert abs(notch.frequency_response(30.0, 2 * math.pi * 30.0)) < 1e-9
+    assert notch.frequency_response(100.0, 2 * math.pi * 460.0) == 1.0   # above 0.45 fs
+    assert notch.step(0.7, 2 * math.pi * 460.0) == 0.7
+
+
+def test_pd_variant_is_validated():
+    from ieds_controller.controller_config import PdConfig
+
+    assert PdConfig().variant == "paper"
+    with pytest.raises(ControllerConfigError, match="variant"):
+        PdConfig(variant="notchy")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -46,6 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="print one JSON object: 'metrics' of the last mode, 'runs' of all")
     p.add_argument("--out", default=None, help="directory for the plots (Figures 17/18)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--pd-variant", choices=("paper", "order_notch"), default=None,
+                   help="PD variant (default: the controller config's, paper): order_notch "
+                        "adds an order-tracking notch at the motor rotation (docs/results.md)")
+    p.add_argument("--calibrate-te", action="store_true",
+                   help="re-fit the transmission-error split on the uncontrolled steady run "
+                        "(3.11 %% torque, 0.10 %% motor speed) and print the values for the "
+                        "parameter file; runs nothing else")
 
 
 def _modes(values: list[str]) -> list[str]:
@@ -109,7 +117,7 @@ def comparison_notes(metrics: dict[str, dict[str, float]]) -> list[str]:
 def main(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ieds_controller.controller_config import load_controller_config
+    from ieds_controller.controller_config import DEFAULT_CONFIG_PATH, load_controller_config
     from ieds_controller.paper_results import run_metrics
     from ieds_controller.scenarios import load_scenario
     from ieds_controller.simulate import run_scenario, stderr_progress
@@ -119,8 +127,13 @@ def main(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         params = load_params(args.params)
+    if args.calibrate_te:
+        return _calibrate_te(params, args.json)
     scenario = load_scenario(args.scenario)
-    config = load_controller_config(args.controller_config) if args.controller_config else None
+    config = load_controller_config(args.controller_config or DEFAULT_CONFIG_PATH)
+    if args.pd_variant:
+        config = dataclasses.replace(config, pd=dataclasses.replace(config.pd,
+                                                                    variant=args.pd_variant))
     runs: dict[str, Any] = {}
     metrics: dict[str, dict[str, float]] = {}
     for m in modes:
@@ -155,6 +168,31 @@ def main(args: argparse.Namespace) -> int:
         print("  " + note)
     for name, path in plots.items():
         print(f"  plot {name}: {path}")
+    return 0
+
+
+def _calibrate_te(params: Any, as_json: bool) -> int:
+    """``--calibrate-te``: the fit of ieds_controller.te_calibration, printed for paper.yaml."""
+    from ieds_controller.te_calibration import calibrate_transmission_error
+
+    def show(n: int, m: dict[str, float]) -> None:
+        if not as_json:
+            print(f"  run {n:3d}: torque {m['torque_fluctuation_pct']:.3f} %, motor speed "
+                  f"{m['speed_fluctuation_pct']:.4f} %", end="\r", file=sys.stderr, flush=True)
+
+    fit = calibrate_transmission_error(params, progress=show)
+    if as_json:
+        print(json.dumps({"fitted": fit.values, "iso": fit.iso, "metrics": fit.metrics,
+                          "targets": fit.targets, "runs": fit.evaluations}, indent=2))
+        return 0
+    print(file=sys.stderr)
+    print(f"transmission-error split fitted on the uncontrolled steady run ({fit.evaluations} "
+          "runs):")
+    for key, val in fit.values.items():
+        print(f"  {key}: {val:.4f}   (ISO 1328-1: {fit.iso[key]:.4f})")
+    for key, val in fit.metrics.items():
+        print(f"  {key}: {val:.4f} (paper {fit.targets[key]})")
+    print("  (stage2.te_long_wave_share takes stage1's value)")
     return 0
 
 

@@ -17,6 +17,11 @@
                                # feed-forward part | measurement: -Gain a only (pd.py)
       accel_cutoff_hz: 100.0   # acceleration/jerk estimator, 3rd-order Butterworth
       deriv_cutoff_hz: 60.0    # derivative filter s/(tau s + 1) on T_target (pd.py)
+      variant: paper           # paper | order_notch: the correction through a notch that follows
+                               # notch_order x the motor rotation (docs/results.md, "PD and the
+                               # motor speed"): keeps the in-band damping, not the 1x penalty
+      notch_order: 1.0         # rotation order of the notch (1: the motor pinion's runout)
+      notch_zeta: 0.3          # damping of the notch poles (width ~ 2 zeta f0)
     hci:                       # 5th/7th harmonic current injection (paper Section 3.1)
       mode: suppress           # suppress (references 0: THD) | ripple (cancel 6th-order torque)
       bandwidth_hz: 5.0        # crossover of the frame current loops (robust choice, see
