@@ -9,6 +9,8 @@ Definitions (DESIGN.md section 5; windows from the scenario files):
   speed (period means, as an encoder differenced at 1 kHz). Also reported: the half-shaft
   (wheel) speed referred to the motor (x the kinematic ratio) — the paper's Figure 17c,d are
   captioned "half-shaft speed".
+* **Motor torque ripple** (Te, full rate): ``te_ripple_pct`` = (max - min)/mean over 2.0-2.5 s and
+  ``te_6th_nm``, the amplitude of its 6th electrical order over 2.0-2.05 s.
 * **THD of i_a** sqrt(sum_{n=2..40} P_n²)/P_1 over 2.0-2.05 s (10 electrical periods, whole
   periods by construction), fundamental from the mean electrical speed.
 * **Settling after the load step** (t = 3 s): half-shaft torque — last time the loop-rate torque
@@ -24,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ieds_controller.metrics import fluctuation, thd
+from ieds_controller.metrics import fluctuation, harmonic_amplitudes, thd
 
 #: Section 4.1 (3000 rpm, 40 N·m). Keys match our metric names.
 PAPER_SECTION_4_1: dict[str, dict[str, float]] = {
@@ -58,8 +60,14 @@ def steady_metrics(*, t_s: np.ndarray, motor_speed_rad_s: np.ndarray,
                    wheel_speed_motor_side_rad_s: np.ndarray, t_full_s: np.ndarray,
                    half_shaft_full_nm: np.ndarray, i_a_full_a: np.ndarray, full_dt_s: float,
                    omega_e_rad_s: np.ndarray, window: tuple[float, float] = (2.0, 2.5),
-                   thd_window: tuple[float, float] = (2.0, 2.05)) -> dict[str, Any]:
-    """Section 4.1 steady-state metrics (module docstring gives the definitions)."""
+                   thd_window: tuple[float, float] = (2.0, 2.05),
+                   te_full_nm: np.ndarray | None = None) -> dict[str, Any]:
+    """Section 4.1 steady-state metrics (module docstring gives the definitions).
+
+    With ``te_full_nm`` (the full-rate electromagnetic torque) also the motor's own ripple:
+    ``te_ripple_pct`` = (max - min)/mean of Te over ``window`` and ``te_6th_nm``, the amplitude
+    of the 6th electrical order of Te over ``thd_window`` (the HCI's target in ``ripple`` mode).
+    """
     tq = fluctuation(_win(t_full_s, half_shaft_full_nm, window))
     sp = fluctuation(_win(t_s, motor_speed_rad_s, window) * RPM_PER_RAD_S)
     hs = fluctuation(_win(t_s, wheel_speed_motor_side_rad_s, window) * RPM_PER_RAD_S)
@@ -75,7 +83,16 @@ def steady_metrics(*, t_s: np.ndarray, motor_speed_rad_s: np.ndarray,
         "thd_pct": th.thd_pct, "harmonic_5_pct": th.harmonic_pct(5),
         "harmonic_7_pct": th.harmonic_pct(7), "fundamental_a": th.fundamental_amp,
         "f1_hz": f1,
-    }
+    } | ({} if te_full_nm is None else _te_ripple(t_full_s, te_full_nm, full_dt_s, f1, window,
+                                                  thd_window))
+
+
+def _te_ripple(t_full_s: np.ndarray, te_nm: np.ndarray, dt_s: float, f1_hz: float,
+               window: tuple[float, float], thd_window: tuple[float, float]) -> dict[str, float]:
+    te = fluctuation(_win(t_full_s, te_nm, window))
+    amps, _, _ = harmonic_amplitudes(_win(t_full_s, te_nm, thd_window), dt_s, f1_hz, n_max=6)
+    return {"te_ripple_pct": te.rate_pct, "te_pp_nm": te.peak_to_peak,
+            "te_6th_nm": float(amps[6])}
 
 
 def vehicle_acceleration(t_s: np.ndarray, vehicle_speed_kmh: np.ndarray,
@@ -146,7 +163,7 @@ def run_metrics(run: Any, scenario: Any, params: Any) -> dict[str, Any]:
             t_full_s=run.t_full_s, half_shaft_full_nm=run.torque_full[:, 2],
             i_a_full_a=run.i_abc_full[:, 0], full_dt_s=run.batch_dt_s,
             omega_e_rad_s=run.velocity[:, 0] * params.motor.pole_pairs,
-            window=w, thd_window=thd_w))
+            window=w, thd_window=thd_w, te_full_nm=run.torque_full[:, 0]))
     events = getattr(scenario, "events", {}) or {}
     if "load_step" in events:
         fw = scenario.window("final") if "final" in windows else (run.t_s[-1] - 0.6, run.t_s[-1])

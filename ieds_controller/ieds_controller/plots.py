@@ -129,3 +129,65 @@ def write_run_plots(runs: Mapping[str, Any], scenario: Any, out: Path) -> dict[s
         res["spectrum"] = plot_spectrum(runs, out / f"{name}_spectrum.png", tw)
     res["figure18"] = plot_transient(runs, out / f"{name}_figure18.png")
     return res
+
+
+_LINE_COLOURS = {"rotation": "tab:orange", "mesh": "tab:green", "electrical": "tab:purple",
+                 "mode": "tab:gray"}
+
+
+def plot_ripple_breakdown(breakdown: Any, path: Path) -> Path:
+    """Ripple by source (bars: alone / removed) and labelled half-shaft torque and speed spectra.
+
+    Args:
+        breakdown: a :class:`ieds_controller.ripple_sources.RippleBreakdown`.
+        path: PNG to write.
+    """
+    plt = _plt()
+    b = breakdown
+    names = list(b.alone)
+    fig = plt.figure(figsize=(13, 10))
+    gs = fig.add_gridspec(3, 2, height_ratios=[1.0, 1.0, 1.0])
+    for col, (key, label) in enumerate((("torque_fluctuation_pct", "half-shaft torque fluct. [%]"),
+                                        ("speed_fluctuation_pct", "motor speed fluct. [%]"))):
+        ax = fig.add_subplot(gs[0, col])
+        y = np.arange(len(names))
+        ax.barh(y - 0.2, [b.alone[n][key] for n in names], 0.4, label="source alone",
+                color="tab:blue")
+        ax.barh(y + 0.2, [b.removed[n][key] for n in names], 0.4, label="source removed",
+                color="tab:gray")
+        ax.axvline(b.all_sources[key], color="k", ls="--", lw=1, label="all sources")
+        ax.axvline(b.none[key], color="tab:red", ls=":", lw=1, label="no source")
+        ax.set_yticks(y, names, fontsize=8)
+        ax.invert_yaxis()
+        ax.set_xlabel(label)
+        ax.legend(fontsize=7, loc="lower right")
+    for row, key in enumerate(("half_shaft_torque", "motor_speed"), start=1):
+        unit = "N·m" if key == "half_shaft_torque" else "rpm"
+        ax = fig.add_subplot(gs[row, :])
+        f, a = b.spectra[key]
+        fmax = float(f[-1])                         # Nyquist of the record
+        m = f > 0.5
+        ax.loglog(f[m], a[m], lw=0.8, color="k")
+        top = float(np.max(a[m])) if np.any(m) else 1.0
+        for ln in b.lines:
+            # a loop-rate record shows lines above its Nyquist folded back (aliases)
+            fs = 2.0 * fmax
+            fa = abs(ln.f_hz - round(ln.f_hz / fs) * fs)
+            if fa < 0.5:
+                continue
+            label = ln.label if fa == ln.f_hz else f"{ln.label} (alias)"
+            ax.axvline(fa, color=_LINE_COLOURS[ln.kind], lw=0.8, alpha=0.7)
+            ax.text(fa, top * 1.3, label, rotation=90, fontsize=7, va="bottom",
+                    ha="center", color=_LINE_COLOURS[ln.kind])
+        ax.set_ylim(top * 1e-4, top * 30)
+        ax.set_xlim(0.8, min(fmax, 2000.0))
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_ylabel(f"amplitude [{unit}]")
+        ax.set_title(f"{key.replace('_', ' ')} spectrum (controller {b.mode}; "
+                     "orange: rotation orders, green: mesh, purple: 6th electrical, grey: modes)",
+                     fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -20,13 +20,15 @@ ROWS = (
     ("torque_fluctuation_pct", "half-shaft torque fluctuation", "%", True, ".2f"),
     ("torque_pp_nm", "  peak-to-peak", "N·m", True, ".2f"),
     ("torque_mean_nm", "  mean (both half shafts)", "N·m", True, ".1f"),
-    ("speed_fluctuation_pct", "motor speed fluctuation", "%", True, ".3f"),
+    ("speed_fluctuation_pct", "motor speed fluctuation (paper's)", "%", True, ".3f"),
     ("speed_pp_rpm", "  peak-to-peak", "rpm", True, ".2f"),
     ("half_shaft_speed_fluctuation_pct", "half-shaft speed fluct. (motor side)", "%", False,
      ".3f"),
     ("thd_pct", "i_a THD", "%", True, ".2f"),
     ("harmonic_5_pct", "  5th harmonic", "%", True, ".2f"),
     ("harmonic_7_pct", "  7th harmonic", "%", True, ".2f"),
+    ("te_ripple_pct", "motor torque Te ripple (pp/mean)", "%", False, ".1f"),
+    ("te_6th_nm", "  Te 6th electrical order", "N·m", False, ".2f"),
     ("settling_time_torque_s", "settling, half-shaft torque", "s", True, ".3f"),
     ("settling_time_speed_s", "settling, speed oscillation", "s", True, ".3f"),
     ("half_shaft_torque_min_nm", "half-shaft torque min after step", "N·m", True, ".0f"),
@@ -50,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pd-variant", choices=("paper", "order_notch"), default=None,
                    help="PD variant (default: the controller config's, paper): order_notch "
                         "adds an order-tracking notch at the motor rotation (docs/results.md)")
+    p.add_argument("--explain", action="store_true",
+                   help="decompose the steady ripple by source (each alone / each removed) "
+                        "and label the torque and speed spectra; with --out: a plot")
     p.add_argument("--calibrate-te", action="store_true",
                    help="re-fit the transmission-error split on the uncontrolled steady run "
                         "(3.11 %% torque, 0.10 %% motor speed) and print the values for the "
@@ -134,6 +139,8 @@ def main(args: argparse.Namespace) -> int:
     if args.pd_variant:
         config = dataclasses.replace(config, pd=dataclasses.replace(config.pd,
                                                                     variant=args.pd_variant))
+    if args.explain:
+        return _explain(params, scenario, modes, config, args)
     runs: dict[str, Any] = {}
     metrics: dict[str, dict[str, float]] = {}
     for m in modes:
@@ -168,6 +175,41 @@ def main(args: argparse.Namespace) -> int:
         print("  " + note)
     for name, path in plots.items():
         print(f"  plot {name}: {path}")
+    return 0
+
+
+def _explain(params: Any, scenario: Any, modes: list[str], config: Any,
+             args: argparse.Namespace) -> int:
+    """``--explain``: ripple by source per controller mode (ieds_controller.ripple_sources)."""
+    from ieds_controller.ripple_sources import explain, format_breakdown
+
+    if "fluctuation" not in (scenario.windows or {}):
+        print(f"ieds simulate --explain: scenario {scenario.name!r} has no steady "
+              "'fluctuation' window", file=sys.stderr)
+        return 2
+    out: dict[str, Any] = {}
+    for m in modes:
+        def say(label: str, m: str = m) -> None:
+            if not (args.quiet or args.json):
+                print(f"  explain [{m}]: {label:40s}", end="\r", file=sys.stderr, flush=True)
+
+        b = explain(params, scenario, m, config=config, progress=say)
+        plot = None
+        if args.out:
+            from ieds_controller.plots import plot_ripple_breakdown
+
+            plot = str(plot_ripple_breakdown(b, Path(args.out) / f"ripple_sources_{m}.png"))
+        out[m] = {"all_sources": b.all_sources, "alone": b.alone, "removed": b.removed,
+                  "no_source": b.none, "lines": [ln.__dict__ for ln in b.lines], "plot": plot}
+        if not args.json:
+            print(file=sys.stderr)
+            print(format_breakdown(b))
+            print("  lines: " + ", ".join(f"{ln.label} {ln.f_hz:.2f} Hz" for ln in b.lines))
+            if plot:
+                print(f"  plot: {plot}")
+    if args.json:
+        print(json.dumps({"scenario": scenario.name, "params": params.name, "explain": out},
+                         indent=2, default=_json_default))
     return 0
 
 
