@@ -191,3 +191,34 @@ def plot_ripple_breakdown(breakdown: Any, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_ripple_tradeoff(points: Any, path: Path) -> Path:
+    """HCI ``ripple`` mode: 6th-order Te cut and THD against the DC bus, with the voltage budget.
+
+    Args:
+        points: list of :class:`ieds_controller.ripple_sources.RippleTradeoffPoint`.
+        path: PNG to write.
+    """
+    plt = _plt()
+    v = [p.v_dc_v for p in points]
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    ax[0].plot(v, [p.te_6th_reduction_pct for p in points], "o-", label="6th-order Te cut")
+    ax[0].axhline(80.0, color="tab:gray", ls="--", lw=1, label="80 %")
+    ax[0].set_xlabel("DC bus [V]")
+    ax[0].set_ylabel("Te 6th order reduction [%]")
+    tw = ax[0].twinx()
+    tw.plot(v, [p.thd_ripple_pct for p in points], "s-", color="tab:red", label="THD (ripple)")
+    tw.set_ylabel("i_a THD, ripple mode [%]", color="tab:red")
+    ax[0].legend(loc="lower right", fontsize=8)
+    ax[1].plot(v, [p.headroom_v for p in points], "o-", label="headroom above the fundamental")
+    ax[1].plot(v, [p.required_v for p in points], "s-", label="needed by the references")
+    ax[1].set_xlabel("DC bus [V]")
+    ax[1].set_ylabel("harmonic voltage |u5| + |u7| [V]")
+    ax[1].legend(fontsize=8)
+    fig.suptitle("HCI ripple mode at 3000 rpm / 40 N·m: what limits the cancellation", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

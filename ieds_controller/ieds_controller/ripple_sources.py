@@ -169,3 +169,77 @@ def format_breakdown(b: RippleBreakdown) -> str:
                     f"{rm['speed_fluctuation_pct']:10.4f}")
     rows.append(f"{'no source':22s} {fmt(b.none)} |")
     return "\n".join(rows)
+
+
+@dataclass(frozen=True)
+class RippleTradeoffPoint:
+    """HCI ``ripple`` mode against uncontrolled at one DC-bus voltage.
+
+    Attributes:
+        v_dc_v: DC bus [V].
+        te_6th_none_nm, te_6th_ripple_nm: 6th-order Te amplitude uncontrolled / ripple mode.
+        te_6th_reduction_pct: 100 (1 - ripple / none).
+        thd_none_pct, thd_ripple_pct: i_a THD of both runs.
+        headroom_v: voltage left above the fundamental (Vdc/sqrt(3) - |u_fund|) [V].
+        required_v: harmonic voltage the minimum-current references need (|u5| + |u7|) [V].
+    """
+
+    v_dc_v: float
+    te_6th_none_nm: float
+    te_6th_ripple_nm: float
+    te_6th_reduction_pct: float
+    thd_none_pct: float
+    thd_ripple_pct: float
+    headroom_v: float
+    required_v: float
+
+
+def ripple_voltage_budget(params: PlantParams, torque_nm: float,
+                          omega_m_rad_s: float) -> tuple[float, float]:
+    """(headroom, required) harmonic voltage [V] of ``ripple`` mode at a steady point.
+
+    Headroom: Vdc/sqrt(3) minus the steady fundamental voltage of the MTPA currents. Required:
+    the minimum-current references (:func:`ieds_controller.hci.ripple_references`) times the
+    frame impedance 5 w_e L and 7 w_e L, L = (Ld + Lq)/2 (resistance neglected).
+    """
+    from ieds_controller.hci import ripple_references
+    from ieds_plant import core
+    from ieds_plant.plant import pack_params
+
+    p, _, _ = pack_params(params)
+    m = params.motor
+    w_e = m.pole_pairs * omega_m_rad_s
+    i_d, i_q, _ = core.current_reference(p, torque_nm, w_e)
+    u_d = m.rs_ohm * i_d - w_e * m.lq_h * i_q
+    u_q = m.rs_ohm * i_q + w_e * (m.ld_h * i_d + m.psi_f_wb)
+    i5, i7 = ripple_references(i_d, i_q, m, params.harmonics)
+    ell = 0.5 * (m.ld_h + m.lq_h)
+    headroom = params.inverter.v_dc_v / math.sqrt(3.0) - math.hypot(u_d, u_q)
+    return headroom, w_e * ell * (5.0 * abs(i5) + 7.0 * abs(i7))
+
+
+def ripple_tradeoff(params: PlantParams, scenario: Scenario, v_dc_v: tuple[float, ...], *,
+                    config: ControllerConfig | None = None) -> list[RippleTradeoffPoint]:
+    """HCI ``ripple`` mode's 6th-order Te cancellation and THD against the DC-bus voltage.
+
+    Shows what limits the cancellation: the harmonic voltage the references need against the
+    headroom the fundamental leaves.
+    """
+    import dataclasses
+
+    from ieds_controller.controller_config import DEFAULT_CONFIG_PATH, load_controller_config
+
+    base = config or load_controller_config(DEFAULT_CONFIG_PATH)
+    cfg = dataclasses.replace(base, hci=dataclasses.replace(base.hci, mode="ripple"))
+    w0 = scenario.speed_ref(0.0)
+    out = []
+    for v in v_dc_v:
+        p = params.with_overrides({"inverter.v_dc_v": float(v)})
+        none = run_metrics(run_scenario(p, scenario, "none"), scenario, p)
+        rip = run_metrics(run_scenario(p, scenario, "hci", config=cfg), scenario, p)
+        head, req = ripple_voltage_budget(p, scenario.load_torque(0.0), w0)
+        out.append(RippleTradeoffPoint(
+            float(v), none["te_6th_nm"], rip["te_6th_nm"],
+            100.0 * (1.0 - rip["te_6th_nm"] / none["te_6th_nm"]), none["thd_pct"],
+            rip["thd_pct"], head, req))
+    return out

@@ -52,3 +52,15 @@ def test_breakdown_removes_and_isolates_sources(paper):
     f, a = b.spectra["half_shaft_torque"]
     lines = {ln.label: ln.f_hz for ln in b.lines}
     assert abs(f[np.argmax(a * (f > 1.0))] - lines["1x intermediate"]) < 1.0
+
+
+def test_ripple_mode_cancels_the_6th_order_when_the_voltage_is_there(paper):
+    """350 V: the references need more voltage than the fundamental leaves, and the cut stays
+    partial; with a bus that leaves the voltage, ripple mode removes >= 80 % of the 6th order."""
+    from ieds_controller.ripple_sources import ripple_tradeoff, ripple_voltage_budget
+
+    head, req = ripple_voltage_budget(paper, 40.0, 3000.0 * math.pi / 30.0)
+    assert req > head > 0
+    pts = ripple_tradeoff(paper, load_scenario("steady_3000rpm_40Nm"), (350.0, 700.0))
+    assert pts[0].required_v > pts[0].headroom_v and pts[0].te_6th_reduction_pct < 50.0
+    assert pts[1].required_v < pts[1].headroom_v and pts[1].te_6th_reduction_pct >= 80.0
