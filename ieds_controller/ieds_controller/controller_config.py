@@ -112,7 +112,7 @@ class PdConfig(_Validated):
     deriv_cutoff_hz: float = _f(60.0, "Hz", 0.0, lo_open=True,
                                 doc="derivative filter on T_target (derivative_on: error)")
     variant: str = _f("paper", choices=PD_VARIANTS,
-                      doc="paper: the paper's PD | order_notch: the PD correction through an "
+                      doc="paper: the paper's PD | order_notch: the measured speed through an "
                           "order-tracking notch at notch_order x the motor rotation")
     notch_order: float = _f(1.0, "-", 0.0, 100.0, lo_open=True,
                             doc="rotation order of the notch (variant order_notch)")

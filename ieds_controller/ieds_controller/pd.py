@@ -271,9 +271,9 @@ class OrderNotch:
         self.order, self.zeta, self.dt = float(order), float(zeta), float(dt)
         self.reset()
 
-    def reset(self) -> None:
-        """Clear the filter memory."""
-        self._x1 = self._x2 = self._y1 = self._y2 = 0.0
+    def reset(self, x: float = 0.0) -> None:
+        """Start in the steady state of a constant input ``x`` (DC gain 1)."""
+        self._x1 = self._x2 = self._y1 = self._y2 = float(x)
 
     def _coeffs(self, f0_hz: float) -> tuple[float, float, float, float]:
         w0 = 2.0 * math.pi * f0_hz
@@ -335,7 +335,7 @@ class PdController:
         enabled: ``False`` makes T_ref = T_target (the estimator still runs, so enabling later
             is bumpless).
         notch_order: ``0`` (the paper's PD) or the rotation order of an order-tracking notch on
-            the PD correction (``variant: order_notch``; see docs/results.md).
+            the measured speed (``variant: order_notch``; docs/transmission_error.md).
         notch_zeta: damping of that notch.
     """
 
@@ -365,7 +365,7 @@ class PdController:
         self.deriv.reset(torque_target_nm - (torque_ff_nm if self.derivative_on == "feedback"
                                              else 0.0))
         if self.notch is not None:
-            self.notch.reset()
+            self.notch.reset(omega_rad_s)
 
     def step(self, torque_target_nm: float, omega_rad_s: float,
              torque_ff_nm: float = 0.0, omega_motor_rad_s: float = 0.0) -> PdOutput:
@@ -378,6 +378,10 @@ class PdController:
                 differentiate it) [N·m].
             omega_motor_rad_s: measured motor speed [rad/s] (centre of the order notch).
         """
+        if self.notch is not None:
+            # the measured speed through the notch: the PD does not see (so does not answer)
+            # the order it is centred on; a load step's ramp in speed passes unchanged
+            omega_rad_s = self.notch.step(omega_rad_s, omega_motor_rad_s)
         a, j = self.accel.step(omega_rad_s)
         g = self.gains
         e = torque_target_nm - g.gain * a
@@ -388,12 +392,7 @@ class PdController:
         elif don == "feedback":
             de += self.deriv.step(torque_target_nm - torque_ff_nm)
         if self.enabled:
-            corr = g.kp * e + g.kd * de
-            if self.notch is not None:
-                # the correction's DC part (kp T_target) passes: the notch only removes the
-                # order it is centred on
-                corr = self.notch.step(corr, omega_motor_rad_s)
-            t = torque_target_nm + corr
+            t = torque_target_nm + g.kp * e + g.kd * de
         else:
             t = torque_target_nm
         lim = self.torque_limit_nm

@@ -17,7 +17,7 @@
                                # feed-forward part | measurement: -Gain a only (pd.py)
       accel_cutoff_hz: 100.0   # acceleration/jerk estimator, 3rd-order Butterworth
       deriv_cutoff_hz: 60.0    # derivative filter s/(tau s + 1) on T_target (pd.py)
-      variant: paper           # paper | order_notch: the correction through a notch that follows
+      variant: paper           # paper | order_notch: the measured speed through a notch that follows
                                # notch_order x the motor rotation (docs/results.md, "PD and the
                                # motor speed"): keeps the in-band damping, not the 1x penalty
       notch_order: 1.0         # rotation order of the notch (1: the motor pinion's runout)
