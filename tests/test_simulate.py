@@ -38,13 +38,56 @@ def test_steady_run_holds_speed_and_torque(paper, steady_runs):
         assert run.i_abc_full.shape == (len(run.t_s) * 40, 3)
 
 
-def test_uncontrolled_spectrum_matches_paper(paper, steady_runs):
+def test_calibration_regression_uncontrolled_steady_state(paper, steady_runs):
+    """Fitted quantities (psi5/psi7 to the 5th/7th, the TE split to torque and motor speed):
+    a regression of the calibrations, not agreement; the THD follows from the model."""
     scn, runs = steady_runs
     m = run_metrics(runs["none"], scn, paper)
     assert abs(m["thd_pct"] - 8.693) < 1.5
     assert abs(m["harmonic_5_pct"] - 8.28) < 1.5
     assert abs(m["harmonic_7_pct"] - 1.68) < 0.7
-    assert abs(m["torque_fluctuation_pct"] - 3.11) < 1.0
+    assert abs(m["torque_fluctuation_pct"] - 3.11) < 0.6
+    assert abs(m["speed_fluctuation_pct"] - 0.10) < 0.04
+
+
+def test_pd_hci_prediction_steady_state(paper, steady_runs):
+    """Predicted (nothing fitted on a controlled run): torque fluctuation >= 20 % below
+    uncontrolled (paper -37 %), THD <= the paper's 1.77 %."""
+    scn, runs = steady_runs
+    none = run_metrics(runs["none"], scn, paper)
+    ctl = run_metrics(runs["pd-hci"], scn, paper)
+    assert ctl["torque_fluctuation_pct"] <= 0.8 * none["torque_fluctuation_pct"]
+    assert ctl["thd_pct"] <= 1.77
+
+
+def test_order_notch_keeps_the_torque_benefit_without_the_motor_speed_penalty(paper,
+                                                                              steady_runs):
+    import dataclasses
+
+    from ieds_controller.controller_config import DEFAULT_CONFIG_PATH, load_controller_config
+
+    scn, runs = steady_runs
+    base = load_controller_config(DEFAULT_CONFIG_PATH)
+    cfg = dataclasses.replace(base, pd=dataclasses.replace(base.pd, variant="order_notch"))
+    notch = run_metrics(run_scenario(paper, scn, "pd-hci", config=cfg), scn, paper)
+    none = run_metrics(runs["none"], scn, paper)
+    pd = run_metrics(runs["pd-hci"], scn, paper)
+    assert pd["speed_fluctuation_pct"] > 2.0 * none["speed_fluctuation_pct"]   # the penalty
+    assert notch["speed_fluctuation_pct"] < 1.15 * none["speed_fluctuation_pct"]
+    assert notch["torque_fluctuation_pct"] < pd["torque_fluctuation_pct"]
+
+
+def test_pd_hci_efficacy_on_the_load_reversal_in_the_7dof_model(paper):
+    """PD-HCI against uncontrolled (not against itself): settling >= 80 % shorter, peak reverse
+    half-shaft torque lower, vehicle speed within 0.1 km/h."""
+    scn = load_scenario("load_reversal")
+    runs = {m: run_scenario(paper, scn, m) for m in ("none", "pd-hci")}
+    none, ctl = (run_metrics(runs[m], scn, paper) for m in ("none", "pd-hci"))
+    for key in ("settling_time_torque_s", "settling_time_speed_s"):
+        assert ctl[key] <= 0.2 * none[key], key
+    assert ctl["peak_half_shaft_torque_nm"] < none["peak_half_shaft_torque_nm"]
+    dv = np.max(np.abs(runs["pd-hci"].vehicle_speed_kmh - runs["none"].vehicle_speed_kmh))
+    assert dv < 0.1
 
 
 def test_hci_lowers_thd(paper, steady_runs):

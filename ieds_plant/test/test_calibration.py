@@ -30,3 +30,14 @@ def test_uncontrolled_spectrum_close_to_paper():
     assert abs(spec.thd_pct - 8.693) < 1.5
     assert abs(spec.harmonic_5_pct - 8.28) < 1.5
     assert abs(spec.harmonic_7_pct - 1.68) < 0.7
+
+
+def test_dead_time_cannot_carry_the_5th_current():
+    """Re-fitting psi5 with 3x the dead time moves it by < 5 %: the 400 Hz current loop leaves
+    the 5th current set by the harmonic voltage, and dead time supplies only a few volts."""
+    params = _paper()
+    psi5_2us = params.harmonics.psi5_wb
+    psi5_6us, _, spec = calibrate_harmonic_sources(
+        params.with_overrides({"inverter.dead_time_s": 3.0 * params.inverter.dead_time_s}))
+    assert abs(psi5_6us / psi5_2us - 1.0) < 0.05
+    assert abs(spec.harmonic_5_pct - 8.28) < 1e-2
