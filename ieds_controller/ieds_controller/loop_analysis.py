@@ -20,7 +20,8 @@ controller reads the period-mean speeds of the previous period, its torque comma
 ``params.inverter.bandwidth_hz``. The plant from the held command to the period-mean ``wv`` is
 discretised exactly (ZOH, lag included), so aliasing of the mesh modes is in the loop gain. The
 controller's feedback path is ``K(z) = Gain (Kp A(z) + Kd J(z)) N(z)`` (A, J: the acceleration/
-jerk estimator, N: the optional order notch at ``motor_rpm``), ``T_ref = T_target - K wv``.
+jerk estimator, N: the optional order notch on the measured speed, centred at
+``motor_rpm``; the order of the linear factors does not matter), ``T_ref = T_target - K wv``.
 The derivative filter of the PD acts on T_target only, and the speed loop (1 Hz, rigid-body
 feedback) is not modelled: T_target is held constant, so neither is in the wv -> Te path.
 
@@ -334,7 +335,7 @@ class LoopMargins:
 
 
 def margins(params: PlantParams, config: ControllerConfig, *, motor_rpm: float = MOTOR_RPM,
-            f_lo_hz: float = 0.1, n: int = 6000) -> LoopMargins:
+            f_lo_hz: float = 0.1, n: int = 3000) -> LoopMargins:
     """Gain, phase and delay margin of :func:`open_loop` (via ``synthesis.loop_margins``).
 
     ``|L| < 1`` at low frequency (the loop is a band-limited damper) and ``|L|`` may cross 1
@@ -348,7 +349,8 @@ def margins(params: PlantParams, config: ControllerConfig, *, motor_rpm: float =
         config: controller configuration (PD active).
         motor_rpm: notch centre [rpm].
         f_lo_hz: lowest frequency considered [Hz].
-        n: grid points of the band search (log-spaced up to Nyquist).
+        n: grid points of the band search and of each ``loop_margins`` call (log-spaced up
+            to Nyquist).
 
     Returns:
         The :class:`LoopMargins`.
@@ -370,7 +372,7 @@ def margins(params: PlantParams, config: ControllerConfig, *, motor_rpm: float =
     def loop(w: np.ndarray) -> np.ndarray:
         return open_loop(params, config, np.asarray(w) / (2 * math.pi), motor_rpm=motor_rpm)
 
-    bands = [loop_margins(loop, 2 * math.pi * f0, 2 * math.pi * f_hi, n=4000) for f0 in starts]
+    bands = [loop_margins(loop, 2 * math.pi * f0, 2 * math.pi * f_hi, n=n) for f0 in starts]
     worst = min(bands, key=lambda r: r["phase_margin_deg"])
     return LoopMargins(
         gain_margin_db=float(min(r["gain_margin_db"] for r in bands)),
@@ -472,8 +474,8 @@ def plot_loop(params: PlantParams, configs: dict[str, ControllerConfig], out_dir
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    f = np.linspace(0.2, f_max_hz, 1000)
-    fl = np.logspace(0, math.log10(0.499 / min(c.loop_period_s for c in configs.values())), 1200)
+    f = np.linspace(0.5, f_max_hz, 800)
+    fl = np.logspace(0, math.log10(0.499 / min(c.loop_period_s for c in configs.values())), 800)
     modes = [m for m in natural_frequencies_hz(params) if m <= f_max_hz]
     lines = rotation_lines_hz(params, motor_rpm)
     fig, ax = plt.subplots(2, 2, figsize=(13, 8.5))
@@ -498,7 +500,7 @@ def plot_loop(params: PlantParams, configs: dict[str, ControllerConfig], out_dir
             a.text(fr, 1.0, f" {name} {fr:.2f} Hz", rotation=90, va="top", fontsize=7,
                    color="r", transform=a.get_xaxis_transform())
         a.set_xlim(0, f_max_hz)
-        a.grid(True, which="both", alpha=0.3)
+        a.grid(True, alpha=0.3)
         a.legend(fontsize=8)
     ax[0, 0].set_ylabel(f"|half-shaft torque / TE {source}| [N·m/µm]")
     ax[1, 0].set_ylabel(f"|motor speed / TE {source}| [rpm/µm]")
@@ -510,7 +512,7 @@ def plot_loop(params: PlantParams, configs: dict[str, ControllerConfig], out_dir
     ax[1, 1].set_ylabel("arg L [deg]")
     ax[1, 1].set_xlabel("frequency [Hz]")
     for a in (ax[0, 1], ax[1, 1]):
-        a.grid(True, which="both", alpha=0.3)
+        a.grid(True, alpha=0.3)
         a.legend(fontsize=7)
     fig.suptitle(f"PD loop on the linearised 7-DOF drivetrain, TE {source}, {motor_rpm:.0f} rpm")
     fig.tight_layout()

@@ -33,10 +33,9 @@ def params():
 @pytest.fixture(scope="module")
 def configs():
     cfg = load_controller_config(DEFAULT_CONFIG_PATH)
-    cfg = dataclasses.replace(cfg, mode="pd")
-    return {"none": dataclasses.replace(cfg, mode="none"), "paper": cfg,
-            "order_notch": dataclasses.replace(cfg, pd=dataclasses.replace(cfg.pd,
-                                                                          variant="order_notch"))}
+    cfg = dataclasses.replace(cfg, mode="pd", pd=dataclasses.replace(cfg.pd, variant="paper"))
+    notch = dataclasses.replace(cfg, pd=dataclasses.replace(cfg.pd, variant="order_notch"))
+    return {"none": dataclasses.replace(cfg, mode="none"), "paper": cfg, "order_notch": notch}
 
 
 def test_undamped_resonances_match_modal(params) -> None:
@@ -186,10 +185,8 @@ def test_nonlinear_plant_follows_the_linear_prediction(params, configs) -> None:
 
     sc = load_scenario("steady_3000rpm_40Nm")
     freqs = (16.25, 50.0)
-    base = load_controller_config(DEFAULT_CONFIG_PATH)
-    amp = {v: _line_amplitudes(run_scenario(params, sc, configs[v].mode, config=dataclasses
-                                            .replace(configs[v], mode=base.mode)
-                                            if v == "none" else configs[v]), freqs)
+    amp = {v: _line_amplitudes(run_scenario(params, sc, configs[v].mode, config=configs[v]),
+                               freqs)
            for v in ("none", "paper", "order_notch")}
     for v in ("paper", "order_notch"):
         s = la.sensitivity(params, configs[v], np.array(freqs), "stage1")

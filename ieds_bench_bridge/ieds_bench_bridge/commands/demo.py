@@ -1,7 +1,7 @@
 """``ieds demo``: the main job, on embedded defaults, no hardware.
 
 1. The drivetrain analysis (Tables 4 and 5, Campbell diagram, mode shapes, pole-zero map).
-2. The paper's two scenarios with PD-HCI off and on, each run over ROS 2 (plant node and
+2. The paper's two scenarios with each controller mode (none, PD, HCI, PD-HCI), each run over ROS 2 (plant node and
    controller node as separate processes, lockstep, Fast DDS on localhost) by ``ieds launch``,
    recording a rosbag2 (MCAP) under ``bags/``.
 3. ``bags/report/README.md``: the paper's Section 4.1 table beside ours computed from the bags,
@@ -25,7 +25,8 @@ NAME = "demo"
 HELP = "run the paper's analysis and scenarios over ROS, record bags, write bags/report/"
 
 SCENARIOS = ("steady_3000rpm_40Nm", "load_reversal")
-MODES = ("none", "pd-hci")
+#: The ablation: every controller mode of the paper (issue: none, PD, HCI, PD-HCI).
+MODES = ("none", "pd", "hci", "pd-hci")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -143,7 +144,8 @@ def main(args: argparse.Namespace) -> int:
         for mode in MODES:
             bag = f"demo_{name}_{mode.replace('-', '')}"
             if not args.skip_ros:
-                _say(f"2/3 [{2 * i + MODES.index(mode) + 1}/4] ROS lockstep run {name} "
+                k, total = len(MODES) * i + MODES.index(mode) + 1, len(MODES) * len(SCENARIOS)
+                _say(f"2/3 [{k}/{total}] ROS lockstep run {name} "
                      f"--controller {mode} -> {args.bag_dir}/{bag}")
                 wall = _launch(name, mode, args.bag_dir, bag)
                 _say(f"      done in {wall:.1f} s; reading the bag")
