@@ -133,6 +133,8 @@ def build_markdown(params: PlantParams, *,
     out += ["", "### The same with eq. 10 as printed (`te_model: literal`), for comparison", ""]
     out += ablation_table(lit, STEADY_ROWS[:4], "steady_3000rpm_40Nm", ("none", "pd-hci"))
     out += ablation_table(lit, REVERSAL_ROWS[:2], "load_reversal", ("none", "pd-hci"))[2:]
+    out += ["", "### The PD loop on the 7-DOF linearisation (3000 rpm)", ""]
+    out += loop_table(params)
     out += ["", "### HCI `ripple` mode: 6th-order Te cut against the DC bus", "",
             "| DC bus [V] | Te 6th none [N·m] | Te 6th ripple [N·m] | cut | THD none | "
             "THD ripple | headroom [V] | needed [V] |", "|---|---|---|---|---|---|---|---|"]
@@ -142,6 +144,37 @@ def build_markdown(params: PlantParams, *,
                    f"{p.thd_ripple_pct:.2f} % | {p.headroom_v:.0f} | {p.required_v:.0f} |")
     out += ["", END]
     return "\n".join(out)
+
+
+def loop_table(params: PlantParams) -> list[str]:
+    """Margins of both PD variants and |closed / open| at the two runout lines (linear model)."""
+    from ieds_controller import loop_analysis as la
+
+    base = load_controller_config(DEFAULT_CONFIG_PATH)
+    lines_hz = la.rotation_lines_hz(params)
+    f = [lines_hz["intermediate"], lines_hz["pinion1"]]
+    head = ("| PD variant | gain margin [dB] | phase margin [deg] | delay margin [ms] | "
+            "crossover [Hz] | torque 1x int. | torque 1x motor | motor speed 1x int. | "
+            "motor speed 1x motor |")
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    for variant in ("paper", "order_notch"):
+        cfg = dataclasses.replace(base, pd=dataclasses.replace(base.pd, variant=variant))
+        mg = la.margins(params, cfg)
+        # each line from the stage whose runout it is: intermediate = stage 2 pinion,
+        # motor = stage 1 pinion
+        s2 = la.sensitivity(params, cfg, f, "stage2")
+        s1 = la.sensitivity(params, cfg, f, "stage1")
+        r = [abs(s2.torque_closed[0] / s2.torque_open[0]),
+             abs(s1.torque_closed[1] / s1.torque_open[1]),
+             abs(s2.speed_closed[0] / s2.speed_open[0]),
+             abs(s1.speed_closed[1] / s1.speed_open[1])]
+        out.append(f"| {variant} | {mg.gain_margin_db:.1f} | {mg.phase_margin_deg:.1f} | "
+                   f"{mg.delay_margin_ms:.2f} | {mg.crossover_hz:.1f} | "
+                   + " | ".join(f"×{x:.2f}" for x in r) + " |")
+    out += ["", f"Ratios: |with PD / without| of the linear response to the runout line at "
+            f"{f[0]:.2f} Hz (intermediate shaft, stage-2 TE) and {f[1]:.2f} Hz (motor shaft, "
+            "stage-1 TE); `ieds_controller.loop_analysis.plot_loop` draws 0-100 Hz."]
+    return out
 
 
 def replace_block(text: str, block: str) -> str:

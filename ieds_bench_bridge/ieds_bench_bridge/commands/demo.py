@@ -1,9 +1,9 @@
 """``ieds demo``: the main job, on embedded defaults, no hardware.
 
 1. The drivetrain analysis (Tables 4 and 5, Campbell diagram, mode shapes, pole-zero map).
-2. The paper's two scenarios with each controller mode (none, PD, HCI, PD-HCI), each run over ROS 2 (plant node and
-   controller node as separate processes, lockstep, Fast DDS on localhost) by ``ieds launch``,
-   recording a rosbag2 (MCAP) under ``bags/``.
+2. The paper's two scenarios with each controller mode (none, PD, HCI, PD-HCI), each run over
+   ROS 2 (plant node and controller node as separate processes, lockstep, Fast DDS on
+   localhost) by ``ieds launch``, recording a rosbag2 (MCAP) under ``bags/``.
 3. ``bags/report/README.md``: the paper's Section 4.1 table beside ours computed from the bags,
    the offline ``ieds simulate`` metrics of the same runs beside them (the nodes run the same
    cores), and the Figure 17/18 plots from the bags.

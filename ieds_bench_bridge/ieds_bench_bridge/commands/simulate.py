@@ -207,6 +207,17 @@ def _explain(params: Any, scenario: Any, modes: list[str], config: Any,
             print("  lines: " + ", ".join(f"{ln.label} {ln.f_hz:.2f} Hz" for ln in b.lines))
             if plot:
                 print(f"  plot: {plot}")
+    if args.out:
+        from ieds_controller.loop_analysis import plot_loop
+
+        variants = {"no PD": dataclasses.replace(config, mode="none")}
+        variants |= {f"PD {v}": dataclasses.replace(
+            config, mode="pd-hci", pd=dataclasses.replace(config.pd, variant=v))
+            for v in ("paper", "order_notch")}
+        for name, path in plot_loop(params, variants, Path(args.out)).items():
+            out[name] = str(path)
+            if not args.json:
+                print(f"  plot {name}: {path}")
     if args.json:
         print(json.dumps({"scenario": scenario.name, "params": params.name, "explain": out},
                          indent=2, default=_json_default))
