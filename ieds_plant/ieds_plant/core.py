@@ -48,8 +48,8 @@ NZ = 24
  P_RATIO, P_ROAD, P_ELEC, P_KM1, P_KM2, P_C5, P_S5, P_C7, P_S7,
  P_COGM, P_CCOG, P_SCOG, P_HLPF_A) = range(76)
 NP = 76
-# P_LW1/2: 1 when the stage's transmission error has revolution-order content (runout or its
-# modulation of the mesh-order error); 0 skips those two table look-ups.
+# P_LW1/2: bit mask of the stage's revolution-order TE content (0 skips those look-ups):
+TE_LW_PINION, TE_LW_GEAR, TE_LW_MODULATION = 1, 2, 4
 
 # ---- stage tables (n, 11): see ieds_plant.transmission_error (TE_* columns) ----------------
 # 0-2 over one mesh period (phase z_p th_p): stiffness, mesh-order error e_m, de_m/dth_p;
@@ -109,33 +109,44 @@ def transmission_error(table: np.ndarray, z: float, lw: float, th_p: float, th_g
 
     e = e_m(z th_p) (1 + a_p(th_p) + a_g(th_g)) + e_p(th_p) + e_g(th_g), each term read from
     the stage table by periodic linear interpolation (n = 1024: the error of a sine is below
-    5e-6 of its amplitude); ``lw`` = 0 skips the revolution blocks.
+    5e-6 of its amplitude). ``lw`` is a bit mask of the revolution-order content (``TE_LW_*``);
+    the blocks it does not name are skipped.
 
     Returns:
         (k [N/m], e [m], de/dt [m/s]).
     """
     n = table.shape[0]
-    r = 0.5 / math.pi
-    k0, k1, fr = _phase(n, z * th_p * r)
+    rev_p = th_p * (0.5 / math.pi)            # pinion revolutions
+    k0, k1, fr = _phase(n, z * rev_p)
     k = table[k0, 0] + fr * (table[k1, 0] - table[k0, 0])
     em = table[k0, 1] + fr * (table[k1, 1] - table[k0, 1])
     dem = table[k0, 2] + fr * (table[k1, 2] - table[k0, 2])
-    if lw == 0.0:
+    mask = int(lw)
+    if mask == 0:
         return k, em, dem * w_p
-    j0, j1, gr = _phase(n, th_p * r)
-    ep = table[j0, 3] + gr * (table[j1, 3] - table[j0, 3])
-    dep = table[j0, 4] + gr * (table[j1, 4] - table[j0, 4])
-    ap = table[j0, 5] + gr * (table[j1, 5] - table[j0, 5])
-    dap = table[j0, 6] + gr * (table[j1, 6] - table[j0, 6])
-    g0, g1, hr = _phase(n, th_g * r)
-    eg = table[g0, 7] + hr * (table[g1, 7] - table[g0, 7])
-    deg = table[g0, 8] + hr * (table[g1, 8] - table[g0, 8])
-    ag = table[g0, 9] + hr * (table[g1, 9] - table[g0, 9])
-    dag = table[g0, 10] + hr * (table[g1, 10] - table[g0, 10])
-    m = 1.0 + ap + ag
-    e = em * m + ep + eg
-    edot = (dem * m + em * dap + dep) * w_p + (em * dag + deg) * w_g
-    return k, e, edot
+    e = em
+    edot_p = dem
+    edot_g = 0.0
+    if mask & (TE_LW_PINION | TE_LW_MODULATION):
+        j0, j1, gr = _phase(n, rev_p)
+        e += table[j0, 3] + gr * (table[j1, 3] - table[j0, 3])
+        edot_p += table[j0, 4] + gr * (table[j1, 4] - table[j0, 4])
+        if mask & TE_LW_MODULATION:
+            ap = table[j0, 5] + gr * (table[j1, 5] - table[j0, 5])
+            dap = table[j0, 6] + gr * (table[j1, 6] - table[j0, 6])
+            e += em * ap
+            edot_p += dem * ap + em * dap
+    if mask & (TE_LW_GEAR | TE_LW_MODULATION):
+        g0, g1, hr = _phase(n, th_g * (0.5 / math.pi))
+        e += table[g0, 7] + hr * (table[g1, 7] - table[g0, 7])
+        edot_g += table[g0, 8] + hr * (table[g1, 8] - table[g0, 8])
+        if mask & TE_LW_MODULATION:
+            ag = table[g0, 9] + hr * (table[g1, 9] - table[g0, 9])
+            dag = table[g0, 10] + hr * (table[g1, 10] - table[g0, 10])
+            e += em * ag
+            edot_p += dem * ag
+            edot_g += em * dag
+    return k, e, edot_p * w_p + edot_g * w_g
 
 
 @_jit(inline="always")

@@ -128,8 +128,17 @@ class TeSpectrum:
     @property
     def has_long_wave(self) -> bool:
         """Whether the revolution blocks carry anything (the kernel skips them otherwise)."""
-        return bool(self.runout_p_m or self.runout_g_m or
-                    (self.am_index and any(self.mesh_m)))
+        return self.long_wave_mask != 0
+
+    @property
+    def long_wave_mask(self) -> int:
+        """Bit mask of the revolution blocks the kernel reads (``core.TE_LW_*``)."""
+        from ieds_plant import core
+
+        mod = bool(self.am_index and any(self.mesh_m))
+        return ((core.TE_LW_PINION if self.runout_p_m else 0)
+                | (core.TE_LW_GEAR if self.runout_g_m else 0)
+                | (core.TE_LW_MODULATION if mod else 0))
 
 
 def helical_loaded_factor(eps_beta: float, harmonic: int) -> float:

@@ -86,7 +86,8 @@ def test_kernel_lookup_matches_direct_evaluation():
     rng = np.random.default_rng(1)
     for th_p, th_g, w_p, w_g in rng.uniform([-50, -50, -400, -100], [50, 50, 400, 100],
                                             (20, 4)):
-        k, e, edot = core.transmission_error(table, float(st.z_p), 1.0, th_p, th_g, w_p, w_g)
+        k, e, edot = core.transmission_error(table, float(st.z_p), float(spec.long_wave_mask),
+                                                th_p, th_g, w_p, w_g)
         h = 1e-7
         e_ref = te_value(spec, st.z_p, th_p, th_g)
         edot_ref = (te_value(spec, st.z_p, th_p + h * w_p, th_g + h * w_g)
@@ -112,7 +113,8 @@ def test_runout_on_a_rigid_pair_gives_the_kinematic_speed_ripple():
     ws = np.empty(n)
     for i in range(n):          # semi-implicit Euler, pinion angle prescribed
         th_p = wp * i * dt
-        _, e, edot = core.transmission_error(table, float(st.z_p), 1.0, th_p, th_g, wp, w_g)
+        _, e, edot = core.transmission_error(table, float(st.z_p), float(spec.long_wave_mask),
+                                              th_p, th_g, wp, w_g)
         f = core.mesh(k, e, edot, rp, rg, cb, 0.0, cg, th_p, th_g, wp, w_g)
         w_g += dt * rg * f / ig
         th_g += dt * w_g
@@ -126,3 +128,22 @@ def test_runout_on_a_rigid_pair_gives_the_kinematic_speed_ripple():
 def test_bad_model_name_is_refused():
     with pytest.raises(ValueError, match="te_model = 'sine'"):
         GearStageParams(te_model="sine")
+
+
+def test_kernel_mask_skips_only_empty_blocks():
+    """Each block switched on alone gives the closed form; the mask names exactly those blocks."""
+    cases = [dict(te_pinion_share=1.0), dict(te_pinion_share=0.0),
+             dict(te_pinion_share=0.3, te_am_index=0.5, loaded_te_factor=1.0,
+                  te_long_wave_share=0.6)]
+    for kw in cases:
+        st = GearStageParams(e0_um=4.0, **{"te_long_wave_share": 1.0, **kw})
+        spec = te_spectrum(st)
+        table = te_table(spec, st.z_p, np.full(8, 1e9), MESH_TABLE_SAMPLES)
+        want = ((core.TE_LW_PINION if spec.runout_p_m else 0)
+                | (core.TE_LW_GEAR if spec.runout_g_m else 0)
+                | (core.TE_LW_MODULATION if spec.am_index else 0))
+        assert spec.long_wave_mask == want
+        for th_p, th_g in ((0.3, 1.7), (-4.0, 2.2)):
+            _, e, _ = core.transmission_error(table, float(st.z_p), float(want), th_p, th_g,
+                                              1.0, 1.0)
+            assert abs(e - te_value(spec, st.z_p, th_p, th_g)) < 1e-4 * 8e-6

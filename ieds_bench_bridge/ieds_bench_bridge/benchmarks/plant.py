@@ -81,12 +81,21 @@ def _error(y: np.ndarray, ref: np.ndarray) -> float:
 
 def run(quick: bool = False) -> dict[str, float]:
     """Return plant_realtime_factor (best of 5 runs of 3 s at 3000 rpm / 40 N·m, one thread),
+    the same with eq. 10's mesh error (``te_model: literal``) and their ratio,
     plant_vs_scipy_speedup and their accuracy figures."""
     params = _params()
     # best of several runs: the machine's other load only ever slows a run down
     n_rtf = 1000 if quick else 3000
-    wall = min(_ours(params, n_rtf)[1] for _ in range(2 if quick else 5))
-    rtf = n_rtf * params.solver.loop_period_s / wall
+    # the transmission-error spectrum (default) and eq. 10 as printed, alternating rounds so the
+    # machine's load falls on both alike
+    literal = params.with_overrides({"stage1.te_model": "literal",
+                                     "stage2.te_model": "literal"})
+    walls: dict[str, list[float]] = {"spectrum": [], "literal": []}
+    for _ in range(2 if quick else 5):
+        walls["spectrum"].append(_ours(params, n_rtf)[1])
+        walls["literal"].append(_ours(literal, n_rtf)[1])
+    rtf = n_rtf * params.solver.loop_period_s / min(walls["spectrum"])
+    rtf_literal = n_rtf * params.solver.loop_period_s / min(walls["literal"])
 
     n_cmp = 5 if quick else 20                       # periods compared with scipy
     ref_params = params.with_overrides({"solver.dt_s": params.solver.dt_s / 8})
@@ -102,6 +111,8 @@ def run(quick: bool = False) -> dict[str, float]:
             break
     return {
         "plant_realtime_factor": rtf,
+        "plant_realtime_factor_literal_te": rtf_literal,
+        "plant_te_spectrum_cost_ratio": rtf / rtf_literal,   # target >= 0.90
         "plant_vs_scipy_speedup": wall_sp / wall_ours,
         "plant_error_vs_fine_step": err_ours,
         "scipy_error_vs_fine_step": err_sp,

@@ -17,6 +17,7 @@ HELP = "measure speed targets (plant real-time factor, speedups, ROS/CAN rates) 
 #: The issues' speed targets: key -> (">=" | "<", bound). The table says met / MISSED.
 TARGETS: dict[str, tuple[str, float]] = {
     "plant_realtime_factor": (">=", 50.0),
+    "plant_te_spectrum_cost_ratio": (">=", 0.90),
     "plant_vs_scipy_speedup": (">=", 50.0),
     "closed_loop_realtime_factor": (">=", 20.0),
     "ros_lockstep_steps_per_s": (">=", 1000.0),        # the loop rate
