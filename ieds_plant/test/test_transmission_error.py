@@ -98,30 +98,41 @@ def test_kernel_lookup_matches_direct_evaluation():
         assert abs(edot - edot_ref) < 2e-3 * amp * (abs(w_p) * st.z_p + abs(w_g))
 
 
-def test_runout_on_a_rigid_pair_gives_the_kinematic_speed_ripple():
-    """A stiff mesh driven at constant pinion speed: w_g = (r_p w_p - de/dt / cos b) / r_g."""
-    st = GearStageParams(e0_um=5.0, te_long_wave_share=1.0, te_pinion_share=1.0,
-                         rb_p_mm=16.0, rb_g_mm=48.0, backlash_um=0.0)
+@pytest.mark.parametrize("component", ["pinion runout", "gear runout", "mesh order"])
+def test_each_component_on_a_rigid_pair_gives_the_kinematic_speed_ripple(component):
+    """A stiff mesh driven at constant pinion speed: r_g w_g = r_p w_p - (de/dt) / cos b, so a
+    component A sin(n th) of angular speed n w gives a gear-speed ripple A n w / (cos b r_g)."""
+    kw = {"pinion runout": dict(te_long_wave_share=1.0, te_pinion_share=1.0),
+          "gear runout": dict(te_long_wave_share=1.0, te_pinion_share=0.0),
+          "mesh order": dict(te_long_wave_share=0.0, loaded_te_factor=1.0)}[component]
+    st = GearStageParams(e0_um=5.0, rb_p_mm=16.0, rb_g_mm=48.0, backlash_um=0.0, **kw)
     spec = te_spectrum(st)
     table = te_table(spec, st.z_p, np.full(8, 1e9), MESH_TABLE_SAMPLES)
     rp, rg = st.base_radii_m
     cb = math.cos(math.radians(st.helix_deg))
     ig, k, wp = 0.05, 1e10, 100.0
     cg = 2 * 0.2 * math.sqrt(k * ig / rg**2)
-    dt, n = 2e-6, 70000
+    dt = 2e-6
+    # one whole revolution of the slowest body involved, after a settling revolution
+    rev = 2 * math.pi / (wp * rp / rg if component == "gear runout" else wp)
+    n_rev = int(round(rev / dt))
     th_g, w_g = 0.0, rp * wp / rg
-    ws = np.empty(n)
-    for i in range(n):          # semi-implicit Euler, pinion angle prescribed
+    ws = np.empty(2 * n_rev)
+    for i in range(2 * n_rev):          # semi-implicit Euler, pinion angle prescribed
         th_p = wp * i * dt
         _, e, edot = core.transmission_error(table, float(st.z_p), float(spec.long_wave_mask),
-                                              th_p, th_g, wp, w_g)
+                                             th_p, th_g, wp, w_g)
         f = core.mesh(k, e, edot, rp, rg, cb, 0.0, cg, th_p, th_g, wp, w_g)
         w_g += dt * rg * f / ig
         th_g += dt * w_g
         ws[i] = w_g
-    tail = ws[n - int(round(2 * math.pi / wp / dt)):]     # the last whole pinion revolution
-    expected_amp = spec.runout_p_m * wp / (cb * rg)     # d/dt of A sin(w_p t) over cb rg
-    np.testing.assert_allclose(0.5 * np.ptp(tail), expected_amp, rtol=0.02)
+    tail = ws[n_rev:]
+    amp, rate = {"pinion runout": (spec.runout_p_m, wp),
+                 "gear runout": (spec.runout_g_m, rp * wp / rg),
+                 "mesh order": (spec.mesh_m[0], st.z_p * wp)}[component]
+    assert amp > 0
+    # a mesh-order line at 366 Hz sits well below the 3.4 kHz mesh mode (+1.2 % dynamic gain)
+    np.testing.assert_allclose(0.5 * np.ptp(tail), amp * rate / (cb * rg), rtol=0.03)
     np.testing.assert_allclose(tail.mean(), rp * wp / rg, rtol=1e-6)
 
 
