@@ -103,6 +103,12 @@ def _phase(n: int, cycles: float) -> tuple[int, int, float]:
 
 
 @_jit(inline="always")
+def _lerp(table: np.ndarray, j0: int, j1: int, fr: float, col: int) -> float:
+    """Column ``col`` of ``table`` between rows j0 and j1 at fraction ``fr``."""
+    return table[j0, col] + fr * (table[j1, col] - table[j0, col])
+
+
+@_jit(inline="always")
 def transmission_error(table: np.ndarray, z: float, lw: float, th_p: float, th_g: float,
                        w_p: float, w_g: float) -> tuple[float, float, float]:
     """Mesh stiffness, transmission error and its time derivative of one stage.
@@ -118,34 +124,31 @@ def transmission_error(table: np.ndarray, z: float, lw: float, th_p: float, th_g
     n = table.shape[0]
     rev_p = th_p * (0.5 / math.pi)            # pinion revolutions
     k0, k1, fr = _phase(n, z * rev_p)
-    k = table[k0, 0] + fr * (table[k1, 0] - table[k0, 0])
-    em = table[k0, 1] + fr * (table[k1, 1] - table[k0, 1])
-    dem = table[k0, 2] + fr * (table[k1, 2] - table[k0, 2])
+    k = _lerp(table, k0, k1, fr, 0)
+    em = _lerp(table, k0, k1, fr, 1)
+    dem = _lerp(table, k0, k1, fr, 2)
     mask = int(lw)
     if mask == 0:
         return k, em, dem * w_p
-    e = em
-    edot_p = dem
-    edot_g = 0.0
-    if mask & (TE_LW_PINION | TE_LW_MODULATION):
-        j0, j1, gr = _phase(n, rev_p)
-        e += table[j0, 3] + gr * (table[j1, 3] - table[j0, 3])
-        edot_p += table[j0, 4] + gr * (table[j1, 4] - table[j0, 4])
+    e, edot_p, edot_g = em, dem, 0.0
+    # the pinion block (columns 3-6) and the gear block (7-10) the same way, each on its angle
+    for col, rev, on in ((3, rev_p, mask & (TE_LW_PINION | TE_LW_MODULATION)),
+                         (7, th_g * (0.5 / math.pi), mask & (TE_LW_GEAR | TE_LW_MODULATION))):
+        if not on:
+            continue
+        j0, j1, gr = _phase(n, rev)
+        ex = _lerp(table, j0, j1, gr, col)
+        dex = _lerp(table, j0, j1, gr, col + 1)
         if mask & TE_LW_MODULATION:
-            ap = table[j0, 5] + gr * (table[j1, 5] - table[j0, 5])
-            dap = table[j0, 6] + gr * (table[j1, 6] - table[j0, 6])
-            e += em * ap
-            edot_p += dem * ap + em * dap
-    if mask & (TE_LW_GEAR | TE_LW_MODULATION):
-        g0, g1, hr = _phase(n, th_g * (0.5 / math.pi))
-        e += table[g0, 7] + hr * (table[g1, 7] - table[g0, 7])
-        edot_g += table[g0, 8] + hr * (table[g1, 8] - table[g0, 8])
-        if mask & TE_LW_MODULATION:
-            ag = table[g0, 9] + hr * (table[g1, 9] - table[g0, 9])
-            dag = table[g0, 10] + hr * (table[g1, 10] - table[g0, 10])
-            e += em * ag
-            edot_p += dem * ag
-            edot_g += em * dag
+            a = _lerp(table, j0, j1, gr, col + 2)
+            ex += em * a
+            edot_p += dem * a
+            dex += em * _lerp(table, j0, j1, gr, col + 3)
+        e += ex
+        if col == 3:
+            edot_p += dex
+        else:
+            edot_g += dex
     return k, e, edot_p * w_p + edot_g * w_g
 
 
