@@ -14,11 +14,13 @@ export MPLBACKEND ?= Agg
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt ieds_plant/setup.py ieds_controller/setup.py ieds_bench_bridge/setup.py
+PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge
+
+$(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES))
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt
-	$(PY) -m pip install -q --no-deps -e ieds_plant -e ieds_controller -e ieds_bench_bridge
+	$(PY) -m pip install -q --no-deps $(addprefix -e ,$(PACKAGES))
 	touch $(STAMP)
 
 demo: setup

@@ -31,10 +31,12 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from ieds_bench_bridge.bridge_node import TIME_REFERENCE, BridgeNode  # noqa: E402
+from ieds_bench_bridge.bridge_node import BridgeNode  # noqa: E402
 from ieds_bench_bridge.can.bridge_core import BridgeState  # noqa: E402
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
-from ieds_plant import ros_common as rc  # noqa: E402
+from ieds_common import cdr  # noqa: E402
+from ieds_common import contract as C  # noqa: E402
+from ieds_common import node as rn  # noqa: E402
 
 _COUNTER = itertools.count()
 W3000 = 3000 * 2 * math.pi / 60
@@ -102,21 +104,21 @@ class Rig:
         self.runner = threading.Thread(target=self.node.run, name="bridge-run", daemon=True)
         self.runner.start()
         self.tester = rclpy.create_node("bridge_tester", context=self.ctx)
-        self.pub_tq = self.tester.create_publisher(WrenchStamped, rc.MOTOR_TORQUE,
-                                                   rc.COMMAND_QOS)
-        self.pub_hv = self.tester.create_publisher(JointState, rc.HARMONIC_VOLTAGE,
-                                                   rc.COMMAND_QOS)
+        self.pub_tq = self.tester.create_publisher(WrenchStamped, C.MOTOR_TORQUE,
+                                                   rn.COMMAND_QOS)
+        self.pub_hv = self.tester.create_publisher(JointState, C.HARMONIC_VOLTAGE,
+                                                   rn.COMMAND_QOS)
         self.diag: list[tuple[float, int, str, dict[str, str]]] = []
         from diagnostic_msgs.msg import DiagnosticArray
 
-        self.tester.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, self._on_diag,
-                                        rc.DIAGNOSTICS_QOS)
+        self.tester.create_subscription(DiagnosticArray, C.DIAGNOSTICS, self._on_diag,
+                                        rn.DIAGNOSTICS_QOS)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.tester)
         self.spinner = threading.Thread(target=self._spin, daemon=True)
         self.spinner.start()
-        self.m_tq = rc.wrench_stamped_layout().buffer()
-        self.m_hv = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 0, 0).buffer()
+        self.m_tq = cdr.wrench_stamped_layout().buffer()
+        self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
         assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, 10.0)
         assert self.wait(lambda: not self.node.core.stale_messages(time.monotonic())
                          and self.node.core.latest("MC_Status") is not None, 10.0)
@@ -380,12 +382,12 @@ def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
     from sensor_msgs.msg import TimeReference
 
-    for key, topic, typ in (("js", rc.JOINT_STATES, JointState),
-                            ("hc", rc.HARMONIC_CURRENT, JointState),
-                            ("ab", rc.CURRENT_ABC_BATCH, JointState),
-                            ("tr", TIME_REFERENCE, TimeReference)):
+    for key, topic, typ in (("js", C.JOINT_STATES, JointState),
+                            ("hc", C.HARMONIC_CURRENT, JointState),
+                            ("ab", C.CURRENT_ABC_BATCH, JointState),
+                            ("tr", C.TIME_REFERENCE, TimeReference)):
         rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
-            (rc.read_stamp_ns(d), d)), rc.STATE_QOS, raw=True)
+            (cdr.read_stamp_ns(d), d)), rn.STATE_QOS, raw=True)
     t0 = time.time()
     assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, 10.0)
     from rclpy.serialization import deserialize_message
@@ -395,7 +397,7 @@ def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     common = js_stamps & hc_stamps
     assert len(common) >= 0.95 * min(len(js_stamps), len(hc_stamps))   # one stamp per set
     js = deserialize_message(got["js"][-1][1], JointState)
-    assert list(js.name) == list(rc.JOINT_NAMES)
+    assert list(js.name) == list(C.JOINT_NAMES)
     assert js.velocity[0] == pytest.approx(W3000, rel=1e-3)            # holding 3000 rpm
     stamps = sorted(js_stamps)
     d = np.diff(stamps[len(stamps) // 2:])

@@ -117,7 +117,7 @@ def test_cpu_pins_put_the_loop_ends_on_cpus_of_their_own(tmp_path, monkeypatch) 
 
 
 def test_apply_cpu_affinity_pins_or_warns(capsys) -> None:
-    from ieds_plant.ros_common import apply_cpu_affinity
+    from ieds_common.environment import apply_cpu_affinity
 
     before = os.sched_getaffinity(0)
     try:
@@ -225,7 +225,7 @@ NODES_IN_PROCESS = r'''
 import json, sys
 import rclpy
 from rclpy.parameter import Parameter
-from ieds_plant import ros_common as rc
+from ieds_common import node as rn
 from ieds_plant.plant_node import PlantNode
 from ieds_controller.controller_node import ControllerNode
 from ieds_bench_bridge.launch import load_profile, resolve_param_file
@@ -242,8 +242,8 @@ prof = load_profile("sim")
 for name, cls in (("plant_node", PlantNode), ("controller_node", ControllerNode)):
     files = [resolve_param_file(r) for r in prof.node(name).parameters]
     args = ["x", "--ros-args"] + sum((["--params-file", str(f)] for f in files), [])
-    rc.init_ros(args)
-    node = cls(rc.StopFlag())
+    rn.init_ros(args)
+    node = cls(rn.StopFlag())
     keys = set()
     for f in files:
         keys |= set(flat(yaml.safe_load(f.read_text())["/" + name]["ros__parameters"]))

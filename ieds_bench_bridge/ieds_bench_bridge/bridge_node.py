@@ -89,11 +89,15 @@ from ieds_bench_bridge.errors import (
     BridgeConfigError,
     EmulatorError,
     IedsBridgeError,
-    LockstepTimeout,
 )
-from ieds_plant import ros_common as rc
+from ieds_common import cdr, lockstep, stats
+from ieds_common import contract as C
+from ieds_common import diagnostics as dg
+from ieds_common import environment as env
+from ieds_common import node as rn
+from ieds_common.errors import LockstepTimeout
 
-NS = rc.NS
+NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 AUTO_ARM = ("off", "once", "always")
 #: Core counters whose change is a safety transition (logged and reported at once).
@@ -101,7 +105,6 @@ _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_dis
                         "bus_off", "bus_recovered")
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
 EXIT_TRIP = 3
-from ieds_plant.interfaces import TIME_REFERENCE  # noqa: E402
 
 #: Distinct torque values of the benchmark's stand-in controller (0.01 .. 50 N·m).
 BENCH_KEYS = 5000
@@ -187,7 +190,7 @@ class StampSmoother:
         self.resync_ns = int(resync_periods * period_ns)
         self.last: int | None = None
         self.resyncs = 0
-        self.correction = rc.RingStats()     # receive time - stamp [ns]
+        self.correction = stats.RingStats()     # receive time - stamp [ns]
 
     def update(self, host_ns: int, periods: int = 1) -> int:
         """The stamp of a sample received at ``host_ns``, ``periods`` after the previous one
@@ -321,7 +324,7 @@ class TimedCore(BridgeCore):
 
     def __init__(self, config: Any) -> None:
         super().__init__(config)
-        self.latency = rc.RingStats()
+        self.latency = stats.RingStats()
         self._pending_ns = 0
 
     def on_command(self, torque_nm: float, harmonic_v4: Sequence[float] | None,
@@ -343,7 +346,7 @@ class BridgeNode(Node):
     """The bridge node (module docstring).
 
     Args:
-        stop: anything truthy when the node must stop (a :class:`rc.StopFlag`, or a test's
+        stop: anything truthy when the node must stop (a :class:`rn.StopFlag`, or a test's
             flag).
         context: rclpy context (tests: one per test, with its own domain id).
         parameter_overrides: parameters that win over the files (tests).
@@ -374,8 +377,8 @@ class BridgeNode(Node):
         self._mono_to_wall_ns = time.time_ns() - time.monotonic_ns()
         self.sets = 0
         self.incomplete_sets = 0
-        self.hw_delay = rc.RingStats()
-        self.cmd_gap = rc.RingStats()
+        self.hw_delay = stats.RingStats()
+        self.cmd_gap = stats.RingStats()
         self._last_cmd_rx = 0.0
         self.loop_gap_max_s = 0.0
         self.publish_errors = 0
@@ -400,18 +403,15 @@ class BridgeNode(Node):
         self.cmd_stamp = -1
         self.hv_stamp = -1
         self.cmd_load = 0.0
-        self._load_override = False
         self.last_load = math.nan
         self._cmd_torque = 0.0
         self.recorder_progress = -1
-        self.recorder_waits = 0
         self.republished = 0
-        self.lockstep_wait = rc.RingStats()
         self.steps = 0
 
     # ---- parameters ----------------------------------------------------------------------------
     def _declare(self) -> None:
-        d = rc.declare
+        d = rn.declare
         self.profile_path = d(self, "profile", "bench_virtual.yaml",
                               "bench profile YAML (bus, DBC, cycle times, safety rules); a bare "
                               "name is looked up in the package's config directory",
@@ -422,7 +422,7 @@ class BridgeNode(Node):
         self.can_log_path = d(self, "can_log_path", "",
                               "CAN log beside the bag: a .asc/.blf file, or a directory (then "
                               "<dir>/can.<can_log of the profile>); '' = none", read_only=True)
-        self.auto_arm = rc.declare_choice(
+        self.auto_arm = rn.declare_choice(
             self, "auto_arm", "off", AUTO_ARM,
             "arm without an operator once commands arrive: off (hardware), once, always "
             "(re-arm after a watchdog/feedback disarm; never after e-stop)")
@@ -445,7 +445,7 @@ class BridgeNode(Node):
         self.supervise_period = d(self, "supervise_period_s", 0.01,
                                   "staleness/state-change checks and auto-arm attempts [s]",
                                   lo=0.001, hi=1.0)
-        self.state_reliability = rc.declare_choice(
+        self.state_reliability = rn.declare_choice(
             self, "state_qos.reliability", "reliable", ("reliable", "best_effort"),
             "QoS reliability of the state topics", read_only=True)
         self.state_depth = d(self, "state_qos.depth", 10, "keep-last depth of the state topics",
@@ -460,7 +460,7 @@ class BridgeNode(Node):
                                       "feedback messages forming one state set ('' = the "
                                       "profile's received messages with the shortest cycle)",
                                       read_only=True))
-        self.bus_thread = rc.declare_choice(
+        self.bus_thread = rn.declare_choice(
             self, "bus_thread", "auto", ("auto", "shared", "separate"),
             "with the in-process emulator: shared = the emulator's thread also sends and takes "
             "the host's frames (one thread under one GIL); separate = BenchBus (Notifier + "
@@ -470,7 +470,7 @@ class BridgeNode(Node):
                                "stamp the state sets with the de-jittered host receive time "
                                "(lower envelope, one set period apart; StampSmoother) instead "
                                "of the raw receive time", read_only=True)
-        self.mode = rc.declare_choice(
+        self.mode = rn.declare_choice(
             self, "mode", "realtime", ("realtime", "lockstep"),
             "realtime: the bus and the bench keep wall-clock time (hardware, or the emulator's "
             "own thread); lockstep (in-process emulator only): this node ticks the emulator one "
@@ -534,7 +534,7 @@ class BridgeNode(Node):
                                "SIGNAL=OFFSET sensor bias (adds to the file's)", read_only=True))
         self.emu_seed = d(self, "emulator.seed", -1, "random seed (-1 = the file's)",
                           lo=-1, hi=2**31 - 1, read_only=True)
-        self.emu_vehicle = rc.declare_choice(
+        self.emu_vehicle = rn.declare_choice(
             self, "emulator.vehicle", "config", ("config", "dyno_bench", "road"),
             "what the dynamometer emulates: dyno_bench (the vehicle inertia on its rotor at the "
             "half shafts), road (road-load simulation: tyres and vehicle behind the half "
@@ -546,9 +546,9 @@ class BridgeNode(Node):
         for p in params:
             if p.name == "auto_arm":
                 try:
-                    rc.check_choice("auto_arm", p.value, AUTO_ARM)
+                    rn.check_choice("auto_arm", p.value, AUTO_ARM)
                 except ValueError as exc:
-                    return rc.refuse(str(exc))
+                    return rn.refuse(str(exc))
         for p in params:
             if p.name == "auto_arm":
                 self.auto_arm = p.value
@@ -556,7 +556,7 @@ class BridgeNode(Node):
                 self.duration_s = p.value
             elif p.name == "diagnostics_period_s":
                 self.diag_period = p.value
-        return rc.accept()
+        return rn.accept()
 
     def _apply_scenario(self) -> None:
         if not self.emu_scenario:
@@ -637,44 +637,46 @@ class BridgeNode(Node):
         from sensor_msgs.msg import JointState, TimeReference
         from std_srvs.srv import Trigger
 
-        sq = rc.qos(self.state_reliability, self.state_depth)
+        sq = rn.qos(self.state_reliability, self.state_depth)
         cp = self.create_publisher
-        self.pub_js = cp(JointState, rc.JOINT_STATES, sq)
-        self.pub_hc = cp(JointState, rc.HARMONIC_CURRENT, sq)
-        self.pub_dq = cp(Vector3Stamped, rc.CURRENT_DQ, sq)
-        self.pub_abc = cp(Vector3Stamped, rc.CURRENT_ABC, sq)
-        self.pub_ab = (cp(JointState, rc.CURRENT_ABC_BATCH, sq)
+        self.pub_js = cp(JointState, C.JOINT_STATES, sq)
+        self.pub_hc = cp(JointState, C.HARMONIC_CURRENT, sq)
+        self.pub_dq = cp(Vector3Stamped, C.CURRENT_DQ, sq)
+        self.pub_abc = cp(Vector3Stamped, C.CURRENT_ABC, sq)
+        self.pub_ab = (cp(JointState, C.CURRENT_ABC_BATCH, sq)
                        if self.publish_batches else None)
-        self.pub_tref = cp(TimeReference, TIME_REFERENCE, sq) if self.publish_time_ref else None
-        self.diag = rc.Diagnostics(self, "ieds/bridge_node",
+        self.pub_tref = cp(TimeReference, C.TIME_REFERENCE, sq) if self.publish_time_ref else None
+        self.diag = rn.Diagnostics(self, "ieds/bridge_node",
                                    hardware_id=f"{self.profile.interface}:{self.profile.channel}")
-        self.m_js = rc.joint_state_layout(rc.JOINT_NAMES, 7, 7, 7).buffer()
-        self.m_hc = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 1, 0).buffer()
-        self.m_dq = rc.vector3_stamped_layout().buffer()
-        self.m_abc = rc.vector3_stamped_layout().buffer()
+        self.m_js = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
+        self.m_hc = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 1, 0).buffer()
+        self.m_dq = cdr.vector3_stamped_layout().buffer()
+        self.m_abc = cdr.vector3_stamped_layout().buffer()
         self.m_ab: Any = None
         self.batch_dt_ns = 100_000
         self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
-        self.loop = rc.FastLoop(self, housekeeping_s=0.01)
-        self.r_wrench = rc.WrenchStampedReader()
-        self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
+        self.loop = rn.FastLoop(self, housekeeping_s=0.01)
+        self.ls = lockstep.LockstepServer("bridge_node", self.lockstep_timeout, self.loop,
+                                          self.stop, self.get_logger().warning)
+        self.r_wrench = rn.WrenchStampedReader()
+        self.r_hv = rn.JointStateReader(C.HARMONIC_NAMES, 4, 0, 0)
         self.hv = (0.0, 0.0, 0.0, 0.0)
         self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
         self.commands = 0
         self.loads = 0
-        self.sub_tq = self.loop.subscribe(WrenchStamped, rc.MOTOR_TORQUE, self._on_torque,
-                                          rc.COMMAND_QOS)
-        self.sub_hv = self.loop.subscribe(JointState, rc.HARMONIC_VOLTAGE, self._on_hv,
-                                          rc.COMMAND_QOS)
-        self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
-                                            rc.COMMAND_QOS)
+        self.sub_tq = self.loop.subscribe(WrenchStamped, C.MOTOR_TORQUE, self._on_torque,
+                                          rn.COMMAND_QOS)
+        self.sub_hv = self.loop.subscribe(JointState, C.HARMONIC_VOLTAGE, self._on_hv,
+                                          rn.COMMAND_QOS)
+        self.sub_load = self.loop.subscribe(WrenchStamped, C.LOAD_TORQUE, self._on_load,
+                                            rn.COMMAND_QOS)
         from rosgraph_msgs.msg import Clock
 
         # the recorder's progress (its newest stamp): start hand-shake, lockstep flow control
-        self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_recorder,
-                                           rc.qos("reliable", 1, "transient_local"))
-        self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
-        self.m_clock = rc.clock_layout().buffer()
+        self.sub_rec = self.loop.subscribe(Clock, C.RECORDER_PROGRESS, self._on_recorder,
+                                           rn.qos("reliable", 1, "transient_local"))
+        self.pub_clock = cp(Clock, C.CLOCK, rn.CLOCK_QOS) if self.lockstep else None
+        self.m_clock = cdr.clock_layout().buffer()
 
         self.safety_services = [
             self.create_service(Trigger, name, fn)
@@ -718,7 +720,7 @@ class BridgeNode(Node):
         if self.lockstep:            # applied with its harmonic voltages by the loop
             self._cmd_torque = tz
             self.cmd_load = float(force[2])  # the load the command assumes (motor side)
-            self.cmd_stamp = rc.read_stamp_ns(data)
+            self.cmd_stamp = cdr.read_stamp_ns(data)
             return
         t_rx = time.monotonic()
         if self._last_cmd_rx:
@@ -726,7 +728,7 @@ class BridgeNode(Node):
         self._last_cmd_rx = t_rx
         result = self.core.on_command(tz, self.hv, time.monotonic())
         if self.command_stamps is not None and result.reaches_bus:
-            self.command_stamps.append((int(round(tz * 100)), rc.read_stamp_ns(data)))
+            self.command_stamps.append((int(round(tz * 100)), cdr.read_stamp_ns(data)))
         if not result.accepted or result.clamped:
             self._report_refusal(result)
 
@@ -737,7 +739,7 @@ class BridgeNode(Node):
             self.bad_messages += 1
             return
         self.hv = tuple(float(v) for v in pos)
-        self.hv_stamp = rc.read_stamp_ns(data)
+        self.hv_stamp = cdr.read_stamp_ns(data)
 
     def _on_load(self, data: bytes, info: dict | None) -> None:
         try:
@@ -754,7 +756,7 @@ class BridgeNode(Node):
 
     def _on_recorder(self, data: bytes, info: dict | None) -> None:
         self.recorder_ready = True
-        self.recorder_progress = max(self.recorder_progress, rc.read_stamp_ns(data))
+        self.recorder_progress = max(self.recorder_progress, cdr.read_stamp_ns(data))
 
     def _now(self) -> float:
         """The steady clock of the safety logic [s]: simulated in lockstep."""
@@ -918,8 +920,8 @@ class BridgeNode(Node):
         dt_ns = int(fd["sample_period_us"]) * 1000
         if self.m_ab is None or dt_ns != self.batch_dt_ns:
             self.batch_dt_ns = dt_ns
-            self.m_ab = rc.joint_state_layout(rc.ABC_BATCH_NAMES, FD_SAMPLES, FD_SAMPLES,
-                                              FD_SAMPLES, rc.batch_frame_id(dt_ns)).buffer()
+            self.m_ab = cdr.joint_state_layout(C.ABC_BATCH_NAMES, FD_SAMPLES, FD_SAMPLES,
+                                              FD_SAMPLES, cdr.batch_frame_id(dt_ns)).buffer()
         m = self.m_ab
         m.set_stamp(stamp - (FD_SAMPLES - 1) * dt_ns)   # the last sample is at the stamp
         m["position"][:] = ia
@@ -941,7 +943,7 @@ class BridgeNode(Node):
             text = (f"{self._last_state.name} -> {state.name}"
                     + (f" ({', '.join(changed)})" if changed else "") + f": {diag['message']}")
             self.events.append(text)
-            if diag["level_code"] >= rc.ERROR:
+            if diag["level_code"] >= dg.ERROR:
                 self.get_logger().error(text)
             else:
                 self.get_logger().info(text)
@@ -1016,9 +1018,9 @@ class BridgeNode(Node):
         }
         if self.lockstep:
             st.update(lockstep_periods=self.steps, lockstep_republished=self.republished,
-                      recorder_waits=self.recorder_waits,
-                      lockstep_wait_ms_p50=self.lockstep_wait.percentile(50) / 1e6,
-                      lockstep_wait_ms_p99=self.lockstep_wait.percentile(99) / 1e6)
+                      recorder_waits=self.ls.recorder_waits,
+                      lockstep_wait_ms_p50=self.ls.wait_stats.percentile(50) / 1e6,
+                      lockstep_wait_ms_p99=self.ls.wait_stats.percentile(99) / 1e6)
         if self.bench is not None:
             bs = self.bench.stats()
             codec = bs["codec"]
@@ -1287,7 +1289,7 @@ class BridgeNode(Node):
         while not self.stop:
             ok = (self.sub_tq.get_publisher_count() >= 1
                   and self.sub_hv.get_publisher_count() >= 1
-                  and self.count_publishers(rc.SPEED_REFERENCE) >= 1
+                  and self.count_publishers(C.SPEED_REFERENCE) >= 1
                   and self.pub_js.get_subscription_count() >= need_subs
                   and (self.recorder_ready or not self.wait_for_recorder))
             if ok:
@@ -1298,7 +1300,7 @@ class BridgeNode(Node):
                     f" not seen within {max(30.0, self.lockstep_timeout):.0f} s (publishers: "
                     f"motor_torque {self.sub_tq.get_publisher_count()}, harmonic_voltage "
                     f"{self.sub_hv.get_publisher_count()}, speed_reference "
-                    f"{self.count_publishers(rc.SPEED_REFERENCE)}; joint_states subscribers "
+                    f"{self.count_publishers(C.SPEED_REFERENCE)}; joint_states subscribers "
                     f"{self.pub_js.get_subscription_count()}): same ROS_DOMAIN_ID?")
             self.loop.spin_once(int(0.02 * NS))
             self.loop.housekeeping()
@@ -1307,55 +1309,24 @@ class BridgeNode(Node):
         """Lockstep: spin until torque and harmonic voltages stamped ``stamp`` are in, and the
         load the torque command assumes has arrived; re-publish the set every 100 ms
         meanwhile (a best-effort state lost on the way is not a dead controller)."""
-        loop = self.loop
-        t0 = time.monotonic_ns()
-        deadline = t0 + int(self.lockstep_timeout * NS)
-        resend = t0 + 100_000_000
-        while not (self.cmd_stamp == stamp and self.hv_stamp == stamp):
-            now = time.monotonic_ns()
-            if now >= deadline:
-                missing = [n for n, st in (("motor_torque", self.cmd_stamp),
-                                           ("harmonic_voltage", self.hv_stamp)) if st != stamp]
-                raise LockstepTimeout(
-                    f"no answer to the state at t = {stamp / NS:.6f} s on "
-                    f"{', '.join(missing)} within lockstep_timeout_s = "
-                    f"{self.lockstep_timeout} s: is controller_node running (same "
-                    f"ROS_DOMAIN_ID)? Stopping the run.")
-            if self.stop:
-                return
-            if now >= resend and self._set_last is not None:
-                resend = now + 100_000_000
+        def resend() -> None:
+            if self._set_last is not None:
                 self.republished += 1
                 self._publish_set(resend=True)
-            loop.spin_once(min(deadline - now, 20_000_000))
+
+        self.ls.wait_answer(stamp, lambda: {"motor_torque": self.cmd_stamp,
+                                            "harmonic_voltage": self.hv_stamp},
+                            resend=resend)
+        if self.stop:
+            return
         # the load message ahead of the command that announces it (another topic: it may come
         # a little later)
-        def agree() -> bool:          # (a load never received -- NaN -- does not)
-            return rc.loads_agree(self.last_load, self.cmd_load)
-
-        if agree():
-            self._load_override = False
-        elif not self._load_override:     # a lasting disagreement is waited for once
-            if not rc.wait_until(agree, 1.0, loop, self.stop, poll_s=0.005) and not self.stop:
-                self._load_override = True
-                self.get_logger().warning(
-                    f"t = {stamp / NS:.4f} s: /ieds/bench/load_torque ({self.last_load} N·m) "
-                    f"disagrees with the load the command assumes ({self.cmd_load} N·m): "
-                    f"applying load_torque")
-        self.lockstep_wait.add(time.monotonic_ns() - t0)
+        self.ls.sync_load(stamp, lambda: self.last_load, lambda: self.cmd_load, 1.0)
 
     def _ls_wait_recorder(self, stamp: int) -> None:
         """Lockstep flow control: stay within recorder_window_periods of the recorder."""
-        window = self.recorder_window * int(round(self.emulator.period_s * NS))
-        if stamp - self.recorder_progress <= window:
-            return
-        self.recorder_waits += 1
-        if not rc.wait_until(lambda: stamp - self.recorder_progress <= window // 2,
-                             self.lockstep_timeout, self.loop, self.stop) and not self.stop:
-            raise LockstepTimeout(
-                f"the recorder is stuck at t = {self.recorder_progress / NS:.4f} s (bridge "
-                f"at {stamp / NS:.4f} s) for lockstep_timeout_s = {self.lockstep_timeout}"
-                f" s: is recorder_node running?")
+        self.ls.wait_recorder(stamp, lambda: self.recorder_progress,
+                              self.recorder_window * int(round(self.emulator.period_s * NS)))
 
     def finish(self, reason: str) -> None:
         """Disarm, final diagnostics and summary line."""
@@ -1371,10 +1342,10 @@ class BridgeNode(Node):
         print("IEDS_SUMMARY " + json.dumps(summary, default=str), flush=True)
         pubs = [p for p in (self.pub_js, self.pub_hc, self.pub_dq, self.pub_abc, self.pub_ab,
                             self.pub_clock, self.diag.pub) if p is not None]
-        rc.wait_all_acked(pubs, 1.0)
+        rn.wait_all_acked(pubs, 1.0)
         if self.lockstep and self.wait_for_recorder:   # the bag must have the whole run
             target = min(self._ls_stamp, self.cmd_stamp)
-            if not rc.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop):
+            if not lockstep.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop):
                 self.get_logger().warning(
                     f"the recorder reached t = {self.recorder_progress / NS:.4f} s of "
                     f"{target / NS:.4f} s before the bridge stopped")
@@ -1394,14 +1365,14 @@ def main(argv: list[str] | None = None) -> int:
     """Console script ``bridge_node`` (``--ros-args --params-file bridge_node.yaml``)."""
     import gc
 
-    rc.init_ros(argv if argv is not None else sys.argv)
-    stop = rc.StopFlag()
+    rn.init_ros(argv if argv is not None else sys.argv)
+    stop = rn.StopFlag()
     node = None
     code = EXIT_OK
     try:
         node = BridgeNode(stop)
         node.start()
-        gc.collect()                 # as rc.run_node_main: start-up objects out of the GC
+        gc.collect()                 # as rn.run_node_main: start-up objects out of the GC
         gc.freeze()
         code = node.run()
     except (BridgeConfigError, EmulatorError) as exc:
@@ -1436,12 +1407,12 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     """
     args = list(argv if argv is not None else sys.argv[1:])
     rate, duration = float(args[0]), float(args[1])
-    rc.init_ros([])
+    rn.init_ros([])
     from geometry_msgs.msg import WrenchStamped
 
     node = rclpy.create_node("bridge_bench_publisher")
-    pub = node.create_publisher(WrenchStamped, rc.MOTOR_TORQUE, rc.COMMAND_QOS)
-    m = rc.wrench_stamped_layout().buffer()
+    pub = node.create_publisher(WrenchStamped, C.MOTOR_TORQUE, rn.COMMAND_QOS)
+    m = cdr.wrench_stamped_layout().buffer()
     end = time.monotonic() + 20.0
     while pub.get_subscription_count() < 1 and time.monotonic() < end:
         time.sleep(0.01)
@@ -1572,10 +1543,10 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     """
     from rclpy.parameter import Parameter
 
-    env_domain = domain_id if domain_id is not None else rc.pick_domain_id()
+    env_domain = domain_id if domain_id is not None else env.pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(env_domain)
-    os.environ.setdefault(rc.DISCOVERY_ENV, "LOCALHOST")
-    rc.init_ros([])
+    os.environ.setdefault(env.DISCOVERY_ENV, "LOCALHOST")
+    rn.init_ros([])
 
     class _Flag:
         value = False
@@ -1620,12 +1591,12 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         bench.sender.on_sent = on_sent
     else:
         bench.on_sent = on_sent
-    env = rc.local_ros_env(domain_id=env_domain)
-    env["ROS_DOMAIN_ID"] = str(env_domain)
+    penv = env.local_ros_env(domain_id=env_domain)
+    penv["ROS_DOMAIN_ID"] = str(env_domain)
     proc = subprocess.Popen(
         [sys.executable, "-c", "import sys; from ieds_bench_bridge.bridge_node import "
          "bench_publisher_main; sys.exit(bench_publisher_main(sys.argv[1:]))",
-         str(rate_hz), str(duration_s)], env=env, stdout=subprocess.PIPE,
+         str(rate_hz), str(duration_s)], env=penv, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     runner = threading.Thread(target=node.run, daemon=True)
     runner.start()

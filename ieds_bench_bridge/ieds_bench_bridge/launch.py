@@ -487,7 +487,7 @@ class Launcher:
                  env: Mapping[str, str] | None = None, progress: bool = True,
                  verbose: bool = False, stream: TextIO | None = None,
                  timeout_s: float | None = None) -> None:
-        from ieds_plant.ros_common import local_ros_env
+        from ieds_common.environment import local_ros_env
 
         self.profile = profile
         self.opts = opts

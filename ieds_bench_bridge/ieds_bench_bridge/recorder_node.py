@@ -23,6 +23,7 @@ SIGINT/SIGTERM: stop subscribing, take what has already arrived (``drain_s``), c
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -32,15 +33,17 @@ from typing import Any
 import rclpy
 from rclpy.node import Node
 
-from ieds_bench_bridge.bags.topics import CONTRACT_TOPICS, make_qos
 from ieds_bench_bridge.bags.writer import BagWriter
 from ieds_bench_bridge.errors import BagError
-from ieds_plant import ros_common as rc
+from ieds_common import cdr, lockstep
+from ieds_common import contract as C
+from ieds_common import diagnostics as dg
+from ieds_common import node as rn
 
-NS = rc.NS
+NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 #: Topics that carry a sequence-number stream from a single publisher (gap = loss).
-_MULTI_PUBLISHER = {rc.DIAGNOSTICS}
+_MULTI_PUBLISHER = {C.DIAGNOSTICS}
 
 
 class TopicState:
@@ -78,21 +81,21 @@ def _batch_span_ns(data: bytes) -> int:
 class RecorderNode(Node):
     """The recorder node (module docstring)."""
 
-    def __init__(self, stop: rc.StopFlag) -> None:
+    def __init__(self, stop: rn.StopFlag) -> None:
         super().__init__("recorder_node")
         self.stop = stop
-        d = rc.declare
+        d = rn.declare
         self.bag_path = d(self, "bag_path", "", "rosbag2 directory to create (must not exist)",
                           read_only=True)
-        self.topic_names = list(d(self, "topics", list(CONTRACT_TOPICS),
+        self.topic_names = list(d(self, "topics", list(C.CONTRACT_TOPICS),
                                   "topics to record (contract topics)", read_only=True))
-        self.expect = list(d(self, "expect_topics", list(CONTRACT_TOPICS),
+        self.expect = list(d(self, "expect_topics", list(C.CONTRACT_TOPICS),
                              "wait for a publisher on each of these before recording",
                              read_only=True))
         self.ready_timeout = d(self, "ready_timeout_s", 30.0,
                                "give up waiting for expect_topics after this long and record "
                                "what is there [s]", lo=0.0, hi=3600.0)
-        self.storage = rc.declare_choice(self, "storage", "mcap", ("mcap", "sqlite3"),
+        self.storage = rn.declare_choice(self, "storage", "mcap", ("mcap", "sqlite3"),
                                          "rosbag2 storage plugin", read_only=True)
         self.flush_s = d(self, "flush_interval_s", 1.0,
                          "put the data on disk at least this often (a crash loses at most "
@@ -113,18 +116,18 @@ class RecorderNode(Node):
                                  lo=0.0, hi=10.0)
         if not self.bag_path:
             raise BagError("recorder_node: parameter bag_path is required")
-        unknown = [t for t in self.topic_names if t not in CONTRACT_TOPICS]
+        unknown = [t for t in self.topic_names if t not in C.CONTRACT_TOPICS]
         if unknown:
             raise BagError(f"recorder_node: not contract topics: {', '.join(unknown)} "
-                           f"(known: {', '.join(CONTRACT_TOPICS)})")
+                           f"(known: {', '.join(C.CONTRACT_TOPICS)})")
         from rosgraph_msgs.msg import Clock
 
         self.pub_progress = self.create_publisher(
-            Clock, rc.RECORDER_PROGRESS, rc.qos("reliable", 1, "transient_local"))
-        self.diag = rc.Diagnostics(self, "ieds/recorder_node")
-        self.m_progress = rc.clock_layout().buffer()
-        self.loop = rc.FastLoop(self)
-        self.topics = {t: TopicState(t, t in rc.LOOP_RATE_TOPICS) for t in self.topic_names}
+            Clock, C.RECORDER_PROGRESS, rn.qos("reliable", 1, "transient_local"))
+        self.diag = rn.Diagnostics(self, "ieds/recorder_node")
+        self.m_progress = cdr.clock_layout().buffer()
+        self.loop = rn.FastLoop(self)
+        self.topics = {t: TopicState(t, t in C.LOOP_RATE_TOPICS) for t in self.topic_names}
         self.writer: BagWriter | None = None
         self.progress = -1
         self.offered: dict[str, list[dict[str, Any]]] = {}
@@ -141,7 +144,7 @@ class RecorderNode(Node):
         def ready() -> bool:
             return all(self._pubs_of(t) for t in want)
 
-        if want and not rc.wait_until(ready, self.ready_timeout, None, self.stop, 0.05):
+        if want and not lockstep.wait_until(ready, self.ready_timeout, None, self.stop, 0.05):
             missing = [t for t in want if not self._pubs_of(t)]
             if self.stop:
                 return
@@ -151,20 +154,20 @@ class RecorderNode(Node):
         sub_qos = {}
         for t in self.topic_names:
             infos = self._pubs_of(t)
-            spec = CONTRACT_TOPICS[t]
+            spec = C.CONTRACT_TOPICS[t]
             if infos:
-                profs = [rc.qos_to_dict(i.qos_profile) for i in infos]
-                for prof in profs:        # DDS discovery does not carry the history depth
-                    if prof["depth"] <= 1 and spec.depth > 1:
-                        prof["depth"] = spec.depth
-                self.offered[t] = profs
-                qos_map[t] = [make_qos(p["reliability"], p["depth"], p["durability"])
-                              for p in profs]
-                rel = ("reliable" if all(p["reliability"] == "reliable" for p in profs)
+                # DDS discovery does not carry the history depth: the contract's
+                profs = [rn.spec_of(i.qos_profile) for i in infos]
+                profs = [dataclasses.replace(p, depth=spec.depth)
+                         if p.depth <= 1 < spec.depth else p for p in profs]
+                self.offered[t] = [{k: v for k, v in p.as_dict().items() if k != "history"}
+                                   for p in profs]
+                qos_map[t] = [p.to_rosbags() for p in profs]
+                rel = ("reliable" if all(p.reliability == "reliable" for p in profs)
                        else "best_effort")
             else:
                 rel = spec.reliability
-            sub_qos[t] = rc.qos(rel, self.depth)
+            sub_qos[t] = rn.qos(rel, self.depth)
         custom = {"ieds.recorder": "recorder_node"}
         for kv in self.custom:
             if kv and "=" in kv:
@@ -174,7 +177,7 @@ class RecorderNode(Node):
                                 storage=self.storage, flush_interval_s=self.flush_s,
                                 custom_data=custom)
         for t, st in self.topics.items():
-            cls = rc.msg_type(CONTRACT_TOPICS[t].msgtype)
+            cls = rn.msg_type(C.CONTRACT_TOPICS[t].msgtype)
             st.sub = self.loop.subscribe(cls, t, self._handler(st), sub_qos[t])
         # a loop-rate topic only holds the progress back if someone publishes it
         for t, st in self.topics.items():
@@ -186,8 +189,8 @@ class RecorderNode(Node):
         writer = self.writer
         topic = st.name
         check_seq = topic not in _MULTI_PUBLISHER
-        read_stamp = rc.read_stamp_ns
-        is_batch = topic in (rc.CURRENT_ABC_BATCH, rc.TORQUE_BATCH)
+        read_stamp = cdr.read_stamp_ns
+        is_batch = topic in (C.CURRENT_ABC_BATCH, C.TORQUE_BATCH)
 
         def on_msg(data: bytes, info: dict | None) -> None:
             try:
@@ -249,7 +252,7 @@ class RecorderNode(Node):
         idle_resend = 0.0
         try:
             while not self.stop and rclpy.ok(context=self.context):
-                n = loop.spin_once(rc.MAX_WAIT_NS)
+                n = loop.spin_once(rn.MAX_WAIT_NS)
                 now = time.monotonic()
                 prog = self._current_progress()
                 if prog != last_sent and (n == 0 or now - last_pub >= self.progress_period):
@@ -262,7 +265,7 @@ class RecorderNode(Node):
                 if now >= next_diag:
                     next_diag = now + self.diag_period
                     lost = self.lost()
-                    level = rc.WARN if lost or self.writer.dropped else rc.OK
+                    level = dg.WARN if lost or self.writer.dropped else dg.OK
                     self.diag.publish(max(prog, 0), level,
                                       "recording" + (" (messages lost)" if level else ""),
                                       self._stats())
@@ -307,7 +310,7 @@ class RecorderNode(Node):
                                             "bag": str(summary.path)}), flush=True)
         try:
             self._publish_progress(self.progress)
-            self.diag.publish(max(self.progress, 0), rc.WARN if lost else rc.OK, "bag closed",
+            self.diag.publish(max(self.progress, 0), dg.WARN if lost else dg.OK, "bag closed",
                               self._stats())
         except Exception:  # noqa: BLE001 - the context may be going down
             pass
@@ -320,7 +323,7 @@ def _cleanup(node: RecorderNode) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``recorder_node`` (``--ros-args -p bag_path:=bags/NAME``)."""
-    return rc.run_node_main("recorder_node", RecorderNode, argv,
+    return rn.run_node_main("recorder_node", RecorderNode, argv,
                             [(BagError, "error", EXIT_PARAMS)], cleanup=_cleanup)
 
 

@@ -41,6 +41,7 @@ import numpy as np
 from ieds_bench_bridge.bags import topics as T
 from ieds_bench_bridge.bags.reader import BagReader, TopicInfo
 from ieds_bench_bridge.errors import MissingTopicError, ReplayError
+from ieds_common.contract import QosSpec, contract_qos, qos_from_offers
 
 __all__ = [
     "CHANNELS",
@@ -68,72 +69,9 @@ __all__ = [
 
 NS = 1_000_000_000
 
-# --- QoS ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class QosSpec:
-    """A ROS-free QoS profile (the replay node turns it into an rclpy ``QoSProfile``).
-
-    Attributes:
-        reliability: ``reliable`` | ``best_effort``.
-        durability: ``volatile`` | ``transient_local``.
-        depth: history depth (keep-last) [messages], >= 1.
-        history: ``keep_last`` | ``keep_all``.
-    """
-
-    reliability: str = "reliable"
-    durability: str = "volatile"
-    depth: int = 10
-    history: str = "keep_last"
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"reliability": self.reliability, "durability": self.durability,
-                "depth": self.depth, "history": self.history}
-
+# --- QoS: the contract's table (ieds_common.contract) -----------------------------------------
 
 DEFAULT_QOS = QosSpec()
-
-
-def _enum_name(value: object) -> str:
-    return str(getattr(value, "name", value)).lower()
-
-
-def qos_from_offers(offers: Sequence[object]) -> QosSpec | None:
-    """One profile to publish with from the offered profiles recorded in a bag.
-
-    Like rosbag2's player: reliable only if every recorded publisher offered reliable,
-    transient-local only if every one did; the largest keep-last depth (at least 1); keep-all if
-    any publisher kept all. ``None`` when the bag recorded no profile.
-
-    Args:
-        offers: ``rosbags.interfaces.Qos`` profiles (:attr:`TopicInfo.qos`).
-    """
-    if not offers:
-        return None
-    rel = ["best_effort" if _enum_name(q.reliability) == "best_effort" else "reliable"
-           for q in offers]
-    dur = ["transient_local" if _enum_name(q.durability) == "transient_local" else "volatile"
-           for q in offers]
-    hist = ["keep_all" if _enum_name(q.history) == "keep_all" else "keep_last" for q in offers]
-    depth = max([int(getattr(q, "depth", 0) or 0) for q in offers] + [1])
-    return QosSpec(
-        reliability="reliable" if all(r == "reliable" for r in rel) else "best_effort",
-        durability="transient_local" if all(d == "transient_local" for d in dur) else "volatile",
-        depth=depth,
-        history="keep_all" if "keep_all" in hist else "keep_last",
-    )
-
-
-def contract_qos(topic: str) -> QosSpec | None:
-    """The contract's QoS of ``topic`` (docs/interfaces.md), ``None`` outside the contract."""
-    spec = T.CONTRACT_TOPICS.get(topic)
-    if spec is None:
-        return None
-    return QosSpec(spec.reliability, spec.durability, spec.depth)
-
-
-CLOCK_QOS = QosSpec("reliable", "volatile", 1)
 
 # --- topic plan -----------------------------------------------------------------------------
 

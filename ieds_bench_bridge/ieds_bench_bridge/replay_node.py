@@ -36,9 +36,7 @@ from ieds_bench_bridge.bags import topics as T
 from ieds_bench_bridge.bags.reader import BagReader
 from ieds_bench_bridge.errors import ReplayError
 from ieds_bench_bridge.replay import (
-    CLOCK_QOS,
     Progress,
-    QosSpec,
     ReplayOptions,
     TopicPlan,
     WallSchedule,
@@ -47,12 +45,13 @@ from ieds_bench_bridge.replay import (
     replay_events,
     window_ns,
 )
+from ieds_common.contract import CLOCK_QOS, QosSpec
 
 NS = 1_000_000_000
 MAX_SLEEP_S = 0.05  # longest single wait: signals are noticed within this
 INTERRUPT_ACK_S = 0.5  # acknowledgement wait after SIGINT/SIGTERM [s]
 
-__all__ = ["ReplaySummary", "main", "run_replay", "to_rclpy_qos"]
+__all__ = ["ReplaySummary", "main", "run_replay"]
 
 
 @dataclass
@@ -95,20 +94,6 @@ class ReplaySummary:
         d = dict(self.__dict__)
         d["total"] = self.total
         return d
-
-
-def to_rclpy_qos(spec: QosSpec) -> Any:
-    """An rclpy ``QoSProfile`` of a :class:`~ieds_bench_bridge.replay.QosSpec`."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    rel = (ReliabilityPolicy.BEST_EFFORT if spec.reliability == "best_effort"
-           else ReliabilityPolicy.RELIABLE)
-    dur = (DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
-           else DurabilityPolicy.VOLATILE)
-    if spec.history == "keep_all":
-        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=rel, durability=dur)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(1, int(spec.depth)),
-                      reliability=rel, durability=dur)
 
 
 def _msg_class(msgtype: str) -> type | None:
@@ -236,6 +221,8 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from ieds_common.node import to_rclpy
+
     stop = _Stop()
     context = rclpy.Context()
     rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -254,7 +241,7 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
             if q.history == "keep_last" and q.durability == "volatile":
                 depth = max(depth, queue)
             pubs[p.name] = node.create_publisher(
-                cls, p.name, to_rclpy_qos(QosSpec(q.reliability, q.durability, depth, q.history)))
+                cls, p.name, to_rclpy(QosSpec(q.reliability, q.durability, depth, q.history)))
             summary.topics[p.name] = {"type": p.msgtype, "qos": q.as_dict(),
                                       "qos_source": p.qos_source, "count": p.count,
                                       "publisher_depth": depth}
@@ -263,7 +250,7 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
         if opts.clock:
             from rosgraph_msgs.msg import Clock
 
-            clock_pub = node.create_publisher(Clock, T.CLOCK, to_rclpy_qos(CLOCK_QOS))
+            clock_pub = node.create_publisher(Clock, T.CLOCK, to_rclpy(CLOCK_QOS))
         for n in summary.notes:
             print(f"replay: {n}", file=out, flush=True)
         if wait_subscribers_s > 0 and pubs:

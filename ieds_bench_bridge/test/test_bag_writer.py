@@ -149,7 +149,8 @@ def test_fixed_layout_is_byte_identical_to_the_typestore_serializer():
         for i in range(3):
             ref = T.serialize(T.joint_state_msg(int(st[i]), names, pos[i], vel[i], eff[i], fid))
             assert rows[i].tobytes() == ref
-        assert lay.matches(rows).all()
+            assert lay.matches(ref)        # the nodes' per-message check agrees
+        assert lay.matches_rows(rows).all()
         np.testing.assert_array_equal(lay.decode(rows, "stamp_ns"), st)
         if npos:
             np.testing.assert_array_equal(lay.decode(rows, "position"), pos)
@@ -163,7 +164,7 @@ def test_fixed_layout_is_byte_identical_to_the_typestore_serializer():
     # a different joint order is not this layout; garbage in padding bytes is accepted
     other = T.joint_state_layout(("b", "a"), 1, 0, 0)
     lay = T.joint_state_layout(("a", "b"), 1, 0, 0)
-    assert not lay.matches(other.encode(1, position=[[1.0]])).any()
+    assert not lay.matches_rows(other.encode(1, position=[[1.0]])).any()
     raw = bytearray(T.serialize(T.joint_state_msg(0, ["abc"], [1.0])))
     raw[2] = 0x55  # encapsulation options
     pads = [i for i, c in enumerate(T.joint_state_layout(("abc",), 1, 0, 0).const_mask) if not c]
@@ -171,7 +172,8 @@ def test_fixed_layout_is_byte_identical_to_the_typestore_serializer():
         if i >= 16 and raw[i] == 0:
             raw[i] = 0x47
     rows = np.frombuffer(bytes(raw), dtype=np.uint8)[None, :]
-    assert T.joint_state_layout(("abc",), 1, 0, 0).matches(rows).all()
+    assert T.joint_state_layout(("abc",), 1, 0, 0).matches_rows(rows).all()
+    assert T.joint_state_layout(("abc",), 1, 0, 0).matches(bytes(raw))
 
 
 def test_write_raw_passes_bytes_through_and_reader_tolerates_trailing_bytes(tmp_path):
@@ -321,7 +323,7 @@ def test_fixed_layouts_decode_what_rclpy_serializes():
     raw = serialize_message(m)
     lay = T.joint_state_layout(T.ABC_BATCH_NAMES, 20, 20, 20, "dt_ns=50000")
     rows = np.frombuffer(raw[: lay.size], dtype=np.uint8)[None, :]
-    assert len(raw) >= lay.size and lay.matches(rows).all()
+    assert len(raw) >= lay.size and lay.matches_rows(rows).all() and lay.matches(raw)
     assert lay.decode(rows, "stamp_ns")[0] == 12 * 10**9 + 345
     np.testing.assert_array_equal(lay.decode(rows, "effort")[0], [-3.5] * 20)
     assert list(T.decode_cdr(raw, T.JOINT_STATE).velocity) == [2.5] * 20
@@ -329,5 +331,5 @@ def test_fixed_layouts_decode_what_rclpy_serializes():
     v.vector.x, v.vector.y, v.vector.z = 1.0, 2.0, 3.0
     vrows = np.frombuffer(serialize_message(v), dtype=np.uint8)[None, :]
     vl = T.vector3_stamped_layout()
-    assert vl.matches(vrows[:, : vl.size]).all()
+    assert vl.matches_rows(vrows[:, : vl.size]).all() and vl.matches(serialize_message(v))
     np.testing.assert_array_equal(vl.decode(vrows[:, : vl.size], "vector")[0], [1.0, 2.0, 3.0])

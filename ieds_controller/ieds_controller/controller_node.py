@@ -38,6 +38,11 @@ import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from ieds_common import cdr, stats
+from ieds_common import contract as C
+from ieds_common import diagnostics as dg
+from ieds_common import node as rn
+from ieds_common.errors import NodeConfigError
 from ieds_controller.controller_config import (
     ControllerConfig,
     load_controller_config,
@@ -45,17 +50,12 @@ from ieds_controller.controller_config import (
 from ieds_controller.errors import ControllerConfigError, IedsControllerError, ScenarioError
 from ieds_controller.pdhci import Measurement, PdHciController
 from ieds_controller.scenarios import Scenario, load_scenario
-from ieds_plant import ros_common as rc
 from ieds_plant.errors import ParameterError
 from ieds_plant.params import load_params
 
-NS = rc.NS
+NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 _SECTIONS = ("pd", "hci", "speed")
-
-
-class ConfigError(IedsControllerError):
-    """Invalid node configuration (exit code 2)."""
 
 
 def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
@@ -71,14 +71,14 @@ def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
             val = getattr(obj, f.name)
             desc = f"{md.get('doc', f.name)} [{md.get('unit', '-')}]"
             if isinstance(f.default, bool):
-                out[prefix + f.name] = (bool(val), rc.descriptor(desc))
+                out[prefix + f.name] = (bool(val), rn.descriptor(desc))
             elif isinstance(f.default, str):
-                out[prefix + f.name] = (val, rc.descriptor(desc, choices=md.get("choices")))
+                out[prefix + f.name] = (val, rn.descriptor(desc, choices=md.get("choices")))
             elif isinstance(f.default, int):
-                out[prefix + f.name] = (int(val), rc.descriptor(
+                out[prefix + f.name] = (int(val), rn.descriptor(
                     desc, lo=md.get("lo"), hi=md.get("hi"), integer=True))
             else:
-                out[prefix + f.name] = (float(val), rc.descriptor(
+                out[prefix + f.name] = (float(val), rn.descriptor(
                     desc, lo=md.get("lo"), hi=md.get("hi"),
                     additional="lower bound excluded" if md.get("lo_open") else ""))
 
@@ -89,10 +89,10 @@ def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
 class ControllerNode(Node):
     """The controller node (module docstring)."""
 
-    def __init__(self, stop: rc.StopFlag) -> None:
+    def __init__(self, stop: rn.StopFlag) -> None:
         super().__init__("controller_node")
         self.stop = stop
-        d = rc.declare
+        d = rn.declare
         self.scenario_name = d(self, "scenario", "",
                                "scenario name or YAML path (speed reference and load "
                                "profiles); empty: constant speed_reference_rad_s and "
@@ -111,7 +111,7 @@ class ControllerNode(Node):
                                "stays deterministic", lo=0.001, hi=60.0)
         self.diag_period = d(self, "diagnostics_period_s", 1.0,
                              "period of /diagnostics (steady clock) [s]", lo=0.05, hi=60.0)
-        self.start_source = rc.declare_choice(
+        self.start_source = rn.declare_choice(
             self, "start_torque_source", "measured", ("measured", "parameter"),
             "the torque the first command starts from (bumpless): the measured Te of the first "
             "state, or initial_torque_nm (the plant's operating-point torque, which `ieds "
@@ -119,7 +119,7 @@ class ControllerNode(Node):
         self.initial_torque = d(self, "initial_torque_nm", 0.0,
                                 "torque of the initial steady state [N·m] (start_torque_source: "
                                 "parameter)", lo=-1000.0, hi=1000.0, read_only=True)
-        self.state_reliability = rc.declare_choice(
+        self.state_reliability = rn.declare_choice(
             self, "state_qos.reliability", "auto", ("auto", "reliable", "best_effort"),
             "QoS reliability of the state subscriptions: auto = reliable on sim time "
             "(lockstep: every state must be answered), best_effort in real time (matches "
@@ -131,11 +131,11 @@ class ControllerNode(Node):
         base = load_controller_config()
         self._cfg_keys: list[str] = []
         for key, (val, desc) in config_descriptors(base).items():
-            rc.coerce_override(self, key, val)
+            rn.coerce_override(self, key, val)
             try:
                 self.declare_parameter(key, val, desc)
             except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
-                raise ConfigError(f"parameter {key}: {exc} (expected a {type(val).__name__} "
+                raise NodeConfigError(f"parameter {key}: {exc} (expected a {type(val).__name__} "
                                   f"like {val!r})") from None
             self._cfg_keys.append(key)
         try:
@@ -145,7 +145,7 @@ class ControllerNode(Node):
                                               if self.scenario_name else None)
             self.ctrl = PdHciController(self.plant_params, config=self.cfg)
         except (ControllerConfigError, ParameterError, ScenarioError) as exc:
-            raise ConfigError(str(exc)) from None
+            raise NodeConfigError(str(exc)) from None
         self._pending_cfg: ControllerConfig | None = None
         self._warm_up()
         self.add_on_set_parameters_callback(self._on_set)
@@ -158,7 +158,7 @@ class ControllerNode(Node):
         self.states = 0
         self.commands = 0
         self.unmatched = 0
-        self.compute = rc.RingStats()
+        self.compute = stats.RingStats()
         self.sat_torque = 0
         self.last_load: float | None = None
         self.t_ref = 0.0
@@ -190,7 +190,7 @@ class ControllerNode(Node):
                 cfg = ControllerConfig.from_flat(self._cfg_values(new))
                 PdHciController(self.plant_params, config=cfg)   # gains must synthesise
             except (ControllerConfigError, ValueError) as exc:
-                return rc.refuse(str(exc))
+                return rn.refuse(str(exc))
             self._pending_cfg = cfg
         for p in params:
             if p.name == "speed_reference_rad_s":
@@ -199,7 +199,7 @@ class ControllerNode(Node):
                 self.const_load = p.value
             elif p.name == "state_timeout_s":
                 self.state_timeout = p.value
-        return rc.accept()
+        return rn.accept()
 
     # ---- io --------------------------------------------------------------------------------
     def _make_io(self) -> None:
@@ -207,19 +207,19 @@ class ControllerNode(Node):
         from sensor_msgs.msg import JointState
 
         cp = self.create_publisher
-        self.pub_load = cp(WrenchStamped, rc.LOAD_TORQUE, rc.COMMAND_QOS)
-        self.pub_sr = cp(Vector3Stamped, rc.SPEED_REFERENCE, rc.COMMAND_QOS)
-        self.pub_hv = cp(JointState, rc.HARMONIC_VOLTAGE, rc.COMMAND_QOS)
-        self.pub_tq = cp(WrenchStamped, rc.MOTOR_TORQUE, rc.COMMAND_QOS)
-        self.diag = rc.Diagnostics(self, "ieds/controller_node")
-        self.m_load = rc.wrench_stamped_layout().buffer()
-        self.m_sr = rc.vector3_stamped_layout().buffer()
-        self.m_hv = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 0, 0).buffer()
-        self.m_tq = rc.wrench_stamped_layout().buffer()
-        self.loop = rc.FastLoop(self)
-        self.r_js = rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7)
-        self.r_hc = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 1, 0)
-        self.r_dq = rc.Vector3StampedReader()
+        self.pub_load = cp(WrenchStamped, C.LOAD_TORQUE, rn.COMMAND_QOS)
+        self.pub_sr = cp(Vector3Stamped, C.SPEED_REFERENCE, rn.COMMAND_QOS)
+        self.pub_hv = cp(JointState, C.HARMONIC_VOLTAGE, rn.COMMAND_QOS)
+        self.pub_tq = cp(WrenchStamped, C.MOTOR_TORQUE, rn.COMMAND_QOS)
+        self.diag = rn.Diagnostics(self, "ieds/controller_node")
+        self.m_load = cdr.wrench_stamped_layout().buffer()
+        self.m_sr = cdr.vector3_stamped_layout().buffer()
+        self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
+        self.m_tq = cdr.wrench_stamped_layout().buffer()
+        self.loop = rn.FastLoop(self)
+        self.r_js = rn.JointStateReader(C.JOINT_NAMES, 7, 7, 7)
+        self.r_hc = rn.JointStateReader(C.HARMONIC_NAMES, 4, 1, 0)
+        self.r_dq = rn.Vector3StampedReader()
         self.js_stamp = -1
         self.hc_stamp = -1
         self.dq_stamp = -1
@@ -232,12 +232,12 @@ class ControllerNode(Node):
         rel = self.state_reliability
         if rel == "auto":
             rel = "reliable" if self.sim_time else "best_effort"
-        state_qos = rc.qos(rel, rc.STATE_QOS.depth)
-        self.sub_js = self.loop.subscribe(JointState, rc.JOINT_STATES, self._on_js, state_qos)
-        self.sub_hc = self.loop.subscribe(JointState, rc.HARMONIC_CURRENT, self._on_hc,
+        state_qos = rn.qos(rel, rn.STATE_QOS.depth)
+        self.sub_js = self.loop.subscribe(JointState, C.JOINT_STATES, self._on_js, state_qos)
+        self.sub_hc = self.loop.subscribe(JointState, C.HARMONIC_CURRENT, self._on_hc,
                                           state_qos)
         # current_dq is the plant's last message of a state: the trigger
-        self.sub_dq = self.loop.subscribe(Vector3Stamped, rc.CURRENT_DQ, self._on_dq,
+        self.sub_dq = self.loop.subscribe(Vector3Stamped, C.CURRENT_DQ, self._on_dq,
                                           state_qos, trigger=True)
         # the time source's /clock subscription (use_sim_time) stays off the hot loop: scenario
         # time is the state's stamp and nothing here reads the ROS clock, so housekeeping
@@ -370,26 +370,26 @@ class ControllerNode(Node):
         while not self.stop and rclpy.ok(context=self.context):
             # wake on current_dq; a state still incomplete then waits on every topic
             complete = self.js_stamp == self.hc_stamp == self.dq_stamp
-            loop.spin_once(rc.MAX_WAIT_NS if complete else 2_000_000, triggers_only=complete)
+            loop.spin_once(rn.MAX_WAIT_NS if complete else 2_000_000, triggers_only=complete)
             now = time.monotonic()
             if now >= next_diag:
                 next_diag = now + self.diag_period
                 stamp = self.answered if self.answered >= 0 else 0
-                self.diag.publish(stamp, rc.OK, "running", self._stats())
+                self.diag.publish(stamp, dg.OK, "running", self._stats())
                 loop.housekeeping(force=True)
             else:
                 loop.housekeeping()
         stamp = self.answered if self.answered >= 0 else 0
-        self.diag.publish(stamp, rc.OK, "stopped", self._stats())
-        summary = {"node": "controller_node", **rc.json_safe(self._stats())}
+        self.diag.publish(stamp, dg.OK, "stopped", self._stats())
+        summary = {"node": "controller_node", **dg.json_safe(self._stats())}
         print("IEDS_SUMMARY " + json.dumps(summary), flush=True)
         return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``controller_node`` (``--ros-args --params-file controller.yaml``)."""
-    return rc.run_node_main("controller_node", ControllerNode, argv, [
-        (ConfigError, "invalid parameters", EXIT_PARAMS),
+    return rn.run_node_main("controller_node", ControllerNode, argv, [
+        (NodeConfigError, "invalid parameters", EXIT_PARAMS),
         (IedsControllerError, "error", EXIT_ERROR)])
 
 

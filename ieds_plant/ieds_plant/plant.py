@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
+from ieds_common.contract import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant import core
 from ieds_plant.errors import SimulationError
 from ieds_plant.gears import mesh_damping, mesh_stiffness
-from ieds_plant.interfaces import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant.params import GearStageParams, PlantParams
 
 #: Samples of the tabulated mesh stiffness and error over one mesh period.

@@ -41,28 +41,21 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ieds_plant import ros_common as rc
+from ieds_common import cdr, lockstep, stats
+from ieds_common import contract as C
+from ieds_common import diagnostics as dg
+from ieds_common import node as rn
+from ieds_common.errors import LockstepTimeout, NodeConfigError, StartupTimeout
+from ieds_plant import supervisor as sv
 from ieds_plant.errors import IedsPlantError, ParameterError
 from ieds_plant.params import SECTIONS, PlantParams, load_params
 from ieds_plant.plant import Plant, PlantOutput
 
-NS = rc.NS
+NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS, EXIT_LOCKSTEP_TIMEOUT, EXIT_STARTUP = 0, 1, 2, 3, 4
 MODES = ("lockstep", "realtime")
 #: Plant parameters that fix the loop structure: settable only at start.
 READ_ONLY_PLANT = ("solver.dt_s", "solver.loop_period_s")
-
-
-class ConfigError(IedsPlantError):
-    """Invalid node configuration (exit code 2)."""
-
-
-class LockstepTimeout(IedsPlantError):
-    """The controller did not answer in lockstep (exit code 3)."""
-
-
-class StartupTimeout(IedsPlantError):
-    """A peer never appeared (exit code 4)."""
 
 
 def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
@@ -80,7 +73,7 @@ def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
             unit = md.get("unit", "")
             desc = f"{md.get('doc', f.name)} [{unit}]"
             if isinstance(f.default, bool):
-                out[key] = (bool(val), rc.descriptor(desc))
+                out[key] = (bool(val), rn.descriptor(desc))
                 continue
             lo, hi = md.get("lo"), md.get("hi")
             integer = isinstance(f.default, int)
@@ -90,7 +83,7 @@ def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
                 desc += " (0 = compute from the gear geometry)"
                 lo = 0.0
             val = int(val) if integer else float(val)
-            out[key] = (val, rc.descriptor(desc, lo=lo, hi=hi, integer=integer,
+            out[key] = (val, rn.descriptor(desc, lo=lo, hi=hi, integer=integer,
                                            read_only=key in READ_ONLY_PLANT, additional=extra))
     return out
 
@@ -107,11 +100,11 @@ def ros_to_plant_value(key: str, value: Any, params: PlantParams) -> Any:
 class PlantNode(Node):
     """The plant node (module docstring)."""
 
-    def __init__(self, stop: rc.StopFlag) -> None:
+    def __init__(self, stop: rn.StopFlag) -> None:
         super().__init__("plant_node")
         self.stop = stop
-        d = rc.declare
-        self.mode = rc.declare_choice(self, "mode", "lockstep", MODES,
+        d = rn.declare
+        self.mode = rn.declare_choice(self, "mode", "lockstep", MODES,
                                       "lockstep: advance when the answer arrived; realtime: "
                                       "steady-clock paced", read_only=True)
         self.parameter_set = d(self, "parameter_set", "paper",
@@ -130,7 +123,7 @@ class PlantNode(Node):
         self.timeout_periods = d(self, "command_timeout_periods", 2.0,
                                  "realtime: commands older than this many loop periods are a "
                                  "fault (detected within one more period)", lo=0.5, hi=1000.0)
-        self.fallback = rc.declare_choice(self, "fallback", "zero_ramp", rc.FALLBACKS,
+        self.fallback = rn.declare_choice(self, "fallback", "zero_ramp", sv.FALLBACKS,
                                           "torque while commands are missing")
         self.fallback_ramp = d(self, "fallback_ramp_nm_per_s", 400.0,
                                "zero_ramp fallback: torque slope towards 0 [N·m/s]",
@@ -167,7 +160,7 @@ class PlantNode(Node):
         self.publish_batches = d(self, "publish_batches", True,
                                  "publish the full-rate current_abc_batch and torque_batch",
                                  read_only=True)
-        self.state_reliability = rc.declare_choice(
+        self.state_reliability = rn.declare_choice(
             self, "state_qos.reliability", "auto", ("auto", "reliable", "best_effort"),
             "QoS reliability of the state topics: auto = reliable in lockstep (every state "
             "must be answered), best_effort in real time (sensor data: a late state is worth "
@@ -183,36 +176,36 @@ class PlantNode(Node):
                                  "period of the IEDS_PROGRESS line on stdout (0 = off) [s]",
                                  lo=0.0, hi=60.0)
         if self.wait_for_recorder and self.recorder_window >= min(self.state_depth,
-                                                                  rc.COMMAND_QOS.depth):
-            raise ConfigError(
+                                                                  rn.COMMAND_QOS.depth):
+            raise NodeConfigError(
                 f"recorder_window_periods = {self.recorder_window} must be below the keep-last "
                 f"depth of the recorded publishers (state_qos.depth = {self.state_depth}, "
-                f"commands {rc.COMMAND_QOS.depth}): a sample the recorder misses must still be "
+                f"commands {rn.COMMAND_QOS.depth}): a sample the recorder misses must still be "
                 f"in the writer's history")
         if self.mode == "lockstep" and self.state_reliability != "reliable":
-            raise ConfigError("lockstep needs reliable state topics: the state the controller "
+            raise NodeConfigError("lockstep needs reliable state topics: the state the controller "
                               "answers must arrive (state_qos.reliability: reliable)")
         # plant parameters
         try:
             base = load_params(self.parameter_set, warn=False)
         except ParameterError as exc:
-            raise ConfigError(str(exc)) from None
+            raise NodeConfigError(str(exc)) from None
         for msg in base.ratio_mismatches():
             self.get_logger().warning(msg)
         self._plant_keys = []
         for key, (val, desc) in plant_param_descriptors(base).items():
-            rc.coerce_override(self, key, val)
+            rn.coerce_override(self, key, val)
             try:
                 self.declare_parameter(key, val, desc)
             except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
-                raise ConfigError(f"parameter {key}: {exc} (expected a "
+                raise NodeConfigError(f"parameter {key}: {exc} (expected a "
                                   f"{type(val).__name__} like {val!r})") from None
             self._plant_keys.append(key)
         self._base = base
         try:
             self.params = base.with_overrides(self._plant_overrides({}))
         except ParameterError as exc:
-            raise ConfigError(str(exc)) from None
+            raise NodeConfigError(str(exc)) from None
         self._pending_params: PlantParams | None = None
         self.add_on_set_parameters_callback(self._on_set)
         self.period_s = self.params.solver.loop_period_s
@@ -220,7 +213,7 @@ class PlantNode(Node):
         self.plant = Plant(self.params)
         self._warm_up()
         self._make_io()
-        self.supervisor = rc.TorqueSupervisor(
+        self.supervisor = sv.TorqueSupervisor(
             self.period_s, self.timeout_periods * self.period_s, self.fallback,
             self.fallback_ramp, self.resume_ramp)
         # statistics
@@ -229,12 +222,10 @@ class PlantNode(Node):
         self.overruns = 0
         self.late_commands = 0
         self.skipped_periods = 0
-        self.command_age = rc.RingStats()
-        self.round_trip = rc.RingStats()
-        self.lockstep_wait = rc.RingStats()
-        self.work = rc.RingStats()          # realtime: tick -> states published [ns]
-        self.tick_late = rc.RingStats()     # realtime: tick lateness [ns]
-        self.recorder_waits = 0
+        self.command_age = stats.RingStats()
+        self.round_trip = stats.RingStats()
+        self.work = stats.RingStats()          # realtime: tick -> states published [ns]
+        self.tick_late = stats.RingStats()     # realtime: tick lateness [ns]
         self.saturated_periods = 0
         self.events: list[dict[str, Any]] = []
         self._loop_t0: float | None = None
@@ -256,14 +247,14 @@ class PlantNode(Node):
                 new_plant[p.name] = p.value
             elif p.name == "fallback":
                 try:
-                    rc.check_choice("fallback", p.value, rc.FALLBACKS)
+                    rn.check_choice("fallback", p.value, sv.FALLBACKS)
                 except ValueError as exc:
-                    return rc.refuse(str(exc))
+                    return rn.refuse(str(exc))
         if new_plant:
             try:
                 cand = self._base.with_overrides(self._plant_overrides(new_plant))
             except ParameterError as exc:
-                return rc.refuse(str(exc))
+                return rn.refuse(str(exc))
             self._pending_params = cand
         for p in params:
             if p.name == "fallback":
@@ -276,9 +267,10 @@ class PlantNode(Node):
                 self.duration_s = p.value
             elif p.name == "lockstep_timeout_s":
                 self.lockstep_timeout = p.value
+                self.ls.timeout_s = p.value
             elif p.name == "command_timeout_periods":
                 self.supervisor.timeout_ns = int(p.value * self.period_s * NS)
-        return rc.accept()
+        return rn.accept()
 
     def _apply_pending_params(self) -> None:
         """Rebuild the plant with accepted new parameters, keeping its continuous state."""
@@ -307,35 +299,36 @@ class PlantNode(Node):
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        sq = rc.qos(self.state_reliability, self.state_depth)
+        sq = rn.qos(self.state_reliability, self.state_depth)
         self.lockstep = self.mode == "lockstep"
         cp = self.create_publisher
-        self.pub_js = cp(JointState, rc.JOINT_STATES, sq)
-        self.pub_hc = cp(JointState, rc.HARMONIC_CURRENT, sq)
-        self.pub_clock = cp(Clock, rc.CLOCK, rc.CLOCK_QOS) if self.lockstep else None
-        self.pub_dq = cp(Vector3Stamped, rc.CURRENT_DQ, sq)
-        self.pub_abc = cp(Vector3Stamped, rc.CURRENT_ABC, sq)
-        self.pub_ab = cp(JointState, rc.CURRENT_ABC_BATCH, sq) if self.publish_batches else None
-        self.pub_tb = cp(JointState, rc.TORQUE_BATCH, sq) if self.publish_batches else None
-        self.diag = rc.Diagnostics(self, "ieds/plant_node")
+        self.pub_js = cp(JointState, C.JOINT_STATES, sq)
+        self.pub_hc = cp(JointState, C.HARMONIC_CURRENT, sq)
+        self.pub_clock = cp(Clock, C.CLOCK, rn.CLOCK_QOS) if self.lockstep else None
+        self.pub_dq = cp(Vector3Stamped, C.CURRENT_DQ, sq)
+        self.pub_abc = cp(Vector3Stamped, C.CURRENT_ABC, sq)
+        self.pub_ab = cp(JointState, C.CURRENT_ABC_BATCH, sq) if self.publish_batches else None
+        self.pub_tb = cp(JointState, C.TORQUE_BATCH, sq) if self.publish_batches else None
+        self.diag = rn.Diagnostics(self, "ieds/plant_node")
         n = self.plant.n_sub
         dt_ns = int(round(self.plant.dt_s * NS))
-        self.m_js = rc.joint_state_layout(rc.JOINT_NAMES, 7, 7, 7).buffer()
-        self.m_hc = rc.joint_state_layout(rc.HARMONIC_NAMES, 4, 1, 0).buffer()
-        self.m_clock = rc.clock_layout().buffer()
-        self.m_dq = rc.vector3_stamped_layout().buffer()
-        self.m_abc = rc.vector3_stamped_layout().buffer()
-        fid = rc.batch_frame_id(dt_ns)
-        self.m_ab = rc.joint_state_layout(rc.ABC_BATCH_NAMES, n, n, n, fid).buffer()
-        self.m_tb = rc.joint_state_layout(rc.TORQUE_BATCH_NAMES, n, n, n, fid).buffer()
+        self.m_js = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
+        self.m_hc = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 1, 0).buffer()
+        self.m_clock = cdr.clock_layout().buffer()
+        self.m_dq = cdr.vector3_stamped_layout().buffer()
+        self.m_abc = cdr.vector3_stamped_layout().buffer()
+        fid = cdr.batch_frame_id(dt_ns)
+        self.m_ab = cdr.joint_state_layout(C.ABC_BATCH_NAMES, n, n, n, fid).buffer()
+        self.m_tb = cdr.joint_state_layout(C.TORQUE_BATCH_NAMES, n, n, n, fid).buffer()
         # inputs
-        self.loop = rc.FastLoop(self)
-        self.r_wrench = rc.WrenchStampedReader()
-        self.r_vec = rc.Vector3StampedReader()
-        self.r_hv = rc.JointStateReader(rc.HARMONIC_NAMES, 4, 0, 0)
+        self.loop = rn.FastLoop(self)
+        self.ls = lockstep.LockstepServer("plant_node", self.lockstep_timeout, self.loop,
+                                          self.stop, self.get_logger().warning)
+        self.r_wrench = rn.WrenchStampedReader()
+        self.r_vec = rn.Vector3StampedReader()
+        self.r_hv = rn.JointStateReader(C.HARMONIC_NAMES, 4, 0, 0)
         self.cmd_torque = 0.0
         self.cmd_load = 0.0
-        self._load_override = False
         self.cmd_stamp = -1
         self.cmd_rx_ns = 0
         self.cmd_count = 0
@@ -350,21 +343,21 @@ class PlantNode(Node):
         self.recorder_progress = -1
         self.bad_messages = 0
         # motor_torque is the controller's last message of an answer: the trigger
-        self.sub_tq = self.loop.subscribe(WrenchStamped, rc.MOTOR_TORQUE, self._on_torque,
-                                          rc.COMMAND_QOS, trigger=True)
-        self.sub_hv = self.loop.subscribe(JointState, rc.HARMONIC_VOLTAGE, self._on_hv,
-                                          rc.COMMAND_QOS)
-        self.sub_sr = self.loop.subscribe(Vector3Stamped, rc.SPEED_REFERENCE, self._on_sr,
-                                          rc.COMMAND_QOS)
-        self.sub_load = self.loop.subscribe(WrenchStamped, rc.LOAD_TORQUE, self._on_load,
-                                            rc.COMMAND_QOS)
+        self.sub_tq = self.loop.subscribe(WrenchStamped, C.MOTOR_TORQUE, self._on_torque,
+                                          rn.COMMAND_QOS, trigger=True)
+        self.sub_hv = self.loop.subscribe(JointState, C.HARMONIC_VOLTAGE, self._on_hv,
+                                          rn.COMMAND_QOS)
+        self.sub_sr = self.loop.subscribe(Vector3Stamped, C.SPEED_REFERENCE, self._on_sr,
+                                          rn.COMMAND_QOS)
+        self.sub_load = self.loop.subscribe(WrenchStamped, C.LOAD_TORQUE, self._on_load,
+                                            rn.COMMAND_QOS)
         self.sub_rec = None
         if self.wait_for_recorder:
             # lockstep: the flow control; real time: start and end only -- on the hot path
             # either way: a raw take costs microseconds, an executor pass in housekeeping
             # (20 times a second in real time) 0.1-0.7 ms
-            self.sub_rec = self.loop.subscribe(Clock, rc.RECORDER_PROGRESS, self._on_progress,
-                                               rc.qos("reliable", 1, "transient_local"))
+            self.sub_rec = self.loop.subscribe(Clock, C.RECORDER_PROGRESS, self._on_progress,
+                                               rn.qos("reliable", 1, "transient_local"))
         self.publishers_all = [p for p in (self.pub_js, self.pub_hc, self.pub_clock,
                                            self.pub_dq, self.pub_abc, self.pub_ab, self.pub_tb)
                                if p is not None]
@@ -421,7 +414,7 @@ class PlantNode(Node):
         self.loads.sort(key=lambda x: x[0])
 
     def _on_progress(self, data: bytes, info: dict | None) -> None:
-        self.recorder_progress = max(self.recorder_progress, rc.read_stamp_ns(data))
+        self.recorder_progress = max(self.recorder_progress, cdr.read_stamp_ns(data))
 
     def _update_load(self, t_ns: int) -> None:
         """Apply the latest pending load whose stamp is <= t_ns."""
@@ -510,13 +503,13 @@ class PlantNode(Node):
             "applied_torque_nm": self.supervisor.applied,
             "load_torque_nm": self.load,
             "voltage_saturated_periods": self.saturated_periods,
-            "recorder_waits": self.recorder_waits,
+            "recorder_waits": self.ls.recorder_waits,
         }
         if full:
             ms = 1e-6
             a50, a99 = self.command_age.percentiles((50, 99))
             r50, r99 = self.round_trip.percentiles((50, 99))
-            l50, l99 = self.lockstep_wait.percentiles((50, 99))
+            l50, l99 = self.ls.wait_stats.percentiles((50, 99))
             w50, w99 = self.work.percentiles((50, 99))
             t50, t99 = self.tick_late.percentiles((50, 99))
             st.update({
@@ -534,10 +527,11 @@ class PlantNode(Node):
                   extra: dict[str, Any] | None = None, full: bool = True) -> None:
         st = self._stats(full)
         if level is None:
-            sv = self.supervisor.state
-            level = rc.ERROR if sv == "fault" else rc.WARN if sv == "resuming" else rc.OK
+            sstate = self.supervisor.state
+            level = (dg.ERROR if sstate == "fault" else dg.WARN if sstate == "resuming"
+                     else dg.OK)
             message = {"ok": "running", "fault": "commands timed out: fallback "
-                       + self.supervisor.fallback, "resuming": "commands back: ramping"}[sv]
+                       + self.supervisor.fallback, "resuming": "commands back: ramping"}[sstate]
         if extra:
             st.update(extra)
         self.diag.publish(stamp, level, message or "", st)
@@ -561,7 +555,7 @@ class PlantNode(Node):
     def _wait_for_peers(self) -> None:
         who = "controller_node" + (" and recorder_node" if self.wait_for_recorder else "")
         self.get_logger().info(f"{self.mode}: waiting for {who}")
-        if not rc.wait_until(self._peers_ready, self.startup_timeout, self.loop, self.stop):
+        if not lockstep.wait_until(self._peers_ready, self.startup_timeout, self.loop, self.stop):
             if self.stop:
                 return
             ctrl_ok = (self.sub_tq.get_publisher_count() >= 1
@@ -596,82 +590,41 @@ class PlantNode(Node):
         """Final diagnostics and summary; with a recorder, wait until it has everything."""
         st = self._stats()
         st["reason"] = reason
-        self._diagnose(stamp, rc.OK, f"run complete: {reason}", {"reason": reason})
+        self._diagnose(stamp, dg.OK, f"run complete: {reason}", {"reason": reason})
         if self.wait_for_recorder:
             # lockstep: the last answer was awaited; real time: only what was answered
             target = stamp if self.lockstep else min(stamp, self.cmd_stamp)
-            ok = rc.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop)
+            ok = lockstep.wait_until(lambda: self.recorder_progress >= target, 5.0, self.loop)
             if not ok:
                 self.get_logger().warning(
                     f"the recorder reached t = {self.recorder_progress / NS:.4f} s of "
                     f"{target / NS:.4f} s before the plant stopped")
-        print("IEDS_SUMMARY " + json.dumps({"node": "plant_node", **rc.json_safe(st)}),
+        print("IEDS_SUMMARY " + json.dumps({"node": "plant_node", **dg.json_safe(st)}),
               flush=True)
 
     def _wait_answer(self, t_ns: int) -> None:
         """Lockstep: spin until the torque and harmonic voltages stamped t_ns are in (or time
-        out)."""
-        loop = self.loop
-        t0 = time.monotonic_ns()
-        deadline = t0 + int(self.lockstep_timeout * NS)
-        warned = False
-        first = True
-        while not (self.cmd_stamp == t_ns and self.hv_stamp == t_ns):
-            now = time.monotonic_ns()
-            if now >= deadline:
-                missing = [name for name, st in (("motor_torque", self.cmd_stamp),
-                                                 ("harmonic_voltage", self.hv_stamp))
-                           if st != t_ns]
-                raise LockstepTimeout(
-                    f"lockstep: no answer to the state at t = {t_ns / NS:.6f} s on "
-                    f"{', '.join(missing)} within lockstep_timeout_s = {self.lockstep_timeout}"
-                    f" s: is controller_node running (same ROS_DOMAIN_ID)? Stopping the run.")
-            if not warned and now - t0 > 3 * self.period_ns and now - t0 > 50_000_000:
-                warned = True
-                self._diagnose(t_ns, rc.WARN, "lockstep: waiting for the controller",
-                               {"waiting_for_stamp_s": t_ns / NS})
-            if self.stop:
-                return
-            # wake on the torque (sent last); then wait on every topic for a straggler
-            loop.spin_once(min(deadline - now, 20_000_000), triggers_only=first)
-            first = self.cmd_stamp != t_ns
-        self.lockstep_wait.add(time.monotonic_ns() - t0)
+        out); the torque is sent last, so the loop wakes on it."""
+        def slow() -> None:
+            self._diagnose(t_ns, dg.WARN, "lockstep: waiting for the controller",
+                           {"waiting_for_stamp_s": t_ns / NS})
+
+        self.ls.wait_answer(t_ns, lambda: {"motor_torque": self.cmd_stamp,
+                                           "harmonic_voltage": self.hv_stamp},
+                            period_ns=self.period_ns, trigger="motor_torque", on_slow=slow)
 
     def _sync_load(self, t_ns: int) -> None:
-        """Lockstep: make sure the load the command assumes (its force.z: the scenario's load,
-        sent on /ieds/bench/load_torque ahead of it when it changes) has arrived. A lasting
-        disagreement (an operator override) is warned about once and not waited for again."""
-        def agree() -> bool:
+        """Lockstep: make sure the load the command assumes (its force.z) has arrived."""
+        def load() -> float:
             self._update_load(t_ns)
-            return rc.loads_agree(self.load, self.cmd_load)
+            return self.load
 
-        if agree():
-            self._load_override = False
-            return
-        if self._load_override or rc.wait_until(agree, self.load_sync_timeout, self.loop,
-                                                self.stop, poll_s=0.005):
-            return
-        if self.stop:
-            return
-        self._load_override = True
-        self.get_logger().warning(
-            f"t = {t_ns / NS:.4f} s: /ieds/bench/load_torque ({self.load} N·m) disagrees with "
-            f"the load the command assumes (motor_torque force.z = {self.cmd_load} N·m); "
-            f"applying load_torque (an operator override, or a publisher that skipped a "
-            f"change)")
+        self.ls.sync_load(t_ns, load, lambda: self.cmd_load, self.load_sync_timeout)
 
     def _wait_recorder(self, t_ns: int) -> None:
         """Lockstep flow control: stay within recorder_window_periods of the recorder."""
-        window = self.recorder_window * self.period_ns
-        if t_ns - self.recorder_progress <= window:
-            return
-        self.recorder_waits += 1
-        if not rc.wait_until(lambda: t_ns - self.recorder_progress <= window // 2,
-                             self.lockstep_timeout, self.loop, self.stop) and not self.stop:
-            raise LockstepTimeout(
-                f"lockstep: the recorder is stuck at t = {self.recorder_progress / NS:.4f}"
-                f" s (plant at {t_ns / NS:.4f} s) for lockstep_timeout_s = "
-                f"{self.lockstep_timeout} s: is recorder_node running?")
+        self.ls.wait_recorder(t_ns, lambda: self.recorder_progress,
+                              self.recorder_window * self.period_ns)
 
     def _run_lockstep(self) -> None:
         plant, loop = self.plant, self.loop
@@ -720,8 +673,8 @@ class PlantNode(Node):
                     self._progress(t_ns / NS, (k / (now - wall0)) if now > wall0 else 0.0)
                 loop.housekeeping()
         except LockstepTimeout:
-            self._diagnose(t_ns, rc.ERROR, "lockstep: controller timeout")
-            rc.wait_all_acked([self.diag.pub], 1.0)
+            self._diagnose(t_ns, dg.ERROR, "lockstep: controller timeout")
+            rn.wait_all_acked([self.diag.pub], 1.0)
             raise
         self._loop_t1 = time.monotonic()
         wall = self._loop_t1 - wall0
@@ -842,7 +795,7 @@ class PlantNode(Node):
         self._loop_t1 = time.monotonic()
         self._finish(base + k * period, reason)
 
-    def _event(self, ev: rc.SupervisorEvent, stamp: int, k: int) -> None:
+    def _event(self, ev: sv.SupervisorEvent, stamp: int, k: int) -> None:
         """Report a supervisor state change in /diagnostics at once (not at the next 1 Hz)."""
         pub_ns = time.monotonic_ns()
         extra = {"event": ev.kind, "event_steady_ns": ev.now_ns,
@@ -852,7 +805,7 @@ class PlantNode(Node):
                  "published_steady_ns": pub_ns, "fallback": self.supervisor.fallback,
                  "applied_torque_nm": self.supervisor.applied,
                  "fault_max_step_nm": self.supervisor.fault_max_step}
-        level = rc.ERROR if ev.kind == "timeout" else rc.WARN if ev.kind == "resumed" else rc.OK
+        level = dg.ERROR if ev.kind == "timeout" else dg.WARN if ev.kind == "resumed" else dg.OK
         self._diagnose(stamp, level, ev.message, extra, full=False)
         self.events.append({"k": k, **extra})
         # the log is rate-limited (1/s per kind): a stalled reader of stdout must not stall
@@ -873,8 +826,8 @@ class PlantNode(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``plant_node`` (``--ros-args --params-file plant_node.yaml``)."""
-    return rc.run_node_main("plant_node", PlantNode, argv, [
-        ((ConfigError, ParameterError), "invalid parameters", EXIT_PARAMS),
+    return rn.run_node_main("plant_node", PlantNode, argv, [
+        ((NodeConfigError, ParameterError), "invalid parameters", EXIT_PARAMS),
         (LockstepTimeout, "error", EXIT_LOCKSTEP_TIMEOUT),
         (StartupTimeout, "error", EXIT_STARTUP),
         (IedsPlantError, "error", EXIT_ERROR)])

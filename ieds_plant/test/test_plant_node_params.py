@@ -16,7 +16,15 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from ieds_plant import ros_common as rc  # noqa: E402
+from ieds_common import (
+    cdr,  # noqa: E402
+    stats,  # noqa: E402
+)
+from ieds_common import contract as C  # noqa: E402
+from ieds_common import diagnostics as dg  # noqa: E402
+from ieds_common import environment as env  # noqa: E402
+from ieds_common import node as rn  # noqa: E402
+from ieds_plant import supervisor as sv  # noqa: E402
 from ieds_plant.params import SECTIONS, load_params  # noqa: E402
 from ieds_plant.plant_node import plant_param_descriptors, ros_to_plant_value  # noqa: E402
 
@@ -42,24 +50,24 @@ def test_diagnostics_cdr_is_what_rclpy_serializes(values) -> None:
     arr.header.stamp.sec, arr.header.stamp.nanosec = 1234, 567890123
     st = DiagnosticStatus(level=bytes([2]), name="ieds/plant_node", message="timed out",
                           hardware_id="ieds-sim")
-    st.values = [KeyValue(key=k, value=rc._fmt(v)) for k, v in values.items()]
+    st.values = [KeyValue(key=k, value=dg._fmt(v)) for k, v in values.items()]
     arr.status = [st]
-    raw = rc.diagnostic_array_cdr(1_234_567_890_123, 2, "ieds/plant_node", "timed out",
+    raw = dg.diagnostic_array_cdr(1_234_567_890_123, 2, "ieds/plant_node", "timed out",
                                   "ieds-sim", values)
     # same layout (rclpy leaves its padding bytes uninitialised: compare length and content)
     assert len(raw) == len(serialize_message(arr))
     assert deserialize_message(raw, DiagnosticArray) == arr
 
 
-@pytest.mark.parametrize("names,n", [(rc.JOINT_NAMES, (7, 7, 7)), (rc.HARMONIC_NAMES, (4, 1, 0)),
-                                     (rc.HARMONIC_NAMES, (4, 0, 0)),
-                                     (rc.ABC_BATCH_NAMES, (40, 40, 40))])
+@pytest.mark.parametrize("names,n", [(C.JOINT_NAMES, (7, 7, 7)), (C.HARMONIC_NAMES, (4, 1, 0)),
+                                     (C.HARMONIC_NAMES, (4, 0, 0)),
+                                     (C.ABC_BATCH_NAMES, (40, 40, 40))])
 def test_joint_state_layout_is_what_rclpy_reads(names, n) -> None:
     rng = np.random.default_rng(1)
     fid = "dt_ns=25000" if n[0] == 40 else ""
-    lay = rc.joint_state_layout(names, *n, frame_id=fid)
+    lay = cdr.joint_state_layout(names, *n, frame_id=fid)
     buf = lay.buffer()
-    buf.set_stamp(3 * rc.NS + 250)
+    buf.set_stamp(3 * cdr.NS + 250)
     vals = [rng.normal(size=c) for c in n]
     for key, v in zip(("position", "velocity", "effort"), vals):
         buf[key][:] = v
@@ -70,18 +78,18 @@ def test_joint_state_layout_is_what_rclpy_reads(names, n) -> None:
         np.testing.assert_array_equal(np.asarray(got), v)
     ref = serialize_message(_js(names, *vals, frame_id=fid))  # rclpy's bytes, our reader
     assert lay.matches(ref)
-    assert rc.read_stamp_ns(ref) == 3 * rc.NS + 250
+    assert cdr.read_stamp_ns(ref) == 3 * cdr.NS + 250
     for key, v in zip(("position", "velocity", "effort"), vals):
         np.testing.assert_array_equal(lay.read(ref, key), v)
 
 
 def test_vector_wrench_clock_layouts() -> None:
-    v = rc.vector3_stamped_layout().buffer()
-    v.set_stamp(7 * rc.NS + 9)
+    v = cdr.vector3_stamped_layout().buffer()
+    v.set_stamp(7 * cdr.NS + 9)
     v["vector"][:] = (1.5, -2.0, 3.25)
     m = deserialize_message(v.tobytes(), Vector3Stamped)
     assert (m.vector.x, m.vector.y, m.vector.z) == (1.5, -2.0, 3.25)
-    w = rc.wrench_stamped_layout().buffer()
+    w = cdr.wrench_stamped_layout().buffer()
     w.set_stamp(1)
     w["force"][:] = (40.0, 2.0, 0.0)
     w["torque"][2] = 41.5
@@ -91,28 +99,28 @@ def test_vector_wrench_clock_layouts() -> None:
     ref = WrenchStamped()
     ref.wrench.torque.z = -3.0
     ref.header.stamp.sec = 2
-    stamp, force, torque = rc.WrenchStampedReader().read(serialize_message(ref))
-    assert stamp == 2 * rc.NS and torque[2] == -3.0
-    c = rc.clock_layout().buffer()
-    c.set_stamp(12 * rc.NS + 5)
+    stamp, force, torque = rn.WrenchStampedReader().read(serialize_message(ref))
+    assert stamp == 2 * cdr.NS and torque[2] == -3.0
+    c = cdr.clock_layout().buffer()
+    c.set_stamp(12 * cdr.NS + 5)
     m = deserialize_message(c.tobytes(), Clock)
     assert (m.clock.sec, m.clock.nanosec) == (12, 5)
 
 
 def test_readers_fall_back_to_names_and_frame_ids() -> None:
-    names = list(rc.JOINT_NAMES)[::-1]                   # another publisher's order
+    names = list(C.JOINT_NAMES)[::-1]                   # another publisher's order
     pos = np.arange(7.0)
     msg = _js(names, pos, pos * 2, pos * 3, frame_id="bench")
-    stamp, p, v, e = rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7).read(serialize_message(msg))
+    stamp, p, v, e = rn.JointStateReader(C.JOINT_NAMES, 7, 7, 7).read(serialize_message(msg))
     np.testing.assert_array_equal(p, pos[::-1])
     np.testing.assert_array_equal(e, 3 * pos[::-1])
     bad = _js(["a", "b"], [1.0, 2.0], [], [])
     with pytest.raises(ValueError, match="lack"):
-        rc.JointStateReader(rc.JOINT_NAMES, 7, 7, 7).read(serialize_message(bad))
+        rn.JointStateReader(C.JOINT_NAMES, 7, 7, 7).read(serialize_message(bad))
     vs = Vector3Stamped()
     vs.header.frame_id = "dyno"
     vs.vector.y = 4.0
-    assert rc.Vector3StampedReader().read(serialize_message(vs))[1][1] == 4.0
+    assert rn.Vector3StampedReader().read(serialize_message(vs))[1][1] == 4.0
 
 
 def test_every_plant_parameter_has_a_descriptor_with_its_range() -> None:
@@ -176,11 +184,11 @@ def _run(sv, cmd, rx_times, n, t0=0, step=PNS):
 def test_timeout_is_reported_within_three_periods() -> None:
     # commands arrive 0.3 ms after each tick until they stop; worst case phases included
     for phase in (0.05, 0.3, 0.7, 0.99):
-        sv = rc.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 400.0)
-        sv.start(40.0)
+        sup = sv.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 400.0)
+        sup.start(40.0)
         stop_ns = 100 * PNS
         rx = [int((k + phase) * PNS) for k in range(100)]
-        _, events = _run(sv, lambda t: 40.0, rx, 200)
+        _, events = _run(sup, lambda t: 40.0, rx, 200)
         kind = [e for _, e in events if e.kind == "timeout"]
         assert len(kind) == 1
         assert kind[0].now_ns - kind[0].last_rx_ns <= 3 * PNS
@@ -188,32 +196,32 @@ def test_timeout_is_reported_within_three_periods() -> None:
 
 
 def test_fallback_ramp_and_bumpless_resume() -> None:
-    sv = rc.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 300.0)
-    sv.start(40.0)
+    sup = sv.TorqueSupervisor(P, 2 * P, "zero_ramp", 400.0, 300.0)
+    sup.start(40.0)
     rx = [k * PNS for k in range(50)] + [k * PNS for k in range(400, 600)]
-    applied, events = _run(sv, lambda t: 40.0 if t < 400 * PNS else 25.0, rx, 600)
+    applied, events = _run(sup, lambda t: 40.0 if t < 400 * PNS else 25.0, rx, 600)
     steps = np.abs(np.diff(applied))
     assert steps.max() <= 0.4 + 1e-9                   # max(ramp, resume) x period
     assert applied[52] < 40.0 and np.all(applied[160:400] == 0.0)   # 40 N·m / 0.4 per ms
     kinds = [e.kind for _, e in events]
     assert kinds == ["timeout", "resumed", "resume_done"]
-    assert applied[-1] == 25.0 and sv.state == "ok"
+    assert applied[-1] == 25.0 and sup.state == "ok"
     k_done = [k for k, e in events if e.kind == "resume_done"][0]
     assert k_done - 400 == pytest.approx(25.0 / 0.3, abs=2)
 
 
 @pytest.mark.parametrize("mode,expect", [("zero", 0.0), ("hold", 40.0)])
 def test_other_fallbacks(mode, expect) -> None:
-    sv = rc.TorqueSupervisor(P, 2 * P, mode)
-    sv.start(40.0)
-    applied, _ = _run(sv, lambda t: 40.0, [0], 20)
-    assert applied[-1] == expect and not sv.harmonics_enabled
+    sup = sv.TorqueSupervisor(P, 2 * P, mode)
+    sup.start(40.0)
+    applied, _ = _run(sup, lambda t: 40.0, [0], 20)
+    assert applied[-1] == expect and not sup.harmonics_enabled
     with pytest.raises(ValueError, match="fallback"):
-        rc.TorqueSupervisor(P, 2 * P, "brake")
+        sv.TorqueSupervisor(P, 2 * P, "brake")
 
 
 def test_run_stats_and_json_safe() -> None:
-    r = rc.RingStats(bin_width=1.0, n_bins=100)
+    r = stats.RingStats(bin_width=1.0, n_bins=100)
     assert math.isnan(r.percentile(99))
     for x in range(200):
         r.add(float(x % 50))
@@ -222,12 +230,12 @@ def test_run_stats_and_json_safe() -> None:
     assert r.percentile(99) == pytest.approx(49.0, abs=1.0)
     r.add(1e6)                                   # beyond the last bin: reported as the max
     assert r.percentile(100) == 1e6
-    assert rc.json_safe({"a": float("nan"), "b": 1.0}) == {"a": None, "b": 1.0}
+    assert dg.json_safe({"a": float("nan"), "b": 1.0}) == {"a": None, "b": 1.0}
 
 
 def test_local_env_keeps_ros_on_this_machine() -> None:
-    env = rc.local_ros_env({"PATH": "/bin"}, domain_id=42)
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "42"
-    env = rc.local_ros_env({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
-    assert env["ROS_DOMAIN_ID"] == "7" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
-    assert 1 <= rc.pick_domain_id(12345) <= 99
+    e = env.local_ros_env({"PATH": "/bin"}, domain_id=42)
+    assert e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and e["ROS_DOMAIN_ID"] == "42"
+    e = env.local_ros_env({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
+    assert e["ROS_DOMAIN_ID"] == "7" and e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    assert 1 <= env.pick_domain_id(12345) <= 99

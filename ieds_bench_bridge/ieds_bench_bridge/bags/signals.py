@@ -258,7 +258,8 @@ class _TopicExtractor:
                     ).reshape(n, size)
             elif fixed.shape[1] > lay.size:
                 fixed = fixed[:, :lay.size]
-            if fixed is not None and fixed.shape[1] == lay.size and bool(lay.matches(fixed).all()):
+            if (fixed is not None and fixed.shape[1] == lay.size
+                    and bool(lay.matches_rows(fixed).all())):
                 self.stamps.extend(lay.decode(fixed, "stamp_ns"))
                 for name, (key, idx) in self.fast_index.items():
                     self.out[name].extend(lay.decode(fixed, key)[:, idx])
@@ -423,7 +424,7 @@ def _batch_arrays(
         lay = T.layout_of(first)
         if lay is not None and rows.shape[1] >= lay.size:
             fixed = rows[:, :lay.size]
-            if bool(lay.matches(fixed).all()):
+            if bool(lay.matches_rows(fixed).all()):
                 n = fixed.shape[0]
                 dt = np.full(n, T.parse_batch_dt_ns(first.header.frame_id), dtype=np.int64)
                 arrs = {f: lay.decode(fixed, f) for f in ("position", "velocity", "effort")}

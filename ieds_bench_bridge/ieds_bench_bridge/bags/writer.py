@@ -127,7 +127,7 @@ class BagWriter:
             raise BagError(f"topic {spec.name} added twice to bag {self.path}")
         if spec.msgtype not in TYPESTORE.types:
             raise BagError(f"topic {spec.name}: type {spec.msgtype} unknown to the typestore")
-        profiles = qos if qos is not None else self._qos.get(spec.name, spec.qos())
+        profiles = qos if qos is not None else self._qos.get(spec.name, spec.qos.to_rosbags())
         if isinstance(profiles, Qos):
             profiles = [profiles]
         with self._locked():

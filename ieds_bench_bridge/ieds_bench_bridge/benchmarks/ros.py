@@ -23,7 +23,7 @@ All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALH
   counting wake-ups more than half a period late (the plant's overrun rule). On this 2-vCPU
   VM it is not zero even idle, and ``ros_realtime_deadline_miss_pct`` cannot go below it.
 
-No rclpy import here: the peers are separate processes (``ieds_plant.ros_common`` and the
+No rclpy import here: the peers are separate processes (:mod:`.pingpong_node` and the
 nodes through :mod:`ieds_bench_bridge.launch`).
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ from ieds_bench_bridge.launch import RunOptions, launch
 
 
 def _env(domain: int | None = None) -> dict[str, str]:
-    from ieds_plant.ros_common import local_ros_env, pick_domain_id
+    from ieds_common.environment import local_ros_env, pick_domain_id
 
     env = local_ros_env(domain_id=domain if domain is not None
                         else pick_domain_id(os.getpid() + 7))
@@ -58,12 +58,13 @@ def pingpong(variant: str, n: int, reliability: str = "reliable",
     cpus = sorted(os.sched_getaffinity(0))
     if pin and len(cpus) >= 2:
         ping_env["IEDS_CPU_AFFINITY"], pong_env["IEDS_CPU_AFFINITY"] = str(cpus[0]), str(cpus[1])
-    base = [sys.executable, "-m", "ieds_plant.ros_common", "pingpong"]
-    args = [variant, str(n), reliability, str(timeout_s)]
-    pong = subprocess.Popen(base + ["pong"] + args, env=pong_env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    base = [sys.executable, "-m", f"{__package__}.pingpong_node"]
+    args = ["--variant", variant, "-n", str(n), "--reliability", reliability,
+            "--timeout", str(timeout_s)]
+    pong = subprocess.Popen(base + ["--role", "pong"] + args, env=pong_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        out = subprocess.run(base + ["ping"] + args, env=ping_env, capture_output=True,
+        out = subprocess.run(base + ["--role", "ping"] + args, env=ping_env, capture_output=True,
                              text=True, timeout=timeout_s + 30)
     finally:
         try:

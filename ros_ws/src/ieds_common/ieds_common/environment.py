@@ -1,0 +1,90 @@
+"""The process environment of every ROS process of the suite (ROS-free).
+
+Every ROS process stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and on
+a domain of its own; a node may be pinned to CPUs and run under SCHED_FIFO before rclpy
+creates its threads (so the DDS threads inherit both).
+"""
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Mapping
+
+DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+DOMAIN_ENV = "ROS_DOMAIN_ID"
+#: Domain ids the launcher picks from when the user set none (Fast DDS on Linux: 0..232).
+LAUNCH_DOMAIN_RANGE = (1, 99)
+RT_PRIORITY_ENV = "IEDS_RT_PRIORITY"
+CPU_AFFINITY_ENV = "IEDS_CPU_AFFINITY"
+
+
+def pick_domain_id(seed: int | None = None, lo: int = LAUNCH_DOMAIN_RANGE[0],
+                   hi: int = LAUNCH_DOMAIN_RANGE[1]) -> int:
+    """A domain id in ``[lo, hi]`` derived from ``seed`` (default: this process id)."""
+    seed = os.getpid() if seed is None else int(seed)
+    return lo + seed % (hi - lo + 1)
+
+
+def local_ros_env(env: Mapping[str, str] | None = None, domain_id: int | None = None
+                  ) -> dict[str, str]:
+    """A copy of ``env`` (default ``os.environ``) that keeps ROS on this machine.
+
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST`` and ``ROS_DOMAIN_ID`` to
+    ``domain_id`` (or one derived from the pid); values the user set are kept.
+    """
+    out = dict(os.environ if env is None else env)
+    out.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    if not out.get(DOMAIN_ENV):
+        out[DOMAIN_ENV] = str(pick_domain_id() if domain_id is None else int(domain_id))
+    return out
+
+
+def ensure_local_discovery() -> None:
+    """Default ``ROS_AUTOMATIC_DISCOVERY_RANGE`` to ``LOCALHOST`` before ``rclpy.init``."""
+    os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
+
+
+def apply_cpu_affinity(cpus: str | None = None) -> set[int]:
+    """Pin this process to ``cpus`` (``"0"``, ``"1,3"``; default: ``$IEDS_CPU_AFFINITY``).
+
+    Empty = leave the affinity. Returns the CPUs applied (empty if none or refused: a warning
+    on stderr).
+    """
+    spec = os.environ.get(CPU_AFFINITY_ENV, "") if cpus is None else cpus
+    if not spec.strip():
+        return set()
+    try:
+        want = {int(c) for c in spec.split(",") if c.strip()}
+        os.sched_setaffinity(0, want)
+    except (ValueError, OSError) as exc:
+        print(f"[WARN] {CPU_AFFINITY_ENV}={spec!r} not applied ({exc}); not pinned",
+              file=sys.stderr)
+        return set()
+    return want
+
+
+def apply_rt_priority(priority: int | None = None) -> int:
+    """Run this process under SCHED_FIFO at ``priority`` (default: ``$IEDS_RT_PRIORITY``).
+
+    0 = leave the normal scheduler. Returns the priority applied (0 if none or not permitted:
+    a warning on stderr says why).
+    """
+    if priority is None:
+        try:
+            priority = int(os.environ.get(RT_PRIORITY_ENV, "0") or 0)
+        except ValueError:
+            print(f"ignoring {RT_PRIORITY_ENV}={os.environ.get(RT_PRIORITY_ENV)!r}: not an "
+                  f"integer", file=sys.stderr)
+            return 0
+    if priority <= 0:
+        return 0
+    try:
+        lo = os.sched_get_priority_min(os.SCHED_FIFO)
+        hi = os.sched_get_priority_max(os.SCHED_FIFO)
+        priority = max(lo, min(hi, priority))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        print(f"[WARN] SCHED_FIFO priority {priority} not applied ({exc}); running with the "
+              f"normal scheduler", file=sys.stderr)
+        return 0
+    return priority

@@ -1,0 +1,520 @@
+"""rclpy plumbing of every IEDS node: the only module of ``ieds_common`` that imports rclpy.
+
+- QoS: :func:`to_rclpy` turns a contract :class:`~ieds_common.contract.QosSpec` into an
+  rclpy ``QoSProfile`` (the rosbags adapter is :meth:`QosSpec.to_rosbags`); the contract's
+  named profiles as rclpy profiles; :func:`spec_of` the other way;
+- readers of raw CDR messages with a fallback for messages of another shape
+  (:class:`JointStateReader`, :class:`Vector3StampedReader`, :class:`WrenchStampedReader`);
+- parameter descriptors (:func:`declare`, with ranges) and set-parameters results;
+- :class:`Diagnostics`: the ``/diagnostics`` publisher;
+- :class:`StopFlag`: SIGINT/SIGTERM set a flag the loops poll (waits are bounded), so a node
+  can finish its work (drain, flush, final diagnostics) before rclpy shuts down;
+- :class:`FastLoop`: a single-threaded, wait-set based loop for the hot subscriptions, with an
+  rclpy executor serving everything else (parameter services) at a low rate;
+- :func:`init_ros` and :func:`run_node_main`, the start-up and ``main()`` of every node.
+"""
+from __future__ import annotations
+
+import gc
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from ieds_common import contract
+from ieds_common.cdr import (
+    NS,
+    joint_state_layout,
+    read_stamp_ns,
+    vector3_stamped_layout,
+    wrench_stamped_layout,
+)
+from ieds_common.contract import DIAGNOSTICS, QosSpec
+from ieds_common.diagnostics import diagnostic_array_cdr
+from ieds_common.environment import apply_cpu_affinity, apply_rt_priority, ensure_local_discovery
+
+
+def msg_type(type_name: str) -> type:
+    """The rclpy message class of ``pkg/msg/Type``."""
+    pkg, _, name = type_name.partition("/msg/")
+    module = __import__(f"{pkg}.msg", fromlist=[name])
+    return getattr(module, name)  # type: ignore[no-any-return]
+
+
+# --- QoS: the rclpy adapter of the contract's table -------------------------------------------
+
+def to_rclpy(spec: QosSpec) -> QoSProfile:
+    """The rclpy ``QoSProfile`` of a :class:`~ieds_common.contract.QosSpec`."""
+    rel = (ReliabilityPolicy.BEST_EFFORT if spec.reliability == "best_effort"
+           else ReliabilityPolicy.RELIABLE)
+    dur = (DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local"
+           else DurabilityPolicy.VOLATILE)
+    if spec.history == "keep_all":
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=rel, durability=dur)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=rel,
+                      durability=dur)
+
+
+def qos(reliability: str = "reliable", depth: int = 10, durability: str = "volatile"
+        ) -> QoSProfile:
+    """A keep-last rclpy profile (``reliability``: reliable | best_effort).
+
+    Raises:
+        ContractError: an unknown setting or a depth below 1 (a ``ValueError``).
+    """
+    return to_rclpy(contract.qos(reliability, depth, durability))
+
+
+def spec_of(profile: QoSProfile) -> QosSpec:
+    """The :class:`~ieds_common.contract.QosSpec` of an rclpy profile (e.g. an endpoint's)."""
+    rel = "best_effort" if profile.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
+    dur = ("transient_local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+           else "volatile")
+    return QosSpec(rel, dur, max(1, int(profile.depth or 0)))
+
+
+COMMAND_QOS = to_rclpy(contract.COMMAND_QOS)
+CLOCK_QOS = to_rclpy(contract.CLOCK_QOS)
+DIAGNOSTICS_QOS = to_rclpy(contract.DIAGNOSTICS_QOS)
+STATE_QOS = to_rclpy(contract.STATE_QOS)
+
+
+# --- readers of raw CDR, with a fallback for messages of another shape ------------------------
+
+class JointStateReader:
+    """Reads a JointState's arrays in a fixed name order from raw CDR bytes.
+
+    Fast path: the bytes match the expected layout. Otherwise the message is deserialized and
+    the arrays are picked by name (missing names or short arrays raise ``ValueError``).
+    """
+
+    def __init__(self, names: Sequence[str], n_pos: int, n_vel: int, n_eff: int) -> None:
+        self.names = tuple(names)
+        self.layout = joint_state_layout(names, n_pos, n_vel, n_eff)
+        self.counts = (n_pos, n_vel, n_eff)
+        self._cls = msg_type("sensor_msgs/msg/JointState")
+
+    def read(self, data: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """(stamp_ns, position, velocity, effort)."""
+        lay = self.layout
+        if lay.matches(data):
+            return (read_stamp_ns(data), lay.read(data, "position"), lay.read(data, "velocity"),
+                    lay.read(data, "effort"))
+        msg = deserialize_message(data, self._cls)
+        stamp = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+        out = []
+        for arr, count in zip((msg.position, msg.velocity, msg.effort), self.counts):
+            arr = np.asarray(arr, dtype=float)
+            if count == 0:
+                out.append(arr[:0])
+                continue
+            if count == len(self.names):
+                try:
+                    idx = [list(msg.name).index(n) for n in self.names]
+                except ValueError:
+                    raise ValueError(f"JointState names {list(msg.name)} lack one of "
+                                     f"{list(self.names)}") from None
+                if arr.size <= max(idx):
+                    raise ValueError(f"JointState array of {arr.size} values for names "
+                                     f"{list(msg.name)}")
+                out.append(arr[idx])
+            else:
+                if arr.size < count:
+                    raise ValueError(f"JointState array has {arr.size} values, need {count}")
+                out.append(arr[:count])
+        return stamp, out[0], out[1], out[2]
+
+
+class Vector3StampedReader:
+    """(stamp_ns, (x, y, z)) of a Vector3Stamped from raw CDR bytes (any frame_id)."""
+
+    def __init__(self) -> None:
+        self.layout = vector3_stamped_layout()
+        self._cls = msg_type("geometry_msgs/msg/Vector3Stamped")
+
+    def read(self, data: bytes) -> tuple[int, np.ndarray]:
+        if self.layout.matches(data):
+            return read_stamp_ns(data), self.layout.read(data, "vector")
+        m = deserialize_message(data, self._cls)
+        return (m.header.stamp.sec * NS + m.header.stamp.nanosec,
+                np.array([m.vector.x, m.vector.y, m.vector.z]))
+
+
+class WrenchStampedReader:
+    """(stamp_ns, force (3,), torque (3,)) of a WrenchStamped from raw CDR bytes."""
+
+    def __init__(self) -> None:
+        self.layout = wrench_stamped_layout()
+        self._cls = msg_type("geometry_msgs/msg/WrenchStamped")
+
+    def read(self, data: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+        if self.layout.matches(data):
+            return (read_stamp_ns(data), self.layout.read(data, "force"),
+                    self.layout.read(data, "torque"))
+        m = deserialize_message(data, self._cls)
+        f, t = m.wrench.force, m.wrench.torque
+        return (m.header.stamp.sec * NS + m.header.stamp.nanosec,
+                np.array([f.x, f.y, f.z]), np.array([t.x, t.y, t.z]))
+
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+FLOAT_MAX = sys.float_info.max
+
+
+def descriptor(description: str, *, lo: float | None = None, hi: float | None = None,
+               integer: bool = False, read_only: bool = False,
+               choices: Sequence[str] | None = None, additional: str = "") -> ParameterDescriptor:
+    """A ParameterDescriptor; numeric ranges become Floating/IntegerRange (step 0)."""
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    cons = []
+    if choices:
+        cons.append("one of: " + ", ".join(choices))
+    if additional:
+        cons.append(additional)
+    d.additional_constraints = "; ".join(cons)
+    if lo is not None or hi is not None:
+        if integer:
+            d.integer_range = [IntegerRange(
+                from_value=int(lo) if lo is not None else -(2**62),
+                to_value=int(hi) if hi is not None else 2**62, step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(
+                from_value=float(lo) if lo is not None else -FLOAT_MAX,
+                to_value=float(hi) if hi is not None else FLOAT_MAX, step=0.0)]
+    return d
+
+
+def coerce_override(node: Node, name: str, default: Any) -> None:
+    """Accept a whole number given for a floating-point parameter (``k_mot: 120000`` in a
+    parameter file): rclpy would refuse the INTEGER override of a DOUBLE parameter.
+
+    Uses the node's override table (``Node._parameter_overrides``, filled from
+    ``--params-file`` / ``-p``); a no-op if rclpy keeps it elsewhere.
+    """
+    if not isinstance(default, float):
+        return
+    table = getattr(node, "_parameter_overrides", None)
+    if not isinstance(table, dict) or name not in table:
+        return
+    p = table[name]
+    from rclpy.parameter import Parameter
+
+    if p.type_ == Parameter.Type.INTEGER:
+        table[name] = Parameter(name, Parameter.Type.DOUBLE, float(p.value))
+
+
+def declare(node: Node, name: str, default: Any, description: str, **kw: Any) -> Any:
+    """Declare ``name`` with a descriptor (see :func:`descriptor`) and return its value."""
+    coerce_override(node, name, default)
+    if isinstance(default, bool):
+        kw.pop("lo", None)
+        kw.pop("hi", None)
+    elif isinstance(default, int):
+        kw.setdefault("integer", True)
+    d = descriptor(description, **kw)
+    return node.declare_parameter(name, default, d).value
+
+
+def declare_choice(node: Node, name: str, default: str, choices: Sequence[str],
+                   description: str, read_only: bool = False) -> str:
+    """A string parameter restricted to ``choices`` (checked here and by :func:`check_choice`)."""
+    val = declare(node, name, default, description, choices=choices, read_only=read_only)
+    check_choice(name, val, choices)
+    return val
+
+
+def check_choice(name: str, value: Any, choices: Sequence[str]) -> None:
+    """Raise ``ValueError`` (the refusal reason) if ``value`` is not one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def refuse(reason: str) -> SetParametersResult:
+    """A refusing set-parameters result."""
+    return SetParametersResult(successful=False, reason=reason)
+
+
+def accept() -> SetParametersResult:
+    return SetParametersResult(successful=True)
+
+
+PARAM_TYPE_NAMES = {ParameterType.PARAMETER_BOOL: "bool", ParameterType.PARAMETER_INTEGER: "int",
+                    ParameterType.PARAMETER_DOUBLE: "double",
+                    ParameterType.PARAMETER_STRING: "string"}
+
+
+
+# --- diagnostics -----------------------------------------------------------------------------
+
+class Diagnostics:
+    """Publishes one ``diagnostic_msgs/DiagnosticStatus`` per call on ``/diagnostics``."""
+
+    def __init__(self, node: Node, name: str, hardware_id: str = "ieds-sim") -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.name = name
+        self.hardware_id = hardware_id
+        self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.count = 0
+
+    def publish(self, stamp_ns: int, level: int, message: str,
+                values: Mapping[str, Any]) -> None:
+        # serialized here (raw CDR, :func:`diagnostic_array_cdr`): building the message
+        # objects took 0.7-1.5 ms once a second, which made the 1 kHz loop miss 2-3 periods
+        self.pub.publish(diagnostic_array_cdr(stamp_ns, level, self.name, message,
+                                              self.hardware_id, values))
+        self.count += 1
+
+
+
+# --- stop flag, start-up and the fast loop ---------------------------------------------------
+
+class StopFlag:
+    """SIGINT/SIGTERM handlers that only set a flag (rclpy's own handlers are not installed).
+
+    The loops wait at most :data:`MAX_WAIT_NS`, so a node notices within that time, then
+    finishes cleanly (final messages, acks, bag close) before ``rclpy.shutdown``. A second
+    signal raises ``KeyboardInterrupt``.
+    """
+
+    def __init__(self, signals: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self.signum: int | None = None
+        for s in signals:
+            signal.signal(s, self._handler)
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+
+#: Upper bound of a single wait (so signals and shutdown are noticed).
+MAX_WAIT_NS = 50_000_000
+
+
+def init_ros(args: Sequence[str] | None = None) -> None:
+    """``rclpy.init`` without rclpy's signal handlers (see :class:`StopFlag`), after
+    :func:`apply_cpu_affinity` and :func:`apply_rt_priority`."""
+    ensure_local_discovery()
+    apply_cpu_affinity()
+    apply_rt_priority()
+    rclpy.init(args=list(args) if args is not None else sys.argv,
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+
+
+Handler = Callable[[Any, dict | None], None]
+
+
+def _drain(sub: Any, handler: Handler) -> int:
+    """Take every message waiting on one subscription and hand each to ``handler``."""
+    handle, cls, raw = sub.handle, sub.msg_type, sub.raw
+    n = 0
+    while True:
+        r = handle.take_message(cls, raw)
+        if r is None:
+            return n
+        handler(r[0], r[1])
+        n += 1
+
+
+class FastLoop:
+    """Wait-set loop over a node's hot subscriptions; an executor serves the rest.
+
+    ``add(sub, handler)``: ``handler(msg, info)`` gets the message (bytes for ``raw=True``)
+    and rclpy's message info (``publication_sequence_number``, ``source_timestamp``...).
+    :meth:`spin_once` waits up to ``timeout_ns`` for any hot subscription, then takes every
+    message ready on them. :meth:`housekeeping` runs the node's other entities (parameter
+    services) through a ``SingleThreadedExecutor`` at most every ``housekeeping_s``; the
+    executor may then also hand a hot message to the subscription's own callback, which is
+    why subscriptions are created with :meth:`subscribe` (same handler, ``info = None``).
+    """
+
+    def __init__(self, node: Node, housekeeping_s: float = 0.05) -> None:
+        self.node = node
+        self._subs: list[Any] = []
+        self._handlers: dict[int, tuple[Any, Handler]] = {}
+        self._ws: Any = None
+        self._ws_trig: Any = None
+        self._triggers: list[Any] = []
+        self._executor = SingleThreadedExecutor(context=node.context)
+        self._executor.add_node(node)
+        self._hk_ns = int(housekeeping_s * NS)
+        self._next_hk = 0
+        self.taken = 0
+
+    def subscribe(self, msg_cls: type, topic: str, handler: Handler, qos_profile: QoSProfile,
+                  raw: bool = True, trigger: bool = False) -> Any:
+        """Create a (raw) subscription served by this loop; see :meth:`spin_once` for
+        ``trigger``."""
+        sub = self.node.create_subscription(msg_cls, topic, lambda m: handler(m, None),
+                                            qos_profile, raw=raw)
+        self.add(sub, handler, trigger)
+        return sub
+
+    def add(self, sub: Any, handler: Handler, trigger: bool = False) -> None:
+        self._subs.append(sub)
+        self._handlers[sub.handle.pointer] = (sub, handler)
+        if trigger:
+            self._triggers.append(sub)
+        ctx = self.node.context.handle
+        self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, ctx)
+        if self._triggers:
+            self._ws_trig = _rclpy.WaitSet(len(self._triggers), 0, 0, 0, 0, 0, ctx)
+
+    def take_all(self) -> int:
+        """Take every message already waiting on the hot subscriptions (no waiting)."""
+        handlers = self._handlers
+        n = 0
+        for sub in self._subs:
+            n += _drain(sub, handlers[sub.handle.pointer][1])
+        self.taken += n
+        return n
+
+    def spin_once(self, timeout_ns: int, triggers_only: bool = False) -> int:
+        """Wait up to ``timeout_ns`` (capped at :data:`MAX_WAIT_NS`) and handle what is ready.
+
+        ``triggers_only``: wake only for the trigger subscriptions (the message a peer sends
+        last), then take from every subscription: one wake-up of this thread per burst of
+        messages instead of one per message. A caller that then still misses a message of the
+        burst (DDS does not order topics) calls again with ``triggers_only=False``.
+        """
+        timeout_ns = max(0, min(int(timeout_ns), MAX_WAIT_NS))
+        if triggers_only and self._triggers:
+            ws = self._ws_trig
+            ws.clear_entities()
+            for sub in self._triggers:
+                ws.add_subscription(sub.handle)
+            ws.wait(timeout_ns)
+            return self.take_all()
+        ws = self._ws
+        if ws is None:
+            time.sleep(timeout_ns / NS)
+            return 0
+        ws.clear_entities()
+        for sub in self._subs:
+            ws.add_subscription(sub.handle)
+        ws.wait(timeout_ns)
+        ready = ws.get_ready_entities("subscription")
+        handlers = self._handlers
+        n = 0
+        for ptr in ready:
+            sub, h = handlers[ptr]
+            n += _drain(sub, h)
+        self.taken += n
+        return n
+
+    def housekeeping(self, force: bool = False) -> int:
+        """Serve parameter services and the other (cold) subscriptions, rate-limited unless
+        ``force``. A wait set over them is polled first (cheap); the executor runs only when
+        something is ready. Returns the number of executor passes."""
+        now = time.monotonic_ns()
+        if not force and now < self._next_hk:
+            return 0
+        self._next_hk = now + self._hk_ns
+        node = self.node
+        hot = set(self._handlers)
+        services = list(node.services)
+        cold = [s for s in node.subscriptions if s.handle.pointer not in hot]
+        if not services and not cold:
+            return 0
+        ws = _rclpy.WaitSet(len(cold), 0, 0, 0, len(services), 0, node.context.handle)
+        ws.clear_entities()
+        for s in cold:
+            ws.add_subscription(s.handle)
+        for srv in services:
+            ws.add_service(srv.handle)
+        ws.wait(0)
+        n_ready = len(ws.get_ready_entities("subscription")) + len(
+            ws.get_ready_entities("service"))
+        for _ in range(min(n_ready, 32)):
+            self._executor.spin_once(timeout_sec=0.0)
+        return n_ready
+
+    def destroy(self) -> None:
+        self._executor.remove_node(self.node)
+        self._executor.shutdown(timeout_sec=0.1)
+
+
+def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
+    """``Publisher.wait_for_all_acked`` over several publishers within one time budget."""
+    from rclpy.duration import Duration
+
+    end = time.monotonic() + timeout_s
+    ok = True
+    for pub in publishers:
+        left = max(0.0, end - time.monotonic())
+        try:
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * NS))) and ok
+        except Exception:  # noqa: BLE001 - best-effort publishers or a shut-down context
+            ok = False
+    return ok
+
+
+
+def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[str] | None,
+                  errors: Sequence[tuple[type | tuple[type, ...], str, int]],
+                  cleanup: Callable[[Node], None] | None = None) -> int:
+    """The ``main()`` of every node: init, build, run, map errors to exit codes, clean up.
+
+    Args:
+        name: node name for messages (``plant_node: invalid parameters: ...``).
+        make: builds the node from the stop flag.
+        argv: command line (``None``: ``sys.argv``).
+        errors: ``(exception types, label, exit code)``, first match wins; the message is
+            ``"<name>: <label>: <exception>"`` on stderr.
+        cleanup: called with the node before it is destroyed (close bags, buses, wait sets).
+
+    Returns:
+        The node's exit code (``run()``'s return value, or the mapped error code; 0 on Ctrl-C).
+    """
+    init_ros(argv if argv is not None else sys.argv)
+    stop = StopFlag()
+    node = None
+    code = 0
+    try:
+        node = make(stop)
+        # everything built so far (rclpy, numba, numpy, the node) lives for the whole run:
+        # move it out of the collector so a full collection cannot stall the loop
+        gc.collect()
+        gc.freeze()
+        code = node.run()
+    except KeyboardInterrupt:
+        code = 0
+    except Exception as exc:  # noqa: BLE001 - mapped below or re-raised
+        for types, label, exit_code in errors:
+            if isinstance(exc, types):
+                print(f"{name}: {label}: {exc}", file=sys.stderr, flush=True)
+                code = exit_code
+                break
+        else:
+            raise
+    finally:
+        if node is not None:
+            if cleanup is not None:
+                cleanup(node)
+            elif hasattr(node, "loop"):
+                node.loop.destroy()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
