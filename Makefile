@@ -14,7 +14,7 @@ export MPLBACKEND ?= Agg
 
 setup: $(STAMP)
 
-PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge
+PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge ros_ws/src/ieds_tools
 
 $(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES))
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)

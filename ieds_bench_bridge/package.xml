@@ -3,9 +3,10 @@
 <package format="3">
   <name>ieds_bench_bridge</name>
   <version>0.1.0</version>
-  <description>DBC/CAN codec, bench bridge, bench emulator, bag tools, the ieds command line and the bridge rclpy node.</description>
+  <description>DBC/CAN codec, bus, bench profile, bridge core, bench emulator and the bridge rclpy node.</description>
   <maintainer email="ieds-hil@example.org">IEDS HIL developers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>ieds_common</exec_depend>
   <exec_depend>ieds_plant</exec_depend>
   <exec_depend>ieds_controller</exec_depend>
   <exec_depend>rclpy</exec_depend>

@@ -9,30 +9,24 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["config/*.yaml", "config/*.dbc", "config/*/*.yaml"]},
+    package_data={PACKAGE: ["config/*.yaml", "config/*.dbc"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", [f for f in glob(PACKAGE + "/config/*")
-                                          if not f.endswith("/scenarios")
-                                          and not f.endswith("/profiles")]),
-        ("share/" + PACKAGE + "/config/scenarios", glob(PACKAGE + "/config/scenarios/*")),
-        ("share/" + PACKAGE + "/config/profiles", glob(PACKAGE + "/config/profiles/*")),
+        ("share/" + PACKAGE + "/config", glob(PACKAGE + "/config/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="IEDS HIL developers",
     maintainer_email="ieds-hil@example.org",
     description=(
-        "DBC/CAN codec, bench bridge, bench emulator, bag tools, the ieds command line an"
-        "d the bridge rclpy node."
+        "DBC/CAN codec, bus, bench profile, bridge core, bench emulator and the bridge rclpy "
+        "node."
     ),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             'bridge_node = ieds_bench_bridge.bridge_node:main',
-            'recorder_node = ieds_bench_bridge.recorder_node:main',
-            'ieds = ieds_bench_bridge.cli:main',
         ],
     },
 )

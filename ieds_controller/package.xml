@@ -7,6 +7,7 @@
   <maintainer email="ieds-hil@example.org">IEDS HIL developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>ieds_plant</exec_depend>
+  <exec_depend>ieds_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

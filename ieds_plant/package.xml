@@ -6,6 +6,7 @@
   <description>ROS-free 7-DOF electromechanical IEDS plant core (IPMSM, current loop, gear meshes, shafts, road load) and its rclpy node.</description>
   <maintainer email="ieds-hil@example.org">IEDS HIL developers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>ieds_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -1,4 +1,4 @@
-"""``ieds analyze`` end to end, as a subprocess (``python -m ieds_bench_bridge.cli analyze``)."""
+"""``ieds analyze`` end to end, as a subprocess (``python -m ieds_tools.cli analyze``)."""
 from __future__ import annotations
 
 import json
@@ -14,7 +14,7 @@ PAPER_YAML = REPO / "ieds_plant" / "ieds_plant" / "config" / "paper.yaml"
 
 
 def _run(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "analyze", *args],
+    proc = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "analyze", *args],
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     if check:
         assert proc.returncode == 0, proc.stderr
@@ -119,7 +119,7 @@ def test_analyze_json_has_pd_synthesis():
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "analyze", "--json"],
+    out = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "analyze", "--json"],
                          capture_output=True, text=True, timeout=120, check=True)
     d = json.loads(out.stdout)
     g = d["pd_gains_table5"]

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ieds_bench_bridge.launch import (
+from ieds_tools.launch import (
     LaunchError,
     RunOptions,
     load_profile,
@@ -93,7 +93,7 @@ def test_options_become_node_parameters() -> None:
 
 
 def test_cpu_pins_put_the_loop_ends_on_cpus_of_their_own(tmp_path, monkeypatch) -> None:
-    from ieds_bench_bridge.launch import Launcher
+    from ieds_tools.launch import Launcher
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3, 1, 6})
     prof = load_profile("sim")
@@ -204,12 +204,17 @@ def test_bringup_package_is_complete() -> None:
     assert (BRINGUP / "resource" / "ieds_bringup").is_file()
     xml = (BRINGUP / "package.xml").read_text()
     assert "<name>ieds_bringup</name>" in xml and "ament_python" in xml
-    for dep in ("launch_ros", "ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+    for dep in ("launch_ros", "ieds_plant", "ieds_controller", "ieds_bench_bridge",
+                "ieds_tools"):
         assert f"<exec_depend>{dep}</exec_depend>" in xml
     setup = (BRINGUP / "setup.py").read_text()
     assert "launch/*.launch.py" in setup and "resource/" in setup
-    for pkg in ("ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+    # every package is registered in the colcon workspace (the base and tools packages live
+    # there; the others are linked)
+    for pkg in ("ieds_common", "ieds_plant", "ieds_controller", "ieds_bench_bridge",
+                "ieds_tools"):
         assert (ROOT / "ros_ws" / "src" / pkg / "package.xml").is_file()
+        assert (ROOT / "ros_ws" / "src" / pkg / "resource" / pkg).is_file()
 
 
 # --- parameters on the running nodes ------------------------------------------------------------
@@ -228,7 +233,7 @@ from rclpy.parameter import Parameter
 from ieds_common import node as rn
 from ieds_plant.plant_node import PlantNode
 from ieds_controller.controller_node import ControllerNode
-from ieds_bench_bridge.launch import load_profile, resolve_param_file
+from ieds_tools.launch import load_profile, resolve_param_file
 import yaml
 
 def flat(d, pre=""):

@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pytest
 
-from ieds_bench_bridge.bags import topics as T
-from ieds_bench_bridge.bags.reader import BagReader
-from ieds_bench_bridge.bags.writer import BagWriter
+from ieds_tools.bags import topics as T
+from ieds_tools.bags.reader import BagReader
+from ieds_tools.bags.writer import BagWriter
 
 pytestmark = pytest.mark.ros
 
@@ -145,7 +145,7 @@ class Listener:
 
 
 def _player(bag, domain: int, *args: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "ieds_bench_bridge.replay_node", str(bag), "--json", *args]
+    cmd = [sys.executable, "-m", "ieds_tools.replay_node", str(bag), "--json", *args]
     return subprocess.Popen(cmd, env=_env(domain), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
 

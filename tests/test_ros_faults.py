@@ -103,7 +103,7 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
                   env, tmp_path / "plant.log")
     rec_topics = ("[/ieds/drivetrain/joint_states,/ieds/command/motor_torque,"
                   "/ieds/bench/load_torque,/diagnostics]")
-    recorder = start("ieds_bench_bridge.recorder_node",
+    recorder = start("ieds_tools.recorder_node",
                      {"bag_path": str(bag), "topics": rec_topics, "expect_topics": rec_topics},
                      {**env, "IEDS_RT_PRIORITY": "5" if env.get("IEDS_RT_PRIORITY") else ""},
                      tmp_path / "rec.log")
@@ -228,7 +228,7 @@ def test_controller_never_starts(tmp_path) -> None:
     prof.write_text("profile: plant_only\nprimary: plant_node\nnodes:\n"
                     "  - {name: plant_node, package: ieds_plant, executable: plant_node,\n"
                     "     parameters: ['ieds_plant:config/plant_node.yaml']}\n")
-    res = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", str(prof),
+    res = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", str(prof),
                           "--no-progress", "--duration", "1.0",
                           "--set", "plant_node:startup_timeout_s=1.5"],
                          env=ros_env(), capture_output=True, text=True, timeout=120)

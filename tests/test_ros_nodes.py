@@ -54,7 +54,7 @@ def ros_env() -> dict[str, str]:
 
 
 def ieds_launch(args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", "sim",
+    return subprocess.Popen([sys.executable, "-m", "ieds_tools.cli", "launch", "sim",
                              "--no-progress", *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
 
@@ -239,7 +239,7 @@ def test_sigint_leaves_a_complete_bag(tmp_path) -> None:
 
 def test_pingpong_baseline_runs() -> None:
     """The benchmark's transport baseline (bare rclpy ping-pong, two processes)."""
-    from ieds_bench_bridge.benchmarks.ros import pingpong
+    from ieds_tools.benchmarks.ros import pingpong
 
     env = ros_env()
     for variant in ("raw", "typed"):

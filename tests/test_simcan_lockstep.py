@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from ieds_bench_bridge.launch import RunOptions, load_profile, run_options
+from ieds_tools.launch import RunOptions, load_profile, run_options
 
 mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
 
@@ -52,13 +52,13 @@ def test_sim_can_runs_in_lockstep_and_hil_in_real_time() -> None:
 
 @pytest.mark.ros
 def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
-    from ieds_bench_bridge.bag_runs import bench_sampled, run_from_bag
     from ieds_controller.paper_results import run_metrics
     from ieds_controller.scenarios import load_scenario
     from ieds_controller.simulate import run_scenario
     from ieds_plant.params import load_params
+    from ieds_tools.bag_runs import bench_sampled, run_from_bag
 
-    p = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", "sim-can",
+    p = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can",
                         "--no-progress", "--scenario", "load_reversal", "--controller",
                         "pd-hci", "--record", "lr", "--bag-dir", str(tmp_path)],
                        env=_env(), capture_output=True, text=True, timeout=300)
@@ -93,7 +93,7 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
 
 @pytest.mark.ros
 def test_sim_can_lockstep_refuses_feedback_slower_than_a_period(tmp_path) -> None:
-    p = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "launch", "sim-can",
+    p = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can",
                         "--no-progress", "--scenario", "steady_3000rpm_40Nm", "--duration",
                         "0.2", "--set", "bridge_node:emulator.latency_ms=2",
                         "--log-dir", str(tmp_path)],

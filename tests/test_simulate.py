@@ -57,7 +57,7 @@ def test_hci_lowers_thd(paper, steady_runs):
 
 def test_cli_json_contract(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+        [sys.executable, "-m", "ieds_tools.cli", "simulate", "steady_3000rpm_40Nm",
          "--controller", "pd-hci", "--json", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300, check=True)
     obj = json.loads(out.stdout)
@@ -70,7 +70,7 @@ def test_cli_json_contract(tmp_path):
 
 def test_bad_controller_mode_is_a_clear_error():
     out = subprocess.run(
-        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+        [sys.executable, "-m", "ieds_tools.cli", "simulate", "steady_3000rpm_40Nm",
          "--controller", "pid"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 1
     assert "'pid'" in out.stderr and "pd-hci" in out.stderr

@@ -815,6 +815,15 @@ class BenchEmulator:
             value += s * float(self._rng.standard_normal())
         return value
 
+    @property
+    def cycles(self) -> dict[str, int]:
+        """Feedback message name -> send every N emulator periods (the profile's rates)."""
+        return dict(self._cycles)
+
+    def signals(self, name: str) -> dict[str, Any]:
+        """The physical signal values feedback message ``name`` carries now."""
+        return self._signals(name)
+
     def _signals(self, name: str) -> dict[str, Any]:
         out = self.output
         sen = self._sensor
@@ -1253,8 +1262,8 @@ class _ReferenceBagWriter:
     def __init__(self, path: str | Path, scenario: Any, mode: str, emu: BenchEmulator,
                  custom_data: Mapping[str, str] | None, topics: Sequence[str] | None = None,
                  batch_window_s: tuple[float, float] | None = None) -> None:
-        from ieds_bench_bridge.bags import topics as T
-        from ieds_bench_bridge.bags.writer import BagWriter
+        from ieds_tools.bags import topics as T
+        from ieds_tools.bags.writer import BagWriter
 
         self.T = T
         every = [T.JOINT_STATES, T.HARMONIC_CURRENT, T.CURRENT_DQ, T.CURRENT_ABC,

@@ -1,4 +1,4 @@
-"""Exceptions of the bench bridge (DBC/CAN codec, bus, emulator, bags, launcher).
+"""Exceptions of the bench bridge (DBC/CAN codec, bus, profile, emulator, bridge node).
 
 Every error raised on purpose by this package derives from :class:`IedsBridgeError`;
 messages name what failed, where, and the offending value.
@@ -8,37 +8,6 @@ from __future__ import annotations
 
 class IedsBridgeError(Exception):
     """Base class of every deliberate error in ``ieds_bench_bridge``."""
-
-
-# --- bags (ieds_bench_bridge.bags) ----------------------------------------------------------
-
-
-class BagError(IedsBridgeError):
-    """A bag cannot be written, opened or read (names the bag and what failed)."""
-
-
-class BagTruncatedError(BagError):
-    """A bag was cut off mid-write (no MCAP footer, no metadata.yaml, or a truncated tail).
-
-    ``health`` holds the :class:`ieds_bench_bridge.bags.recover.BagHealth` of the inspection, so a
-    caller can tell the user how much was readable and how much was lost.
-    """
-
-    def __init__(self, message: str, health: object = None) -> None:
-        super().__init__(message)
-        self.health = health
-
-
-class MissingTopicError(BagError):
-    """A bag lacks topics that the caller needs (names the bag, the missing and present topics)."""
-
-    def __init__(self, bag: str, missing: list[str], present: list[str]) -> None:
-        self.bag = bag
-        self.missing = list(missing)
-        self.present = list(present)
-        super().__init__(
-            f"bag {bag} lacks {', '.join(self.missing)} (has: {', '.join(self.present) or 'none'})"
-        )
 
 
 class DbcError(IedsBridgeError):
@@ -61,14 +30,6 @@ class ProfileError(IedsBridgeError):
     """A bench profile (YAML) is invalid; the message names the file, the key and the value."""
 
 
-# --- replay (ieds_bench_bridge.replay, ieds replay) -------------------------------------------
-
-
-class ReplayError(IedsBridgeError):
-    """A bag cannot be replayed or re-run: invalid option, unknown controller mode, repeated
-    stamps, nothing to compare (the message names the bag and what to do)."""
-
-
 # --- bench emulator and bridge node ---------------------------------------------------------
 
 
@@ -78,7 +39,3 @@ class EmulatorError(IedsBridgeError):
 
 class BridgeConfigError(IedsBridgeError):
     """The bridge node's parameters are invalid (names the parameter and the value)."""
-
-
-class LockstepTimeout(IedsBridgeError):
-    """Lockstep: the controller (or the recorder) did not answer within the timeout."""

@@ -534,8 +534,8 @@ def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
 def test_cli_runs_the_emulator_for_a_duration(capsys, tmp_path) -> None:
     import json
 
-    from ieds_bench_bridge.cli import main
-    from ieds_bench_bridge.commands import bench_emulator
+    from ieds_tools.cli import main
+    from ieds_tools.commands import bench_emulator
 
     log = tmp_path / "emu.blf"
     code = main(["bench-emulator", "--profile", "bench_virtual.yaml", "--channel",
@@ -655,9 +655,9 @@ def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
 
 
 def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None:
-    from ieds_bench_bridge.bags.reader import BagReader
-    from ieds_bench_bridge.bags.signals import extract_signals
-    from ieds_bench_bridge.cli import main
+    from ieds_tools.bags.reader import BagReader
+    from ieds_tools.bags.signals import extract_signals
+    from ieds_tools.cli import main
 
     bags = []
     for name in ("a", "b"):

@@ -11,6 +11,7 @@
   <exec_depend>ieds_plant</exec_depend>
   <exec_depend>ieds_controller</exec_depend>
   <exec_depend>ieds_bench_bridge</exec_depend>
+  <exec_depend>ieds_tools</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -1,8 +1,8 @@
 """``ros2 launch ieds_bringup sim.launch.py``: the ``sim`` profile on a full ROS 2 install.
 
 The nodes, executables and parameter files come from the launch profile
-``ieds_bench_bridge/config/profiles/sim.yaml`` and the per-run parameters from
-``ieds_bench_bridge.launch.run_options`` -- the same code ``ieds launch sim`` uses, so both
+``ros_ws/src/ieds_tools/ieds_tools/config/profiles/sim.yaml`` and the per-run parameters from
+``ieds_tools.launch.run_options`` -- the same code ``ieds launch sim`` uses, so both
 start the same processes with the same parameters (tests/test_launch.py checks it). Arguments::
 
     scenario:=steady_3000rpm_40Nm  controller:=pd-hci  mode:=lockstep|realtime
@@ -51,14 +51,14 @@ def share_file(ref: str) -> str:
             return str(path)
     except Exception:  # noqa: BLE001 - not in an ament index: fall back to the package
         pass
-    from ieds_bench_bridge.launch import resolve_param_file
+    from ieds_tools.launch import resolve_param_file
 
     return str(resolve_param_file(ref))
 
 
 def options_from(cfg: dict) -> object:
     """RunOptions from the launch configurations."""
-    from ieds_bench_bridge.launch import RunOptions
+    from ieds_tools.launch import RunOptions
 
     def opt(name: str) -> str:
         return str(cfg.get(name, ARGUMENTS[name][0]) or "")
@@ -76,7 +76,7 @@ def options_from(cfg: dict) -> object:
 
 def make_nodes(context: object, *args: object, **kwargs: object) -> list:
     """The profile's nodes for this launch's arguments (an OpaqueFunction)."""
-    from ieds_bench_bridge.launch import load_profile, run_options
+    from ieds_tools.launch import load_profile, run_options
 
     profile = load_profile(PROFILE)
     opts = options_from(dict(getattr(context, "launch_configurations", {})))

@@ -1,1 +1,0 @@
-"""Subcommands of ``ieds``: one module each (see :mod:`ieds_bench_bridge.cli`)."""

@@ -1,0 +1,297 @@
+"""The bridge latency benchmark's processes: the bridge node under test and a stand-in
+controller (:func:`bench_publisher_main`), both rclpy, kept out of the bridge node module.
+
+:func:`measure_latency` runs the bridge node on python-can's virtual bus with pre-encoded
+feedback (:class:`FeedbackReplayer`) or the in-process bench emulator, and measures each
+command's publication stamp -> the send time of the first MC_Command frame that carries it.
+:mod:`ieds_tools.benchmarks.bridge` starts it in a fresh process (``main``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+
+from ieds_bench_bridge.bridge_node import BridgeNode
+from ieds_bench_bridge.can.bus import BenchBus, open_bus
+from ieds_bench_bridge.can.profile import BenchProfile
+from ieds_bench_bridge.emulator import BenchEmulator
+from ieds_common import cdr
+from ieds_common import contract as C
+from ieds_common import environment as env
+from ieds_common import node as rn
+
+#: Distinct torque values of the benchmark's stand-in controller (0.01 .. 50 N·m).
+BENCH_KEYS = 5000
+
+
+def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
+    """A stand-in controller for the benchmark: torque commands at a rate, stamped with the
+    publish time (ROS system clock), torque = (-1)^k x 0.01 N·m x (k mod 5000 + 1), so that
+    every command within 5 s is distinct on the bus (0.01 N·m resolution), within the
+    emulated bench's arming window (60 N·m) and about 0 on average.
+
+    Runs in its own process (own GIL), as the controller does.
+
+    Args:
+        argv: ``--rate HZ --duration S``.
+    """
+    ap = argparse.ArgumentParser(prog="bench_publisher")
+    ap.add_argument("--rate", type=float, required=True, help="commands per second")
+    ap.add_argument("--duration", type=float, required=True, help="[s]")
+    a = ap.parse_args(argv)
+    rate, duration = a.rate, a.duration
+    rn.init_ros([])
+    from geometry_msgs.msg import WrenchStamped
+
+    node = rclpy.create_node("bridge_bench_publisher")
+    pub = node.create_publisher(WrenchStamped, C.MOTOR_TORQUE, rn.COMMAND_QOS)
+    m = cdr.wrench_stamped_layout().buffer()
+    end = time.monotonic() + 20.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < end:
+        time.sleep(0.01)
+    time.sleep(0.2)
+    period = 1.0 / rate
+    t_next = time.monotonic()
+    t_end = t_next + duration
+    k = 0
+    while time.monotonic() < t_end:
+        m.set_stamp(time.time_ns())
+        m["torque"][2] = (-1) ** k * 0.01 * (k % BENCH_KEYS + 1)
+        pub.publish(m.tobytes())
+        k += 1
+        t_next += period
+        d = t_next - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+    print(f"published {k}", flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def _unwrap(keys: Sequence[int], modulo: int = BENCH_KEYS) -> np.ndarray:
+    """Command indices from their keys (|key| - 1 = index mod ``modulo``), in arrival order."""
+    out = np.empty(len(keys), dtype=np.int64)
+    wraps, prev = 0, -1
+    for i, key in enumerate(keys):
+        k = abs(key) - 1
+        if prev >= 0 and k < prev - modulo // 2:
+            wraps += 1
+        prev = k
+        out[i] = k + wraps * modulo
+    return out
+
+
+def _command_latencies_ms(stamps: Sequence[tuple[int, int]],
+                          seen: Sequence[tuple[int, float]]) -> np.ndarray:
+    """Per command: publication -> the first frame carrying it or a newer command [ms].
+
+    A command superseded before the next frame is on the bus with the newer one's frame, so
+    every command counts (not only those a frame happened to carry).
+    """
+    if not stamps or not seen:
+        return np.zeros(0)
+    c_idx = _unwrap([k for k, _ in stamps])
+    c_t = np.array([s for _, s in stamps], dtype=np.float64) / 1e9
+    f_idx = _unwrap([k for k, _ in seen])
+    f_t = np.array([t for _, t in seen])
+    f_idx = np.maximum.accumulate(f_idx)
+    pos = np.searchsorted(f_idx, c_idx, side="left")
+    ok = pos < f_idx.size
+    return (f_t[pos[ok]] - c_t[ok]) * 1e3
+
+
+class FeedbackReplayer:
+    """Pre-encoded feedback frames at the profile's rates on a bus, from one thread (benchmark).
+
+    A stand-in for the motor controller and the dynamometer that costs almost nothing: 16
+    frames per message (one per alive counter) are encoded once from the bench emulator's
+    operating point, then sent in turn. So a benchmark measures the bridge, not the plant.
+    """
+
+    def __init__(self, profile: BenchProfile, bus: Any) -> None:
+        import can
+
+        emu = BenchEmulator(profile, initial_speed_rad_s=100.0)
+        self.bus = bus
+        self.period_s = emu.period_s
+        self.frames: dict[str, list[Any]] = {}
+        for name in emu.cycles:
+            spec = emu.codec.message(name)
+            is_fd = profile.fd or spec.is_fd
+            self.frames[name] = [
+                can.Message(arbitration_id=spec.frame_id,
+                            data=emu.encoder.encode(spec, emu.signals(name)),
+                            is_extended_id=False, is_fd=is_fd,
+                            bitrate_switch=is_fd and profile.brs)
+                for _ in range(16)]
+        self.every = dict(emu.cycles)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ieds-replayer", daemon=True)
+
+    def start(self) -> FeedbackReplayer:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        k = 0
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            for name, every in self.every.items():
+                if k % every == 0:
+                    self.bus.send(self.frames[name][(k // every) % 16])
+            k += 1
+            t_next += self.period_s
+            delay = t_next - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -10 * self.period_s:
+                t_next = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
+def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
+                    profile: str = "bench_sim_can.yaml", bus_thread: str = "separate",
+                    feedback: str = "replay",
+                    domain_id: int | None = None) -> dict[str, float]:
+    """Benchmark of the bridge on the virtual bus.
+
+    A stand-in controller in another process (:func:`bench_publisher_main`) publishes torque
+    commands at ``rate_hz``, each stamped with its publication time and carrying a distinct
+    value. Every frame the bridge sends is recorded at send time (the sender's ``on_sent``
+    hook: after encoding, just before ``bus.send``). ``bridge_latency_ms`` = wall time of the
+    first MC_Command frame carrying a command - its publication stamp (both the system clock of
+    this machine): DDS transport + the bridge + the wait for the next periodic frame (uniform
+    0..1 ms at a 1 ms cycle). ``bridge_frames_per_s`` = frames the bridge sent and accepted per
+    second meanwhile (the profile's rates: 7310/s nominal on the 1 kHz FD bench).
+
+    ``feedback``: ``replay`` (:class:`FeedbackReplayer`: pre-encoded frames, what the bridge
+    sees from a real bench, almost free) with the hardware path (BenchBus: Notifier +
+    PeriodicSender); ``emulator``: the bench emulator in this process (``bus_thread``
+    ``separate`` or ``shared``, the sim-can path). Runs rclpy in this process: call it in a
+    fresh process (benchmarks/bridge.py does).
+    """
+    from rclpy.parameter import Parameter
+
+    env_domain = domain_id if domain_id is not None else env.pick_domain_id()
+    os.environ["ROS_DOMAIN_ID"] = str(env_domain)
+    os.environ.setdefault(env.DISCOVERY_ENV, "LOCALHOST")
+    rn.init_ros([])
+
+    class _Flag:
+        value = False
+
+        def __bool__(self) -> bool:
+            return self.value
+
+    flag = _Flag()
+    emulated = feedback == "emulator"
+    overrides = [Parameter("profile", value=profile), Parameter("channel", value="unique"),
+                 Parameter("emulator.enabled", value=emulated),
+                 Parameter("bus_thread", value=bus_thread if emulated else "separate"),
+                 Parameter("auto_arm", value="always"), Parameter("switch_interval_s",
+                                                                  value=0.001),
+                 Parameter("emulator.initial_speed_rad_s", value=100.0),
+                 Parameter("progress_period_s", value=0.0)]
+    node = BridgeNode(flag, parameter_overrides=overrides)
+    node.start()
+    replayer = None
+    if not emulated:
+        replayer = FeedbackReplayer(node.profile, open_bus(node.profile)).start()
+    stamps: list[tuple[int, int]] = []   # (key, publication stamp [ns]) of armed commands
+    node.command_stamps = stamps
+    seen: list[tuple[int, float]] = []          # (command key, frame send time [s])
+    from ieds_bench_bridge.can.codec import BenchCodec
+
+    codec = BenchCodec()
+    last = [0]
+
+    def on_sent(msg: Any) -> None:
+        if msg.arbitration_id != 0x0A0:
+            return
+        codec.reset()
+        d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+        key = int(round(d.signals["torque_ref_nm"] * 100)) if d.accepted else 0
+        if key and key != last[0]:             # the first frame of a new command
+            seen.append((key, msg.timestamp))
+        last[0] = key
+
+    bench = node.bench
+    if isinstance(bench, BenchBus):
+        bench.sender.on_sent = on_sent
+    else:
+        bench.on_sent = on_sent
+    penv = env.local_ros_env(domain_id=env_domain)
+    penv["ROS_DOMAIN_ID"] = str(env_domain)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", f"import sys; from {__name__} import bench_publisher_main; "
+         "sys.exit(bench_publisher_main(sys.argv[1:]))",
+         "--rate", str(rate_hz), "--duration", str(duration_s)], env=penv, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    runner = threading.Thread(target=node.run, daemon=True)
+    runner.start()
+    stats0 = node.bench.stats()
+    t0 = time.monotonic()
+    out, _ = proc.communicate(timeout=duration_s + 60)
+    wall = time.monotonic() - t0
+    stats1 = node.bench.stats()
+    frames = (stats1["codec"]["total_accepted"] - stats0["codec"]["total_accepted"]
+              + sum(stats1["sent"].values()) - sum(stats0["sent"].values()))
+    flag.value = True
+    runner.join(5.0)
+    if replayer is not None:
+        replayer.stop()
+        replayer.bus.shutdown()
+    lat = _command_latencies_ms(stamps, seen)
+    st = node._stats(time.monotonic())
+    res = {
+        "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else math.nan,
+        "bridge_latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else math.nan,
+        "bridge_latency_max_ms": float(lat.max()) if lat.size else math.nan,
+        "bridge_internal_latency_p99_ms": float(st["latency_cmd_to_frame_ms_p99"]),
+        "bridge_frames_per_s": frames / wall,
+        "bridge_commands_armed": float(len(stamps)),
+        "bridge_commands_on_bus": float(len(seen)),
+        "bridge_frames_nominal_per_s": float(sum(1.0 / c for c in node.profile.cycle_times_s
+                                                 .values())),
+        "bridge_frames_lost": float(sum(stats1["codec"]["lost_frames"].values())),
+        "bridge_watchdog_trips": float(node.core.counters["watchdog_trips"]),
+    }
+    node.shutdown()
+    node.loop.destroy()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark publisher failed: {out}")
+    return res
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m ieds_tools.benchmarks.latency_node --duration S --bus-thread T --feedback F``:
+    prints ``IEDS_BENCH <json>``."""
+    ap = argparse.ArgumentParser(prog="latency_node", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="[s]")
+    ap.add_argument("--bus-thread", choices=("separate", "shared"), default="separate")
+    ap.add_argument("--feedback", choices=("replay", "emulator"), default="replay")
+    a = ap.parse_args(argv)
+    r = measure_latency(a.duration, bus_thread=a.bus_thread, feedback=a.feedback)
+    print("IEDS_BENCH " + json.dumps(r), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of ``ieds``: one module each (see :mod:`ieds_tools.cli`)."""

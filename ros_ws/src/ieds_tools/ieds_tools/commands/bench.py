@@ -1,0 +1,63 @@
+"""``ieds bench``: run every benchmark module and print one table (or one JSON object)."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+import sys
+import time
+
+from ieds_tools import benchmarks
+
+NAME = "bench"
+HELP = "measure speed targets (plant real-time factor, speedups, ROS/CAN rates) in one run"
+
+
+#: The issues' speed targets: key -> (">=" | "<", bound). The table says met / MISSED.
+TARGETS: dict[str, tuple[str, float]] = {
+    "plant_realtime_factor": (">=", 50.0),
+    "plant_vs_scipy_speedup": (">=", 50.0),
+    "closed_loop_realtime_factor": (">=", 20.0),
+    "ros_lockstep_steps_per_s": (">=", 1000.0),        # the loop rate
+    "ros_lockstep_vs_pingpong": (">=", 0.5),
+    "ros_realtime_deadline_miss_pct": ("<", 1.0),
+}
+
+
+def verdict(key: str, value: float) -> str:
+    """``"target >= 50: met"`` for a key with a target, else ``""``."""
+    if key not in TARGETS or not isinstance(value, (int, float)):
+        return ""
+    op, bound = TARGETS[key]
+    ok = value >= bound if op == ">=" else value < bound
+    return f"target {op} {bound:g}: {'met' if ok else 'MISSED'}"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quick", action="store_true", help="shorter runs (smoke test)")
+    p.add_argument("--only", nargs="*", default=None, help="benchmark modules to run")
+
+
+def main(args: argparse.Namespace) -> int:
+    results: dict[str, float] = {}
+    names = [m.name for m in pkgutil.iter_modules(benchmarks.__path__)
+             if not m.name.startswith("_")]
+    for name in sorted(names):
+        if args.only and name not in args.only:
+            continue
+        mod = importlib.import_module(f"{benchmarks.__name__}.{name}")
+        t0 = time.perf_counter()
+        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
+        out = mod.run(quick=args.quick)
+        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        results.update(out)
+    if args.json:
+        print(json.dumps(results, indent=2, sort_keys=True))
+    else:
+        width = max((len(k) for k in results), default=10)
+        for key, val in sorted(results.items()):
+            shown = f"{val:.6g}" if isinstance(val, float) else str(val)
+            print(f"{key:<{width}}  {shown:>12}  {verdict(key, val)}".rstrip())
+    return 0

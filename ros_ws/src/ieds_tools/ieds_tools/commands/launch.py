@@ -1,0 +1,124 @@
+"""``ieds launch PROFILE``: start a profile's ROS nodes as processes and run a scenario."""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+NAME = "launch"
+HELP = "start the ROS nodes of a profile (sim) and run a scenario; optionally record a bag"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("profile", help="launch profile: sim, or a profile YAML path")
+    p.add_argument("--scenario", default=None,
+                   help="scenario name or YAML (steady_3000rpm_40Nm, load_reversal, runup)")
+    p.add_argument("--controller", default=None, choices=("none", "pd", "hci", "pd-hci"),
+                   help="controller mode (default: controller.yaml's, pd-hci)")
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
+                   help="lockstep: deterministic, as fast as the loop allows (sim: the "
+                        "plant node; sim-can: the bridge ticks its bench emulator); realtime: "
+                        "steady-clock paced (default lockstep; hil always runs in real time)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="loop rate [Hz] (default: the parameter files', 1000)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="plant time to run [s] (default: the scenario's)")
+    p.add_argument("--record", default=None, metavar="NAME",
+                   help="record every contract topic into BAG_DIR/NAME (rosbag2, MCAP)")
+    p.add_argument("--bag-dir", default="bags", help="where --record puts bags (default bags)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing bag of the same name")
+    p.add_argument("--parameter-set", default=None,
+                   help="plant parameter set for plant and controller (paper, consistent, path)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the nodes under SCHED_FIFO priority N (1-99; needs root or "
+                        "CAP_SYS_NICE; 0 = normal scheduler, the default)")
+    p.add_argument("--pin-cpus", default="auto", choices=("auto", "on", "off"),
+                   help="put the plant (or bridge) and the controller on CPUs of their own "
+                        "(auto: in lockstep, where it is 1.7x faster on 2 cores)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE:PARAM=VALUE",
+                   help="extra parameter override, e.g. plant_node:fallback=hold (repeatable)")
+    p.add_argument("--log-dir", default=None,
+                   help="node logs and generated parameter files (default: BAG/launch or a "
+                        "temporary directory)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="stop everything after this wall time (exit 124)")
+    p.add_argument("--verbose", action="store_true", help="echo all node output")
+    p.add_argument("--no-progress", action="store_true", help="no progress line")
+
+
+def _parse_set(items: list[str]) -> dict[str, dict[str, object]]:
+    import yaml
+
+    from ieds_tools.launch import LaunchError
+
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        key, eq, val = rest.partition("=")
+        if not sep or not eq or not node or not key:
+            raise LaunchError(f"--set {item!r}: expected NODE:PARAM=VALUE")
+        out.setdefault(node, {})[key] = yaml.safe_load(val)
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ieds_tools.launch import Launcher, LaunchError, RunOptions, load_profile
+
+    profile = load_profile(args.profile)
+    bag = None
+    if args.record:
+        if "/" in args.record or args.record in (".", ".."):
+            raise LaunchError(f"--record takes a bag name, not a path: {args.record!r} "
+                              f"(use --bag-dir)")
+        bag = (Path(args.bag_dir) / args.record).resolve()
+        if bag.exists():
+            if not args.overwrite:
+                raise LaunchError(f"bag {bag} exists; choose another --record name or pass "
+                                  f"--overwrite")
+            if bag.is_dir() and ((bag / "metadata.yaml").exists() or not any(bag.iterdir())
+                                 or any(bag.glob("*.mcap"))):
+                shutil.rmtree(bag)
+            else:
+                raise LaunchError(f"{bag} is not a bag directory; not removing it")
+    opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
+                      rate_hz=args.rate, duration_s=args.duration,
+                      record=str(bag) if bag else None, parameter_set=args.parameter_set,
+                      rt_priority=args.rt_priority, pin_cpus=args.pin_cpus,
+                      extra=_parse_set(args.set))
+    if args.log_dir:
+        log_dir = Path(args.log_dir)
+    elif bag is not None:
+        log_dir = bag.parent / f"{bag.name}.launch"
+    else:
+        log_dir = Path(tempfile.mkdtemp(prefix=f"ieds-launch-{profile.name}-"))
+    launcher = Launcher(profile, opts, log_dir, progress=not args.no_progress,
+                        verbose=args.verbose, timeout_s=args.timeout)
+    if launcher.mode_note:
+        print(f"[launch] {launcher.mode_note}", file=sys.stderr, flush=True)
+    print(f"[launch] profile {profile.name}: "
+          f"{', '.join(n.name for n in profile.nodes if n.enabled(opts.conditions()))}; "
+          f"ROS_DOMAIN_ID={launcher.env['ROS_DOMAIN_ID']} "
+          f"ROS_AUTOMATIC_DISCOVERY_RANGE={launcher.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}; "
+          f"logs in {log_dir}", file=sys.stderr, flush=True)
+    res = launcher.run()
+    plant = res.summary(profile.primary) or {}
+    if plant:
+        keys = ("steps", "sim_time_s", "deadline_miss_pct", "command_age_ms_p99",
+                "command_timeouts",          # the plant node; the bridge node:
+                "run_time_s", "mode", "sets_published", "incomplete_sets", "frames_rx_accepted",
+                "frames_rx_rejected", "frames_lost", "emulator.skipped_ticks", "state")
+        info = ", ".join(f"{k} {plant[k]:.4g}" if isinstance(plant.get(k), float)
+                         else f"{k} {plant.get(k)}" for k in keys if k in plant)
+        print(f"[launch] {profile.primary}: {info}", file=sys.stderr)
+    rec = res.summary("recorder_node")
+    if rec:
+        print(f"[launch] bag {rec.get('bag')}: {rec.get('messages')} messages, lost in "
+              f"transport {rec.get('lost_in_transport')}, write dropped "
+              f"{rec.get('write_dropped')}", file=sys.stderr)
+    status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
+    print(f"[launch] {status}: {res.message} ({res.wall_s:.1f} s wall)", file=sys.stderr)
+    return res.returncode

@@ -1,0 +1,56 @@
+"""Exceptions of the tools (bags, replay, launcher): the only place they are defined.
+
+Every error raised on purpose by this package derives from :class:`IedsToolsError`;
+messages name what failed, where, and the offending value.
+"""
+from __future__ import annotations
+
+
+class IedsToolsError(Exception):
+    """Base class of every deliberate error in ``ieds_tools``."""
+
+
+# --- bags (ieds_tools.bags) -----------------------------------------------------------------
+
+
+class BagError(IedsToolsError):
+    """A bag cannot be written, opened or read (names the bag and what failed)."""
+
+
+class BagTruncatedError(BagError):
+    """A bag was cut off mid-write (no MCAP footer, no metadata.yaml, or a truncated tail).
+
+    ``health`` holds the :class:`ieds_tools.bags.recover.BagHealth` of the inspection, so a
+    caller can tell the user how much was readable and how much was lost.
+    """
+
+    def __init__(self, message: str, health: object = None) -> None:
+        super().__init__(message)
+        self.health = health
+
+
+class MissingTopicError(BagError):
+    """A bag lacks topics that the caller needs (names the bag, the missing and present topics)."""
+
+    def __init__(self, bag: str, missing: list[str], present: list[str]) -> None:
+        self.bag = bag
+        self.missing = list(missing)
+        self.present = list(present)
+        super().__init__(
+            f"bag {bag} lacks {', '.join(self.missing)} (has: {', '.join(self.present) or 'none'})"
+        )
+
+
+# --- replay (ieds_tools.replay, ieds replay) --------------------------------------------------
+
+
+class ReplayError(IedsToolsError):
+    """A bag cannot be replayed or re-run: invalid option, unknown controller mode, repeated
+    stamps, nothing to compare (the message names the bag and what to do)."""
+
+
+# --- launcher (ieds_tools.launch, ieds launch) ------------------------------------------------
+
+
+class LaunchError(IedsToolsError):
+    """A profile, option or node start problem (the message says which)."""
