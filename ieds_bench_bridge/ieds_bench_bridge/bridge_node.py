@@ -82,6 +82,7 @@ from ieds_bench_bridge.emulator import (
     load_emulator_config,
     perturbed_params,
 )
+from ieds_bench_bridge.emulator.config import FD_SAMPLES
 from ieds_bench_bridge.errors import (
     BridgeConfigError,
     EmulatorError,
@@ -102,7 +103,6 @@ _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_dis
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
 EXIT_TRIP = 3
 
-FD_SAMPLES = 10
 
 
 def parse_pairs(items: Iterable[str], what: str) -> dict[str, float]:

@@ -22,6 +22,7 @@ import math
 import signal
 import sys
 import time
+from typing import Any
 
 NAME = "bench-emulator"
 #: Plant perturbations of the reference bench: +3 % inertia, -5 % half-shaft stiffness.
@@ -176,6 +177,7 @@ def record_reference(args: argparse.Namespace) -> int:
     from ieds_bench_bridge.emulator import run_closed_loop
     from ieds_bench_bridge.errors import EmulatorError
     from ieds_tools.bags import topics as T
+    from ieds_tools.bags.reference import ReferenceBagWriter
 
     out = Path(args.reference_bag)
     if out.exists():
@@ -201,11 +203,14 @@ def record_reference(args: argparse.Namespace) -> int:
             else None
         win = sc.window(name) if name else None
     t0 = time.monotonic()
+    meta = {"ieds.reference": "bench emulator reference data set"}
+
+    def recorder(scenario: Any, mode: str, emulator: Any) -> ReferenceBagWriter:
+        return ReferenceBagWriter(out, scenario, mode, emulator, meta, topics, win)
+
     res = run_closed_loop(args.scenario, args.controller, params=emu.model_params,
                           config=emu.config, profile=args.profile,
-                          duration_s=args.duration or None, record=out, topics=topics,
-                          batch_window_s=win,
-                          custom_data={"ieds.reference": "bench emulator reference data set"})
+                          duration_s=args.duration or None, recorder=recorder)
     m = res["metrics"]
     size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
     print(f"[bench-emulator] reference bag {out}: {args.scenario}, controller "

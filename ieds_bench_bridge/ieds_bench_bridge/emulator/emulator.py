@@ -51,21 +51,17 @@ steady clock (``time.monotonic()``).
 """
 from __future__ import annotations
 
-import dataclasses
 import heapq
-import json
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import can
 import numpy as np
-import yaml
 
 from ieds_bench_bridge.can.bus import (
     CAN_ERR_BUSOFF,
@@ -78,227 +74,25 @@ from ieds_bench_bridge.can.bus import (
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame, frame_crc
 from ieds_bench_bridge.can.dbc import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, MessageSpec
 from ieds_bench_bridge.can.profile import BenchProfile
+from ieds_bench_bridge.emulator.config import (
+    DYN_MESSAGES,
+    DYN_MODE_SPEED,
+    DYN_MODE_TORQUE,
+    DYN_STATES,
+    FAULTS,
+    FD_NAMES,
+    FD_SAMPLES,
+    MC_MESSAGES,
+    MC_STATES,
+    PHASE_CURRENT_KEY,
+    Clock,
+    EmulatorConfig,
+    dyno_bench_params,
+)
 from ieds_bench_bridge.errors import EmulatorError
 from ieds_plant.errors import IedsPlantError
 from ieds_plant.params import PlantParams, load_params
 from ieds_plant.plant import Plant, PlantOutput
-
-__all__ = [
-    "FAULTS",
-    "MC_STATES",
-    "DYN_STATES",
-    "BenchEmulator",
-    "EmulatorConfig",
-    "dyno_bench_params",
-    "emulator_config_from_mapping",
-    "load_emulator_config",
-    "perturbed_params",
-]
-
-Clock = Callable[[], float]
-
-#: Faults that :meth:`BenchEmulator.set_fault` injects.
-FAULTS = (
-    "bus_off", "frozen_feedback", "mc_silent", "dyn_silent", "bad_crc", "mc_overtemp",
-    "dyn_drive", "mc_estop",
-)
-MC_STATES = {"INIT": 0, "STANDBY": 1, "READY": 2, "RUNNING": 3, "FAULT": 4, "ESTOP": 5}
-DYN_STATES = {"OFF": 0, "READY": 1, "TORQUE_CONTROL": 2, "SPEED_CONTROL": 3, "FAULT": 4}
-DYN_MODE_OFF, DYN_MODE_TORQUE, DYN_MODE_SPEED = 0, 1, 2
-#: Feedback messages sent by the motor controller (the rest of the feedback is the dyno's).
-MC_MESSAGES = (
-    "MC_Feedback1", "MC_CurrentDQ", "MC_HarmonicCurrent", "MC_PhaseCurrent", "MC_PhaseCurrentFD",
-    "MC_Status",
-)
-DYN_MESSAGES = ("DYN_Feedback", "DYN_VehicleSim", "DYN_Status")
-#: Convenience noise/bias key for every phase-current signal.
-PHASE_CURRENT_KEY = "phase_current_a"
-_FD_SAMPLES = 10
-_FD_NAMES = tuple(f"i_{p}_{j}_a" for j in range(_FD_SAMPLES) for p in "abc")
-
-
-@dataclass(frozen=True)
-class EmulatorConfig:
-    """How the emulated bench deviates from an ideal one (times in seconds here, ms in YAML).
-
-    Attributes:
-        latency_s: feedback: end of the sampled period -> frame on the bus [s].
-        jitter_s: extra feedback delay, uniform in ``[0, jitter_s]`` per frame [s].
-        command_latency_s: command frame received -> applied by the MC / dyno [s].
-        drop_rate: probability that a feedback frame is not sent (its counter advances).
-        drop_messages: messages the drops apply to (empty: every feedback message).
-        noise: Gaussian sensor noise, standard deviation per feedback signal (physical units;
-            ``phase_current_a`` = every phase-current sample).
-        bias: constant sensor offset per feedback signal (e.g. ``dyn_shaft_torque_nm: 5.0``,
-            a torque-sensor offset).
-        seed: random seed of noise, jitter and drops.
-        faults: faults active from the start (:data:`FAULTS`).
-        mc_command_timeout_s: the MC's own command watchdog while enabled [s].
-        dyn_command_timeout_s: the dynamometer's command watchdog while enabled [s].
-        crc_fault_threshold: rejected command frames in a row that raise ``fault_cmd_crc``.
-        hold_until_enabled: hold the initial operating point until the MC is enabled.
-        dyn_enable_grace_s: start anyway this long after the MC was enabled without the dyno [s].
-        dyn_speed_kp: dyno speed mode, proportional gain [N·m per rad/s, wheel side].
-        dyn_speed_ki: dyno speed mode, integral gain [N·m per rad, wheel side].
-        inverter_temp_c: reported inverter temperature [°C].
-        error_frames: on bus-off / recovery put SocketCAN-style error frames on the bus.
-        sample_period_us: phase-current sample period of MC_PhaseCurrentFD [µs].
-        dyno_bench: the plant is a dynamometer bench (:func:`dyno_bench_params`): the
-            vehicle's inertia sits on the dynamometer at the half shafts, which is what the
-            bench measures (DYN_Feedback and DYN_VehicleSim: both the dyno speed). False: a
-            road-load simulation -- the dyno controller emulates tyres and vehicle behind the
-            half shafts (the full 7-DOF road vehicle of the paper) and reports the emulated
-            vehicle's speed in DYN_VehicleSim.
-    """
-
-    latency_s: float = 0.0
-    jitter_s: float = 0.0
-    command_latency_s: float = 0.0
-    drop_rate: float = 0.0
-    drop_messages: tuple[str, ...] = ()
-    noise: Mapping[str, float] = field(default_factory=dict)
-    bias: Mapping[str, float] = field(default_factory=dict)
-    seed: int = 0
-    faults: tuple[str, ...] = ()
-    mc_command_timeout_s: float = 0.1
-    dyn_command_timeout_s: float = 0.2
-    crc_fault_threshold: int = 3
-    hold_until_enabled: bool = True
-    dyn_enable_grace_s: float = 0.05
-    dyn_speed_kp: float = 2000.0
-    dyn_speed_ki: float = 10000.0
-    inverter_temp_c: float = 45.0
-    error_frames: bool = True
-    sample_period_us: int = 100
-    dyno_bench: bool = True
-
-    def __post_init__(self) -> None:
-        for key in ("latency_s", "jitter_s", "command_latency_s"):
-            _check_number(key, getattr(self, key), 0.0, 1.0)
-        _check_number("drop_rate", self.drop_rate, 0.0, 1.0)
-        for key in ("mc_command_timeout_s", "dyn_command_timeout_s", "dyn_enable_grace_s"):
-            _check_number(key, getattr(self, key), 1e-4, 60.0)
-        for key in ("dyn_speed_kp", "dyn_speed_ki"):
-            _check_number(key, getattr(self, key), 0.0, 1e6)
-        _check_number("inverter_temp_c", self.inverter_temp_c, -40.0, 215.0)
-        for key in ("crc_fault_threshold", "seed", "sample_period_us"):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if key == "seed" else 1):
-                raise EmulatorError(f"emulator {key} = {v!r}: must be an int >= 1")
-        if self.sample_period_us > 255:
-            raise EmulatorError(f"emulator sample_period_us = {self.sample_period_us}: 1..255")
-        for key in ("hold_until_enabled", "error_frames", "dyno_bench"):
-            if not isinstance(getattr(self, key), bool):
-                raise EmulatorError(f"emulator {key} = {getattr(self, key)!r}: true or false")
-        for key in ("noise", "bias"):
-            m = getattr(self, key)
-            if not isinstance(m, Mapping):
-                raise EmulatorError(f"emulator {key} = {m!r}: must map signal names to numbers")
-            for sig, v in m.items():
-                _check_number(f"{key}.{sig}", v, -1e6 if key == "bias" else 0.0, 1e6)
-            clean = {str(k): float(v) for k, v in m.items()}
-            object.__setattr__(self, key, MappingProxyType(clean))
-        object.__setattr__(self, "faults", tuple(self.faults))
-        for f in self.faults:
-            if f not in FAULTS:
-                raise EmulatorError(f"emulator fault {f!r}: must be one of {', '.join(FAULTS)}")
-        object.__setattr__(self, "drop_messages", tuple(self.drop_messages))
-
-    def replace(self, **changes: Any) -> EmulatorConfig:
-        """A validated copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
-
-
-def _check_number(key: str, value: Any, lo: float, hi: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-        math.isfinite(value) and lo <= value <= hi
-    ):
-        raise EmulatorError(f"emulator {key} = {value!r}: must be a number in [{lo:g}, {hi:g}]")
-
-
-_MS_KEYS = {
-    "latency_ms": "latency_s", "jitter_ms": "jitter_s", "command_latency_ms": "command_latency_s",
-    "mc_command_timeout_ms": "mc_command_timeout_s",
-    "dyn_command_timeout_ms": "dyn_command_timeout_s", "dyn_enable_grace_ms": "dyn_enable_grace_s",
-}
-
-
-def emulator_config_from_mapping(raw: Mapping[str, Any] | None) -> EmulatorConfig:
-    """Validate an emulator configuration mapping (YAML layout: times in ``*_ms`` keys).
-
-    Raises:
-        EmulatorError: unknown key or invalid value (named).
-    """
-    if raw is None:
-        return EmulatorConfig()
-    if not isinstance(raw, Mapping):
-        raise EmulatorError(f"emulator configuration must be a mapping, got {type(raw).__name__}")
-    names = {f.name for f in dataclasses.fields(EmulatorConfig)}
-    kwargs: dict[str, Any] = {}
-    for key, value in raw.items():
-        if key in _MS_KEYS:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise EmulatorError(f"emulator {key} = {value!r}: must be milliseconds")
-            kwargs[_MS_KEYS[key]] = value / 1000.0
-        elif key in names and key not in _MS_KEYS.values():
-            if key in ("faults", "drop_messages"):
-                value = tuple(value or ())
-            elif key in ("noise", "bias"):
-                value = dict(value or {})
-            kwargs[key] = value
-        else:
-            allowed = sorted(set(_MS_KEYS) | (names - set(_MS_KEYS.values())))
-            raise EmulatorError(f"emulator: unknown key {key!r} (allowed: {', '.join(allowed)})")
-    return EmulatorConfig(**kwargs)
-
-
-def load_emulator_config(path: str | Path) -> EmulatorConfig:
-    """Load an emulator configuration YAML file (an optional top-level ``emulator:`` key).
-
-    Raises:
-        EmulatorError: unreadable file, bad YAML or invalid content (the message names the file).
-    """
-    p = Path(path)
-    try:
-        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise EmulatorError(f"{p}: cannot read the emulator configuration: {exc}") from exc
-    if isinstance(raw, Mapping) and set(raw) == {"emulator"}:
-        raw = raw["emulator"]
-    try:
-        return emulator_config_from_mapping(raw)
-    except EmulatorError as exc:
-        raise EmulatorError(f"{p}: {exc}") from exc
-
-
-def perturbed_params(
-    base: str | Path | PlantParams = "paper",
-    *,
-    overrides: Mapping[str, Any] | None = None,
-    scales: Mapping[str, float] | None = None,
-) -> PlantParams:
-    """Plant parameters of an emulated bench that is not the model.
-
-    Args:
-        base: parameter set name, YAML path or parameters.
-        overrides: ``{"section.field": value}`` set as given.
-        scales: ``{"section.field": factor}``, e.g. ``{"drivetrain.i_m": 1.03,
-            "drivetrain.k_a": 0.95}`` for +3 % rotor inertia and -5 % half-shaft stiffness.
-
-    Raises:
-        EmulatorError: unknown parameter or an invalid result (from the plant's validation).
-    """
-    try:
-        params = base if isinstance(base, PlantParams) else load_params(base, warn=False)
-        flat = params.to_flat()
-        changes: dict[str, Any] = dict(overrides or {})
-        for key, factor in (scales or {}).items():
-            if key not in flat or isinstance(flat[key], (bool, str)) or flat[key] is None:
-                raise EmulatorError(f"cannot scale plant parameter {key!r} (not a number)")
-            changes[key] = flat[key] * float(factor)
-        return params.with_overrides(changes) if changes else params
-    except IedsPlantError as exc:
-        raise EmulatorError(f"plant parameters: {exc}") from exc
 
 
 class _FeedbackEncoder:
@@ -355,34 +149,6 @@ class _FeedbackEncoder:
         )
         data[-1] = frame_crc(spec.frame_id, data)
         return bytes(data)
-
-
-#: Stamp of the first period of a bag written by :func:`run_closed_loop` (2026-01-01 UTC).
-REFERENCE_EPOCH_NS = 1_767_225_600 * 1_000_000_000
-#: Inertia left behind the tyre spring on the dynamometer bench [kg·m²].
-DYNO_RESIDUAL_INERTIA = 1.0
-
-
-def dyno_bench_params(params: PlantParams,
-                      residual_inertia: float = DYNO_RESIDUAL_INERTIA) -> PlantParams:
-    """The plant as a dynamometer bench: the vehicle's inertia moved onto the wheel hubs.
-
-    On the bench the dynamometer replaces wheels, tyres and vehicle at the half shafts and
-    emulates the vehicle's inertia (docs/can.md: "the dyno emulates the vehicle on the wheel
-    shaft: no tyre"); its speed is the one DYN_Feedback reports. In the 7-DOF model that is
-    ``i_w' = i_w + (i_v - r) / 2`` per wheel hub and ``i_v' = r`` (a small residual behind the
-    unchanged tyre spring, where the load acts): the total inertia and the half-shaft mode stay,
-    the tyre mode (wheel against vehicle) leaves the band of the controller.
-
-    Args:
-        params: plant parameters (possibly perturbed).
-        residual_inertia: what stays on the vehicle node [kg·m²].
-    """
-    d = params.drivetrain
-    if d.i_v <= residual_inertia:
-        return params
-    return params.with_overrides({"drivetrain.i_w": d.i_w + (d.i_v - residual_inertia) / 2,
-                                  "drivetrain.i_v": residual_inertia})
 
 
 @dataclass
@@ -452,7 +218,7 @@ class BenchEmulator:
         self._check_config(self.config)
         self._cycles = self._feedback_cycles()
         stride = int(round(self.config.sample_period_us * 1e-6 / self.plant.dt_s))
-        self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(_FD_SAMPLES - 1, -1, -1)
+        self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(FD_SAMPLES - 1, -1, -1)
         self._rng = np.random.default_rng(self.config.seed)
         self.faults: set[str] = set(self.config.faults)
         self.reset()
@@ -478,11 +244,11 @@ class BenchEmulator:
                 raise EmulatorError(f"emulator drop_messages: {name!r} is not a feedback message")
         stride = cfg.sample_period_us * 1e-6 / self.plant.dt_s
         if "MC_PhaseCurrentFD" in self.profile.cycle_times_s and (
-            abs(stride - round(stride)) > 1e-6 or round(stride) * _FD_SAMPLES > self.plant.n_sub
+            abs(stride - round(stride)) > 1e-6 or round(stride) * FD_SAMPLES > self.plant.n_sub
         ):
             raise EmulatorError(
                 f"emulator sample_period_us = {cfg.sample_period_us}: must be a multiple of the "
-                f"plant sub-step {self.plant.dt_s * 1e6:g} µs with {_FD_SAMPLES} samples fitting "
+                f"plant sub-step {self.plant.dt_s * 1e6:g} µs with {FD_SAMPLES} samples fitting "
                 f"in one loop period ({self.period_s * 1e3:g} ms)"
             )
 
@@ -506,7 +272,7 @@ class BenchEmulator:
         stride = int(round(config.sample_period_us * 1e-6 / self.plant.dt_s))
         with self._lock:
             self.config = config
-            self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(_FD_SAMPLES - 1, -1, -1)
+            self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(FD_SAMPLES - 1, -1, -1)
             self.faults |= set(config.faults)
 
     def set_fault(self, name: str, active: bool = True) -> None:
@@ -852,9 +618,9 @@ class BenchEmulator:
             batch = out.i_abc_batch
             rows = batch[self._fd_rows]                # oldest first, the last one at the end
             values = rows.ravel().tolist()            # i_a_0, i_b_0, i_c_0, i_a_1, ...
-            sig = dict(zip(_FD_NAMES, values, strict=True))
+            sig = dict(zip(FD_NAMES, values, strict=True))
             if self._sensor_active:
-                for key in _FD_NAMES:
+                for key in FD_NAMES:
                     sig[key] = sen(key, sig[key])
             sig["sample_period_us"] = self.config.sample_period_us
             return sig
@@ -1087,269 +853,3 @@ class BenchEmulator:
 
 # ---- deterministic closed loop over the bench DBC (no threads, no ROS) ----------------------
 
-def run_closed_loop(
-    scenario: str,
-    mode: str = "pd-hci",
-    *,
-    params: PlantParams | None = None,
-    config: EmulatorConfig | None = None,
-    profile: str | Path = "bench_sim_can.yaml",
-    delay_periods: int = 0,
-    feedback: str = "can",
-    duration_s: float | None = None,
-    record: str | Path | None = None,
-    custom_data: Mapping[str, str] | None = None,
-    epoch_ns: int = REFERENCE_EPOCH_NS,
-    topics: Sequence[str] | None = None,
-    batch_window_s: tuple[float, float] | None = None,
-) -> dict[str, Any]:
-    """The controller core against the emulated bench through the whole CAN path, in lockstep.
-
-    Every loop period: the host (:class:`BridgeCore` + strict codec, as the bridge) sends its due
-    frames, the emulator ticks (decodes them, runs the plant, encodes feedback), the host decodes
-    the feedback, and :class:`ieds_controller.pdhci.PdHciController` answers the decoded state;
-    its command reaches the bus ``delay_periods`` periods later than in the lockstep ROS run
-    (0 = the same one-period latency). No threads or wall clock: what differs from the
-    simulation is only the bench -- the DBC's quantisation, the dynamometer-bench plant, the
-    emulator's deviations and the delay -- which is how the costs of latency and quantisation are
-    measured (docs/can.md, "Bridge node and bench emulator").
-
-    Args:
-        scenario: scenario name or YAML (initial point, references, metric windows).
-        mode: controller mode ``none | pd | hci | pd-hci``.
-        params: plant parameters of the model (the controller's; the bench is derived from them
-            by :func:`dyno_bench_params` unless the config says otherwise).
-        config: emulator deviations (default: an ideal bench).
-        profile: bench profile (cycle times; its bus is a private virtual channel here).
-        delay_periods: extra command delay [loop periods].
-        feedback: ``can`` (decoded frames, what the bridge publishes) or ``exact`` (the
-            emulated plant's own outputs; vehicle speed as DYN_VehicleSim reports it): the
-            difference is the cost of the feedback quantisation.
-        duration_s: override the scenario's duration [s].
-        record: write a rosbag2 bag (MCAP) there with what the bridge would publish from the
-            decoded frames (joint_states, harmonic_current, current_dq, current_abc and the
-            10 kHz current_abc_batch), the controller's commands (motor_torque,
-            harmonic_voltage, speed_reference, load_torque on change) and /diagnostics at 1 Hz;
-            stamps ``epoch_ns`` + the period index (bench time, wall-clock-like), commands
-            stamped with the state they answer.
-        custom_data: extra metadata.yaml ``custom_data`` of the bag.
-        epoch_ns: stamp of the first period in the bag [ns since the epoch].
-        topics: topics to write (default: all of the above).
-        batch_window_s: write current_abc_batch only within this plant-time window [s]
-            (a small bag; default: always).
-
-    Returns:
-        ``{"metrics": {...}, "t_s", "motor_speed_radps", "half_shaft_nm", "torque_ref_nm"}``;
-        metrics: speed and half-shaft torque peak-to-peak, mean and fluctuation rate over the
-        scenario's ``fluctuation`` window, i_a THD and 5th/7th over its ``thd`` window (10 kHz
-        MC_PhaseCurrentFD samples), torque saturation count, bridge state at the end.
-    """
-    import uuid
-
-    from ieds_bench_bridge.can.bridge_core import BridgeCore
-    from ieds_bench_bridge.can.bus import FrameListener
-    from ieds_bench_bridge.can.profile import load_profile
-    from ieds_controller import metrics as M
-    from ieds_controller.pdhci import Measurement, PdHciController
-    from ieds_controller.scenarios import load_scenario
-
-    if feedback not in ("can", "exact"):
-        raise EmulatorError(f"feedback must be can or exact, got {feedback!r}")
-    sc = load_scenario(scenario)
-    model = params if params is not None else load_params("paper", warn=False)
-    prof = load_profile(profile).with_changes(
-        interface="virtual", channel=f"ieds-loop-{uuid.uuid4().hex[:10]}")
-    now = [1000.0]
-    clock = lambda: now[0]  # noqa: E731 - the simulated steady clock
-    emu = BenchEmulator(prof, model, config, bus=open_bus(prof),
-                        initial_speed_rad_s=sc.initial_speed_rad_s,
-                        initial_load_nm=sc.initial_load_nm, road_load=sc.road_load, clock=clock)
-    emu._own_bus = True
-    core = BridgeCore(prof)
-    codec = BenchCodec(prof.dbc_path, max_counter_delta=prof.max_counter_delta)
-    host_bus = open_bus(prof)
-    listener = FrameListener(codec, core, clock=clock)
-    ctrl = PdHciController(model, mode, emu.period_s)
-    period = emu.period_s
-    n = int(round((duration_s or sc.duration_s) / period))
-    queue: list[tuple[float, tuple[float, ...]]] = []
-    t_motor = float(emu.output.effort[1] + model.motor.viscous_b_nms * sc.initial_speed_rad_s)
-    ts = np.zeros(n)
-    w_m, t_hs, t_ref = np.zeros(n), np.zeros(n), np.zeros(n)
-    ia: list[np.ndarray] = []
-    saturated = 0
-    armed = False
-    bag = (_ReferenceBagWriter(record, sc, mode, emu, custom_data, topics, batch_window_s)
-           if record is not None else None)
-    try:
-        for k in range(n):
-            t = k * period
-            for name, sig in core.frames_due(now[0]):
-                frame = codec.encode_frame(name, sig, clamp=True)
-                host_bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                                          is_extended_id=False, is_fd=True,
-                                          bitrate_switch=True))
-            emu.tick(now[0])
-            while (msg := host_bus.recv(0.0)) is not None:
-                listener.on_message_received(msg)
-            js = core.joint_states()
-            hc_sig = core.latest("MC_HarmonicCurrent")
-            dq = core.latest("MC_CurrentDQ")
-            if feedback == "exact" or hc_sig is None or dq is None:
-                out = emu.output
-                wm, ww, we = float(out.velocity[0]), float(out.velocity[5]), float(out.omega_e)
-                wv = ww if emu.config.dyno_bench else float(out.velocity[6])
-                hc = np.asarray(out.harmonic_current, dtype=float).copy()
-                i_dq = (float(out.i_dq[0]), float(out.i_dq[1]))
-            else:
-                wm, ww, we = js.velocity[0], js.velocity[5], core.omega_e_radps()
-                wv = js.velocity[6]
-                hc = np.array([hc_sig["i_d5_a"], hc_sig["i_q5_a"], hc_sig["i_d7_a"],
-                               hc_sig["i_q7_a"]])
-                i_dq = (dq["i_d_a"], dq["i_q_a"])
-            ref, load = sc.speed_ref(t), sc.load_torque(t)
-            if k == 0:
-                ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, i_dq,
-                                       omega_vehicle_rad_s=wv), torque_nm=t_motor)
-            out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, i_dq, wv)
-            saturated += int(bool(out_c[4]))
-            queue.append((out_c[0], tuple(out_c[3])))
-            torque, hv = queue.pop(0) if len(queue) > delay_periods else (t_motor, (0.0,) * 4)
-            core.on_command(torque, hv, now[0])
-            core.on_load_torque(load, now[0])
-            if not armed:
-                armed = core.arm(now[0]).ok
-            fd = core.latest("MC_PhaseCurrentFD")
-            if fd is not None:
-                ia.append(np.array([fd[f"i_a_{j}_a"] for j in range(10)]))
-            ts[k], w_m[k], t_hs[k], t_ref[k] = emu.plant_time_s, wm, js.effort[5], out_c[0]
-            if bag is not None:
-                bag.period(epoch_ns + int(round(k * period * 1e9)), core, out_c, ref, load,
-                           now[0], emu.plant_time_s)
-            now[0] += period
-    finally:
-        emu.stop()
-        host_bus.shutdown()
-        if bag is not None:
-            bag.close()
-    res: dict[str, Any] = {"scenario": sc.name, "mode": mode, "delay_periods": delay_periods,
-                           "feedback": feedback, "bridge_state": core.state.name,
-                           "torque_saturated_steps": saturated}
-    lo, hi = sc.window("fluctuation") if "fluctuation" in sc.windows else (0.0, sc.duration_s)
-    sel = (ts > lo) & (ts <= hi)
-    if sel.any():
-        fs, fh = M.fluctuation(w_m[sel] * 30 / math.pi), M.fluctuation(t_hs[sel])
-        res.update(speed_pp_rpm=fs.peak_to_peak, speed_mean_rpm=fs.mean,
-                   speed_fluctuation_pct=fs.rate_pct, half_shaft_pp_nm=fh.peak_to_peak,
-                   half_shaft_mean_nm=fh.mean, half_shaft_fluctuation_pct=fh.rate_pct)
-    if "thd" in sc.windows and ia:
-        t0, t1 = sc.window("thd")
-        wave = np.concatenate(ia)
-        tw = np.repeat(ts[: len(ia)], 10) - period + np.tile(np.arange(1, 11) * 1e-4, len(ia))
-        pick = (tw >= t0) & (tw < t1)
-        f1 = sc.initial_speed_rad_s * model.motor.pole_pairs / (2 * math.pi)
-        if pick.sum() > 20 and f1 > 0:
-            th = M.thd(wave[pick], 1e-4, f1)
-            res.update(thd_pct=th.thd_pct, h5_pct=th.harmonics.get(5, math.nan),
-                       h7_pct=th.harmonics.get(7, math.nan))
-    return {"metrics": res, "t_s": ts, "motor_speed_radps": w_m, "half_shaft_nm": t_hs,
-            "torque_ref_nm": t_ref}
-
-
-class _ReferenceBagWriter:
-    """What the bridge and the controller would publish, written with BagWriter (rosbags)."""
-
-    def __init__(self, path: str | Path, scenario: Any, mode: str, emu: BenchEmulator,
-                 custom_data: Mapping[str, str] | None, topics: Sequence[str] | None = None,
-                 batch_window_s: tuple[float, float] | None = None) -> None:
-        from ieds_tools.bags import topics as T
-        from ieds_tools.bags.writer import BagWriter
-
-        self.T = T
-        every = [T.JOINT_STATES, T.HARMONIC_CURRENT, T.CURRENT_DQ, T.CURRENT_ABC,
-                 T.CURRENT_ABC_BATCH, T.MOTOR_TORQUE, T.HARMONIC_VOLTAGE, T.SPEED_REFERENCE,
-                 T.LOAD_TORQUE, T.DIAGNOSTICS]
-        if topics is not None:
-            bad = [t for t in topics if t not in every]
-            if bad:
-                raise EmulatorError(f"cannot record {', '.join(bad)} (can: {', '.join(every)})")
-        self.topics = list(topics) if topics is not None else every
-        self.want = set(self.topics)
-        self.batch_window = batch_window_s
-        cfg = emu.config
-        meta = {
-            "ieds.source": "bench-emulator (run_closed_loop: the whole CAN path, lockstep)",
-            "ieds.scenario": scenario.name, "ieds.controller": mode, "ieds.mode": "bench",
-            "ieds.rate_hz": f"{1.0 / emu.period_s:g}",
-            "ieds.duration_s": f"{scenario.duration_s:g}",
-            "ieds.bench.dyno_bench": str(cfg.dyno_bench).lower(),
-            "ieds.bench.plant": json.dumps(_param_diff(emu.model_params)),
-            "ieds.bench.emulator": json.dumps({
-                "latency_ms": cfg.latency_s * 1e3, "jitter_ms": cfg.jitter_s * 1e3,
-                "command_latency_ms": cfg.command_latency_s * 1e3, "drop_rate": cfg.drop_rate,
-                "noise": dict(cfg.noise), "bias": dict(cfg.bias), "seed": cfg.seed}),
-            **(custom_data or {}),
-        }
-        self.writer = BagWriter(path, self.topics, flush_interval_s=None, strict=True,
-                                custom_data=meta)
-        self.last_load: float | None = None
-        self.next_diag = 0.0
-
-    def period(self, stamp: int, core: Any, out_c: tuple, ref: float, load: float,
-               now_s: float, plant_t_s: float) -> None:
-        T, w, want = self.T, self.writer, self.want
-        if any(core.latest(n) is None for n in ("MC_Feedback1", "DYN_Feedback", "DYN_Status")):
-            return                    # as the bridge: no state before the first feedback
-        if T.JOINT_STATES in want:
-            js = core.joint_states()
-            w.write(T.JOINT_STATES, stamp, T.joint_state_msg(stamp, js.name, js.position,
-                                                             js.velocity, js.effort))
-        hc = core.latest("MC_HarmonicCurrent")
-        if hc is not None and T.HARMONIC_CURRENT in want:
-            w.write(T.HARMONIC_CURRENT, stamp, T.joint_state_msg(
-                stamp, ("d5", "q5", "d7", "q7"),
-                (hc["i_d5_a"], hc["i_q5_a"], hc["i_d7_a"], hc["i_q7_a"]),
-                (core.omega_e_radps(),)))
-        dq = core.latest("MC_CurrentDQ")
-        if dq is not None and T.CURRENT_DQ in want:
-            w.write(T.CURRENT_DQ, stamp, T.vector3_stamped(stamp, dq["i_d_a"], dq["i_q_a"],
-                                                           dq["theta_e_rad"]))
-        fd = core.latest("MC_PhaseCurrentFD")
-        if fd is not None and (T.CURRENT_ABC in want or T.CURRENT_ABC_BATCH in want):
-            ia = [fd[f"i_a_{j}_a"] for j in range(_FD_SAMPLES)]
-            ib = [fd[f"i_b_{j}_a"] for j in range(_FD_SAMPLES)]
-            ic = [fd[f"i_c_{j}_a"] for j in range(_FD_SAMPLES)]
-            dt_ns = int(fd["sample_period_us"]) * 1000
-            if T.CURRENT_ABC in want:
-                w.write(T.CURRENT_ABC, stamp, T.vector3_stamped(stamp, ia[-1], ib[-1], ic[-1]))
-            win = self.batch_window
-            if T.CURRENT_ABC_BATCH in want and (win is None or win[0] <= plant_t_s <= win[1]):
-                first = stamp - (_FD_SAMPLES - 1) * dt_ns
-                w.write(T.CURRENT_ABC_BATCH, first, T.batch_msg(
-                    first, dt_ns, ("i_a", "i_b", "i_c"), ia, ib, ic))
-        if load != self.last_load and T.LOAD_TORQUE in want:
-            self.last_load = load
-            w.write(T.LOAD_TORQUE, stamp, T.wrench_stamped(stamp, torque=(0.0, 0.0, load)))
-        if T.SPEED_REFERENCE in want:
-            w.write(T.SPEED_REFERENCE, stamp, T.vector3_stamped(stamp, ref, load))
-        if T.HARMONIC_VOLTAGE in want:
-            w.write(T.HARMONIC_VOLTAGE, stamp, T.joint_state_msg(
-                stamp, ("d5", "q5", "d7", "q7"), out_c[3]))
-        if T.MOTOR_TORQUE in want:
-            w.write(T.MOTOR_TORQUE, stamp, T.wrench_stamped(stamp, (out_c[1], out_c[2], load),
-                                                            (0.0, 0.0, out_c[0])))
-        if now_s >= self.next_diag and T.DIAGNOSTICS in want:
-            self.next_diag = now_s + 1.0
-            d = core.diagnostics(now_s)
-            w.write(T.DIAGNOSTICS, stamp, T.diagnostic_array(
-                stamp, [("ieds/bridge_node", d["level_code"], d["message"], d["values"])],
-                hardware_id="bench-emulator"))
-
-    def close(self) -> None:
-        self.writer.close()
-
-
-def _param_diff(params: PlantParams) -> dict[str, Any]:
-    """Plant parameters that differ from the paper set (the bench's perturbations)."""
-    base = load_params("paper", warn=False).to_flat()
-    return {k: v for k, v in params.to_flat().items() if base.get(k) != v and k != "name"}
