@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
+from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_controller.errors import ControllerConfigError
 from ieds_controller.pdhci import Command, Measurement, PdHciController, reduction_for
 from ieds_controller.scenarios import load_scenario
@@ -32,7 +33,7 @@ def _meas(t=0.0, wm=W0, ww=None, hc=(0.0, 0.0, 0.0, 0.0), ref=W0, load=40.0, idq
 
 def test_modes(params) -> None:
     hc = (2.0, -1.0, 0.5, 0.3)
-    for mode in ("none", "pd", "hci", "pd-hci"):
+    for mode in CONTROLLER_MODES:
         c = PdHciController(params, mode)
         c.reset(_meas(), torque_nm=40.0)
         cmd = c.step(_meas(hc=hc))

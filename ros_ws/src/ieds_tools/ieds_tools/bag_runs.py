@@ -11,7 +11,7 @@ import numpy as np
 from ieds_controller.simulate import SimRun
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
-from ieds_tools.bags.signals import extract_waveforms
+from ieds_tools.bags.signals import R_TYRE_M, extract_waveforms
 from ieds_tools.errors import BagError
 
 
@@ -21,7 +21,7 @@ def _stamp_s(msg: object) -> float:
 
 
 def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str = "?",
-                 tyre_radius_m: float = 0.315, recover: bool = False) -> SimRun:
+                 tyre_radius_m: float = R_TYRE_M, recover: bool = False) -> SimRun:
     """Read joint states, speed reference and the full-rate batches of a bag into a SimRun.
 
     Times are the messages' header stamps (sim time in lockstep). Loop-rate signals the bag does

@@ -37,11 +37,11 @@ from typing import Any, TextIO
 
 import yaml
 
+from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.errors import LaunchError
 
 PROFILE_DIR = Path(__file__).resolve().parent / "config" / "profiles"
 RUN_MODES = ("lockstep", "realtime")
-CONTROLLER_MODES = ("none", "pd", "hci", "pd-hci")
 #: SIGINT -> SIGTERM -> SIGKILL grace periods when stopping nodes [s].
 STOP_GRACE_S = (10.0, 5.0)
 

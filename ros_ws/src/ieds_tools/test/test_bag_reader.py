@@ -11,12 +11,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
-from ieds_tools.bags.signals import extract_signals, extract_waveforms
+from ieds_tools.bags.signals import R_TYRE_M, extract_signals, extract_waveforms
 from ieds_tools.bags.writer import BagWriter
 from ieds_tools.errors import BagError, MissingTopicError
 
 N = 400
-R_TYRE = 0.315
+R_TYRE = R_TYRE_M  # the paper set's rolling radius (the tools' default)
 
 
 def _state(k: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:

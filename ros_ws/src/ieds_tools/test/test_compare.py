@@ -17,7 +17,7 @@ from ieds_tools.bags.compare import (
     command_start,
     compare_bags,
 )
-from ieds_tools.bags.signals import Series
+from ieds_tools.bags.signals import R_TYRE_M, Series
 from ieds_tools.bags.writer import BagWriter
 from ieds_tools.benchmarks.compare import write_synthetic_bag
 from ieds_tools.cli import main as cli_main
@@ -27,7 +27,7 @@ DT = 1e-3
 N = 4000
 T_CMD = 0.5
 IG = 8.5
-R_TYRE = 0.315
+R_TYRE = R_TYRE_M  # the paper set's rolling radius (the tools' default)
 F_E = 200.0  # electrical frequency in the batch window [Hz]
 
 

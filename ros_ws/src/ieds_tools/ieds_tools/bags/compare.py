@@ -43,6 +43,7 @@ import numpy as np
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
 from ieds_tools.bags.signals import (
+    R_TYRE_M,
     BagSignals,
     Series,
     extract_signals,
@@ -102,7 +103,7 @@ class CompareOptions:
     window: tuple[float, float] | None = None  # comparison window, A's time axis [s]
     metrics_window: tuple[float, float] | None = None  # Section 4.1 window, A's axis [s]
     thd_window: tuple[float, float] | None = None
-    r_tyre: float = 0.315
+    r_tyre: float = R_TYRE_M
     accel_window_s: float = 0.02
     recover: bool = False
     pole_pairs: int | None = None  # f1 = Pn * omega_m / 2pi when omega_e is not recorded

@@ -50,7 +50,18 @@ __all__ = [
     "vehicle_acceleration",
 ]
 
-R_TYRE_M = 0.315
+
+
+def paper_tyre_radius_m() -> float:
+    """The rolling radius of the ``paper`` parameter set [m]: the bag tools' default, read from
+    the parameters (ieds_plant/config/paper.yaml) rather than typed again."""
+    from ieds_plant.params import load_params
+
+    return float(load_params("paper", warn=False).vehicle.tyre_radius_m)
+
+
+#: Default tyre radius of the bag tools [m] (:func:`paper_tyre_radius_m`).
+R_TYRE_M = paper_tyre_radius_m()
 SIM_TIME_LIMIT_NS = 1000 * 1_000_000_000  # stamps below this are sim time (t0 = 0)
 BLOCK = 4096
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)

@@ -24,6 +24,8 @@ import sys
 import time
 from typing import Any
 
+from ieds_controller.controller_config import CONTROLLER_MODES
+
 NAME = "bench-emulator"
 #: Plant perturbations of the reference bench: +3 % inertia, -5 % half-shaft stiffness.
 REFERENCE_SCALES = {"drivetrain.i_m": 1.03, "drivetrain.i_w": 1.03, "drivetrain.i_v": 1.03,
@@ -98,7 +100,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("reference data set (no bus)")
     g.add_argument("--reference-bag", default=None, metavar="DIR",
                    help="record the reference 'bench' bag here instead of running on a bus")
-    g.add_argument("--controller", default="none", choices=("none", "pd", "hci", "pd-hci"),
+    g.add_argument("--controller", default="none", choices=CONTROLLER_MODES,
                    help="controller mode of the recorded run (default none)")
     g.add_argument("--all-topics", action="store_true",
                    help="also current_dq, current_abc, harmonic_voltage and the batch over the "

@@ -40,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Section 4.1 window (default 2.0 2.5 if covered, else the last 0.5 s)")
     p.add_argument("--thd-window", nargs=2, type=float, metavar=("T0", "T1"),
                    help="THD window of i_a (default: first 50 ms of the metrics window)")
-    p.add_argument("--r-tyre", type=float, default=0.315, help="tyre radius [m] (0.315)")
+    p.add_argument("--r-tyre", type=float, default=None,
+                   help="tyre radius [m] (default: the paper parameter set's)")
     p.add_argument("--accel-window", type=float, default=0.02, metavar="S",
                    help="Savitzky-Golay window of the acceleration derivative [s] (0.02)")
     p.add_argument("--pole-pairs", type=int, default=None,
@@ -136,6 +137,7 @@ def main(args: argparse.Namespace) -> int:
     import warnings
 
     from ieds_tools.bags.compare import CompareOptions, compare_bags, plot_overlay
+    from ieds_tools.bags.signals import R_TYRE_M
 
     opts = CompareOptions(
         align=args.align,
@@ -145,7 +147,7 @@ def main(args: argparse.Namespace) -> int:
         window=tuple(args.window) if args.window else None,
         metrics_window=tuple(args.metrics_window) if args.metrics_window else None,
         thd_window=tuple(args.thd_window) if args.thd_window else None,
-        r_tyre=args.r_tyre,
+        r_tyre=args.r_tyre if args.r_tyre is not None else R_TYRE_M,
         accel_window_s=args.accel_window,
         recover=args.recover,
         pole_pairs=args.pole_pairs,

@@ -6,6 +6,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from ieds_controller.controller_config import CONTROLLER_MODES
+
 NAME = "launch"
 HELP = "start the ROS nodes of a profile (sim) and run a scenario; optionally record a bag"
 
@@ -14,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("profile", help="launch profile: sim, or a profile YAML path")
     p.add_argument("--scenario", default=None,
                    help="scenario name or YAML (steady_3000rpm_40Nm, load_reversal, runup)")
-    p.add_argument("--controller", default=None, choices=("none", "pd", "hci", "pd-hci"),
+    p.add_argument("--controller", default=None, choices=CONTROLLER_MODES,
                    help="controller mode (default: controller.yaml's, pd-hci)")
     p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"),
                    help="lockstep: deterministic, as fast as the loop allows (sim: the "

@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 
+from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.replay.playback import add_playback_arguments
 
 NAME = "replay"
@@ -32,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rerun-controller", action="store_true",
                    help="run the controller core on the recorded states and compare its "
                         "commands with the recorded ones (exit 4 if they differ)")
-    g.add_argument("--controller", choices=["none", "pd", "hci", "pd-hci"], default=None,
+    g.add_argument("--controller", choices=CONTROLLER_MODES, default=None,
                    help="controller mode (default: the one recorded in the bag)")
     g.add_argument("--params", metavar="SET", default=None,
                    help="plant parameter set the gains are synthesised for: paper, "

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
 from ieds_tools.errors import ReplayError
@@ -38,7 +39,7 @@ CUSTOM_PLANT = "ieds.controller.plant_parameter_set"
 CONTROLLER_DIAG_NAME = "controller_node"
 #: ``ieds launch --record`` stores ``ieds.controller=<mode or 'default'>``.
 LAUNCH_MODE_KEY = "ieds.controller"
-_MODES = ("none", "pd", "hci", "pd-hci")
+_MODES = CONTROLLER_MODES
 
 
 def controller_custom_data(config: Any, plant_parameter_set: str = "paper") -> dict[str, str]:
