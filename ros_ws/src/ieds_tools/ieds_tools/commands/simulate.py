@@ -9,10 +9,12 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from ieds_controller.controller_config import CONTROLLER_MODES
+
 NAME = "simulate"
 HELP = "run a scenario offline (plant + controller cores), table vs the paper, plots, JSON"
 
-MODES = ("none", "pd", "hci", "pd-hci")
+MODES = CONTROLLER_MODES
 
 #: (metric key, label, unit, paper key or None, format)
 ROWS = (
