@@ -17,6 +17,10 @@ from ieds_plant.params import PlantParams
 
 #: Table 5 of the paper, as printed (Ime is printed in "kg/m2").
 TABLE5 = {"Ime": 0.056, "Ive": 161.8, "ke": 14322.62, "ce": 13.21, "ig": 8.5}
+#: Table 5's transfer function as printed: (b1 s + b0) / (s² + a1 s + a0) =
+#: (0.17 s + 185.96) / (s² + 3.35 s + 3628.46) (one copy: the analysis report and the PD
+#: synthesis read it from here).
+PAPER_TF_TABLE5 = {"b1": 0.17, "b0": 185.96, "a1": 3.35, "a0": 3628.46}
 
 
 @dataclass(frozen=True)

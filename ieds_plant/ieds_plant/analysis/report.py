@@ -38,11 +38,13 @@ from ieds_plant.analysis.modal import (
 )
 from ieds_plant.errors import ParameterWarning
 from ieds_plant.params import PlantParams, load_params
-from ieds_plant.reduction import TABLE5, Reduction2Dof, reduce_2dof
+from ieds_plant.reduction import PAPER_TF_TABLE5, TABLE5, Reduction2Dof, reduce_2dof
 
-#: Table 5's transfer function as printed: (0.17 s + 185.96) / (s² + 3.35 s + 3628.46).
-TABLE5_TF_PRINTED: dict[str, tuple[float, ...]] = {"num": (0.17, 185.96),
-                                                  "den": (1.0, 3.35, 3628.46)}
+#: Table 5's transfer function as printed (:data:`ieds_plant.reduction.PAPER_TF_TABLE5`) as
+#: numerator and denominator coefficients.
+TABLE5_TF_PRINTED: dict[str, tuple[float, ...]] = {
+    "num": (PAPER_TF_TABLE5["b1"], PAPER_TF_TABLE5["b0"]),
+    "den": (1.0, PAPER_TF_TABLE5["a1"], PAPER_TF_TABLE5["a0"])}
 #: Table 5's poles as printed (-1.68 ± 60.2i): (real, imaginary) [1/s].
 TABLE5_POLES_PRINTED = (-1.68, 60.2)
 #: The paper's printed damping ratio "ξ = 0.0556" (it is 2ξ).
