@@ -73,10 +73,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from ieds_controller.errors import SynthesisError
 from ieds_plant.params import PlantParams
-from ieds_plant.reduction import Reduction2Dof
+from ieds_plant.reduction import PAPER_TF_TABLE5, Reduction2Dof
 
 __all__ = [
     "ClosedLoop",
@@ -104,11 +105,8 @@ __all__ = [
     "two_dof_discrete",
     "two_dof_speed_response",
     "two_dof_state_space",
-    "expm",
 ]
 
-#: The paper's printed plant (Section 3.2): (0.17 s + 185.96)/(s² + 3.35 s + 3628.46).
-PAPER_TF_TABLE5 = {"b1": 0.17, "b0": 185.96, "a1": 3.35, "a0": 3628.46}
 #: The paper's gains and final closed-loop denominator s² + 120.41 s + 3628.4.
 PAPER_PD = {"Kp": 1.51, "Kd": 0.46, "Gain": 1.5, "den": (1.0, 120.41, 3628.4)}
 #: Transport delay of the supervisory loop in loop periods (compute/hold + half a ZOH period).
@@ -507,22 +505,6 @@ def two_dof_state_space(red: Reduction2Dof) -> tuple[np.ndarray, np.ndarray, np.
     return a, np.array([1.0 / im, 0.0, 0.0]), np.array([0.0, -1.0 / iv, 0.0])
 
 
-def expm(a: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring with a 16-term Taylor series (small matrices)."""
-    a = np.asarray(a, float)
-    norm = float(np.abs(a).sum(axis=1).max()) if a.size else 0.0
-    k = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0.5 else 0
-    x = a / 2.0**k
-    out = np.eye(a.shape[0])
-    term = np.eye(a.shape[0])
-    for n in range(1, 17):
-        term = term @ x / n
-        out = out + term
-    for _ in range(k):
-        out = out @ out
-    return out
-
-
 def two_dof_discrete(red: Reduction2Dof, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation of :func:`two_dof_state_space`.
 
@@ -534,7 +516,7 @@ def two_dof_discrete(red: Reduction2Dof, dt_s: float) -> tuple[np.ndarray, np.nd
     big[:3, :3] = a
     big[:3, 3] = b
     big[:3, 4] = e
-    m = expm(big * dt_s)
+    m = scipy.linalg.expm(big * dt_s)
     return m[:3, :3], m[:3, 3], m[:3, 4]
 
 
