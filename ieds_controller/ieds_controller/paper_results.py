@@ -25,13 +25,15 @@ from typing import Any
 import numpy as np
 
 from ieds_controller.metrics import fluctuation, thd
+from ieds_plant.calibration import PAPER_UNCONTROLLED_SPECTRUM as _SPECTRUM
 
 #: Section 4.1 (3000 rpm, 40 N·m). Keys match our metric names.
 PAPER_SECTION_4_1: dict[str, dict[str, float]] = {
     "none": {
         "torque_fluctuation_pct": 3.11, "torque_pp_nm": 11.8002, "torque_mean_nm": 379.5594,
         "speed_fluctuation_pct": 0.10, "speed_pp_rpm": 3.0361, "speed_mean_rpm": 2999.9999,
-        "thd_pct": 8.693, "harmonic_5_pct": 8.28, "harmonic_7_pct": 1.68,
+        "thd_pct": _SPECTRUM["thd_pct"], "harmonic_5_pct": _SPECTRUM["harmonic_5_pct"],
+        "harmonic_7_pct": _SPECTRUM["harmonic_7_pct"],
         "settling_time_speed_s": 1.5, "settling_time_torque_s": 1.5,
         "half_shaft_torque_min_nm": -1200.0, "half_shaft_torque_max_nm": 250.0,
         "accel_min_m_s2": -2.8,
