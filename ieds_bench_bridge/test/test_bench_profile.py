@@ -159,13 +159,13 @@ def test_bus_load_over_limit_refused_with_numbers(tmp_path: Path) -> None:
 def test_bad_yaml_and_missing_file(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("interface: [virtual\n")
-    with pytest.raises(ProfileError, match=r"bad\.yaml: not valid YAML"):
+    with pytest.raises(ProfileError, match=r"bad\.yaml: invalid YAML"):
         load_profile(bad)
     with pytest.raises(ProfileError, match=r"nope\.yaml: cannot read the profile"):
         load_profile(tmp_path / "nope.yaml")
     listy = tmp_path / "list.yaml"
     listy.write_text("- 1\n- 2\n")
-    with pytest.raises(ProfileError, match="the profile must be a mapping, got list"):
+    with pytest.raises(ProfileError, match="top level must be a mapping, got list"):
         load_profile(listy)
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from ieds_common.paramfile import read_yaml_mapping
 from ieds_controller.errors import ControllerConfigError
 
 __all__ = [
@@ -278,22 +279,8 @@ def load_controller_config(path: str | Path | None = None, *,
             message names the file, the key and the value.
     """
     p = DEFAULT_CONFIG_PATH if path is None else Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ControllerConfigError(f"{p}: cannot read controller config: {exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ControllerConfigError(f"{p}: invalid YAML: {exc}") from None
-    data = {} if data is None else data
-    if not isinstance(data, Mapping):
-        raise ControllerConfigError(f"{p}: top level must be a mapping")
-    if NODE_KEY in data or "controller_node" in data:
-        node = data.get(NODE_KEY, data.get("controller_node"))
-        if not isinstance(node, Mapping) or "ros__parameters" not in node:
-            raise ControllerConfigError(f"{p}: {NODE_KEY} must hold 'ros__parameters'")
-        data = node["ros__parameters"] or {}
+    data = read_yaml_mapping(p, ControllerConfigError, "controller config",
+                             unwrap=(NODE_KEY, "controller_node"), ros_parameters=True)
     cfg = config_from_dict(data, source=str(p))
     if overrides:
         cfg = cfg.with_overrides(overrides, source=f"{p} (overrides)")

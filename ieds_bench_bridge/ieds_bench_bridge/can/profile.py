@@ -21,11 +21,10 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import yaml
-
 from ieds_bench_bridge.can.busload import DEFAULT_LIMIT_PCT, BusLoadReport, check_bus_load
 from ieds_bench_bridge.can.dbc import DEFAULT_DBC_PATH, MessageSpec, load_dbc, message_specs
 from ieds_bench_bridge.errors import BusLoadError, DbcError, ProfileError
+from ieds_common.paramfile import read_yaml_mapping
 
 #: Directory of the example profiles and the DBC shipped with the package.
 CONFIG_DIR = DEFAULT_DBC_PATH.parent
@@ -455,14 +454,7 @@ def load_profile(path: str | Path) -> BenchProfile:
     p = Path(path).expanduser()
     if not p.is_file() and not p.is_absolute() and (CONFIG_DIR / p).is_file():
         p = CONFIG_DIR / p
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ProfileError(f"{p}: cannot read the profile: {exc.strerror or exc}") from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ProfileError(f"{p}: not valid YAML: {exc}") from exc
+    raw = read_yaml_mapping(p, ProfileError, "profile")
     try:
         return profile_from_mapping(raw, source=p.resolve())
     except BusLoadError as exc:

@@ -17,15 +17,18 @@ import yaml
 
 
 def read_yaml_mapping(path: str | Path, error: type[Exception], what: str = "file",
-                      *, unwrap: Iterable[str] = ()) -> dict[str, Any]:
+                      *, unwrap: Iterable[str] = (), ros_parameters: bool = False
+                      ) -> dict[str, Any]:
     """The top-level mapping of a YAML file (an empty file is an empty mapping).
 
     Args:
         path: the file.
         error: the exception class raised on any failure (message starts with the path).
         what: what the file is, for messages (``"scenario"``, ``"bench profile"``).
-        unwrap: keys that may wrap the mapping: a file whose only key is one of them (or, for
-            a ROS parameter file, ``<node>: {ros__parameters: {...}}``) is unwrapped.
+        unwrap: keys that may wrap the mapping: a file whose only key is one of them is
+            unwrapped.
+        ros_parameters: the wrapped mapping is a ROS parameter file's node entry and must hold
+            ``ros__parameters`` (``<node>: {ros__parameters: {...}}``), which is returned.
 
     Returns:
         A new dict.
@@ -49,7 +52,9 @@ def read_yaml_mapping(path: str | Path, error: type[Exception], what: str = "fil
     for key in unwrap:
         if key in data and len(data) == 1:
             inner = data[key]
-            if isinstance(inner, Mapping) and "ros__parameters" in inner:
+            if ros_parameters:
+                if not isinstance(inner, Mapping) or "ros__parameters" not in inner:
+                    raise error(f"{p}: {key} must hold 'ros__parameters'")
                 inner = inner["ros__parameters"]
             if inner is not None and not isinstance(inner, Mapping):
                 raise error(f"{p}: {key} must hold a mapping")

@@ -37,6 +37,7 @@ from typing import Any, TextIO
 
 import yaml
 
+from ieds_common.paramfile import check_keys, read_yaml_mapping
 from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.errors import LaunchError
 
@@ -91,12 +92,9 @@ def load_profile(spec: str | os.PathLike[str]) -> Profile:
         if not path.is_file():
             raise LaunchError(f"unknown launch profile {str(spec)!r} (packaged: "
                               f"{', '.join(builtin_profiles()) or 'none'})")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise LaunchError(f"{path}: cannot read profile: {exc}") from None
+    data = read_yaml_mapping(path, LaunchError, "launch profile")
     src = str(path)
-    if not isinstance(data, Mapping) or not isinstance(data.get("nodes"), list):
+    if not isinstance(data.get("nodes"), list):
         raise LaunchError(f"{src}: a profile needs 'profile' and a list 'nodes'")
     nodes = []
     for i, n in enumerate(data["nodes"]):
@@ -105,9 +103,8 @@ def load_profile(spec: str | os.PathLike[str]) -> Profile:
         missing = [k for k in ("name", "package", "executable") if not n.get(k)]
         if missing:
             raise LaunchError(f"{src}: nodes[{i}] lacks {', '.join(missing)}")
-        extra = set(n) - {"name", "package", "executable", "parameters", "when"}
-        if extra:
-            raise LaunchError(f"{src}: nodes[{i}] has unknown keys {sorted(extra)}")
+        check_keys(n, ("name", "package", "executable", "parameters", "when"), LaunchError,
+                   f"{src}: nodes[{i}]")
         params = n.get("parameters") or []
         for p in params:
             if not isinstance(p, str) or ":" not in p:
