@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from ieds_common.paramfile import read_yaml_mapping
 from ieds_controller.errors import ScenarioError
 
 __all__ = [
@@ -322,10 +322,5 @@ def load_scenario(spec: str | Path) -> Scenario:
         else:
             raise ScenarioError(f"scenario {spec_s!r} is neither a packaged scenario "
                                 f"({', '.join(builtin_scenarios())}) nor a readable file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: invalid YAML: {exc}") from None
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    data = read_yaml_mapping(path, ScenarioError, "scenario")
     return scenario_from_dict(data, source=str(path))
