@@ -22,8 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from ieds_common.paramfile import read_yaml_mapping
 from ieds_plant.errors import ParameterError, ParameterWarning
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -445,16 +444,7 @@ def load_params(spec: str | Path = "paper", *, warn: bool = True) -> PlantParams
         if not path.is_file():
             raise ParameterError(f"parameter set {spec_s!r} is neither a built-in set "
                                  f"({', '.join(BUILTIN_SETS)}) nor a readable file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"{path}: invalid YAML: {exc}") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ParameterError(f"{path}: top level must be a mapping of sections, got "
-                             f"{type(data).__name__}")
-    data = dict(data)
+    data = read_yaml_mapping(path, ParameterError, "parameter set")
     base_name = data.pop("base", None)
     base = None
     if base_name is not None:
