@@ -1,32 +1,10 @@
-"""ament_python package ieds_bench_bridge; also installs with ``pip install -e``."""
+"""ament_python package ieds_bench_bridge: metadata in setup.cfg, colcon's data files here."""
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import setup
 
-PACKAGE = "ieds_bench_bridge"
-
-setup(
-    name=PACKAGE,
-    version="0.1.0",
-    packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["config/*.yaml", "config/*.dbc"]},
-    data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
-        ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob(PACKAGE + "/config/*")),
-    ],
-    install_requires=["setuptools"],
-    zip_safe=True,
-    maintainer="IEDS HIL developers",
-    maintainer_email="ieds-hil@example.org",
-    description=(
-        "DBC/CAN codec, bus, bench profile, bridge core, bench emulator and the bridge rclpy "
-        "node."
-    ),
-    license="Apache-2.0",
-    entry_points={
-        "console_scripts": [
-            'bridge_node = ieds_bench_bridge.bridge_node:main',
-        ],
-    },
-)
+P = "ieds_bench_bridge"
+CONFIG_DIRS = ('config',)  # installed to share/ieds_bench_bridge/<dir>
+setup(data_files=[("share/ament_index/resource_index/packages", ["resource/" + P]),
+                  ("share/" + P, ["package.xml"]),
+                  *[(f"share/{P}/{d}", glob(f"{P}/{d}/*.*")) for d in CONFIG_DIRS]])
