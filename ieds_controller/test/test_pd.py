@@ -3,7 +3,6 @@ and the discrete closed loop on the 2-DOF model."""
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -11,17 +10,10 @@ import pytest
 from ieds_controller.errors import ControllerConfigError
 from ieds_controller.pd import FilteredDerivative, PdController, WheelAccelEstimator
 from ieds_controller.synthesis import synthesize_pd, two_dof_discrete
-from ieds_plant.params import load_params
-from ieds_plant.reduction import Reduction2Dof, reduce_2dof
+from ieds_plant.reduction import Reduction2Dof
 
 DT = 1e-3
 
-
-@pytest.fixture(scope="module")
-def red_paper():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return reduce_2dof(load_params("paper"), use_tooth_ratio=False)
 
 
 def test_estimator_tracks_a_ramp_and_sine() -> None:

@@ -1,25 +1,20 @@
 """Speed (driver) loop: PI design, rigid-body feedback, feed-forward, anti-windup, reset."""
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 from ieds_controller import synthesis as syn
 from ieds_controller.errors import ControllerConfigError, SynthesisError
 from ieds_controller.speed_loop import SpeedLoop
-from ieds_plant.params import load_params
-from ieds_plant.reduction import reduce_2dof
 
 DT = 1e-3
 
 
 @pytest.fixture(scope="module")
-def red():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return reduce_2dof(load_params("paper"), use_tooth_ratio=False)
+def red(red_paper):
+    """The paper set's 2-DOF reduction (conftest)."""
+    return red_paper
 
 
 def test_design_hits_the_crossover_with_margins(red) -> None:

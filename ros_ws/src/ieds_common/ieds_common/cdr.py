@@ -208,23 +208,25 @@ def _joint_state_layout(names: tuple[str, ...], n_pos: int, n_vel: int, n_eff: i
     return b.build(JOINT_STATE)
 
 
+def _stamped_vectors(msgtype: str, frame_id: str, names: Sequence[str]) -> FixedLayout:
+    """A header followed by ``names``, each a geometry_msgs/Vector3 (x, y, z)."""
+    b = _Builder()
+    b.header(frame_id)
+    for name in names:
+        b.var(name, 3, "<f8")
+    return b.build(msgtype)
+
+
 @lru_cache(maxsize=16)
 def vector3_stamped_layout(frame_id: str = "") -> FixedLayout:
     """geometry_msgs/Vector3Stamped; field ``vector`` = (x, y, z)."""
-    b = _Builder()
-    b.header(frame_id)
-    b.var("vector", 3, "<f8")
-    return b.build(VECTOR3_STAMPED)
+    return _stamped_vectors(VECTOR3_STAMPED, frame_id, ("vector",))
 
 
 @lru_cache(maxsize=16)
 def wrench_stamped_layout(frame_id: str = "") -> FixedLayout:
     """geometry_msgs/WrenchStamped; fields ``force`` and ``torque`` (x, y, z each)."""
-    b = _Builder()
-    b.header(frame_id)
-    b.var("force", 3, "<f8")
-    b.var("torque", 3, "<f8")
-    return b.build(WRENCH_STAMPED)
+    return _stamped_vectors(WRENCH_STAMPED, frame_id, ("force", "torque"))
 
 
 @lru_cache(maxsize=4)

@@ -5,7 +5,7 @@ The bag's messages are published as they were recorded -- the CDR bytes go strai
 topics, with the offered QoS recorded in the bag (else the contract's), and ``/clock`` is driven
 from the bag's log time so ``use_sim_time`` nodes run on the bag's time. What to publish and when
 is decided by the ROS-free :mod:`ieds_tools.replay` (:func:`~ieds_tools.replay.
-replay_events`, :class:`~ieds_tools.replay.WallSchedule`); this module owns the node,
+playback.replay_events`, :class:`~ieds_tools.replay.WallSchedule`); this module owns the node,
 the publishers, the waiting and the signals.
 
 - ``rate`` R: R x real time; 0: as fast as possible.
@@ -36,16 +36,7 @@ from ieds_common.contract import CLOCK_QOS, QosSpec
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
 from ieds_tools.errors import ReplayError
-from ieds_tools.replay import (
-    Progress,
-    ReplayOptions,
-    TopicPlan,
-    WallSchedule,
-    clock_cdr,
-    plan_topics,
-    replay_events,
-    window_ns,
-)
+from ieds_tools.replay import playback
 
 NS = 1_000_000_000
 MAX_SLEEP_S = 0.05  # longest single wait: signals are noticed within this
@@ -137,7 +128,7 @@ def _sleep_until(deadline_ns: int, stop: _Stop) -> None:
 
 def run_replay(
     bag: str | os.PathLike[str],
-    options: ReplayOptions | None = None,
+    options: playback.ReplayOptions | None = None,
     *,
     recover: bool = False,
     domain_id: int | None = None,
@@ -154,7 +145,7 @@ def run_replay(
     Args:
         bag: rosbag2 directory, bare ``.mcap`` or ``.db3``.
         options: rate, topics, loop, clock, window (:class:`~ieds_tools.replay.
-            ReplayOptions`).
+            playback.ReplayOptions`).
         recover: play the readable part of a bag cut off mid-write (the loss is printed).
         domain_id: ``ROS_DOMAIN_ID`` for this process (``None``: keep the environment's).
         wait_subscribers_s: before playing, wait up to this long [s] until every data topic
@@ -184,7 +175,7 @@ def run_replay(
     """
     import warnings
 
-    opts = options or ReplayOptions()
+    opts = options or playback.ReplayOptions()
     out = sys.stderr if stream is None else stream
     if wait_subscribers_s < 0 or delay_s < 0:
         raise ReplayError("--wait-subscribers and --delay must be >= 0 s")
@@ -197,7 +188,7 @@ def run_replay(
         print(f"replay: WARNING: {w.message}", file=out, flush=True)
     summary = ReplaySummary(bag=str(bag))
     try:
-        plans, notes = plan_topics(reader.topics, opts.topics, drive_clock=opts.clock,
+        plans, notes = playback.plan_topics(reader.topics, opts.topics, drive_clock=opts.clock,
                                    bag=str(bag))
         summary.notes = notes
         if not plans and not opts.clock:
@@ -211,7 +202,7 @@ def run_replay(
         reader.close()
 
 
-def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
+def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback.ReplayOptions,
           summary: ReplaySummary, *, domain_id: int | None, wait_subscribers_s: float,
           delay_s: float, ack_timeout_s: float, queue: int, progress: bool, out: TextIO,
           progress_every_s: float) -> ReplaySummary:
@@ -221,7 +212,7 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from ieds_common.node import to_rclpy
+    from ieds_common.node import to_rclpy, wait_all_acked
 
     stop = _Stop()
     context = rclpy.Context()
@@ -272,7 +263,7 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
         if clock_pub is not None:
             reliable.append(clock_pub)
         # interrupted: the user wants out; the unacknowledged tail gets a short grace only
-        summary.acked = _wait_acked(reliable, min(ack_timeout_s, INTERRUPT_ACK_S)
+        summary.acked = wait_all_acked(reliable, min(ack_timeout_s, INTERRUPT_ACK_S)
                                     if summary.interrupted else ack_timeout_s)
     finally:
         stop.restore()
@@ -282,32 +273,19 @@ def _play(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
     return summary
 
 
-def _wait_acked(pubs: Sequence[Any], timeout_s: float) -> bool:
-    from rclpy.duration import Duration
-
-    end = time.monotonic() + timeout_s
-    ok = True
-    for pub in pubs:
-        left = max(0.0, end - time.monotonic())
-        try:
-            ok = bool(pub.wait_for_all_acked(Duration(nanoseconds=int(left * NS)))) and ok
-        except Exception:  # noqa: BLE001 - a shut-down context: the messages are gone anyway
-            ok = False
-    return ok
-
-
-def _publish_loop(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOptions,
+def _publish_loop(reader: BagReader, plans: Sequence[playback.TopicPlan],
+                  opts: playback.ReplayOptions,
                   pubs: dict[str, Any], clock_pub: Any, summary: ReplaySummary, stop: _Stop,
                   progress: bool, out: TextIO, every_s: float) -> None:
-    lo, hi = window_ns(reader, opts)
+    lo, hi = playback.window_ns(reader, opts)
     start = reader.start_ns if lo is None else lo
     end = reader.end_ns if hi is None else min(hi - 1, reader.end_ns or 0)
     if start is None or end is None:
         print("replay: the bag has no message", file=out, flush=True)
         return
     tty = progress and getattr(out, "isatty", lambda: False)()
-    meter = Progress(start, end, every_s)
-    sched = WallSchedule(opts.rate, start, time.monotonic_ns())
+    meter = playback.Progress(start, end, every_s)
+    sched = playback.WallSchedule(opts.rate, start, time.monotonic_ns())
     publish = {t: p.publish for t, p in pubs.items()}
     sent = summary.sent
     clock_publish = clock_pub.publish if clock_pub is not None else None
@@ -317,7 +295,7 @@ def _publish_loop(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOpt
     last_ns = start
     t_begin = time.monotonic()
     summary.loops = 1
-    events = replay_events(reader, plans, opts)
+    events = playback.replay_events(reader, plans, opts)
     try:
         for ev in events:
             if stop:
@@ -338,7 +316,7 @@ def _publish_loop(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOpt
                 else:
                     sched.wait_ns(bag_ns, now)  # records the lag
             if ev.kind == "clock":
-                clock_publish(clock_cdr(bag_ns))
+                clock_publish(playback.clock_cdr(bag_ns))
                 summary.clock_ticks += 1
             else:
                 publish[ev.topic](ev.data)
@@ -367,11 +345,12 @@ def _publish_loop(reader: BagReader, plans: Sequence[TopicPlan], opts: ReplayOpt
               f"{summary.bag_span_s:.3f} s, {summary.loops} pass(es)", file=out, flush=True)
 
 
-def options_from_args(args: Any) -> ReplayOptions:
+def options_from_args(args: Any) -> playback.ReplayOptions:
     """:class:`~ieds_tools.replay.ReplayOptions` of parsed command-line arguments."""
-    return ReplayOptions(rate=args.rate, topics=tuple(args.topics) if args.topics else None,
-                         loop=args.loop, clock=not args.no_clock, clock_hz=args.clock_hz,
-                         start_s=args.start, stop_s=args.stop)
+    return playback.ReplayOptions(rate=args.rate,
+                                  topics=tuple(args.topics) if args.topics else None,
+                                  loop=args.loop, clock=not args.no_clock,
+                                  clock_hz=args.clock_hz, start_s=args.start, stop_s=args.stop)
 
 
 def play_from_args(args: Any) -> int:
