@@ -543,13 +543,8 @@ class BridgeNode(Node):
                     rn.check_choice("auto_arm", p.value, AUTO_ARM)
                 except ValueError as exc:
                     return rn.refuse(str(exc))
-        for p in params:
-            if p.name == "auto_arm":
-                self.auto_arm = p.value
-            elif p.name == "duration_s":
-                self.duration_s = p.value
-            elif p.name == "diagnostics_period_s":
-                self.diag_period = p.value
+        rn.assign_live(self, params, {"auto_arm": "auto_arm", "duration_s": "duration_s",
+                                      "diagnostics_period_s": "diag_period"})
         return rn.accept()
 
     def _apply_scenario(self) -> None:

@@ -384,12 +384,18 @@ def test_bus_off_silences_the_bench_and_reports_like_socketcan(bench) -> None:
     assert emu.status()["mc_state"] == "RUNNING"
 
 
-def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
+def _faulted(bench, fault: str, periods: int):
+    """Run a fresh emulator 5 periods, inject ``fault``, run ``periods`` more: (host, frames)."""
     _, host, make = bench
     emu = make()
     t, _ = _run(emu, host, 10.0, 5)
-    emu.set_fault("frozen_feedback")
-    _, frames = _run(emu, host, t, 10)
+    emu.set_fault(fault)
+    _, frames = _run(emu, host, t, periods)
+    return host, frames
+
+
+def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
+    host, frames = _faulted(bench, "frozen_feedback", 10)
     reps = [d for _, d in frames if isinstance(d, Rejection)]
     assert reps and all(d.reason is RejectReason.REPEATED_COUNTER for d in reps)
     assert not [d for _, d in frames if isinstance(d, DecodedFrame) and d.name in (
@@ -398,11 +404,7 @@ def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
 
 @pytest.mark.parametrize("fault", ["mc_silent", "dyn_silent", "bad_crc"])
 def test_silent_nodes_and_bad_crc(bench, fault: str) -> None:
-    _, host, make = bench
-    emu = make()
-    t, _ = _run(emu, host, 10.0, 5)
-    emu.set_fault(fault)
-    _, frames = _run(emu, host, t, 20)
+    host, frames = _faulted(bench, fault, 20)
     names = {d.name for _, d in frames if isinstance(d, DecodedFrame)}
     if fault == "mc_silent":
         assert names == {"DYN_Feedback", "DYN_VehicleSim", "DYN_Status"}

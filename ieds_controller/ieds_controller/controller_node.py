@@ -192,13 +192,9 @@ class ControllerNode(Node):
             except (ControllerConfigError, ValueError) as exc:
                 return rn.refuse(str(exc))
             self._pending_cfg = cfg
-        for p in params:
-            if p.name == "speed_reference_rad_s":
-                self.const_ref = p.value
-            elif p.name == "load_torque_nm":
-                self.const_load = p.value
-            elif p.name == "state_timeout_s":
-                self.state_timeout = p.value
+        rn.assign_live(self, params, {"speed_reference_rad_s": "const_ref",
+                                      "load_torque_nm": "const_load",
+                                      "state_timeout_s": "state_timeout"})
         return rn.accept()
 
     # ---- io --------------------------------------------------------------------------------
@@ -244,34 +240,36 @@ class ControllerNode(Node):
         # (after the answer, at most every 50 ms, keep-last 1) keeps it current -- one typed
         # take and callback less on every period's critical path
 
-    def _on_js(self, data: bytes, info: dict | None) -> None:
+    def _read(self, reader: Any, data: bytes) -> Any:
+        """``reader.read(data)``, or None (counted in ``bad``) for a message it refuses."""
         try:
-            stamp, pos, vel, eff = self.r_js.read(data)
+            return reader.read(data)
         except ValueError:
             self.bad += 1
+            return None
+
+    def _on_js(self, data: bytes, info: dict | None) -> None:
+        if (r := self._read(self.r_js, data)) is None:
             return
+        stamp, pos, vel, eff = r
         self.js_stamp = stamp
         self.w_m, self.w_w, self.w_v = float(vel[0]), float(vel[5]), float(vel[6])
         self.te = float(eff[0])
         self._maybe_answer()
 
     def _on_hc(self, data: bytes, info: dict | None) -> None:
-        try:
-            stamp, pos, vel, _ = self.r_hc.read(data)
-        except ValueError:
-            self.bad += 1
+        if (r := self._read(self.r_hc, data)) is None:
             return
+        stamp, pos, vel, _ = r
         self.hc_stamp = stamp
         self.hc[:] = pos
         self.w_e = float(vel[0]) if vel.size else 0.0
         self._maybe_answer()
 
     def _on_dq(self, data: bytes, info: dict | None) -> None:
-        try:
-            stamp, v = self.r_dq.read(data)
-        except ValueError:
-            self.bad += 1
+        if (r := self._read(self.r_dq, data)) is None:
             return
+        stamp, v = r
         self.dq_stamp = stamp
         self.i_dq = (float(v[0]), float(v[1]))
         self._maybe_answer()

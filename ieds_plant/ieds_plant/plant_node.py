@@ -459,18 +459,13 @@ class PlantNode(Node):
         if with_batch and self.pub_ab is not None:
             b = out.batch
             first = stamp - self.period_ns          # samples at the start of each sub-step
-            m = self.m_ab
-            m.set_stamp(first)
-            m["position"][:] = b[:, 0]
-            m["velocity"][:] = b[:, 1]
-            m["effort"][:] = b[:, 2]
-            self.pub_ab.publish(m.tobytes())
-            m = self.m_tb
-            m.set_stamp(first)
-            m["position"][:] = b[:, 3]
-            m["velocity"][:] = b[:, 4]
-            m["effort"][:] = b[:, 5]
-            self.pub_tb.publish(m.tobytes())
+            # i_a, i_b, i_c in columns 0-2 (current_abc_batch), Te, omega_m, 2 Ta in 3-5
+            for m, pub, c in ((self.m_ab, self.pub_ab, 0), (self.m_tb, self.pub_tb, 3)):
+                m.set_stamp(first)
+                m["position"][:] = b[:, c]
+                m["velocity"][:] = b[:, c + 1]
+                m["effort"][:] = b[:, c + 2]
+                pub.publish(m.tobytes())
         if out.voltage_saturated:
             self.saturated_periods += 1
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from cantools.database.can import Database
 
@@ -252,13 +253,11 @@ def check_bus_load(
     messages: Database | Mapping[str, MessageSpec],
     cycle_times_s: Mapping[str, float],
     *,
-    bitrate: int,
-    fd: bool = False,
-    data_bitrate: int | None = None,
-    brs: bool = True,
     limit_pct: float = DEFAULT_LIMIT_PCT,
+    **bus: Any,
 ) -> BusLoadReport:
-    """Like :func:`compute_bus_load` but refuse a load over ``limit_pct``.
+    """Like :func:`compute_bus_load` (``bus``: its ``bitrate``, ``fd``, ``data_bitrate``,
+    ``brs``) but refuse a load over ``limit_pct``.
 
     Raises:
         BusLoadError: the load exceeds the limit; the message names load, limit, bus, frames/s
@@ -266,9 +265,7 @@ def check_bus_load(
     """
     if not (math.isfinite(limit_pct) and 0.0 < limit_pct <= 100.0):
         raise BusLoadError(f"bus load limit must be in (0, 100] %, got {limit_pct!r}")
-    report = compute_bus_load(
-        messages, cycle_times_s, bitrate=bitrate, fd=fd, data_bitrate=data_bitrate, brs=brs
-    )
+    report = compute_bus_load(messages, cycle_times_s, **bus)
     if report.load_pct > limit_pct:
         raise BusLoadError(
             f"bus load {report.load_pct:.1f} % exceeds the limit {limit_pct:g} % "

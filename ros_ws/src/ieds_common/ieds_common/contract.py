@@ -205,18 +205,6 @@ class TopicSpec:
     role: str = "state"  # "clock" | "state" | "batch" | "command" | "diagnostics" | "extra"
     meaning: str = ""
 
-    @property
-    def reliability(self) -> str:
-        return self.qos.reliability
-
-    @property
-    def durability(self) -> str:
-        return self.qos.durability
-
-    @property
-    def depth(self) -> int:
-        return self.qos.depth
-
 
 # State topics: reliable keep-last 10 -- in lockstep the state the controller answers must
 # arrive; the recorder passes the QoS its publishers actually offer when the run chooses

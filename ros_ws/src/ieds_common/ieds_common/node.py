@@ -247,6 +247,14 @@ def check_choice(name: str, value: Any, choices: Sequence[str]) -> None:
         raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
 
 
+def assign_live(target: object, params: Iterable[Any], attrs: Mapping[str, str]) -> None:
+    """Copy accepted live parameter changes onto attributes: ``attrs`` maps a parameter name
+    to the attribute of ``target`` that holds its value."""
+    for p in params:
+        if p.name in attrs:
+            setattr(target, attrs[p.name], p.value)
+
+
 def refuse(reason: str) -> SetParametersResult:
     """A refusing set-parameters result."""
     return SetParametersResult(successful=False, reason=reason)

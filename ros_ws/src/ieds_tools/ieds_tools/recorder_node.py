@@ -158,15 +158,15 @@ class RecorderNode(Node):
             if infos:
                 # DDS discovery does not carry the history depth: the contract's
                 profs = [rn.spec_of(i.qos_profile) for i in infos]
-                profs = [dataclasses.replace(p, depth=spec.depth)
-                         if p.depth <= 1 < spec.depth else p for p in profs]
+                profs = [dataclasses.replace(p, depth=spec.qos.depth)
+                         if p.depth <= 1 < spec.qos.depth else p for p in profs]
                 self.offered[t] = [{k: v for k, v in p.as_dict().items() if k != "history"}
                                    for p in profs]
                 qos_map[t] = [p.to_rosbags() for p in profs]
                 rel = ("reliable" if all(p.reliability == "reliable" for p in profs)
                        else "best_effort")
             else:
-                rel = spec.reliability
+                rel = spec.qos.reliability
             sub_qos[t] = rn.qos(rel, self.depth)
         custom = {"ieds.recorder": "recorder_node"}
         for kv in self.custom:

@@ -80,8 +80,8 @@ def test_bag_is_a_rosbag2_directory_with_qos_and_type_hashes(bag):
         md = topics[name]["topic_metadata"]
         assert md["type"] == spec.msgtype
         assert md["type_description_hash"] == T.TYPESTORE.hash_rihs01(spec.msgtype)
-        assert md["offered_qos_profiles"][0]["reliability"] == spec.reliability
-        assert md["offered_qos_profiles"][0]["depth"] == spec.depth
+        assert md["offered_qos_profiles"][0]["reliability"] == spec.qos.reliability
+        assert md["offered_qos_profiles"][0]["depth"] == spec.qos.depth
         assert topics[name]["message_count"] == len(expect[name])
 
 

@@ -41,6 +41,16 @@ DT_NS = MS  # 1 kHz
 T0_NS = 5 * MS  # first stamp (sim time)
 
 
+
+def _cut_copy(src, dst, keep):
+    """A copy of the bag ``src`` at ``dst`` whose MCAP keeps ``keep(size)`` bytes (cut off
+    mid-write)."""
+    shutil.copytree(src, dst)
+    mcap = next(dst.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: keep(len(data))])
+    return dst
+
 # --- synthetic recordings ---------------------------------------------------------------------
 
 
@@ -284,12 +294,7 @@ def test_repeated_stamps_missing_topics_and_truncated_bags(tmp_path, recording):
     with pytest.raises(BagError, match="does not exist"):
         rerun_controller(tmp_path / "nope")
     # cut the recording's MCAP in the middle: refused with a pointer to --recover, then read
-    src, *_ = recording
-    cut = tmp_path / "cut"
-    shutil.copytree(src, cut)
-    mcap = next(cut.glob("*.mcap"))
-    data = mcap.read_bytes()
-    mcap.write_bytes(data[: len(data) // 2])
+    cut = _cut_copy(recording[0], tmp_path / "cut", lambda n: n // 2)
     with pytest.raises(BagTruncatedError, match="recover"):
         rerun_controller(cut)
     with pytest.warns(UserWarning):
@@ -468,18 +473,14 @@ def test_playback_refuses_missing_and_truncated_bags_before_ros(recording, tmp_p
 
     with pytest.raises(BagError, match="does not exist"):
         run_replay(tmp_path / "nope")
-    src, *_ = recording
-    cut = tmp_path / "cut"
-    shutil.copytree(src, cut)
-    mcap = next(cut.glob("*.mcap"))
-    mcap.write_bytes(mcap.read_bytes()[:20000])
+    cut = _cut_copy(recording[0], tmp_path / "cut", lambda n: 20000)
     with pytest.raises(BagTruncatedError, match="--recover"):
         run_replay(cut)
     assert cli_main(["replay", str(cut)]) == 1
     err = capsys.readouterr().err
     assert "ieds replay: error:" in err and "--recover" in err
     with pytest.raises(MissingTopicError, match="/not/there"):
-        run_replay(src, ReplayOptions(topics=("/not/there",)))
+        run_replay(recording[0], ReplayOptions(topics=("/not/there",)))
     # the playback modules import rclpy only when playing
     code = ("import sys, ieds_tools.replay_node, ieds_tools.commands.replay, "
             "ieds_tools.replay; sys.exit('rclpy' in sys.modules)")

@@ -162,6 +162,19 @@ class ControllerSetup:
                 "notes": list(self.notes)}
 
 
+def _choose(given: str | None, flag: str, recorded: str | None, recorded_src: str, what: str,
+            notes: list[str], where: str = "") -> tuple[str | None, str]:
+    """The caller's value (noted when it overrides a different recorded one), else the
+    recorded one, else ``(None, "")``: ``(value, source)``."""
+    if given is not None:
+        if recorded is not None and recorded != given:
+            notes.append(f"{flag} {given} overrides the recorded {what} {recorded}{where}")
+        return given, flag
+    if recorded is not None:
+        return recorded, recorded_src
+    return None, ""
+
+
 def resolve_controller(
     rec: RecordedController,
     *,
@@ -190,14 +203,9 @@ def resolve_controller(
         cfg, cfg_src = load_controller_config(), "defaults"
         notes.append("the bag does not record the controller configuration: packaged "
                      "controller.yaml defaults used")
-    if mode is not None:
-        m, m_src = mode, "--controller"
-        if rec.mode is not None and rec.mode != mode:
-            notes.append(f"--controller {mode} overrides the recorded mode {rec.mode} "
-                         f"({rec.source})")
-    elif rec.mode is not None:
-        m, m_src = rec.mode, rec.source
-    else:
+    m, m_src = _choose(mode, "--controller", rec.mode, rec.source, "mode", notes,
+                       f" ({rec.source})")
+    if m is None:
         raise ReplayError(f"bag {bag} does not record the controller mode (no custom_data "
                           f"{CUSTOM_MODE}, no controller status in /diagnostics): give "
                           f"--controller none|pd|hci|pd-hci")
@@ -206,14 +214,9 @@ def resolve_controller(
                      f"{', '.join(rec.modes_seen)} (only {m} is re-run)")
     if m != cfg.mode:
         cfg = cfg.with_overrides({"mode": m}, source="replay --controller")
-    if params is not None:
-        plant, p_src = params, "--params"
-        if rec.plant_parameter_set is not None and rec.plant_parameter_set != params:
-            notes.append(f"--params {params} overrides the recorded plant parameter set "
-                         f"{rec.plant_parameter_set}")
-    elif rec.plant_parameter_set is not None:
-        plant, p_src = rec.plant_parameter_set, "custom_data"
-    else:
+    plant, p_src = _choose(params, "--params", rec.plant_parameter_set, "custom_data",
+                           "plant parameter set", notes)
+    if plant is None:
         plant, p_src = "paper", "default"
         notes.append("the bag does not record the plant parameter set: 'paper' used "
                      "(--params SET)")
