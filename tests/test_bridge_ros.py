@@ -331,7 +331,7 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
     frames = rig.torque_frames()
     assert frames and all(tq == 0.0 for _, tq, _ in frames)            # ...sends none
     assert any(en == 1 for t, _, en in frames if t >= t_arm)            # armed: enable 1
-    assert rig.node.emulator.counters["plant_steps"] >= 0
+    assert rig.node.emulator.counters["plant_steps"] > 0      # enabled once: the plant ran
     assert rig.node.emulator.applied_torque_nm == 0.0
     # a command that arrives while armed does reach the bus
     rig.arm(0.8)

@@ -75,7 +75,9 @@ def test_options_become_node_parameters() -> None:
     # the first command starts from the plant's operating-point torque (no road load: 40 N·m)
     assert c["start_torque_source"] == "parameter"
     assert c["initial_torque_nm"] == pytest.approx(40.0, abs=1e-9)
-    assert r["bag_path"] == "/tmp/x" and "/clock" not in r.get("topics", ["/clock"])[:0]
+    # the launcher sets the bag only: the recorder's own default (every contract topic, /clock
+    # included) decides what is recorded
+    assert r["bag_path"] == "/tmp/x" and "topics" not in r
     rt = run_options(RunOptions(scenario="steady_3000rpm_40Nm", mode="realtime",
                                 duration_s=1.5), prof)
     assert "recorder_node" not in rt and rt["plant_node"]["duration_s"] == 1.5

@@ -151,7 +151,8 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     js = data["/ieds/drivetrain/joint_states"]
     st = np.array([s for s, _ in js])
     te = np.array([m.effort[0] for _, m in js])
-    wall0 = st[0] - 0          # stamps are wall time; map steady -> stamp via the event stamp
+    # real time: stamps are wall time (not sim time); steady -> stamp via the event's stamp
+    assert st[0] > 1000 * 10**9
     ev_stamp = next(s for s, arr in data["/diagnostics"] for x in arr.status
                     if any(k.key == "event_steady_ns" and int(k.value) == ev_ns
                            for k in x.values))
@@ -159,10 +160,6 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     ts = smooth(te)                                  # ts[i] = mean of te[i:i + SMOOTH]
     assert ts[i_ev - 10] == pytest.approx(20.0, abs=2.0)
     assert np.all(np.abs(ts[i_ev + 100:i_ev + 800]) < 1.0), ts[i_ev + 90:i_ev + 110]
-    fault_diag = [{x.key: x.value for x in d.values} for s, arr in data["/diagnostics"]
-                  for d in arr.status if d.name == "ieds/plant_node"]
-    assert any(d.get("state") == "fault" and float(d["applied_torque_nm"]) == 0.0
-               for d in fault_diag) or True
     # ... and returns without a jump when the controller is back
     resumed = [e for e in events if e[1]["event"] == "resumed" and e[0] > back_ns]
     done = [e for e in events if e[1]["event"] == "resume_done" and e[0] > back_ns]
@@ -171,6 +168,13 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
                    if any(k.key == "event_steady_ns" and int(k.value) == resumed[0][0]
                           for k in x.values))
     assert r_stamp > ev_stamp
+    # while the controller is dead the plant reports the fault in /diagnostics (1 Hz), and once
+    # the 20 N·m ramp is done (50 ms at 400 N·m/s, 100 ms allowed) with no torque applied
+    fault_diag = [(s, {x.key: x.value for x in d.values}) for s, arr in data["/diagnostics"]
+                  for d in arr.status if d.name == "ieds/plant_node"]
+    dead = [(s, d) for s, d in fault_diag if ev_stamp + 100_000_000 < s < r_stamp]
+    assert dead and all(d.get("state") == "fault" and float(d["applied_torque_nm"]) == 0.0
+                        for _, d in dead), dead
     done_kv = done[0][1]
     plant_step = float(done_kv["fault_max_step_nm"])
     d_stamp = next(s for s, arr in data["/diagnostics"] for x in arr.status
@@ -193,7 +197,6 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     # which is why the plant ramps to the command instead of jumping to it)
     tq = data["/ieds/command/motor_torque"]
     assert any(s >= r_stamp - 5_000_000 for s, _ in tq)
-    assert wall0 > 0
     rep = json.loads((bag / "recorder.json").read_text())
     assert rep["write_dropped"] == 0
 

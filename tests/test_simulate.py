@@ -38,12 +38,19 @@ def test_steady_run_holds_speed_and_torque(paper, steady_runs):
         assert run.i_abc_full.shape == (len(run.t_s) * 40, 3)
 
 
-def test_uncontrolled_spectrum_matches_paper(paper, steady_runs):
+def test_calibration_regression_uncontrolled_spectrum_in_the_closed_loop(paper, steady_runs):
+    """A calibration regression, not agreement: psi5/psi7 are fitted to the paper's 5th/7th."""
     scn, runs = steady_runs
     m = run_metrics(runs["none"], scn, paper)
     assert abs(m["thd_pct"] - 8.693) < 1.5
     assert abs(m["harmonic_5_pct"] - 8.28) < 1.5
     assert abs(m["harmonic_7_pct"] - 1.68) < 0.7
+
+
+def test_uncontrolled_torque_fluctuation_agrees_with_the_paper(paper, steady_runs):
+    """A prediction (nothing is fitted to it): the paper's 3.11 % within 1 point."""
+    scn, runs = steady_runs
+    m = run_metrics(runs["none"], scn, paper)
     assert abs(m["torque_fluctuation_pct"] - 3.11) < 1.0
 
 
@@ -74,3 +81,19 @@ def test_bad_controller_mode_is_a_clear_error():
          "--controller", "pid"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 1
     assert "'pid'" in out.stderr and "pd-hci" in out.stderr
+
+
+@pytest.mark.slow
+def test_pd_hci_against_none_on_the_load_reversal_in_the_7dof_model(paper):
+    """Efficacy in the full 7-DOF model (not only on the 2-DOF design model): on the paper's
+    load reversal, PD-HCI settles the speed and the half-shaft torque much faster than no
+    active damping and lowers the half-shaft torque peak (Section 4.1, Figure 17). Margins leave
+    room for model changes: today 1.37 s -> 0.13 s (speed), 1.18 s -> 0.11 s (torque),
+    1012 -> 533 N·m (peak)."""
+    scn = load_scenario("load_reversal")
+    m = {mode: run_metrics(run_scenario(paper, scn, mode), scn, paper)
+         for mode in ("none", "pd-hci")}
+    none, pdhci = m["none"], m["pd-hci"]
+    assert pdhci["settling_time_speed_s"] < 0.5 * none["settling_time_speed_s"], m
+    assert pdhci["settling_time_torque_s"] < 0.5 * none["settling_time_torque_s"], m
+    assert pdhci["peak_half_shaft_torque_nm"] < 0.8 * none["peak_half_shaft_torque_nm"], m

@@ -602,8 +602,9 @@ def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
         run_closed_loop("steady_3000rpm_40Nm", feedback="ideal")
 
 
-def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
-    """PD-HCI through the whole CAN path (lockstep) against the offline run, both scenarios.
+def test_pd_hci_over_the_can_loop_within_10pct_of_offline_speed_ripple_within_15pct() -> None:
+    """PD-HCI through the whole CAN path (lockstep) against the offline run, both scenarios:
+    within 10 % on torque fluctuation and THD, 15 % on the chaotic speed ripple (below).
 
     The bench emulates the road vehicle (``dyno_bench=False``: the dynamometer's road-load
     simulation, its vehicle speed in DYN_VehicleSim), which is the plant of the offline run.

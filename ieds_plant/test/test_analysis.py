@@ -55,7 +55,9 @@ def test_dof_order_defined_once():
     assert [int(d) for d in Dof] == list(range(7))
 
 
-def test_paper_natural_frequencies_vs_table4(paper):
+def test_calibration_regression_natural_frequencies_vs_table4(paper):
+    """A calibration regression, not agreement: the mesh stiffness scales of paper.yaml are
+    fitted to Table 4 (modes 4-6), so this checks that the fit still holds."""
     f = modal_analysis(paper).frequencies_hz
     assert f.shape == (6,) and np.all(np.diff(f) > 0)
     err = np.abs(_rel(f, T4))

@@ -24,8 +24,9 @@ def test_shipped_flux_harmonics_equal_the_fit():
                                atol=1e-3)
 
 
-def test_uncontrolled_spectrum_close_to_paper():
-    """THD 8.69 ± 1.5 %, 5th 8.28 ± 1.5 %, 7th 1.68 ± 0.7 % (issue 3 tolerances)."""
+def test_calibration_regression_uncontrolled_spectrum():
+    """A calibration regression, not agreement: psi5/psi7 are fitted to the paper's 5th/7th, so
+    THD 8.69 ± 1.5 %, 5th 8.28 ± 1.5 %, 7th 1.68 ± 0.7 % (issue 3 tolerances) checks the fit."""
     spec = steady_spectrum(_paper())
     assert abs(spec.thd_pct - 8.693) < 1.5
     assert abs(spec.harmonic_5_pct - 8.28) < 1.5

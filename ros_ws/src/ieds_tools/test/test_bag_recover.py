@@ -122,8 +122,11 @@ def test_cut_bag_is_detected_and_the_loss_counted_exactly(complete, tmp_path, fr
     assert "metadata.yaml missing" in h2.reason and "No metadata.yaml" in h2.describe()
     if readable and not h2.data_complete:
         assert h2.messages_lost_estimate is not None
-        # (a lower bound on the lost time is known only when the cut falls inside a chunk)
-        assert h2.seconds_lost_min is None or h2.seconds_lost_min >= 0
+        # a lower bound on the lost time is known only when the cut falls inside a chunk; when
+        # it is, it bounds the true loss (known here from the complete bag) from below
+        if h2.seconds_lost_min is not None:
+            true_lost_s = (ends[-1][1] - max(e[1] for e in readable)) / 1e9
+            assert 0.0 <= h2.seconds_lost_min <= true_lost_s + 1e-9
 
 
 def test_cut_in_the_summary_loses_no_message(complete, tmp_path):
