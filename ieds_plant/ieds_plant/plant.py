@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -27,6 +28,15 @@ from ieds_plant.params import GearStageParams, PlantParams
 
 #: Samples of the tabulated mesh stiffness and error over one mesh period.
 MESH_TABLE_SAMPLES = 1024
+
+
+class KernelArrays(NamedTuple):
+    """The packed arrays of :mod:`ieds_plant.core` (see :meth:`Plant.kernel`)."""
+
+    p: np.ndarray       # parameter vector (``core.P_*``)
+    t1: np.ndarray      # stage-1 mesh table
+    t2: np.ndarray      # stage-2 mesh table
+    z: np.ndarray       # controller / discrete state (``core.Z_*``)
 
 
 class PlantOutput:
@@ -192,6 +202,11 @@ class Plant:
     def state(self) -> np.ndarray:
         """Copy of the continuous state (``core.NY``,) in ``core`` index order."""
         return self._y.copy()
+
+    def kernel(self) -> KernelArrays:
+        """Copies of the packed arrays the compiled kernel integrates with (parameter vector,
+        mesh tables, controller state), for a reference integrator such as the benchmark's."""
+        return KernelArrays(self._p.copy(), self._t1.copy(), self._t2.copy(), self._z.copy())
 
     def set_state(self, y: np.ndarray) -> None:
         """Overwrite the continuous state (tests, replay)."""
