@@ -1,12 +1,19 @@
 """Plant benchmarks: real-time factor, and speed-up over scipy's solve_ivp at equal accuracy.
 
 Both integrate the same right-hand side (:func:`ieds_plant.core.rhs`) with the same inverter
-sampling; scipy's tolerance is tightened until its error against a fine-step reference is no
-larger than ours, and only then is it timed.
+sampling. The baseline is one ``solve_ivp`` call per loop period (1 ms), as a user of scipy would
+integrate the plant between two controller updates: the inverter's zero-order-hold voltages
+change at each of its samples inside the period, computed once per sample from the state the
+solver reaches there (kept for the solver's retries). Restarting the solver at every 25 µs
+sample would measure its call overhead, not its integration. scipy's tolerance is tightened
+until its error against a fine-step reference is no larger than ours, and only then is the
+speed-up reported; when no tolerance reaches equal accuracy the speed-up is NaN and
+``scipy_equal_accuracy`` is 0 (no ratio of unequal work is printed).
 """
 from __future__ import annotations
 
 import math
+import sys
 import time
 import warnings
 
@@ -42,33 +49,48 @@ def _scipy(params: PlantParams, n_periods: int, rtol: float) -> tuple[np.ndarray
 
     plant = Plant(params)
     plant.reset(OMEGA_3000RPM, 40.0, road_load=False)
-    p, t1, t2 = plant._p, plant._t1, plant._t2
+    k = plant.kernel()
+    p, t1, t2 = k.p, k.t1, k.t2
     y = plant.state
-    z = plant._z.copy()
+    z = k.z.copy()
     u = np.zeros(core.NU)
     u[core.U_TREF] = 40.0
     u[core.U_LOAD] = 40.0
     aux = np.zeros(9)
     ts = p[core.P_TS]
     per_period = int(round(params.solver.loop_period_s / ts))
-    holder = {"ud": 0.0, "uq": 0.0}
-
-    def f(_t: float, yy: np.ndarray) -> np.ndarray:
-        dy = np.empty(core.NY)
-        core.rhs(p, t1, t2, yy, holder["ud"], holder["uq"], 40.0, dy, aux)
-        return dy
+    period_s = per_period * ts
 
     t0 = time.perf_counter()
     t = 0.0
     for _ in range(n_periods):
         i_d, i_q, _ = core.current_reference(p, 40.0, p[core.P_PN] * y[core.W_M])
         z[core.Z_ID_REF], z[core.Z_IQ_REF] = i_d, i_q
-        for _ in range(per_period):
-            core.inverter_sample(p, y, z, u)
-            holder["ud"], holder["uq"] = z[core.Z_U_D], z[core.Z_U_Q]
-            sol = solve_ivp(f, (t, t + ts), y, method="RK45", rtol=rtol, atol=rtol * 1e-3)
-            y = sol.y[:, -1].copy()
-            t += ts
+        # inverter sample j of this period: (time its state was taken, u_d, u_q, controller
+        # state after it). A sample is taken from the earliest state the solver reaches at or
+        # past its instant, and taken again (with the later ones dropped) when a retried step
+        # comes closer to the instant, so as the steps shrink the hold converges to the state
+        # at the sample instant, as the plant's own integrator has it.
+        samples: list[tuple[float, float, float, np.ndarray]] = []
+
+        def f(tt: float, yy: np.ndarray, t_start: float = t, z0: np.ndarray = z,
+              samples: list[tuple[float, float, float, np.ndarray]] = samples) -> np.ndarray:
+            j = min(int((tt - t_start) / ts), per_period - 1)
+            if len(samples) > j and tt < samples[j][0]:
+                del samples[j:]              # a retried step came closer to sample j
+            while len(samples) <= j:
+                zz = (samples[-1][3] if samples else z0).copy()
+                core.inverter_sample(p, yy, zz, u)
+                samples.append((tt, zz[core.Z_U_D], zz[core.Z_U_Q], zz))
+            _, ud, uq, _ = samples[j]
+            dy = np.empty(core.NY)
+            core.rhs(p, t1, t2, yy, ud, uq, 40.0, dy, aux)
+            return dy
+
+        sol = solve_ivp(f, (t, t + period_s), y, method="RK45", rtol=rtol, atol=rtol * 1e-3)
+        y = sol.y[:, -1].copy()
+        z = samples[-1][3] if samples else z
+        t += period_s
     return y, time.perf_counter() - t0
 
 
@@ -93,16 +115,22 @@ def run(quick: bool = False) -> dict[str, float]:
     ref, _ = _ours(ref_params, n_cmp)
     ours, wall_ours = _ours(params, n_cmp)
     err_ours = _error(ours, ref)
-    wall_sp, err_sp, rtol_used = math.nan, math.nan, math.nan
+    wall_sp, err_sp, rtol_used, equal = math.nan, math.nan, math.nan, False
     for rtol in (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
         y_sp, wall_sp = _scipy(params, n_cmp, rtol)
         err_sp = _error(y_sp, ref)
         rtol_used = rtol
         if err_sp <= err_ours:
+            equal = True
             break
+    if not equal:
+        print(f"[bench] plant: no solve_ivp rtol down to {rtol_used:g} reached the plant's "
+              f"accuracy ({err_sp:.3g} vs {err_ours:.3g}): no speed-up reported",
+              file=sys.stderr)
     return {
         "plant_realtime_factor": rtf,
-        "plant_vs_scipy_speedup": wall_sp / wall_ours,
+        "plant_vs_scipy_speedup": wall_sp / wall_ours if equal else math.nan,
+        "scipy_equal_accuracy": float(equal),
         "plant_error_vs_fine_step": err_ours,
         "scipy_error_vs_fine_step": err_sp,
         "scipy_rtol": rtol_used,
