@@ -77,29 +77,32 @@ def _fmt(v: object, fmt: str = ".3f") -> str:
 
 
 def _scenario_section(scenario, bag_runs: dict, sim_metrics: dict, bag_metrics: dict,
-                      out: Path) -> list[str]:
+                      out: Path, offline_only: bool = False) -> list[str]:
+    """The report section of one scenario: bag and offline columns, or with ``offline_only``
+    (``--skip-ros``: no bags) the offline runs alone, labelled so."""
     from ieds_controller.paper_results import PAPER_SECTION_4_1
     from ieds_controller.plots import write_run_plots
     from ieds_tools.commands.simulate import ROWS, comparison_notes
 
     lines = [f"### {scenario.name}", "", scenario.description.strip(), ""]
-    head = "| metric | unit | " + " | ".join(f"{m} (bag)" for m in MODES) + " | " + \
-        " | ".join(f"{m} (offline)" for m in MODES) + " | paper none | paper PD-HCI |"
+    sources = [("offline", sim_metrics)] if offline_only else [("bag", bag_metrics),
+                                                                ("offline", sim_metrics)]
+    head = "| metric | unit | " + " | ".join(f"{m} ({src})" for src, _ in sources
+                                            for m in MODES) + " | paper none | paper PD-HCI |"
     lines += [head, "|" + "---|" * (head.count("|") - 1)]
     for key, label, unit, has_paper, fmt in ROWS:
-        if not any(key in bag_metrics[m] for m in MODES):
+        if not any(key in sources[0][1][m] for m in MODES):
             continue
-        cells = [_fmt(bag_metrics[m].get(key), fmt) for m in MODES]
-        cells += [_fmt(sim_metrics[m].get(key), fmt) for m in MODES]
+        cells = [_fmt(met[m].get(key), fmt) for _, met in sources for m in MODES]
         cells += [_fmt(PAPER_SECTION_4_1[p].get(key) if has_paper else None, fmt)
                   for p in ("none", "pd-hci")]
         lines.append(f"| {label.strip()} | {unit} | " + " | ".join(cells) + " |")
     lines.append("")
-    for note in comparison_notes(bag_metrics):
-        lines.append(f"- from the bags, {note}")
-    # bag vs offline agreement (the nodes run the same cores)
+    for note in comparison_notes(sources[0][1]):
+        lines.append(f"- from the {'offline runs' if offline_only else 'bags'}, {note}")
+    # bag vs offline agreement (the nodes run the same cores); none without bags
     worst = []
-    for m in MODES:
+    for m in MODES if not offline_only else ():
         for key, *_ in ROWS:
             a, b = bag_metrics[m].get(key), sim_metrics[m].get(key)
             if isinstance(a, float) and isinstance(b, float) and abs(b) > 1e-9:
@@ -132,10 +135,12 @@ def main(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         params = load_params(args.params)
-    lines += ["## 2. The paper's Section 4.1 scenarios", "",
-              "Each run: `ieds launch sim --mode lockstep` (plant node + controller node + "
-              "recorder over ROS 2), metrics computed from the recorded bag; the offline "
-              "columns run the same cores without ROS (`ieds simulate`).", ""]
+    how = ("`--skip-ros`: the offline runs only (`ieds simulate`, the nodes' cores without "
+           "ROS); no bags were recorded." if args.skip_ros else
+           "Each run: `ieds launch sim --mode lockstep` (plant node + controller node + "
+           "recorder over ROS 2), metrics computed from the recorded bag; the offline "
+           "columns run the same cores without ROS (`ieds simulate`).")
+    lines += ["## 2. The paper's Section 4.1 scenarios", "", how, ""]
     summary: dict = {}
     for i, name in enumerate(SCENARIOS):
         scenario = load_scenario(name)
@@ -151,13 +156,16 @@ def main(args: argparse.Namespace) -> int:
                                    tyre_radius_m=params.vehicle.tyre_radius_m)
             _say(f"      offline run {name} --controller {mode}")
             sim = run_scenario(params, scenario, mode)
-            if args.skip_ros:
-                run = sim
+            sim_metrics[mode] = run_metrics(sim, scenario, params)
+            if args.skip_ros:                # no bag: the plots show the offline run
+                bag_runs[mode] = sim
+                continue
             bag_runs[mode] = run
             bag_metrics[mode] = run_metrics(run, scenario, params)
-            sim_metrics[mode] = run_metrics(sim, scenario, params)
-        summary[name] = {"bag": bag_metrics, "offline": sim_metrics}
-        lines += _scenario_section(scenario, bag_runs, sim_metrics, bag_metrics, out)
+        summary[name] = ({"offline": sim_metrics} if args.skip_ros
+                         else {"bag": bag_metrics, "offline": sim_metrics})
+        lines += _scenario_section(scenario, bag_runs, sim_metrics, bag_metrics, out,
+                                   offline_only=args.skip_ros)
     lines += ["## 3. Where we differ from the paper, and why", "",
               "See `docs/results.md` for the discussion of each difference.", ""]
     (out / "README.md").write_text("\n".join(lines) + "\n")
