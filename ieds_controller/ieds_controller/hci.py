@@ -29,12 +29,13 @@ In real components (the ``"exact"`` decoupling):
     u_d5 = R i_d5 + 5 w_e L0 i_q5 - 5 w_e dL i_q7    u_q5 = R i_q5 - 5 w_e L0 i_d5 - 5 w_e dL i_d7
     u_d7 = R i_d7 - 7 w_e L0 i_q7 + 7 w_e dL i_q5    u_q7 = R i_q7 + 7 w_e L0 i_d7 + 7 w_e dL i_d5
 
-The signs of the self terms are those of DESIGN.md section 5 / the paper's eq. (19)-(20)
-(``u_d5 = Rs i_d5 + 5 w_e Lq i_q5``, ``u_q5 = Rs i_q5 - 5 w_e Ld i_d5``, ``u_d7 = Rs i_d7 -
-7 w_e Lq i_q7``, ``u_q7 = Rs i_q7 + 7 w_e Ld i_d7``), so they hold in this frame convention; the
-paper's Lq/Ld in place of L0 and the missing 5th-7th saliency coupling are the dq-frame analogy,
-exact only for Ld = Lq. ``decoupling="paper"`` uses the paper's terms, ``"exact"`` (default)
-the ones above, ``"none"`` nothing. Tested in ``test/test_hci.py`` against a dq-level simulation.
+The signs of the self terms are those of the paper's eq. (19)-(20) (docs/architecture.md,
+*Controller*: ``u_d5 = Rs i_d5 + 5 w_e Lq i_q5``, ``u_q5 = Rs i_q5 - 5 w_e Ld i_d5``, ``u_d7 = Rs
+i_d7 - 7 w_e Lq i_q7``, ``u_q7 = Rs i_q7 + 7 w_e Ld i_d7``), so they hold in this frame convention;
+the paper's Lq/Ld in place of L0 and the missing 5th-7th saliency coupling are the dq-frame
+analogy, exact only for Ld = Lq. ``decoupling="paper"`` uses the paper's terms, ``"exact"``
+(default) the ones above, ``"none"`` nothing. Tested in ``test/test_hci.py`` against a dq-level
+simulation.
 
 Regulator
 ---------

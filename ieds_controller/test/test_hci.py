@@ -169,7 +169,8 @@ def test_frame_model_matches_the_dq_equations(params) -> None:
         u5, u7 = harmonic_voltage_model(i5, i7, we, m, h)
         assert abs(u5 - u5_num) < 1e-9 * (1 + abs(u5))
         assert abs(u7 - u7_num) < 1e-9 * (1 + abs(u7))
-        # self terms: the DESIGN.md / paper signs with L0 for Lq/Ld (tested by components)
+        # self terms: the paper's signs (docs/architecture.md) with L0 for Lq/Ld (tested by
+        # components)
         l0, dl = 0.5 * (m.ld_h + m.lq_h), 0.5 * (m.ld_h - m.lq_h)
         x5, x7 = cross_coupling(i5, i7, we, m, "exact")
         assert x5.real == pytest.approx(5 * we * l0 * i5.imag - 5 * we * dl * i7.imag)

@@ -8,7 +8,7 @@ Pure functions, no state. Two flavours of every transform:
   arguments, ``math`` only, no calls to other Python functions, return floats or tuples of
   floats -- so ``numba.njit`` compiles each one unchanged (the plant core wraps them; tested).
 
-Conventions (DESIGN.md sections 4-5; the plant and the controller use exactly these):
+Conventions (docs/model.md, docs/architecture.md; the plant and the controller use exactly these):
 
 * **Clarke, amplitude-invariant**: ``alpha = (2 a - b - c)/3``, ``beta = (b - c)/sqrt(3)``, zero
   sequence ``(a + b + c)/3``. A balanced set of amplitude A gives a vector of length A.

@@ -1,6 +1,6 @@
 """2-DOF reduction of the drivetrain and the torque -> wheel-acceleration transfer function.
 
-Paper eq. (22)-(23) (DESIGN.md section 4): motor-side equivalent inertia, vehicle-side inertia,
+Paper eq. (22)-(23) (docs/model.md): motor-side equivalent inertia, vehicle-side inertia,
 series stiffness and damping, and
 
     G(s) = (b1 s + b0) / (s² + 2 xi wn s + wn²)       (motor torque -> wheel angular accel.)

@@ -3,7 +3,7 @@
 An excitation of order r (periods per motor revolution) at motor speed n [rpm] has frequency
 ``f = r n / 60`` [Hz]; it meets mode fn at the critical speed ``n* = 60 fn / r`` [rpm]. The paper
 prints ``n* = 60 fn / (r Pn)`` but its listed speeds (61.53 and 218.56 rpm for order 11) are
-60 fn / 11, so Pn drops out (DESIGN.md section 4).
+60 fn / 11, so Pn drops out (docs/model.md).
 
 Orders (all per motor revolution):
 

@@ -1,6 +1,6 @@
 """Undamped modal analysis of the 7-DOF drivetrain and the explicit mesh-stiffness calibration.
 
-Model (DESIGN.md section 4, corrected I1 equation; undamped, mean mesh stiffness, no backlash,
+Model (docs/model.md, corrected I1 equation; undamped, mean mesh stiffness, no backlash,
 no mesh error). Degrees of freedom in the order of :class:`Dof`:
 ``motor, stage1_pinion, stage1_gear, stage2_pinion, stage2_gear, wheel, vehicle``.
 

@@ -119,7 +119,8 @@ def _table(d: dict) -> str:
         row("i_a 5th harmonic [% of fundamental]", "thd_ia", "h5_pct")
         row("i_a 7th harmonic [% of fundamental]", "thd_ia", "h7_pct")
         src = m["a"].get("half_shaft_torque", {}).get("source", "")
-        lines.append(f"(fluctuations from {src}; paper: see DESIGN.md section 5)")
+        lines.append(f"(fluctuations from {src}; the paper's definitions and our differences: "
+                     f"docs/architecture.md, *Controller*, and docs/results.md)")
     return "\n".join(lines)
 
 
