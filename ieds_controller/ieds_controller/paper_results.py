@@ -1,7 +1,7 @@
 """The paper's Section 4.1 results and our metric definitions, shared by `ieds simulate` and the
 demo report (which computes them from bags), so both state the same numbers the same way.
 
-Definitions (DESIGN.md section 5; windows from the scenario files):
+Definitions (docs/architecture.md, *Controller*; windows from the scenario files):
 
 * **Half-shaft torque fluctuation** T_rip = (Tmax - Tmin)/Tavg over 2.0-2.5 s, on the full-rate
   (40 kHz) elastic half-shaft torque 2 ka (th4 - thw), total of both shafts.

@@ -1,8 +1,8 @@
 """Discrete PD pole-placement torque controller at the loop rate.
 
-Law (paper Fig. 14, DESIGN.md section 5), on the vehicle-side speed w_v of the 2-DOF model
-(the wheel speed, or the inertia-weighted wheel/vehicle speed when the vehicle speed is
-measured, see :class:`ieds_controller.pdhci.Measurement`):
+Law (paper Fig. 14; docs/architecture.md, *Controller*), on the vehicle-side speed w_v of the
+2-DOF model (the wheel speed, or the inertia-weighted wheel/vehicle speed when the vehicle speed
+is measured, see :class:`ieds_controller.pdhci.Measurement`):
 
     e     = T_target - Gain a_v                    a_v = w_v' (estimated) [rad/s²]
     T_ref = sat(T_target + Kp e + Kd e')           e' = D{T_target} - Gain j_v,  j_v = w_v''

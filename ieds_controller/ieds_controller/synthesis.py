@@ -2,7 +2,7 @@
 
 Nothing here keeps state; call again when the parameters change and the gains follow.
 
-PD pole placement (paper Section 3.2, DESIGN.md section 5)
+PD pole placement (paper Section 3.2, docs/architecture.md, *Controller*)
 -----------------------------------------------------------
 Plant (2-DOF reduction, motor torque -> wheel angular acceleration):
 ``G(s) = (b1 s + b0)/(s^2 + a1 s + a0)`` with ``a1 = 2 xi wn``, ``a0 = wn^2``.

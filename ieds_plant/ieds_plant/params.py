@@ -5,7 +5,7 @@ One source of truth: frozen dataclasses whose fields carry their unit and valid 
 file), flatten to ``section.field`` keys for ROS parameters, and refuse invalid values with a
 message naming the field and the value.
 
-Two shipped sets (DESIGN.md section 4):
+Two shipped sets (docs/model.md):
 
 * ``paper``: Table 3's base radii as printed (16.21, 49.88, 30.53, 93.78 mm). They disagree with
   the tooth counts (radius ratios 3.077 / 3.072 vs tooth ratios 3.0 / 2.833) but reproduce
@@ -175,7 +175,7 @@ class DrivetrainParams(_Validated):
 
 @dataclass(frozen=True)
 class VehicleParams(_Validated):
-    """Table 2 vehicle data and the road-load model (DESIGN.md section 4)."""
+    """Table 2 vehicle data and the road-load model (docs/model.md)."""
 
     mass_kg: float = _f(1565.0, "kg", 0.0, lo_open=True, doc="vehicle mass m")
     rolling_f: float = _f(0.013, "-", 0.0, 1.0, doc="rolling resistance coefficient f")
