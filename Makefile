@@ -43,6 +43,7 @@ bench: setup
 
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy    # pyproject [tool.mypy]: strict on the ROS-free cores
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache

@@ -101,7 +101,8 @@ class FixedLayout:
     def matches_rows(self, rows: np.ndarray) -> np.ndarray:
         """Boolean per row of ``(n, size)`` bytes: the constant bytes equal the template's."""
         mask = self.const_mask
-        return np.all(rows[:, mask] == self._u8[mask], axis=1)
+        ok: np.ndarray = np.all(rows[:, mask] == self._u8[mask], axis=1)
+        return ok
 
     def decode(self, rows: np.ndarray, name: str) -> np.ndarray:
         """Field ``name`` of every row: ``(n, count)`` (``(n,)`` int64 for ``stamp_ns``)."""
@@ -111,7 +112,8 @@ class FixedLayout:
         off, count, dtype = self.fields[name]
         itemsize = np.dtype(dtype).itemsize
         block = np.ascontiguousarray(rows[:, off:off + count * itemsize])
-        return block.view(np.dtype(dtype).newbyteorder("<")).reshape(rows.shape[0], count)
+        out: np.ndarray = block.view(np.dtype(dtype).newbyteorder("<"))
+        return out.reshape(rows.shape[0], count)
 
 
 class CdrBuffer:

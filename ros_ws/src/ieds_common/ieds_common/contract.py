@@ -165,7 +165,7 @@ def _enum_name(value: object) -> str:
     return str(getattr(value, "name", value)).lower()
 
 
-def qos_from_offers(offers: Sequence[object]) -> QosSpec | None:
+def qos_from_offers(offers: Sequence[Any]) -> QosSpec | None:
     """One profile to publish with from the offered profiles recorded in a bag.
 
     Like rosbag2's player: reliable only if every recorded publisher offered reliable,
