@@ -85,8 +85,11 @@ from ieds_bench_bridge.emulator import (
 from ieds_bench_bridge.emulator.config import FD_SAMPLES
 from ieds_bench_bridge.errors import (
     BridgeConfigError,
+    BusLoadError,
+    DbcError,
     EmulatorError,
     IedsBridgeError,
+    ProfileError,
 )
 from ieds_common import cdr, lockstep, stats
 from ieds_common import contract as C
@@ -1368,8 +1371,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bridge_node: invalid parameters: {exc}", file=sys.stderr, flush=True)
         code = EXIT_PARAMS
     except IedsBridgeError as exc:
-        kind = type(exc).__name__
-        params = kind in ("ProfileError", "BusLoadError", "DbcError")
+        params = isinstance(exc, (ProfileError, BusLoadError, DbcError))
         print(f"bridge_node: {'invalid profile' if params else 'error'}: {exc}",
               file=sys.stderr, flush=True)
         code = EXIT_PARAMS if params else EXIT_ERROR

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -168,6 +169,21 @@ def reduction_for(params: PlantParams, plant_model: str) -> Reduction2Dof:
         return Reduction2Dof.table5()
     raise ControllerConfigError(f"plant_model must be kinematic, tooth or table5, "
                                 f"got {plant_model!r}")
+
+
+class StepValues(NamedTuple):
+    """What :meth:`PdHciController.step_values` returns, one period's command in plain numbers."""
+
+    torque_ref_nm: float
+    torque_target_nm: float
+    pd_correction_nm: float
+    harmonic_v: tuple[float, float, float, float]
+    torque_saturation: int          # -1 / 0 / +1
+    speed_loop_saturated: bool
+    harmonic_saturated: bool
+    wheel_accel_rad_s2: float
+    speed_feedback_rad_s: float
+    hci_active: bool
 
 
 class PdHciController:
@@ -333,15 +349,13 @@ class PdHciController:
     def step_values(self, t_s: float, omega_m_rad_s: float, omega_wheel_rad_s: float,
                     harmonic_current, omega_e_rad_s: float, speed_ref_rad_s: float,
                     load_torque_nm: float = 0.0, i_dq_a=None,
-                    omega_vehicle_rad_s: float | None = None) -> tuple:
+                    omega_vehicle_rad_s: float | None = None) -> StepValues:
         """:meth:`step` on plain numbers, without building the dataclasses (offline runner).
 
         Inputs are not validated (the caller guarantees finite values).
 
         Returns:
-            ``(torque_ref_nm, torque_target_nm, pd_correction_nm, harmonic_v (4-tuple),
-            torque_saturation (-1/0/1), speed_loop_saturated, harmonic_saturated,
-            wheel_accel_rad_s2, speed_feedback_rad_s, hci_active)``.
+            :class:`StepValues` (a named tuple: cheap, and unpackable in the order above).
         """
         if not self._started:
             self.reset(Measurement(t_s, omega_m_rad_s, omega_wheel_rad_s, harmonic_current,
@@ -360,5 +374,5 @@ class PdHciController:
             hv, hsat, hon = ho.harmonic_v, ho.saturated, ho.active
         else:
             hv, hsat, hon = _ZERO4, False, False
-        return (pdo.torque_ref_nm, sp.torque_target_nm, pdo.correction_nm, hv, pdo.saturation,
-                sp.saturated, hsat, pdo.wheel_accel_rad_s2, fb, hon)
+        return StepValues(pdo.torque_ref_nm, sp.torque_target_nm, pdo.correction_nm, hv,
+                          pdo.saturation, sp.saturated, hsat, pdo.wheel_accel_rad_s2, fb, hon)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 import numpy as np
@@ -21,12 +21,15 @@ from ieds_bench_bridge.emulator.emulator import BenchEmulator
 from ieds_bench_bridge.errors import EmulatorError
 from ieds_plant.params import PlantParams, load_params
 
+if TYPE_CHECKING:                     # the controller is imported when the loop runs
+    from ieds_controller.pdhci import StepValues
+
 
 class PeriodRecorder(Protocol):
     """What :func:`run_closed_loop` hands every period to (e.g. a reference bag writer)."""
 
-    def period(self, stamp: int, core: Any, out_c: Any, ref: float, load: float, now_s: float,
-               plant_t_s: float) -> None: ...
+    def period(self, stamp: int, core: Any, out_c: StepValues, ref: float, load: float,
+               now_s: float, plant_t_s: float) -> None: ...
 
     def close(self) -> None: ...
 
@@ -153,8 +156,8 @@ def run_closed_loop(
                 ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, i_dq,
                                        omega_vehicle_rad_s=wv), torque_nm=t_motor)
             out_c = ctrl.step_values(t, wm, ww, hc, we, ref, load, i_dq, wv)
-            saturated += int(bool(out_c[4]))
-            queue.append((out_c[0], tuple(out_c[3])))
+            saturated += int(bool(out_c.torque_saturation))
+            queue.append((out_c.torque_ref_nm, tuple(out_c.harmonic_v)))
             torque, hv = queue.pop(0) if len(queue) > delay_periods else (t_motor, (0.0,) * 4)
             core.on_command(torque, hv, now[0])
             core.on_load_torque(load, now[0])
@@ -163,7 +166,8 @@ def run_closed_loop(
             fd = core.latest("MC_PhaseCurrentFD")
             if fd is not None:
                 ia.append(np.array([fd[f"i_a_{j}_a"] for j in range(10)]))
-            ts[k], w_m[k], t_hs[k], t_ref[k] = emu.plant_time_s, wm, js.effort[5], out_c[0]
+            ts[k], w_m[k], t_hs[k] = emu.plant_time_s, wm, js.effort[5]
+            t_ref[k] = out_c.torque_ref_nm
             if bag is not None:
                 bag.period(epoch_ns + int(round(k * period * 1e9)), core, out_c, ref, load,
                            now[0], emu.plant_time_s)

@@ -11,6 +11,7 @@ from typing import Any
 from ieds_bench_bridge.emulator import BenchEmulator
 from ieds_bench_bridge.emulator.config import FD_SAMPLES
 from ieds_bench_bridge.errors import EmulatorError
+from ieds_controller.pdhci import StepValues
 from ieds_plant.params import PlantParams, load_params
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.writer import BagWriter
@@ -52,7 +53,7 @@ class ReferenceBagWriter:
         self.last_load: float | None = None
         self.next_diag = 0.0
 
-    def period(self, stamp: int, core: Any, out_c: tuple, ref: float, load: float,
+    def period(self, stamp: int, core: Any, out_c: StepValues, ref: float, load: float,
                now_s: float, plant_t_s: float) -> None:
         T, w, want = self.T, self.writer, self.want
         if any(core.latest(n) is None for n in ("MC_Feedback1", "DYN_Feedback", "DYN_Status")):
@@ -91,10 +92,11 @@ class ReferenceBagWriter:
             w.write(T.SPEED_REFERENCE, stamp, T.vector3_stamped(stamp, ref, load))
         if T.HARMONIC_VOLTAGE in want:
             w.write(T.HARMONIC_VOLTAGE, stamp, T.joint_state_msg(
-                stamp, ("d5", "q5", "d7", "q7"), out_c[3]))
+                stamp, ("d5", "q5", "d7", "q7"), out_c.harmonic_v))
         if T.MOTOR_TORQUE in want:
-            w.write(T.MOTOR_TORQUE, stamp, T.wrench_stamped(stamp, (out_c[1], out_c[2], load),
-                                                            (0.0, 0.0, out_c[0])))
+            force = (out_c.torque_target_nm, out_c.pd_correction_nm, load)
+            w.write(T.MOTOR_TORQUE, stamp,
+                    T.wrench_stamped(stamp, force, (0.0, 0.0, out_c.torque_ref_nm)))
         if now_s >= self.next_diag and T.DIAGNOSTICS in want:
             self.next_diag = now_s + 1.0
             d = core.diagnostics(now_s)

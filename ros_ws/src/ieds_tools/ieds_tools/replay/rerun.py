@@ -547,8 +547,9 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
         if k == 0:
             ctrl.reset(Measurement(*args, i_dq), torque_nm=float(te[k]))
         out = ctrl.step_values(*args, i_dq)
-        rerun[k, 0], rerun[k, 1], rerun[k, 2] = out[0], out[1], out[2]
-        rerun[k, 3:] = out[3]
+        rerun[k, 0], rerun[k, 1], rerun[k, 2] = (out.torque_ref_nm, out.torque_target_nm,
+                                                 out.pd_correction_nm)
+        rerun[k, 3:] = out.harmonic_v
     wall = time.perf_counter() - t_start
     # comparison
     t0_axis = time_origin_ns(int(sj[0]))
