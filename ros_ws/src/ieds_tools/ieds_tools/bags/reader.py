@@ -415,6 +415,18 @@ def _make_block(topic: str, msgtype: str, logs: list[int], datas: list[bytes]) -
 
 _U64 = np.dtype("<u8")
 
+# MCAP byte layout (https://mcap.dev/spec) used by the block reader:
+U64 = 8
+#: a record's opcode (1 byte) and length (uint64)
+RECORD_HEADER = 1 + U64
+#: Chunk: message start time, end time, uncompressed size (uint64 each), uncompressed CRC
+#: (uint32) -- then the compression string and the records' length
+CHUNK_FIXED = 3 * U64 + 4
+#: MessageIndex: channel id (uint16) -- then the uint32 byte length of its (time, offset) pairs
+INDEX_CHANNEL = 2
+#: Message: channel id (uint16), sequence (uint32), log time, publish time (uint64 each)
+MESSAGE_FIXED = 2 + 4 + 2 * U64
+
 
 def _indexed_blocks(
     path: Path, names: set[str], start_ns: int | None, stop_ns: int | None
@@ -442,16 +454,16 @@ def _indexed_blocks(
             cids = [cid for cid in wanted if cid in ci.message_index_offsets]
             if not cids:
                 continue
-            f.seek(ci.chunk_start_offset + 9 + 28)
-            (clen,) = struct.unpack("<I", f.read(4))
-            f.seek(clen + 8, 1)
+            f.seek(ci.chunk_start_offset + RECORD_HEADER + CHUNK_FIXED)
+            (clen,) = struct.unpack("<I", f.read(4))     # compression string length
+            f.seek(clen + U64, 1)                          # the string, records length
             data = f.read(ci.compressed_size)
             data = _full_decompress(data, ci.compression, ci.uncompressed_size)
             buf = np.frombuffer(data, dtype=np.uint8)
             for cid in cids:
                 f.seek(ci.message_index_offsets[cid])
-                head = f.read(1 + 8 + 2 + 4)
-                (nbytes,) = struct.unpack_from("<I", head, 11)
+                head = f.read(RECORD_HEADER + INDEX_CHANNEL + 4)
+                (nbytes,) = struct.unpack_from("<I", head, RECORD_HEADER + INDEX_CHANNEL)
                 pairs = np.frombuffer(f.read(nbytes), dtype=_U64).reshape(-1, 2)
                 if pairs.size == 0:
                     continue
@@ -463,9 +475,9 @@ def _indexed_blocks(
                     continue
                 order = np.argsort(log, kind="stable")
                 log, off = log[order], off[order]
-                lens = buf[off[:, None] + 1 + np.arange(8)].copy().view(_U64).reshape(-1)
-                dlen = lens.astype(np.int64) - 22
-                start = off + 9 + 22
+                lens = buf[off[:, None] + 1 + np.arange(U64)].copy().view(_U64).reshape(-1)
+                dlen = lens.astype(np.int64) - MESSAGE_FIXED
+                start = off + RECORD_HEADER + MESSAGE_FIXED
                 if np.all(dlen == dlen[0]):
                     rows = buf[start[:, None] + np.arange(int(dlen[0]))]
                     yield RawBlock(wanted[cid].topic, types[cid], log, rows=rows)
