@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ieds_bench_bridge.launch import (
+from ieds_tools.launch import (
     LaunchError,
     RunOptions,
     load_profile,
@@ -75,7 +75,9 @@ def test_options_become_node_parameters() -> None:
     # the first command starts from the plant's operating-point torque (no road load: 40 N·m)
     assert c["start_torque_source"] == "parameter"
     assert c["initial_torque_nm"] == pytest.approx(40.0, abs=1e-9)
-    assert r["bag_path"] == "/tmp/x" and "/clock" not in r.get("topics", ["/clock"])[:0]
+    # the launcher sets the bag only: the recorder's own default (every contract topic, /clock
+    # included) decides what is recorded
+    assert r["bag_path"] == "/tmp/x" and "topics" not in r
     rt = run_options(RunOptions(scenario="steady_3000rpm_40Nm", mode="realtime",
                                 duration_s=1.5), prof)
     assert "recorder_node" not in rt and rt["plant_node"]["duration_s"] == 1.5
@@ -93,7 +95,7 @@ def test_options_become_node_parameters() -> None:
 
 
 def test_cpu_pins_put_the_loop_ends_on_cpus_of_their_own(tmp_path, monkeypatch) -> None:
-    from ieds_bench_bridge.launch import Launcher
+    from ieds_tools.launch import Launcher
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3, 1, 6})
     prof = load_profile("sim")
@@ -117,7 +119,7 @@ def test_cpu_pins_put_the_loop_ends_on_cpus_of_their_own(tmp_path, monkeypatch) 
 
 
 def test_apply_cpu_affinity_pins_or_warns(capsys) -> None:
-    from ieds_plant.ros_common import apply_cpu_affinity
+    from ieds_common.environment import apply_cpu_affinity
 
     before = os.sched_getaffinity(0)
     try:
@@ -204,12 +206,17 @@ def test_bringup_package_is_complete() -> None:
     assert (BRINGUP / "resource" / "ieds_bringup").is_file()
     xml = (BRINGUP / "package.xml").read_text()
     assert "<name>ieds_bringup</name>" in xml and "ament_python" in xml
-    for dep in ("launch_ros", "ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+    for dep in ("launch_ros", "ieds_plant", "ieds_controller", "ieds_bench_bridge",
+                "ieds_tools"):
         assert f"<exec_depend>{dep}</exec_depend>" in xml
     setup = (BRINGUP / "setup.py").read_text()
     assert "launch/*.launch.py" in setup and "resource/" in setup
-    for pkg in ("ieds_plant", "ieds_controller", "ieds_bench_bridge"):
+    # every package is registered in the colcon workspace (the base and tools packages live
+    # there; the others are linked)
+    for pkg in ("ieds_common", "ieds_plant", "ieds_controller", "ieds_bench_bridge",
+                "ieds_tools"):
         assert (ROOT / "ros_ws" / "src" / pkg / "package.xml").is_file()
+        assert (ROOT / "ros_ws" / "src" / pkg / "resource" / pkg).is_file()
 
 
 # --- parameters on the running nodes ------------------------------------------------------------
@@ -225,10 +232,10 @@ NODES_IN_PROCESS = r'''
 import json, sys
 import rclpy
 from rclpy.parameter import Parameter
-from ieds_plant import ros_common as rc
+from ieds_common import node as rn
 from ieds_plant.plant_node import PlantNode
 from ieds_controller.controller_node import ControllerNode
-from ieds_bench_bridge.launch import load_profile, resolve_param_file
+from ieds_tools.launch import load_profile, resolve_param_file
 import yaml
 
 def flat(d, pre=""):
@@ -242,8 +249,8 @@ prof = load_profile("sim")
 for name, cls in (("plant_node", PlantNode), ("controller_node", ControllerNode)):
     files = [resolve_param_file(r) for r in prof.node(name).parameters]
     args = ["x", "--ros-args"] + sum((["--params-file", str(f)] for f in files), [])
-    rc.init_ros(args)
-    node = cls(rc.StopFlag())
+    rn.init_ros(args)
+    node = cls(rn.StopFlag())
     keys = set()
     for f in files:
         keys |= set(flat(yaml.safe_load(f.read_text())["/" + name]["ros__parameters"]))

@@ -100,7 +100,7 @@ def test_hci_lowers_thd(paper, steady_runs):
 
 def test_cli_json_contract(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+        [sys.executable, "-m", "ieds_tools.cli", "simulate", "steady_3000rpm_40Nm",
          "--controller", "pd-hci", "--json", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300, check=True)
     obj = json.loads(out.stdout)
@@ -113,7 +113,23 @@ def test_cli_json_contract(tmp_path):
 
 def test_bad_controller_mode_is_a_clear_error():
     out = subprocess.run(
-        [sys.executable, "-m", "ieds_bench_bridge.cli", "simulate", "steady_3000rpm_40Nm",
+        [sys.executable, "-m", "ieds_tools.cli", "simulate", "steady_3000rpm_40Nm",
          "--controller", "pid"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 1
     assert "'pid'" in out.stderr and "pd-hci" in out.stderr
+
+
+@pytest.mark.slow
+def test_pd_hci_against_none_on_the_load_reversal_in_the_7dof_model(paper):
+    """Efficacy in the full 7-DOF model (not only on the 2-DOF design model): on the paper's
+    load reversal, PD-HCI settles the speed and the half-shaft torque much faster than no
+    active damping and lowers the half-shaft torque peak (Section 4.1, Figure 17). Margins leave
+    room for model changes: today 1.37 s -> 0.13 s (speed), 1.18 s -> 0.11 s (torque),
+    1012 -> 533 N·m (peak)."""
+    scn = load_scenario("load_reversal")
+    m = {mode: run_metrics(run_scenario(paper, scn, mode), scn, paper)
+         for mode in ("none", "pd-hci")}
+    none, pdhci = m["none"], m["pd-hci"]
+    assert pdhci["settling_time_speed_s"] < 0.5 * none["settling_time_speed_s"], m
+    assert pdhci["settling_time_torque_s"] < 0.5 * none["settling_time_torque_s"], m
+    assert pdhci["peak_half_shaft_torque_nm"] < 0.8 * none["peak_half_shaft_torque_nm"], m

@@ -384,12 +384,18 @@ def test_bus_off_silences_the_bench_and_reports_like_socketcan(bench) -> None:
     assert emu.status()["mc_state"] == "RUNNING"
 
 
-def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
+def _faulted(bench, fault: str, periods: int):
+    """Run a fresh emulator 5 periods, inject ``fault``, run ``periods`` more: (host, frames)."""
     _, host, make = bench
     emu = make()
     t, _ = _run(emu, host, 10.0, 5)
-    emu.set_fault("frozen_feedback")
-    _, frames = _run(emu, host, t, 10)
+    emu.set_fault(fault)
+    _, frames = _run(emu, host, t, periods)
+    return host, frames
+
+
+def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
+    host, frames = _faulted(bench, "frozen_feedback", 10)
     reps = [d for _, d in frames if isinstance(d, Rejection)]
     assert reps and all(d.reason is RejectReason.REPEATED_COUNTER for d in reps)
     assert not [d for _, d in frames if isinstance(d, DecodedFrame) and d.name in (
@@ -398,11 +404,7 @@ def test_frozen_feedback_repeats_counter_and_is_rejected(bench) -> None:
 
 @pytest.mark.parametrize("fault", ["mc_silent", "dyn_silent", "bad_crc"])
 def test_silent_nodes_and_bad_crc(bench, fault: str) -> None:
-    _, host, make = bench
-    emu = make()
-    t, _ = _run(emu, host, 10.0, 5)
-    emu.set_fault(fault)
-    _, frames = _run(emu, host, t, 20)
+    host, frames = _faulted(bench, fault, 20)
     names = {d.name for _, d in frames if isinstance(d, DecodedFrame)}
     if fault == "mc_silent":
         assert names == {"DYN_Feedback", "DYN_VehicleSim", "DYN_Status"}
@@ -534,8 +536,8 @@ def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
 def test_cli_runs_the_emulator_for_a_duration(capsys, tmp_path) -> None:
     import json
 
-    from ieds_bench_bridge.cli import main
-    from ieds_bench_bridge.commands import bench_emulator
+    from ieds_tools.cli import main
+    from ieds_tools.commands import bench_emulator
 
     log = tmp_path / "emu.blf"
     code = main(["bench-emulator", "--profile", "bench_virtual.yaml", "--channel",
@@ -600,8 +602,9 @@ def test_closed_loop_over_the_bench_dbc_is_deterministic() -> None:
         run_closed_loop("steady_3000rpm_40Nm", feedback="ideal")
 
 
-def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
-    """PD-HCI through the whole CAN path (lockstep) against the offline run, both scenarios.
+def test_pd_hci_over_the_can_loop_within_10pct_of_offline_speed_ripple_within_15pct() -> None:
+    """PD-HCI through the whole CAN path (lockstep) against the offline run, both scenarios:
+    within 10 % on torque fluctuation and THD, 15 % on the chaotic speed ripple (below).
 
     The bench emulates the road vehicle (``dyno_bench=False``: the dynamometer's road-load
     simulation, its vehicle speed in DYN_VehicleSim), which is the plant of the offline run.
@@ -655,9 +658,9 @@ def test_pd_hci_over_the_can_loop_stays_within_10pct_of_offline() -> None:
 
 
 def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None:
-    from ieds_bench_bridge.bags.reader import BagReader
-    from ieds_bench_bridge.bags.signals import extract_signals
-    from ieds_bench_bridge.cli import main
+    from ieds_tools.bags.reader import BagReader
+    from ieds_tools.bags.signals import extract_signals
+    from ieds_tools.cli import main
 
     bags = []
     for name in ("a", "b"):

@@ -122,7 +122,8 @@ class LinearDrivetrain:
         rhs[:, :, 0] = self.b_torque
         rhs[:, :, 1:] = self.b_te + s[:, None, None] * self.b_te_rate
         theta = np.linalg.solve(dyn, rhs)
-        return (self.c_pos + s[:, None, None] * self.c_vel) @ theta
+        out: np.ndarray = (self.c_pos + s[:, None, None] * self.c_vel) @ theta
+        return out
 
 
 def _spring(a: Dof, b: Dof, ka: float = 1.0, kb: float = -1.0) -> np.ndarray:
@@ -290,7 +291,8 @@ def _discrete_wv(params: PlantParams, dt: float, f_hz: np.ndarray) -> np.ndarray
     n = ad.shape[0]
     x = np.linalg.solve(z[:, None, None] * np.eye(n) - ad, np.broadcast_to(bd, (z.size, n))
                         [..., None].astype(complex))[..., 0]
-    return (1.0 - 1.0 / z) / dt * (x @ c_th[3])
+    out: np.ndarray = (1.0 - 1.0 / z) / dt * (x @ c_th[3])
+    return out
 
 
 def open_loop(params: PlantParams, config: ControllerConfig, f_hz: np.ndarray | float, *,
@@ -310,7 +312,8 @@ def open_loop(params: PlantParams, config: ControllerConfig, f_hz: np.ndarray | 
     """
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     k = controller_response(params, config, f, motor_rpm=motor_rpm)
-    return k * _discrete_wv(params, config.loop_period_s, f)
+    out: np.ndarray = k * _discrete_wv(params, config.loop_period_s, f)
+    return out
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from ieds_controller.controller_config import (
     CONTROLLER_MODES,
     DEFAULT_CONFIG_PATH,
@@ -53,10 +55,11 @@ def _config(column: str, base: ControllerConfig) -> tuple[str, ControllerConfig]
 
 
 def ablation(params: PlantParams, columns: Sequence[str] = COLUMNS, *,
-             progress: Callable[[str], None] | None = None) -> dict[str, dict[str, dict]]:
+             progress: Callable[[str], None] | None = None
+             ) -> dict[str, dict[str, dict[str, Any]]]:
     """{scenario: {column: metrics}} for the steady state and the load reversal."""
     base = load_controller_config(DEFAULT_CONFIG_PATH)
-    out: dict[str, dict[str, dict]] = {}
+    out: dict[str, dict[str, dict[str, Any]]] = {}
     for name in ("steady_3000rpm_40Nm", "load_reversal"):
         scenario = load_scenario(name)
         runs, res = {}, {}
@@ -67,8 +70,6 @@ def ablation(params: PlantParams, columns: Sequence[str] = COLUMNS, *,
             runs[col] = run_scenario(params, scenario, mode, config=cfg)
             res[col] = run_metrics(runs[col], scenario, params)
         if "none" in runs:
-            import numpy as np
-
             ref = runs["none"].vehicle_speed_kmh
             for col in columns:
                 res[col]["vehicle_speed_max_diff_kmh"] = float(
@@ -152,7 +153,7 @@ def loop_table(params: PlantParams) -> list[str]:
 
     base = load_controller_config(DEFAULT_CONFIG_PATH)
     lines_hz = la.rotation_lines_hz(params)
-    f = [lines_hz["intermediate"], lines_hz["pinion1"]]
+    f = np.array([lines_hz["intermediate"], lines_hz["pinion1"]])
     head = ("| PD variant | gain margin [dB] | phase margin [deg] | delay margin [ms] | "
             "crossover [Hz] | torque 1x int. | torque 1x motor | motor speed 1x int. | "
             "motor speed 1x motor |")

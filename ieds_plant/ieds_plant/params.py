@@ -5,7 +5,7 @@ One source of truth: frozen dataclasses whose fields carry their unit and valid 
 file), flatten to ``section.field`` keys for ROS parameters, and refuse invalid values with a
 message naming the field and the value.
 
-Two shipped sets (DESIGN.md section 4):
+Two shipped sets (docs/model.md):
 
 * ``paper``: Table 3's base radii as printed (16.21, 49.88, 30.53, 93.78 mm). They disagree with
   the tooth counts (radius ratios 3.077 / 3.072 vs tooth ratios 3.0 / 2.833) but reproduce
@@ -22,8 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from ieds_common.paramfile import read_yaml_mapping
 from ieds_plant.errors import ParameterError, ParameterWarning
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -178,7 +177,7 @@ class DrivetrainParams(_Validated):
 
 @dataclass(frozen=True)
 class VehicleParams(_Validated):
-    """Table 2 vehicle data and the road-load model (DESIGN.md section 4)."""
+    """Table 2 vehicle data and the road-load model (docs/model.md)."""
 
     mass_kg: float = _f(1565.0, "kg", 0.0, lo_open=True, doc="vehicle mass m")
     rolling_f: float = _f(0.013, "-", 0.0, 1.0, doc="rolling resistance coefficient f")
@@ -477,16 +476,7 @@ def load_params(spec: str | Path = "paper", *, warn: bool = True) -> PlantParams
         if not path.is_file():
             raise ParameterError(f"parameter set {spec_s!r} is neither a built-in set "
                                  f"({', '.join(BUILTIN_SETS)}) nor a readable file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"{path}: invalid YAML: {exc}") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, Mapping):
-        raise ParameterError(f"{path}: top level must be a mapping of sections, got "
-                             f"{type(data).__name__}")
-    data = dict(data)
+    data = read_yaml_mapping(path, ParameterError, "parameter set")
     base_name = data.pop("base", None)
     base = None
     if base_name is not None:

@@ -16,18 +16,28 @@ Example:
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
+from ieds_common.contract import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant import core
 from ieds_plant.errors import SimulationError
 from ieds_plant.gears import mesh_damping, mesh_stiffness
-from ieds_plant.interfaces import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant.params import PlantParams
 from ieds_plant.transmission_error import te_spectrum, te_table, te_value
 
 #: Rows of the stage tables (one mesh period / one revolution each).
 MESH_TABLE_SAMPLES = 1024
+
+
+class KernelArrays(NamedTuple):
+    """The packed arrays of :mod:`ieds_plant.core` (see :meth:`Plant.kernel`)."""
+
+    p: np.ndarray       # parameter vector (``core.P_*``)
+    t1: np.ndarray      # stage-1 mesh table
+    t2: np.ndarray      # stage-2 mesh table
+    z: np.ndarray       # controller / discrete state (``core.Z_*``)
 
 
 class PlantOutput:
@@ -181,6 +191,11 @@ class Plant:
     def state(self) -> np.ndarray:
         """Copy of the continuous state (``core.NY``,) in ``core`` index order."""
         return self._y.copy()
+
+    def kernel(self) -> KernelArrays:
+        """Copies of the packed arrays the compiled kernel integrates with (parameter vector,
+        mesh tables, controller state), for a reference integrator such as the benchmark's."""
+        return KernelArrays(self._p.copy(), self._t1.copy(), self._t2.copy(), self._z.copy())
 
     def set_state(self, y: np.ndarray) -> None:
         """Overwrite the continuous state (tests, replay)."""

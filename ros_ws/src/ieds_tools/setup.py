@@ -1,0 +1,10 @@
+"""ament_python package ieds_tools: metadata in setup.cfg, colcon's data files here."""
+from glob import glob
+
+from setuptools import setup
+
+P = "ieds_tools"
+CONFIG_DIRS = ('config', 'config/profiles')  # installed to share/ieds_tools/<dir>
+setup(data_files=[("share/ament_index/resource_index/packages", ["resource/" + P]),
+                  ("share/" + P, ["package.xml"]),
+                  *[(f"share/{P}/{d}", glob(f"{P}/{d}/*.*")) for d in CONFIG_DIRS]])
