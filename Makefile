@@ -10,15 +10,17 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # ROS_DOMAIN_ID: the launcher and the test suite pick one of their own unless you export it.
 export MPLBACKEND ?= Agg
 
-.PHONY: setup demo test test-core test-ros bench lint analyze clean
+.PHONY: setup demo test test-core test-ros bench lint analyze sweep clean
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt ieds_plant/setup.py ieds_controller/setup.py ieds_bench_bridge/setup.py
+$(STAMP): requirements.txt ieds_plant/setup.py ieds_controller/setup.py ieds_bench_bridge/setup.py \
+		ros_ws/src/ieds_uq/setup.py
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps -e ieds_plant -e ieds_controller -e ieds_bench_bridge
+	$(PY) -m pip install -q --no-deps -e ros_ws/src/ieds_uq
 	touch $(STAMP)
 
 demo: setup
@@ -38,6 +40,10 @@ test-ros: setup
 
 bench: setup
 	$(IEDS) bench
+
+# The packaged UQ spec (Saltelli, 112 samples) on a local Dask cluster: bags/sweep/paper_question/
+sweep: setup
+	$(IEDS) sweep --out bags/sweep/paper_question --resume
 
 lint: setup
 	$(VENV)/bin/ruff check .
