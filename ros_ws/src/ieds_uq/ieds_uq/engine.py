@@ -61,6 +61,7 @@ class SweepResult:
         startup_s: cluster start and warm-up [s].
         compute_s: first submission to last stored batch [s].
         wall_s: the whole call [s].
+        eval_s: the samples' own time inside the tasks, summed over workers [s].
     """
 
     rows: int
@@ -76,6 +77,14 @@ class SweepResult:
     startup_s: float
     compute_s: float
     wall_s: float
+    eval_s: float = 0.0
+
+    @property
+    def overhead_pct(self) -> float:
+        """Engine cost (scheduling, transfer, Parquet) over the samples' own time [%]."""
+        if self.eval_s <= 0:
+            return math.nan
+        return 100.0 * (self.compute_s * self.workers / self.eval_s - 1.0)
 
     @property
     def samples_per_s(self) -> float:
@@ -91,6 +100,11 @@ class SweepResult:
                 "batch_size": self.batch_size, "startup_s": self.startup_s,
                 "compute_s": self.compute_s, "wall_s": self.wall_s,
                 "samples_per_s": self.samples_per_s}
+
+    @property
+    def timing(self) -> dict[str, float]:
+        """Engine overhead figures (not part of :meth:`to_dict`)."""
+        return {"eval_s": self.eval_s, "overhead_pct": self.overhead_pct}
 
 
 class Progress:
@@ -161,12 +175,20 @@ def auto_batch_size(todo: int, workers: int, cost_s: float) -> int:
     return int(min(max(lo, balance), hi))
 
 
+#: Dask settings of the sweep's workers: the statistical profiler samples every thread's stack
+#: every 10 ms and costs the GIL-bound closed loop ~10 %; the samples need no profile.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
 def start_local_cluster(workers: int):
-    """A LocalCluster of ``workers`` single-thread processes on 127.0.0.1, no dashboard."""
+    """A LocalCluster of ``workers`` single-thread processes, every socket on 127.0.0.1 (the
+    scheduler's HTTP routes on an ephemeral port), the profiler off (:data:`WORKER_CONFIG`)."""
+    import dask
     from distributed import Client, LocalCluster
 
+    dask.config.set(WORKER_CONFIG)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                           host="127.0.0.1", scheduler_port=0, dashboard_address="127.0.0.1:0",
                            silence_logs=logging.ERROR)
     return cluster, Client(cluster)
 
@@ -224,7 +246,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
         bs = batch_size or spec.batch_size or auto_batch_size(
             len(todo), nthreads, sample_cost_s(spec, ctx))
         prog = Progress(len(table), len(done), label=f"sweep {spec.name}", enabled=progress)
-        lost = _run_batches(client, ctx, table, todo, bs, store, prog, on_batch)
+        lost, eval_s = _run_batches(client, ctx, table, todo, bs, store, prog, on_batch)
         compute_s = time.perf_counter() - t_compute
         prog.update(0, final=True)
     finally:
@@ -246,13 +268,14 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
     return SweepResult(rows=rows, failed=failed, computed=len(todo) - lost, resumed=len(done),
                        lost=lost, results=results, report=rep, out_dir=out, workers=nthreads,
                        batch_size=bs, startup_s=t_compute - t_start, compute_s=compute_s,
-                       wall_s=time.perf_counter() - t_start)
+                       wall_s=time.perf_counter() - t_start, eval_s=eval_s)
 
 
 def _run_batches(client, ctx, table: SampleTable, todo: list[int], bs: int,
                  store: ResultStore, prog: Progress,
-                 on_batch: Callable[[int], None] | None) -> int:
-    """Submit the batches, store each as it completes; return the samples lost for good."""
+                 on_batch: Callable[[int], None] | None) -> tuple[int, float]:
+    """Submit the batches, store each as it completes; return the samples lost for good and
+    the samples' own time summed over the tasks."""
     from distributed import as_completed
 
     futures = []
@@ -261,7 +284,7 @@ def _run_batches(client, ctx, table: SampleTable, todo: list[int], bs: int,
         rows = [(i, int(table.seeds[i]), table.row(i)) for i in ids]
         futures.append(client.submit(evaluate_batch, ctx, rows, pure=False,
                                      key=f"sweep-{ctx['digest'][:10]}-{ids[0]}-{len(ids)}"))
-    lost = 0
+    lost, eval_s = 0, 0.0
     stored = prog.done
     for fut in as_completed(futures):
         try:
@@ -273,9 +296,10 @@ def _run_batches(client, ctx, table: SampleTable, todo: list[int], bs: int,
                   f"--resume runs them", file=sys.stderr)
             continue
         store.append(recs)
+        eval_s += sum(r.get("eval_s", 0.0) for r in recs)
         stored += len(recs)
         prog.update(len(recs), sum(r["error"] is not None for r in recs))
         fut.release()
         if on_batch is not None:
             on_batch(stored)
-    return lost
+    return lost, eval_s

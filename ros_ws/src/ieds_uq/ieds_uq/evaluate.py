@@ -231,9 +231,11 @@ def evaluate_batch(ctx: Mapping[str, Any], rows: list[tuple[int, int, dict[str, 
     """A Dask task: evaluate ``(sample_id, seed, values)`` rows into store records."""
     recs = []
     for sid, seed, values in rows:
+        t0 = time.perf_counter()
         r = evaluate_sample(ctx, values)
         recs.append({"sample_id": int(sid), "seed": int(seed), "error": r["error"],
-                     "params": dict(values), "outputs": r["outputs"]})
+                     "params": dict(values), "outputs": r["outputs"],
+                     "eval_s": time.perf_counter() - t0})   # timing: not stored
     return recs
 
 

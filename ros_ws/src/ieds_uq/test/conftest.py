@@ -1,7 +1,6 @@
 """Shared fixtures of the sweep-engine tests: short scenarios, specs, one local cluster."""
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import pytest
@@ -49,12 +48,10 @@ def write_spec():
 
 @pytest.fixture(scope="session")
 def client2():
-    """One LocalCluster of two worker processes on 127.0.0.1 for the pipeline tests."""
-    from distributed import Client, LocalCluster
+    """One local cluster of two worker processes on 127.0.0.1 for the pipeline tests."""
+    from ieds_uq.engine import start_local_cluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           scheduler_port=0, dashboard_address=None, silence_logs=logging.ERROR)
-    client = Client(cluster)
+    cluster, client = start_local_cluster(2)
     yield client
     client.close()
     cluster.close()

@@ -45,7 +45,8 @@ def _wait(cond, timeout: float, what: str) -> None:
 
 def _worker(address: str, name: str, log_dir: Path) -> subprocess.Popen:
     return _start([sys.executable, "-m", "distributed.cli.dask_worker", address,
-                   "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                   "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny",
+                   "--dashboard-address", "127.0.0.1:0",
                    "--name", name], log_dir / f"{name}.log")
 
 
@@ -58,10 +59,15 @@ def _n_workers(address: str) -> int:
 
 @pytest.fixture
 def cluster(tmp_path):
-    """Scheduler + two workers as separate processes; yields (address, workers, log dir)."""
+    """Scheduler + two workers as separate processes; yields (address, workers, log dir).
+
+    Every socket on 127.0.0.1: ``--no-dashboard`` would still open the HTTP routes on
+    0.0.0.0:8787 (scheduler) or 0.0.0.0:random (worker), ``--dashboard-address 127.0.0.1:0``
+    does not."""
     sched_file = tmp_path / "scheduler.json"
     procs = [_start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host",
-                     "127.0.0.1", "--port", "0", "--no-dashboard", "--scheduler-file",
+                     "127.0.0.1", "--port", "0", "--dashboard-address", "127.0.0.1:0",
+                     "--scheduler-file",
                      str(sched_file)], tmp_path / "scheduler.log")]
     try:
         _wait(lambda: sched_file.is_file() and sched_file.stat().st_size > 0, 60, "scheduler")
