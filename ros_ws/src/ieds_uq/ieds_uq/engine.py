@@ -117,7 +117,7 @@ class Progress:
         self.stream = stream or sys.stderr
         self.enabled = enabled
         self.t0 = time.perf_counter()
-        self._last = 0.0
+        self._last = -1.0
 
     def update(self, n: int, failed: int = 0, *, final: bool = False) -> None:
         self.done += n
@@ -168,10 +168,11 @@ def sample_cost_s(spec: SweepSpec, ctx: Mapping[str, Any]) -> float:
 
 def auto_batch_size(todo: int, workers: int, cost_s: float) -> int:
     """Samples per task: at least ``TARGET_TASK_S`` of work, at most ``MAX_TASK_S``, and
-    otherwise enough tasks for 4 per worker (load balance when a worker dies or is slow)."""
+    otherwise enough tasks for 16 per worker (load balance when a worker dies or is slow,
+    progress, and little to recompute after a kill)."""
     lo = max(1, math.ceil(TARGET_TASK_S / cost_s))
     hi = max(lo, math.floor(MAX_TASK_S / cost_s))
-    balance = math.ceil(todo / max(1, 4 * workers))
+    balance = math.ceil(todo / max(1, 16 * workers))
     return int(min(max(lo, balance), hi))
 
 
@@ -246,6 +247,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
         bs = batch_size or spec.batch_size or auto_batch_size(
             len(todo), nthreads, sample_cost_s(spec, ctx))
         prog = Progress(len(table), len(done), label=f"sweep {spec.name}", enabled=progress)
+        prog.update(0)
         lost, eval_s = _run_batches(client, ctx, table, todo, bs, store, prog, on_batch)
         compute_s = time.perf_counter() - t_compute
         prog.update(0, final=True)

@@ -48,6 +48,21 @@ def columns(table) -> tuple[list[str], list[str], dict[str, np.ndarray], np.ndar
     return ins, outs, data, ok
 
 
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Spearman rank correlation (0 for fewer than 3 points or a constant input)."""
+    if x.size < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return 0.0
+    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
+    c = float(np.corrcoef(rx, ry)[0, 1])
+    return c if math.isfinite(c) else 0.0
+
+
+def headline(o: str) -> bool:
+    """Outputs shown in the report's Sobol table (all of them are in summary.json)."""
+    return o in KEY_OUTPUTS or o in ("f2_hz", "f3_hz", "gain_margin_db", "ncrit_o11_m1_rpm") \
+        or o.rsplit("/", 1)[-1] in BEAT_METRICS + ("peak_half_shaft_torque_nm",)
+
+
 def sobol_indices(spec: SweepSpec, y: np.ndarray) -> dict[str, dict[str, float]] | None:
     """S1, S1_conf, ST, ST_conf per input of a Saltelli sweep's output (None if y has NaN)."""
     if spec.sampler != "saltelli" or not np.all(np.isfinite(y)):
@@ -117,11 +132,13 @@ def summarize(table, spec: SweepSpec) -> dict[str, Any]:
             worse = m & (data[o] >= data[base])
             region = {k[2:]: [float(data[k][worse].min()), float(data[k][worse].max())]
                       for k in ins} if worse.any() else {}
+            ratio = data[o][m] / data[base][m] if m.any() else np.array([])
+            rho = {k[2:]: spearman(data[k][m], ratio) for k in ins}
             summ["pd_hci_vs_none"][f"{parts[0]}/{parts[2]}"] = {
                 "n": int(m.sum()), "not_better": int(worse.sum()),
-                "ratio_p50": float(np.median(data[o][m] / data[base][m])) if m.any() else None,
-                "ratio_max": float(np.max(data[o][m] / data[base][m])) if m.any() else None,
-                "region": region}
+                "ratio_p50": float(np.median(ratio)) if ratio.size else None,
+                "ratio_max": float(np.max(ratio)) if ratio.size else None,
+                "region": region, "spearman": rho}
     return summ
 
 
@@ -164,11 +181,16 @@ def format_report(summ: dict[str, Any], spec: SweepSpec, plots: dict[str, str]) 
             lines.append(f"| `{o}` | {_fmt(s['min'])} | {_fmt(s['max'])} | "
                          f"{s['exceed']}/{s['n']} = {s['p']:.3f} | [{lo:.3f}, {hi:.3f}] |")
     if summ["sobol"]:
-        lines += ["", "## Sobol indices (first S1 and total ST, ± 95 % CI)", ""]
+        lines += ["", "## Sobol indices (first S1 and total ST, ± 95 % CI)", "",
+                  "Headline outputs; every output's indices are in `summary.json`. An output "
+                  "with a few outlying samples (a run that never settles) has meaningless "
+                  "indices at small N: read the intervals.", ""]
         keys = spec.keys
         lines.append("| output | " + " | ".join(f"`{k}` S1 / ST" for k in keys) + " |")
         lines.append("|---|" + "---|" * len(keys))
         for o, s in summ["sobol"].items():
+            if not headline(o):
+                continue
             cells = [f"{s[k]['S1']:.3f}±{s[k]['S1_conf']:.3f} / {s[k]['ST']:.3f}±"
                      f"{s[k]['ST_conf']:.3f}" for k in keys]
             lines.append(f"| `{o}` | " + " | ".join(cells) + " |")
@@ -176,13 +198,18 @@ def format_report(summ: dict[str, Any], spec: SweepSpec, plots: dict[str, str]) 
         lines += ["", "Sobol indices: run the spec with `sampler: saltelli`."]
     if summ["pd_hci_vs_none"]:
         lines += ["", "## Where PD-HCI stops beating uncontrolled", "",
+                  "Ratio = PD-HCI / uncontrolled of the same sample (< 1: PD-HCI better). The "
+                  "input most related to the ratio is given with its Spearman correlation; the "
+                  "region is the input box of the samples where PD-HCI is not better.", "",
                   "| scenario / metric | samples | PD-HCI not better | ratio p50 | ratio max | "
-                  "region (input ranges of those samples) |", "|---|---|---|---|---|---|"]
+                  "most related input (rho) | region of those samples |",
+                  "|---|---|---|---|---|---|---|"]
         for k, s in summ["pd_hci_vs_none"].items():
             reg = "; ".join(f"{kk} {a:.4g}..{b:.4g}" for kk, (a, b) in s["region"].items()) \
                 or "none"
+            top = max(s["spearman"].items(), key=lambda kv: abs(kv[1]), default=("-", 0.0))
             lines.append(f"| {k} | {s['n']} | {s['not_better']} | {_fmt(s['ratio_p50'])} | "
-                         f"{_fmt(s['ratio_max'])} | {reg} |")
+                         f"{_fmt(s['ratio_max'])} | `{top[0]}` ({top[1]:+.2f}) | {reg} |")
     if summ["errors"]:
         lines += ["", "## Errors of failed samples", ""] + [f"- `{e}`" for e in summ["errors"]]
     if plots:
@@ -238,26 +265,29 @@ def write_plots(table, spec: SweepSpec, out: Path, summ: dict[str, Any]) -> dict
     fk = [f"f{i}_hz" for i in (1, 2, 3) if f"f{i}_hz" in summ["outputs"]]
     if fk:
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        smax = 10000.0
-        speed = np.array([0.0, smax])
         from ieds_uq.evaluate import PAPER_ORDERS
 
+        fmax = max(summ["outputs"][k]["max"] for k in fk)
+        fmin = min(summ["outputs"][k]["min"] for k in fk)
+        smax = min(10000.0, 1.3 * 60.0 * fmax / min(PAPER_ORDERS))
+        speed = np.linspace(smax / 1000.0, smax, 400)
         for order in PAPER_ORDERS:
             ax.plot(speed, order * speed / 60.0, lw=1, label=f"order {order}")
         for k in fk:
             s = summ["outputs"][k]
-            ax.axhspan(s["min"], s["max"], alpha=0.25, color="tab:red")
-            ax.axhline(s["p50"], lw=0.6, color="tab:red")
+            ax.axhspan(s["min"], s["max"], alpha=0.35, color="tab:red")
+            ax.axhspan(s["p5"], s["p95"], alpha=0.5, color="tab:red")
             for order in PAPER_ORDERS:
                 n_lo, n_hi = 60 * s["min"] / order, 60 * s["max"] / order
                 if n_lo < smax:
-                    ax.axvspan(n_lo, min(n_hi, smax), alpha=0.15, color="tab:gray")
+                    ax.axvspan(n_lo, min(n_hi, smax), alpha=0.3, color="tab:gray")
+        ax.set_yscale("log")
         ax.set_xlim(0, smax)
-        ax.set_ylim(0, 1.2 * max(summ["outputs"][k]["max"] for k in fk))
+        ax.set_ylim(0.7 * fmin, 1.5 * fmax)
         ax.set_xlabel("motor speed [rpm]")
         ax.set_ylabel("frequency [Hz]")
-        ax.set_title("Campbell: band of modes 1-3 (red) and of their critical speeds (grey)",
-                     fontsize=8)
+        ax.set_title("Campbell: modes 1-3 over the sweep (red: min-max, dark: p5-p95) and "
+                     "their critical speeds (grey)", fontsize=8)
         ax.legend(fontsize=7)
         fig.tight_layout()
         p = out / "campbell_band.png"

@@ -152,3 +152,30 @@ def test_same_seed_same_table_for_1_2_4_workers(tmp_path, write_spec, client2, w
     a, b = read_results(two.results), read_results(other.results)
     assert a.column_names == b.column_names and a.num_rows == 24
     assert a.equals(b)
+
+
+def test_report_with_metrics_limits_and_pd_hci_region(tmp_path, write_spec, client2,
+                                                      short_scenarios):
+    spec_path = write_spec(tmp_path / "rep.yaml", {
+        "name": "rep", "scenarios": [str(short_scenarios[0])],
+        "controllers": ["none", "pd-hci"],
+        "outputs": ["modes", "critical_speeds", "control", "metrics"],
+        "sampler": {"method": "lhs", "samples": 4, "seed": 2},
+        "parameters": {"drivetrain.c_a": {"dist": "uniform", "low": 0.7, "high": 1.3,
+                                          "relative": True},
+                       "scenario.load_scale": {"dist": "uniform", "low": 0.75, "high": 1.25}},
+        "limits": {"f1_hz": {"min": 0.0}, "cl_zeta": {"min": 2.0}}})
+    res = run_sweep(load_spec(spec_path), tmp_path / "out", client=client2, progress=False)
+    text = res.report.read_text()
+    summ = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summ["limits"]["f1_hz"]["exceed"] == 0 and summ["limits"]["cl_zeta"]["exceed"] == 4
+    assert "steady_short/torque_fluctuation_pct" in summ["pd_hci_vs_none"]
+    for section in ("## Outputs", "## Limits of interest", "Where PD-HCI stops beating"):
+        assert section in text
+    for png in ("histograms", "scatter", "campbell_band", "pd_hci_region"):
+        assert (tmp_path / "out" / f"{png}.png").is_file()
+    # the load factor reached the scenario: the mean half-shaft torque follows it
+    _, cols = rows_of(res.results)
+    ratio = np.array(cols["steady_short/none/torque_mean_nm"]) / np.array(
+        cols["p.scenario.load_scale"])
+    assert np.ptp(ratio) / np.mean(ratio) < 0.01
