@@ -168,19 +168,25 @@ def margins(w: np.ndarray, loop: np.ndarray) -> dict[str, float]:
     """
     mag = np.abs(loop)
     ph = np.degrees(np.unwrap(np.angle(loop)))
+    lw, lm = np.log(w), np.log(np.maximum(mag, 1e-300))
     out = {"gain_margin_db": math.inf, "phase_margin_deg": math.inf,
            "delay_margin_ms": math.inf, "crossover_hz": math.nan}
+    # crossings located between grid points by linear interpolation in log w
     gx = np.nonzero(np.diff(np.sign(mag - 1.0)) != 0)[0]
     for k in gx:
-        lag = (ph[k] + 180.0) % 360.0             # phase left before L reaches -1 [deg]
+        f = -lm[k] / (lm[k + 1] - lm[k])
+        wc = math.exp(lw[k] + f * (lw[k + 1] - lw[k]))
+        lag = (ph[k] + f * (ph[k + 1] - ph[k]) + 180.0) % 360.0   # phase left before -1
         out["phase_margin_deg"] = min(out["phase_margin_deg"], float(min(lag, 360.0 - lag)))
-        out["delay_margin_ms"] = min(out["delay_margin_ms"],
-                                     float(math.radians(lag) / w[k] * 1e3))
-        out["crossover_hz"] = float(w[k] / (2 * math.pi))
-    wrapped = (ph + 180.0) / 360.0
-    px = np.nonzero(np.floor(wrapped[1:]) != np.floor(wrapped[:-1]))[0]
+        out["delay_margin_ms"] = min(out["delay_margin_ms"], float(math.radians(lag) / wc * 1e3))
+        out["crossover_hz"] = float(wc / (2 * math.pi))
+    turns = (ph + 180.0) / 360.0
+    px = np.nonzero(np.floor(turns[1:]) != np.floor(turns[:-1]))[0]
     for k in px:
-        out["gain_margin_db"] = min(out["gain_margin_db"], float(-20 * math.log10(mag[k])))
+        target = max(math.floor(turns[k]), math.floor(turns[k + 1]))
+        f = (target - turns[k]) / (turns[k + 1] - turns[k])
+        gm = -20.0 * (lm[k] + f * (lm[k + 1] - lm[k])) / math.log(10.0)
+        out["gain_margin_db"] = min(out["gain_margin_db"], float(gm))
     return out
 
 
