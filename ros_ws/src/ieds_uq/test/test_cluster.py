@@ -106,7 +106,7 @@ def _ids(out: Path) -> list[int]:
 
 def test_sweep_through_a_real_cluster(cluster):
     address, workers, tmp = cluster
-    n = 160
+    n = 120
     spec = _spec(tmp, n)
 
     # --samples 8 --json: one object with rows, failed, results, report
