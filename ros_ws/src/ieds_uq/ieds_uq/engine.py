@@ -176,9 +176,13 @@ def auto_batch_size(todo: int, workers: int, cost_s: float) -> int:
     return int(min(max(lo, balance), hi))
 
 
-#: Dask settings of the sweep's workers: the statistical profiler samples every thread's stack
-#: every 10 ms and costs the GIL-bound closed loop ~10 %; the samples need no profile.
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: Dask settings of the sweep's workers. The statistical profiler samples every thread's stack
+#: every 10 ms; the samples need no profile. The nanny exports MALLOC_TRIM_THRESHOLD_=65536 to
+#: its workers, which also freezes glibc's dynamic mmap threshold: every numpy temporary above
+#: 128 KiB is then mmapped and faulted in anew, and a closed-loop sample runs ~30 % slower than
+#: in a plain process (measured here: 1.11 s -> 1.48 s for the same 8 samples). None unsets it.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                 "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 def start_local_cluster(workers: int):
