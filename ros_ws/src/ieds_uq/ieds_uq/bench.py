@@ -30,11 +30,12 @@ SPEC = {
 def run(quick: bool = False) -> dict[str, float]:
     """Return the ``sweep_*`` keys (rates in samples/s, overhead in %, start-up in s).
 
-    The machine is shared, so the bare loop and the 1-worker sweep alternate and the best of
-    each is kept (2 rounds, 1 with ``quick``). ``sweep_overhead_per_sample_pct`` compares the
-    1-worker sweep with the bare loop; ``sweep_overhead_in_tasks_pct`` compares it with the
-    samples' own time measured inside the tasks (the engine's cost alone: scheduling,
-    transfer, Parquet), which the load of other processes on the machine does not bias.
+    The machine is shared, so the bare loop, the 1-worker and the 2-worker sweep take turns
+    within each round (3 rounds, 1 with ``quick``; both clusters started first) and the best of
+    each is kept. ``sweep_overhead_per_sample_pct`` compares the 1-worker sweep with the bare
+    loop; ``sweep_overhead_in_tasks_pct`` compares it with the samples' own time measured
+    inside the tasks (the engine's cost alone: scheduling, transfer, Parquet), which the load of
+    other processes on the machine biases much less.
     """
     from ieds_uq.engine import start_local_cluster
 
@@ -42,37 +43,38 @@ def run(quick: bool = False) -> dict[str, float]:
     ctx = make_context(spec)
     table = sample_table(spec)
     warm_up(ctx)
-    rounds = 1 if quick else 2
-    bare, one, one_task, rates, startup = [], [], [], {}, {}
-    with tempfile.TemporaryDirectory(prefix="ieds_uq_bench_") as tmp:
+    rounds = 1 if quick else 3
+    bare, compute, in_tasks, startup = [], {1: [], 2: []}, [], {}
+    clusters = {}
+    try:
         for n in (1, 2):
             t0 = time.perf_counter()
-            cluster, client = start_local_cluster(n)
+            clusters[n] = start_local_cluster(n)
+            clusters[n][1].run(warm_up, ctx)
             startup[n] = time.perf_counter() - t0
-            try:
-                best = 0.0
-                for r in range(rounds):
-                    if n == 1:
-                        t0 = time.perf_counter()
-                        for i in range(len(table)):
-                            evaluate_sample(ctx, table.row(i))
-                        bare.append(time.perf_counter() - t0)
-                    res = run_sweep(spec, Path(tmp) / f"w{n}_{r}", client=client,
+        with tempfile.TemporaryDirectory(prefix="ieds_uq_bench_") as tmp:
+            for r in range(rounds):
+                t0 = time.perf_counter()
+                for i in range(len(table)):
+                    evaluate_sample(ctx, table.row(i))
+                bare.append(time.perf_counter() - t0)
+                for n in (1, 2):
+                    res = run_sweep(spec, Path(tmp) / f"w{n}_{r}", client=clusters[n][1],
                                     progress=False, report=False)
-                    best = max(best, res.samples_per_s)
+                    compute[n].append(res.compute_s)
                     if n == 1:
-                        one.append(res.compute_s)
-                        one_task.append(res.overhead_pct)
-                rates[n] = best
-            finally:
-                client.close()
-                cluster.close()
+                        in_tasks.append(res.overhead_pct)
+    finally:
+        for cluster, client in clusters.values():
+            client.close()
+            cluster.close()
+    rate = {n: len(table) / min(compute[n]) for n in (1, 2)}
     return {
         "sweep_bare_loop_samples_per_s": len(table) / min(bare),
-        "sweep_samples_per_s_1_worker": rates[1],
-        "sweep_samples_per_s_2_workers": rates[2],
-        "sweep_scaling_2_workers": rates[2] / rates[1],
-        "sweep_overhead_per_sample_pct": 100.0 * (min(one) / min(bare) - 1.0),
-        "sweep_overhead_in_tasks_pct": min(one_task),
+        "sweep_samples_per_s_1_worker": rate[1],
+        "sweep_samples_per_s_2_workers": rate[2],
+        "sweep_scaling_2_workers": rate[2] / rate[1],
+        "sweep_overhead_per_sample_pct": 100.0 * (min(compute[1]) / min(bare) - 1.0),
+        "sweep_overhead_in_tasks_pct": min(in_tasks),
         "sweep_cluster_startup_s": startup[2],
     }
