@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ieds_uq.errors import SweepError
+from ieds_uq.errors import StoreError, SweepError
 from ieds_uq.evaluate import evaluate_batch, warm_up
 from ieds_uq.samplers import SampleTable, sample_table
 from ieds_uq.spec import SweepSpec
@@ -244,7 +244,11 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
             n = workers or os.cpu_count() or 1
             cluster, client = start_local_cluster(n)
     try:
-        nthreads = sum(client.nthreads().values()) or 1
+        nthreads = sum(client.nthreads().values())
+        if nthreads == 0:
+            print("sweep: the cluster has no workers yet; the tasks wait for them",
+                  file=sys.stderr)
+            nthreads = 1
         if todo:
             client.run(warm_up, ctx)
         t_compute = time.perf_counter()
@@ -260,7 +264,10 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, workers: int | None = Non
             client.close()
             if cluster is not None:
                 cluster.close()
-    rows_table = store.read() if (done or todo) else None
+    try:
+        rows_table = store.read()
+    except StoreError:                       # nothing stored at all (every task lost)
+        rows_table = None
     rows = rows_table.num_rows if rows_table is not None else 0
     failed = int(rows_table.column("error").is_valid().to_numpy(zero_copy_only=False).sum()) \
         if rows_table is not None else 0

@@ -29,7 +29,7 @@ def test_zero_variance_sweep_equals_ieds_simulate(tmp_path, write_spec, client2,
     # `ieds simulate` as a user runs it: its own process, the plant kernels from the numba
     # cache like the workers (a process that compiled them itself differs by ~1e-11: fastmath)
     spec_path = write_spec(tmp_path / "zero.yaml", {
-        "name": "zero", "scenarios": [str(p) for p in short_scenarios],
+        "name": "zero", "scenarios": [str(short_scenarios[1])],   # steady + reversal metrics
         "controllers": ["none", "pd-hci"], "outputs": ["metrics"],
         "sampler": {"method": "mc", "samples": 2, "seed": 5},
         "parameters": {"drivetrain.k_a": {"dist": "normal", "mean": 1.0, "sd": 0.0,
@@ -40,7 +40,7 @@ def test_zero_variance_sweep_equals_ieds_simulate(tmp_path, write_spec, client2,
     assert res.rows == 2
     _, cols = rows_of(res.results)
     compared = 0
-    for sc in short_scenarios:
+    for sc in short_scenarios[1:]:
         proc = subprocess.run([sys.executable, "-m", "ieds_bench_bridge.cli", "simulate",
                                str(sc), "--controller", "none", "pd-hci", "--json"],
                               capture_output=True, text=True, timeout=120, check=True)
@@ -55,6 +55,8 @@ def test_zero_variance_sweep_equals_ieds_simulate(tmp_path, write_spec, client2,
                         isinstance(val, float) and math.isnan(val) and math.isnan(v)), col
                 compared += 1
     assert compared >= 20
+    assert any(k.endswith('/pd-hci/thd_pct') for k in cols)
+    assert any(k.endswith('/none/settling_time_torque_s') for k in cols)
 
 
 def test_mode1_frequency_follows_the_square_root_law(tmp_path, write_spec, client2):
