@@ -181,3 +181,32 @@ def test_report_with_metrics_limits_and_pd_hci_region(tmp_path, write_spec, clie
     ratio = np.array(cols["steady_short/none/torque_mean_nm"]) / np.array(
         cols["p.scenario.load_scale"])
     assert np.ptp(ratio) / np.mean(ratio) < 0.01
+
+
+def _numba_cache_stats() -> tuple[int, int]:
+    """(signatures loaded from the cache, signatures compiled here) of the plant kernels."""
+    from ieds_plant import core
+
+    kernels = [getattr(core, n) for n in dir(core) if hasattr(getattr(core, n), "stats")]
+    return (sum(len(f.stats.cache_hits) for f in kernels),
+            sum(len(f.stats.cache_misses) for f in kernels))
+
+
+def test_workers_load_the_plant_kernels_from_the_shared_numba_cache(client2, short_scenarios):
+    from ieds_uq.engine import make_context
+    from ieds_uq.evaluate import warm_up
+    from ieds_uq.spec import spec_from_dict
+
+    spec = spec_from_dict({"scenarios": [str(short_scenarios[0])], "outputs": ["metrics"],
+                           "controllers": ["pd-hci"]}, source="cache.yaml")
+    ctx = make_context(spec)
+    warm_up(ctx)                          # the client, as run_sweep does before submitting
+    for hits, misses in client2.run(warm_up_and_stats, ctx).values():
+        assert hits > 0 and misses == 0
+
+
+def warm_up_and_stats(ctx) -> tuple[int, int]:
+    from ieds_uq.evaluate import warm_up
+
+    warm_up(ctx)
+    return _numba_cache_stats()
