@@ -10,11 +10,12 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # ROS_DOMAIN_ID: the launcher and the test suite pick one of their own unless you export it.
 export MPLBACKEND ?= Agg
 
-.PHONY: setup demo test test-core test-ros bench lint analyze clean
+.PHONY: setup demo test test-core test-ros bench lint analyze sweep clean
 
 setup: $(STAMP)
 
-PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge ros_ws/src/ieds_tools
+PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge ros_ws/src/ieds_tools \
+	ros_ws/src/ieds_uq
 
 $(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES))
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +41,10 @@ test-ros: setup
 
 bench: setup
 	$(IEDS) bench
+
+# The packaged UQ spec (Saltelli, 112 samples) on a local Dask cluster: bags/sweep/paper_question/
+sweep: setup
+	$(IEDS) sweep --out bags/sweep/paper_question --resume
 
 lint: setup
 	$(VENV)/bin/ruff check .
