@@ -20,3 +20,8 @@ class ParameterWarning(UserWarning):
 
 class SimulationError(IedsPlantError, RuntimeError):
     """The plant was driven with invalid inputs or its state became non-finite."""
+
+
+class IdentificationError(IedsPlantError, ValueError):
+    """A system-identification problem is ill-posed: unknown or unfittable parameter, inputs
+    and measurements that do not match, too few samples (the message names which)."""
