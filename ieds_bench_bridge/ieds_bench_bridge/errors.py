@@ -82,3 +82,11 @@ class BridgeConfigError(IedsBridgeError):
 
 class LockstepTimeout(IedsBridgeError):
     """Lockstep: the controller (or the recorder) did not answer within the timeout."""
+
+
+# --- calibration (ieds_bench_bridge.calibrate, ieds calibrate) -----------------------------
+
+
+class CalibrationError(IedsBridgeError):
+    """A bench calibration cannot run or write its result: a bag without a load command or at
+    another loop rate, an output path that is not a parameter file (names the bag or path)."""

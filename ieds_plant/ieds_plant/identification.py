@@ -12,8 +12,10 @@ sample). Two timing quantities link the recording to the plant:
   command latency, rounded up to the loop period) adds one.
 - ``start_lag`` (integer, found by a scan, :func:`estimate_start_lag`): the plant is held at its
   initial operating point for that many samples before it advances (a bench holds its plant until
-  the motor controller and the dynamometer are enabled). It only sets the phase of the
-  angle-dependent excitation (gear runout, transmission error) relative to the stamps.
+  the motor controller and the dynamometer are enabled). It sets the phase of the
+  angle-dependent excitation (gear runout, transmission error) relative to the stamps. With it,
+  ``start_zero`` (integer, same scan): periods after the hold that apply zero torque (a bridge
+  that arms with a zero command, whatever the controller had asked while disarmed).
 
 **Model of a measurement.** ``y_meas = gain * y_model + offset + noise`` per channel, with
 ``y_model`` a joint velocity, a joint effort or the time derivative of a joint velocity
@@ -281,6 +283,7 @@ class FitResult:
         offsets: {channel: Estimate} in the channel's unit.
         delay_periods: Estimate of the command delay [loop periods].
         start_lags: each recording's start hold [samples] (scanned, not fitted continuously).
+        start_zeros: each recording's zero-torque periods after the hold (scanned).
         correlation: (n, n) correlation matrix of ``names``.
         names: unknowns in the order of ``correlation`` (keys, 'delay', 'offset:<channel>').
         singular_values: of the column-scaled weighted Jacobian.
@@ -298,6 +301,7 @@ class FitResult:
     offsets: dict[str, Estimate]
     delay_periods: Estimate
     start_lags: tuple[int, ...]
+    start_zeros: tuple[int, ...]
     correlation: np.ndarray
     names: tuple[str, ...]
     singular_values: np.ndarray
@@ -390,7 +394,7 @@ def _delayed(x: np.ndarray, delay: float) -> np.ndarray:
 
 
 def replay(params: PlantParams, inputs: ReplayInputs, *, delay_periods: float = 1.0,
-           start_lag: int = 0, n: int | None = None,
+           start_lag: int = 0, start_zero: int = 0, n: int | None = None,
            plant_of: Callable[[PlantParams], PlantParams] | None = None) -> ReplayOutput:
     """Drive the offline plant with the recorded commands (module docstring: Replay).
 
@@ -399,6 +403,8 @@ def replay(params: PlantParams, inputs: ReplayInputs, *, delay_periods: float = 
         inputs: recorded commands.
         delay_periods: command delay [loop periods], >= 0.
         start_lag: samples the plant is held at its initial point before it advances.
+        start_zero: periods after the hold that apply zero torque (a bridge that arms with a
+            zero command: the command it held while disarmed is never sent).
         n: replay only the first n samples (default all).
         plant_of: maps the model parameters to the plant that runs (e.g. a dynamometer bench's
             inertia layout); None: the model itself.
@@ -407,7 +413,7 @@ def replay(params: PlantParams, inputs: ReplayInputs, *, delay_periods: float = 
         IdentificationError: a negative delay or lag.
         SimulationError: the plant diverged.
     """
-    if not delay_periods >= 0 or start_lag < 0:
+    if not delay_periods >= 0 or start_lag < 0 or start_zero < 0:
         raise IdentificationError(f"delay {delay_periods} and start lag {start_lag} must be >= 0")
     n = inputs.n if n is None else min(int(n), inputs.n)
     pl = Plant(plant_of(params) if plant_of is not None else params)
@@ -426,7 +432,8 @@ def replay(params: PlantParams, inputs: ReplayInputs, *, delay_periods: float = 
         if i < start_lag:
             out[i] = init
             continue
-        pl.step_into(float(tq[i]), zeros if hv is None else hv[i], float(ld[i]), out[i], batch)
+        torque = 0.0 if i < start_lag + start_zero else float(tq[i])
+        pl.step_into(torque, zeros if hv is None else hv[i], float(ld[i]), out[i], batch)
     return ReplayOutput(velocity=out[:, core.O_VEL:core.O_VEL + 7].copy(),
                         effort=out[:, core.O_EFF:core.O_EFF + 7].copy())
 
@@ -457,6 +464,7 @@ class _Segment:
     meas: Measurements
     start_lag: int
     mask: np.ndarray                 # (N,) samples used
+    start_zero: int = 0
 
 
 @dataclass
@@ -475,7 +483,8 @@ class _Problem:
     def predict(self, theta: np.ndarray) -> list[dict[str, np.ndarray]]:
         """Model channels (no offsets) of every segment at unknowns ``theta`` = scales +
         [delay]."""
-        key = tuple(float(x) for x in theta) + tuple(sg.start_lag for sg in self.segments)
+        key = tuple(float(x) for x in theta) + tuple((sg.start_lag, sg.start_zero)
+                                                     for sg in self.segments)
         if key == self._cache_key and self._cache_val is not None:
             return self._cache_val
         k = len(self.fps)
@@ -483,7 +492,7 @@ class _Problem:
         preds = []
         for sg in self.segments:
             out = replay(p, sg.inputs, delay_periods=float(theta[k]), start_lag=sg.start_lag,
-                         plant_of=self.plant_of)
+                         start_zero=sg.start_zero, plant_of=self.plant_of)
             self.evaluations += 1
             preds.append({ch.name: channel_prediction(ch, out, sg.meas.period_s)
                           for ch in self.channels})
@@ -514,7 +523,8 @@ class _Problem:
                                for c in self.channels])
 
 
-def _solve(problem: _Problem, x0: np.ndarray, max_nfev: int) -> tuple[np.ndarray, float, int]:
+def _solve(problem: _Problem, x0: np.ndarray, max_nfev: int, tol: float = 1e-9
+           ) -> tuple[np.ndarray, float, int]:
     from scipy.optimize import least_squares
 
     k = len(problem.fps)
@@ -523,7 +533,7 @@ def _solve(problem: _Problem, x0: np.ndarray, max_nfev: int) -> tuple[np.ndarray
     x0 = np.clip(np.asarray(x0, dtype=float), lo + 1e-9, hi - 1e-9)
     step = np.array([1e-6] * k + [1e-4])
     r = least_squares(problem.residual, x0, bounds=(lo, hi), method="trf", x_scale=hi - lo,
-                      diff_step=step, max_nfev=max_nfev, xtol=1e-8, ftol=1e-9, gtol=1e-9)
+                      diff_step=step, max_nfev=max_nfev, xtol=tol, ftol=tol, gtol=tol)
     return r.x, float(r.cost), int(r.nfev)
 
 
@@ -531,7 +541,7 @@ def _local_fit(args: tuple[_Problem, np.ndarray, int]) -> tuple[np.ndarray, floa
     """One start of the multi-start (module level: picklable for a distributed ``map``)."""
     problem, x0, max_nfev = args
     before = problem.evaluations
-    x, cost, _ = _solve(problem, x0, max_nfev)
+    x, cost, _ = _solve(problem, x0, max_nfev, tol=1e-6)
     return x, cost, problem.evaluations - before
 
 
@@ -548,31 +558,70 @@ def _starts(fps: Sequence[FitParameter], delay0: float, max_delay: float, n: int
     return out
 
 
+def _head_cost(meas: Measurements, pred: dict[str, np.ndarray], n: int, skip: int) -> float:
+    cost = 0.0
+    for ch in meas.channels:
+        y = meas.values[ch.name][:n]
+        r = (y - pred[ch.name][:n])[skip:]
+        r = r[np.isfinite(r)]
+        if r.size < 2:
+            continue
+        if ch.offset:
+            r = r - r.mean()
+        sd = float(np.std(y[np.isfinite(y)])) or 1.0
+        cost += float(np.sum((r / sd) ** 2))
+    return cost
+
+
+def _steady_head(inputs: ReplayInputs, frac: float = 0.05) -> int:
+    """Samples before the first command step: the load or the torque reference leaves its
+    first value by more than ``frac`` of its range (the whole run if neither does)."""
+    first = inputs.n
+    for x in (inputs.load_torque_nm, inputs.torque_ref_nm):
+        rng = float(np.ptp(x))
+        if rng > 0:
+            moved = np.flatnonzero(np.abs(x - x[0]) > frac * rng)
+            if moved.size:
+                first = min(first, int(moved[0]))
+    return first
+
+
 def estimate_start_lag(params: PlantParams, inputs: ReplayInputs, meas: Measurements, *,
                        max_lag: int = 30, window: int = 600, delay_periods: float = 1.0,
-                       plant_of: Callable[[PlantParams], PlantParams] | None = None) -> int:
+                       candidates: int = 3, max_zero: int = 2,
+                       plant_of: Callable[[PlantParams], PlantParams] | None = None
+                       ) -> tuple[int, int]:
     """The plant's hold at the start [samples]: the lag 0..max_lag whose replay of the first
     ``window`` samples matches the measured channels best (weighted by 1/std, offsets
-    removed). The angle-dependent excitation (runout, mesh error) fixes it; a run without it
-    gives 0 or an arbitrary small value with no effect on the fit."""
-    n = min(inputs.n, max(window, max_lag + 50))
-    best, best_cost = 0, math.inf
+    removed), within the steady head before the first command step. The angle-dependent
+    excitation (runout, mesh error) fixes it; a run without it gives 0 or an arbitrary small
+    value with no effect on the fit.
+
+    One replay without hold, shifted by each lag (exact while the commands of the first
+    samples are steady), ranks the lags; the best ``candidates`` are then replayed exactly,
+    each with 0..``max_zero`` zero-torque periods after the hold (see :func:`replay`).
+
+    Returns:
+        ``(start_lag, start_zero)``.
+    """
+    n = min(inputs.n, window + max_lag, _steady_head(inputs) + max_lag)
+    n = max(n, min(inputs.n, max_lag + 50))
+    out0 = replay(params, inputs, delay_periods=delay_periods, n=n, plant_of=plant_of)
+    base = {ch.name: channel_prediction(ch, out0, meas.period_s) for ch in meas.channels}
+    ranked = []
     for lag in range(max_lag + 1):
-        out = replay(params, inputs, delay_periods=delay_periods, start_lag=lag, n=n,
-                     plant_of=plant_of)
-        cost = 0.0
-        for ch in meas.channels:
-            y = meas.values[ch.name][:n]
-            r = (y - channel_prediction(ch, out, meas.period_s))[max_lag:]
-            r = r[np.isfinite(r)]
-            if r.size < 2:
-                continue
-            if ch.offset:
-                r = r - r.mean()
-            sd = float(np.std(y[np.isfinite(y)])) or 1.0
-            cost += float(np.sum((r / sd) ** 2))
-        if cost < best_cost - 1e-12:
-            best, best_cost = lag, cost
+        shifted = {k: np.r_[np.full(lag, v[0]), v[:n - lag]] for k, v in base.items()}
+        ranked.append((_head_cost(meas, shifted, n, max_lag), lag))
+    ranked.sort()
+    best, best_cost = (0, 0), math.inf
+    for _, lag in ranked[:max(1, candidates)]:
+        for zero in range(max_zero + 1):
+            out = replay(params, inputs, delay_periods=delay_periods, start_lag=lag,
+                         start_zero=zero, n=n, plant_of=plant_of)
+            pred = {ch.name: channel_prediction(ch, out, meas.period_s) for ch in meas.channels}
+            cost = _head_cost(meas, pred, n, max_lag)
+            if cost < best_cost * (1 - 1e-9):
+                best, best_cost = (lag, zero), cost
     return best
 
 
@@ -655,13 +704,13 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         lags = [estimate_start_lag(params, i, m, delay_periods=delay0, plant_of=plant_of)
                 for i, m in zip(ins, mss)]
     else:
-        lags = [int(start_lag)] * len(ins) if isinstance(start_lag, (int, np.integer)) \
-            else [int(v) for v in start_lag]
+        lags = [(int(start_lag), 0)] * len(ins) if isinstance(start_lag, (int, np.integer)) \
+            else [(int(v), 0) for v in start_lag]
     segs = []
-    for inp, ms, lag in zip(ins, mss, lags):
+    for inp, ms, (lag, zero) in zip(ins, mss, lags):
         mask = np.zeros(inp.n, dtype=bool)
         mask[max(0, skip):] = True
-        segs.append(_Segment(inp, ms, lag, mask))
+        segs.append(_Segment(inp, ms, lag, mask, zero))
     n_unk = len(fps) + 1 + sum(ch.offset for ch in channels)
     n_res = sum(int(np.count_nonzero(sg.mask & np.isfinite(sg.meas.values[c.name])))
                 for sg in segs for c in channels)
@@ -687,12 +736,12 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         # the start hold again at the fitted delay and parameters (it was scanned at delay0)
         p1 = _apply(params, fps, x[:len(fps)])
         for j, sg in enumerate(segs):
-            lag = estimate_start_lag(p1, sg.inputs, sg.meas, delay_periods=float(x[-1]),
-                                     plant_of=plant_of)
-            if lag != sg.start_lag:
-                say(f"recording {j}: start hold {sg.start_lag} -> {lag} samples at the "
-                    "fitted delay")
-                sg.start_lag = lag
+            lag, zero = estimate_start_lag(p1, sg.inputs, sg.meas,
+                                           delay_periods=float(x[-1]), plant_of=plant_of)
+            if (lag, zero) != (sg.start_lag, sg.start_zero):
+                say(f"recording {j}: start hold {sg.start_lag} -> {lag} samples, "
+                    f"zero-torque start {sg.start_zero} -> {zero} at the fitted delay")
+                sg.start_lag, sg.start_zero = lag, zero
     # stage 2: weights from the residual RMS of each channel
     res = problem.channel_residuals(x)
     off = problem.offsets(res)
@@ -700,7 +749,7 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         rms = float(np.sqrt(np.mean((res[ch.name] - off[ch.name]) ** 2)))
         problem.weights[ch.name] = 1.0 / rms if rms > 0 else problem.weights[ch.name]
     say("refining with noise-level weights")
-    x, cost, _ = _solve(problem, x, max_nfev)
+    x, cost, _ = _solve(problem, x, max(10, max_nfev // 2))
     return _uncertainty(problem, x, cost, start_log, evals + problem.evaluations)
 
 
@@ -770,14 +819,19 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
     corr[~np.isfinite(corr)] = 0.0
+    # an unknown the residuals do not depend on: infinite variance, no correlation
+    flat_col = colnorm < 1e-12 * max(float(colnorm.max()), 1e-300)
+    std[flat_col] = math.inf
+    corr[flat_col, :] = 0.0
+    corr[:, flat_col] = 0.0
+    corr[flat_col, flat_col] = 1.0
     names = tuple([fp.key for fp in fps] + ["delay"] + [f"offset:{nm}" for nm in off_names])
     flat_dirs = [i for i in range(sv.size) if sv[i] < FLAT_SV_RATIO * sv[0]]
     verdict: list[tuple[bool, str]] = []
     for i in range(len(names)):
         reason = ""
-        if colnorm[i] == 0.0 or colnorm[i] < 1e-12 * max(colnorm.max(), 1e-300):
+        if flat_col[i]:
             reason = "flat direction: the residuals do not depend on it (not excited)"
-            std[i] = math.inf
         else:
             for d in flat_dirs:
                 v = np.abs(vt[d])
@@ -791,7 +845,7 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
         note = ""
         if not reason and i <= k:
             for j in range(k + 1):
-                if j != i and abs(corr[i, j]) > CORR_LIMIT:
+                if j != i and not flat_col[j] and abs(corr[i, j]) > CORR_LIMIT:
                     rel = _Z95 * std[i] / max(abs(x[i]), 1e-300)
                     what = f"strongly correlated with {names[j]} (r = {corr[i, j]:+.3f})"
                     if rel > CORR_REL_CI:
@@ -821,7 +875,9 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
     rms = {c.name: float(np.sqrt(np.mean((res[c.name] - off[c.name]) ** 2))) for c in chans}
     return FitResult(parameters=parameters, scales=scales, group_values=group, offsets=offsets,
                      delay_periods=delay, start_lags=tuple(sg.start_lag for sg in
-                                                           problem.segments), correlation=corr,
+                                                           problem.segments),
+                     start_zeros=tuple(sg.start_zero for sg in problem.segments),
+                     correlation=corr,
                      names=names, singular_values=sv, rms=rms, cost=cost,
                      n_samples=int(m), inflation=inflation, starts=start_log,
                      evaluations=evaluations + k + 2)

@@ -65,7 +65,7 @@ def test_recovers_known_deviations_delay_hold_and_offsets(bench):
     fps = [I.fit_parameter(base, "drivetrain.i_m+i_w+i_v"), I.fit_parameter(base,
                                                                             "drivetrain.k_a")]
     res = I.fit(base, inp, meas, fps)
-    assert res.start_lags == (TRUE["lag"],)
+    assert res.start_lags == (TRUE["lag"],) and res.start_zeros == (0,)
     s_in, s_k = res.scales["drivetrain.i_m+i_w+i_v"], res.scales["drivetrain.k_a"]
     for est, true in ((s_in, TRUE["inertia"]), (s_k, TRUE["k_a"])):
         assert est.value == pytest.approx(true, rel=3e-3)

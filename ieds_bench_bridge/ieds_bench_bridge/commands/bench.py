@@ -23,6 +23,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "ros_lockstep_steps_per_s": (">=", 1000.0),        # the loop rate
     "ros_lockstep_vs_pingpong": (">=", 0.5),
     "ros_realtime_deadline_miss_pct": ("<", 1.0),
+    "calibrate_reference_s": ("<", 60.0),             # one 6 s bag on one core
 }
 
 

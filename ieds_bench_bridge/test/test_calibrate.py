@@ -1,0 +1,248 @@
+"""``ieds calibrate``: the reference bench bag (metadata stripped) and bags recorded here through
+the bench emulator with other deviation sets; bad input.
+
+Oracles are independent of the fit: the deviations the emulator is told to apply (the reference
+bench's :data:`REFERENCE_SCALES` and its configuration file; the options given here) and the
+emulator's timing rule -- a feedback frame due ``L`` after its sample and a command applied
+``C`` after its reception act on the 1 ms tick grid, so the command-to-plant delay is the
+lockstep period plus ``ceil(L / period)`` plus ``ceil(C / period)`` periods.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ieds_bench_bridge.benchmarks.calibrate import REFERENCE_BAG, stripped_copy
+from ieds_bench_bridge.calibrate import calibrate, write_params_atomic
+from ieds_bench_bridge.errors import BagError, CalibrationError, MissingTopicError
+from ieds_plant.errors import IdentificationError
+from ieds_plant.params import load_params
+
+PERIOD_MS = 1.0
+SCENARIO = """\
+name: calib_test_step
+description: short load reversal for calibration tests (0.7 s, step at 0.2 s)
+duration_s: 0.7
+road_load: false
+initial: {speed_rpm: 3000.0, load_torque_nm: 40.0}
+speed_reference:
+  - {t_s: 0.0, speed_rpm: 3000.0}
+load_torque:
+  - {t_s: 0.0, torque_nm: 40.0}
+  - {t_s: 0.2, torque_nm: -40.0}
+"""
+
+
+def expected_delay_ms(latency_ms: float, jitter_ms: float, command_latency_ms: float) -> float:
+    """The emulator's timing rule (module docstring)."""
+    fb = math.ceil((latency_ms + jitter_ms) / PERIOD_MS - 1e-9) if latency_ms + jitter_ms else 0
+    cmd = math.ceil(command_latency_ms / PERIOD_MS - 1e-9) if command_latency_ms else 0
+    return PERIOD_MS * (1 + fb + cmd)
+
+
+def _files(d: Path) -> set[str]:
+    return {p.name for p in d.iterdir()}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """``ieds calibrate BAG --fit drivetrain.i_m,drivetrain.k_a --json`` on the stripped
+    reference bag (the end-to-end CLI run; the must-show object)."""
+    from ieds_bench_bridge.cli import main
+
+    tmp = tmp_path_factory.mktemp("calib_ref")
+    bag = stripped_copy(REFERENCE_BAG, tmp / "bench")
+    meta = (bag / "metadata.yaml").read_text()
+    assert "ieds.bench.plant" not in meta and "ieds.bench.emulator" not in meta
+    out = tmp / "calibrated.yaml"
+    return main, bag, out
+
+
+def test_reference_bag_cli_recovers_the_bench(reference, capsys):
+    from ieds_bench_bridge.can.profile import CONFIG_DIR
+    from ieds_bench_bridge.commands.bench_emulator import REFERENCE_CONFIG, REFERENCE_SCALES
+    from ieds_bench_bridge.emulator import load_emulator_config
+
+    main, bag, out = reference
+    rc = main(["calibrate", str(bag), "--fit", "drivetrain.i_m,drivetrain.k_a",
+               "--out", str(out), "--json"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)                                   # one object, strict JSON
+    assert "[calibrate" in cap.err                            # the progress line
+    paper = load_params("paper", warn=False).drivetrain
+    fitted = d["fitted"]
+    assert set(fitted) == {"drivetrain.i_m", "drivetrain.k_a"}
+    # inertia: the common scale of i_m, i_w, i_v; each value within 1 % and inside its ci95
+    im = fitted["drivetrain.i_m"]
+    true_im = paper.i_m * REFERENCE_SCALES["drivetrain.i_m"]
+    assert im["nominal"] == paper.i_m
+    assert abs(im["value"] / true_im - 1) < 0.01
+    assert im["ci95"][0] <= true_im <= im["ci95"][1]
+    assert im["identifiable"] is True
+    for key in ("drivetrain.i_w", "drivetrain.i_v"):
+        true = getattr(paper, key.split(".")[1]) * REFERENCE_SCALES[key]
+        assert abs(im["scaled_keys"][key] / true - 1) < 0.01
+    ka = fitted["drivetrain.k_a"]
+    true_ka = paper.k_a * REFERENCE_SCALES["drivetrain.k_a"]
+    assert abs(ka["value"] / true_ka - 1) < 0.01
+    assert ka["ci95"][0] <= true_ka <= ka["ci95"][1]
+    assert ka["identifiable"] is True
+    # sensor offset and delay, against the emulator configuration it was recorded with
+    cfg = load_emulator_config(CONFIG_DIR / REFERENCE_CONFIG)
+    off = d["offsets"]["half_shaft_torque"]
+    assert off["value"] == pytest.approx(cfg.bias["dyn_shaft_torque_nm"], abs=0.3)
+    assert len(off["ci95"]) == 2
+    delay = expected_delay_ms(cfg.latency_s * 1e3, cfg.jitter_s * 1e3,
+                              cfg.command_latency_s * 1e3)
+    assert delay == 3.0
+    assert d["delay_ms"]["value"] == pytest.approx(delay, abs=0.3)
+    assert len(d["delay_ms"]["ci95"]) == 2
+    for when in ("before", "after"):
+        assert set(d[when]) == {"vehicle_speed", "motor_speed", "acceleration",
+                                "half_shaft_torque"}
+        for m in d[when].values():
+            assert set(m) == {"mae", "rmse", "max_error", "r2"}
+    assert d["after"]["motor_speed"]["r2"] >= 0.999
+    assert d["after"]["half_shaft_torque"]["r2"] >= 0.999
+    assert d["before"]["motor_speed"]["r2"] < 0.9           # there was something to remove
+    # the file: base + only the fitted values, loads as a parameter set
+    assert d["out"] == str(out)
+    text = out.read_text()
+    assert text.startswith("# calibrated by ieds calibrate") and str(bag) in text
+    p = load_params(out)
+    assert p.drivetrain.k_a == pytest.approx(ka["value"])
+    assert p.drivetrain.i_v == pytest.approx(im["scaled_keys"]["drivetrain.i_v"])
+    assert p.drivetrain.k_w == paper.k_w                      # not fitted: the base's
+
+
+def _record(tmp: Path, name: str, *opts: str) -> Path:
+    from ieds_bench_bridge.cli import main
+
+    scen = tmp / "calib_test_step.yaml"
+    if not scen.exists():
+        scen.write_text(SCENARIO)
+    out = tmp / name
+    assert main(["bench-emulator", "--reference-bag", str(out), "--scenario", str(scen),
+                 "--noise", "dyn_shaft_torque_nm=1.0", "--noise", "motor_speed_radps=0.02",
+                 "--seed", "11", *opts]) == 0
+    return out
+
+
+def test_generated_bag_stiffness_damping_offset_latency(tmp_path):
+    bag = _record(tmp_path, "set_a", "--scale", "drivetrain.k_a=0.9", "--scale",
+                  "drivetrain.c_a=1.5", "--bias", "dyn_shaft_torque_nm=-3", "--latency-ms", "1.5")
+    paper = load_params("paper", warn=False).drivetrain
+    cal = calibrate([bag], fit=["drivetrain.k_a", "drivetrain.c_a"],
+                    out=str(tmp_path / "a.yaml"))
+    d = cal.as_dict()
+    ka, ca = d["fitted"]["drivetrain.k_a"], d["fitted"]["drivetrain.c_a"]
+    assert abs(ka["value"] / (0.9 * paper.k_a) - 1) < 0.01
+    assert ka["ci95"][0] <= 0.9 * paper.k_a <= ka["ci95"][1]
+    assert abs(ca["value"] / (1.5 * paper.c_a) - 1) < 0.05
+    assert ka["identifiable"] and ca["identifiable"]
+    assert d["offsets"]["half_shaft_torque"]["value"] == pytest.approx(-3.0, abs=0.3)
+    assert d["delay_ms"]["value"] == pytest.approx(expected_delay_ms(1.5, 0, 0), abs=0.3)
+    assert d["after"]["half_shaft_torque"]["r2"] >= 0.999
+    assert cal.recordings[0].dyno_bench            # from the metadata the emulator wrote
+
+
+def test_generated_bag_unexcited_parameter_is_not_identifiable(tmp_path):
+    # the dynamometer bench has no road load: the aerodynamic drag does nothing in this run
+    bag = _record(tmp_path, "set_b", "--scale", "drivetrain.k_a=1.05", "--scale",
+                  "vehicle.drag_cd=1.3", "--bias", "dyn_shaft_torque_nm=2")
+    paper = load_params("paper", warn=False)
+    cal = calibrate([bag], fit=["drivetrain.k_a", "vehicle.drag_cd"],
+                    out=str(tmp_path / "b.yaml"))
+    d = cal.as_dict()
+    cd = d["fitted"]["vehicle.drag_cd"]
+    assert cd["identifiable"] is False
+    assert "flat direction" in cd["reason"]
+    ka = d["fitted"]["drivetrain.k_a"]
+    assert ka["identifiable"] is True
+    assert abs(ka["value"] / (1.05 * paper.drivetrain.k_a) - 1) < 0.01
+    assert d["offsets"]["half_shaft_torque"]["value"] == pytest.approx(2.0, abs=0.3)
+    assert d["delay_ms"]["value"] == pytest.approx(expected_delay_ms(0, 0, 0), abs=0.3)
+    assert d["identifiable"] is False
+
+
+# ---- bad input: a clear error naming the cause, no file left behind --------------------------
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("calib_small")
+    return tmp, _record(tmp, "small", "--duration", "0.2")
+
+
+def test_bag_without_the_commands(tmp_path, small_bag):
+    from ieds_bench_bridge.bags import topics as T
+    from ieds_bench_bridge.emulator import run_closed_loop
+
+    tmp, _ = small_bag
+    bag = tmp_path / "no_cmd"      # a bench recording without /ieds/command/motor_torque
+    run_closed_loop(str(tmp / "calib_test_step.yaml"), "none", duration_s=0.2, record=bag,
+                    topics=[T.JOINT_STATES, T.SPEED_REFERENCE])
+    out = tmp_path / "x.yaml"
+    with pytest.raises(MissingTopicError, match="/ieds/command/motor_torque"):
+        calibrate([bag], fit=["drivetrain.k_a"], out=str(out))
+    assert not out.exists() and _files(tmp_path) == {"no_cmd"}
+
+
+def test_cut_bag_is_refused(tmp_path, small_bag):
+    import shutil
+
+    _, bag = small_bag
+    cut = tmp_path / "cut"
+    shutil.copytree(bag, cut)
+    mcap = next(cut.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) // 2])
+    (cut / "metadata.yaml").unlink()
+    out = tmp_path / "x.yaml"
+    with pytest.raises(BagError, match="cut"):
+        calibrate([cut], fit=["drivetrain.k_a"], out=str(out))
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("key, words", [("drivetrain.k_q", "unknown parameter 'drivetrain.k_q'"),
+                                        ("stage1.z_p", "'stage1.z_p' cannot be fitted"),
+                                        ("solver.dt_s", "'solver.dt_s' cannot be fitted")])
+def test_bad_keys(tmp_path, small_bag, key, words):
+    _, bag = small_bag
+    out = tmp_path / "x.yaml"
+    with pytest.raises(IdentificationError, match=words):
+        calibrate([bag], fit=[key], out=str(out))
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_cli_error_is_one_line_and_no_file(tmp_path, small_bag, capsys):
+    from ieds_bench_bridge.cli import main
+
+    _, bag = small_bag
+    out = tmp_path / "x.yaml"
+    rc = main(["calibrate", str(bag), "--fit", "drivetrain.nope", "--out", str(out)])
+    assert rc != 0
+    err = capsys.readouterr().err
+    assert "drivetrain.nope" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_atomic_write_leaves_nothing_on_error(tmp_path):
+    out = tmp_path / "p.yaml"
+    with pytest.raises(CalibrationError, match="do not load"):
+        write_params_atomic(out, {"base": "paper", "drivetrain": {"k_a": -5.0}}, "header")
+    assert not list(tmp_path.iterdir())
+    out.write_text("base: paper\n")                       # an existing file stays as it was
+    with pytest.raises(CalibrationError):
+        write_params_atomic(out, {"base": "nope"}, "header")
+    assert out.read_text() == "base: paper\n" and _files(tmp_path) == {"p.yaml"}
+    write_params_atomic(out, {"base": "paper", "name": "p", "drivetrain": {"k_a": 8000.0}}, "h")
+    assert load_params(out).drivetrain.k_a == 8000.0
+    with pytest.raises(CalibrationError, match="ends in .yaml"):
+        write_params_atomic(tmp_path / "p.txt", {"base": "paper"}, "h")
+    assert np.isfinite(load_params(out).drivetrain.i_m)
