@@ -35,6 +35,7 @@ value, the scale and every key it scaled. ``inertia="separate"`` fits each key a
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -341,7 +342,7 @@ def write_params_atomic(path: str | os.PathLike[str], doc: dict[str, Any], heade
 # ---- the whole calibration ----------------------------------------------------------------------
 
 
-@dataclass
+@dataclass(frozen=True)
 class Calibration:
     """Outcome of :func:`calibrate`; :meth:`as_dict` is the ``--json`` object."""
 
@@ -493,10 +494,11 @@ def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
         doc = params_document(calibrated, base)
         doc = {"base": doc.pop("base"), "name": Path(out).stem, **doc}
         say(f"writing {out}")
-        cal.out = str(write_params_atomic(out, doc, header))
+        cal = dataclasses.replace(cal, out=str(write_params_atomic(out, doc, header)))
+    cal = dataclasses.replace(cal, elapsed_s=time.perf_counter() - t_start)
     if report_dir is not None:
+        cal = dataclasses.replace(cal, report_dir=str(report_dir))
         write_report(cal, report_dir)
-    cal.elapsed_s = time.perf_counter() - t_start
     return cal
 
 
@@ -506,7 +508,6 @@ def write_report(cal: Calibration, directory: str | os.PathLike[str]) -> Path:
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    cal.report_dir = str(d)
     for i, (r0, r1, s0, s1) in enumerate(cal.compare_results):
         meas = cal.recordings[i].signals
         plot_overlay(s0, meas, r0, d / f"overlay_before_{i}.png", labels=("model, nominal",

@@ -749,7 +749,7 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         rms = float(np.sqrt(np.mean((res[ch.name] - off[ch.name]) ** 2)))
         problem.weights[ch.name] = 1.0 / rms if rms > 0 else problem.weights[ch.name]
     say("refining with noise-level weights")
-    x, cost, _ = _solve(problem, x, max(10, max_nfev // 2))
+    x, cost, _ = _solve(problem, x, max(10, max_nfev // 2), tol=1e-7)
     return _uncertainty(problem, x, cost, start_log, evals + problem.evaluations)
 
 
