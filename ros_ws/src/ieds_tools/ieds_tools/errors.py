@@ -54,3 +54,11 @@ class ReplayError(IedsToolsError):
 
 class LaunchError(IedsToolsError):
     """A profile, option or node start problem (the message says which)."""
+
+
+# --- calibration (ieds_tools.calibrate, ieds calibrate) ---------------------------------------
+
+
+class CalibrationError(IedsToolsError):
+    """A bench calibration cannot run or write its result: a bag without a load command or at
+    another loop rate, an output path that is not a parameter file (names the bag or path)."""

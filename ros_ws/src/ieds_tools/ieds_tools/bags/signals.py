@@ -349,7 +349,7 @@ def vehicle_acceleration(t: np.ndarray, v_ms: np.ndarray, window_s: float = 0.02
     return np.interp(t, grid, ag)
 
 
-def _read_topics(
+def read_topics(
     reader: BagReader,
     specs: dict[str, list[Column]],
     start_ns: int | None = None,
@@ -379,7 +379,7 @@ def extract_signals(
     reader = BagReader(bag, recover=recover) if own else bag
     try:
         reader.require([T.JOINT_STATES])
-        data = _read_topics(
+        data = read_topics(
             reader,
             {
                 T.JOINT_STATES: [

@@ -25,6 +25,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "ros_realtime_deadline_miss_pct": ("<", 1.0),
     "sweep_scaling_2_workers": (">=", 1.7),           # issue 13, on this 2-core machine
     "sweep_overhead_per_sample_pct": ("<", 5.0),
+    "calibrate_reference_s": ("<", 60.0),             # issue 14: one 6 s bag on one core
 }
 
 

@@ -440,7 +440,7 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
     """
     from ieds_controller.pdhci import Measurement, PdHciController
     from ieds_plant.params import load_params
-    from ieds_tools.bags.signals import _read_topics, time_origin_ns
+    from ieds_tools.bags.signals import read_topics, time_origin_ns
 
     opts = options or RerunOptions()
     own = not isinstance(bag, BagReader)
@@ -472,7 +472,7 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
         has_we = first_hc is not None and len(first_hc.decode().velocity) > 0
         if has_we:
             specs[T.HARMONIC_CURRENT].append(("w_e", "velocity", 0))
-        data = _read_topics(reader, specs, lo, hi)
+        data = read_topics(reader, specs, lo, hi)
     finally:
         if own:
             reader.close()
