@@ -94,6 +94,7 @@ class SimRun:
 
 def run_scenario(params: PlantParams, scenario: Scenario, mode: str = "pd-hci", *,
                  config: ControllerConfig | None = None,
+                 controller_params: PlantParams | None = None,
                  progress: Callable[[float, float], None] | None = None) -> SimRun:
     """Run a scenario in closed loop.
 
@@ -102,13 +103,17 @@ def run_scenario(params: PlantParams, scenario: Scenario, mode: str = "pd-hci", 
     in lockstep), and the plant advances with that command and the scenario's load.
 
     Args:
-        params: plant parameters (the controller synthesises its gains from the same set).
+        params: plant parameters (the controller synthesises its gains from the same set
+            unless ``controller_params`` is given).
         scenario: the scenario (speed reference, load profile, road load, duration).
         mode: ``none | pd | hci | pd-hci``.
         config: controller configuration (default: the packaged one).
+        controller_params: the set the controller's gains are synthesised from (default:
+            ``params``); the nominal set here keeps the gains of a car whose plant deviates.
         progress: called as ``progress(t_s, duration_s)`` about every simulated 0.5 s.
     """
-    ctl = PdHciController(params, mode, params.solver.loop_period_s, config=config)
+    ctl = PdHciController(controller_params or params, mode, params.solver.loop_period_s,
+                          config=config)
     plant = Plant(params)
     dt = plant.loop_period_s
     n = int(round(scenario.duration_s / dt))

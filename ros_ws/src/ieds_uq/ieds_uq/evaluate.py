@@ -13,8 +13,9 @@ Outputs of the ``ieds`` model, by group (``outputs:`` in the spec):
   crossings) and the highest gain crossover ``crossover_hz``.
 * ``metrics``: per scenario and controller mode, the Section 4.1 metrics exactly as
   ``ieds simulate`` computes them (``run_scenario`` + ``run_metrics``), named
-  ``SCENARIO/MODE/METRIC``; the closed loop synthesises its gains from the sample's parameters
-  (``run_scenario`` builds the controller from the set it is given).
+  ``SCENARIO/MODE/METRIC``; the controller keeps the gains synthesised from the nominal set
+  (``run_scenario(..., controller_params=nominal)``), as a car's controller calibrated once
+  would, so the metrics answer "does PD-HCI still help when the plant deviates?".
 
 ``ishigami`` is the validation model: ``y = sin x1 + a sin^2 x2 + b x3^4 sin x1`` (a = 7,
 b = 0.1), whose Sobol indices are known in closed form; ``model_options.delay_s`` adds a sleep
@@ -140,7 +141,8 @@ class IedsModel:
                 sc = scenario_from_dict(scale_load(sd, load_scale),
                                         source=f"scenario {sd['name']}")
             for mode in self.controllers:
-                run = run_scenario(params, sc, mode, config=None)
+                run = run_scenario(params, sc, mode, config=None,
+                                   controller_params=self.nominal)
                 for k, v in run_metrics(run, sc, params).items():
                     if k not in _SKIP_METRICS and isinstance(v, (int, float)):
                         out[f"{sc.name}/{mode}/{k}"] = float(v)
