@@ -316,3 +316,29 @@ def test_invalid_parameter_file_exits_2_with_the_reason(tmp_path) -> None:
                           "--ros-args", "--params-file", str(bad)], env=_ros_env(domain_id()),
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "no_such_scenario" in res.stderr, res.stderr[-2000:]
+
+
+@pytest.mark.ros
+def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(tmp_path) -> None:
+    """A real-time run held to an impossible limit (command age p99 0 ms) exits 5 with the
+    violated limit named and its bag marked invalid; a lockstep run is graded valid."""
+    def run(name: str, *extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "ieds_tools.cli", "launch", "sim", "--scenario",
+             "steady_3000rpm_40Nm", "--controller", "pd-hci", "--duration", "0.4", "--record",
+             name, "--bag-dir", str(tmp_path), "--no-progress", *extra],
+            env=_ros_env(domain_id()), capture_output=True, text=True, timeout=240)
+
+    def verdict(name: str) -> dict[str, str]:
+        meta = yaml.safe_load((tmp_path / name / "metadata.yaml").read_text())
+        return meta["rosbag2_bagfile_information"]["custom_data"]
+
+    bad = run("rt", "--mode", "realtime", "--limit", "command_age_ms_p99=0")
+    assert bad.returncode == 5, bad.stderr[-3000:]
+    assert "run INVALID" in bad.stderr and "command age p99 [ms]" in bad.stderr
+    assert "[launch] ok" not in bad.stderr
+    assert verdict("rt")["ieds.run.valid"] == "false"
+    assert "command_age_ms_p99" in verdict("rt")["ieds.run.reasons"]
+    good = run("ls", "--mode", "lockstep")
+    assert good.returncode == 0, good.stderr[-3000:]
+    assert "run valid" in good.stderr and verdict("ls")["ieds.run.valid"] == "true"

@@ -88,3 +88,38 @@ def apply_rt_priority(priority: int | None = None) -> int:
               f"normal scheduler", file=sys.stderr)
         return 0
     return priority
+
+
+#: SCHED_FIFO priority of a real-time run when none is given (the primary node; the others
+#: run just below it, the recorder 10 below): above kernel threads' default 50, below the
+#: watchdog's 99.
+DEFAULT_RT_PRIORITY = 80
+
+#: What to do where SCHED_FIFO is refused (printed by ``ieds launch``).
+RT_REMEDY = ("grant it with `sudo setcap cap_sys_nice+ep $(readlink -f .venv/bin/python)` or an "
+             "rtprio limit (/etc/security/limits.d/99-ieds.conf: `<user> - rtprio 90`, then log "
+             "in again), or run as root")
+
+
+def sched_fifo_permitted(priority: int = DEFAULT_RT_PRIORITY) -> tuple[bool, str]:
+    """Whether a process started from this one may run under SCHED_FIFO at ``priority``.
+
+    Probed in a short child process (so this one keeps its scheduler): root without
+    CAP_SYS_NICE (a container) is refused as well as a user without an rtprio limit.
+
+    Returns:
+        (permitted, the refusal's text or "").
+    """
+    import subprocess
+
+    code = ("import os, sys\n"
+            "try:\n"
+            f"    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({int(priority)}))\n"
+            "except (OSError, AttributeError) as e:\n"
+            "    print(e); sys.exit(1)\n")
+    try:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=10)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return False, str(exc)
+    return p.returncode == 0, p.stdout.strip() or p.stderr.strip()

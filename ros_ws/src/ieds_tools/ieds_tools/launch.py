@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict as dataclasses_asdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -40,6 +41,7 @@ import yaml
 from ieds_common.paramfile import check_keys, read_yaml_mapping
 from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.errors import LaunchError
+from ieds_tools.run_grade import EXIT_INVALID_RUN, RunLimits, RunVerdict, grade_run
 
 PROFILE_DIR = Path(__file__).resolve().parent / "config" / "profiles"
 RUN_MODES = ("lockstep", "realtime")
@@ -65,13 +67,14 @@ class NodeSpec:
 
 @dataclass(frozen=True)
 class Profile:
-    """A validated launch profile."""
+    """A validated launch profile (``limits``: what a valid run keeps, see run_grade)."""
 
     name: str
     nodes: tuple[NodeSpec, ...]
     primary: str
     description: str = ""
     source: str = ""
+    limits: RunLimits = field(default_factory=RunLimits)
 
     def node(self, name: str) -> NodeSpec:
         for n in self.nodes:
@@ -118,8 +121,12 @@ def load_profile(spec: str | os.PathLike[str]) -> Profile:
     primary = data.get("primary") or names[0]
     if primary not in names:
         raise LaunchError(f"{src}: primary {primary!r} is not a node ({', '.join(names)})")
+    try:
+        limits = RunLimits.from_mapping(data.get("limits"), src)
+    except ValueError as exc:
+        raise LaunchError(str(exc)) from None
     return Profile(str(data.get("profile") or path.stem), tuple(nodes), primary,
-                   str(data.get("description") or ""), src)
+                   str(data.get("description") or ""), src, limits)
 
 
 def package_dirs(package: str) -> list[Path]:
@@ -193,7 +200,9 @@ class RunOptions:
     duration_s: float | None = None
     record: str | None = None          # bag directory (absolute path) or None
     parameter_set: str | None = None
-    rt_priority: int = 0               # SCHED_FIFO priority of the nodes (0: normal)
+    rt_priority: int | None = None     # SCHED_FIFO priority (None: default in real time
+                                       # where permitted, 0: the normal scheduler)
+    limits: dict[str, float] = field(default_factory=dict)   # --limit overrides of the profile
     pin_cpus: str = "auto"             # auto (lockstep: on) | on | off: see Launcher.cpu_pins
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # node -> {param: value}
 
@@ -391,6 +400,7 @@ class LaunchResult:
     wall_s: float
     domain_id: str
     bag: Path | None = None
+    verdict: RunVerdict | None = None    # None: the run did not complete
 
     def summary(self, node: str) -> dict[str, Any] | None:
         r = self.nodes.get(node)
@@ -497,10 +507,40 @@ class Launcher:
 
             opts = self.opts = dataclasses.replace(opts, mode=mode)
         self.overrides = run_options(opts, profile)
+        self.rt_priority, self.rt_note = self._resolve_rt_priority()
+        try:
+            base = dataclasses_asdict(profile.limits)
+            base.update(opts.limits)
+            self.limits = RunLimits.from_mapping(base, "--limit")
+        except ValueError as exc:
+            raise LaunchError(str(exc)) from None
         self._signal: int | None = None
         self._lock = threading.Lock()
         self._progress_shown = False
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def _resolve_rt_priority(self) -> tuple[int, str]:
+        """The SCHED_FIFO priority of the run and a note for the user (or "").
+
+        ``--rt-priority N`` is taken as given (0: the normal scheduler). Without it a real-time
+        run uses :data:`DEFAULT_RT_PRIORITY` where this machine permits SCHED_FIFO, and else
+        says so with the remedy and runs on the normal scheduler (pinned, the recorder niced);
+        lockstep needs no real-time scheduling.
+        """
+        from ieds_common.environment import DEFAULT_RT_PRIORITY, RT_REMEDY, sched_fifo_permitted
+
+        if self.opts.rt_priority is not None:
+            return int(self.opts.rt_priority), ""
+        if self.opts.mode != "realtime":
+            return 0, ""
+        ok, why = sched_fifo_permitted(DEFAULT_RT_PRIORITY)
+        if ok:
+            return DEFAULT_RT_PRIORITY, (f"real time under SCHED_FIFO priority "
+                                         f"{DEFAULT_RT_PRIORITY} (--rt-priority 0: the normal "
+                                         f"scheduler)")
+        return 0, (f"SCHED_FIFO is not permitted here ({why}): running on the normal "
+                   f"scheduler, where deadlines are missed (the run is graded against its "
+                   f"limits); {RT_REMEDY}")
 
     # -- output --
     def _echo(self, node: str, line: str) -> None:
@@ -571,7 +611,7 @@ class Launcher:
         recorder (buffered, not on the loop's path) at N - 10, the others at N - 1; CPU pins
         from :meth:`cpu_pins` (``IEDS_CPU_AFFINITY``)."""
         env = dict(self.env)
-        n = int(self.opts.rt_priority or 0)
+        n = self.rt_priority
         if n > 0:
             off = 0 if spec.name == self.profile.primary else (
                 10 if spec.executable == "recorder_node" else 1)
@@ -662,9 +702,21 @@ class Launcher:
                 message = "; ".join(f"{r.name} exited with code {r.returncode}"
                                     + (f": {r.last_error}" if r.last_error else "")
                                     for r in bad)
+        verdict = None
+        if code == 0:
+            # a run that broke its timing or integrity limits never reports success
+            verdict = grade_run({n: r.summary or {} for n, r in results.items()},
+                                self.opts.mode, self.limits)
+            if not verdict.valid:
+                code = EXIT_INVALID_RUN
+                message = "run INVALID: " + "; ".join(verdict.reasons)
+        bag = Path(self.opts.record) if self.opts.record else None
+        if verdict is not None and bag is not None and (bag / "metadata.yaml").is_file():
+            from ieds_tools.bags.writer import update_custom_data
+
+            update_custom_data(bag, verdict.metadata())
         return LaunchResult(code, message, results, self.log_dir, time.monotonic() - t0,
-                            self.env["ROS_DOMAIN_ID"],
-                            Path(self.opts.record) if self.opts.record else None)
+                            self.env["ROS_DOMAIN_ID"], bag, verdict)
 
     @staticmethod
     def _thread_settle(p: _Proc) -> None:

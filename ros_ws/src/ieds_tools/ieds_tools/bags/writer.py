@@ -371,3 +371,34 @@ def install_signal_close(
     for s in signals:
         signal.signal(s, handler)
     return restore
+
+
+def update_custom_data(bag_dir: str | Path, entries: Mapping[str, str]) -> None:
+    """Add or replace ``custom_data`` entries in a closed bag's metadata.yaml (atomically).
+
+    Used for facts known only after the recorder closed the bag (the run's verdict).
+
+    Raises:
+        BagError: the bag has no readable metadata.yaml (names the path).
+    """
+    import tempfile
+
+    import yaml
+
+    meta = Path(bag_dir) / "metadata.yaml"
+    try:
+        data = yaml.safe_load(meta.read_text())
+        info = data["rosbag2_bagfile_information"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise BagError(f"{meta}: cannot update custom_data ({exc})") from None
+    custom = dict(info.get("custom_data") or {})
+    custom.update({str(k): str(v) for k, v in entries.items()})
+    info["custom_data"] = custom
+    fd, tmp = tempfile.mkstemp(prefix=".metadata.", suffix=".yaml", dir=meta.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            yaml.safe_dump(data, fh, sort_keys=False)
+        os.replace(tmp, meta)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from ieds_tools.launch import RunOptions, launch
+from ieds_tools.run_grade import EXIT_INVALID_RUN
 
 
 def _env(domain: int | None = None) -> dict[str, str]:
@@ -96,9 +97,11 @@ def _sim_run(env: dict[str, str], record: bool, timeout_s: float, **options: Any
         opts = RunOptions(scenario="steady_3000rpm_40Nm",
                           record=str(tmp / "bag") if record else None, **options)
         res = launch("sim", opts, tmp / "logs", env=env, progress=False, timeout_s=timeout_s)
-        if res.returncode != 0:
+        # a run graded invalid (beyond its limits) is still a measurement: its numbers say why
+        if res.returncode not in (0, EXIT_INVALID_RUN):
             raise RuntimeError(f"{opts.mode} run failed: {res.message}")
         out = dict(res.summary("plant_node") or {})
+        out["run_valid"] = bool(res.verdict and res.verdict.valid)
         rec = res.summary("recorder_node") or {}
         out["recorder_lost"] = rec.get("lost_in_transport", 0)
         out["recorder_messages"] = rec.get("messages", 0)

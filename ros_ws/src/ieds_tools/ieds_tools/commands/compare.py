@@ -134,6 +134,23 @@ def _jsonable(x: object) -> object:
     return x
 
 
+def invalid_run_warnings(bags: dict[str, str]) -> list[str]:
+    """One line per bag whose run broke its limits (metadata ``ieds.run.valid: false``)."""
+    from ieds_tools.bags.reader import BagReader
+
+    out = []
+    for label, path in bags.items():
+        try:
+            with BagReader(path, recover=True) as reader:
+                custom = reader.custom_data
+        except Exception:  # noqa: BLE001 - unreadable metadata is reported by the comparison
+            continue
+        if custom.get("ieds.run.valid") == "false":
+            out.append(f"{label} ({path}) is from a run that broke its limits, its numbers are "
+                       f"not a valid recording: {custom.get('ieds.run.reasons', '?')}")
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     import warnings
 
@@ -161,6 +178,9 @@ def main(args: argparse.Namespace) -> int:
         lost = d["health"].get(key, {}).get("lost")
         if lost:
             print(f"ieds compare: {key.upper()} recovered: {lost}", file=sys.stderr)
+    d["invalid_runs"] = invalid_run_warnings({"A": args.a, "B": args.b})
+    for line in d["invalid_runs"]:
+        print(f"ieds compare: WARNING: {line}", file=sys.stderr)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

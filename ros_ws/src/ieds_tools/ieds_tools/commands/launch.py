@@ -33,9 +33,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="replace an existing bag of the same name")
     p.add_argument("--parameter-set", default=None,
                    help="plant parameter set for plant and controller (paper, consistent, path)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
                    help="run the nodes under SCHED_FIFO priority N (1-99; needs root or "
-                        "CAP_SYS_NICE; 0 = normal scheduler, the default)")
+                        "CAP_SYS_NICE; 0 = the normal scheduler). Default: in real time 80 "
+                        "where the machine permits it (else a note with the remedy), in "
+                        "lockstep the normal scheduler")
+    p.add_argument("--limit", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a run limit of the profile (deadline_miss_pct, "
+                        "command_timeouts, command_age_ms_p99, skipped_ticks, "
+                        "incomplete_sets, lost_messages, frames_lost); a run beyond its limits "
+                        "exits 5 and its bag says ieds.run.valid: false (repeatable)")
     p.add_argument("--pin-cpus", default="auto", choices=("auto", "on", "off"),
                    help="put the plant (or bridge) and the controller on CPUs of their own "
                         "(auto: in lockstep, where it is 1.7x faster on 2 cores)")
@@ -65,6 +72,21 @@ def _parse_set(items: list[str]) -> dict[str, dict[str, object]]:
     return out
 
 
+def _parse_limits(items: list[str]) -> dict[str, float]:
+    from ieds_tools.launch import LaunchError
+
+    out: dict[str, float] = {}
+    for item in items:
+        key, eq, val = item.partition("=")
+        try:
+            if not eq or not key:
+                raise ValueError
+            out[key] = float(val)
+        except ValueError:
+            raise LaunchError(f"--limit {item!r}: expected KEY=NUMBER") from None
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     import tempfile
 
@@ -90,7 +112,7 @@ def main(args: argparse.Namespace) -> int:
                       rate_hz=args.rate, duration_s=args.duration,
                       record=str(bag) if bag else None, parameter_set=args.parameter_set,
                       rt_priority=args.rt_priority, pin_cpus=args.pin_cpus,
-                      extra=_parse_set(args.set))
+                      extra=_parse_set(args.set), limits=_parse_limits(args.limit))
     if args.log_dir:
         log_dir = Path(args.log_dir)
     elif bag is not None:
@@ -99,8 +121,9 @@ def main(args: argparse.Namespace) -> int:
         log_dir = Path(tempfile.mkdtemp(prefix=f"ieds-launch-{profile.name}-"))
     launcher = Launcher(profile, opts, log_dir, progress=not args.no_progress,
                         verbose=args.verbose, timeout_s=args.timeout)
-    if launcher.mode_note:
-        print(f"[launch] {launcher.mode_note}", file=sys.stderr, flush=True)
+    for note in (launcher.mode_note, launcher.rt_note):
+        if note:
+            print(f"[launch] {note}", file=sys.stderr, flush=True)
     print(f"[launch] profile {profile.name}: "
           f"{', '.join(n.name for n in profile.nodes if n.enabled(opts.conditions()))}; "
           f"ROS_DOMAIN_ID={launcher.env['ROS_DOMAIN_ID']} "
@@ -121,6 +144,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"[launch] bag {rec.get('bag')}: {rec.get('messages')} messages, lost in "
               f"transport {rec.get('lost_in_transport')}, write dropped "
               f"{rec.get('write_dropped')}", file=sys.stderr)
+    if res.verdict is not None:
+        checked = ", ".join(f"{k} {v:.4g}" for k, v in res.verdict.checked.items())
+        print(f"[launch] run {'valid' if res.verdict.valid else 'INVALID'} "
+              f"(limits: {checked or 'nothing to check'})", file=sys.stderr)
     status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
     print(f"[launch] {status}: {res.message} ({res.wall_s:.1f} s wall)", file=sys.stderr)
     return res.returncode
