@@ -1,0 +1,139 @@
+"""The base package without ROS: the QoS table and its rosbags adapter, the parameter-file
+helper, the fixed CDR layouts one message at a time, and the lockstep server's waits."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ieds_common import cdr, contract
+from ieds_common.contract import CONTRACT_TOPICS, QosSpec, qos_from_offers, topic_spec
+from ieds_common.errors import ContractError, LockstepTimeout
+from ieds_common.lockstep import LockstepServer, loads_agree, wait_until
+from ieds_common.paramfile import check_keys, check_number, read_yaml_mapping
+from ieds_common.stats import RingStats
+
+
+class _Err(Exception):
+    pass
+
+
+def test_contract_table_types_and_qos() -> None:
+    assert {n: s.msgtype for n, s in CONTRACT_TOPICS.items()} == contract.CONTRACT_TYPES
+    assert CONTRACT_TOPICS[contract.CLOCK].qos == contract.CLOCK_QOS == QosSpec(depth=1)
+    assert all(CONTRACT_TOPICS[t].qos == contract.COMMAND_QOS
+               for t in (contract.MOTOR_TORQUE, contract.HARMONIC_VOLTAGE))
+    assert topic_spec("/x", "std_msgs/msg/String").role == "extra"
+    with pytest.raises(ContractError, match="not in the interface contract"):
+        topic_spec("/x")
+    with pytest.raises(ContractError, match="is sensor_msgs/msg/JointState"):
+        topic_spec(contract.JOINT_STATES, "std_msgs/msg/String")
+
+
+def test_qos_spec_checks_and_adapts_to_rosbags() -> None:
+    assert QosSpec("best-effort").reliability == "best_effort"
+    for bad in ({"reliability": "sometimes"}, {"durability": "forever"}, {"depth": 0}):
+        with pytest.raises(ContractError):
+            QosSpec(**bad)
+    q = QosSpec("best_effort", "transient_local", 5).to_rosbags()
+    assert q.depth == 5 and q.reliability.name == "BEST_EFFORT"
+    assert q.durability.name == "TRANSIENT_LOCAL"
+    # the bag's offers -> one profile to publish with (rosbag2 player rules), and back
+    assert qos_from_offers([q, QosSpec().to_rosbags()]) == QosSpec("best_effort", "volatile", 10)
+    assert qos_from_offers([]) is None
+
+
+def test_parameter_file_helper(tmp_path) -> None:
+    f = tmp_path / "a.yaml"
+    f.write_text("")
+    assert read_yaml_mapping(f, _Err) == {}
+    f.write_text("- 1\n")
+    with pytest.raises(_Err, match="top level must be a mapping, got list"):
+        read_yaml_mapping(f, _Err)
+    f.write_text("x: [1\n")
+    with pytest.raises(_Err, match="invalid YAML"):
+        read_yaml_mapping(f, _Err)
+    with pytest.raises(_Err, match="cannot read the scenario"):
+        read_yaml_mapping(tmp_path / "nope.yaml", _Err, "scenario")
+    f.write_text("/node:\n  ros__parameters:\n    k: 1\n")
+    assert read_yaml_mapping(f, _Err, unwrap=("/node",), ros_parameters=True) == {"k": 1}
+    f.write_text("/node:\n  params: {}\n")
+    with pytest.raises(_Err, match="must hold 'ros__parameters'"):
+        read_yaml_mapping(f, _Err, unwrap=("/node",), ros_parameters=True)
+    with pytest.raises(_Err, match=r"here: unknown key 'c' \(allowed: a, b\)"):
+        check_keys({"a": 1, "c": 2}, ("a", "b"), _Err, "here")
+    assert check_number("k", 2, 0.0, 3.0, _Err) == 2.0
+    for bad in (True, math.nan, 4.0, "1"):
+        with pytest.raises(_Err, match=r"k = .*: must be a number in \[0, 3\]"):
+            check_number("k", bad, 0.0, 3.0, _Err)
+
+
+def test_one_message_layout_matches_reads_and_refuses() -> None:
+    lay = cdr.joint_state_layout(contract.HARMONIC_NAMES, 4, 1, 0)
+    buf = lay.buffer()
+    buf.set_stamp(1_500_000_001)
+    buf["position"][:] = [1.0, 2.0, 3.0, 4.0]
+    buf["velocity"][:] = [7.0]
+    data = buf.tobytes()
+    assert lay.matches(data) and lay.matches(data + b"\0" * 8)      # rclpy may append bytes
+    assert cdr.read_stamp_ns(data) == 1_500_000_001
+    np.testing.assert_array_equal(lay.read(data, "position"), [1.0, 2.0, 3.0, 4.0])
+    other = cdr.joint_state_layout(tuple(reversed(contract.HARMONIC_NAMES)), 4, 1, 0)
+    assert not other.matches(data) and not lay.matches(data[:-1])
+    # the same layout object decodes the message as a one-row block (the bag tools' path)
+    rows = np.frombuffer(data, dtype=np.uint8)[None, :]
+    assert lay.matches_rows(rows).all() and lay.decode(rows, "stamp_ns")[0] == 1_500_000_001
+    assert cdr.parse_batch_dt_ns(cdr.batch_frame_id(25_000)) == 25_000
+    with pytest.raises(ContractError):
+        cdr.parse_batch_dt_ns("dt_ns=0")
+
+
+class _Loop:
+    """A loop whose spin delivers the answer after ``after`` polls."""
+
+    def __init__(self, deliver, after: int) -> None:
+        self.deliver, self.after, self.spins = deliver, after, 0
+
+    def spin_once(self, timeout_ns: int, triggers_only: bool = False) -> int:
+        self.spins += 1
+        if self.spins == self.after:
+            self.deliver()
+        return 0
+
+    def housekeeping(self, force: bool = False) -> int:
+        return 0
+
+
+def test_lockstep_server_waits_for_the_answer_then_times_out() -> None:
+    stamps = {"motor_torque": -1, "harmonic_voltage": -1}
+
+    def answer() -> None:
+        stamps.update(motor_torque=5, harmonic_voltage=5)
+
+    warnings: list[str] = []
+    srv = LockstepServer("plant_node", 0.2, _Loop(answer, 3), stop=False, warn=warnings.append)
+    srv.wait_answer(5, lambda: dict(stamps), trigger="motor_torque")
+    assert srv.wait_stats.n == 1 and srv.loop.spins == 3
+    with pytest.raises(LockstepTimeout, match=r"no answer to the state at t = 0\.001000 s on "
+                                              r"motor_torque, harmonic_voltage"):
+        srv.wait_answer(1_000_000, lambda: dict(stamps))
+    # the recorder: behind by more than the window -> wait; stuck -> the same error type
+    with pytest.raises(LockstepTimeout, match="the recorder is stuck .*plant_node at"):
+        srv.wait_recorder(10_000, lambda: 0, 100)
+    assert srv.recorder_waits == 1
+    # a lasting load disagreement is warned about once
+    srv.sync_load(5, lambda: 40.0, lambda: -40.0, 0.01)
+    srv.sync_load(6, lambda: 40.0, lambda: -40.0, 0.01)
+    assert len(warnings) == 1 and "disagrees" in warnings[0]
+    assert loads_agree(40.0, 40.0 + 1e-12) and not loads_agree(math.nan, 0.0)
+    assert wait_until(lambda: True, 0.0) and not wait_until(lambda: False, 0.01, poll_s=0.001)
+
+
+def test_ring_stats_percentiles() -> None:
+    st = RingStats(bin_width=1.0, n_bins=100)
+    for x in range(1, 101):
+        st.add(float(x))
+    assert st.n == 100 and st.max == 100.0 and st.mean == pytest.approx(50.5)
+    p50, p99 = st.percentiles((50, 99))
+    assert 49.0 <= p50 <= 51.0 and p99 == 100.0
