@@ -16,7 +16,6 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from ieds_common.paramfile import read_yaml_mapping
+from ieds_common.paramfile import check_field, read_yaml_mapping
 from ieds_controller.errors import ControllerConfigError
 
 __all__ = [
@@ -50,41 +49,9 @@ def _f(default: Any, unit: str = "-", lo: float | None = None, hi: float | None 
                                             "lo_open": lo_open, "choices": choices, "doc": doc})
 
 
-def _check_field(obj: Any, f: dataclasses.Field) -> None:
+def _check_field(obj: Any, f: dataclasses.Field[Any]) -> None:
     """Type and range check of one field (metadata of :func:`_f`); numbers become floats."""
-    val = getattr(obj, f.name)
-    where = f"{type(obj).__name__}.{f.name}"
-    md = f.metadata
-    if isinstance(f.default, bool):
-        if not isinstance(val, bool):
-            raise ControllerConfigError(f"{where} must be true or false, got {val!r}")
-        return
-    if isinstance(f.default, str):
-        if not isinstance(val, str):
-            raise ControllerConfigError(f"{where} must be a string, got {val!r}")
-        if md.get("choices") and val not in md["choices"]:
-            raise ControllerConfigError(
-                f"{where} = {val!r} is not one of {', '.join(md['choices'])}")
-        return
-    unit = md.get("unit", "")
-    if isinstance(val, str):
-        try:
-            val = float(val)        # YAML 1.1 reads "1e-3" as a string
-        except ValueError:
-            raise ControllerConfigError(f"{where} must be a number [{unit}], got {val!r}") \
-                from None
-    if isinstance(val, bool) or not isinstance(val, (int, float)):
-        raise ControllerConfigError(f"{where} must be a number [{unit}], got {val!r}")
-    val = float(val)
-    object.__setattr__(obj, f.name, val)
-    if not math.isfinite(val):
-        raise ControllerConfigError(f"{where} must be finite, got {val!r}")
-    lo, hi = md.get("lo"), md.get("hi")
-    if lo is not None and (val < lo or (md.get("lo_open") and val == lo)):
-        op = ">" if md.get("lo_open") else ">="
-        raise ControllerConfigError(f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
-    if hi is not None and val > hi:
-        raise ControllerConfigError(f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
+    check_field(obj, f, ControllerConfigError)
 
 
 class _Validated:

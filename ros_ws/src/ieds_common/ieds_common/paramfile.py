@@ -8,6 +8,7 @@ scenario error stays a ``ScenarioError`` and the message names the file, the key
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -92,3 +93,56 @@ def check_number(key: str, value: Any, lo: float, hi: float, error: type[Excepti
         prefix = f"{where} " if where else ""
         raise error(f"{prefix}{key} = {value!r}: must be a number in [{lo:g}, {hi:g}]")
     return float(value)
+
+
+def check_field(obj: Any, f: dataclasses.Field[Any], error: type[Exception]) -> None:
+    """Type and range check of one field of a frozen parameter dataclass, normalising it.
+
+    The field's ``metadata`` may hold ``unit``, ``lo``, ``hi``, ``lo_open`` and ``choices``
+    (plant parameter sets and the controller configuration declare their fields so). A bool
+    default needs a bool, a str default a str (one of ``choices``); a number may come as text
+    (YAML 1.1 reads ``1.2e5`` as a string), becomes an int for an int default and a float
+    otherwise, must be finite and inside ``[lo, hi]`` (``lo`` excluded with ``lo_open``).
+
+    Raises:
+        error: ``"<Class>.<field> ..."`` naming the value and the rule it breaks.
+    """
+    val = getattr(obj, f.name)
+    where = f"{type(obj).__name__}.{f.name}"
+    md = f.metadata
+    if isinstance(f.default, bool):
+        if not isinstance(val, bool):
+            raise error(f"{where} must be true or false, got {val!r}")
+        return
+    if isinstance(f.default, str):
+        if not isinstance(val, str):
+            raise error(f"{where} must be a string, got {val!r}")
+        if md.get("choices") and val not in md["choices"]:
+            raise error(f"{where} = {val!r} is not one of {', '.join(md['choices'])}")
+        return
+    if val is None and f.default is None:
+        return
+    unit = md.get("unit", "")
+    if isinstance(val, str):
+        try:
+            val = float(val)
+        except ValueError:
+            raise error(f"{where} must be a number [{unit}], got {val!r}") from None
+    if isinstance(f.default, int):
+        if isinstance(val, float) and val.is_integer():
+            val = int(val)
+        if not isinstance(val, int) or isinstance(val, bool):
+            raise error(f"{where} must be an integer, got {val!r}")
+    elif isinstance(val, bool) or not isinstance(val, (int, float)):
+        raise error(f"{where} must be a number [{unit}], got {val!r}")
+    else:
+        val = float(val)
+    object.__setattr__(obj, f.name, val)
+    if not math.isfinite(val):
+        raise error(f"{where} must be finite, got {val!r}")
+    lo, hi = md.get("lo"), md.get("hi")
+    if lo is not None and (val < lo or (md.get("lo_open") and val == lo)):
+        op = ">" if md.get("lo_open") else ">="
+        raise error(f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
+    if hi is not None and val > hi:
+        raise error(f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
