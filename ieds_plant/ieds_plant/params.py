@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ieds_common.paramfile import read_yaml_mapping
+from ieds_common.paramfile import check_field, read_yaml_mapping
 from ieds_plant.errors import ParameterError, ParameterWarning
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -43,48 +43,7 @@ class _Validated:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            val = getattr(self, f.name)
-            where = f"{type(self).__name__}.{f.name}"
-            if isinstance(f.default, bool):
-                if not isinstance(val, bool):
-                    raise ParameterError(f"{where} must be true or false, got {val!r}")
-                continue
-            if isinstance(f.default, str):
-                if not isinstance(val, str):
-                    raise ParameterError(f"{where} must be a string, got {val!r}")
-                continue
-            if val is None and f.default is None:
-                continue
-            if isinstance(val, str):
-                # YAML 1.1 reads "1.2e5" (no exponent sign) as a string; accept numeric text.
-                try:
-                    val = float(val)
-                except ValueError:
-                    raise ParameterError(f"{where} must be a number "
-                                         f"[{f.metadata.get('unit', '')}], got {val!r}") from None
-            if isinstance(f.default, int) and not isinstance(f.default, bool):
-                if isinstance(val, float) and val.is_integer():
-                    object.__setattr__(self, f.name, int(val))
-                    val = int(val)
-                if not isinstance(val, int) or isinstance(val, bool):
-                    raise ParameterError(f"{where} must be an integer, got {val!r}")
-            elif not isinstance(val, (int, float)) or isinstance(val, bool):
-                raise ParameterError(
-                    f"{where} must be a number [{f.metadata.get('unit', '')}], got {val!r}")
-            else:
-                object.__setattr__(self, f.name, float(val))
-                val = float(val)
-            if not math.isfinite(val):
-                raise ParameterError(f"{where} must be finite, got {val!r}")
-            lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
-            unit = f.metadata.get("unit", "")
-            if lo is not None and (val < lo or (f.metadata.get("lo_open") and val == lo)):
-                op = ">" if f.metadata.get("lo_open") else ">="
-                raise ParameterError(
-                    f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
-            if hi is not None and val > hi:
-                raise ParameterError(
-                    f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
+            check_field(self, f, ParameterError)
         self._check()
 
     def _check(self) -> None:
