@@ -10,7 +10,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 # ROS_DOMAIN_ID: the launcher and the test suite pick one of their own unless you export it.
 export MPLBACKEND ?= Agg
 
-.PHONY: setup demo test test-core test-ros bench lint analyze sweep clean
+.PHONY: setup demo test test-core test-ros bench lint analyze sweep soak clean
 
 setup: $(STAMP)
 
@@ -45,6 +45,13 @@ bench: setup
 # The packaged UQ spec (Saltelli, 112 samples) on a local Dask cluster: bags/sweep/paper_question/
 sweep: setup
 	$(IEDS) sweep --out bags/sweep/paper_question --resume
+
+# 10 minutes of real-time sim-can with PD-HCI and the recorder (not in CI): the launcher prints
+# lost messages, skipped ticks, watchdog trips, deadline misses and the run's verdict (exit 5 if
+# it broke its limits; the bag says ieds.run.valid).
+soak: setup
+	$(IEDS) launch sim-can --mode realtime --scenario steady_3000rpm_40Nm --controller pd-hci \
+		--duration 600 --record soak --overwrite
 
 lint: setup
 	$(VENV)/bin/ruff check .

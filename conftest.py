@@ -7,3 +7,46 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 # A domain per test session so parallel runs on one machine never see each other.
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+# ---- real-time capability -------------------------------------------------------------------
+# Tests marked `realtime` assert wall-clock properties of the in-process bench (de-jittered
+# stamps within 0.1 ms, one staleness report, cyclic frames on time). They need a machine whose
+# timers wake a sleeping thread on time; a VM whose own wake-up jitter exceeds the limit cannot
+# hold them whatever the code does. The jitter is measured once per session (2 ms periodic
+# sleeps of a thread, as the bench emulator's loop) and the skip reason gives the number.
+REALTIME_JITTER_LIMIT_MS = 1.0
+_JITTER: list[float] = []
+
+
+def timer_jitter_p99_ms(n: int = 400, period_s: float = 0.002) -> float:
+    """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
+    if not _JITTER:
+        import threading
+        import time
+
+        late: list[float] = []
+        ev = threading.Event()
+        nxt = time.monotonic()
+        while len(late) < n:
+            now = time.monotonic()
+            if now >= nxt:
+                late.append(now - nxt)
+                nxt += period_s
+                continue
+            ev.wait(max(0.0, nxt - time.monotonic()))
+        late.sort()
+        _JITTER.append(1e3 * late[int(0.99 * (len(late) - 1))])
+    return _JITTER[0]
+
+
+def pytest_runtest_setup(item):  # noqa: ANN001, ANN201 - pytest hook
+    if item.get_closest_marker("realtime") is None:
+        return
+    import pytest
+
+    p99 = timer_jitter_p99_ms()
+    if p99 > REALTIME_JITTER_LIMIT_MS:
+        pytest.skip(f"this machine's timer wake-up jitter p99 {p99:.2f} ms exceeds "
+                    f"{REALTIME_JITTER_LIMIT_MS} ms: its wall-clock assertions cannot hold here "
+                    f"(a bench PC or an idle host can; docs/ros.md, Known limits)")

@@ -377,6 +377,7 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), 2.0)
 
 
+@pytest.mark.realtime
 def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     rig = rig_factory()
     got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
@@ -425,6 +426,7 @@ def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     assert float(vals["hw_to_host_ms_p50"]) < 20.0
 
 
+@pytest.mark.realtime
 def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_factory) -> None:
     rig = rig_factory()
     rig.node.emulator.set_fault("mc_silent")

@@ -95,6 +95,7 @@ PLANT = {"initial_speed_rad_s": W0, "initial_load_nm": 20.0, "road_load": False,
 CONTROLLER = {"mode": "pd-hci", "speed_reference_rad_s": W0, "load_torque_nm": 20.0}
 
 
+@pytest.mark.realtime
 def test_realtime_controller_killed_then_back(tmp_path) -> None:
     env = ros_env(20 if _fifo_allowed() else 0)
     bag = tmp_path / "fault"

@@ -74,7 +74,10 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
     assert (tmp_path / "lr.can.blf").stat().st_size > 100_000
     # the bag reads back with an independent reader; /clock drives the controller
     n = _counts(tmp_path / "lr")
-    assert n["/clock"] == n["/ieds/drivetrain/joint_states"] == 6001
+    # a state set the controller has not answered within 100 ms is published again (best
+    # effort may lose it): every re-send is counted, none is a new period
+    assert n["/clock"] == 6001
+    assert n["/ieds/drivetrain/joint_states"] == 6001 + summary["lockstep_republished"]
     assert n["/ieds/command/motor_torque"] == n["/ieds/motor/current_abc_batch"] == 6001
 
     sc = load_scenario("load_reversal")

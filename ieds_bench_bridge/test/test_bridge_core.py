@@ -653,6 +653,7 @@ def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch, periodic)
         emu.stop()
 
 
+@pytest.mark.realtime
 def test_virtual_bus_periodic_frames_watchdog_and_can_log(tmp_path, short_gil_switch) -> None:
     profile = _virtual_profile("-1234567")  # trailing digits once broke the log writers
     log = tmp_path / "can.blf"

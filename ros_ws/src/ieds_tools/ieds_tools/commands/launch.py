@@ -138,6 +138,9 @@ def main(args: argparse.Namespace) -> int:
                 "frames_rx_rejected", "frames_lost", "emulator.skipped_ticks", "state")
         info = ", ".join(f"{k} {plant[k]:.4g}" if isinstance(plant.get(k), float)
                          else f"{k} {plant.get(k)}" for k in keys if k in plant)
+        counters = plant.get("counters") or {}
+        if "watchdog_trips" in counters:
+            info += f", watchdog_trips {counters['watchdog_trips']}"
         print(f"[launch] {profile.primary}: {info}", file=sys.stderr)
     rec = res.summary("recorder_node")
     if rec:
