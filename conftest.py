@@ -12,14 +12,15 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # ---- real-time capability -------------------------------------------------------------------
 # Tests marked `realtime` assert wall-clock properties of the in-process bench (de-jittered
 # stamps within 0.1 ms, one staleness report, cyclic frames on time). They need a machine whose
-# timers wake a sleeping thread on time; a VM whose own wake-up jitter exceeds the limit cannot
-# hold them whatever the code does. The jitter is measured once per session (2 ms periodic
-# sleeps of a thread, as the bench emulator's loop) and the skip reason gives the number.
-REALTIME_JITTER_LIMIT_MS = 1.0
+# timers wake a sleeping thread on time (an idle Linux host: p99 well below 0.5 ms); a VM whose
+# own wake-up jitter exceeds the limit cannot hold them whatever the code does. The jitter is
+# measured once per session (2 ms periodic sleeps of a thread, as the bench emulator's loop)
+# and the skip reason gives the number.
+REALTIME_JITTER_LIMIT_MS = 0.5
 _JITTER: list[float] = []
 
 
-def timer_jitter_p99_ms(n: int = 400, period_s: float = 0.002) -> float:
+def timer_jitter_p99_ms(n: int = 1000, period_s: float = 0.002) -> float:
     """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
     if not _JITTER:
         import threading
@@ -50,3 +51,19 @@ def pytest_runtest_setup(item):  # noqa: ANN001, ANN201 - pytest hook
         pytest.skip(f"this machine's timer wake-up jitter p99 {p99:.2f} ms exceeds "
                     f"{REALTIME_JITTER_LIMIT_MS} ms: its wall-clock assertions cannot hold here "
                     f"(a bench PC or an idle host can; docs/ros.md, Known limits)")
+
+
+# ---- shared fixtures ------------------------------------------------------------------------
+import pytest  # noqa: E402 - after the environment set-up above
+
+
+@pytest.fixture(scope="session")
+def paper():
+    """The `paper` parameter set (its radius-ratio warnings silenced: they are expected)."""
+    import warnings
+
+    from ieds_plant.params import load_params
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return load_params("paper")

@@ -246,6 +246,7 @@ def rig_factory(tmp_path):
 
 
 @pytest.mark.parametrize("bus_thread", ["shared", "separate"])
+@pytest.mark.realtime
 def test_controller_stops_zero_torque_within_watchdog_age(rig_factory, bus_thread) -> None:
     rig = rig_factory(bus_thread=bus_thread)
     rig.arm()

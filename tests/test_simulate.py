@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import warnings
 
 import numpy as np
 import pytest
@@ -12,14 +11,6 @@ import pytest
 from ieds_controller.paper_results import run_metrics
 from ieds_controller.scenarios import load_scenario
 from ieds_controller.simulate import run_scenario
-from ieds_plant.params import load_params
-
-
-@pytest.fixture(scope="module")
-def paper():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_params("paper")
 
 
 @pytest.fixture(scope="module")

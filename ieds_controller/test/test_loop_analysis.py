@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -20,14 +19,11 @@ from ieds_controller import loop_analysis as la
 from ieds_controller.controller_config import DEFAULT_CONFIG_PATH, load_controller_config
 from ieds_controller.pdhci import PdHciController
 from ieds_plant.analysis.modal import natural_frequencies_hz
-from ieds_plant.params import load_params
 
 
 @pytest.fixture(scope="module")
-def params():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_params("paper")
+def params(paper):
+    return paper
 
 
 @pytest.fixture(scope="module")

@@ -2,21 +2,12 @@
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
 
 from ieds_controller.ripple_sources import SOURCES, amplitude_spectrum, explain, predicted_lines
 from ieds_controller.scenarios import load_scenario
-from ieds_plant.params import load_params
-
-
-@pytest.fixture(scope="module")
-def paper():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_params("paper")
 
 
 def test_amplitude_spectrum_of_a_sine():

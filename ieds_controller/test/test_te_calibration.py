@@ -5,8 +5,6 @@ The fit uses the uncontrolled steady state only; the controlled results are pred
 """
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
@@ -17,14 +15,6 @@ from ieds_controller.te_calibration import (
     calibrate_transmission_error,
     iso_vector,
 )
-from ieds_plant.params import load_params
-
-
-@pytest.fixture(scope="module")
-def paper():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return load_params("paper")
 
 
 @pytest.fixture(scope="module")

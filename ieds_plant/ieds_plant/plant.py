@@ -25,7 +25,7 @@ from ieds_plant import core
 from ieds_plant.errors import SimulationError
 from ieds_plant.gears import mesh_damping, mesh_stiffness
 from ieds_plant.params import PlantParams
-from ieds_plant.transmission_error import te_spectrum, te_table, te_value
+from ieds_plant.transmission_error import TeSpectrum, te_spectrum, te_table, te_value
 
 #: Rows of the stage tables (one mesh period / one revolution each).
 MESH_TABLE_SAMPLES = 1024
@@ -155,6 +155,20 @@ def pack_params(params: PlantParams, *, electrical: bool = True,
             te_table(te2, s2.z_p, ms2.table, MESH_TABLE_SAMPLES))
 
 
+def _loaded_pinion_angle(te: TeSpectrum, z_p: int, x_m: float, cos_beta: float, r_p: float,
+                         r_g: float, th_g: float) -> float:
+    """Pinion angle whose mesh compression is ``x_m`` [m] against the gear at ``th_g`` [rad].
+
+    x = cos b (rp th_p - rg th_g) - e(th_p, th_g): the start state carries the transmission
+    error too (a fixed point; e changes by < 1e-4 of itself over one iteration's step).
+    """
+    th_p = 0.0
+    for _ in range(3):
+        e = float(te_value(te, z_p, th_p, th_g))
+        th_p = ((x_m + e) / cos_beta + r_g * th_g) / r_p
+    return th_p
+
+
 class Plant:
     """The plant, advanced one loop period at a time.
 
@@ -247,20 +261,12 @@ class Plant:
         y[core.TH_V] = 0.0
         y[core.TH_W] = tw / d.k_w
         y[core.TH_4] = y[core.TH_W] + ta / d.k_a
-        # x = cb (rp th_p - rg th_g) - e(th_p, th_g): the pinion angle also carries the
-        # transmission error at the start (a fixed point; e varies by < 1e-4 over the step)
         te1, te2 = self._te
         x2 = f2 / p[core.P_KM2] + math.copysign(p[core.P_BL2], f2) if f2 != 0 else 0.0
-        y[core.TH_3] = 0.0
-        for _ in range(3):
-            e2 = float(te_value(te2, s2.z_p, y[core.TH_3], y[core.TH_4]))
-            y[core.TH_3] = ((x2 + e2) / p[core.P_CB2] + r4 * y[core.TH_4]) / r3
+        y[core.TH_3] = _loaded_pinion_angle(te2, s2.z_p, x2, p[core.P_CB2], r3, r4, y[core.TH_4])
         y[core.TH_2] = y[core.TH_3] + ts2 / d.k_mid
         x1 = f1 / p[core.P_KM1] + math.copysign(p[core.P_BL1], f1) if f1 != 0 else 0.0
-        y[core.TH_1] = 0.0
-        for _ in range(3):
-            e1 = float(te_value(te1, s1.z_p, y[core.TH_1], y[core.TH_2]))
-            y[core.TH_1] = ((x1 + e1) / p[core.P_CB1] + r2 * y[core.TH_2]) / r1
+        y[core.TH_1] = _loaded_pinion_angle(te1, s1.z_p, x1, p[core.P_CB1], r1, r2, y[core.TH_2])
         y[core.TH_M] = y[core.TH_1] + ts1 / d.k_mot
         z = np.zeros(core.NZ)
         if self._electrical:

@@ -31,7 +31,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict as dataclasses_asdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -509,7 +508,7 @@ class Launcher:
         self.overrides = run_options(opts, profile)
         self.rt_priority, self.rt_note = self._resolve_rt_priority()
         try:
-            base = dataclasses_asdict(profile.limits)
+            base = dict(profile.limits.values)
             base.update(opts.limits)
             self.limits = RunLimits.from_mapping(base, "--limit")
         except ValueError as exc:

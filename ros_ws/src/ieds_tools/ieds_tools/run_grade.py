@@ -11,34 +11,45 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 #: Exit code of a run that completed but broke its limits.
 EXIT_INVALID_RUN = 5
 
 
+#: Each limit: its default, then (summary key, run mode: realtime | any, label) of every
+#: quantity it bounds. Real-time quantities are not checked in lockstep (no wall clock).
+LIMITS: dict[str, tuple[float, tuple[tuple[str, str, str], ...]]] = {
+    "deadline_miss_pct": (1.0, (("deadline_miss_pct", "realtime", "deadline misses [%]"),)),
+    "command_timeouts": (0.0, (("command_timeouts", "realtime",
+                                "command timeouts (zero-torque fallbacks)"),)),
+    "command_age_ms_p99": (1.5, (("command_age_ms_p99", "realtime", "command age p99 [ms]"),)),
+    "skipped_ticks": (0.0, (("emulator.skipped_ticks", "realtime", "skipped emulator ticks"),)),
+    "incomplete_sets": (0.0, (("incomplete_sets", "any", "incomplete state sets"),)),
+    "lost_messages": (0.0, (("lost_in_transport", "any", "messages lost in transport"),
+                            ("write_dropped", "any", "messages dropped by the recorder"))),
+    "frames_lost": (0.0, (("frames_lost", "any", "CAN frames lost"),)),
+}
+
+
 @dataclass(frozen=True)
 class RunLimits:
     """Limits a run must keep to be valid (a profile's ``limits:`` section overrides them).
 
-    Attributes:
-        deadline_miss_pct: real time: periods whose step started late [% of periods].
-        command_timeouts: real time: fallbacks of the plant's torque supervisor (count).
-        command_age_ms_p99: real time: 99th percentile of the age of the applied command [ms].
-        skipped_ticks: real time, emulated bench: emulator periods skipped (count).
-        incomplete_sets: state sets published incomplete (count).
-        lost_messages: messages lost in transport or dropped by the recorder (count).
-        frames_lost: CAN feedback frames lost (count).
+    ``values`` maps each name of :data:`LIMITS` to its bound: deadline misses [% of periods],
+    zero-torque fallbacks of the plant's supervisor, command age p99 [ms], skipped emulator
+    ticks (real time); incomplete state sets, messages lost or dropped, CAN frames lost (always).
     """
 
-    deadline_miss_pct: float = 1.0
-    command_timeouts: float = 0.0
-    command_age_ms_p99: float = 1.5
-    skipped_ticks: float = 0.0
-    incomplete_sets: float = 0.0
-    lost_messages: float = 0.0
-    frames_lost: float = 0.0
+    values: Mapping[str, float] = field(
+        default_factory=lambda: {k: d for k, (d, _) in LIMITS.items()})
+
+    def __getattr__(self, name: str) -> float:
+        try:
+            return float(self.values[name])
+        except KeyError:
+            raise AttributeError(name) from None
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any] | None, source: str) -> RunLimits:
@@ -47,20 +58,17 @@ class RunLimits:
         Raises:
             ValueError: naming the source, the key and the value.
         """
-        if not data:
-            return cls()
-        names = {f.name for f in fields(cls)}
-        out: dict[str, float] = {}
-        for key, val in data.items():
-            if key not in names:
+        out = {k: d for k, (d, _) in LIMITS.items()}
+        for key, val in (data or {}).items():
+            if key not in LIMITS:
                 raise ValueError(f"{source}: unknown run limit {key!r} "
-                                 f"(known: {', '.join(sorted(names))})")
+                                 f"(known: {', '.join(sorted(LIMITS))})")
             if isinstance(val, bool) or not isinstance(val, (int, float)) or not (
                     math.isfinite(val) and val >= 0):
                 raise ValueError(f"{source}: run limit {key} must be a number >= 0, "
                                  f"got {val!r}")
             out[key] = float(val)
-        return cls(**out)
+        return cls(out)
 
 
 @dataclass(frozen=True)
@@ -83,21 +91,6 @@ class RunVerdict:
                 "ieds.run.reasons": "; ".join(self.reasons)}
 
 
-# which summary key of which kind of node measures which limit, and in which run mode
-_CHECKS: tuple[tuple[str, str, str, str], ...] = (
-    # (limit, summary key, mode: realtime | lockstep | any, label)
-    ("deadline_miss_pct", "deadline_miss_pct", "realtime", "deadline misses [%]"),
-    ("command_timeouts", "command_timeouts", "realtime",
-     "command timeouts (zero-torque fallbacks)"),
-    ("command_age_ms_p99", "command_age_ms_p99", "realtime", "command age p99 [ms]"),
-    ("skipped_ticks", "emulator.skipped_ticks", "realtime", "skipped emulator ticks"),
-    ("incomplete_sets", "incomplete_sets", "any", "incomplete state sets"),
-    ("lost_messages", "lost_in_transport", "any", "messages lost in transport"),
-    ("lost_messages", "write_dropped", "any", "messages dropped by the recorder"),
-    ("frames_lost", "frames_lost", "any", "CAN frames lost"),
-)
-
-
 def grade_run(summaries: Mapping[str, Mapping[str, Any]], mode: str,
               limits: RunLimits | None = None) -> RunVerdict:
     """Grade a run from its nodes' summaries.
@@ -114,14 +107,14 @@ def grade_run(summaries: Mapping[str, Mapping[str, Any]], mode: str,
     for node, summary in summaries.items():
         if not summary:
             continue
-        for limit, key, when, label in _CHECKS:
-            if when != "any" and when != mode:
-                continue
-            val = summary.get(key)
-            if isinstance(val, bool) or not isinstance(val, (int, float)) or math.isnan(val):
-                continue
-            checked[f"{node}.{key}"] = float(val)
-            bound = getattr(lim, limit)
-            if val > bound:
-                reasons.append(f"{node}: {label} = {val:.6g} > limit {limit} = {bound:g}")
+        for limit, (_, quantities) in LIMITS.items():
+            bound = float(lim.values[limit])
+            for key, when, label in quantities:
+                val = summary.get(key)
+                if (when != "any" and when != mode) or isinstance(val, bool) or not isinstance(
+                        val, (int, float)) or math.isnan(val):
+                    continue
+                checked[f"{node}.{key}"] = float(val)
+                if val > bound:
+                    reasons.append(f"{node}: {label} = {val:.6g} > limit {limit} = {bound:g}")
     return RunVerdict(not reasons, tuple(reasons), checked)

@@ -28,7 +28,8 @@ def test_lockstep_is_graded_on_integrity_not_on_wall_clock():
     bridge = {"incomplete_sets": 2, "frames_lost": 0, "emulator.skipped_ticks": 9}
     v = grade_run({"bridge_node": bridge}, "lockstep")
     assert [r.split(" = ")[0] for r in v.reasons] == ["bridge_node: incomplete state sets"]
-    assert not grade_run({"bridge_node": bridge}, "realtime", RunLimits(incomplete_sets=5)).valid
+    assert not grade_run({"bridge_node": bridge}, "realtime", RunLimits.from_mapping(
+        {"incomplete_sets": 5}, "test")).valid
 
 
 def test_limits_from_a_profile_are_checked():
