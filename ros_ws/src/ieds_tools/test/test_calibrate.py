@@ -252,3 +252,17 @@ def test_atomic_write_leaves_nothing_on_error(tmp_path):
     with pytest.raises(CalibrationError, match="ends in .yaml"):
         write_params_atomic(tmp_path / "p.txt", {"base": "paper"}, "h")
     assert np.isfinite(load_params(out).drivetrain.i_m)
+
+
+def test_multi_start_mapper_runs_on_a_local_dask_cluster():
+    """--workers: the starts go through a real LocalCluster (127.0.0.1) and come back in order."""
+    import argparse
+    import operator
+
+    from ieds_tools.commands.calibrate import _mapper
+
+    with _mapper(argparse.Namespace(workers=1, scheduler=None)) as mapper:
+        assert mapper is not map
+        assert mapper(operator.neg, [1, 2, 3]) == [-1, -2, -3]
+    with _mapper(argparse.Namespace(workers=None, scheduler=None)) as mapper:
+        assert mapper is map

@@ -3,10 +3,12 @@ offsets to bench bags; write a calibrated parameter file (docs/calibration.md)."
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +34,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also write report.md, calibration.json and before/after overlays here")
     p.add_argument("--starts", type=int, default=1, metavar="N",
                    help="multi-start: N starting points (default 1: the nominal set)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="run the starts on a local Dask cluster of N worker processes "
+                            "(127.0.0.1; the sweep engine's)")
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run the starts on an existing Dask cluster (tcp://HOST:PORT)")
     p.add_argument("--recover", action="store_true",
                    help="use the readable part of a bag cut off mid-write")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+@contextlib.contextmanager
+def _mapper(args: argparse.Namespace) -> Iterator[Callable[..., Iterable[Any]]]:
+    """``map``, or the multi-start on Dask (``--workers``: a local cluster, ``--scheduler``)."""
+    if not args.workers and not args.scheduler:
+        yield map
+        return
+    from distributed import Client
+
+    from ieds_uq.engine import start_local_cluster
+
+    cluster = None
+    if args.scheduler:
+        client = Client(args.scheduler, timeout="15s")
+    else:
+        cluster, client = start_local_cluster(int(args.workers))
+
+    def dask_map(fn: Callable[..., Any], items: Iterable[Any]) -> list[Any]:
+        return list(client.gather(client.map(fn, list(items), pure=False)))
+
+    try:
+        yield dask_map
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def _jsonable(x: object) -> object:
@@ -81,9 +116,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"[calibrate {time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr,
               flush=True)
 
-    cal = calibrate(args.bags, params=args.params, fit=keys, inertia=args.inertia, out=out,
-                    report_dir=args.report, starts=args.starts, recover=args.recover,
-                    progress=progress)
+    with _mapper(args) as mapper:
+        cal = calibrate(args.bags, params=args.params, fit=keys, inertia=args.inertia, out=out,
+                        report_dir=args.report, starts=args.starts, recover=args.recover,
+                        progress=progress, mapper=mapper)
     d = _jsonable(cal.as_dict())
     progress(f"done: {cal.result.evaluations} replays")
     if args.json:
