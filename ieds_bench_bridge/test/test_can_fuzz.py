@@ -23,13 +23,20 @@ SETTINGS = settings(
 )
 
 
-def crc8_ref(data: bytes) -> int:
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
+def _reference_helpers():
+    """The bitwise reference helpers of test_can_codec.py (one copy of the oracle's CRC)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "_ieds_can_codec_reference", Path(__file__).with_name("test_can_codec.py"))
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+crc8_ref = _reference_helpers().crc8_ref
 
 
 def bit_positions(start: int, length: int, big_endian: bool) -> list[int]:

@@ -231,6 +231,21 @@ def _only(src: str, key: str, m: Mapping[str, Any], allowed: set[str]) -> None:
                             f"(allowed: {', '.join(sorted(allowed))})")
 
 
+def _entries(src: str, name: str, items: list[Any], allowed: set[str],
+             required: tuple[str, ...]) -> list[tuple[str, Mapping[str, Any]]]:
+    """``[(name[k], mapping)]`` of a list of mappings, each checked for its keys."""
+    out = []
+    for k, item in enumerate(items):
+        key = f"{name}[{k}]"
+        m = _mapping(src, key, item)
+        _only(src, key, m, allowed)
+        for req in required:
+            if req not in m:
+                raise ScenarioError(f"{src}: {key} needs {req}, got {dict(m)!r}")
+        out.append((key, m))
+    return out
+
+
 def scenario_from_dict(data: Any, *, source: str = "<dict>") -> Scenario:
     """Validated :class:`Scenario` from the YAML mapping (module docstring).
 
@@ -261,28 +276,17 @@ def scenario_from_dict(data: Any, *, source: str = "<dict>") -> Scenario:
     if not isinstance(prof_raw, list) or not prof_raw:
         raise ScenarioError(f"{src}: speed_reference must be a non-empty list of "
                             f"{{t_s, speed_rpm|speed_rad_s}}, got {prof_raw!r}")
-    prof = []
-    for k, item in enumerate(prof_raw):
-        key = f"speed_reference[{k}]"
-        m = _mapping(src, key, item)
-        _only(src, key, m, {"t_s", "speed_rpm", "speed_rad_s"})
-        if "t_s" not in m:
-            raise ScenarioError(f"{src}: {key} needs t_s, got {dict(m)!r}")
-        prof.append(SpeedPoint(_num(src, f"{key}.t_s", m["t_s"], lo=0.0), _speed(src, key, m)))
+    prof = [SpeedPoint(_num(src, f"{key}.t_s", m["t_s"], lo=0.0), _speed(src, key, m))
+            for key, m in _entries(src, "speed_reference", prof_raw,
+                                   {"t_s", "speed_rpm", "speed_rad_s"}, ("t_s",))]
     steps_raw = data.get("load_torque") or []
     if not isinstance(steps_raw, list):
         raise ScenarioError(f"{src}: load_torque must be a list of {{t_s, torque_nm}}, "
                             f"got {steps_raw!r}")
-    steps = []
-    for k, item in enumerate(steps_raw):
-        key = f"load_torque[{k}]"
-        m = _mapping(src, key, item)
-        _only(src, key, m, {"t_s", "torque_nm"})
-        for req in ("t_s", "torque_nm"):
-            if req not in m:
-                raise ScenarioError(f"{src}: {key} needs {req}, got {dict(m)!r}")
-        steps.append(LoadStep(_num(src, f"{key}.t_s", m["t_s"], lo=0.0),
-                              _num(src, f"{key}.torque_nm", m["torque_nm"])))
+    steps = [LoadStep(_num(src, f"{key}.t_s", m["t_s"], lo=0.0),
+                      _num(src, f"{key}.torque_nm", m["torque_nm"]))
+             for key, m in _entries(src, "load_torque", steps_raw, {"t_s", "torque_nm"},
+                                    ("t_s", "torque_nm"))]
     windows = {}
     for key, val in _mapping(src, "windows", data.get("windows") or {}).items():
         if not isinstance(val, (list, tuple)) or len(val) != 2:
