@@ -498,6 +498,7 @@ def test_feedback_cycles_must_be_multiples_of_the_plant_period() -> None:
 
 # ---- the emulator's own thread against the host's BenchBus ---------------------------------
 
+@pytest.mark.realtime
 def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
     prof = _profile(periodic="thread")
     emu = BenchEmulator(prof, PARAMS, initial_speed_rad_s=W3000, initial_load_nm=40.0,
