@@ -96,6 +96,7 @@ from ieds_common import contract as C
 from ieds_common import diagnostics as dg
 from ieds_common import node as rn
 from ieds_common.errors import LockstepTimeout
+from ieds_common.paramfile import parse_pairs as _parse_pairs
 
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
@@ -109,24 +110,8 @@ EXIT_TRIP = 3
 
 
 def parse_pairs(items: Iterable[str], what: str) -> dict[str, float]:
-    """``["key=1.5", ...]`` -> ``{"key": 1.5}`` (empty strings ignored).
-
-    Raises:
-        BridgeConfigError: an item without ``=`` or with a non-numeric value.
-    """
-    out: dict[str, float] = {}
-    for item in items:
-        item = str(item).strip()
-        if not item:
-            continue
-        key, eq, val = item.partition("=")
-        try:
-            if not eq or not key:
-                raise ValueError
-            out[key.strip()] = float(val)
-        except ValueError:
-            raise BridgeConfigError(f"{what}: {item!r} must be NAME=NUMBER") from None
-    return out
+    """``["key=1.5", ...]`` -> ``{"key": 1.5}``; a bad item is a BridgeConfigError."""
+    return _parse_pairs(items, what, BridgeConfigError)
 
 
 class TimeReferenceBuffer:

@@ -146,3 +146,35 @@ def check_field(obj: Any, f: dataclasses.Field[Any], error: type[Exception]) -> 
         raise error(f"{where} = {val!r} {unit} is out of range: must be {op} {lo}")
     if hi is not None and val > hi:
         raise error(f"{where} = {val!r} {unit} is out of range: must be <= {hi}")
+
+
+def parse_pairs(items: Iterable[str], what: str, error: type[Exception], *,
+                percent_as_factor: bool = False) -> dict[str, float]:
+    """``["key=1.5", ...]`` -> ``{"key": 1.5}`` (blank items ignored).
+
+    Args:
+        items: ``NAME=NUMBER`` strings (command-line options, string-array parameters).
+        what: the option or parameter, for the message.
+        error: the exception class to raise.
+        percent_as_factor: ``key=-5%`` means the factor 0.95 (scale options).
+
+    Raises:
+        error: an item without ``=`` or with a non-numeric value (names it).
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        item = str(item).strip()
+        if not item:
+            continue
+        key, eq, val = item.partition("=")
+        try:
+            if not eq or not key.strip():
+                raise ValueError
+            val = val.strip()
+            if percent_as_factor and val.endswith("%"):
+                out[key.strip()] = 1.0 + float(val[:-1]) / 100.0
+            else:
+                out[key.strip()] = float(val)
+        except ValueError:
+            raise error(f"{what}: {item!r} must be NAME=NUMBER") from None
+    return out

@@ -37,20 +37,9 @@ HELP = ("run the bench emulator (plant behind the bench DBC as motor controller 
 
 def _pairs(items: list[str], what: str) -> dict[str, float]:
     from ieds_bench_bridge.errors import EmulatorError
+    from ieds_common.paramfile import parse_pairs
 
-    out: dict[str, float] = {}
-    for item in items:
-        key, eq, val = item.partition("=")
-        try:
-            if not eq or not key:
-                raise ValueError
-            if what == "--scale" and val.endswith("%"):      # -5% -> factor 0.95
-                out[key] = 1.0 + float(val[:-1]) / 100.0
-            else:
-                out[key] = float(val)
-        except ValueError:
-            raise EmulatorError(f"{what} {item!r}: expected NAME=NUMBER") from None
-    return out
+    return parse_pairs(items, what, EmulatorError, percent_as_factor=what == "--scale")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -73,18 +73,10 @@ def _parse_set(items: list[str]) -> dict[str, dict[str, object]]:
 
 
 def _parse_limits(items: list[str]) -> dict[str, float]:
+    from ieds_common.paramfile import parse_pairs
     from ieds_tools.launch import LaunchError
 
-    out: dict[str, float] = {}
-    for item in items:
-        key, eq, val = item.partition("=")
-        try:
-            if not eq or not key:
-                raise ValueError
-            out[key] = float(val)
-        except ValueError:
-            raise LaunchError(f"--limit {item!r}: expected KEY=NUMBER") from None
-    return out
+    return parse_pairs(items, "--limit", LaunchError)
 
 
 def main(args: argparse.Namespace) -> int:
