@@ -70,7 +70,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.node import Node
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, StalenessEvent
 from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, bus_stats, open_bus
@@ -324,7 +323,7 @@ class TimedCore(BridgeCore):
         return sig
 
 
-class BridgeNode(Node):
+class BridgeNode(rn.ManagedNode):
     """The bridge node (module docstring).
 
     Args:
@@ -340,13 +339,60 @@ class BridgeNode(Node):
         self.stop = stop
         self._declare()
         self._apply_scenario()
+        # the fast loop exists from the start: it serves the lifecycle services
+        self.loop = rn.FastLoop(self, housekeeping_s=0.01)
+        self.bench: BenchBus | SharedBusHost | None = None
+        self.emulator: BenchEmulator | None = None
+        self._io_made = False
+        self._active = False
+        self._threads_started = False
+        self._closed = True
+        self._end_reason: str | None = None
+        self.commands_inactive = 0
+
+    # ---- lifecycle -----------------------------------------------------------------------------
+    def configure_node(self) -> None:
+        """Load the profile (DBC, cycle times, safety rules) and the parameters, build the
+        core, create the ROS side (once) and open the bus (and build the emulator)."""
         self.profile = self._load_profile()
         self._check_params()
         self.core = TimedCore(self.profile)
-        self.bench: BenchBus | SharedBusHost | None = None
-        self.emulator: BenchEmulator | None = None
-        self._make_io()
         self._set_names = self._state_set()
+        if not self._io_made:
+            self._make_io()
+            self._io_made = True
+        self._reset_run_state()
+        self._open()
+
+    def activate_node(self) -> None:
+        """Start the cyclic frames (torque zero until armed) and the state topics."""
+        if not self._threads_started:
+            self._start_threads()
+        self.armed_once = False          # auto_arm once: once per activation
+        self._active = True
+
+    def deactivate_node(self) -> None:
+        """Torque to zero (disarm); the cyclic frames go on with zero torque and counting
+        counters, commands are ignored and no states are published until activated."""
+        self._active = False
+        if self.core.armed:
+            self.core.disarm(self._now(), "deactivated (lifecycle)")
+        self._supervise(self._now())
+
+    def cleanup_node(self) -> None:
+        """Stop the frames (and the emulator), close the bus and the CAN log."""
+        self._active = False
+        self._close()
+
+    def shutdown_node(self) -> None:
+        """From any state: torque to zero, close the bus, end the run."""
+        self._active = False
+        if hasattr(self, "core") and self.core.armed:
+            self.core.disarm(self._now(), "shut down (lifecycle)")
+        self._end_reason = "shut down (lifecycle)"
+        self._close()
+
+    def _reset_run_state(self) -> None:
         set_cycle_s = min(self.profile.cycle_times_s[n] for n in self._set_names)
         self.smoother = (StampSmoother(int(round(set_cycle_s * NS))) if self.smooth_stamps
                          else None)
@@ -625,14 +671,13 @@ class BridgeNode(Node):
         self.pub_tref = cp(TimeReference, C.TIME_REFERENCE, sq) if self.publish_time_ref else None
         self.diag = rn.Diagnostics(self, "ieds/bridge_node",
                                    hardware_id=f"{self.profile.interface}:{self.profile.channel}")
+        self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
         self.m_js = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
         self.m_hc = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 1, 0).buffer()
         self.m_dq = cdr.vector3_stamped_layout().buffer()
         self.m_abc = cdr.vector3_stamped_layout().buffer()
         self.m_ab: Any = None
         self.batch_dt_ns = 100_000
-        self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
-        self.loop = rn.FastLoop(self, housekeeping_s=0.01)
         self.ls = lockstep.LockstepServer("bridge_node", self.lockstep_timeout, self.loop,
                                           self.stop, self.get_logger().warning)
         self.r_wrench = rn.WrenchStampedReader()
@@ -693,6 +738,9 @@ class BridgeNode(Node):
         except Exception:  # noqa: BLE001 - a malformed message is counted, never fatal
             self.bad_messages += 1
             return
+        if not self._active:         # inactive (lifecycle): torque stays zero
+            self.commands_inactive += 1
+            return
         self.commands += 1
         if self.lockstep:            # applied with its harmonic voltages by the loop
             self._cmd_torque = tz
@@ -748,6 +796,9 @@ class BridgeNode(Node):
         return response
 
     def _srv_arm(self, request: Any, response: Any) -> Any:
+        if not self._active:
+            return self._answer(response, False, f"arming refused: the node is "
+                                f"{self.lifecycle_state} (lifecycle), activate it first")
         res = self.core.arm(self._now())
         if res.ok:
             self._on_armed()
@@ -799,6 +850,8 @@ class BridgeNode(Node):
 
     # ---- feedback out (in the bus listener's thread) -------------------------------------------
     def _on_frame(self, rf: ReceivedFrame) -> None:
+        if not self._active:
+            return                           # inactive (lifecycle): no states
         if self.wait_for_recorder and not self.recorder_ready:
             return                           # the bag shall start with the first state
         name = rf.frame.name
@@ -931,7 +984,7 @@ class BridgeNode(Node):
             self._last_state = state
             self._last_counts = counts
             self._diagnose(now, diag)
-        if self.auto_arm != "off" and state is BridgeState.DISARMED:
+        if self.auto_arm != "off" and state is BridgeState.DISARMED and self._active:
             self._maybe_auto_arm(now)
 
     def _staleness(self, ev: StalenessEvent) -> None:
@@ -992,6 +1045,8 @@ class BridgeNode(Node):
             "main_loop_gap_ms_max": self.loop_gap_max_s * 1e3,
             "auto_arm": self.auto_arm,
             "mode": self.mode,
+            "lifecycle": self.lifecycle_state,
+            "ros_commands_inactive": self.commands_inactive,
         }
         if self.lockstep:
             st.update(lockstep_periods=self.steps, lockstep_republished=self.republished,
@@ -1044,16 +1099,24 @@ class BridgeNode(Node):
             return self.emulator.plant_time_s
         return 0.0 if self.first_arm_s is None else time.monotonic() - self.first_arm_s
 
-    # ---- lifecycle -----------------------------------------------------------------------------
+    # ---- bus and emulator ----------------------------------------------------------------------
     def start(self) -> None:
-        """Open the bus (and start the emulator), start receiving and sending."""
+        """Configure and activate now (a node run without a lifecycle manager; tests)."""
+        self.autostart()
+
+    def _open(self) -> None:
+        """Open the bus and build the host side (and the emulator); no thread runs yet."""
         if self.switch_interval > 0:
             sys.setswitchinterval(self.switch_interval)
+        self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
+        self.diag.hardware_id = f"{self.profile.interface}:{self.profile.channel}"
         log_path = self._can_log_file()
+        self._log_path = log_path
         shared = self.emu_enabled and (self.lockstep or self.bus_thread == "shared" or (
             self.bus_thread == "auto" and self.profile.interface == "virtual"))
         clock = (lambda: self._vnow) if self.lockstep else time.monotonic
         bus = open_bus(self.profile)
+        self.emulator = None
         try:
             if self.emu_enabled:
                 params = perturbed_params(self.emu_params,
@@ -1085,16 +1148,25 @@ class BridgeNode(Node):
                 self.bench = BenchBus(self.profile, core=self.core, bus=bus, log_path=log_path,
                                       on_frame=self._on_frame)
                 self.bench._own_bus = True
-                self.bench.start()
-            if self.emulator is not None and not self.lockstep:
-                self.emulator.start()        # lockstep: run() ticks it
         except Exception:
             bus.shutdown()
             if self.emulator is not None:
                 self.emulator.stop()
+                self.emulator = None
             raise
+        self._closed = False
+        self._threads_started = False
+
+    def _start_threads(self) -> None:
+        """Start receiving and the cyclic frames (and the emulator's own clock)."""
+        if isinstance(self.bench, BenchBus):
+            self.bench.start()
+        if self.emulator is not None and not self.lockstep:
+            self.emulator.start()        # lockstep: run() ticks it
+        self._threads_started = True
         mode = (self.bench.sender.mode if isinstance(self.bench, BenchBus)
                 else "shared with the emulator")
+        log_path = self._log_path
         self.get_logger().info(
             f"bench {self.profile.name}: {self.profile.interface}:{self.profile.channel}, "
             f"{'CAN FD' if self.profile.fd else 'classic CAN'}, bus load "
@@ -1104,6 +1176,20 @@ class BridgeNode(Node):
             + (" (lockstep: ticked on the controller's answers, simulated clock)"
                if self.lockstep else "")
             + (f", CAN log {log_path}" if log_path else ""))
+
+    def _close(self) -> None:
+        """Stop the emulator, sending, receiving and logging, close the bus (idempotent; the
+        statistics stay readable)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._threads_started = False
+        if isinstance(self.bench, SharedBusHost) and self.emulator is not None:
+            self.emulator.stop()             # its thread drives the host side
+        if self.bench is not None:
+            self.bench.stop()
+        if self.emulator is not None:
+            self.emulator.stop()
 
     def _can_log_file(self) -> Path | None:
         """The CAN log file from ``can_log_path`` (None: no log)."""
@@ -1118,11 +1204,29 @@ class BridgeNode(Node):
         return p
 
     def run(self) -> int:
-        """Serve until stopped (or ``duration_s`` of run time); returns the exit code."""
-        if self.bench is None:
-            self.start()
-        if self.lockstep:
-            return self._run_lockstep()
+        """Serve the lifecycle services; while configured (inactive or active) run the bench
+        until stopped, ``duration_s`` of run time or a lifecycle shutdown; after a cleanup
+        wait for the next configure. Returns the exit code."""
+        if self.autostart_enabled:
+            self.autostart()
+        while True:
+            if not self.wait_until_active(self.loop, self.stop):
+                reason = self._end_reason or "stopped by signal"
+                if hasattr(self, "core"):
+                    self.finish(reason)
+                return EXIT_OK
+            code = self._run_lockstep() if self.lockstep else self._run_realtime()
+            if code is not None:
+                return code
+            self.get_logger().info("unconfigured: bus closed; waiting for configure")
+
+    def _lifecycle_exit(self) -> bool:
+        """True when a cleanup or shutdown ended the configured phase (run loops poll it)."""
+        return self.lifecycle_state not in (rn.ACTIVE, rn.INACTIVE) or (
+            self._end_reason is not None)
+
+    def _run_realtime(self) -> int | None:
+        """The real-time loop (None: cleaned up, the node waits for configure again)."""
         loop = self.loop
         wall0 = time.monotonic()
         next_diag = wall0 + self.diag_period
@@ -1162,6 +1266,11 @@ class BridgeNode(Node):
                 self.finish(f"safety trip: {self.trip_reason}")
                 return EXIT_TRIP
             loop.housekeeping()
+            if self._lifecycle_exit():
+                if self._end_reason is None and self.lifecycle_state == rn.UNCONFIGURED:
+                    return None
+                reason = self._end_reason or "shut down (lifecycle)"
+                break
         self.finish(reason)
         return EXIT_OK
 
@@ -1173,7 +1282,7 @@ class BridgeNode(Node):
             or self.core.state in (BridgeState.ESTOP, BridgeState.FAULT))
 
     # ---- lockstep (in-process emulator) -------------------------------------------------------
-    def _run_lockstep(self) -> int:
+    def _run_lockstep(self) -> int | None:
         """Tick the emulator one period per answer of the controller (simulated clock).
 
         Period k: the state set stamped ``(k+1)·T`` (sim time, the plant node's convention)
@@ -1204,6 +1313,15 @@ class BridgeNode(Node):
             next_prog = wall0 + (self.progress_period or 1e9)
             while True:
                 self._ls_wait_answer(self._ls_stamp)
+                while not self._active and not self._lifecycle_exit() and not self.stop:
+                    loop.spin_once(int(0.01 * NS))     # inactive: the simulated clock holds
+                    loop.housekeeping(force=True)
+                    self._serve_safety_services()
+                if self._lifecycle_exit():
+                    if self._end_reason is None and self.lifecycle_state == rn.UNCONFIGURED:
+                        return None
+                    reason = self._end_reason or "shut down (lifecycle)"
+                    break
                 if self.stop or not self.context.ok():
                     reason = "stopped by signal"
                     break
@@ -1329,13 +1447,8 @@ class BridgeNode(Node):
 
     def shutdown(self) -> None:
         """Stop the emulator, sending, receiving and logging (idempotent)."""
-        if isinstance(self.bench, SharedBusHost) and self.emulator is not None:
-            self.emulator.stop()             # its thread drives the host side
-        if self.bench is not None:
-            self.bench.stop()
-            self.bench = None
-        if self.emulator is not None:
-            self.emulator.stop()
+        self._active = False
+        self._close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1348,7 +1461,8 @@ def main(argv: list[str] | None = None) -> int:
     code = EXIT_OK
     try:
         node = BridgeNode(stop)
-        node.start()
+        if node.autostart_enabled:
+            node.autostart()
         gc.collect()                 # as rn.run_node_main: start-up objects out of the GC
         gc.freeze()
         code = node.run()

@@ -21,6 +21,14 @@ The node translates messages to and from the plant core and paces it; the physic
     ``command_timeout_periods`` the node reports it at once in ``/diagnostics`` and ramps the
     torque to the fallback; when they come back it ramps to the command (bumpless).
 
+A managed (lifecycle) node: *configure* validates the plant parameters, builds and warms up
+the plant and creates its topics; *activate* starts the run (or resumes it); *deactivate*
+pauses it (the plant holds its state and publishes nothing; in real time the held state goes
+out again on activation, stamped then, and its answer restarts the clock); *cleanup* before a
+run drops the plant, during one ends it; *shutdown* ends it from any state. A failed
+transition logs why and leaves the node where it was. ``lifecycle.autostart`` (default true)
+configures and activates at start; ``ieds launch`` sets it false and drives the transitions.
+
 Every setting is a declared parameter (``config/plant_node.yaml``); every plant parameter of
 :class:`ieds_plant.params.PlantParams` is one too (``motor.rs_ohm``, ``stage1.backlash_um``...),
 validated on set by ``PlantParams.with_overrides`` (refused with its message).
@@ -38,7 +46,6 @@ import time
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ieds_common import cdr, lockstep, stats
@@ -109,7 +116,7 @@ def _none_sentinel(field_name: str) -> float:
     return 0.0 if field_name.startswith("rb_") else -1.0
 
 
-class PlantNode(Node):
+class PlantNode(rn.ManagedNode):
     """The plant node (module docstring)."""
 
     def __init__(self, stop: rn.StopFlag) -> None:
@@ -214,21 +221,21 @@ class PlantNode(Node):
                                   f"{type(val).__name__} like {val!r})") from None
             self._plant_keys.append(key)
         self._base = base
-        try:
-            self.params = base.with_overrides(self._plant_overrides({}))
-        except ParameterError as exc:
-            raise NodeConfigError(str(exc)) from None
         self._pending_params: PlantParams | None = None
         self.add_on_set_parameters_callback(self._on_set)
-        self.period_s = self.params.solver.loop_period_s
-        self.period_ns = int(round(self.period_s * NS))
-        self.plant = Plant(self.params)
-        self._warm_up()
-        self._make_io()
-        self.supervisor = sv.TorqueSupervisor(
-            self.period_s, self.timeout_periods * self.period_s, self.fallback,
-            self.fallback_ramp, self.resume_ramp)
-        # statistics
+        self.supervisor: sv.TorqueSupervisor | None = None
+        self.plant: Plant | None = None
+        self.params: PlantParams | None = None
+        # the fast loop exists from the start: it serves the lifecycle services
+        self.loop = rn.FastLoop(self)
+        self._io: list[Any] = []
+        self._active = False
+        self._run_started = False
+        self._end_reason: str | None = None
+        self.pauses = 0
+        self._reset_stats()
+
+    def _reset_stats(self) -> None:
         self.steps = 0
         self.deadline_misses = 0
         self.overruns = 0
@@ -243,6 +250,57 @@ class PlantNode(Node):
         self._loop_t0: float | None = None
         self._loop_t1: float | None = None
         self._event_log: dict[str, tuple[float, int]] = {}
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def configure_node(self) -> None:
+        """Validate the plant parameters, build and warm up the plant, create the I/O."""
+        try:
+            self.params = self._base.with_overrides(self._plant_overrides({}))
+        except ParameterError as exc:
+            raise NodeConfigError(str(exc)) from None
+        self.period_s = self.params.solver.loop_period_s
+        self.period_ns = int(round(self.period_s * NS))
+        self.plant = Plant(self.params)
+        self._warm_up()
+        self._make_io()
+        self.supervisor = sv.TorqueSupervisor(
+            self.period_s, self.timeout_periods * self.period_s, self.fallback,
+            self.fallback_ramp, self.resume_ramp)
+        self._pending_params = None
+        self._reset_stats()
+
+    def activate_node(self) -> None:
+        """Start (or resume) the run: the loop publishes states again."""
+        self._active = True
+
+    def deactivate_node(self) -> None:
+        """Pause the run: the plant holds its state, nothing is published until activated."""
+        self._active = False
+
+    def cleanup_node(self) -> None:
+        """Back to unconfigured: drop the plant and its I/O. A started run ends here."""
+        self._active = False
+        if self._run_started:
+            self._end_reason = "cleaned up (lifecycle)"
+            return                      # the run loop unwinds, then the process ends
+        self._destroy_io()
+        self.plant = None
+        self.supervisor = None
+
+    def shutdown_node(self) -> None:
+        """From any state: end the run (if one is going)."""
+        self._active = False
+        self._end_reason = "shut down (lifecycle)"
+
+    def _destroy_io(self) -> None:
+        for ent in self._io:
+            if hasattr(ent, "get_subscription_count"):
+                self.destroy_publisher(ent)
+            else:
+                self.destroy_subscription(ent)
+        self._io = []
+        self.loop.destroy()
+        self.loop = rn.FastLoop(self)
 
     # ---- parameters ------------------------------------------------------------------------
     def _plant_overrides(self, new: dict[str, Any]) -> dict[str, Any]:
@@ -269,16 +327,19 @@ class PlantNode(Node):
                 return rn.refuse(str(exc))
             self._pending_params = cand
         for p in params:
+            if p.name == "duration_s":
+                self.duration_s = p.value
+            elif p.name == "lockstep_timeout_s":
+                self.lockstep_timeout = p.value
+            if self.supervisor is None:      # unconfigured: configure reads the parameters
+                continue
             if p.name == "fallback":
                 self.supervisor.fallback = p.value
             elif p.name == "fallback_ramp_nm_per_s":
                 self.supervisor.ramp = p.value * self.period_s
             elif p.name == "resume_ramp_nm_per_s":
                 self.supervisor.resume = p.value * self.period_s
-            elif p.name == "duration_s":
-                self.duration_s = p.value
             elif p.name == "lockstep_timeout_s":
-                self.lockstep_timeout = p.value
                 self.ls.timeout_s = p.value
             elif p.name == "command_timeout_periods":
                 self.supervisor.timeout_ns = int(p.value * self.period_s * NS)
@@ -333,7 +394,6 @@ class PlantNode(Node):
         self.m_ab = cdr.joint_state_layout(C.ABC_BATCH_NAMES, n, n, n, fid).buffer()
         self.m_tb = cdr.joint_state_layout(C.TORQUE_BATCH_NAMES, n, n, n, fid).buffer()
         # inputs
-        self.loop = rn.FastLoop(self)
         self.ls = lockstep.LockstepServer("plant_node", self.lockstep_timeout, self.loop,
                                           self.stop, self.get_logger().warning)
         self.r_wrench = rn.WrenchStampedReader()
@@ -373,6 +433,8 @@ class PlantNode(Node):
         self.publishers_all = [p for p in (self.pub_js, self.pub_hc, self.pub_clock,
                                            self.pub_dq, self.pub_abc, self.pub_ab, self.pub_tb)
                                if p is not None]
+        self._io = [*self.publishers_all, self.diag.pub, self.sub_tq, self.sub_hv, self.sub_sr,
+                    self.sub_load] + ([self.sub_rec] if self.sub_rec is not None else [])
 
     # handlers: raw CDR bytes in, plain numbers stored
     def _on_torque(self, data: bytes, info: dict | None) -> None:
@@ -511,6 +573,7 @@ class PlantNode(Node):
             "load_torque_nm": self.load,
             "voltage_saturated_periods": self.saturated_periods,
             "recorder_waits": self.ls.recorder_waits,
+            "lifecycle": self.lifecycle_state, "pauses": self.pauses,
         }
         if full:
             ms = 1e-6
@@ -584,6 +647,13 @@ class PlantNode(Node):
 
     # ---- the run ---------------------------------------------------------------------------
     def run(self) -> int:
+        """Serve the lifecycle services until active, then run (lockstep or real time) until
+        the duration, a signal, or a lifecycle cleanup/shutdown ends it."""
+        if self.autostart_enabled:
+            self.autostart()
+        if not self.wait_until_active(self.loop, self.stop):
+            return EXIT_OK
+        self._run_started = True
         self._wait_for_peers()
         if self.stop:
             return EXIT_OK
@@ -592,6 +662,23 @@ class PlantNode(Node):
         else:
             self._run_realtime()
         return EXIT_OK
+
+    def _pause(self) -> int:
+        """Inactive (lifecycle): hold the plant, publish nothing, keep serving the services
+        (commands that come meanwhile are taken and dropped). Returns the paused time [ns]."""
+        t0 = time.monotonic_ns()
+        if self._end_reason is not None:
+            return 0
+        self.pauses += 1
+        self.get_logger().info(f"inactive: plant held at t = {self.steps * self.period_s:.3f} s")
+        while (not self._active and self._end_reason is None and not self.stop
+               and self.context.ok()):
+            self.loop.spin_once(int(0.01 * NS))
+            self.loop.housekeeping(force=True)
+        paused = time.monotonic_ns() - t0
+        if self._active:
+            self.get_logger().info(f"active again after {paused / NS:.3f} s: plant resumes")
+        return paused
 
     def _finish(self, stamp: int, reason: str) -> None:
         """Final diagnostics and summary; with a recorder, wait until it has everything."""
@@ -651,6 +738,11 @@ class PlantNode(Node):
         try:
             while True:
                 self._wait_answer(t_ns)
+                if not self._active:
+                    self._pause()
+                if self._end_reason is not None:
+                    reason = self._end_reason
+                    break
                 if self.stop:
                     reason = "stopped by signal"
                     break
@@ -696,18 +788,12 @@ class PlantNode(Node):
         base = time.time_ns()                           # wall stamp of state 0
         pub_steady = np.zeros(4096, dtype=np.int64)     # state k published at (steady)
         mask = pub_steady.size - 1
-        self._publish(self._first_period(), base)
+        last_out = self._first_period()
+        self._publish(last_out, base)
         pub_steady[0] = time.monotonic_ns()
         # start handshake: the answer to state 0
-        deadline = time.monotonic_ns() + int(self.startup_timeout * NS)
-        while self.cmd_stamp != base:
-            now = time.monotonic_ns()
-            if now >= deadline:
-                raise StartupTimeout(f"realtime: no answer to the first state within "
-                                     f"startup_timeout_s = {self.startup_timeout} s")
-            if self.stop:
-                return
-            loop.spin_once(deadline - now)
+        if not self._handshake(base, "the first state"):
+            return
         sv.start(self.cmd_torque)
         k = 0
         t_next = time.monotonic_ns() + period
@@ -720,6 +806,23 @@ class PlantNode(Node):
         half = period // 2
         grace_ns = int(self.grace * period)
         while True:
+            if not self._active:
+                # lifecycle pause: the plant holds; on activation state k goes out again,
+                # stamped now (stamps stay wall time), and its answer restarts the clock
+                paused = self._pause()
+                if self._end_reason is None and not self.stop:
+                    base += paused
+                    stamp = base + k * period
+                    self._publish(last_out, stamp)
+                    pub_steady[k & mask] = time.monotonic_ns()
+                    if not self._handshake(stamp, f"state {k} after the pause"):
+                        reason = "stopped by signal"
+                        break
+                    sv.start(self.cmd_torque)
+                    t_next = time.monotonic_ns() + period
+            if self._end_reason is not None:
+                reason = self._end_reason
+                break
             # wait for the tick, taking commands as they come
             while True:
                 now = time.monotonic_ns()
@@ -765,7 +868,7 @@ class PlantNode(Node):
             if self._pending_params is not None:
                 self._apply_pending_params()
                 plant = self.plant
-            out = plant.step(torque, hv, self.load)
+            out = last_out = plant.step(torque, hv, self.load)
             k += 1
             self.steps = k
             stamp = base + k * period
@@ -785,6 +888,7 @@ class PlantNode(Node):
             self._publish_rest(out, stamp)
             if ev is not None:
                 self._event(ev, stamp, k)
+            loop.housekeeping()      # lifecycle and parameter services (polled, 20 Hz)
             t_next += period
             now2 = time.monotonic_ns()
             if now2 - t_next > 10 * period:      # far behind (suspended?): resynchronise
@@ -801,6 +905,19 @@ class PlantNode(Node):
                 self._progress(k * self.period_s, k / (wall - wall0) if wall > wall0 else 0.0)
         self._loop_t1 = time.monotonic()
         self._finish(base + k * period, reason)
+
+    def _handshake(self, stamp: int, what: str) -> bool:
+        """Real time: wait for the answer to the state stamped ``stamp`` (False: stopped)."""
+        deadline = time.monotonic_ns() + int(self.startup_timeout * NS)
+        while self.cmd_stamp != stamp:
+            now = time.monotonic_ns()
+            if now >= deadline:
+                raise StartupTimeout(f"realtime: no answer to {what} within "
+                                     f"startup_timeout_s = {self.startup_timeout} s")
+            if self.stop or self._end_reason is not None:
+                return False
+            self.loop.spin_once(deadline - now)
+        return True
 
     def _event(self, ev: sv.SupervisorEvent, stamp: int, k: int) -> None:
         """Report a supervisor state change in /diagnostics at once (not at the next 1 Hz)."""

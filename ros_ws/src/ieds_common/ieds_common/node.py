@@ -10,7 +10,10 @@
 - :class:`StopFlag`: SIGINT/SIGTERM set a flag the loops poll (waits are bounded), so a node
   can finish its work (drain, flush, final diagnostics) before rclpy shuts down;
 - :class:`FastLoop`: a single-threaded, wait-set based loop for the hot subscriptions, with an
-  rclpy executor serving everything else (parameter services) at a low rate;
+  rclpy executor serving everything else (parameter and lifecycle services) at a low rate;
+- :class:`ManagedNode`: an rclpy ``LifecycleNode`` whose transitions never fail silently
+  (the reason is logged, kept in :attr:`ManagedNode.transition_error` and the node stays in a
+  defined state), with the ``lifecycle.autostart`` parameter for nodes run on their own;
 - :func:`init_ros` and :func:`run_node_main`, the start-up and ``main()`` of every node.
 """
 from __future__ import annotations
@@ -32,6 +35,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -478,6 +482,129 @@ def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
             ok = False
     return ok
 
+
+
+# --- managed (lifecycle) nodes ----------------------------------------------------------------
+
+#: Lifecycle primary states a run loop acts on (lifecycle_msgs/msg/State labels).
+UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = "unconfigured", "inactive", "active", "finalized"
+
+
+class ManagedNode(LifecycleNode):
+    """A lifecycle node (``lifecycle_msgs`` services ``~/get_state``, ``~/change_state``...)
+    whose transitions report why they fail.
+
+    Subclasses implement :meth:`configure_node`, :meth:`activate_node`,
+    :meth:`deactivate_node`, :meth:`cleanup_node` and :meth:`shutdown_node` (plain methods that
+    raise on failure). A raising transition is logged with its reason, kept in
+    :attr:`transition_error` (and :attr:`transition_exc`) and returns FAILURE, so the node
+    stays in the state it came from; rclpy itself would turn the exception into an unlogged
+    ERROR. Every transition is one log line. The services are served by the node's
+    :class:`FastLoop` (housekeeping), so they answer between loop periods, never in them.
+
+    ``lifecycle.autostart`` (default true): :meth:`autostart` configures and activates the
+    node itself (a node started by hand or by a test); ``ieds launch`` sets it false and
+    drives the transitions over the services, as a lifecycle manager does.
+    """
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.transition_error = ""
+        self.transition_exc: BaseException | None = None
+        self.transitions: list[str] = []
+        self.autostart_enabled = bool(declare(
+            self, "lifecycle.autostart", True,
+            "configure and activate at start (false: wait for a lifecycle manager, e.g. "
+            "ieds launch, on ~/change_state)", read_only=True))
+
+    # hooks: raise to fail the transition (the node stays where it was)
+    def configure_node(self) -> None:
+        """unconfigured -> inactive: load parameters, build the core and its I/O."""
+
+    def activate_node(self) -> None:
+        """inactive -> active."""
+
+    def deactivate_node(self) -> None:
+        """active -> inactive."""
+
+    def cleanup_node(self) -> None:
+        """inactive -> unconfigured: release what configure built."""
+
+    def shutdown_node(self) -> None:
+        """any state -> finalized."""
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The primary state's label (``unconfigured``, ``inactive``, ``active``,
+        ``finalized``) or the transition state's while one runs."""
+        return str(self._state_machine.current_state[1])
+
+    def _guard(self, what: str, hook: Callable[[], None], state: LifecycleState
+               ) -> TransitionCallbackReturn:
+        try:
+            hook()
+        except Exception as exc:  # noqa: BLE001 - reported, the node stays where it was
+            self.transition_exc = exc
+            self.transition_error = f"{what} failed: {exc}"
+            self.transitions.append(self.transition_error)
+            self.get_logger().error(f"lifecycle: {self.transition_error} (stays "
+                                    f"{state.label})")
+            return TransitionCallbackReturn.FAILURE
+        self.transition_error = ""
+        self.transition_exc = None
+        self.transitions.append(f"{what} from {state.label}")
+        self.get_logger().info(f"lifecycle: {what} (from {state.label})")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guard("configure", self.configure_node, state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guard("activate", self.activate_node, state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guard("deactivate", self.deactivate_node, state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guard("cleanup", self.cleanup_node, state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._guard("shutdown", self.shutdown_node, state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error(f"lifecycle: error processing from {state.label}: cleaning up")
+        try:
+            self.cleanup_node()
+        except Exception as exc:  # noqa: BLE001 - finalized, with the reason
+            self.get_logger().error(f"lifecycle: cleanup after an error failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def autostart(self) -> None:
+        """Configure and activate now (``lifecycle.autostart``); re-raises the reason of a
+        failed transition, so ``main`` maps it to its exit code."""
+        for label, trigger in ((UNCONFIGURED, self.trigger_configure),
+                               (INACTIVE, self.trigger_activate)):
+            if self.lifecycle_state != label:
+                continue
+            if trigger() != TransitionCallbackReturn.SUCCESS:
+                exc = self.transition_exc
+                if exc is not None:
+                    raise exc
+                raise RuntimeError(self.transition_error or "lifecycle transition failed")
+
+    def wait_until_active(self, loop: FastLoop, stop: Any) -> bool:
+        """Serve the lifecycle services until the node is active (True) or finalized, stopped
+        or shut down (False)."""
+        while not stop and self.context.ok():
+            state = self.lifecycle_state
+            if state == ACTIVE:
+                return True
+            if state == FINALIZED:
+                return False
+            loop.spin_once(int(0.01 * NS))
+            loop.housekeeping(force=True)
+        return False
 
 
 def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[str] | None,
