@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from ieds_tools.launch import (
+    MANAGED_EXECUTABLES,
     LaunchError,
     RunOptions,
     load_profile,
@@ -195,7 +196,11 @@ def test_launch_file_matches_the_profile(monkeypatch, cfg) -> None:
         files = [p for p in kw["parameters"] if isinstance(p, str)]
         assert files == [str(resolve_param_file(r)) for r in spec.parameters]
         dicts = [p for p in kw["parameters"] if isinstance(p, dict)]
-        assert (dicts[0] if dicts else {}) == expect.get(spec.name, {})
+        want = dict(expect.get(spec.name, {}))
+        if spec.executable in MANAGED_EXECUTABLES:      # no lifecycle manager in ros2 launch
+            assert want.pop("lifecycle.autostart") is False    # ieds launch drives them
+            want["lifecycle.autostart"] = True
+        assert (dicts[0] if dicts else {}) == want
     handlers = [a for a in opaque.kwargs["function"](ctx)
                 if type(a).__name__ == "RegisterEventHandler"]
     assert handlers and handlers[0].args[0].kwargs["target_action"].kwargs["name"] == \

@@ -76,7 +76,7 @@ def options_from(cfg: dict) -> object:
 
 def make_nodes(context: object, *args: object, **kwargs: object) -> list:
     """The profile's nodes for this launch's arguments (an OpaqueFunction)."""
-    from ieds_tools.launch import load_profile, run_options
+    from ieds_tools.launch import MANAGED_EXECUTABLES, load_profile, run_options
 
     profile = load_profile(PROFILE)
     opts = options_from(dict(getattr(context, "launch_configurations", {})))
@@ -87,8 +87,14 @@ def make_nodes(context: object, *args: object, **kwargs: object) -> list:
         if not spec.enabled(opts.conditions()):
             continue
         params: list = [share_file(ref) for ref in spec.parameters]
-        if overrides.get(spec.name):
-            params.append(dict(overrides[spec.name]))
+        over = dict(overrides.get(spec.name) or {})
+        if spec.executable in MANAGED_EXECUTABLES:
+            # no lifecycle manager here (ieds launch is one): the managed nodes configure and
+            # activate themselves; drive them with `ieds lifecycle` or a launch_ros
+            # LifecycleNode + ChangeState events by setting this false
+            over["lifecycle.autostart"] = True
+        if over:
+            params.append(over)
         node = Node(package=spec.package, executable=spec.executable, name=spec.name,
                     parameters=params, output="screen", emulate_tty=True)
         actions.append(node)

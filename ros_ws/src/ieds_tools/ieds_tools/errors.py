@@ -62,3 +62,11 @@ class LaunchError(IedsToolsError):
 class CalibrationError(IedsToolsError):
     """A bench calibration cannot run or write its result: a bag without a load command or at
     another loop rate, an output path that is not a parameter file (names the bag or path)."""
+
+
+# --- lifecycle (ieds_tools.lifecycle_client_node) ---------------------------------------------
+
+
+class LifecycleError(IedsToolsError):
+    """A managed node's lifecycle service is missing, timed out, or refused a transition
+    (names the node, the transition and the state it is in)."""

@@ -13,10 +13,13 @@ the same thing. :class:`Launcher` then
 - writes each node's output to ``<log_dir>/<node>.log``, shows warnings and errors, and keeps a
   progress line on stderr from the plant's ``IEDS_PROGRESS`` lines,
 - forwards SIGINT/SIGTERM to the nodes and stops them all (SIGINT, then SIGTERM, then SIGKILL),
+- drives the *managed* nodes (plant_node, bridge_node: lifecycle nodes started with
+  ``lifecycle.autostart: false``) through configure and activate over their ``lifecycle_msgs``
+  services, as a lifecycle manager does (:mod:`ieds_tools.lifecycle_client_node`, on a thread
+  of its own; the only part of the launcher that joins the ROS graph); a refused transition
+  stops the run with exit code 2 and the node's reason,
 - returns when the primary node exits: 0 if every node ended cleanly, otherwise the primary's
   non-zero code (or 1 when another node died first), with a message naming the node.
-
-No rclpy here: the launcher itself never joins the ROS graph.
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ import importlib
 import importlib.metadata
 import importlib.util
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -46,6 +50,12 @@ PROFILE_DIR = Path(__file__).resolve().parent / "config" / "profiles"
 RUN_MODES = ("lockstep", "realtime")
 #: SIGINT -> SIGTERM -> SIGKILL grace periods when stopping nodes [s].
 STOP_GRACE_S = (10.0, 5.0)
+#: Executables that are lifecycle nodes: the launcher configures and activates them.
+MANAGED_EXECUTABLES = ("plant_node", "bridge_node")
+#: Exit code of a run whose managed node refused a transition (as invalid parameters).
+EXIT_TRANSITION = 2
+#: Wait for a managed node's services / for its configure (the plant's warm-up) [s].
+LIFECYCLE_WAIT_S, CONFIGURE_TIMEOUT_S = 60.0, 120.0
 
 
 # --- profiles -------------------------------------------------------------------------------
@@ -341,6 +351,9 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                               f"ieds.duration_s={duration or 0.0}"]
         if ctrl is not None and "initial_torque_nm" in ctrl:
             rec["custom_data"].append(f"ieds.initial_torque_nm={ctrl['initial_torque_nm']!r}")
+    for spec in profile.nodes:       # the launcher drives their transitions
+        if spec.name in out and spec.executable in MANAGED_EXECUTABLES:
+            out[spec.name]["lifecycle.autostart"] = False
     for node, params in opts.extra.items():
         if node not in out:
             raise LaunchError(f"parameter override for {node}, which is not in the run "
@@ -406,6 +419,18 @@ class LaunchResult:
         return r.summary if r else None
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the launcher dies (Linux ``PR_SET_PDEATHSIG``),
+    so a killed launcher leaves no node behind -- a managed node would otherwise wait for its
+    configure forever."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass                      # not Linux: Ctrl-C still stops the nodes (_stop_all)
+
+
 class _Proc:
     """A running node: process, output pump, last summary/progress."""
 
@@ -422,7 +447,8 @@ class _Proc:
         self._log.write("$ " + " ".join(cmd) + "\n")
         self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     text=True, bufsize=1, start_new_session=True)
+                                     text=True, bufsize=1, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
         self._thread = threading.Thread(target=self._pump, daemon=True)
         self._thread.start()
 
@@ -642,10 +668,24 @@ class Launcher:
             for s in sorted(specs, key=lambda s: s.name == self.profile.primary):
                 procs[s.name] = _Proc(s, cmds[s.name], self.node_env(s),
                                       self.log_dir / f"{s.name}.log", self._echo)
+            managed = [s.name for s in specs if s.executable in MANAGED_EXECUTABLES]
+            bringup = _BringUp(int(self.env["ROS_DOMAIN_ID"]), managed, self._echo)
+            bringup.start()
             next_draw = 0.0
             while True:
                 time.sleep(0.05)
                 now = time.monotonic()
+                if bringup.error is not None:
+                    name, why = bringup.error
+                    node_why = ""
+                    if name in procs:
+                        time.sleep(0.2)          # the node's log line with the reason
+                        # the node's own line, without the logger's level/stamp/name prefix
+                        node_why = re.sub(r"^\[\w+\] \[[\d.]+\] \[[\w/]+\]: ", "",
+                                          procs[name].why())
+                    code = EXIT_TRANSITION
+                    message = f"{name}: {why}" + (f"; {node_why}" if node_why else "")
+                    break
                 if self._signal is not None:
                     code = 128 + self._signal
                     message = f"interrupted by {signal.Signals(self._signal).name}"
@@ -682,7 +722,9 @@ class Launcher:
                 with self._lock:
                     if self._tty:
                         self.stream.write("\n")
+            bringup.cancel()
             self._stop_all(procs)
+            bringup.join(5.0)
         finally:
             for p in procs.values():
                 if p.poll() is None:
@@ -737,6 +779,58 @@ class Launcher:
             if p.poll() is None:
                 self._echo("launch", f"{p.spec.name} ignored SIGINT/SIGTERM: killed")
                 p.proc.kill()
+
+
+class _BringUp(threading.Thread):
+    """Configure, then activate the managed nodes over their lifecycle services.
+
+    ``error`` becomes ``(node, reason)`` when a node's services never appear or it refuses a
+    transition; ``states`` holds the state each node reached. Cancelled, it stops between
+    calls (a node that has exited cannot answer anyway).
+    """
+
+    def __init__(self, domain_id: int, nodes: Sequence[str],
+                 echo: Callable[[str, str], None]) -> None:
+        super().__init__(name="ieds-lifecycle", daemon=True)
+        self.domain_id = domain_id
+        self.nodes = list(nodes)
+        self.echo = echo
+        self.error: tuple[str, str] | None = None
+        self.states: dict[str, str] = {}
+        self._cancel = threading.Event()
+
+    def cancel(self) -> None:
+        self._cancel.set()
+
+    def run(self) -> None:
+        if not self.nodes:
+            return
+        from ieds_tools.errors import LifecycleError
+        from ieds_tools.lifecycle_client_node import LifecycleClient
+
+        node = self.nodes[0]
+        try:
+            with LifecycleClient(self.domain_id, "ieds_launch_lifecycle") as lc:
+                for node in self.nodes:
+                    end = time.monotonic() + LIFECYCLE_WAIT_S
+                    while not self._cancel.is_set():     # short waits: cancellable
+                        try:
+                            lc.wait_for(node, 0.5)
+                            break
+                        except LifecycleError:
+                            if time.monotonic() >= end:
+                                raise
+                    for transition in ("configure", "activate"):
+                        if self._cancel.is_set():
+                            return
+                        self.states[node] = lc.change_state(node, transition,
+                                                            CONFIGURE_TIMEOUT_S)
+        except LifecycleError as exc:
+            if not self._cancel.is_set():
+                self.error = (node, str(exc).removeprefix(f"{node}: "))
+        except Exception as exc:  # noqa: BLE001 - reported as the run's failure
+            if not self._cancel.is_set():
+                self.error = (node, f"lifecycle client: {exc}")
 
 
 class _NoAliasDumper(yaml.SafeDumper):

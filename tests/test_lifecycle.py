@@ -1,0 +1,184 @@
+"""Managed nodes, from the outside: an rclpy lifecycle client (lifecycle_msgs services) against
+the nodes ``ieds launch`` started and brought up itself.
+
+- ``ieds launch sim``: the plant node lists ``lifecycle_msgs/srv/GetState``; deactivated it
+  holds (its run pauses), activated it resumes and the run completes in full;
+- ``ieds launch sim-can --mode realtime``: the bridge node lists the services; taken from active
+  to inactive, the MC_Command frames on the bus (its CAN log, read back with python-can and
+  decoded with cantools from the DBC) go to zero torque with ``enable`` off while their alive
+  counter keeps counting; activated again, it re-arms and torque flows;
+- a transition the node refuses (a missing bench profile) ends the launch with exit code 2 and
+  the node's reason.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+pytest.importorskip("rclpy")
+
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from ieds_common import contract as C  # noqa: E402
+from ieds_common import node as rn  # noqa: E402
+from ieds_tools.lifecycle_client_node import LifecycleClient  # noqa: E402
+
+_COUNTER = itertools.count()
+
+
+def _domain() -> int:
+    """A domain of these tests' own (1..19: apart from the other suites' ranges)."""
+    return 1 + (os.getpid() * 7 + next(_COUNTER)) % 19
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    return env
+
+
+def _launch(domain: int, log_dir: Path, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "ieds_tools.cli", "launch", *args, "--no-progress",
+         "--log-dir", str(log_dir)], env=_env(domain), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    """A failed test stops its launcher the polite way (it stops its nodes), then kills."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
+def _wait_state(lc: LifecycleClient, node: str, state: str, timeout_s: float) -> str:
+    end = time.monotonic() + timeout_s
+    got = ""
+    while time.monotonic() < end:
+        got = lc.get_state(node)
+        if got == state:
+            return got
+        time.sleep(0.1)
+    return got
+
+
+def _summary(log: Path) -> dict:
+    for line in reversed(log.read_text().splitlines()):
+        if "IEDS_SUMMARY " in line:
+            return json.loads(line.split("IEDS_SUMMARY ", 1)[1])
+    raise AssertionError(f"no IEDS_SUMMARY in {log}")
+
+
+def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_path) -> None:
+    dom = _domain()
+    proc = _launch(dom, tmp_path, "sim", "--scenario", "steady_3000rpm_40Nm", "--controller",
+                   "pd-hci", "--mode", "lockstep", "--duration", "1.5")
+    try:
+        with LifecycleClient(dom, "lifecycle_test_client") as lc:
+            lc.wait_for("plant_node", 60.0)
+            services = lc.services("plant_node")
+            assert services.get("/plant_node/get_state") == ["lifecycle_msgs/srv/GetState"]
+            assert "lifecycle_msgs/srv/ChangeState" in services["/plant_node/change_state"]
+            assert _wait_state(lc, "plant_node", "active", 120.0) == "active"
+            counts: list[int] = []
+            sub = lc.node.create_subscription(JointState, C.JOINT_STATES,
+                                              lambda m: counts.append(1), rn.STATE_QOS)
+            assert _spin_count(lc, counts, 1.0) > 0          # running
+            assert lc.change_state("plant_node", "deactivate") == "inactive"
+            _spin_count(lc, counts, 0.3)                     # what was on the way
+            held = _spin_count(lc, counts, 1.0)
+            assert held == 0, f"{held} states published while inactive"
+            assert lc.change_state("plant_node", "activate") == "active"
+            assert _spin_count(lc, counts, 1.0) > 0          # resumed
+            lc.node.destroy_subscription(sub)
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 0, out[-3000:]
+    st = _summary(tmp_path / "plant_node.log")
+    assert st["steps"] == 1500 and st["pauses"] == 1, st       # the whole run, one pause
+    assert st["lifecycle"] == "active"
+
+
+def _spin_count(lc: LifecycleClient, counts: list[int], seconds: float) -> int:
+    """Spin the client for ``seconds``; the number of messages that came meanwhile."""
+    n0 = len(counts)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        lc.executor.spin_once(timeout_sec=0.05)
+    return len(counts) - n0
+
+
+def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_path) -> None:
+    import can
+    import cantools
+
+    from ieds_bench_bridge.can.profile import CONFIG_DIR
+
+    dom = _domain()
+    blf = tmp_path / "bridge.blf"
+    proc = _launch(dom, tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
+                   "--controller", "pd-hci", "--mode", "realtime", "--duration", "6",
+                   "--set", f"bridge_node:can_log_path={blf}",
+                   "--set", "bridge_node:end_on_trip=false")
+    try:
+        with LifecycleClient(dom, "lifecycle_test_client") as lc:
+            lc.wait_for("bridge_node", 60.0)
+            services = lc.services("bridge_node")
+            assert services.get("/bridge_node/get_state") == ["lifecycle_msgs/srv/GetState"]
+            assert _wait_state(lc, "bridge_node", "active", 120.0) == "active"
+            time.sleep(1.5)                            # armed, torque flowing
+            assert lc.change_state("bridge_node", "deactivate") == "inactive"
+            t_off = time.time()                        # deactivated by now
+            assert "activate" in lc.available_transitions("bridge_node")
+            time.sleep(1.0)
+            t_on = time.time()                         # still inactive
+            assert lc.change_state("bridge_node", "activate") == "active"
+        out, _ = proc.communicate(timeout=240)
+    finally:
+        _stop(proc)
+    assert proc.returncode in (0, 5), out[-3000:]          # 5: graded invalid (timing here)
+    db = cantools.database.load_file(str(CONFIG_DIR / "ieds_bench.dbc"))
+    cmd = db.get_message_by_name("MC_Command")
+    frames = []
+    with can.BLFReader(str(blf)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == cmd.frame_id and not msg.is_rx:
+                frames.append((msg.timestamp, cmd.decode(msg.data, decode_choices=False)))
+    assert frames, "no MC_Command frames in the CAN log"
+    before = [d for t, d in frames if t < t_off]
+    inactive = [d for t, d in frames if t_off < t < t_on]
+    after = [d for t, d in frames if t > t_on + 1.0]
+    assert any(abs(d["torque_ref_nm"]) > 1.0 and d["enable"] == 1 for d in before)
+    # inactive: the frames go on (about 1 kHz for ~0.95 s) at zero torque, disabled
+    assert len(inactive) > 300, len(inactive)
+    assert all(d["torque_ref_nm"] == 0 and d["enable"] == 0 for d in inactive)
+    counters = [int(d["counter"]) for d in inactive]
+    steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
+    assert steps == {1}, f"alive counter steps while inactive: {sorted(steps)}"
+    # active again: re-armed (auto_arm once per activation), torque flows
+    assert any(abs(d["torque_ref_nm"]) > 1.0 and d["enable"] == 1 for d in after)
+
+
+def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(tmp_path) -> None:
+    proc = _launch(_domain(), tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
+                   "--duration", "0.5", "--set", "bridge_node:profile=no_such_bench.yaml")
+    out, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 2, out[-3000:]
+    assert "configure failed" in out and "no_such_bench.yaml" in out, out[-3000:]
+    assert "[launch] ok" not in out
