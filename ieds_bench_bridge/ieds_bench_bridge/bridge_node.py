@@ -53,6 +53,15 @@ clear a latched error), ``~/recover`` (explicit recovery after bus-off). ``auto_
 state change and staleness transition (each transition reported once, never repeated):
 the core's level and message plus bus statistics, latencies and the emulator's state.
 
+A managed (lifecycle) node (docs/ros.md, Managed nodes): *configure* loads the profile and
+DBC, checks the parameters, builds the core and opens the bus (and builds the in-process
+emulator); *activate* starts receiving and the cyclic frames (torque zero until armed) and the
+state topics; *deactivate* disarms -- the frames go on at zero torque with counting counters --
+ignores torque commands, refuses arming and publishes no states; *cleanup* stops the frames and
+closes the bus (the node waits for the next configure); *shutdown* does the same and ends the
+run. ``lifecycle.autostart`` (default true) configures and activates at start; ``ieds launch``
+sets it false and drives the transitions.
+
 Exit codes: 0 run complete (``duration_s``) or stopped by SIGINT/SIGTERM, 2 invalid parameters
 or profile, 3 a safety trip ended the run (``end_on_trip``), 1 other errors (e.g. the bus
 cannot be opened).
