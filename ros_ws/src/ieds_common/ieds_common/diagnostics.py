@@ -9,7 +9,9 @@
   keeps the last status of each, turns a component whose update is overdue to STALE, and
   reports a :class:`Transition` only when a component's level or message class changes, so a
   node logs one line per state change and never one per update. Log lines of a component are
-  rate-limited (at most one per ``log_interval_s``; the next line says how many were held back).
+  rate-limited (at most one per ``log_interval_s``, escalations to a higher level than the last
+  line's excepted; the next line says how many were held back, and a component whose lines
+  were held back gets one line with its current state once the interval has passed).
 
 The publisher is :class:`ieds_common.node.Diagnostics` (the only rclpy part).
 """
@@ -174,7 +176,8 @@ class LogLine:
 
 class _Component:
     __slots__ = ("name", "full_name", "hardware_id", "stale_after_s", "level", "message",
-                 "cls", "values", "updated_s", "updates", "last_line_s", "suppressed")
+                 "cls", "values", "updated_s", "updates", "last_line_s", "last_line_level",
+                 "suppressed")
 
     def __init__(self, name: str, full_name: str, hardware_id: str,
                  stale_after_s: float | None, now: float) -> None:
@@ -189,6 +192,7 @@ class _Component:
         self.updated_s = now          # staleness counts from the declaration
         self.updates = 0
         self.last_line_s = -math.inf
+        self.last_line_level = OK
         self.suppressed = 0
 
 
@@ -320,17 +324,24 @@ class DiagnosticsBoard:
         return tr
 
     def _text(self, c: _Component, tr: Transition) -> str:
-        head = LEVEL_NAMES[tr.level] if tr.old_level is None else (
+        head = LEVEL_NAMES[tr.level] if tr.old_level in (None, tr.level) else (
             f"{LEVEL_NAMES[tr.old_level]} -> {LEVEL_NAMES[tr.level]}")
         return f"{c.name}: {head}: {tr.message}"
 
+    def _allowed(self, c: _Component, level: int, now: float) -> bool:
+        """One line per ``log_interval_s``, except that a level above the one of the
+        component's last line (an escalation) always goes out at once."""
+        return now - c.last_line_s >= self.log_interval_s or level > c.last_line_level
+
+    def _emit(self, c: _Component, level: int, text: str, now: float) -> None:
+        if c.suppressed:
+            text += f" ({c.suppressed} more suppressed)"
+        self._lines.append(LogLine(level, text))
+        c.last_line_s, c.last_line_level, c.suppressed = now, level, 0
+
     def _line(self, c: _Component, tr: Transition, now: float) -> None:
-        if now - c.last_line_s >= self.log_interval_s:
-            text = self._text(c, tr)
-            if c.suppressed:
-                text += f" ({c.suppressed} more suppressed)"
-            self._lines.append(LogLine(tr.level, text))
-            c.last_line_s, c.suppressed = now, 0
+        if self._allowed(c, tr.level, now):
+            self._emit(c, tr.level, self._text(c, tr), now)
         else:
             c.suppressed += 1
 
@@ -339,10 +350,8 @@ class DiagnosticsBoard:
         under the component's rate limit. Returns True if the line goes out now."""
         c = self._comp(name)
         now = self.clock()
-        if now - c.last_line_s >= self.log_interval_s:
-            suffix = f" ({c.suppressed} more suppressed)" if c.suppressed else ""
-            self._lines.append(LogLine(level, f"{c.name}: {text}{suffix}"))
-            c.last_line_s, c.suppressed = now, 0
+        if self._allowed(c, level, now):
+            self._emit(c, level, f"{c.name}: {text}", now)
             return True
         c.suppressed += 1
         return False
@@ -366,10 +375,7 @@ class DiagnosticsBoard:
                         out.append(tr)
             if c.suppressed and now - c.last_line_s >= self.log_interval_s:
                 # the state the component is in now, with the count of lines held back
-                text = (f"{c.name}: {LEVEL_NAMES[c.level]}: {c.message} "
-                        f"({c.suppressed} more suppressed)")
-                self._lines.append(LogLine(c.level, text))
-                c.last_line_s, c.suppressed = now, 0
+                self._emit(c, c.level, f"{c.name}: {LEVEL_NAMES[c.level]}: {c.message}", now)
         return out
 
     def statuses(self) -> tuple[ComponentStatus, ...]:

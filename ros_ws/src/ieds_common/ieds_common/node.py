@@ -6,7 +6,8 @@
 - readers of raw CDR messages with a fallback for messages of another shape
   (:class:`JointStateReader`, :class:`Vector3StampedReader`, :class:`WrenchStampedReader`);
 - parameter descriptors (:func:`declare`, with ranges) and set-parameters results;
-- :class:`Diagnostics`: the ``/diagnostics`` publisher;
+- :class:`Diagnostics`: the ``/diagnostics`` publisher (one status, or a
+  :class:`~ieds_common.diagnostics.DiagnosticsBoard` of components);
 - :class:`StopFlag`: SIGINT/SIGTERM set a flag the loops poll (waits are bounded), so a node
   can finish its work (drain, flush, final diagnostics) before rclpy shuts down;
 - :class:`FastLoop`: a single-threaded, wait-set based loop for the hot subscriptions, with an
@@ -46,7 +47,15 @@ from ieds_common.cdr import (
     wrench_stamped_layout,
 )
 from ieds_common.contract import DIAGNOSTICS, QosSpec
-from ieds_common.diagnostics import diagnostic_array_cdr
+from ieds_common.diagnostics import (
+    ERROR,
+    SIM_HARDWARE_ID,
+    STALE,
+    WARN,
+    DiagnosticsBoard,
+    diagnostic_array_cdr,
+    diagnostic_statuses_cdr,
+)
 from ieds_common.environment import apply_cpu_affinity, apply_rt_priority, ensure_local_discovery
 
 
@@ -273,23 +282,83 @@ PARAM_TYPE_NAMES = {ParameterType.PARAMETER_BOOL: "bool", ParameterType.PARAMETE
 # --- diagnostics -----------------------------------------------------------------------------
 
 class Diagnostics:
-    """Publishes one ``diagnostic_msgs/DiagnosticStatus`` per call on ``/diagnostics``."""
+    """The ``/diagnostics`` publisher of a node.
 
-    def __init__(self, node: Node, name: str, hardware_id: str = "ieds-sim") -> None:
+    Two ways to use it (both publish raw CDR, :mod:`ieds_common.diagnostics`):
+
+    - one status per call (the original API): :meth:`publish` sends a status named ``name``;
+    - a :class:`~ieds_common.diagnostics.DiagnosticsBoard` of components (:attr:`board`,
+      statuses named ``<name>/<component>``): the node calls ``diag.board.update(...)`` when a
+      component's state is known and :meth:`spin` once per loop pass, which logs one line per
+      transition (rate-limited) with the node's logger and publishes every component in one
+      array at ``period_s`` and at once after a transition.
+
+    Args:
+        node: the rclpy node.
+        name: the status name (one-status API) and the prefix of the board's components.
+        hardware_id: the hardware id of :meth:`publish` and the board's default.
+        period_s: the board's publish period [s] (steady clock).
+        log_interval_s: at most one log line per component in this time [s].
+        clock: monotonic time [s] (tests: a fake clock).
+    """
+
+    def __init__(self, node: Node, name: str, hardware_id: str = SIM_HARDWARE_ID,
+                 period_s: float = 1.0, log_interval_s: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.name = name
         self.hardware_id = hardware_id
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         self.count = 0
+        self.board = DiagnosticsBoard(name, hardware_id, log_interval_s, clock)
+        self.period_s = float(period_s)
+        self._clock = clock
+        self._next = clock() + self.period_s
+        self._logger = node.get_logger()
 
     def publish(self, stamp_ns: int, level: int, message: str,
                 values: Mapping[str, Any]) -> None:
+        """One status named :attr:`name` (not the board)."""
         # serialized here (raw CDR, :func:`diagnostic_array_cdr`): building the message
         # objects took 0.7-1.5 ms once a second, which made the 1 kHz loop miss 2-3 periods
         self.pub.publish(diagnostic_array_cdr(stamp_ns, level, self.name, message,
                                               self.hardware_id, values))
         self.count += 1
+
+    def emit_log_lines(self) -> int:
+        """The board's pending log lines through the node's logger; returns how many."""
+        lines = self.board.log_lines()
+        log = self._logger
+        for ln in lines:
+            if ln.level == ERROR:
+                log.error(ln.text)
+            elif ln.level in (WARN, STALE):
+                log.warning(ln.text)
+            else:
+                log.info(ln.text)
+        return len(lines)
+
+    def spin(self, stamp_ns: int, force: bool = False) -> bool:
+        """Once per loop pass: staleness, log lines, and the board's array if the period has
+        passed, a transition happened or ``force``. Returns True if it published."""
+        board = self.board
+        board.check()
+        self.emit_log_lines()
+        now = self._clock()
+        if not (force or board.changed or now >= self._next):
+            return False
+        self._next = now + self.period_s
+        self.publish_board(stamp_ns)
+        return True
+
+    def publish_board(self, stamp_ns: int) -> None:
+        """Every component of the board in one ``DiagnosticArray``, now."""
+        sts = self.board.statuses()
+        self.emit_log_lines()
+        if sts:
+            self.pub.publish(diagnostic_statuses_cdr(stamp_ns, sts))
+            self.count += 1
 
 
 

@@ -142,8 +142,13 @@ def test_flapping_is_rate_limited_with_a_count() -> None:
     assert b.log_lines() == [dg.LogLine(dg.OK, "recorder: OK: writing (19 more suppressed)")]
     assert b.log_lines() == []
     clk.t += 5.0
+    b.update("recorder", dg.WARN, "messages lost")
+    clk.t += 0.1                                        # within the interval, but an escalation
     b.update("recorder", dg.ERROR, "cannot write")
-    assert b.log_lines() == [dg.LogLine(dg.ERROR, "recorder: OK -> ERROR: cannot write")]
+    b.update("recorder", dg.WARN, "messages lost")     # held back
+    b.update("recorder", dg.ERROR, "cannot write")     # not above the last line's level
+    assert b.log_lines() == [dg.LogLine(dg.WARN, "recorder: OK -> WARN: messages lost"),
+                             dg.LogLine(dg.ERROR, "recorder: WARN -> ERROR: cannot write")]
 
 
 def test_events_share_the_limit() -> None:
@@ -169,6 +174,7 @@ def test_changed_flag_and_bad_arguments() -> None:
     assert not b.changed
     b.update("a", dg.OK, "other")                      # message class changed, same level
     assert b.changed and b.names == ("a",)
+    assert b.log_lines() == [dg.LogLine(dg.OK, "a: OK: other")]
     with pytest.raises(ValueError, match="0..3"):
         b.update("a", 7, "x")
     with pytest.raises(ValueError, match="stale_after_s"):

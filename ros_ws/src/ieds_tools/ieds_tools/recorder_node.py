@@ -18,6 +18,12 @@ Dropped messages are reported: gaps in the publishers' sequence numbers (lost in
 overwritten in a full queue) per topic, plus writes the bag refused, in ``/diagnostics``, in the
 log at close, and in ``recorder.json`` next to ``metadata.yaml``.
 
+``/diagnostics``: one component, ``ieds/recorder_node/recorder`` (hardware_id: the bag's
+absolute path), published every ``diagnostics_period_s`` and at once when its state changes:
+OK ``writing``, WARN when messages were lost in transport or a write was refused, ERROR while
+writes fail (``cannot write ...``: disk full, bag gone), OK/WARN ``bag closed`` at the end. One
+log line per state change (:class:`ieds_common.diagnostics.DiagnosticsBoard`).
+
 SIGINT/SIGTERM: stop subscribing, take what has already arrived (``drain_s``), close the bag
 (summary and metadata.yaml written), exit 0.
 """
@@ -25,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,6 +48,8 @@ from ieds_tools.bags.writer import BagWriter
 from ieds_tools.errors import BagError
 
 NS = cdr.NS
+#: The recorder's diagnostic component (status ``ieds/recorder_node/recorder``).
+REC = "recorder"
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 #: Topics that carry a sequence-number stream from a single publisher (gap = loss).
 _MULTI_PUBLISHER = {C.DIAGNOSTICS}
@@ -124,7 +133,10 @@ class RecorderNode(Node):
 
         self.pub_progress = self.create_publisher(
             Clock, C.RECORDER_PROGRESS, rn.qos("reliable", 1, "transient_local"))
-        self.diag = rn.Diagnostics(self, "ieds/recorder_node")
+        self.diag = rn.Diagnostics(self, "ieds/recorder_node", period_s=self.diag_period)
+        self.diag.board.add(REC, hardware_id=str(Path(self.bag_path).absolute()))
+        self._diag_prev = (time.monotonic(), 0, 0)   # (when, messages, write drops)
+        self._last_msg_change = time.monotonic()
         self.m_progress = cdr.clock_layout().buffer()
         self.loop = rn.FastLoop(self)
         self.topics = {t: TopicState(t, t in C.LOOP_RATE_TOPICS) for t in self.topic_names}
@@ -144,6 +156,9 @@ class RecorderNode(Node):
         def ready() -> bool:
             return all(self._pubs_of(t) for t in want)
 
+        self.diag.board.update(REC, dg.OK, "waiting for publishers", state="waiting",
+                               bag=self.bag_path, waiting_for=",".join(want))
+        self.diag.publish_board(0)
         if want and not lockstep.wait_until(ready, self.ready_timeout, None, self.stop, 0.05):
             missing = [t for t in want if not self._pubs_of(t)]
             if self.stop:
@@ -240,6 +255,45 @@ class RecorderNode(Node):
                 "write_dropped": w.dropped if w else 0,
                 "progress_s": max(self.progress, 0) / NS}
 
+    def _bag_bytes(self) -> int:
+        """Bytes of the bag's files on disk (what the flushes have put there)."""
+        try:
+            return sum(e.stat().st_size for e in os.scandir(self.bag_path) if e.is_file())
+        except OSError:
+            return 0
+
+    def _update_diagnostics(self, state: str = "writing") -> None:
+        """The ``recorder`` component from the counters (at the diagnostics period, at once
+        when a write is refused, and at close)."""
+        w = self.writer
+        st = self._stats()
+        now = time.monotonic()
+        t0, n0, d0 = self._diag_prev
+        n, dropped = int(st["messages"]), int(st["write_dropped"])
+        if n != n0:
+            self._last_msg_change = now
+        newest = max((s.latest for s in self.topics.values()), default=-1)
+        reason = w.last_drop_reason if w else ""
+        values = {**st, "state": state, "bytes": self._bag_bytes(),
+                  "messages_per_s": (n - n0) / (now - t0) if now > t0 else 0.0,
+                  "progress_lag_s": max(newest - max(self.progress, 0), 0) / NS,
+                  "last_message_age_s": now - self._last_msg_change,
+                  "last_drop_reason": reason}
+        self._diag_prev = (now, n, dropped)
+        lost = st["lost_in_transport"]
+        if dropped > d0 and reason.startswith("cannot write"):
+            level, msg = dg.ERROR, f"cannot write the bag: {reason}"
+        elif lost or dropped:
+            level, msg = dg.WARN, (f"messages lost: {lost} in transport, {dropped} writes "
+                                   f"refused")
+        else:
+            level, msg = dg.OK, state
+        if state == "closed":
+            msg = "bag closed" + (f" ({lost} lost in transport, {dropped} writes refused)"
+                                  if level else "")
+            level = min(level, dg.WARN)
+        self.diag.board.update(REC, level, msg, **values)
+
     # ---- run -------------------------------------------------------------------------------
     def run(self) -> int:
         self.start()
@@ -250,6 +304,9 @@ class RecorderNode(Node):
         last_sent = -1
         next_diag = time.monotonic() + self.diag_period
         idle_resend = 0.0
+        writer = self.writer
+        dropped = writer.dropped
+        self._update_diagnostics()
         try:
             while not self.stop and rclpy.ok(context=self.context):
                 n = loop.spin_once(rn.MAX_WAIT_NS)
@@ -264,13 +321,16 @@ class RecorderNode(Node):
                     self._publish_progress(last_sent)
                 if now >= next_diag:
                     next_diag = now + self.diag_period
-                    lost = self.lost()
-                    level = dg.WARN if lost or self.writer.dropped else dg.OK
-                    self.diag.publish(max(prog, 0), level,
-                                      "recording" + (" (messages lost)" if level else ""),
-                                      self._stats())
+                    dropped = writer.dropped
+                    self._update_diagnostics()
+                    self.diag.spin(max(prog, 0), force=True)
                     loop.housekeeping(force=True)
                 else:
+                    if writer.dropped != dropped:
+                        # the bag refused a write: published at once if the state changed
+                        dropped = writer.dropped
+                        self._update_diagnostics()
+                        self.diag.spin(max(prog, 0))
                     loop.housekeeping()
             # drain what has arrived, then close
             quiet_until = time.monotonic() + self.drain_s
@@ -310,8 +370,8 @@ class RecorderNode(Node):
                                             "bag": str(summary.path)}), flush=True)
         try:
             self._publish_progress(self.progress)
-            self.diag.publish(max(self.progress, 0), dg.WARN if lost else dg.OK, "bag closed",
-                              self._stats())
+            self._update_diagnostics("closed")
+            self.diag.publish_board(max(self.progress, 0))
         except Exception:  # noqa: BLE001 - the context may be going down
             pass
 
