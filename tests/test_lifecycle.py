@@ -95,6 +95,7 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
             assert services.get("/plant_node/get_state") == ["lifecycle_msgs/srv/GetState"]
             assert "lifecycle_msgs/srv/ChangeState" in services["/plant_node/change_state"]
             assert _wait_state(lc, "plant_node", "active", 120.0) == "active"
+            diag = _collect_diagnostics(lc)
             counts: list[int] = []
             sub = lc.node.create_subscription(JointState, C.JOINT_STATES,
                                               lambda m: counts.append(1), rn.STATE_QOS)
@@ -106,6 +107,12 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
             assert lc.change_state("plant_node", "activate") == "active"
             assert _spin_count(lc, counts, 1.0) > 0          # resumed
             lc.node.destroy_subscription(sub)
+            _spin_count(lc, counts, 1.5)                     # a diagnostics period or two
+        # one status per component (dds_loop, watchdog) beside the node's summary
+        loop, wd = diag.get("ieds/plant_node/dds_loop"), diag.get("ieds/plant_node/watchdog")
+        assert loop and wd, sorted(diag)
+        assert loop[-1][2] == f"dds:ROS_DOMAIN_ID={dom}" and loop[-1][0] == 0, loop[-1]
+        assert wd[-1][:2] == (0, "commands fresh") and wd[-1][3]["command_timeouts"] == "0"
         out, _ = proc.communicate(timeout=240)
     finally:
         _stop(proc)
@@ -113,6 +120,23 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
     st = _summary(tmp_path / "plant_node.log")
     assert st["steps"] == 1500 and st["pauses"] == 1, st       # the whole run, one pause
     assert st["lifecycle"] == "active"
+
+
+def _collect_diagnostics(lc: LifecycleClient) -> dict[str, list[tuple[int, str, str, dict]]]:
+    """Subscribe the client to /diagnostics: status name -> [(level, message, hardware_id,
+    values)] as they come (while the client spins)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    seen: dict[str, list[tuple[int, str, str, dict]]] = {}
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+            seen.setdefault(st.name, []).append(
+                (level, st.message, st.hardware_id, {kv.key: kv.value for kv in st.values}))
+
+    lc.node.create_subscription(DiagnosticArray, C.DIAGNOSTICS, on_diag, rn.DIAGNOSTICS_QOS)
+    return seen
 
 
 def _spin_count(lc: LifecycleClient, counts: list[int], seconds: float) -> int:
@@ -142,13 +166,15 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_
             services = lc.services("bridge_node")
             assert services.get("/bridge_node/get_state") == ["lifecycle_msgs/srv/GetState"]
             assert _wait_state(lc, "bridge_node", "active", 120.0) == "active"
-            time.sleep(1.5)                            # armed, torque flowing
+            diag = _collect_diagnostics(lc)
+            _spin_count(lc, [], 1.5)                   # armed, torque flowing
             assert lc.change_state("bridge_node", "deactivate") == "inactive"
             t_off = time.time()                        # deactivated by now
             assert "activate" in lc.available_transitions("bridge_node")
-            time.sleep(1.0)
+            _spin_count(lc, [], 1.0)
             t_on = time.time()                         # still inactive
             assert lc.change_state("bridge_node", "activate") == "active"
+            _spin_count(lc, [], 1.5)
         out, _ = proc.communicate(timeout=240)
     finally:
         _stop(proc)
@@ -173,6 +199,14 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_
     assert steps == {1}, f"alive counter steps while inactive: {sorted(steps)}"
     # active again: re-armed (auto_arm once per activation), torque flows
     assert any(abs(d["torque_ref_nm"]) > 1.0 and d["enable"] == 1 for d in after)
+    # /diagnostics: one status per component, with its hardware id
+    for name in ("can_bus", "mc_link", "dyno_link", "watchdog", "dds_loop"):
+        assert diag.get(f"ieds/bridge_node/{name}"), (name, sorted(diag))
+    bus = diag["ieds/bridge_node/can_bus"][-1]
+    assert bus[2].startswith("virtual:ieds-") and int(bus[3]["frames_tx"]) > 0, bus
+    assert diag["ieds/bridge_node/mc_link"][-1][2].startswith("motor controller@virtual:")
+    lifecycle = [v["lifecycle"] for _, _, _, v in diag["ieds/bridge_node/dds_loop"]]
+    assert "inactive" in lifecycle and lifecycle[-1] == "active", lifecycle
 
 
 def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(tmp_path) -> None:

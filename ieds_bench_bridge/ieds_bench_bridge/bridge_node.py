@@ -82,6 +82,8 @@ import rclpy
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, StalenessEvent
 from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, bus_stats, open_bus
+from ieds_bench_bridge.can.health import COMPONENTS as HEALTH_COMPONENTS
+from ieds_bench_bridge.can.health import BridgeHealth
 from ieds_bench_bridge.can.profile import CONFIG_DIR, BenchProfile, load_profile
 from ieds_bench_bridge.emulator import (
     BenchEmulator,
@@ -358,6 +360,7 @@ class BridgeNode(rn.ManagedNode):
         self._closed = True
         self._end_reason: str | None = None
         self.commands_inactive = 0
+        self._last_lifecycle = ""
 
     # ---- lifecycle -----------------------------------------------------------------------------
     def configure_node(self) -> None:
@@ -681,6 +684,12 @@ class BridgeNode(rn.ManagedNode):
         self.diag = rn.Diagnostics(self, "ieds/bridge_node",
                                    hardware_id=f"{self.profile.interface}:{self.profile.channel}")
         self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
+        # one status per component beside the node's summary status (docs/ros.md)
+        self.health = BridgeHealth()
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        self.diag.board.add("dds_loop", hardware_id=f"dds:ROS_DOMAIN_ID={domain}")
+        for name in HEALTH_COMPONENTS:
+            self.diag.board.add(name)
         self.m_js = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
         self.m_hc = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 1, 0).buffer()
         self.m_dq = cdr.vector3_stamped_layout().buffer()
@@ -1093,6 +1102,13 @@ class BridgeNode(rn.ManagedNode):
             values["last_error"] = self._last_error
         stamp = self._ls_stamp if self.lockstep else time.time_ns()
         self.diag.publish(stamp, int(diag["level_code"]), str(diag["message"]), values)
+        board = self.diag.board
+        bus = values if self.bench is not None and not self._closed else None
+        for name, h in self.health.evaluate(diag, bus).items():
+            board.update(name, h.level, h.message, **h.values)
+        h = self.health.dds_loop(values, self.lifecycle_state)
+        board.update("dds_loop", h.level, h.message, **h.values)
+        self.diag.spin(stamp, force=True)
 
     def _progress(self, t_s: float, rate: float) -> None:
         mode = ("sim-can-lockstep" if self.lockstep else "sim-can") if self.emulator else "hil"
@@ -1118,7 +1134,11 @@ class BridgeNode(rn.ManagedNode):
         if self.switch_interval > 0:
             sys.setswitchinterval(self.switch_interval)
         self.m_tref = TimeReferenceBuffer(f"{self.profile.interface}:{self.profile.channel}")
-        self.diag.hardware_id = f"{self.profile.interface}:{self.profile.channel}"
+        hw = f"{self.profile.interface}:{self.profile.channel}"
+        self.diag.hardware_id = hw
+        for name, hw_id in (("can_bus", hw), ("mc_link", f"motor controller@{hw}"),
+                            ("dyno_link", f"dynamometer@{hw}"), ("watchdog", hw)):
+            self.diag.board.set_hardware_id(name, hw_id)
         log_path = self._can_log_file()
         self._log_path = log_path
         shared = self.emu_enabled and (self.lockstep or self.bus_thread == "shared" or (
@@ -1275,6 +1295,11 @@ class BridgeNode(rn.ManagedNode):
                 self.finish(f"safety trip: {self.trip_reason}")
                 return EXIT_TRIP
             loop.housekeeping()
+            lc = self.lifecycle_state
+            if lc != self._last_lifecycle:          # report a transition at once
+                self._last_lifecycle = lc
+                if lc in (rn.ACTIVE, rn.INACTIVE):
+                    self._diagnose(now)
             if self._lifecycle_exit():
                 if self._end_reason is None and self.lifecycle_state == rn.UNCONFIGURED:
                     return None

@@ -768,3 +768,22 @@ def test_periodic_sender_counter_sequence_on_the_wire() -> None:
     counters = [m.data[6] & 0x0F for m in msgs]
     first = counters[0]
     assert counters == [(first + k) % 16 for k in range(20)]
+
+
+def test_health_watchdog_component_errors_when_the_core_trips() -> None:
+    from ieds_bench_bridge.can.health import BridgeHealth
+    from ieds_common.diagnostics import ERROR, OK
+
+    core = armed_core(1.0)
+    core.on_command(20.0, [0.0, 0.0, 0.0, 0.0], 1.0)
+    hb = BridgeHealth()
+    assert hb.evaluate(core.diagnostics(1.0), {})["watchdog"].level == OK
+    t = 1.0
+    while t < 1.0 + core.config.watchdog_age_s + 0.01:   # feedback fresh, commands stop
+        feed_all(core, t)
+        core.frames_due(t)
+        t = round(t + 1e-3, 9)
+    h = hb.evaluate(core.diagnostics(t), {})
+    assert h["watchdog"].level == ERROR, h["watchdog"]
+    assert "watchdog" in h["watchdog"].message and h["watchdog"].values["watchdog_trips"] == 1
+    assert h["mc_link"].level == OK                      # the link itself is fine

@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from typing import Any
@@ -383,6 +384,11 @@ class PlantNode(rn.ManagedNode):
         self.pub_ab = cp(JointState, C.CURRENT_ABC_BATCH, sq) if self.publish_batches else None
         self.pub_tb = cp(JointState, C.TORQUE_BATCH, sq) if self.publish_batches else None
         self.diag = rn.Diagnostics(self, "ieds/plant_node")
+        # one status per component beside the node's summary status (docs/ros.md)
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        self.diag.board.add("dds_loop", hardware_id=f"dds:ROS_DOMAIN_ID={domain}")
+        self.diag.board.add("watchdog")           # the command supervisor
+        self._diag_misses = 0
         n = self.plant.n_sub
         dt_ns = int(round(self.plant.dt_s * NS))
         self.m_js = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
@@ -605,6 +611,35 @@ class PlantNode(rn.ManagedNode):
         if extra:
             st.update(extra)
         self.diag.publish(stamp, level, message or "", st)
+        self._diagnose_components(stamp, st)
+
+    def _diagnose_components(self, stamp: int, st: dict[str, Any]) -> None:
+        """``dds_loop``: WARN on deadline misses since the last report (real time);
+        ``watchdog``: the command supervisor (ERROR while commands are missing)."""
+        board = self.diag.board
+        new = self.deadline_misses - self._diag_misses
+        self._diag_misses = self.deadline_misses
+        keys = ("mode", "steps_per_s", "deadline_misses", "deadline_miss_pct",
+                "command_age_ms_p99", "tick_late_ms_p99", "work_ms_p99", "skipped_periods",
+                "lifecycle", "pauses")
+        vals = {k: st[k] for k in keys if k in st}
+        if new > 0:
+            board.update("dds_loop", dg.WARN, f"{new} deadline misses since the last report "
+                         f"({st['deadline_miss_pct']:.2f} % of the run)", **vals)
+        else:
+            board.update("dds_loop", dg.OK, "on time" if self.mode == "realtime"
+                         else "lockstep", **vals)
+        sup = self.supervisor
+        vals = {"state": sup.state, "command_timeouts": sup.faults,
+                "applied_torque_nm": sup.applied, "fallback": sup.fallback}
+        if sup.state == "fault":
+            board.update("watchdog", dg.ERROR, f"commands timed out: fallback {sup.fallback}",
+                         **vals)
+        elif sup.state == "resuming":
+            board.update("watchdog", dg.WARN, "commands back: ramping to the command", **vals)
+        else:
+            board.update("watchdog", dg.OK, "commands fresh", **vals)
+        self.diag.spin(stamp, force=True)
 
     def _progress(self, t_s: float, rate: float) -> None:
         print(f"IEDS_PROGRESS node=plant_node t={t_s:.3f} duration={self.duration_s:.3f} "
