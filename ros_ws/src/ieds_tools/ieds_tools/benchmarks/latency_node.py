@@ -238,7 +238,8 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     penv = env.local_ros_env(domain_id=env_domain)
     penv["ROS_DOMAIN_ID"] = str(env_domain)
     proc = subprocess.Popen(
-        [sys.executable, "-c", f"import sys; from {__name__} import bench_publisher_main; "
+        [sys.executable, "-c", "import sys; from ieds_tools.benchmarks.latency_node import "
+         "bench_publisher_main; "
          "sys.exit(bench_publisher_main(sys.argv[1:]))",
          "--rate", str(rate_hz), "--duration", str(duration_s)], env=penv, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
