@@ -63,6 +63,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
@@ -238,12 +239,29 @@ class SharedBusHost:
         self.fill_errors = 0
         self.last_error = ""
         self._specs = {n: self.codec.message(n) for n in self.sent}
+        self._tx_lock = threading.Lock()   # emulator thread (cyclic) vs. DDS thread (events)
 
     def before_tick(self, now_s: float) -> None:
         """Send the host frames due at ``now_s`` (called by the emulator's thread)."""
+        with self._tx_lock:
+            self._send_locked(self.core.frames_due(now_s))
+
+    def send_command_frames(self) -> int:
+        """A command just reached the core: its frames go out now from the calling thread (the
+        node's DDS callback), within the core's rate limit (:meth:`BridgeCore.event_frames`);
+        under the lock of :meth:`before_tick`, so each message keeps one counter sequence.
+        Returns the frames sent."""
+        with self._tx_lock:
+            if self.bus is None:
+                return 0
+            return self._send_locked(self.core.event_frames(self.core.event_messages,
+                                                            self.clock()))
+
+    def _send_locked(self, frames: list[tuple[str, dict[str, Any]]]) -> int:
         can = self._can
         fd, brs = self.profile.fd, self.profile.brs
-        for name, signals in self.core.frames_due(now_s):
+        n = 0
+        for name, signals in frames:
             try:
                 frame = self.codec.encode_frame(name, signals, clamp=True)
                 is_fd = fd or frame.is_fd
@@ -255,11 +273,13 @@ class SharedBusHost:
                 self.tx_errors += 1
                 self.last_error = f"{name}: {exc}"
                 continue
+            n += 1
             self.sent[name] += 1
             if self.log is not None:
                 self.log.log_tx(msg)
             if self.on_sent is not None:
                 self.on_sent(msg)
+        return n
 
     def after_tick(self, now_s: float) -> None:
         """Take every frame waiting on the host's bus."""
@@ -704,6 +724,8 @@ class BridgeNode(Node):
             self.cmd_gap.add((t_rx - self._last_cmd_rx) * NS)
         self._last_cmd_rx = t_rx
         result = self.core.on_command(tz, self.hv, time.monotonic())
+        if result.accepted and self.bench is not None:
+            self.bench.send_command_frames()   # now, on this thread (the cyclic: backstop)
         if self.command_stamps is not None and result.reaches_bus:
             self.command_stamps.append((int(round(tz * 100)), cdr.read_stamp_ns(data)))
         if not result.accepted or result.clamped:

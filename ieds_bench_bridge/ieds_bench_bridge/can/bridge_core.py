@@ -36,6 +36,7 @@ from typing import Any
 from ieds_bench_bridge.can.codec import DecodedFrame
 from ieds_bench_bridge.can.dbc import MessageSpec
 from ieds_bench_bridge.can.profile import ArmingRules, BenchProfile
+from ieds_bench_bridge.can.schedule import COMMAND_EVENT_MESSAGES, TxSchedule
 from ieds_bench_bridge.errors import IedsBridgeError
 
 TWO_PI = 2.0 * math.pi
@@ -293,7 +294,11 @@ class BridgeCore:
         self._wheel_angle = _Unwrapper()
         self._vehicle_angle = _Unwrapper()
         self._bus_warnings: dict[str, str] = {}
-        self._next_due: dict[str, float] = {}
+        # cyclic and on event, rate-limited (schedule.py): the schedule of frames_due()
+        self.schedule = TxSchedule(self.config.host_cycle_times_s)
+        #: the command messages this bench sends when a command arrives (event_frames())
+        self.event_messages = tuple(n for n in COMMAND_EVENT_MESSAGES
+                                    if n in self.config.host_cycle_times_s)
         # cyclic-and-on-change: a host message whose content changed goes out at once (the
         # dynamometer's load step must not wait up to a whole DYN_Command cycle)
         self._changed: set[str] = set()
@@ -641,21 +646,35 @@ class BridgeCore:
         The first call returns every configured host message; a late call returns each due
         message once (no burst to catch up). A message whose content changed since it last
         went out (the dynamometer's load or mode) is due at once and its cycle restarts there
-        (cyclic and on change).
+        (cyclic and on change, within :class:`TxSchedule`'s rate limit).
         """
         with self._lock:
+            sched = self.schedule
             out = []
-            for name, period in self.config.host_cycle_times_s.items():
-                due = self._next_due.get(name, now_s)
+            for name in self.config.host_cycle_times_s:
                 if name in self._changed:
                     self._changed.discard(name)
-                    due = now_s
-                if now_s + 1e-9 < due:
-                    continue
-                out.append((name, self.frame_signals(name, now_s)))
-                due += period
-                self._next_due[name] = due if due > now_s else now_s + period
+                    if sched.event(name, now_s):
+                        out.append((name, self.frame_signals(name, now_s)))
+                        continue
+                if sched.due(now_s, (name,)):
+                    out.append((name, self.frame_signals(name, now_s)))
             return out
+
+    def event_frames(self, names: Sequence[str], now_s: float
+                     ) -> list[tuple[str, dict[str, Any]]]:
+        """The frames of ``names`` to send at once because their content just changed (a
+        command arrived), with their signals as they must go out now (watchdog, arming and
+        clamping as for every frame); each one's cycle restarts here. A message the rate
+        limit defers is left out: :meth:`frames_due` returns it when it has earned a frame.
+
+        The caller sends them in this order, under the same lock as its :meth:`frames_due`
+        sends (one counter sequence per message).
+        """
+        with self._lock:
+            return [(name, self.frame_signals(name, now_s)) for name in names
+                    if name in self.config.host_cycle_times_s
+                    and self.schedule.event(name, now_s)]
 
     # ---- feedback in --------------------------------------------------------------------------
 

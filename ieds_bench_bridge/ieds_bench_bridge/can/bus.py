@@ -30,6 +30,7 @@ import can
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, BusErrorKind
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame, Rejection
 from ieds_bench_bridge.can.profile import FORBIDDEN_INTERFACES, BenchProfile
+from ieds_bench_bridge.can.schedule import DEFAULT_BURST_FRAMES, TxSchedule
 from ieds_bench_bridge.errors import IedsBridgeError
 
 Clock = Callable[[], float]
@@ -268,7 +269,8 @@ SignalsFn = Callable[[str, float], Mapping[str, Any]]
 
 
 class PeriodicSender:
-    """Send messages at their cycle times with a fresh counter, CRC and content per frame.
+    """Send messages at their cycle times with a fresh counter, CRC and content per frame, and
+    at once on event (:meth:`send_event`, from the caller's thread).
 
     Args:
         bus: an open bus.
@@ -282,6 +284,12 @@ class PeriodicSender:
         clock: steady clock passed to ``signals_fn`` [s].
         on_sent: called with every frame sent (e.g. :meth:`CanLog.log_tx`).
         on_tx_error: called with the exception when a send fails (thread mode).
+        event_names: messages also sent on event (:meth:`send_event`): the own thread's
+            schedule (:class:`~ieds_bench_bridge.can.schedule.TxSchedule`) sends them in
+            every mode, since a python-can task cannot restart its cycle without a thread
+            hand-off.
+        burst_frames: frames a message may save up for events (the rate limit, see
+            :class:`~ieds_bench_bridge.can.schedule.TxSchedule`).
     """
 
     def __init__(
@@ -297,11 +305,18 @@ class PeriodicSender:
         clock: Clock = time.monotonic,
         on_sent: Callable[[can.Message], None] | None = None,
         on_tx_error: Callable[[Exception], None] | None = None,
+        event_names: tuple[str, ...] = (),
+        burst_frames: float = DEFAULT_BURST_FRAMES,
     ) -> None:
         if mode not in ("auto", "bus", "thread"):
             raise IedsBridgeError(f"periodic mode must be auto, bus or thread, got {mode!r}")
         for name in cycle_times_s:
             codec.message(name)  # unknown names fail here, not in a send thread
+        bad = [n for n in event_names if n not in cycle_times_s]
+        if bad:
+            raise IedsBridgeError(
+                f"PeriodicSender: event message(s) {', '.join(bad)} have no cycle time "
+                f"(cyclic: {', '.join(cycle_times_s)})")
         self.bus = bus
         self.codec = codec
         self.cycle_times_s = dict(cycle_times_s)
@@ -313,16 +328,23 @@ class PeriodicSender:
         self.clock = clock
         self.on_sent = on_sent
         self.on_tx_error = on_tx_error
+        self.event_names = tuple(event_names)
         self.sent: dict[str, int] = dict.fromkeys(self.cycle_times_s, 0)
         self.fill_errors = 0
         self.tx_errors = 0
         self.last_error = ""
+        self.burst_frames = burst_frames
+        self.schedule = TxSchedule(self.cycle_times_s, burst_frames)
         self._tasks: dict[str, can.broadcastmanager.CyclicSendTaskABC] = {}
         self._thread: threading.Thread | None = None
+        self._own_names: tuple[str, ...] = ()  # the messages the own thread sends
+        self._msgs = {name: self._message(name) for name in self.cycle_times_s}
         self._stop = threading.Event()
         self._count_lock = threading.Lock()
-        self._due_now: set[str] = set()        # thread mode: send at the next pass
-        self._kick = threading.Event()         # ... and wake the send thread for it
+        # schedule decision + content + counter + bus.send of one frame are one step under
+        # this lock, whichever thread sends: one counter sequence per message on the bus
+        self._send_lock = threading.Lock()
+        self._kick = threading.Event()         # wake the send thread (schedule changed)
         self._restart_lock = threading.Lock()  # bus mode: one task restart at a time
 
     def _message(self, name: str) -> can.Message:
@@ -336,17 +358,39 @@ class PeriodicSender:
             bitrate_switch=is_fd and self.brs,
         )
 
+    def send_event(self, names: tuple[str, ...] | list[str]) -> int:
+        """Send ``names`` now from the calling thread (their content just changed), each
+        restarting its cycle there, within the schedule's rate limit (a deferred one goes at
+        its next earned frame, from the send thread). Returns the frames sent. Errors are
+        counted, never raised."""
+        if not self.mode:
+            return 0
+        n = 0
+        deferred = False
+        with self._send_lock:
+            now = time.perf_counter()
+            for name in names:
+                if name not in self._own_names:
+                    continue
+                if self.schedule.event(name, now):
+                    n += self._send_locked(name)
+                else:
+                    deferred = True
+        if deferred:
+            self._kick.set()
+        return n
+
     def send_now(self, name: str) -> None:
         """Send ``name`` at once and restart its cycle there (cyclic and on change: its
         content just changed). Each message keeps one sender, so its alive counter never
-        goes backwards on the bus: thread mode hands it to the send thread; bus mode
-        restarts that message's task (python-can sends a new task's first frame at once).
-        Errors are counted, never raised."""
+        goes backwards on the bus: the own thread's messages are sent from the calling thread
+        under the send lock (:meth:`send_event`); bus mode restarts that message's task
+        (python-can sends a new task's first frame at once). Errors are counted, never
+        raised."""
         if name not in self.cycle_times_s or not self.mode:
             return
-        if self.mode == "thread":
-            self._due_now.add(name)
-            self._kick.set()
+        if name in self._own_names:
+            self.send_event((name,))
             return
         with self._restart_lock:
             task = self._tasks.get(name)
@@ -382,23 +426,45 @@ class PeriodicSender:
         if self.on_sent is not None:
             self.on_sent(msg)
 
+    def _send_locked(self, name: str) -> int:
+        """Fill and send one frame of ``name`` (the send lock held); 1 if sent."""
+        msg = self._msgs[name]
+        try:
+            self._fill(name, msg)
+            self.bus.send(msg)
+        except Exception as exc:  # keep sending; the core hears about it
+            with self._count_lock:
+                self.tx_errors += 1
+                self.last_error = f"{name}: {exc}"
+            if self.on_tx_error is not None:
+                self.on_tx_error(exc)
+            return 0
+        return 1
+
     def start(self) -> None:
         """Start sending (``bus`` mode falls back to ``thread`` if the interface refuses)."""
         if self.mode:
             return
         self._stop.clear()
+        own: tuple[str, ...] = tuple(self.cycle_times_s)
+        mode = "thread"
         if self.requested_mode in ("auto", "bus"):
             try:
-                self._start_bus_tasks()
-                self.mode = "bus"
-                return
+                self._start_bus_tasks([n for n in self.cycle_times_s
+                                       if n not in self.event_names])
+                own = self.event_names
+                mode = "bus"
             except (NotImplementedError, can.CanError) as exc:
                 self.stop_tasks()
                 if self.requested_mode == "bus":
                     raise IedsBridgeError(f"bus.send_periodic failed: {exc}") from exc
-        self._thread = threading.Thread(target=self._run, name="ieds-can-periodic", daemon=True)
-        self._thread.start()
-        self.mode = "thread"
+        self._own_names = own
+        self.schedule = TxSchedule(self.cycle_times_s, self.burst_frames)
+        if own:
+            self._thread = threading.Thread(target=self._run, name="ieds-can-periodic",
+                                            daemon=True)
+            self._thread.start()
+        self.mode = mode
 
     def _bus_task(self, name: str) -> can.broadcastmanager.CyclicSendTaskABC:
         msg = self._message(name)
@@ -412,37 +478,24 @@ class PeriodicSender:
             return self.bus.send_periodic(msg, self.cycle_times_s[name],
                                           modifier_callback=modify)
 
-    def _start_bus_tasks(self) -> None:
-        for name in self.cycle_times_s:
+    def _start_bus_tasks(self, names: list[str]) -> None:
+        for name in names:
             self._tasks[name] = self._bus_task(name)
 
     def _run(self) -> None:
-        msgs = {name: self._message(name) for name in self.cycle_times_s}
-        next_due = dict.fromkeys(msgs, time.perf_counter())
-        while not self._stop.is_set():
-            now = time.perf_counter()
-            while self._due_now:                    # on change: now, and the cycle from here
-                next_due[self._due_now.pop()] = now
-            for name, msg in msgs.items():
-                if now < next_due[name]:
-                    continue
-                try:
-                    self._fill(name, msg)
-                    self.bus.send(msg)
-                except Exception as exc:  # keep sending; the core hears about it
-                    with self._count_lock:
-                        self.tx_errors += 1
-                        self.last_error = f"{name}: {exc}"
-                    if self.on_tx_error is not None:
-                        self.on_tx_error(exc)
-                period = self.cycle_times_s[name]
-                next_due[name] += period
-                if next_due[name] <= now:  # late: skip, no burst
-                    next_due[name] = now + period
-            delay = min(next_due.values()) - time.perf_counter()
-            if delay > 0 and not self._due_now:
-                self._kick.wait(delay)
-                self._kick.clear()
+        names = self._own_names
+        sched = self.schedule
+        lock, kick, stop = self._send_lock, self._kick, self._stop
+        while not stop.is_set():
+            with lock:
+                now = time.perf_counter()
+                for name in sched.due(now, names):
+                    self._send_locked(name)
+                next_due = sched.next_due_s(names)
+            delay = (next_due if next_due is not None else now + 0.01) - time.perf_counter()
+            if delay > 0:
+                kick.wait(delay)
+                kick.clear()
 
     def dead_tasks(self) -> list[str]:
         """Messages whose ``bus`` mode task thread has stopped (a send raised)."""
@@ -493,6 +546,7 @@ class BenchBus:
         log_path: CAN log file (``.asc``/``.blf``); None: no log.
         on_frame: called with each accepted :class:`ReceivedFrame`.
         clock: steady clock [s].
+        burst_frames: frames a command message may save up for events (rate limit).
     """
 
     def __init__(
@@ -505,8 +559,10 @@ class BenchBus:
         log_path: str | Path | None = None,
         on_frame: Callable[[ReceivedFrame], None] | None = None,
         clock: Clock = time.monotonic,
+        burst_frames: float = DEFAULT_BURST_FRAMES,
     ) -> None:
         self.profile = profile
+        self.burst_frames = burst_frames
         self.codec = codec or BenchCodec(
             profile.dbc_path, max_counter_delta=profile.max_counter_delta
         )
@@ -548,10 +604,19 @@ class BenchBus:
             clock=self.clock,
             on_sent=self.log.log_tx if self.log is not None else None,
             on_tx_error=self._on_tx_error,
+            event_names=self.core.event_messages,
+            burst_frames=self.burst_frames,
         )
         self.sender.start()
         self.core.on_change = self.sender.send_now
         return self
+
+    def send_command_frames(self) -> int:
+        """A command just reached the core: its frames (MC_Command, MC_HarmonicVoltage) go
+        out now from the calling thread, content from the core (:meth:`PeriodicSender.
+        send_event`). Returns the frames sent (0: not started, or rate-limited)."""
+        sender = self.sender
+        return sender.send_event(self.core.event_messages) if sender is not None else 0
 
     def _on_tx_error(self, exc: Exception) -> None:
         self.core.on_bus_error(BusErrorKind.TX_FAILED, self.clock(), str(exc))
