@@ -1,0 +1,178 @@
+"""The bridge node's command path on python-can's virtual bus: a torque command handed to the
+node's DDS handler (``_on_torque``, the callback the node's wait-set loop runs) puts its
+MC_Command frame on the bus at once -- before the next cyclic due time -- with the safety core
+deciding its content (0 N·m disarmed, the command armed); the one-process host
+(SharedBusHost, the emulator's thread sends the cyclic frames) does the same without a
+second counter sequence. Frames are checked by an independent receiver (a strict codec of its
+own: consecutive counters, CRC)."""
+from __future__ import annotations
+
+import math
+import time
+import uuid
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.parameter import Parameter  # noqa: E402
+
+from ieds_bench_bridge.bridge_node import BridgeNode, SharedBusHost  # noqa: E402
+from ieds_bench_bridge.can.bridge_core import BridgeCore  # noqa: E402
+from ieds_bench_bridge.can.bus import open_bus  # noqa: E402
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
+from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile  # noqa: E402
+from ieds_common import cdr  # noqa: E402
+
+CYCLE_S = 0.5          # the command frames' cycle: a frame within WAIT_S is the command's own
+WAIT_S = 0.1
+FEEDBACK = {
+    "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 0.0, "motor_angle_rad": 1.0},
+    "MC_Status": {
+        "mc_state": 3, "mc_armed": 1, "fault_overcurrent": 0, "fault_overvoltage": 0,
+        "fault_undervoltage": 0, "fault_overtemp": 0, "fault_overspeed": 0,
+        "fault_position_sensor": 0, "fault_cmd_timeout": 0, "fault_cmd_crc": 0,
+        "dc_bus_voltage_v": 650.0, "inverter_temp_c": 40,
+    },
+    "DYN_Feedback": {"dyn_shaft_torque_nm": 0.0, "wheel_speed_radps": 36.9,
+                     "wheel_angle_rad": 2.0},
+}
+
+
+def _profile_yaml(directory) -> str:
+    import yaml
+
+    doc = yaml.safe_load((CONFIG_DIR / "bench_virtual.yaml").read_text())
+    doc["cycle_times_ms"].update(MC_Command=int(CYCLE_S * 1000),
+                                 MC_HarmonicVoltage=int(CYCLE_S * 1000))
+    doc["staleness_ms"] = {k: 5000 for k in doc["cycle_times_ms"] if not k.startswith(
+        ("MC_Command", "MC_HarmonicVoltage", "DYN_Command", "HOST_"))}
+    doc["watchdog_age_ms"] = 1000
+    doc["periodic"] = "thread"
+    path = directory / "bench_events.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
+def _arm(core: BridgeCore) -> None:
+    codec = BenchCodec()
+    frames = []
+    for name, sig in FEEDBACK.items():
+        f = codec.encode_frame(name, sig)
+        d = BenchCodec().decode(f.arbitration_id, f.data, is_fd=f.is_fd)
+        assert isinstance(d, DecodedFrame)
+        frames.append(d)
+    now = time.monotonic()
+    for d in frames:
+        core.on_feedback(d, now)
+    res = core.arm(now)
+    assert res.ok, res.reason
+
+
+class Wire:
+    """An independent receiver of the command frames on the bench's channel."""
+
+    def __init__(self, profile) -> None:
+        self.bus = open_bus(profile)
+        self.codec = BenchCodec(profile.dbc_path, max_counter_delta=1)
+        self.frame_id = self.codec.message("MC_Command").frame_id
+        self.counters: list[int] = []
+
+    def next(self, deadline_s: float) -> DecodedFrame | None:
+        while True:
+            msg = self.bus.recv(timeout=max(0.0, deadline_s - time.monotonic()))
+            if msg is None:
+                return None
+            if msg.arbitration_id != self.frame_id:
+                continue
+            d = self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+            assert isinstance(d, DecodedFrame), f"MC_Command rejected by the receiver: {d}"
+            self.counters.append(d.counter)
+            return d
+
+    def drain(self) -> None:
+        while self.next(0.0) is not None:
+            pass
+
+    def consecutive(self) -> bool:
+        c = self.counters
+        return len(c) >= 2 and all((b - a) % 16 == 1 for a, b in zip(c, c[1:]))
+
+
+def _wrench(torque_nm: float) -> bytes:
+    m = cdr.wrench_stamped_layout().buffer()
+    m.set_stamp(time.time_ns())
+    m["torque"][2] = torque_nm
+    return m.tobytes()
+
+
+def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=40 + uuid.uuid4().int % 50,
+               signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    node = BridgeNode(False, context=ctx, parameter_overrides=[
+        Parameter("profile", value=_profile_yaml(tmp_path)),
+        Parameter("channel", value="unique"), Parameter("progress_period_s", value=0.0)])
+    wire = Wire(node.profile)
+    try:
+        node.start()
+        assert wire.next(time.monotonic() + 2.0) is not None        # the first cyclic frame
+        wire.drain()
+        _arm(node.core)
+        t0 = time.monotonic()
+        node._on_torque(_wrench(0.75), None)           # armed: the command itself, at once
+        d = wire.next(t0 + WAIT_S)
+        assert d is not None, f"no MC_Command within {WAIT_S} s (cycle {CYCLE_S} s)"
+        assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (pytest.approx(0.75), 1)
+        # a second command within the same cycle: the rate limit defers it to the frame the
+        # message earns one cycle after the last (the bus load budget), and the core decides
+        # that frame's content when it goes: disarmed meanwhile -> 0 N·m, enable 0
+        node._on_torque(_wrench(0.5), None)
+        node.core.disarm(time.monotonic())
+        assert wire.next(time.monotonic() + WAIT_S) is None
+        d = wire.next(t0 + CYCLE_S + 0.3)
+        assert d is not None, "the deferred command frame never came"
+        assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 0)
+        node._on_torque(_wrench(math.nan), None)       # refused: no frame for it
+        assert wire.next(time.monotonic() + 0.05) is None
+        assert wire.consecutive() and wire.codec.stats.as_dict()["total_rejected"] == 0
+    finally:
+        node.shutdown()
+        wire.bus.shutdown()
+        node.loop.destroy()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_shared_host_event_and_cyclic_frames_share_one_counter_sequence() -> None:
+    base = load_profile("bench_virtual.yaml")
+    cycles = dict(base.cycle_times_s, MC_Command=CYCLE_S, MC_HarmonicVoltage=CYCLE_S)
+    profile = base.with_changes(channel=f"ieds-test-{uuid.uuid4().hex}", watchdog_age_s=1.0,
+                                cycle_times_s=cycles,
+                                staleness_s={n: 5.0 for n in base.staleness_s})
+    core = BridgeCore(profile)
+    host = SharedBusHost(profile, core, open_bus(profile), None, None)
+    wire = Wire(profile)
+    try:
+        t = time.monotonic()
+        host.before_tick(t)                            # every host frame once (cyclic)
+        assert wire.next(time.monotonic() + 0.5) is not None
+        _arm(core)
+        core.on_command(0.5, None, time.monotonic())
+        assert host.send_command_frames() == 2         # on this thread, now
+        d = wire.next(time.monotonic() + 0.5)
+        assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
+        # the event restarted the cycle: the emulator's next tick sends no MC_Command
+        host.before_tick(time.monotonic())
+        assert wire.next(time.monotonic() + 0.05) is None, "a cyclic frame right after the event"
+        # one cycle later the backstop frame continues the same counter sequence
+        time.sleep(profile.cycle_times_s["MC_Command"])
+        host.before_tick(time.monotonic())
+        d = wire.next(time.monotonic() + 0.5)
+        assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
+        assert wire.counters == [wire.counters[0] + k for k in range(3)]
+    finally:
+        host.stop()
+        wire.bus.shutdown()
