@@ -166,7 +166,7 @@ class FeedbackReplayer:
 
 def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
                     profile: str = "bench_sim_can.yaml", bus_thread: str = "separate",
-                    feedback: str = "replay",
+                    feedback: str = "replay", rt_priority: int = 0,
                     domain_id: int | None = None) -> dict[str, float]:
     """Benchmark of the bridge on the virtual bus.
 
@@ -182,15 +182,24 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     ``feedback``: ``replay`` (:class:`FeedbackReplayer`: pre-encoded frames, what the bridge
     sees from a real bench, almost free) with the hardware path (BenchBus: Notifier +
     PeriodicSender); ``emulator``: the bench emulator in this process (``bus_thread``
-    ``separate`` or ``shared``, the sim-can path). Runs rclpy in this process: call it in a
-    fresh process (benchmarks/bridge.py does).
+    ``separate`` or ``shared``, the sim-can path). ``rt_priority`` > 0: this process and the
+    stand-in controller under SCHED_FIFO at that priority (as ``ieds launch --mode realtime``
+    runs a bench; 0 or not permitted: the normal scheduler). Runs rclpy in this process: call
+    it in a fresh process (benchmarks/bridge.py does).
+
+    ``bridge_frames_per_s`` counts the frames the bridge sent (cyclic + on event) against
+    ``bridge_frames_nominal_per_s`` (the host-sent messages' cycle times: the bus load budget
+    of the bridge's side; 2110/s on the 1 kHz FD bench); ``bridge_frames_all_per_s`` every
+    frame it handled (sent + accepted feedback, nominal ``bridge_frames_all_nominal_per_s``,
+    8310/s).
     """
     from rclpy.parameter import Parameter
 
     env_domain = domain_id if domain_id is not None else env.pick_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(env_domain)
     os.environ.setdefault(env.DISCOVERY_ENV, "LOCALHOST")
-    rn.init_ros([])
+    os.environ[env.RT_PRIORITY_ENV] = str(rt_priority)   # rn.init_ros applies it (and the
+    rn.init_ros([])                                     # publisher's process inherits it)
 
     class _Flag:
         value = False
@@ -208,6 +217,8 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
                  Parameter("emulator.initial_speed_rad_s", value=100.0),
                  Parameter("progress_period_s", value=0.0)]
     node = BridgeNode(flag, parameter_overrides=overrides)
+    rt_priority = (os.sched_getparam(0).sched_priority
+                   if os.sched_getscheduler(0) == os.SCHED_FIFO else 0)   # what was applied
     node.start()
     replayer = None
     if not emulated:
@@ -259,18 +270,32 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         replayer.bus.shutdown()
     lat = _command_latencies_ms(stamps, seen)
     st = node._stats(time.monotonic())
+    cycles = node.profile.cycle_times_s
+    host_sent = node.core.config.host_cycle_times_s
+    tx_frames = sum(stats1["sent"].values()) - sum(stats0["sent"].values())
+    sched = getattr(getattr(bench, "sender", None), "schedule", None) or node.core.schedule
+    nominal = float(sum(1.0 / c for c in host_sent.values()))
     res = {
         "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else math.nan,
         "bridge_latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else math.nan,
         "bridge_latency_max_ms": float(lat.max()) if lat.size else math.nan,
         "bridge_internal_latency_p99_ms": float(st["latency_cmd_to_frame_ms_p99"]),
-        "bridge_frames_per_s": frames / wall,
+        # the frames the bridge sends (cyclic + on event) against the host-sent messages' cycle
+        # times: at the nominal rate, and not above it (the bus load budget of its side)
+        "bridge_frames_per_s": tx_frames / wall,
+        "bridge_frames_nominal_per_s": nominal,
+        "bridge_frames_pct_of_nominal": 100.0 * tx_frames / wall / nominal,
+        "bridge_frames_over_budget_pct": max(0.0, 100.0 * tx_frames / wall / nominal - 100.0),
+        # every frame the bridge handled: sent + accepted feedback (all the profile's cycles)
+        "bridge_frames_all_per_s": frames / wall,
+        "bridge_frames_all_nominal_per_s": float(sum(1.0 / c for c in cycles.values())),
+        "bridge_event_frames": float(sum(sched.event_sent.values())),
+        "bridge_event_deferred": float(sum(sched.event_deferred.values())),
         "bridge_commands_armed": float(len(stamps)),
         "bridge_commands_on_bus": float(len(seen)),
-        "bridge_frames_nominal_per_s": float(sum(1.0 / c for c in node.profile.cycle_times_s
-                                                 .values())),
         "bridge_frames_lost": float(sum(stats1["codec"]["lost_frames"].values())),
         "bridge_watchdog_trips": float(node.core.counters["watchdog_trips"]),
+        "bridge_rt_priority": float(rt_priority),
     }
     node.shutdown()
     node.loop.destroy()
@@ -288,8 +313,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="[s]")
     ap.add_argument("--bus-thread", choices=("separate", "shared"), default="separate")
     ap.add_argument("--feedback", choices=("replay", "emulator"), default="replay")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority of the bridge and the stand-in controller (0: the "
+                         "normal scheduler)")
     a = ap.parse_args(argv)
-    r = measure_latency(a.duration, bus_thread=a.bus_thread, feedback=a.feedback)
+    r = measure_latency(a.duration, bus_thread=a.bus_thread, feedback=a.feedback,
+                        rt_priority=a.rt_priority)
     print("IEDS_BENCH " + json.dumps(r), flush=True)
     return 0
 
