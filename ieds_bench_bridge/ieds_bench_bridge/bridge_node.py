@@ -1038,8 +1038,9 @@ class BridgeNode(Node):
             for k, v in es.items():
                 st[f"emulator.{k}"] = ",".join(v) if isinstance(v, list) else v
             est = self.emulator.stats()
-            for k in ("late_ticks", "skipped_ticks", "feedback_sent", "feedback_dropped",
-                      "commands_rejected", "tick_late_ms_p99", "tick_late_ms_max"):
+            for k in ("ticks", "late_ticks", "skipped_ticks", "rt_priority", "feedback_sent",
+                      "feedback_dropped", "commands_rejected", "tick_late_ms_p99",
+                      "tick_late_ms_max"):
                 st[f"emulator.{k}"] = est[k]
         return st
 

@@ -680,3 +680,48 @@ def test_reference_bag_is_deterministic_and_reads_back(tmp_path, capsys) -> None
     assert sig.get("motor_speed").v.mean() == pytest.approx(3000.0, abs=5.0)
     meta = (bags[0] / "metadata.yaml").read_text()
     assert "drivetrain.k_a" in meta and "dyn_shaft_torque_nm" in meta   # documented in the bag
+
+
+def _fifo_permitted() -> bool:
+    from ieds_common.environment import sched_fifo_permitted
+
+    return sched_fifo_permitted(10)[0]
+
+
+def test_tick_thread_runs_one_fifo_priority_above_its_starter(bench) -> None:
+    """The emulated bench must pre-empt the node's main thread: its tick thread takes the
+    starting thread's SCHED_FIFO priority + 1 (where FIFO is permitted; else the normal
+    scheduler, reported as 0), and the starter keeps its own."""
+    import threading
+
+    from ieds_common.environment import apply_thread_rt_priority, current_fifo_priority
+
+    prof, host, make = bench
+    permitted = _fifo_permitted()
+    seen: dict[str, int] = {}
+
+    def starter() -> None:            # a thread of its own: the test process keeps its policy
+        seen["starter"] = apply_thread_rt_priority(20)
+        emu = make()
+        emu.start()
+        seen["emulator"] = emu.stats()["rt_priority"]
+        seen["starter_after"] = current_fifo_priority()
+        emu.stop()
+        plain = make(rt_priority=0)
+        plain.start()
+        seen["plain"] = plain.stats()["rt_priority"]
+        plain.stop()
+
+    t = threading.Thread(target=starter)
+    t.start()
+    t.join(10.0)
+    if permitted:
+        assert seen == {"starter": 20, "emulator": 21, "starter_after": 20, "plain": 0}
+    else:
+        assert seen == {"starter": 0, "emulator": 0, "starter_after": 0, "plain": 0}
+
+
+def test_wake_slack_is_checked(bench) -> None:
+    prof, host, make = bench
+    with pytest.raises(EmulatorError, match="wake_slack_s = 0.5"):
+        make(wake_slack_s=0.5)

@@ -178,6 +178,14 @@ class BenchEmulator:
             ``host.before_tick(now_s)`` runs first in every tick (the host sends its due
             frames) and ``host.after_tick(now_s)`` after every flush of feedback frames (the
             host takes what arrived). None: the host runs its own threads.
+        rt_priority: SCHED_FIFO priority of the tick thread (:meth:`start`). None: one above
+            the starting thread's where that runs under SCHED_FIFO (the emulated bench must
+            pre-empt the node's main thread, or its ticks wait behind DDS work), else the
+            normal scheduler; 0: the normal scheduler. Where FIFO is not permitted the thread
+            keeps the normal scheduler (``stats()["rt_priority"]`` = 0).
+        wake_slack_s: the tick thread sleeps to this much before each deadline and then
+            yields (``time.sleep(0)``, the GIL released) until the deadline [s]: the
+            wake-up latency of the sleep is taken out of the tick's lateness.
     """
 
     def __init__(
@@ -194,6 +202,8 @@ class BenchEmulator:
         clock: Clock = time.monotonic,
         on_tick: Callable[[BenchEmulator], None] | None = None,
         host: Any = None,
+        rt_priority: int | None = None,
+        wake_slack_s: float = 0.0002,
     ) -> None:
         self.profile = profile
         self.config = config or EmulatorConfig()
@@ -205,6 +215,11 @@ class BenchEmulator:
         self.clock = clock
         self.on_tick = on_tick
         self.host = host
+        if not (math.isfinite(wake_slack_s) and 0.0 <= wake_slack_s < 0.01):
+            raise EmulatorError(f"wake_slack_s = {wake_slack_s!r}: must be in [0, 0.01) s")
+        self.rt_priority_requested = rt_priority
+        self.rt_priority = 0                 # what the tick thread runs at (set in start())
+        self.wake_slack_s = float(wake_slack_s)
         self._bus = bus
         self._own_bus = bus is None
         self.log_path = Path(log_path) if log_path is not None else None
@@ -335,7 +350,8 @@ class BenchEmulator:
                 0,
             )
             self.sent: dict[str, int] = dict.fromkeys(self._cycles, 0)
-            self.tick_lateness = np.zeros(0)
+            self._lateness = np.zeros(4096)  # the tick thread's last lateness samples [s]
+            self._n_late = 0
 
     def _initial_output(self) -> PlantOutput:
         """The reset operating point as an output (exact speeds, Te = the static torque)."""
@@ -758,7 +774,10 @@ class BenchEmulator:
     # ---- thread -------------------------------------------------------------------------------
 
     def start(self) -> BenchEmulator:
-        """Open the bus (unless given) and run the steady-clock loop in a thread."""
+        """Open the bus (unless given) and run the steady-clock loop in a thread (its
+        SCHED_FIFO priority: ``rt_priority`` of the constructor)."""
+        from ieds_common.environment import current_fifo_priority
+
         if self._thread is not None:
             return self
         if self._bus is None:
@@ -766,37 +785,56 @@ class BenchEmulator:
         if self.log_path is not None and self.log is None:
             self.log = CanLog(self.log_path)
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="ieds-bench-emulator", daemon=True)
+        want = self.rt_priority_requested
+        if want is None:
+            caller = current_fifo_priority()
+            want = caller + 1 if caller > 0 else 0
+        started = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(want, started),
+                                        name="ieds-bench-emulator", daemon=True)
         self._thread.start()
+        started.wait(1.0)                    # rt_priority is known when start() returns
         return self
 
-    def _run(self) -> None:
+    def _run(self, rt_priority: int = 0, started: threading.Event | None = None) -> None:
+        from ieds_common.environment import apply_thread_rt_priority
+
+        self.rt_priority = apply_thread_rt_priority(rt_priority)
+        if started is not None:
+            started.set()
         period = self.period_s
-        next_tick = self.clock()
-        lateness = np.zeros(4096)
-        k = 0
-        while not self._stop.is_set():
-            now = self.clock()
+        slack = self.wake_slack_s
+        clock, stop, sleep = self.clock, self._stop, time.sleep
+        counters = self.counters
+        next_tick = clock()
+        lateness = self._lateness
+        size = lateness.size
+        while not stop.is_set():
+            now = clock()
             if now >= next_tick:
                 late = now - next_tick
-                lateness[k % lateness.size] = late
-                k += 1
+                lateness[self._n_late % size] = late
+                self._n_late += 1
                 if late > 0.5 * period:
-                    self.counters["late_ticks"] += 1
+                    counters["late_ticks"] += 1
                 self.tick(now)
                 next_tick += period
                 if now - next_tick > 10 * period:  # far behind (suspended?): resynchronise
                     skipped = int((now - next_tick) // period)
-                    self.counters["skipped_ticks"] += skipped
+                    counters["skipped_ticks"] += skipped
                     next_tick += skipped * period
-                self.tick_lateness = lateness[: min(k, lateness.size)]
                 continue
             due = self.next_due_s()
             if due is not None and due <= now:
                 self.flush(now)
                 continue
+            # absolute deadline: sleep to just before it, then yield (GIL released) until it
             wake = next_tick if due is None else min(next_tick, due)
-            self._stop.wait(max(0.0, wake - self.clock()))
+            rest = wake - clock()
+            if rest > slack:
+                sleep(rest - slack)
+            while clock() < wake and not stop.is_set():
+                sleep(0)
 
     def stop(self) -> None:
         """Stop the loop, close the log and (if opened here) the bus (idempotent)."""
@@ -837,8 +875,14 @@ class BenchEmulator:
                 "dyn_fault_flags": sorted(self._dyn_fault_flags),
             }
 
+    @property
+    def tick_lateness(self) -> np.ndarray:
+        """The tick thread's lateness of its last (up to 4096) ticks [s] (a copy)."""
+        return self._lateness[: min(self._n_late, self._lateness.size)].copy()
+
     def stats(self) -> dict[str, Any]:
-        """Counters (plain types): ticks, plant steps, frames, rejections, tick lateness."""
+        """Counters (plain types): ticks, plant steps, frames, rejections, tick lateness,
+        the tick thread's SCHED_FIFO priority (0: normal scheduler)."""
         with self._lock:
             late = self.tick_lateness
             return {
@@ -848,6 +892,7 @@ class BenchEmulator:
                 "codec": self.codec.stats.as_dict(),
                 "tick_late_ms_p99": float(np.percentile(late, 99) * 1e3) if late.size else 0.0,
                 "tick_late_ms_max": float(late.max() * 1e3) if late.size else 0.0,
+                "rt_priority": self.rt_priority,
             }
 
 

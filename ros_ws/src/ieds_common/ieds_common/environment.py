@@ -90,6 +90,36 @@ def apply_rt_priority(priority: int | None = None) -> int:
     return priority
 
 
+def current_fifo_priority() -> int:
+    """The calling thread's SCHED_FIFO priority (0: another scheduling policy)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return 0
+        return int(os.sched_getparam(0).sched_priority)
+    except (OSError, AttributeError):
+        return 0
+
+
+def apply_thread_rt_priority(priority: int) -> int:
+    """Run the *calling thread* (Linux: pid 0 is the thread) under SCHED_FIFO at ``priority``
+    (clamped to the valid range); the process's other threads keep theirs.
+
+    Returns:
+        The priority applied; 0 if ``priority`` <= 0 or SCHED_FIFO is not permitted here (no
+        warning: the caller reports it; the thread keeps the normal scheduler).
+    """
+    if priority <= 0:
+        return 0
+    try:
+        lo = os.sched_get_priority_min(os.SCHED_FIFO)
+        hi = os.sched_get_priority_max(os.SCHED_FIFO)
+        priority = max(lo, min(hi, int(priority)))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return 0
+    return priority
+
+
 #: SCHED_FIFO priority of a real-time run when none is given (the primary node; the others
 #: run just below it, the recorder 10 below): above kernel threads' default 50, below the
 #: watchdog's 99.

@@ -26,6 +26,12 @@ TARGETS: dict[str, tuple[str, float]] = {
     "sweep_scaling_2_workers": (">=", 1.7),           # issue 13, on this 2-core machine
     "sweep_overhead_per_sample_pct": ("<", 5.0),
     "calibrate_reference_s": ("<", 60.0),             # issue 14: one 6 s bag on one core
+    # issue 12: ROS command -> CAN frame, the bridge's frames at (not above) the nominal rate
+    "bridge_latency_p99_ms": ("<", 1.0),
+    "bridge_frames_pct_of_nominal": (">=", 99.0),
+    "bridge_frames_over_budget_pct": ("<", 1.0),
+    "simcan_realtime_skipped_ticks": ("<", 1.0),       # none: 10 s of real-time sim-can
+    "simcan_realtime_late_ticks_pct": ("<", 1.0),
 }
 
 

@@ -1,0 +1,86 @@
+"""Benchmark: real-time sim-can keeps wall time (issue 12, part 3).
+
+``run(quick)`` runs ``ieds launch sim-can --mode realtime`` (the bridge node with the bench
+emulator in its process, the PD-HCI controller, ``steady_3000rpm_40Nm``) for 10 s of plant time
+(3 s quick) in a fresh launcher process on its own ``ROS_DOMAIN_ID``, and reads the bridge's
+end-of-run summary (``IEDS_SUMMARY`` in its log):
+
+- ``simcan_realtime_skipped_ticks``: emulator ticks given up because the tick thread fell more
+  than 10 periods behind (target 0);
+- ``simcan_realtime_late_ticks_pct``: ticks that started more than half a period late, in % of
+  all ticks; ``simcan_realtime_tick_late_ms_p99`` / ``_max``: their lateness;
+- ``simcan_realtime_rt_priority`` / ``simcan_realtime_emulator_rt_priority``: the SCHED_FIFO
+  priority of the bridge's process and of the emulator's tick thread (one above; 0: the normal
+  scheduler), ``simcan_realtime_exit_code`` (0: the run completed within its limits).
+
+The run uses the launcher's default for real time (SCHED_FIFO at the default priority where
+the machine permits it). Full runs repeat it on the normal scheduler (``--rt-priority 0``) for
+comparison: ``simcan_normal_sched_*`` (no target).
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+__all__ = ["run"]
+
+SCENARIO = "steady_3000rpm_40Nm"
+
+
+def _summary(log: Path) -> dict[str, Any]:
+    for line in reversed(log.read_text(errors="replace").splitlines()):
+        at = line.find("IEDS_SUMMARY ")
+        if at >= 0:
+            return dict(json.loads(line[at + len("IEDS_SUMMARY "):]))
+    raise RuntimeError(f"no IEDS_SUMMARY in {log}: {log.read_text(errors='replace')[-2000:]}")
+
+
+def measure(duration_s: float, rt_priority: int | None, domain: int) -> dict[str, float]:
+    """One real-time sim-can run; ``rt_priority`` None = the launcher's default."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["ROS_DOMAIN_ID"] = str(domain)
+    with tempfile.TemporaryDirectory(prefix="ieds-bench-simcan-") as tmp:
+        cmd = [sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can", "--mode", "realtime",
+               "--scenario", SCENARIO, "--controller", "pd-hci", "--duration", str(duration_s),
+               "--no-progress", "--log-dir", tmp]
+        if rt_priority is not None:
+            cmd += ["--rt-priority", str(rt_priority)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
+                              timeout=duration_s + 180)
+        log = Path(tmp) / "bridge_node.log"
+        if not log.is_file():
+            raise RuntimeError(f"sim-can launch failed (exit {proc.returncode}): "
+                               f"{(proc.stderr or proc.stdout)[-2000:]}")
+        s = _summary(log)
+    ticks = float(s.get("emulator.ticks", 0) or 0)
+    late = float(s.get("emulator.late_ticks", 0) or 0)
+    return {
+        "skipped_ticks": float(s.get("emulator.skipped_ticks", 0) or 0),
+        "late_ticks_pct": 100.0 * late / ticks if ticks else float("nan"),
+        "ticks": ticks,
+        "tick_late_ms_p99": float(s.get("emulator.tick_late_ms_p99", 0) or 0),
+        "tick_late_ms_max": float(s.get("emulator.tick_late_ms_max", 0) or 0),
+        "plant_time_s": float(s.get("run_time_s", 0) or 0),
+        "emulator_rt_priority": float(s.get("emulator.rt_priority", 0) or 0),
+        "exit_code": float(proc.returncode),
+    }
+
+
+def run(quick: bool = False) -> dict[str, float]:
+    """Measure (see the module docstring); returns the ``simcan_*`` keys."""
+    from ieds_tools.benchmarks.bridge import rt_priority_of_a_bench_run
+
+    duration = 3.0 if quick else 10.0
+    domain = 100 + os.getpid() % 40
+    out = {f"simcan_realtime_{k}": v for k, v in measure(duration, None, domain).items()}
+    out["simcan_realtime_rt_priority"] = float(rt_priority_of_a_bench_run())
+    if not quick:
+        normal = measure(duration, 0, domain + 40)
+        out.update({f"simcan_normal_sched_{k}": v for k, v in normal.items()})
+    return out
