@@ -28,6 +28,7 @@ from ieds_common import cdr  # noqa: E402
 
 CYCLE_S = 0.5          # the command frames' cycle: a frame within WAIT_S is the command's own
 WAIT_S = 0.1
+SHARED_CYCLE_S = 0.2   # the same for the one-process host (its ticks are driven by the test)
 FEEDBACK = {
     "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 0.0, "motor_angle_rad": 1.0},
     "MC_Status": {
@@ -126,13 +127,13 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
         d = wire.next(t0 + WAIT_S)
         assert d is not None, f"no MC_Command within {WAIT_S} s (cycle {CYCLE_S} s)"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (pytest.approx(0.75), 1)
-        # a second command within the same cycle: the rate limit defers it to the frame the
-        # message earns one cycle after the last (the bus load budget), and the core decides
-        # that frame's content when it goes: disarmed meanwhile -> 0 N·m, enable 0
+        # a second command within the same cycle: the rate limit defers it to the message's
+        # next frame (here the backstop, 1.5 cycles after the first; the bus load budget), and
+        # the core decides that frame's content when it goes: disarmed meanwhile -> 0 N·m
         node._on_torque(_wrench(0.5), None)
         node.core.disarm(time.monotonic())
         assert wire.next(time.monotonic() + WAIT_S) is None
-        d = wire.next(t0 + CYCLE_S + 0.3)
+        d = wire.next(t0 + 1.5 * CYCLE_S + 0.3)
         assert d is not None, "the deferred command frame never came"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 0)
         node._on_torque(_wrench(math.nan), None)       # refused: no frame for it
@@ -148,7 +149,8 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
 
 def test_shared_host_event_and_cyclic_frames_share_one_counter_sequence() -> None:
     base = load_profile("bench_virtual.yaml")
-    cycles = dict(base.cycle_times_s, MC_Command=CYCLE_S, MC_HarmonicVoltage=CYCLE_S)
+    cycles = dict(base.cycle_times_s, MC_Command=SHARED_CYCLE_S,
+                  MC_HarmonicVoltage=SHARED_CYCLE_S)
     profile = base.with_changes(channel=f"ieds-test-{uuid.uuid4().hex}", watchdog_age_s=1.0,
                                 cycle_times_s=cycles,
                                 staleness_s={n: 5.0 for n in base.staleness_s})
@@ -167,8 +169,8 @@ def test_shared_host_event_and_cyclic_frames_share_one_counter_sequence() -> Non
         # the event restarted the cycle: the emulator's next tick sends no MC_Command
         host.before_tick(time.monotonic())
         assert wire.next(time.monotonic() + 0.05) is None, "a cyclic frame right after the event"
-        # one cycle later the backstop frame continues the same counter sequence
-        time.sleep(profile.cycle_times_s["MC_Command"])
+        # the backstop (1.5 cycles after the event) continues the same counter sequence
+        time.sleep(1.5 * SHARED_CYCLE_S)
         host.before_tick(time.monotonic())
         d = wire.next(time.monotonic() + 0.5)
         assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)

@@ -49,12 +49,33 @@ def test_cyclic_only_keeps_the_nominal_rate_and_phase() -> None:
 
 
 def test_event_goes_at_once_and_restarts_the_cycle() -> None:
-    s = TxSchedule({"A": PERIOD_S})
-    assert s.due(0.0) == ["A"]
+    s = TxSchedule({"A": PERIOD_S, "B": PERIOD_S}, stream_names=("A",))
+    assert s.due(0.0) == ["A", "B"]
     assert s.event("A", 0.0004)                    # at once, not at 0.001
-    assert s.due(0.001) == []                      # the cyclic frame does not follow
-    assert s.next_due_s() == pytest.approx(0.0014)
-    assert s.due(0.0014) == ["A"]                  # the backstop, one cycle after the event
+    assert s.due(0.001, ("A",)) == []              # the cyclic frame does not follow
+    assert s.next_due_s(("A",)) == pytest.approx(0.0019)   # backstop: 1.5 cycles later
+    assert s.due(0.0019, ("A",)) == ["A"]
+    assert s.due(0.0029, ("A",)) == ["A"]          # then cyclic again
+    assert s.event("B", 0.0032)                    # not a command stream: no grace
+    assert s.next_due_s(("B",)) == pytest.approx(0.0042)
+
+
+def test_commands_at_the_cycle_rate_do_not_lock_behind_the_backstop() -> None:
+    """Commands every cycle, each arriving just when the cyclic frame is due (the send thread
+    first): every command after the first goes at once -- a schedule that deferred a command
+    to its earned frame (one cycle after the last) would stay one step ahead of the commands
+    and defer every one of them by almost a cycle (as this one does without the grace)."""
+    s = TxSchedule({"A": PERIOD_S}, stream_names=("A",))
+    assert s.due(0.0) == ["A"]
+    at_once = 0
+    for k in range(1, 1001):
+        t = k * PERIOD_S + 0.0003
+        due = s.next_due_s()
+        if due is not None and due <= t:          # the send thread wins the tie
+            s.due(due)
+        at_once += s.event("A", t)
+    assert at_once == 1000
+    assert s.event_deferred["A"] == 0
 
 
 def test_events_faster_than_the_cycle_are_rate_limited() -> None:
@@ -69,13 +90,14 @@ def test_events_faster_than_the_cycle_are_rate_limited() -> None:
     assert s.event_deferred["A"] > 2500
 
 
-def test_a_deferred_event_goes_when_the_frame_is_earned() -> None:
+def test_a_deferred_event_goes_with_the_next_frame() -> None:
     s = TxSchedule({"A": PERIOD_S}, burst_frames=1.0)
     assert s.due(0.0) == ["A"]                     # no frame saved now
     assert not s.event("A", 0.0002)                # deferred ...
-    assert s.next_due_s() == pytest.approx(0.001)  # ... to the next earned frame
+    assert s.next_due_s() == pytest.approx(0.001)  # ... to the next (cyclic) frame
     assert s.due(0.00099) == []
     assert s.due(0.001) == ["A"]
+    assert s.event("A", 0.0021)                    # a frame earned again: at once
 
 
 def test_schedule_refuses_bad_cycle_times() -> None:
@@ -83,6 +105,8 @@ def test_schedule_refuses_bad_cycle_times() -> None:
         TxSchedule({"A": 0.0})
     with pytest.raises(IedsBridgeError, match="burst_frames"):
         TxSchedule({"A": 1.0}, burst_frames=0.5)
+    with pytest.raises(IedsBridgeError, match="backstop_grace"):
+        TxSchedule({"A": 1.0}, backstop_grace=1.0)
 
 
 # ---- on the wire -----------------------------------------------------------------------------

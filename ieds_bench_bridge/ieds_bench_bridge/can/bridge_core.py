@@ -666,7 +666,7 @@ class BridgeCore:
         """The frames of ``names`` to send at once because their content just changed (a
         command arrived), with their signals as they must go out now (watchdog, arming and
         clamping as for every frame); each one's cycle restarts here. A message the rate
-        limit defers is left out: :meth:`frames_due` returns it when it has earned a frame.
+        limit defers is left out: it goes with its next frame (:meth:`frames_due`).
 
         The caller sends them in this order, under the same lock as its :meth:`frames_due`
         sends (one counter sequence per message).

@@ -360,24 +360,17 @@ class PeriodicSender:
 
     def send_event(self, names: tuple[str, ...] | list[str]) -> int:
         """Send ``names`` now from the calling thread (their content just changed), each
-        restarting its cycle there, within the schedule's rate limit (a deferred one goes at
-        its next earned frame, from the send thread). Returns the frames sent. Errors are
-        counted, never raised."""
+        restarting its cycle there, within the schedule's rate limit (a deferred one goes with
+        the message's next frame, whose content is taken then). Returns the frames sent.
+        Errors are counted, never raised."""
         if not self.mode:
             return 0
         n = 0
-        deferred = False
         with self._send_lock:
             now = time.perf_counter()
             for name in names:
-                if name not in self._own_names:
-                    continue
-                if self.schedule.event(name, now):
+                if name in self._own_names and self.schedule.event(name, now):
                     n += self._send_locked(name)
-                else:
-                    deferred = True
-        if deferred:
-            self._kick.set()
         return n
 
     def send_now(self, name: str) -> None:

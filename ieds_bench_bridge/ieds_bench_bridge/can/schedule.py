@@ -5,14 +5,24 @@ and alive-counter rules rely on it). A command message may also go out *on event
 controller's command arrives -- so the command does not wait up to a cycle for its frame.
 Two rules keep the bus load at the profile's nominal budget:
 
-- **Phase reset**: a frame sent on event restarts its message's cycle there, so the cyclic
-  frame does not follow a moment later. Commands arriving at the cycle rate therefore replace
-  the cyclic frames one for one (frames/s stays at the nominal rate).
+- **Phase reset**: a frame sent on event restarts its message's cycle there, and the cyclic
+  backstop then waits ``1 + backstop_grace`` cycles (1.5 by default) instead of one: commands
+  arriving at the cycle rate replace the cyclic frames one for one (frames/s stays at the
+  nominal rate), and a command a little late still finds its slot free instead of losing it
+  to the backstop.
 - **Rate limit** (a token bucket per message): a message earns one frame per cycle time, up
   to ``burst_frames`` saved; an event send spends one, and so does every cyclic send. An event
-  with no frame left is *deferred*: the message becomes due when the next frame is earned,
-  and goes out then with the content of that moment. Over any window of length ``W`` a
-  message sends at most ``W / cycle + burst_frames`` frames, whatever the command rate.
+  with no frame left is *deferred*: it goes with the message's next frame -- the next command
+  that finds a frame earned, or the backstop -- whose content is taken when it is sent. Over
+  any window of length ``W`` a message sends at most ``W / cycle + burst_frames`` frames,
+  whatever the command rate.
+
+Why a deferred event waits for the *next* frame rather than the moment its frame is earned:
+that moment is exactly one cycle after the previous frame, which for commands arriving at the
+cycle rate is just before the next command; the schedule would then stay one step ahead of
+the commands and defer every one of them by almost a cycle (measured on the bench before this
+rule: half the command frames deferred). Waiting for the next frame leaves a gap of more than
+a cycle once, and the next command finds its frame.
 
 Each message keeps one counter sequence because whoever sends takes the schedule's decision
 and the frame's counter under one lock (the owner's: :class:`~ieds_bench_bridge.can.bus.
@@ -30,6 +40,9 @@ from ieds_bench_bridge.errors import IedsBridgeError
 #: command after a late one still goes at once, as DDS delivers them in small bursts).
 DEFAULT_BURST_FRAMES = 2.0
 
+#: After an event send, the cyclic backstop waits this share of a cycle longer than a cycle.
+DEFAULT_BACKSTOP_GRACE = 0.5
+
 #: Host messages that carry the controller's command and go out when it arrives.
 COMMAND_EVENT_MESSAGES = ("MC_Command", "MC_HarmonicVoltage")
 
@@ -40,18 +53,31 @@ class TxSchedule:
     Args:
         cycle_times_s: cycle time per message name [s] (> 0).
         burst_frames: frames a message may save up for events (>= 1).
+        backstop_grace: after an event send of a command-stream message the cyclic frame
+            follows ``1 + backstop_grace`` cycles later (0 ..< 1).
+        stream_names: the messages fed by a command stream at about their cycle rate (the
+            grace applies to them; an on-change message such as DYN_Command restarts its cycle
+            without it).
     """
 
     def __init__(self, cycle_times_s: Mapping[str, float],
-                 burst_frames: float = DEFAULT_BURST_FRAMES) -> None:
+                 burst_frames: float = DEFAULT_BURST_FRAMES,
+                 backstop_grace: float = DEFAULT_BACKSTOP_GRACE,
+                 stream_names: Iterable[str] = COMMAND_EVENT_MESSAGES) -> None:
         for name, period_s in cycle_times_s.items():
             if not (math.isfinite(period_s) and period_s > 0.0):
                 raise IedsBridgeError(
                     f"TxSchedule: cycle time of {name} = {period_s!r} s must be finite and > 0")
         if not (math.isfinite(burst_frames) and burst_frames >= 1.0):
             raise IedsBridgeError(f"TxSchedule: burst_frames = {burst_frames!r} must be >= 1")
+        if not (math.isfinite(backstop_grace) and 0.0 <= backstop_grace < 1.0):
+            raise IedsBridgeError(
+                f"TxSchedule: backstop_grace = {backstop_grace!r} must be in [0, 1)")
         self.cycle_times_s = dict(cycle_times_s)
         self.burst_frames = float(burst_frames)
+        self.backstop_grace = float(backstop_grace)
+        self._after_event = {n: 1.0 + (self.backstop_grace if n in set(stream_names) else 0.0)
+                             for n in self.cycle_times_s}
         self._next_due_s: dict[str, float] = {}
         self._tokens: dict[str, float] = dict.fromkeys(self.cycle_times_s, self.burst_frames)
         self._tokens_at_s: dict[str, float | None] = dict.fromkeys(self.cycle_times_s, None)
@@ -95,18 +121,16 @@ class TxSchedule:
         return out
 
     def event(self, name: str, now_s: float) -> bool:
-        """An event for ``name`` at ``now_s``: True = send it now (its cycle restarts here);
-        False = the rate limit defers it to the next earned frame (:meth:`next_due_s`)."""
+        """An event for ``name`` at ``now_s``: True = send it now (its cycle restarts here; a
+        command-stream message's backstop ``1 + backstop_grace`` cycles later); False = the
+        rate limit defers it to the message's next frame (its schedule is left as it is)."""
         tokens = self._refill(name, now_s)
-        period_s = self.cycle_times_s[name]
         if tokens >= 1.0 - 1e-9:
             self._tokens[name] = max(0.0, tokens - 1.0)
-            self._next_due_s[name] = now_s + period_s
+            self._next_due_s[name] = now_s + self.cycle_times_s[name] * self._after_event[name]
             self.event_sent[name] += 1
             return True
         self.event_deferred[name] += 1
-        earned_s = now_s + (1.0 - tokens) * period_s
-        self._next_due_s[name] = min(self._next_due_s.get(name, earned_s), earned_s)
         return False
 
     def next_due_s(self, names: Iterable[str] | None = None) -> float | None:
