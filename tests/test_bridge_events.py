@@ -116,9 +116,10 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
     node = BridgeNode(False, context=ctx, parameter_overrides=[
         Parameter("profile", value=_profile_yaml(tmp_path)),
         Parameter("channel", value="unique"), Parameter("progress_period_s", value=0.0)])
-    wire = Wire(node.profile)
+    wire = None
     try:
-        node.start()
+        node.start()                                   # configure + activate (lifecycle)
+        wire = Wire(node.profile)
         assert wire.next(time.monotonic() + 2.0) is not None        # the first cyclic frame
         wire.drain()
         _arm(node.core)
@@ -141,7 +142,8 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
         assert wire.consecutive() and wire.codec.stats.as_dict()["total_rejected"] == 0
     finally:
         node.shutdown()
-        wire.bus.shutdown()
+        if wire is not None:
+            wire.bus.shutdown()
         node.loop.destroy()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -11,6 +11,7 @@ import time
 import uuid
 
 import can
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -445,6 +446,24 @@ def test_dyn_command_goes_out_at_once_when_its_content_changes() -> None:
     core.on_change = sent.append
     core.on_dyn_speed(30.0, 1.013)
     assert sent == ["DYN_Command"] and core.counters["event_frames"] == 2
+
+
+def test_a_load_ramp_goes_out_every_period_not_in_steps_of_the_cycle() -> None:
+    # on change is not rate-limited: a ramp changing the load each 1 ms reaches the dyno each
+    # 1 ms (deferring to the 10 ms cycle applied it in steps and moved the load-reversal
+    # settling time by 30 %)
+    core = armed_core(1.0)
+    core.frames_due(1.0)
+    loads = []
+    for k in range(1, 31):
+        t = round(1.0 + k * 1e-3, 9)
+        feed_all(core, t - 5e-4)                      # armed all along: fresh feedback
+        core.on_command(1.0, [0.0] * 4, t - 5e-4)     # and commands
+        core.on_load_torque(float(k), t - 5e-4)
+        due = dict(core.frames_due(t))
+        loads.append(due["DYN_Command"]["dyn_load_torque_nm"] if "DYN_Command" in due else None)
+    gear = loads[0] / 1.0
+    np.testing.assert_allclose(loads, gear * np.arange(1, 31), rtol=1e-6)
 
 
 def test_vehicle_speed_from_the_dynamometer_vehicle_emulation() -> None:

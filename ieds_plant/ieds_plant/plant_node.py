@@ -923,7 +923,10 @@ class PlantNode(rn.ManagedNode):
             self._publish_rest(out, stamp)
             if ev is not None:
                 self._event(ev, stamp, k)
-            loop.housekeeping()      # lifecycle and parameter services (polled, 20 Hz)
+            # lifecycle and parameter services (polled at most 20 times a second, ~0.2 ms
+            # each here), only with a third of the period left before the next tick
+            if t_next + period - time.monotonic_ns() > period // 3:
+                loop.housekeeping()
             t_next += period
             now2 = time.monotonic_ns()
             if now2 - t_next > 10 * period:      # far behind (suspended?): resynchronise

@@ -646,17 +646,19 @@ class BridgeCore:
         The first call returns every configured host message; a late call returns each due
         message once (no burst to catch up). A message whose content changed since it last
         went out (the dynamometer's load or mode) is due at once and its cycle restarts there
-        (cyclic and on change, within :class:`TxSchedule`'s rate limit).
+        (cyclic and on change; not rate-limited: a load ramp goes out period by period).
         """
         with self._lock:
             sched = self.schedule
             out = []
             for name in self.config.host_cycle_times_s:
                 if name in self._changed:
+                    # on change: at once, every change (a load ramp changes it each period;
+                    # deferring it would apply the ramp in steps of the message's cycle)
                     self._changed.discard(name)
-                    if sched.event(name, now_s):
-                        out.append((name, self.frame_signals(name, now_s)))
-                        continue
+                    sched.event(name, now_s, force=True)
+                    out.append((name, self.frame_signals(name, now_s)))
+                    continue
                 if sched.due(now_s, (name,)):
                     out.append((name, self.frame_signals(name, now_s)))
             return out

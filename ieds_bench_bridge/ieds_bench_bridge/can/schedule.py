@@ -120,12 +120,16 @@ class TxSchedule:
             self._next_due_s[name] = due_s if due_s > now_s else now_s + period_s
         return out
 
-    def event(self, name: str, now_s: float) -> bool:
+    def event(self, name: str, now_s: float, force: bool = False) -> bool:
         """An event for ``name`` at ``now_s``: True = send it now (its cycle restarts here; a
         command-stream message's backstop ``1 + backstop_grace`` cycles later); False = the
-        rate limit defers it to the message's next frame (its schedule is left as it is)."""
+        rate limit defers it to the message's next frame (its schedule is left as it is).
+
+        ``force``: send now whatever the tokens say (an on-change message such as the
+        dynamometer's load during a ramp: every new value goes out when it changes, as the
+        emulated and offline plants apply it; the token is still spent)."""
         tokens = self._refill(name, now_s)
-        if tokens >= 1.0 - 1e-9:
+        if force or tokens >= 1.0 - 1e-9:
             self._tokens[name] = max(0.0, tokens - 1.0)
             self._next_due_s[name] = now_s + self.cycle_times_s[name] * self._after_event[name]
             self.event_sent[name] += 1
