@@ -17,7 +17,7 @@ setup: $(STAMP)
 PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge ros_ws/src/ieds_tools \
 	ros_ws/src/ieds_uq
 
-$(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES))
+$(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES)) $(wildcard $(addsuffix /setup.cfg,$(PACKAGES)))
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt

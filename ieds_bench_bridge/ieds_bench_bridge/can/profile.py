@@ -4,8 +4,9 @@
 the file, the key and the value. The profile is checked against its DBC (message names, FD-only
 messages on a classic bus) and against the bus (the load of the configured cycle times must stay
 under ``bus_load_limit_pct``). Any python-can interface name is accepted (unknown names give a
-warning, since plugins add names), except ``udp_multicast``, which is refused: it carries the
-frames as UDP multicast datagrams that leave the machine.
+warning, since plugins add names; this package's ``ieds_local`` bus between processes of one
+machine is one, :mod:`ieds_bench_bridge.can.localbus`), except ``udp_multicast``, which is
+refused: it carries the frames as UDP multicast datagrams that leave the machine.
 
 Times are milliseconds in YAML (``*_ms`` keys) and seconds in the dataclasses (``*_s``).
 """
@@ -32,7 +33,8 @@ CONFIG_DIR = DEFAULT_DBC_PATH.parent
 #: Interfaces that are refused whatever python-can offers.
 FORBIDDEN_INTERFACES = {
     "udp_multicast": "it sends every frame as a UDP multicast datagram that leaves the machine; "
-    "use 'virtual' (one process) or socketcan on vcan/can0",
+    "use 'virtual' (one process), 'ieds_local' (processes of this machine) or socketcan on "
+    "vcan/can0",
 }
 CAN_LOG_FORMATS = ("asc", "blf", "none")
 PERIODIC_MODES = ("auto", "bus", "thread")

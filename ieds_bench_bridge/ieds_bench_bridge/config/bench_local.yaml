@@ -1,0 +1,56 @@
+# Bench profile of the two-process emulated bench (`ieds launch sim-can-2p`): the bench emulator
+# (`ieds bench-emulator`) and the bridge in processes of their own on the "ieds_local" bus
+# (ieds_bench_bridge/can/localbus.py: Unix-domain sockets between the processes of this machine,
+# a stand-in for socketcan on vcan0/can0 where SocketCAN is missing). Otherwise bench_sim_can.yaml,
+# modelled as the CAN FD bench (1 Mbit/s arbitration, 4 Mbit/s data; the local bus ignores bit
+# rates and takes no bus time). As there:
+#   arming.max_torque_nm: 60 -- the emulator holds the scenario's initial operating point until
+#     the bridge arms, and the controller starts bumplessly at that point's motor torque.
+#   periodic: thread -- one steady-clock send thread for the host frames.
+#   watchdog_age_ms: 100 and staleness 100/200 ms -- bridge, emulator, controller and recorder
+#     share a 2-core machine. The hardware profiles keep 50 ms and 20 ms.
+name: sim-can-local-fd
+interface: ieds_local       # never udp_multicast: it leaves the machine and is refused
+channel: ieds_sim_can       # `ieds launch` gives bridge and emulator one channel per run
+bitrate: 1000000
+fd: true
+data_bitrate: 4000000
+brs: true
+dbc: null                   # null: the DBC shipped with the package (config/ieds_bench.dbc)
+bus_load_limit_pct: 70
+watchdog_age_ms: 100        # ROS command older than this: zero torque, disarm, ERROR
+max_counter_delta: 7        # accept up to 6 lost frames; a backwards counter is stale
+cycle_times_ms:
+  # host -> motor controller / dynamometer
+  MC_Command: 1
+  MC_HarmonicVoltage: 1
+  DYN_Command: 10
+  HOST_Heartbeat: 100
+  # motor controller / dynamometer -> host
+  MC_Feedback1: 1
+  MC_CurrentDQ: 1
+  MC_HarmonicCurrent: 1
+  MC_PhaseCurrentFD: 1      # 10 samples per frame: 10 kHz phase-current sampling
+  MC_Status: 10
+  DYN_Feedback: 1
+  DYN_VehicleSim: 1         # the emulated vehicle's speed (road-load simulation)
+  DYN_Status: 10
+staleness_ms:               # default: 5 cycles, at least 20 ms; see the header
+  MC_Feedback1: 100
+  MC_CurrentDQ: 100
+  MC_HarmonicCurrent: 100
+  MC_PhaseCurrentFD: 100
+  MC_Status: 200
+  DYN_Feedback: 100
+  DYN_VehicleSim: 100
+  DYN_Status: 200
+arming:
+  required_feedback: [MC_Feedback1, MC_Status, DYN_Feedback]
+  max_torque_nm: 60.0       # see the header: the emulator holds the operating point
+  require_no_fault: true
+drivetrain:
+  gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
+  pole_pairs: 4
+can_log: blf                # asc | blf | none, written beside the bag
+periodic: thread            # see the header (auto/bus: bus.send_periodic)
+bus_options: {}             # extra can.Bus keyword arguments
