@@ -321,7 +321,7 @@ class LocalBus(can.BusABC):
         connections on the way."""
         lfd = self._listener.fileno()
         if lfd in fds:
-            self._accept()
+            fds = fds + self._accept()   # a new connection may hold frames already
         ready = [self._by_fd[fd] for fd in fds if fd in self._by_fd]
         for i in range(len(ready)):
             conn = ready[(self._rr + i) % len(ready)]
@@ -350,15 +350,18 @@ class LocalBus(can.BusABC):
             return msg
         return None
 
-    def _accept(self) -> None:
+    def _accept(self) -> list[int]:
+        """Accept the waiting connections of new senders; returns their descriptors."""
+        new = []
         while True:
             try:
                 conn, _ = self._listener.accept()
-            except (BlockingIOError, OSError):
-                return
+            except OSError:                  # BlockingIOError: none left
+                return new
             conn.setblocking(False)
             self._by_fd[conn.fileno()] = conn
             self._poll.register(conn.fileno(), select.EPOLLIN | select.EPOLLRDHUP)
+            new.append(conn.fileno())
 
     def _drop_incoming(self, conn: socket.socket) -> None:
         fd = conn.fileno()
