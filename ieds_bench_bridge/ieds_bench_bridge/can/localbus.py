@@ -352,7 +352,7 @@ class LocalBus(can.BusABC):
 
     def _accept(self) -> list[int]:
         """Accept the waiting connections of new senders; returns their descriptors."""
-        new = []
+        new: list[int] = []
         while True:
             try:
                 conn, _ = self._listener.accept()
