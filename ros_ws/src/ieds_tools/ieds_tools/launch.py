@@ -2,7 +2,11 @@
 
 A *profile* (``config/profiles/<name>.yaml``) lists the nodes of a setup: package, executable,
 parameter files (``package:path``), an optional condition (``when: record``) and which node is
-*primary* (the run ends when it exits). :func:`run_options` turns the command-line options
+*primary* (the run ends when it exits). A node of ``kind: command`` is no ROS node but an ``ieds``
+command (``executable: bench-emulator``, ``args: [...]``), started as ``python -m ieds_tools.cli
+<executable> <args> <options>``; the run's options reach it as command-line options (the
+two-process sim-can: the bench emulator in a process of its own, on the ``ieds_local`` bus).
+:func:`run_options` turns the command-line options
 (scenario, controller mode, run mode, rate, duration, bag) into per-node parameter overrides --
 the same function the ROS launch file ``ieds_bringup/launch/sim.launch.py`` uses, so both start
 the same thing. :class:`Launcher` then
@@ -34,6 +38,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +57,10 @@ RUN_MODES = ("lockstep", "realtime")
 STOP_GRACE_S = (10.0, 5.0)
 #: Executables that are lifecycle nodes: the launcher configures and activates them.
 MANAGED_EXECUTABLES = ("plant_node", "bridge_node")
+#: Node kinds of a profile: a ROS node (``--ros-args``), or an ``ieds`` command (no ROS).
+NODE_KINDS = ("ros", "command")
+#: The ``ieds`` command that runs the bench emulator as a process of its own.
+EMULATOR_COMMAND = "bench-emulator"
 #: Exit code of a run whose managed node refused a transition (as invalid parameters).
 EXIT_TRANSITION = 2
 #: Wait for a managed node's services / for its configure (the plant's warm-up) [s].
@@ -69,6 +78,8 @@ class NodeSpec:
     executable: str
     parameters: tuple[str, ...] = ()
     when: str | None = None
+    kind: str = "ros"                  # NODE_KINDS
+    args: tuple[str, ...] = ()         # kind command: the command's own arguments
 
     def enabled(self, conditions: Mapping[str, bool]) -> bool:
         return self.when is None or bool(conditions.get(self.when, False))
@@ -115,15 +126,26 @@ def load_profile(spec: str | os.PathLike[str]) -> Profile:
         missing = [k for k in ("name", "package", "executable") if not n.get(k)]
         if missing:
             raise LaunchError(f"{src}: nodes[{i}] lacks {', '.join(missing)}")
-        check_keys(n, ("name", "package", "executable", "parameters", "when"), LaunchError,
-                   f"{src}: nodes[{i}]")
+        check_keys(n, ("name", "package", "executable", "parameters", "when", "kind", "args"),
+                   LaunchError, f"{src}: nodes[{i}]")
+        kind = str(n.get("kind") or "ros")
+        if kind not in NODE_KINDS:
+            raise LaunchError(f"{src}: node {n['name']}: kind {kind!r} must be one of "
+                              f"{', '.join(NODE_KINDS)}")
+        args = n.get("args") or []
+        if not isinstance(args, list) or (args and kind != "command"):
+            raise LaunchError(f"{src}: node {n['name']}: args {args!r} must be a list, and only "
+                              f"a node of kind command takes them")
+        if kind == "command" and n.get("parameters"):
+            raise LaunchError(f"{src}: node {n['name']}: a node of kind command takes args, "
+                              f"not ROS parameter files")
         params = n.get("parameters") or []
         for p in params:
             if not isinstance(p, str) or ":" not in p:
                 raise LaunchError(f"{src}: node {n['name']}: parameter file {p!r} must be "
                                   f"'package:path'")
         nodes.append(NodeSpec(str(n["name"]), str(n["package"]), str(n["executable"]),
-                              tuple(params), n.get("when")))
+                              tuple(params), n.get("when"), kind, tuple(str(a) for a in args)))
     names = [n.name for n in nodes]
     if len(set(names)) != len(names):
         raise LaunchError(f"{src}: node names must be unique, got {names}")
@@ -272,6 +294,8 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
     plant, ctrl, rec = (out.get("plant_node"), out.get("controller_node"),
                         out.get("recorder_node"))
     bridge = out.get("bridge_node")
+    emus = [n.name for n in profile.nodes if n.name in out and n.kind == "command"
+            and n.executable == EMULATOR_COMMAND]
     lockstep = mode == "lockstep"
     duration = opts.duration_s
     if opts.scenario:
@@ -319,6 +343,18 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                 bridge["emulator.scenario"] = opts.scenario
             if opts.parameter_set:
                 bridge["emulator.parameter_set"] = opts.parameter_set
+    if emus:
+        # the bench emulator as a process of its own: one bus channel per run, shared with the
+        # bridge; the scenario's operating point and road load; its summary for the grading
+        channel = f"ieds-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        if bridge is not None:
+            bridge["channel"] = channel
+        for name in emus:
+            out[name].update({"channel": channel, "summary": True, "status-period": 0})
+            if opts.scenario:
+                out[name]["scenario"] = opts.scenario
+            if opts.parameter_set:
+                out[name]["params"] = opts.parameter_set
     if ctrl is not None:
         ctrl["use_sim_time"] = lockstep
         if opts.controller:
@@ -381,8 +417,24 @@ def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
         raise LaunchError(f"plant parameter set {parameter_set!r}: {exc}") from None
 
 
-def node_command(spec: NodeSpec, param_files: Sequence[Path]) -> list[str]:
-    """The argv that starts a node from this Python environment."""
+def command_options(options: Mapping[str, Any] | None) -> list[str]:
+    """Run options of a ``kind: command`` node as command-line options: ``{"channel": "x",
+    "summary": True}`` -> ``["--channel", "x", "--summary"]`` (False/None: left out)."""
+    argv: list[str] = []
+    for key, val in (options or {}).items():
+        if val is None or val is False:
+            continue
+        argv += [f"--{key}"] if val is True else [f"--{key}", str(val)]
+    return argv
+
+
+def node_command(spec: NodeSpec, param_files: Sequence[Path],
+                 options: Mapping[str, Any] | None = None) -> list[str]:
+    """The argv that starts a node from this Python environment (``options``: the run's
+    overrides of a ``kind: command`` node; a ROS node gets them in ``param_files``)."""
+    if spec.kind == "command":
+        return [sys.executable, "-m", "ieds_tools.cli", spec.executable, *spec.args,
+                *command_options(options)]
     cmd = [sys.executable, "-m", node_module(spec.package, spec.executable), "--ros-args",
            "-r", f"__node:={spec.name}"]
     for f in param_files:
@@ -598,6 +650,8 @@ class Launcher:
 
     # -- files --
     def param_files(self, spec: NodeSpec) -> list[Path]:
+        if spec.kind == "command":      # its options go on its command line
+            return []
         files = [resolve_param_file(ref) for ref in spec.parameters]
         over = self.overrides.get(spec.name)
         if over:
@@ -633,8 +687,9 @@ class Launcher:
 
     def node_env(self, spec: NodeSpec) -> dict[str, str]:
         """The node's environment: with ``--rt-priority N`` the primary runs at N, the
-        recorder (buffered, not on the loop's path) at N - 10, the others at N - 1; CPU pins
-        from :meth:`cpu_pins` (``IEDS_CPU_AFFINITY``)."""
+        recorder (buffered, not on the loop's path) at N - 10, the others at N - 1 (a bench
+        emulator process too: its tick thread runs one above, at N); CPU pins from
+        :meth:`cpu_pins` (``IEDS_CPU_AFFINITY``)."""
         env = dict(self.env)
         n = self.rt_priority
         if n > 0:
@@ -655,7 +710,8 @@ class Launcher:
     def run(self) -> LaunchResult:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         specs = [n for n in self.profile.nodes if n.enabled(self.opts.conditions())]
-        cmds = {s.name: node_command(s, self.param_files(s)) for s in specs}
+        cmds = {s.name: node_command(s, self.param_files(s), self.overrides.get(s.name))
+                for s in specs}
         old = {}
         if threading.current_thread() is threading.main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
@@ -668,7 +724,8 @@ class Launcher:
             for s in sorted(specs, key=lambda s: s.name == self.profile.primary):
                 procs[s.name] = _Proc(s, cmds[s.name], self.node_env(s),
                                       self.log_dir / f"{s.name}.log", self._echo)
-            managed = [s.name for s in specs if s.executable in MANAGED_EXECUTABLES]
+            managed = [s.name for s in specs
+                       if s.kind == "ros" and s.executable in MANAGED_EXECUTABLES]
             bringup = _BringUp(int(self.env["ROS_DOMAIN_ID"]), managed, self._echo)
             bringup.start()
             next_draw = 0.0
@@ -864,6 +921,7 @@ def launch(profile: str | Profile, opts: RunOptions, log_dir: Path | None = None
     return Launcher(prof, opts, log_dir, **kw).run()
 
 
-__all__ = ["LaunchError", "LaunchResult", "Launcher", "NodeSpec", "Profile", "RunOptions",
-           "builtin_profiles", "effective_mode", "launch", "load_profile", "node_command",
-           "realtime_only", "resolve_param_file", "run_options"]
+__all__ = ["EMULATOR_COMMAND", "NODE_KINDS", "LaunchError", "LaunchResult", "Launcher",
+           "NodeSpec", "Profile", "RunOptions", "builtin_profiles", "command_options",
+           "effective_mode", "launch", "load_profile", "node_command", "realtime_only",
+           "resolve_param_file", "run_options"]

@@ -1,6 +1,13 @@
 """``ieds bench-emulator``: the bench emulator as its own process on a real bus (vcan, can0...),
 or (``--reference-bag DIR``) the reference "bench" data set recorded through it.
 
+Without SocketCAN, the ``ieds_local`` bus (``bench_local.yaml``; Unix-domain sockets between the
+processes of this machine) does the same: ``ieds launch sim-can-2p`` runs this command beside the
+bridge on a channel of its own. With ``--summary`` the final statistics also go to stdout as one
+``IEDS_SUMMARY {json}`` line (flat ``emulator.<key>`` names, graded by the launcher: skipped
+ticks). ``$IEDS_RT_PRIORITY`` (set by ``ieds launch``) puts the process under SCHED_FIFO, and the
+tick thread one above it.
+
 On a machine with SocketCAN, ``ip link add dev vcan0 type vcan && ip link set up vcan0`` gives
 a virtual CAN bus that connects processes; run ``ieds bench-emulator --profile my_vcan.yaml``
 here and the bridge (``ieds launch hil`` with the same bench profile) against it. python-can's
@@ -86,6 +93,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status-period", type=float, default=2.0, metavar="S",
                    help="status line period on stderr [s] (0: none)")
     p.add_argument("--json", action="store_true", help="print the final statistics as JSON")
+    p.add_argument("--summary", action="store_true",
+                   help="print the final statistics as one IEDS_SUMMARY line (for ieds launch)")
     g = p.add_argument_group("reference data set (no bus)")
     g.add_argument("--reference-bag", default=None, metavar="DIR",
                    help="record the reference 'bench' bag here instead of running on a bus")
@@ -220,8 +229,12 @@ def main(args: argparse.Namespace) -> int:
         from ieds_bench_bridge.errors import EmulatorError
 
         raise EmulatorError("--profile is required to run on a bus")
+    from ieds_common.environment import apply_cpu_affinity, apply_rt_priority
+
     emu = build(args)
     prof = emu.profile
+    apply_cpu_affinity()
+    rt = apply_rt_priority()           # $IEDS_RT_PRIORITY; the tick thread runs one above
     if prof.interface == "virtual":
         print("[bench-emulator] warning: interface 'virtual' connects buses of this process "
               "only; no bridge in another process can hear it (use vcan/can0, or "
@@ -234,7 +247,8 @@ def main(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     print(f"[bench-emulator] {prof.name}: {prof.interface}:{prof.channel}, plant "
-          f"{emu.params.name}, faults {sorted(emu.faults) or 'none'}; Ctrl-C stops",
+          f"{emu.params.name}, faults {sorted(emu.faults) or 'none'}, SCHED_FIFO "
+          f"{rt or 'off'}; Ctrl-C stops",
           file=sys.stderr, flush=True)
     t0 = time.monotonic()
     emu.start()
@@ -260,6 +274,13 @@ def main(args: argparse.Namespace) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     stats = {"status": emu.status(), "stats": emu.stats(), "wall_s": time.monotonic() - t0}
+    if args.summary:
+        flat: dict[str, Any] = {"wall_s": stats["wall_s"]}
+        for part in ("status", "stats"):
+            for k, v in stats[part].items():
+                if isinstance(v, (int, float, str, bool)):
+                    flat[f"emulator.{k}"] = v
+        print("IEDS_SUMMARY " + json.dumps(flat, default=str), flush=True)
     if args.json:
         print(json.dumps(stats, indent=2, default=str))
     else:
