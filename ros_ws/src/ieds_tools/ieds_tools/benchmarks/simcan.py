@@ -16,6 +16,16 @@ end-of-run summary (``IEDS_SUMMARY`` in its log):
 The run uses the launcher's default for real time (SCHED_FIFO at the default priority where
 the machine permits it). Full runs repeat it on the normal scheduler (``--rt-priority 0``) for
 comparison: ``simcan_normal_sched_*`` (no target).
+
+The two-process bench (``ieds launch sim-can-2p``: the emulator as a process of its own on the
+``ieds_local`` bus) is measured the same way, its emulator's numbers read from the emulator
+process's summary: ``simcan2p_realtime_*`` (and ``simcan2p_normal_sched_*`` in full runs).
+
+Both profiles also report the bridge's ``*_latency_cmd_to_frame_ms_p99`` (ROS command -> CAN
+frame), ``*_frames_tx_per_s`` / ``*_frames_rx_per_s`` (frames the bridge sent / accepted per
+second of run time) and ``*_watchdog_trips`` / ``*_feedback_lost`` (disarms). The runs keep going after a watchdog trip
+(``end_on_trip`` false: the bridge disarms, the emulator keeps ticking), so the timing numbers
+always cover the whole duration; a trip is reported, not hidden.
 """
 from __future__ import annotations
 
@@ -40,15 +50,17 @@ def _summary(log: Path) -> dict[str, Any]:
     raise RuntimeError(f"no IEDS_SUMMARY in {log}: {log.read_text(errors='replace')[-2000:]}")
 
 
-def measure(duration_s: float, rt_priority: int | None, domain: int) -> dict[str, float]:
-    """One real-time sim-can run; ``rt_priority`` None = the launcher's default."""
+def measure(duration_s: float, rt_priority: int | None, domain: int,
+            profile: str = "sim-can") -> dict[str, float]:
+    """One real-time run of ``profile`` (``sim-can`` or ``sim-can-2p``); ``rt_priority`` None =
+    the launcher's default."""
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(domain)
     with tempfile.TemporaryDirectory(prefix="ieds-bench-simcan-") as tmp:
-        cmd = [sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can", "--mode", "realtime",
+        cmd = [sys.executable, "-m", "ieds_tools.cli", "launch", profile, "--mode", "realtime",
                "--scenario", SCENARIO, "--controller", "pd-hci", "--duration", str(duration_s),
-               "--no-progress", "--log-dir", tmp]
+               "--no-progress", "--log-dir", tmp, "--set", "bridge_node:end_on_trip=false"]
         if rt_priority is not None:
             cmd += ["--rt-priority", str(rt_priority)]
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
@@ -58,6 +70,11 @@ def measure(duration_s: float, rt_priority: int | None, domain: int) -> dict[str
             raise RuntimeError(f"sim-can launch failed (exit {proc.returncode}): "
                                f"{(proc.stderr or proc.stdout)[-2000:]}")
         s = _summary(log)
+        emu_log = Path(tmp) / "bench_emulator.log"
+        if emu_log.is_file():             # sim-can-2p: the emulator's own summary
+            s.update({k: v for k, v in _summary(emu_log).items() if k.startswith("emulator.")})
+    run_s = float(s.get("run_time_s", 0) or 0)
+    counters = s.get("counters") if isinstance(s.get("counters"), dict) else {}
     ticks = float(s.get("emulator.ticks", 0) or 0)
     late = float(s.get("emulator.late_ticks", 0) or 0)
     return {
@@ -69,6 +86,12 @@ def measure(duration_s: float, rt_priority: int | None, domain: int) -> dict[str
         "plant_time_s": float(s.get("run_time_s", 0) or 0),
         "emulator_rt_priority": float(s.get("emulator.rt_priority", 0) or 0),
         "exit_code": float(proc.returncode),
+        "latency_cmd_to_frame_ms_p99": float(s.get("latency_cmd_to_frame_ms_p99", "nan")),
+        "frames_tx_per_s": float(s.get("frames_tx", 0) or 0) / run_s if run_s else float("nan"),
+        "frames_rx_per_s": (float(s.get("frames_rx_accepted", 0) or 0) / run_s if run_s
+                            else float("nan")),
+        "watchdog_trips": float((counters or {}).get("watchdog_trips", 0) or 0),
+        "feedback_lost": float((counters or {}).get("feedback_lost", 0) or 0),
     }
 
 
@@ -80,7 +103,11 @@ def run(quick: bool = False) -> dict[str, float]:
     domain = 100 + os.getpid() % 40
     out = {f"simcan_realtime_{k}": v for k, v in measure(duration, None, domain).items()}
     out["simcan_realtime_rt_priority"] = float(rt_priority_of_a_bench_run())
+    two = measure(duration, None, domain + 1, "sim-can-2p")
+    out.update({f"simcan2p_realtime_{k}": v for k, v in two.items()})
     if not quick:
         normal = measure(duration, 0, domain + 40)
         out.update({f"simcan_normal_sched_{k}": v for k, v in normal.items()})
+        normal2 = measure(duration, 0, domain + 41, "sim-can-2p")
+        out.update({f"simcan2p_normal_sched_{k}": v for k, v in normal2.items()})
     return out
