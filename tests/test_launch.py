@@ -17,8 +17,11 @@ from ieds_tools.launch import (
     MANAGED_EXECUTABLES,
     LaunchError,
     RunOptions,
+    command_options,
+    effective_mode,
     load_profile,
     node_command,
+    realtime_only,
     resolve_param_file,
     run_options,
 )
@@ -61,6 +64,58 @@ def test_profile_validation(tmp_path) -> None:
                    "parameters: [nocolon.yaml]}\n")
     with pytest.raises(LaunchError, match="package:path"):
         load_profile(bad)
+
+
+def test_two_process_sim_can_profile() -> None:
+    """sim-can-2p: the emulator is an `ieds bench-emulator` process (no ROS) on the run's
+    ieds_local channel, which the bridge gets too; the emulator gets the scenario's operating
+    point and prints its summary; the bridge stays the managed primary, real time only."""
+    prof = load_profile("sim-can-2p")
+    emu, bridge = prof.node("bench_emulator"), prof.node("bridge_node")
+    assert (emu.kind, emu.executable, emu.parameters) == ("command", "bench-emulator", ())
+    assert bridge.kind == "ros" and bridge.executable in MANAGED_EXECUTABLES
+    assert prof.primary == "bridge_node" and realtime_only(prof)
+    opts = RunOptions(scenario="steady_3000rpm_40Nm", controller="pd-hci", mode="lockstep",
+                      parameter_set="paper", duration_s=10.0)
+    assert effective_mode(opts, prof)[0] == "realtime"
+    over = run_options(opts, prof)
+    channel = over["bench_emulator"]["channel"]
+    assert channel.startswith("ieds-") and over["bridge_node"]["channel"] == channel
+    assert "mode" not in over["bridge_node"]                 # no in-process emulator to tick
+    assert over["bridge_node"]["duration_s"] == 10.0
+    assert "lifecycle.autostart" not in over["bench_emulator"]
+    cmd = node_command(emu, [], over["bench_emulator"])
+    assert cmd[:4] == [sys.executable, "-m", "ieds_tools.cli", "bench-emulator"]
+    assert "--ros-args" not in cmd
+    args = cmd[4:]
+    assert args[:2] == ["--profile", "bench_local.yaml"]
+    for flag, val in (("--channel", channel), ("--scenario", "steady_3000rpm_40Nm"),
+                      ("--params", "paper"), ("--status-period", "0")):
+        assert args[args.index(flag) + 1] == val
+    assert "--summary" in args
+    bridge_params: dict[str, object] = {}
+    for ref in bridge.parameters:
+        bridge_params.update(yaml.safe_load(resolve_param_file(ref).read_text())
+                             ["/bridge_node"]["ros__parameters"])
+    assert bridge_params["profile"] == "bench_local.yaml"
+    assert bridge_params["emulator"] == {"enabled": False}
+    assert run_options(opts, prof)["bench_emulator"]["channel"] != channel   # one per run
+
+
+def test_command_node_validation(tmp_path) -> None:
+    bad = tmp_path / "p.yaml"
+    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, kind: shell}\n")
+    with pytest.raises(LaunchError, match="kind 'shell' must be one of ros, command"):
+        load_profile(bad)
+    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
+                   "args: [--x]}\n")
+    with pytest.raises(LaunchError, match="only a node of kind command"):
+        load_profile(bad)
+    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
+                   "kind: command, parameters: ['p:x.yaml']}\n")
+    with pytest.raises(LaunchError, match="takes args, not ROS parameter files"):
+        load_profile(bad)
+    assert command_options({"a": 1, "b": True, "c": False, "d": None}) == ["--a", "1", "--b"]
 
 
 def test_options_become_node_parameters() -> None:

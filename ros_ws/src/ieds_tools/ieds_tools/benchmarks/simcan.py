@@ -23,9 +23,10 @@ process's summary: ``simcan2p_realtime_*`` (and ``simcan2p_normal_sched_*`` in f
 
 Both profiles also report the bridge's ``*_latency_cmd_to_frame_ms_p99`` (ROS command -> CAN
 frame), ``*_frames_tx_per_s`` / ``*_frames_rx_per_s`` (frames the bridge sent / accepted per
-second of run time) and ``*_watchdog_trips`` / ``*_feedback_lost`` (disarms). The runs keep going after a watchdog trip
-(``end_on_trip`` false: the bridge disarms, the emulator keeps ticking), so the timing numbers
-always cover the whole duration; a trip is reported, not hidden.
+second of run time) and ``*_watchdog_trips`` / ``*_feedback_lost`` (disarms). The runs keep
+going after a watchdog trip (``end_on_trip`` false: the bridge disarms, the emulator keeps
+ticking), so the timing numbers always cover the whole duration; a trip is reported, not
+hidden.
 """
 from __future__ import annotations
 

@@ -134,6 +134,15 @@ def main(args: argparse.Namespace) -> int:
         if "watchdog_trips" in counters:
             info += f", watchdog_trips {counters['watchdog_trips']}"
         print(f"[launch] {profile.primary}: {info}", file=sys.stderr)
+    for spec in profile.nodes:          # an emulator process (sim-can-2p): its tick statistics
+        emu = res.summary(spec.name) if spec.kind == "command" else None
+        if emu:
+            emu_keys = ("ticks", "skipped_ticks", "late_ticks", "tick_late_ms_p99",
+                        "tick_late_ms_max", "rt_priority", "feedback_sent", "commands_accepted")
+            info = ", ".join(f"{k} {emu[f'emulator.{k}']:.4g}" if isinstance(
+                emu.get(f"emulator.{k}"), float) else f"{k} {emu.get(f'emulator.{k}')}"
+                for k in emu_keys if f"emulator.{k}" in emu)
+            print(f"[launch] {spec.name}: {info}", file=sys.stderr)
     rec = res.summary("recorder_node")
     if rec:
         print(f"[launch] bag {rec.get('bag')}: {rec.get('messages')} messages, lost in "
