@@ -686,14 +686,16 @@ class Launcher:
         return out
 
     def node_env(self, spec: NodeSpec) -> dict[str, str]:
-        """The node's environment: with ``--rt-priority N`` the primary runs at N, the
-        recorder (buffered, not on the loop's path) at N - 10, the others at N - 1 (a bench
-        emulator process too: its tick thread runs one above, at N); CPU pins from
+        """The node's environment: with ``--rt-priority N`` the primary runs at N, a bench
+        emulator process too (its tick thread one above, at N + 1: the emulated hardware
+        preempts the host, as the in-process emulator's thread does), the recorder (buffered,
+        not on the loop's path) at N - 10, the others at N - 1; CPU pins from
         :meth:`cpu_pins` (``IEDS_CPU_AFFINITY``)."""
         env = dict(self.env)
         n = self.rt_priority
         if n > 0:
-            off = 0 if spec.name == self.profile.primary else (
+            off = 0 if spec.name == self.profile.primary or (
+                spec.kind == "command" and spec.executable == EMULATOR_COMMAND) else (
                 10 if spec.executable == "recorder_node" else 1)
             env["IEDS_RT_PRIORITY"] = str(max(1, n - off))
         cpu = self.cpu_pins().get(spec.name)

@@ -270,6 +270,8 @@ def main(args: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)
             time.sleep(0.05)
     finally:
+        bus_stats = getattr(emu._bus, "stats", None)   # ieds_local: frames dropped at receivers
+        bus_counts = bus_stats() if callable(bus_stats) else {}
         emu.stop()
         for s, h in old.items():
             signal.signal(s, h)
@@ -280,6 +282,7 @@ def main(args: argparse.Namespace) -> int:
             for k, v in stats[part].items():
                 if isinstance(v, (int, float, str, bool)):
                     flat[f"emulator.{k}"] = v
+        flat.update({f"emulator.bus.{k}": v for k, v in bus_counts.items()})
         print("IEDS_SUMMARY " + json.dumps(flat, default=str), flush=True)
     if args.json:
         print(json.dumps(stats, indent=2, default=str))
