@@ -201,7 +201,6 @@ class LocalBus(can.BusABC):
             self._listener.close()
             raise can.CanInitializationError(
                 f"ieds_local channel {channel!r}: cannot listen in {self._dir}: {exc}") from exc
-        self._incoming: list[socket.socket] = []
         self._poll = select.epoll()
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
         self._by_fd: dict[int, socket.socket] = {}
