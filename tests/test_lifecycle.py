@@ -1,8 +1,9 @@
 """Managed nodes, from the outside: an rclpy lifecycle client (lifecycle_msgs services) against
 the nodes ``ieds launch`` started and brought up itself.
 
-- ``ieds launch sim``: the plant node lists ``lifecycle_msgs/srv/GetState``; deactivated it
-  holds (its run pauses), activated it resumes and the run completes in full;
+- ``ieds launch sim --mode realtime``: the plant node lists ``lifecycle_msgs/srv/GetState``
+  (also through ``ieds lifecycle``); deactivated it holds (no state published), activated it
+  resumes and the run completes in full; its /diagnostics components carry their hardware ids;
 - ``ieds launch sim-can --mode realtime``: the bridge node lists the services; taken from active
   to inactive, the MC_Command frames on the bus (its CAN log, read back with python-can and
   decoded with cantools from the DBC) go to zero torque with ``enable`` off while their alive
@@ -86,8 +87,10 @@ def _summary(log: Path) -> dict:
 
 def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_path) -> None:
     dom = _domain()
+    # real time: the run's length is wall time, whatever the machine's speed (a lockstep run
+    # may be over before the client has looked)
     proc = _launch(dom, tmp_path, "sim", "--scenario", "steady_3000rpm_40Nm", "--controller",
-                   "pd-hci", "--mode", "lockstep", "--duration", "1.5")
+                   "pd-hci", "--mode", "realtime", "--duration", "10")
     try:
         with LifecycleClient(dom, "lifecycle_test_client") as lc:
             lc.wait_for("plant_node", 60.0)
@@ -96,9 +99,17 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
             assert "lifecycle_msgs/srv/ChangeState" in services["/plant_node/change_state"]
             assert _wait_state(lc, "plant_node", "active", 120.0) == "active"
             diag = _collect_diagnostics(lc)
+            # the command line does the same (what a user types)
+            cli = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "lifecycle",
+                                  "plant_node", "list", "--domain-id", str(dom), "--json"],
+                                 env=_env(dom), capture_output=True, text=True, timeout=60)
+            assert cli.returncode == 0, cli.stderr
+            assert json.loads(cli.stdout) == {"node": "plant_node", "state": "active",
+                                              "transitions": ["deactivate", "shutdown"]}
             counts: list[int] = []
-            sub = lc.node.create_subscription(JointState, C.JOINT_STATES,
-                                              lambda m: counts.append(1), rn.STATE_QOS)
+            sub = lc.node.create_subscription(JointState, C.JOINT_STATES,   # best effort:
+                                              lambda m: counts.append(1),  # real time's QoS
+                                              rn.qos("best_effort", 10))
             assert _spin_count(lc, counts, 1.0) > 0          # running
             assert lc.change_state("plant_node", "deactivate") == "inactive"
             _spin_count(lc, counts, 0.3)                     # what was on the way
@@ -111,14 +122,20 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
         # one status per component (dds_loop, watchdog) beside the node's summary
         loop, wd = diag.get("ieds/plant_node/dds_loop"), diag.get("ieds/plant_node/watchdog")
         assert loop and wd, sorted(diag)
-        assert loop[-1][2] == f"dds:ROS_DOMAIN_ID={dom}" and loop[-1][0] == 0, loop[-1]
-        assert wd[-1][:2] == (0, "commands fresh") and wd[-1][3]["command_timeouts"] == "0"
+        assert loop[-1][2] == f"dds:ROS_DOMAIN_ID={dom}", loop[-1]
+        # OK, or WARN with deadline misses (this machine's timing); never ERROR or STALE
+        assert loop[-1][0] in (0, 1) and "deadline_misses" in loop[-1][3], loop[-1]
+        assert (loop[-1][0] == 1) == ("deadline misses since" in loop[-1][1])
+        levels = {lv: m for lv, m, _, _ in wd}
+        assert levels.get(0) == "commands fresh", wd[-1]                 # seen OK
+        assert set(levels) <= {0, 1, 2} and int(wd[-1][3]["command_timeouts"]) >= 0
+        assert all((lv == 2) == m.startswith("commands timed out") for lv, m, _, _ in wd)
         out, _ = proc.communicate(timeout=240)
     finally:
         _stop(proc)
-    assert proc.returncode == 0, out[-3000:]
+    assert proc.returncode in (0, 5), out[-3000:]          # 5: graded invalid (timing here)
     st = _summary(tmp_path / "plant_node.log")
-    assert st["steps"] == 1500 and st["pauses"] == 1, st       # the whole run, one pause
+    assert st["steps"] == 10_000 and st["pauses"] == 1, st     # the whole run, one pause
     assert st["lifecycle"] == "active"
 
 

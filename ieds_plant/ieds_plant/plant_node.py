@@ -840,6 +840,7 @@ class PlantNode(rn.ManagedNode):
         reason = "duration reached"
         half = period // 2
         grace_ns = int(self.grace * period)
+        hk_due = time.monotonic_ns() + 100_000_000     # services at the latest every 100 ms
         while True:
             if not self._active:
                 # lifecycle pause: the plant holds; on activation state k goes out again,
@@ -850,7 +851,7 @@ class PlantNode(rn.ManagedNode):
                     stamp = base + k * period
                     self._publish(last_out, stamp)
                     pub_steady[k & mask] = time.monotonic_ns()
-                    if not self._handshake(stamp, f"state {k} after the pause"):
+                    if not self._handshake(stamp, f"state {k} after the pause", last_out):
                         reason = "stopped by signal"
                         break
                     sv.start(self.cmd_torque)
@@ -924,9 +925,15 @@ class PlantNode(rn.ManagedNode):
             if ev is not None:
                 self._event(ev, stamp, k)
             # lifecycle and parameter services (polled at most 20 times a second, ~0.2 ms
-            # each here), only with a third of the period left before the next tick
-            if t_next + period - time.monotonic_ns() > period // 3:
+            # each here): with a third of the period left before the next tick, and at the
+            # latest every 100 ms however late the loop runs (else a request would starve)
+            now_hk = time.monotonic_ns()
+            if now_hk >= hk_due:
+                loop.housekeeping(force=True)
+                hk_due = now_hk + 100_000_000
+            elif t_next + period - now_hk > period // 3:
                 loop.housekeeping()
+
             t_next += period
             now2 = time.monotonic_ns()
             if now2 - t_next > 10 * period:      # far behind (suspended?): resynchronise
@@ -944,9 +951,12 @@ class PlantNode(rn.ManagedNode):
         self._loop_t1 = time.monotonic()
         self._finish(base + k * period, reason)
 
-    def _handshake(self, stamp: int, what: str) -> bool:
-        """Real time: wait for the answer to the state stamped ``stamp`` (False: stopped)."""
+    def _handshake(self, stamp: int, what: str, out: PlantOutput | None = None) -> bool:
+        """Real time: wait for the answer to the state stamped ``stamp`` (False: stopped),
+        serving the services meanwhile; ``out``: the state, published again every 100 ms
+        (a best-effort state lost on the way is not a dead controller)."""
         deadline = time.monotonic_ns() + int(self.startup_timeout * NS)
+        resend = time.monotonic_ns() + 100_000_000
         while self.cmd_stamp != stamp:
             now = time.monotonic_ns()
             if now >= deadline:
@@ -954,7 +964,11 @@ class PlantNode(rn.ManagedNode):
                                      f"startup_timeout_s = {self.startup_timeout} s")
             if self.stop or self._end_reason is not None:
                 return False
-            self.loop.spin_once(deadline - now)
+            if now >= resend and out is not None:
+                resend = now + 100_000_000
+                self._publish(out, stamp)
+            self.loop.spin_once(min(deadline, resend) - now)
+            self.loop.housekeeping()
         return True
 
     def _event(self, ev: sv.SupervisorEvent, stamp: int, k: int) -> None:
