@@ -41,7 +41,7 @@ print("ready", flush=True)
 if role == "crash":          # leave the socket file behind, as a killed process does
     os._exit(0)
 got = []
-if role in ("echo", "sink"):
+if role in ("echo", "sink", "sink_drain"):
     while True:
         m = bus.recv(10.0)
         if m is None:
@@ -54,6 +54,11 @@ if role in ("echo", "sink"):
                                  is_extended_id=m.is_extended_id))
         if not m.is_extended_id and m.arbitration_id == (0x7FE if role == "echo" else 0x7FF):
             break
+    # order holds per sender only (one connection each): another sender's frame sent before
+    # the end mark may still be on its way
+    while role == "sink_drain" and (m := bus.recv(0.3)) is not None:
+        got.append([m.arbitration_id, m.data.hex(), m.is_fd, m.bitrate_switch,
+                    m.is_extended_id, m.is_rx, m.channel])
     if role == "echo":       # and one frame of its own
         bus.send(can.Message(arbitration_id=0x555, data=b"own", is_extended_id=False))
 elif role == "stream":       # the bench frames, then 2000 numbered frames, then the end mark
@@ -207,7 +212,7 @@ def test_two_processes_classic_and_fd_both_ways(directory: Path, bus: LocalBus) 
 
 def test_broadcast_to_three_members_without_self_reception(directory: Path,
                                                            bus: LocalBus) -> None:
-    sinks = [Child(directory, "ch", "sink") for _ in range(2)]
+    sinks = [Child(directory, "ch", "sink_drain") for _ in range(2)]
     other_channel = Child(directory, "other", "sink")     # another bus: hears nothing of ch
     local = can.Bus(interface=INTERFACE, channel="ch", directory=directory)
     try:

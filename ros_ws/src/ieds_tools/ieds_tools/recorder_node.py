@@ -372,6 +372,8 @@ class RecorderNode(Node):
             self._publish_progress(self.progress)
             self._update_diagnostics("closed")
             self.diag.publish_board(max(self.progress, 0))
+            # the closing status must reach the subscribers before the process exits
+            rn.wait_all_acked([self.diag.pub], 1.0)
         except Exception:  # noqa: BLE001 - the context may be going down
             pass
 
