@@ -123,9 +123,13 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
         assert wire.next(time.monotonic() + 2.0) is not None        # the first cyclic frame
         wire.drain()
         _arm(node.core)
+        time.sleep(0.02)          # a cyclic frame decided before the arming may be in flight
+        wire.drain()
         t0 = time.monotonic()
         node._on_torque(_wrench(0.75), None)           # armed: the command itself, at once
         d = wire.next(t0 + WAIT_S)
+        while d is not None and (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 1):
+            d = wire.next(t0 + WAIT_S)     # the armed core's cyclic frame may come first
         assert d is not None, f"no MC_Command within {WAIT_S} s (cycle {CYCLE_S} s)"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (pytest.approx(0.75), 1)
         # a second command within the same cycle: the rate limit defers it to the message's
