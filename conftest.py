@@ -14,13 +14,14 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # stamps within 0.1 ms, one staleness report, cyclic frames on time). They need a machine whose
 # timers wake a sleeping thread on time (an idle Linux host: p99 well below 0.5 ms); a VM whose
 # own wake-up jitter exceeds the limit cannot hold them whatever the code does. The jitter is
-# measured once per session (2 ms periodic sleeps of a thread, as the bench emulator's loop)
-# and the skip reason gives the number.
+# measured once per session (6 s of 2 ms periodic sleeps of a thread, as the bench emulator's
+# loop: 2 s once passed on a quiet moment of this VM and let the tests run, and fail) and the
+# skip reason gives the number.
 REALTIME_JITTER_LIMIT_MS = 0.5
 _JITTER: list[float] = []
 
 
-def timer_jitter_p99_ms(n: int = 1000, period_s: float = 0.002) -> float:
+def timer_jitter_p99_ms(n: int = 3000, period_s: float = 0.002) -> float:
     """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
     if not _JITTER:
         import threading

@@ -128,7 +128,7 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
         assert (loop[-1][0] == 1) == ("deadline misses since" in loop[-1][1])
         levels = {lv: m for lv, m, _, _ in wd}
         assert levels.get(0) == "commands fresh", wd[-1]                 # seen OK
-        assert set(levels) <= {0, 1, 2} and int(wd[-1][3]["command_timeouts"]) >= 0
+        assert set(levels) <= {0, 1, 2}
         assert all((lv == 2) == m.startswith("commands timed out") for lv, m, _, _ in wd)
         out, _ = proc.communicate(timeout=240)
     finally:
@@ -136,6 +136,8 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
     assert proc.returncode in (0, 5), out[-3000:]          # 5: graded invalid (timing here)
     st = _summary(tmp_path / "plant_node.log")
     assert st["steps"] == 10_000 and st["pauses"] == 1, st     # the whole run, one pause
+    # the watchdog component counts the supervisor's timeouts: never more than the run had
+    assert int(wd[-1][3]["command_timeouts"]) <= st["command_timeouts"]
     assert st["lifecycle"] == "active"
 
 

@@ -868,20 +868,7 @@ class BridgeNode(rn.ManagedNode):
         """Answer waiting arm/disarm/estop/reset/recover requests now (the main loop calls
         this every supervision period: a safety request never waits behind the executor's
         other work)."""
-        n = 0
-        for srv in self.safety_services:
-            while True:
-                try:
-                    taken = srv.handle.service_take_request(srv.srv_type.Request)
-                except Exception:  # noqa: BLE001 - a shutting-down context
-                    return n
-                if taken is None or taken[0] is None:
-                    break
-                request, header = taken
-                response = srv.callback(request, srv.srv_type.Response())
-                srv.send_response(response, header)
-                n += 1
-        return n
+        return sum(rn.serve_requests(srv) for srv in self.safety_services)
 
     def _on_armed(self) -> None:
         self.armed_once = True

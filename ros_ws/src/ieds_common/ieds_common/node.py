@@ -419,6 +419,23 @@ def _drain(sub: Any, handler: Handler) -> int:
         n += 1
 
 
+def serve_requests(srv: Any) -> int:
+    """Answer every request waiting on service ``srv`` now (its callback, then the response);
+    returns how many."""
+    n = 0
+    while True:
+        try:
+            taken = srv.handle.service_take_request(srv.srv_type.Request)
+        except Exception:  # noqa: BLE001 - a shutting-down context
+            return n
+        if taken is None or taken[0] is None:
+            return n
+        request, header = taken
+        response = srv.callback(request, srv.srv_type.Response())
+        srv.send_response(response, header)
+        n += 1
+
+
 class FastLoop:
     """Wait-set loop over a node's hot subscriptions; an executor serves the rest.
 
@@ -526,11 +543,14 @@ class FastLoop:
         for srv in services:
             ws.add_service(srv.handle)
         ws.wait(0)
-        n_ready = len(ws.get_ready_entities("subscription")) + len(
-            ws.get_ready_entities("service"))
+        ready_srv = set(ws.get_ready_entities("service"))
+        # services are answered here, directly: an executor pass takes the first ready entity
+        # and prefers subscriptions, so a 1 kHz command stream starved a lifecycle request
+        n_srv = sum(serve_requests(srv) for srv in services if srv.handle.pointer in ready_srv)
+        n_ready = len(ws.get_ready_entities("subscription"))
         for _ in range(min(n_ready, 32)):
             self._executor.spin_once(timeout_sec=0.0)
-        return n_ready
+        return n_ready + n_srv
 
     def destroy(self) -> None:
         self._executor.remove_node(self.node)
