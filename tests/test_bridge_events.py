@@ -2,7 +2,7 @@
 node's DDS handler (``_on_torque``, the callback the node's wait-set loop runs) puts its
 MC_Command frame on the bus at once -- before the next cyclic due time -- with the safety core
 deciding its content (0 N·m disarmed, the command armed); the one-process host
-(SharedBusHost, the emulator's thread sends the cyclic frames) does the same without a
+(HostLoop driven by the emulator's thread sends the cyclic frames) does the same without a
 second counter sequence. Frames are checked by an independent receiver (a strict codec of its
 own: consecutive counters, CRC)."""
 from __future__ import annotations
@@ -19,9 +19,9 @@ rclpy = pytest.importorskip("rclpy")
 
 from rclpy.parameter import Parameter  # noqa: E402
 
-from ieds_bench_bridge.bridge_node import BridgeNode, SharedBusHost  # noqa: E402
+from ieds_bench_bridge.bridge_node import BridgeNode  # noqa: E402
 from ieds_bench_bridge.can.bridge_core import BridgeCore  # noqa: E402
-from ieds_bench_bridge.can.bus import open_bus  # noqa: E402
+from ieds_bench_bridge.can.bus import HostLoop, open_bus  # noqa: E402
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
 from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile  # noqa: E402
 from ieds_common import cdr  # noqa: E402
@@ -42,7 +42,7 @@ FEEDBACK = {
 }
 
 
-def _profile_yaml(directory) -> str:
+def _profile_yaml(directory, periodic: str) -> str:
     import yaml
 
     doc = yaml.safe_load((CONFIG_DIR / "bench_virtual.yaml").read_text())
@@ -51,7 +51,7 @@ def _profile_yaml(directory) -> str:
     doc["staleness_ms"] = {k: 5000 for k in doc["cycle_times_ms"] if not k.startswith(
         ("MC_Command", "MC_HarmonicVoltage", "DYN_Command", "HOST_"))}
     doc["watchdog_age_ms"] = 1000
-    doc["periodic"] = "thread"
+    doc["periodic"] = periodic
     path = directory / "bench_events.yaml"
     path.write_text(yaml.safe_dump(doc))
     return str(path)
@@ -109,12 +109,13 @@ def _wrench(torque_nm: float) -> bytes:
     return m.tobytes()
 
 
-def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
+@pytest.mark.parametrize("periodic", ["loop", "thread"])  # HostLoop; BenchBus's send thread
+def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic) -> None:
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=40 + uuid.uuid4().int % 50,
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = BridgeNode(False, context=ctx, parameter_overrides=[
-        Parameter("profile", value=_profile_yaml(tmp_path)),
+        Parameter("profile", value=_profile_yaml(tmp_path, periodic)),
         Parameter("channel", value="unique"), Parameter("progress_period_s", value=0.0)])
     wire = None
     try:
@@ -132,13 +133,17 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path) -> None:
             d = wire.next(t0 + WAIT_S)     # the armed core's cyclic frame may come first
         assert d is not None, f"no MC_Command within {WAIT_S} s (cycle {CYCLE_S} s)"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (pytest.approx(0.75), 1)
-        # a second command within the same cycle: the rate limit defers it to the message's
-        # next frame (here the backstop, 1.5 cycles after the first; the bus load budget), and
-        # the core decides that frame's content when it goes: disarmed meanwhile -> 0 N·m
+        # a second command within the same cycle goes at once too (the burst: DDS delivers
+        # commands in pairs); a third one the rate limit defers to the message's next frame
+        # (here the backstop, once 3.2 frames are earned again: the bus load budget), and the
+        # core decides that frame's content when it goes: disarmed meanwhile -> 0 N·m
         node._on_torque(_wrench(0.5), None)
+        d = wire.next(time.monotonic() + WAIT_S)
+        assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
+        node._on_torque(_wrench(0.25), None)
         node.core.disarm(time.monotonic())
         assert wire.next(time.monotonic() + WAIT_S) is None
-        d = wire.next(t0 + 1.5 * CYCLE_S + 0.3)
+        d = wire.next(t0 + 3.2 * CYCLE_S + 0.3)
         assert d is not None, "the deferred command frame never came"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 0)
         node._on_torque(_wrench(math.nan), None)       # refused: no frame for it
@@ -161,7 +166,7 @@ def test_shared_host_event_and_cyclic_frames_share_one_counter_sequence() -> Non
                                 cycle_times_s=cycles,
                                 staleness_s={n: 5.0 for n in base.staleness_s})
     core = BridgeCore(profile)
-    host = SharedBusHost(profile, core, open_bus(profile), None, None)
+    host = HostLoop(profile, core, open_bus(profile), None, None)
     wire = Wire(profile)
     try:
         t = time.monotonic()

@@ -1,7 +1,9 @@
 """rclpy bridge node: the controller's ROS commands onto the bench CAN bus, the bench's feedback
 frames onto the contract's state topics (docs/interfaces.md), so a controller cannot tell the
 simulated plant from the bench. The safety logic is :class:`ieds_bench_bridge.can.BridgeCore`;
-the bus glue is :class:`ieds_bench_bridge.can.bus.BenchBus`; this node only translates.
+the bus glue is :class:`ieds_bench_bridge.can.bus.HostLoop` (one loop on the bus; profile
+``periodic: bus``/``thread``: :class:`~ieds_bench_bridge.can.bus.BenchBus`); this node only
+translates.
 
 Bus and rates come from one validated bench profile (``profile`` parameter, e.g.
 ``bench_virtual.yaml``, ``bench_socketcan.yaml``); the node's own settings from
@@ -15,7 +17,7 @@ Commands in (reliable, keep-last 10): ``/ieds/command/motor_torque`` (torque.z =
 command) and ``/ieds/bench/load_torque`` (torque.z, motor side [N·m]; x gear ratio on the bus).
 NaN/inf commands are refused whole and out-of-range ones clamped to the DBC ranges; both are
 counted, logged (rate-limited) and reported in ``/diagnostics`` (WARN). Frames go out at the
-profile's cycle times through :class:`~ieds_bench_bridge.can.bus.PeriodicSender`; each frame's
+profile's cycle times from the host loop's schedule (:meth:`BridgeCore.frames_due`); each frame's
 content is taken from the core at send time, so the watchdog (steady clock, ``watchdog_age_ms``
 of the profile) acts on the very next frame: commands older than that -> 0 N·m, disarmed,
 ERROR.
@@ -72,7 +74,6 @@ import json
 import math
 import os
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
@@ -82,7 +83,7 @@ from typing import Any
 import rclpy
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState, StalenessEvent
-from ieds_bench_bridge.can.bus import BenchBus, ReceivedFrame, bus_stats, open_bus
+from ieds_bench_bridge.can.bus import BenchBus, HostLoop, ReceivedFrame, open_bus
 from ieds_bench_bridge.can.health import COMPONENTS as HEALTH_COMPONENTS
 from ieds_bench_bridge.can.health import BridgeHealth
 from ieds_bench_bridge.can.profile import CONFIG_DIR, BenchProfile, load_profile
@@ -207,125 +208,6 @@ class StampSmoother:
         return stamp
 
 
-class SharedBusHost:
-    """The host side of the one-process virtual bench, run by the emulator's thread.
-
-    Same duties as :class:`~ieds_bench_bridge.can.bus.BenchBus` (the hardware path) without
-    threads of its own: before every emulator tick it sends the host frames that are due
-    (:meth:`BridgeCore.frames_due`: content taken at send time, fresh counter and CRC, clamped
-    by the codec) and after every flush of feedback it takes what arrived and hands it to a
-    :class:`~ieds_bench_bridge.can.bus.FrameListener` (decode -> core -> ``on_frame``). One
-    thread instead of four (emulator, Notifier, send thread, ...) under one GIL: measured about
-    a third less CPU, and the host frames keep a fixed phase to the emulator's tick.
-
-    Args:
-        profile: the bench profile.
-        core: the bridge core.
-        bus: the host's bus (shut down by :meth:`stop`).
-        log_path: CAN log (``.asc``/``.blf``) or None.
-        on_frame: called with each accepted :class:`ReceivedFrame`.
-        clock: steady clock of the host receive times [s] (lockstep: the simulated one).
-    """
-
-    def __init__(self, profile: BenchProfile, core: BridgeCore, bus: Any,
-                 log_path: Path | None, on_frame: Any, clock: Any = time.monotonic) -> None:
-        import can
-
-        from ieds_bench_bridge.can.bus import CanLog, FrameListener
-        from ieds_bench_bridge.can.codec import BenchCodec
-
-        self._can = can
-        self.profile = profile
-        self.core = core
-        self.bus = bus
-        self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
-        self.listener = FrameListener(self.codec, core, on_frame=on_frame, clock=clock)
-        self.clock = clock
-        self.log_path = log_path
-        self.log = CanLog(log_path) if log_path is not None else None
-        self.sent: dict[str, int] = dict.fromkeys(core.config.host_cycle_times_s, 0)
-        self.on_sent: Any = None        # called with every frame sent (tests, tools)
-        self.tx_errors = 0
-        self.fill_errors = 0
-        self.last_error = ""
-        self._specs = {n: self.codec.message(n) for n in self.sent}
-        self._tx_lock = threading.Lock()   # emulator thread (cyclic) vs. DDS thread (events)
-
-    def before_tick(self, now_s: float) -> None:
-        """Send the host frames due at ``now_s`` (called by the emulator's thread)."""
-        with self._tx_lock:
-            self._send_locked(self.core.frames_due(now_s))
-
-    def send_command_frames(self) -> int:
-        """A command just reached the core: its frames go out now from the calling thread (the
-        node's DDS callback), within the core's rate limit (:meth:`BridgeCore.event_frames`);
-        under the lock of :meth:`before_tick`, so each message keeps one counter sequence.
-        Returns the frames sent."""
-        with self._tx_lock:
-            if self.bus is None:
-                return 0
-            return self._send_locked(self.core.event_frames(self.core.event_messages,
-                                                            self.clock()))
-
-    def _send_locked(self, frames: list[tuple[str, dict[str, Any]]]) -> int:
-        can = self._can
-        fd, brs = self.profile.fd, self.profile.brs
-        n = 0
-        for name, signals in frames:
-            try:
-                frame = self.codec.encode_frame(name, signals, clamp=True)
-                is_fd = fd or frame.is_fd
-                msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
-                                  is_extended_id=False, is_fd=is_fd,
-                                  bitrate_switch=is_fd and brs, timestamp=time.time())
-                self.bus.send(msg)
-            except Exception as exc:  # noqa: BLE001 - keep the bench running; counted
-                self.tx_errors += 1
-                self.last_error = f"{name}: {exc}"
-                continue
-            n += 1
-            self.sent[name] += 1
-            if self.log is not None:
-                self.log.log_tx(msg)
-            if self.on_sent is not None:
-                self.on_sent(msg)
-        return n
-
-    def after_tick(self, now_s: float) -> None:
-        """Take every frame waiting on the host's bus."""
-        bus, listener, log = self.bus, self.listener, self.log
-        while True:
-            msg = bus.recv(0.0)
-            if msg is None:
-                return
-            if log is not None:
-                log.on_message_received(msg)
-            listener.on_message_received(msg)
-
-    def poll(self) -> None:
-        """Nothing to supervise: the virtual bus has no bus state (errors come as frames)."""
-
-    def recover(self) -> None:
-        """Explicit recovery after bus-off."""
-        self.codec.reset()
-        self.core.on_bus_recovered(self.clock())
-
-    def stats(self) -> dict[str, Any]:
-        """Counters with the keys of :meth:`BenchBus.stats`."""
-        return bus_stats(self.codec, self.listener, self.log, self.log_path,
-                         sent=dict(self.sent), periodic_mode="shared (emulator thread)",
-                         tx_errors=self.tx_errors)
-
-    def stop(self) -> None:
-        """Close the log and the bus (idempotent)."""
-        if self.log is not None:
-            self.log.stop()
-            self.log = None
-        if self.bus is not None:
-            self.bus.shutdown()
-            self.bus = None
-
-
 class TimedCore(BridgeCore):
     """:class:`BridgeCore` that also measures ROS command in -> CAN frame out.
 
@@ -372,7 +254,7 @@ class BridgeNode(rn.ManagedNode):
         self._apply_scenario()
         # the fast loop exists from the start: it serves the lifecycle services
         self.loop = rn.FastLoop(self, housekeeping_s=0.01)
-        self.bench: BenchBus | SharedBusHost | None = None
+        self.bench: BenchBus | HostLoop | None = None
         self.emulator: BenchEmulator | None = None
         self._io_made = False
         self._active = False
@@ -523,8 +405,8 @@ class BridgeNode(rn.ManagedNode):
         self.bus_thread = rn.declare_choice(
             self, "bus_thread", "auto", ("auto", "shared", "separate"),
             "with the in-process emulator: shared = the emulator's thread also sends and takes "
-            "the host's frames (one thread under one GIL); separate = BenchBus (Notifier + "
-            "PeriodicSender) as on hardware; auto = shared on a virtual bus",
+            "the host's frames (one thread under one GIL); separate = the host side on its "
+            "own (the profile's periodic mode) as on hardware; auto = shared on a virtual bus",
             read_only=True)
         self.smooth_stamps = d(self, "smooth_stamps", True,
                                "stamp the state sets with the de-jittered host receive time "
@@ -1163,8 +1045,8 @@ class BridgeNode(rn.ManagedNode):
                                                                 "emulator.plant_overrides"),
                                           scales=parse_pairs(self.emu_scales,
                                                              "emulator.plant_scales"))
-                host = (SharedBusHost(self.profile, self.core, bus, log_path, self._on_frame,
-                                      clock=clock) if shared else None)
+                host = (HostLoop(self.profile, self.core, bus, log_path, self._on_frame,
+                                 clock=clock) if shared else None)
                 self.emulator = BenchEmulator(
                     self.profile, params, self.emulator_config(), bus=open_bus(self.profile),
                     initial_speed_rad_s=self.emu_speed, initial_load_nm=self.emu_load,
@@ -1183,6 +1065,8 @@ class BridgeNode(rn.ManagedNode):
                     self._ls_feedback_lag = lag
             if shared:
                 self.bench = host
+            elif self.profile.periodic in ("auto", "loop"):
+                self.bench = HostLoop(self.profile, self.core, bus, log_path, self._on_frame)
             else:
                 self.bench = BenchBus(self.profile, core=self.core, bus=bus, log_path=log_path,
                                       on_frame=self._on_frame)
@@ -1198,13 +1082,15 @@ class BridgeNode(rn.ManagedNode):
 
     def _start_threads(self) -> None:
         """Start receiving and the cyclic frames (and the emulator's own clock)."""
-        if isinstance(self.bench, BenchBus):
+        if isinstance(self.bench, BenchBus) or (isinstance(self.bench, HostLoop)
+                                                and self.bench is not self._emulator_host()):
             self.bench.start()
         if self.emulator is not None and not self.lockstep:
             self.emulator.start()        # lockstep: run() ticks it
         self._threads_started = True
         mode = (self.bench.sender.mode if isinstance(self.bench, BenchBus)
-                else "shared with the emulator")
+                else "shared with the emulator" if self.bench is self._emulator_host()
+                else "one loop thread")
         log_path = self._log_path
         self.get_logger().info(
             f"bench {self.profile.name}: {self.profile.interface}:{self.profile.channel}, "
@@ -1216,6 +1102,10 @@ class BridgeNode(rn.ManagedNode):
                if self.lockstep else "")
             + (f", CAN log {log_path}" if log_path else ""))
 
+    def _emulator_host(self) -> Any:
+        """The host side the emulator's thread drives (one-process bench), else None."""
+        return getattr(self.emulator, "host", None) if self.emulator is not None else None
+
     def _close(self) -> None:
         """Stop the emulator, sending, receiving and logging, close the bus (idempotent; the
         statistics stay readable)."""
@@ -1223,7 +1113,7 @@ class BridgeNode(rn.ManagedNode):
             return
         self._closed = True
         self._threads_started = False
-        if isinstance(self.bench, SharedBusHost) and self.emulator is not None:
+        if self.bench is not None and self.bench is self._emulator_host():
             self.emulator.stop()             # its thread drives the host side
         if self.bench is not None:
             self.bench.stop()

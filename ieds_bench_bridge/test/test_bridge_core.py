@@ -28,6 +28,7 @@ from ieds_bench_bridge.can.bus import (
     CAN_ERR_RESTARTED,
     BenchBus,
     FrameListener,
+    HostLoop,
     PeriodicSender,
     ReceivedFrame,
     open_bus,
@@ -437,11 +438,12 @@ def test_dyn_command_goes_out_at_once_when_its_content_changes() -> None:
     due = dict(core.frames_due(1.002))
     assert due["DYN_Command"]["dyn_load_torque_nm"] == pytest.approx(340.0)
     assert core.counters["event_frames"] == 1
-    # the cycle restarts at the event; the same value again is no change
+    # the event took the cycle's frame: the backstop waits until 3.2 frames are earned again
+    # (1.4 left at 1.002 -> 1.020, schedule.py); the same value again is no change
     core.on_load_torque(40.0, 1.0025)
     assert "DYN_Command" not in dict(core.frames_due(1.003))
-    assert "DYN_Command" not in dict(core.frames_due(1.0115))
-    assert "DYN_Command" in dict(core.frames_due(1.012))
+    assert "DYN_Command" not in dict(core.frames_due(1.0195))
+    assert "DYN_Command" in dict(core.frames_due(1.0201))
     sent = []
     core.on_change = sent.append
     core.on_dyn_speed(30.0, 1.013)
@@ -760,6 +762,59 @@ def test_virtual_bus_thread_mode_asc_log_and_bus_off_error_frames(
     assert host.listener.error_frames == 2
     logged = list(can.LogReader(str(log)))
     assert len(logged) > 50
+    assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
+
+
+def test_host_loop_one_thread_rates_events_counters_watchdog_bus_off(
+    tmp_path, short_gil_switch
+) -> None:
+    """The default host side (one loop thread): every host message at its cycle time, command
+    frames from the caller's thread in the same counter sequence, a changed load at once, the
+    watchdog on the next frame, a bus-off error frame taken by the loop, and a CAN log."""
+    profile = _virtual_profile(periodic="loop")
+    log = tmp_path / "can.blf"
+    emu = Emulator(profile)
+    core = BridgeCore(profile)
+    host = HostLoop(profile, core, open_bus(profile), log_path=log).start()
+    try:
+        assert host.stats()["periodic_mode"].startswith("loop")
+        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+        t0 = time.monotonic()
+        n0 = {name: host.sent[name] for name in host.sent}
+        sent_events = 0
+        while time.monotonic() - t0 < 0.5:             # a controller at ~1 kHz
+            core.on_command(7.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
+            sent_events += host.send_command_frames()
+            time.sleep(0.001)
+        wall = time.monotonic() - t0
+        rates = {name: (host.sent[name] - n0[name]) / wall for name in host.sent}
+        core.on_load_torque(30.0, time.monotonic())      # DYN_Command: on change, at once
+        t_load = time.monotonic()
+        assert _wait(lambda: any(f.frame.name == "DYN_Command"
+                                 and f.frame["dyn_load_torque_nm"] != 0.0
+                                 for _, f in list(emu.received)), 0.5)
+        assert time.monotonic() - t_load < 0.1                 # not a 10 ms cycle x 10
+        assert _wait(lambda: not core.armed, 1.0)                # no command: the watchdog
+        time.sleep(0.05)
+        emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8))
+        assert _wait(lambda: core.state is BridgeState.FAULT)
+    finally:
+        host.stop()
+        emu.stop()
+    cycles = core.config.host_cycle_times_s
+    for name, rate in rates.items():     # nominal rate, not above it (+ burst + 2.2 frames)
+        assert 0.5 / cycles[name] <= rate <= 1.0 / cycles[name] + 4.2 / wall, (name, rate)
+    assert sent_events > 100             # command frames went out on the caller's thread
+    # the emulator side accepted every frame: CRC, counters (no gap, none repeated)
+    stats = emu.codec.stats
+    assert stats.total_rejected == 0, stats.as_dict()["rejected"]
+    assert sum(stats.lost_frames.values()) == 0
+    torque = emu.torque_frames()
+    assert {tq for _, tq, _ in torque} >= {0.0, 7.5}
+    last_live = max(t for t, tq, _ in torque if tq == 7.5)
+    assert [f for f in torque if f[0] > last_live][-1][1:] == (0.0, 0)
+    assert host.codec.stats.accepted[0x120] > 100 and host.listener.error_frames == 1
+    logged = list(can.LogReader(str(log)))
     assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
 
 

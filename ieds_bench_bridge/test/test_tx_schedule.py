@@ -1,4 +1,5 @@
-"""The host messages' send schedule: cyclic backstop, events at once, phase reset, rate limit
+"""The host messages' send schedule: events at once, the cyclic backstop at the nominal rate, the
+rate limit
 (pure logic, no bus); then the event path on python-can's virtual bus (BenchBus, both
 periodic modes): a command's MC_Command frame is on the wire before the next cyclic due time,
 content from the safety core, one counter sequence per message, valid CRC."""
@@ -48,24 +49,62 @@ def test_cyclic_only_keeps_the_nominal_rate_and_phase() -> None:
     assert s.next_due_s() == pytest.approx(1.0)
 
 
-def test_event_goes_at_once_and_restarts_the_cycle() -> None:
-    s = TxSchedule({"A": PERIOD_S, "B": PERIOD_S}, stream_names=("A",))
+def test_event_goes_at_once_and_takes_the_cycles_frame() -> None:
+    s = TxSchedule({"A": PERIOD_S, "B": PERIOD_S})
     assert s.due(0.0) == ["A", "B"]
     assert s.event("A", 0.0004)                    # at once, not at 0.001
     assert s.due(0.001, ("A",)) == []              # the cyclic frame does not follow
-    assert s.next_due_s(("A",)) == pytest.approx(0.0019)   # backstop: 1.5 cycles later
-    assert s.due(0.0019, ("A",)) == ["A"]
-    assert s.due(0.0029, ("A",)) == ["A"]          # then cyclic again
-    assert s.event("B", 0.0032)                    # not a command stream: no grace
-    assert s.next_due_s(("B",)) == pytest.approx(0.0042)
+    # the backstop once 3.2 frames are earned and unspent: 1.6 left at 0.0004 -> 0.002
+    assert s.next_due_s(("A",)) == pytest.approx(0.002)
+    assert s.due(0.002, ("A",)) == ["A"]
+    assert s.due(0.003, ("A",)) == ["A"]          # then cyclic again, one per cycle
+    assert s.due(0.0035, ("B",)) == ["B"]          # a late call: one frame, then B's own
+    assert s.next_due_s(("B",)) == pytest.approx(0.004)    # phase again (no burst to catch up)
+
+
+def _simulate(commands_s: list[float], duration_s: float = 1.0, poll_s: float = 25e-6
+              ) -> tuple[int, TxSchedule]:
+    """A send loop polling every ``poll_s`` (the backstop first when both fall on one poll)
+    and commands at ``commands_s``: frames sent, the schedule."""
+    s = TxSchedule({"A": PERIOD_S})
+    frames = len(s.due(0.0))
+    j = 0
+    for i in range(1, int(round(duration_s / poll_s)) + 1):
+        now = i * poll_s
+        due = s.next_due_s()
+        if due is not None and due <= now:
+            frames += len(s.due(now))
+        while j < len(commands_s) and commands_s[j] <= now:
+            frames += s.event("A", now)
+            j += 1
+    return frames, s
+
+
+def test_commands_slower_than_the_cycle_keep_the_nominal_rate_and_go_at_once() -> None:
+    """A controller at 0.94 kHz on a 1 ms message: every command at once, and the backstop
+    fills the missing frames between them (1000 frames/s, not 940)."""
+    frames, s = _simulate([k / 940.0 for k in range(1, 940)])
+    assert 1000 <= frames <= 1002
+    assert s.event_deferred["A"] == 0 and s.event_sent["A"] == 939
+
+
+def test_a_pair_of_commands_after_a_gap_both_go() -> None:
+    """DDS delivers a late command together with the next one: both frames go at once (the
+    burst) and the frames/s stay nominal."""
+    times = [k * PERIOD_S + 0.0003 for k in range(1, 1000)]
+    for k in range(50, 1000, 50):            # every 50th command arrives with the next one
+        times[k - 1] = times[k]
+    frames, s = _simulate(sorted(times))
+    assert s.event_deferred["A"] == 0 and s.event_sent["A"] == 999
+    assert 1000 <= frames <= 1002
 
 
 def test_commands_at_the_cycle_rate_do_not_lock_behind_the_backstop() -> None:
     """Commands every cycle, each arriving just when the cyclic frame is due (the send thread
     first): every command after the first goes at once -- a schedule that deferred a command
     to its earned frame (one cycle after the last) would stay one step ahead of the commands
-    and defer every one of them by almost a cycle (as this one does without the grace)."""
-    s = TxSchedule({"A": PERIOD_S}, stream_names=("A",))
+    and defer every one of them by almost a cycle."""
+    s = TxSchedule({"A": PERIOD_S})
     assert s.due(0.0) == ["A"]
     at_once = 0
     for k in range(1, 1001):
@@ -86,18 +125,22 @@ def test_events_faster_than_the_cycle_are_rate_limited() -> None:
         t = k * 0.25e-3
         frames += len(s.due(t))
         frames += s.event("A", t)
-    assert 1000 <= frames <= 1002
+    assert 1000 <= frames <= 1000 + 2 + 2.2     # W / cycle + burst + 2.2 (the bound)
     assert s.event_deferred["A"] > 2500
 
 
 def test_a_deferred_event_goes_with_the_next_frame() -> None:
     s = TxSchedule({"A": PERIOD_S}, burst_frames=1.0)
-    assert s.due(0.0) == ["A"]                     # no frame saved now
-    assert not s.event("A", 0.0002)                # deferred ...
-    assert s.next_due_s() == pytest.approx(0.001)  # ... to the next (cyclic) frame
-    assert s.due(0.00099) == []
-    assert s.due(0.001) == ["A"]
-    assert s.event("A", 0.0021)                    # a frame earned again: at once
+    assert s.due(0.0) == ["A"]                     # 1.2 frames left (the backstop's margin)
+    assert s.event("A", 0.0001)                    # one more at once: 0.3 left
+    assert not s.event("A", 0.0002)                # no frame earned: deferred ...
+    # ... to the next frame: the backstop once 2.2 are earned (0.002), or an event before it
+    assert s.next_due_s() == pytest.approx(0.002)
+    assert s.due(0.0019) == []
+    assert s.event("A", 0.0009)                    # a frame earned again: at once
+    assert s.due(0.0025) == []                     # it took the backstop's frame
+    assert s.next_due_s() == pytest.approx(0.0009 + 2.1 * PERIOD_S)
+    assert s.due(0.0030) == ["A"]
 
 
 def test_schedule_refuses_bad_cycle_times() -> None:
@@ -105,8 +148,6 @@ def test_schedule_refuses_bad_cycle_times() -> None:
         TxSchedule({"A": 0.0})
     with pytest.raises(IedsBridgeError, match="burst_frames"):
         TxSchedule({"A": 1.0}, burst_frames=0.5)
-    with pytest.raises(IedsBridgeError, match="backstop_grace"):
-        TxSchedule({"A": 1.0}, backstop_grace=1.0)
 
 
 # ---- on the wire -----------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 Everything importable from here is pure logic (no bus object, no threads) that the ROS bridge
 node and the bench emulator wrap. The python-can glue (open_bus, FrameListener, PeriodicSender,
-CanLog, BenchBus) lives in :mod:`ieds_bench_bridge.can.bus` and is imported explicitly.
+CanLog, HostLoop, BenchBus) lives in :mod:`ieds_bench_bridge.can.bus` and is imported explicitly.
 See docs/can.md.
 """
 from __future__ import annotations

@@ -663,6 +663,14 @@ class BridgeCore:
                     out.append((name, self.frame_signals(name, now_s)))
             return out
 
+    def next_frame_due_s(self) -> float | None:
+        """When the next host frame is due on the :meth:`frames_due` schedule [s] (None before
+        the first call; now if a changed message waits)."""
+        with self._lock:
+            if self._changed:
+                return -math.inf
+            return self.schedule.next_due_s(self.config.host_cycle_times_s)
+
     def event_frames(self, names: Sequence[str], now_s: float
                      ) -> list[tuple[str, dict[str, Any]]]:
         """The frames of ``names`` to send at once because their content just changed (a

@@ -12,11 +12,15 @@ and write a CAN log (ASC or BLF) beside the bag.
   own (also the fallback when the interface cannot send periodically).
 - :class:`CanLog`: ``can.Logger`` (``.asc`` -> ASCWriter, ``.blf`` -> BLFWriter), thread-safe,
   logging received and sent frames.
-- :class:`BenchBus`: all of it for the host side, around a :class:`BridgeCore`.
+- :class:`HostLoop`: the host side around a :class:`BridgeCore` in one loop (own thread, or
+  driven by the bench emulator's tick): the default (profile ``periodic: loop``/``auto``).
+- :class:`BenchBus`: the host side with a Notifier and a :class:`PeriodicSender` (profile
+  ``periodic: bus``/``thread``).
 """
 from __future__ import annotations
 
 import copy
+import math
 import threading
 import time
 import warnings
@@ -593,7 +597,8 @@ class BenchBus:
             self.core.frame_signals,
             fd=self.profile.fd,
             brs=self.profile.brs,
-            mode=self.profile.periodic,
+            # loop/auto profiles mean HostLoop; a BenchBus built on one picks as before
+            mode=self.profile.periodic if self.profile.periodic in ("bus", "thread") else "auto",
             clock=self.clock,
             on_sent=self.log.log_tx if self.log is not None else None,
             on_tx_error=self._on_tx_error,
@@ -687,6 +692,242 @@ class BenchBus:
             self._bus = None
 
     def __enter__(self) -> BenchBus:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+
+class HostLoop:
+    """The host side on a bus in one loop: the default hardware path and the one-process bench.
+
+    Each pass sends the host frames the core's schedule says are due
+    (:meth:`BridgeCore.frames_due`: content taken at send time, fresh counter and CRC, clamped
+    by the codec), then waits on the bus (``bus.recv``: ``select`` on the socket of SocketCAN or
+    ``ieds_local``, the queue of python-can's ``virtual`` bus) until the next frame is due or a
+    frame arrives, and hands what arrived to a :class:`FrameListener` (decode -> core ->
+    ``on_frame``). One thread instead of a Notifier, a send thread and python-can's task threads,
+    which queued on one GIL: a frame waited behind the others' work.
+
+    A command's frames (MC_Command, MC_HarmonicVoltage) go out from the thread that delivered the
+    command (:meth:`send_command_frames`, the node's DDS callback), and a changed dynamometer
+    command from the thread that changed it (:meth:`send_due`): no hand-off to the loop. One lock
+    covers schedule, content, counter, CRC and send, so each message keeps one counter sequence.
+
+    Two ways to run it:
+
+    - :meth:`start`: its own thread (``ieds-can-loop``, the caller's scheduling policy and
+      priority, so SCHED_FIFO where the node has it);
+    - driven: the bench emulator's tick thread calls :meth:`before_tick` (send what is due) and
+      :meth:`after_tick` (take what arrived) around every tick (the one-process sim-can bench).
+
+    Args:
+        profile: the bench profile.
+        core: the bridge core.
+        bus: the host's bus (shut down by :meth:`stop`).
+        log_path: CAN log (``.asc``/``.blf``) or None.
+        on_frame: called with each accepted :class:`ReceivedFrame`.
+        clock: steady clock of the schedule and the receive times [s] (lockstep: simulated).
+        codec: the codec (default: a new one from the profile's DBC).
+        max_wait_s: longest wait on the bus in one pass [s] (a stop is seen within it).
+    """
+
+    def __init__(self, profile: BenchProfile, core: BridgeCore, bus: can.BusABC,
+                 log_path: str | Path | None = None,
+                 on_frame: Callable[[ReceivedFrame], None] | None = None,
+                 clock: Clock = time.monotonic, *, codec: BenchCodec | None = None,
+                 max_wait_s: float = 0.05) -> None:
+        self.profile = profile
+        self.core = core
+        self.bus: can.BusABC | None = bus
+        self.codec = codec or BenchCodec(profile.dbc_path,
+                                         max_counter_delta=profile.max_counter_delta)
+        self.listener = FrameListener(self.codec, core, on_frame=on_frame, clock=clock)
+        self.clock = clock
+        self.max_wait_s = max_wait_s
+        self.log_path = Path(log_path) if log_path is not None else None
+        self.log = CanLog(self.log_path) if self.log_path is not None else None
+        self.sent: dict[str, int] = dict.fromkeys(core.config.host_cycle_times_s, 0)
+        self.on_sent: Callable[[can.Message], None] | None = None  # every frame sent (tools)
+        self.tx_errors = 0
+        self.loop_errors = 0
+        self.last_error = ""
+        self.mode = "driven"
+        self._names = tuple(core.config.host_cycle_times_s)
+        self._msgs = {n: self._message(n) for n in self._names}
+        self._tx_lock = threading.Lock()   # loop / emulator thread (cyclic) vs. DDS (events)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_state = can.BusState.ACTIVE
+
+    def _message(self, name: str) -> can.Message:
+        spec = self.codec.message(name)
+        is_fd = self.profile.fd or spec.is_fd
+        return can.Message(arbitration_id=spec.frame_id, data=bytearray(spec.length_bytes),
+                           is_extended_id=False, is_fd=is_fd,
+                           bitrate_switch=is_fd and self.profile.brs)
+
+    # ---- sending ------------------------------------------------------------------------------
+
+    def send_due(self, now_s: float | None = None) -> int:
+        """Send the host frames due now (any thread); returns the frames sent."""
+        with self._tx_lock:
+            if self.bus is None:
+                return 0
+            now = self.clock() if now_s is None else now_s
+            return self._send_locked(self.core.frames_due(now))
+
+    def on_change(self, _name: str) -> None:
+        """The core's ``on_change``: a changed message goes out at once (with anything due)."""
+        self.send_due()
+
+    def send_command_frames(self) -> int:
+        """A command just reached the core: its frames go out now from the calling thread (the
+        node's DDS callback), within the core's rate limit (:meth:`BridgeCore.event_frames`).
+        Returns the frames sent (0: stopped, or rate-limited)."""
+        with self._tx_lock:
+            if self.bus is None:
+                return 0
+            return self._send_locked(self.core.event_frames(self.core.event_messages,
+                                                            self.clock()))
+
+    def _send_locked(self, frames: list[tuple[str, dict[str, Any]]]) -> int:
+        bus = self.bus
+        n = 0
+        for name, signals in frames:
+            msg = self._msgs[name]
+            try:
+                frame = self.codec.encode_frame(name, signals, clamp=True)
+                msg.data = bytearray(frame.data)
+                msg.dlc = len(frame.data)
+                msg.timestamp = time.time()
+                bus.send(msg)  # type: ignore[union-attr]
+            except Exception as exc:  # noqa: BLE001 - keep the bench running; the core hears
+                self.tx_errors += 1
+                self.last_error = f"{name}: {exc}"
+                self.core.on_bus_error(BusErrorKind.TX_FAILED, self.clock(), self.last_error)
+                continue
+            n += 1
+            self.sent[name] += 1
+            if self.log is not None:
+                self.log.log_tx(msg)
+            if self.on_sent is not None:
+                self.on_sent(msg)
+        return n
+
+    # ---- receiving ----------------------------------------------------------------------------
+
+    def _take(self, msg: can.Message | None, until_s: float = math.inf) -> None:
+        """Hand ``msg`` and the frames already waiting to the log and the listener, until none
+        waits or the clock reaches ``until_s`` (a host frame is due: a stream of feedback
+        faster than it is decoded must not hold the commands back)."""
+        bus, listener, log, clock = self.bus, self.listener, self.log, self.clock
+        while msg is not None:
+            if log is not None:
+                log.on_message_received(msg)
+            listener.on_message_received(msg)
+            if bus is None or clock() >= until_s:
+                return
+            msg = bus.recv(0.0)
+
+    # ---- driven by the emulator's thread ------------------------------------------------------
+
+    def before_tick(self, now_s: float) -> None:
+        """Send the host frames due at ``now_s`` (called by the emulator's thread)."""
+        self.send_due(now_s)
+
+    def after_tick(self, now_s: float) -> None:
+        """Take every frame waiting on the host's bus."""
+        if self.bus is not None:
+            self._take(self.bus.recv(0.0))
+
+    # ---- own thread ---------------------------------------------------------------------------
+
+    def start(self) -> HostLoop:
+        """Run the loop in a thread of its own (idempotent)."""
+        if self._thread is None or not self._thread.is_alive():
+            self._stop.clear()
+            self.core.on_change = self.on_change
+            self._thread = threading.Thread(target=self._run, name="ieds-can-loop",
+                                            daemon=True)
+            self._thread.start()
+            self.mode = "loop"
+        return self
+
+    def _run(self) -> None:
+        stop, clock, core = self._stop, self.clock, self.core
+        while not stop.is_set():
+            bus = self.bus
+            if bus is None:
+                return
+            try:
+                self.send_due()
+                due = core.next_frame_due_s()
+                if due is None:
+                    due = clock() + self.max_wait_s
+                wait = min(self.max_wait_s, due - clock())
+                self._take(bus.recv(max(wait, 0.0)), due)
+            except Exception as exc:  # noqa: BLE001 - a closed bus at stop, or a driver error
+                if stop.is_set():
+                    return
+                self.loop_errors += 1
+                self.last_error = f"host loop: {exc}"
+                core.on_bus_error(BusErrorKind.RX_ERROR, clock(), self.last_error)
+                stop.wait(0.01)
+
+    # ---- supervision --------------------------------------------------------------------------
+
+    def poll(self) -> None:
+        """Supervise (a few Hz): bus state, the loop thread, recovery after bus-off."""
+        now_s = self.clock()
+        if self.bus is None:
+            return
+        try:
+            state = self.bus.state
+        except Exception:  # interfaces without state support
+            state = can.BusState.ACTIVE
+        if state is can.BusState.ERROR:
+            self.core.on_bus_error(BusErrorKind.BUS_OFF, now_s, "interface: bus state ERROR")
+        elif state is can.BusState.PASSIVE:
+            self.core.on_bus_error(BusErrorKind.ERROR_PASSIVE, now_s, "error passive")
+        elif self._last_state is can.BusState.ERROR:
+            # the interface reports the bus active again: that is the recovery
+            self.codec.reset()
+            self.core.on_bus_recovered(now_s)
+        self._last_state = state
+        if self.mode == "loop" and not self._stop.is_set() and (
+                self._thread is None or not self._thread.is_alive()):
+            self.core.on_bus_error(BusErrorKind.TX_FAILED, now_s, "host loop thread stopped")
+            self.start()
+
+    def recover(self) -> None:
+        """Explicit recovery after bus-off (operator or supervisor decision)."""
+        self.codec.reset()
+        self.core.on_bus_recovered(self.clock())
+
+    def stats(self) -> dict[str, Any]:
+        """Counters with the keys of :meth:`BenchBus.stats`."""
+        mode = "loop (one thread)" if self.mode == "loop" else "shared (emulator thread)"
+        return bus_stats(self.codec, self.listener, self.log, self.log_path,
+                         sent=dict(self.sent), periodic_mode=mode, tx_errors=self.tx_errors)
+
+    def stop(self) -> None:
+        """Stop the loop, close the log and the bus (idempotent)."""
+        self._stop.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)
+        self._thread = None
+        with self._tx_lock:
+            if self.log is not None:
+                self.log.stop()
+                self.log = None
+            if self.bus is not None:
+                self.bus.shutdown()
+                self.bus = None
+
+    def __enter__(self) -> HostLoop:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

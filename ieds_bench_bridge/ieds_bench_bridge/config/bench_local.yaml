@@ -6,7 +6,6 @@
 # rates and takes no bus time). As there:
 #   arming.max_torque_nm: 60 -- the emulator holds the scenario's initial operating point until
 #     the bridge arms, and the controller starts bumplessly at that point's motor torque.
-#   periodic: thread -- one steady-clock send thread for the host frames.
 #   watchdog_age_ms: 100 and staleness 100/200 ms -- bridge, emulator, controller and recorder
 #     share a 2-core machine. The hardware profiles keep 50 ms and 20 ms.
 name: sim-can-local-fd
@@ -52,5 +51,5 @@ drivetrain:
   gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
   pole_pairs: 4
 can_log: blf                # asc | blf | none, written beside the bag
-periodic: thread            # see the header (auto/bus: bus.send_periodic)
+periodic: loop              # one thread sends and receives (bus/thread: BenchBus)
 bus_options: {}             # extra can.Bus keyword arguments

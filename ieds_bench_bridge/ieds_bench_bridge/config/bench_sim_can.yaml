@@ -5,9 +5,6 @@
 #     the bridge arms (docs/can.md, "Bridge node and bench emulator"), and the controller starts
 #     bumplessly at that point's motor torque (about 40 N·m in the paper scenarios), so arming at
 #     that torque is no torque step. A real bench keeps 1 N·m (bench_socketcan.yaml).
-#   periodic: thread -- one steady-clock send thread instead of python-can's four (one per
-#     message): measured 15.5 % instead of 24 % of a core in the shared process (with
-#     bus_thread: shared the emulator's thread sends the host frames and this is not used).
 #   watchdog_age_ms: 100 and staleness 100/200 ms -- bridge, emulator and their bus share one
 #     Python process (one GIL) on a 2-core machine shared with the controller and the recorder;
 #     the bridge's main loop was measured to stall up to 50-150 ms under load (docs/can.md).
@@ -55,5 +52,5 @@ drivetrain:
   gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
   pole_pairs: 4
 can_log: blf                # asc | blf | none, written beside the bag
-periodic: thread            # see the header (auto/bus: bus.send_periodic)
+periodic: loop              # one thread sends and receives (bus/thread: BenchBus)
 bus_options: {}             # extra can.Bus keyword arguments
