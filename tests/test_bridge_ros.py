@@ -448,7 +448,7 @@ def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_fac
     n_events = len(rig.node.events)
     rig.node.emulator.clear_fault("mc_silent")
     assert rig.wait(lambda: any(e.startswith("MC_Feedback1") and "fresh again" in e
-                                for e in rig.node.events[n_events:]), 2.0)
+                                for e in list(rig.node.events)[n_events:]), 2.0)
     rig.arm()
     assert rig.node.core.armed
 

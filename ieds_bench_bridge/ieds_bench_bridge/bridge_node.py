@@ -70,6 +70,7 @@ cannot be opened).
 """
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -114,6 +115,9 @@ NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 AUTO_ARM = ("off", "once", "always")
 #: Core counters whose change is a safety transition (logged and reported at once).
+#: While a message flaps between stale and fresh, at most one log line per message this often [s].
+STALENESS_LOG_INTERVAL_S = 2.0
+
 _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops",
                         "bus_off", "bus_recovered")
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")
@@ -335,7 +339,9 @@ class BridgeNode(rn.ManagedNode):
         self._last_arm_try = 0.0
         self._last_arm_log = 0.0
         self._last_error = ""
-        self.events: list[str] = []
+        self.events: collections.deque[str] = collections.deque(maxlen=1000)  # newest last
+        self._stale_log: dict[str, tuple[float, int]] = {}   # message -> (last line, skipped)
+        self._stale_diag_s = -math.inf
         # lockstep: simulated steady clock [s], the stamp of the state set being published
         # [ns], the answers that arrived for it
         self._vnow = 1000.0 if self.lockstep else time.monotonic()
@@ -897,13 +903,25 @@ class BridgeNode(rn.ManagedNode):
             self._maybe_auto_arm(now)
 
     def _staleness(self, ev: StalenessEvent) -> None:
+        """A message went stale or fresh again: one log line per message and state change, at
+        most one per :data:`STALENESS_LOG_INTERVAL_S` while it flaps (the next line says how
+        many changes it left out), and ``/diagnostics`` at most every 0.1 s. A flapping
+        message (frames lost under load) used to log and publish on every change: the rclpy
+        logger's caller lookup then took a third of the bridge's CPU and lost more frames."""
         text = ev.describe()
         self.events.append(text)
-        if ev.stale:
-            self.get_logger().warning(text)
+        name = text.split(" ", 1)[0]
+        last_s, skipped = self._stale_log.get(name, (-math.inf, 0))
+        if ev.now_s - last_s >= STALENESS_LOG_INTERVAL_S:
+            line = text + (f" ({skipped} more stale/fresh changes in {ev.now_s - last_s:.1f} s)"
+                           if skipped and math.isfinite(last_s) else "")
+            (self.get_logger().warning if ev.stale else self.get_logger().info)(line)
+            self._stale_log[name] = (ev.now_s, 0)
         else:
-            self.get_logger().info(text)
-        self._diagnose(ev.now_s)
+            self._stale_log[name] = (last_s, skipped + 1)
+        if ev.now_s - self._stale_diag_s >= 0.1:
+            self._stale_diag_s = ev.now_s
+            self._diagnose(ev.now_s)
 
     def _maybe_auto_arm(self, now: float) -> None:
         if self.auto_arm == "once" and self.armed_once:

@@ -39,6 +39,8 @@ from ieds_bench_bridge.errors import IedsBridgeError
 
 Clock = Callable[[], float]
 
+_pause = time.sleep  # time.sleep(0) releases the GIL
+
 # SocketCAN error frame classes (linux/can/error.h), in the arbitration id of an error frame.
 CAN_ERR_TX_TIMEOUT = 0x001
 CAN_ERR_LOSTARB = 0x002
@@ -818,17 +820,25 @@ class HostLoop:
 
     # ---- receiving ----------------------------------------------------------------------------
 
-    def _take(self, msg: can.Message | None, until_s: float = math.inf) -> None:
+    def _take(self, msg: can.Message | None, until_s: float = math.inf,
+              share_gil: bool = False) -> None:
         """Hand ``msg`` and the frames already waiting to the log and the listener, until none
         waits or the clock reaches ``until_s`` (a host frame is due: a stream of feedback
-        faster than it is decoded must not hold the commands back)."""
-        bus, listener, log, clock = self.bus, self.listener, self.log, self.clock
+        faster than it is decoded must not hold the commands back).
+
+        ``share_gil``: let other threads take the GIL between two frames. A ready frame comes
+        out of ``bus.recv`` without the GIL being released (python-can's ``virtual`` queue),
+        so a burst would otherwise keep the node's DDS thread -- the command path -- waiting a
+        GIL switch interval for every step it takes (measured: commands queued 10 ms deep)."""
+        bus, listener, log, clock, pause = self.bus, self.listener, self.log, self.clock, _pause
         while msg is not None:
             if log is not None:
                 log.on_message_received(msg)
             listener.on_message_received(msg)
             if bus is None or clock() >= until_s:
                 return
+            if share_gil:
+                pause(0)
             msg = bus.recv(0.0)
 
     # ---- driven by the emulator's thread ------------------------------------------------------
@@ -867,7 +877,7 @@ class HostLoop:
                 if due is None:
                     due = clock() + self.max_wait_s
                 wait = min(self.max_wait_s, due - clock())
-                self._take(bus.recv(max(wait, 0.0)), due)
+                self._take(bus.recv(max(wait, 0.0)), due, share_gil=True)
             except Exception as exc:  # noqa: BLE001 - a closed bus at stop, or a driver error
                 if stop.is_set():
                     return

@@ -94,6 +94,9 @@ from ieds_plant.errors import IedsPlantError
 from ieds_plant.params import PlantParams, load_params
 from ieds_plant.plant import Plant, PlantOutput
 
+#: Wake-up slack of the tick thread on the normal scheduler (see ``wake_slack_s``) [s].
+NORMAL_SCHED_WAKE_SLACK_S = 0.0002
+
 
 class _FeedbackEncoder:
     """Feedback encoding of the emulated ECUs: clamp/wrap to the DBC ranges, cantools packs.
@@ -185,7 +188,10 @@ class BenchEmulator:
             keeps the normal scheduler (``stats()["rt_priority"]`` = 0).
         wake_slack_s: the tick thread sleeps to this much before each deadline and then
             yields (``time.sleep(0)``, the GIL released) until the deadline [s]: the
-            wake-up latency of the sleep is taken out of the tick's lateness.
+            wake-up latency of the sleep is taken out of the tick's lateness. None: 0 where
+            the thread runs under SCHED_FIFO (a sleep there wakes within 50 µs at p99 on
+            the 2-core VM, and the yield would spin a core the other real-time threads need),
+            else 0.2 ms (the normal scheduler wakes about 0.1 ms late).
     """
 
     def __init__(
@@ -203,7 +209,7 @@ class BenchEmulator:
         on_tick: Callable[[BenchEmulator], None] | None = None,
         host: Any = None,
         rt_priority: int | None = None,
-        wake_slack_s: float = 0.0002,
+        wake_slack_s: float | None = None,
     ) -> None:
         self.profile = profile
         self.config = config or EmulatorConfig()
@@ -215,11 +221,12 @@ class BenchEmulator:
         self.clock = clock
         self.on_tick = on_tick
         self.host = host
-        if not (math.isfinite(wake_slack_s) and 0.0 <= wake_slack_s < 0.01):
+        if wake_slack_s is not None and not (
+                math.isfinite(wake_slack_s) and 0.0 <= wake_slack_s < 0.01):
             raise EmulatorError(f"wake_slack_s = {wake_slack_s!r}: must be in [0, 0.01) s")
         self.rt_priority_requested = rt_priority
         self.rt_priority = 0                 # what the tick thread runs at (set in start())
-        self.wake_slack_s = float(wake_slack_s)
+        self.wake_slack_s = wake_slack_s
         self._bus = bus
         self._own_bus = bus is None
         self.log_path = Path(log_path) if log_path is not None else None
@@ -803,7 +810,8 @@ class BenchEmulator:
         if started is not None:
             started.set()
         period = self.period_s
-        slack = self.wake_slack_s
+        slack = (self.wake_slack_s if self.wake_slack_s is not None
+                 else 0.0 if self.rt_priority else NORMAL_SCHED_WAKE_SLACK_S)
         clock, stop, sleep = self.clock, self._stop, time.sleep
         counters = self.counters
         next_tick = clock()

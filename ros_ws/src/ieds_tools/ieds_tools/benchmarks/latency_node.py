@@ -164,8 +164,31 @@ class FeedbackReplayer:
         self._thread.join(1.0)
 
 
+def replayer_main(argv: Sequence[str] | None = None) -> int:
+    """The motor controller and dynamometer of the hardware-path benchmark as a process of its
+    own: :class:`FeedbackReplayer` on ``--channel`` of ``--profile`` (an ``ieds_local`` profile:
+    the bus crosses processes) for ``--duration`` seconds. A real bench's ECUs do not share
+    the bridge's GIL; neither does this stand-in."""
+    ap = argparse.ArgumentParser(prog="bench_replayer")
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--channel", required=True)
+    ap.add_argument("--duration", type=float, required=True, help="[s]")
+    a = ap.parse_args(argv)
+    env.apply_rt_priority()            # the bench's RT_PRIORITY_ENV, as the bridge's
+    from ieds_bench_bridge.can.profile import load_profile
+
+    profile = load_profile(a.profile).with_changes(channel=a.channel)
+    replayer = FeedbackReplayer(profile, open_bus(profile)).start()
+    try:
+        time.sleep(a.duration)
+    finally:
+        replayer.stop()
+        replayer.bus.shutdown()
+    return 0
+
+
 def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
-                    profile: str = "bench_sim_can.yaml", bus_thread: str = "separate",
+                    profile: str | None = None, bus_thread: str = "separate",
                     feedback: str = "replay", rt_priority: int = 0,
                     domain_id: int | None = None) -> dict[str, float]:
     """Benchmark of the bridge on the virtual bus.
@@ -180,11 +203,14 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     second meanwhile (the profile's rates: 7310/s nominal on the 1 kHz FD bench).
 
     ``feedback``: ``replay`` (:class:`FeedbackReplayer`: pre-encoded frames, what the bridge
-    sees from a real bench, almost free) with the hardware path (BenchBus: Notifier +
-    PeriodicSender); ``emulator``: the bench emulator in this process (``bus_thread``
-    ``separate`` or ``shared``, the sim-can path). ``rt_priority`` > 0: this process and the
-    stand-in controller under SCHED_FIFO at that priority (as ``ieds launch --mode realtime``
-    runs a bench; 0 or not permitted: the normal scheduler). Runs rclpy in this process: call
+    sees from a real bench, almost free) in a process of its own (:func:`replayer_main`) on the
+    ``ieds_local`` bus (``bench_local.yaml``: a bus that crosses processes, read through its
+    socket, as SocketCAN's), with the hardware path (the profile's host side: ``HostLoop``);
+    ``emulator``: the bench emulator in this process on the virtual bus
+    (``bench_sim_can.yaml``; ``bus_thread`` ``separate`` or ``shared``, the sim-can path).
+    ``rt_priority`` > 0: this process, the replayer and the stand-in controller under
+    SCHED_FIFO at that priority (as ``ieds launch --mode realtime`` runs a bench; 0 or not
+    permitted: the normal scheduler). Runs rclpy in this process: call
     it in a fresh process (benchmarks/bridge.py does).
 
     ``bridge_frames_per_s`` counts the frames the bridge sent (cyclic + on event) against
@@ -209,6 +235,8 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
 
     flag = _Flag()
     emulated = feedback == "emulator"
+    if profile is None:
+        profile = "bench_sim_can.yaml" if emulated else "bench_local.yaml"
     overrides = [Parameter("profile", value=profile), Parameter("channel", value="unique"),
                  Parameter("emulator.enabled", value=emulated),
                  Parameter("bus_thread", value=bus_thread if emulated else "separate"),
@@ -220,9 +248,15 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     rt_priority = (os.sched_getparam(0).sched_priority
                    if os.sched_getscheduler(0) == os.SCHED_FIFO else 0)   # what was applied
     node.start()
+    penv = env.local_ros_env(domain_id=env_domain)
+    penv["ROS_DOMAIN_ID"] = str(env_domain)
     replayer = None
     if not emulated:
-        replayer = FeedbackReplayer(node.profile, open_bus(node.profile)).start()
+        replayer = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from ieds_tools.benchmarks.latency_node import "
+             "replayer_main; sys.exit(replayer_main(sys.argv[1:]))", "--profile", profile,
+             "--channel", str(node.profile.channel), "--duration", str(duration_s + 30)],
+            env=penv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     stamps: list[tuple[int, int]] = []   # (key, publication stamp [ns]) of armed commands
     node.command_stamps = stamps
     seen: list[tuple[int, float]] = []          # (command key, frame send time [s])
@@ -246,8 +280,6 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         bench.sender.on_sent = on_sent
     else:
         bench.on_sent = on_sent
-    penv = env.local_ros_env(domain_id=env_domain)
-    penv["ROS_DOMAIN_ID"] = str(env_domain)
     proc = subprocess.Popen(
         [sys.executable, "-c", "import sys; from ieds_tools.benchmarks.latency_node import "
          "bench_publisher_main; "
@@ -266,8 +298,8 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     flag.value = True
     runner.join(5.0)
     if replayer is not None:
-        replayer.stop()
-        replayer.bus.shutdown()
+        replayer.terminate()
+        replayer.communicate(timeout=10)
     lat = _command_latencies_ms(stamps, seen)
     st = node._stats(time.monotonic())
     cycles = node.profile.cycle_times_s
