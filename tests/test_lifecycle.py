@@ -235,3 +235,47 @@ def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(tmp_path) ->
     assert proc.returncode == 2, out[-3000:]
     assert "configure failed" in out and "no_such_bench.yaml" in out, out[-3000:]
     assert "[launch] ok" not in out
+
+
+def test_plant_node_cleanup_before_the_run_then_configure_again_runs(tmp_path) -> None:
+    """configure -> cleanup -> configure -> activate on a plant node started on its own: the
+    cleanup (served inside the node's loop) drops and re-creates the topics without taking the
+    loop down, and the run then publishes states, answers its services and ends by itself."""
+    from ieds_controller.controller_node import __file__ as ctrl_file
+
+    dom = _domain()
+    log = (tmp_path / "plant.log").open("w")
+    ctrl = subprocess.Popen(                 # the plant's real time waits for a controller
+        [sys.executable, "-m", "ieds_controller.controller_node", "--ros-args", "-r",
+         "__node:=controller_node", "--params-file",
+         str(Path(ctrl_file).parent / "config" / "controller.yaml")], env=_env(dom),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ieds_plant.plant_node", "--ros-args", "-r",
+         "__node:=plant_node", "-p", "lifecycle.autostart:=false", "-p", "mode:=realtime",
+         "-p", "duration_s:=3.0"], env=_env(dom), stdout=log, stderr=subprocess.STDOUT,
+        text=True)
+    try:
+        with LifecycleClient(dom, "lifecycle_test_client") as lc:
+            lc.wait_for("plant_node", 60.0)
+            assert lc.get_state("plant_node") == "unconfigured"
+            assert lc.change_state("plant_node", "configure") == "inactive"
+            assert lc.change_state("plant_node", "cleanup") == "unconfigured"
+            assert lc.change_state("plant_node", "configure") == "inactive"
+            counts: list[int] = []
+            lc.node.create_subscription(JointState, C.JOINT_STATES, lambda m: counts.append(1),
+                                        rn.qos("best_effort", 10))
+            assert lc.change_state("plant_node", "activate") == "active"
+            assert _spin_count(lc, counts, 1.5) > 100     # states at ~1 kHz, no controller
+            assert lc.get_state("plant_node") == "active"  # services still served
+        assert proc.wait(timeout=60) in (0, 5)            # 5: graded invalid (no controller)
+    finally:
+        _stop(proc)
+        ctrl.send_signal(signal.SIGINT)
+        try:
+            ctrl.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            ctrl.kill()
+        log.close()
+    st = _summary(tmp_path / "plant.log")
+    assert st["steps"] == 3000 and st["lifecycle"] == "active", st

@@ -294,14 +294,14 @@ class PlantNode(rn.ManagedNode):
         self._end_reason = "shut down (lifecycle)"
 
     def _destroy_io(self) -> None:
+        """Drop the topics (a cleanup). The loop stays: this runs inside its housekeeping."""
         for ent in self._io:
             if hasattr(ent, "get_subscription_count"):
                 self.destroy_publisher(ent)
             else:
+                self.loop.remove(ent)
                 self.destroy_subscription(ent)
         self._io = []
-        self.loop.destroy()
-        self.loop = rn.FastLoop(self)
 
     # ---- parameters ------------------------------------------------------------------------
     def _plant_overrides(self, new: dict[str, Any]) -> dict[str, Any]:

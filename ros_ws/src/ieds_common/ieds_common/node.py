@@ -475,10 +475,22 @@ class FastLoop:
         self._handlers[sub.handle.pointer] = (sub, handler)
         if trigger:
             self._triggers.append(sub)
+        self._resize()
+
+    def remove(self, sub: Any) -> None:
+        """Stop serving ``sub`` (before the node destroys it); the loop itself goes on, so a
+        node may drop and re-create its topics from inside :meth:`housekeeping` (a lifecycle
+        cleanup served there)."""
+        self._handlers.pop(sub.handle.pointer, None)
+        self._subs = [s for s in self._subs if s is not sub]
+        self._triggers = [s for s in self._triggers if s is not sub]
+        self._resize()
+
+    def _resize(self) -> None:
         ctx = self.node.context.handle
-        self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, ctx)
-        if self._triggers:
-            self._ws_trig = _rclpy.WaitSet(len(self._triggers), 0, 0, 0, 0, 0, ctx)
+        self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, ctx) if self._subs else None
+        self._ws_trig = (_rclpy.WaitSet(len(self._triggers), 0, 0, 0, 0, 0, ctx)
+                         if self._triggers else None)
 
     def take_all(self) -> int:
         """Take every message already waiting on the hot subscriptions (no waiting)."""
