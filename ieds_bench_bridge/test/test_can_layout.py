@@ -4,15 +4,25 @@ cantools is the oracle for every message of the shipped DBC: random raw values o
 signal's whole bit field, packed by the layout, must be the bytes cantools encodes, and the
 layout must unpack cantools' bytes to the same raws. The Motorola start-bit formula is checked
 against cantools for every start bit and length of an 8-byte frame, and two frames are written
-out bit by bit here.
+out bit by bit here. The codec built on the layouts must give cantools' bytes (plus counter and
+CRC) for the same physical values, and cantools' physical values back.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import cantools
 import numpy as np
 import pytest
 from cantools.database.can import Message, Signal
 
+from ieds_bench_bridge.can.codec import (
+    BenchCodec,
+    DecodedFrame,
+    EncodedFrame,
+    crc8_sae_j1850,
+    frame_crc,
+)
 from ieds_bench_bridge.can.dbc import COUNTER_SIGNAL, CRC_SIGNAL, load_dbc
 from ieds_bench_bridge.can.layout import FrameLayout, motorola_lsb_shift
 from ieds_bench_bridge.errors import DbcError
@@ -54,6 +64,23 @@ def test_layout_packs_and_unpacks_as_cantools(msg: Message) -> None:
         assert layout.unpack(want) == ordered, raws
         back = msg.decode(got, decode_choices=False, scaling=False)
         assert [back[name] for name in layout.names] == ordered
+
+
+def test_layout_order_and_masks_follow_the_dbc() -> None:
+    codec = BenchCodec(db=DB)
+    for msg in MESSAGES:
+        layout = codec.layout(msg.name)
+        spec = codec.message(msg.name)
+        assert layout.names == (*(s.name for s in spec.signals), COUNTER_SIGNAL, CRC_SIGNAL)
+        assert layout.length_bytes == msg.length
+        # the codec's reserved-bit mask (cantools' all-ones encodings) is the layout's
+        assert layout.used_mask == int.from_bytes(spec.used_mask, "little")
+        for field in layout.signals:
+            sig = msg.get_signal_by_name(field.name)
+            assert (field.length, field.signed) == (sig.length, sig.is_signed)
+            assert field.big_endian == (sig.byte_order == "big_endian")
+            assert field.mask == 2**sig.length - 1
+            assert (field.raw_min, field.raw_max) == _bit_range(sig)
 
 
 def test_motorola_shift_formula_against_cantools_for_every_start_and_length() -> None:
@@ -145,3 +172,116 @@ def test_pack_and_unpack_check_their_sizes() -> None:
         layout.pack([0, 0, 0, 0])
     with pytest.raises(ValueError, match="7 bytes, expected 8"):
         layout.unpack(bytes(7))
+
+
+# ---- the codec on the layouts against cantools ------------------------------------------------
+
+
+def _crc_filled(frame_id: int, data: bytes) -> bytes:
+    return data[:-1] + bytes([crc8_sae_j1850(frame_id.to_bytes(2, "little") + data[:-1])])
+
+
+def _random_physical(codec: BenchCodec, name: str, rng: np.random.Generator) -> dict:
+    """Physical values inside each signal's range: raw steps, off-step floats and the ends."""
+    values: dict = {}
+    for sig in codec.message(name).signals:
+        kind = rng.integers(0, 4)
+        if kind == 0:
+            values[sig.name] = sig.minimum
+        elif kind == 1:
+            values[sig.name] = sig.maximum
+        elif kind == 2:
+            values[sig.name] = int(rng.integers(sig.raw_min, sig.raw_max + 1)) * sig.scale \
+                + sig.offset
+        else:
+            values[sig.name] = float(rng.uniform(sig.minimum, sig.maximum))
+        if sig.choices and kind == 2:       # enum labels as cantools takes them
+            label = dict(sig.choices).get(round((values[sig.name] - sig.offset) / sig.scale))
+            values[sig.name] = label if label is not None else values[sig.name]
+        elif sig.length_bits == 1 and kind == 3:
+            values[sig.name] = bool(round(values[sig.name]))
+    return values
+
+
+@pytest.mark.parametrize("msg", MESSAGES, ids=[m.name for m in MESSAGES])
+def test_codec_bytes_are_cantools_bytes_for_the_same_physical_values(msg: Message) -> None:
+    codec = BenchCodec(db=DB)
+    rng = np.random.default_rng(99 + msg.frame_id)
+    for k in range(DRAWS):
+        values = _random_physical(codec, msg.name, rng)
+        counter = k % 16
+        frame = codec.encode_frame(msg.name, values, clamp=True, counter=counter)
+        assert frame.clamped == ()
+        strict = msg.encode({**values, COUNTER_SIGNAL: counter, CRC_SIGNAL: 0},
+                            scaling=True, padding=False, strict=True)
+        assert frame.data == _crc_filled(msg.frame_id, strict), values
+        assert frame.data == codec.encode_frame(msg.name, values, counter=counter).data
+        # the physical values the frame reports are cantools' decoded values, types included
+        want = msg.decode(frame.data, decode_choices=False, scaling=True)
+        got = dict(frame.signals)
+        assert got.keys() == {s.name for s in codec.message(msg.name).signals}
+        for name, value in got.items():
+            assert type(value) is type(want[name]), name
+        # the same expression (raw * scale + offset) on both sides: bit-exact
+        np.testing.assert_allclose([got[n] for n in got], [want[n] for n in got],
+                                   rtol=0.0, atol=0.0)
+
+
+@pytest.mark.parametrize("msg", MESSAGES, ids=[m.name for m in MESSAGES])
+def test_codec_decodes_cantools_frames_to_cantools_values(msg: Message) -> None:
+    codec = BenchCodec(db=DB)
+    spec = codec.message(msg.name)
+    rng = np.random.default_rng(7 + msg.frame_id)
+    for k in range(DRAWS):
+        raws = {s.name: int(rng.integers(s.raw_min, s.raw_max + 1)) for s in spec.signals}
+        raws[COUNTER_SIGNAL] = k % 16
+        raws[CRC_SIGNAL] = 0
+        data = _crc_filled(msg.frame_id, msg.encode(raws, scaling=False, strict=False))
+        codec.reset()
+        frame = codec.decode(msg.frame_id, data, is_fd=spec.is_fd)
+        assert isinstance(frame, DecodedFrame), frame
+        assert frame.counter == k % 16
+        want = msg.decode(data, decode_choices=False, scaling=True)
+        got = dict(frame.signals)
+        assert list(got) == [s.name for s in spec.signals]
+        for name, value in got.items():
+            assert type(value) is type(want[name]), name
+        np.testing.assert_allclose([got[n] for n in got], [want[n] for n in got],
+                                   rtol=0.0, atol=0.0)   # bit-exact, as above
+
+
+def test_codec_raw_bounds_are_encodable_by_cantools_strict() -> None:
+    # the former codec let cantools re-check the range (strict): its ends must pass that check
+    codec = BenchCodec(db=DB)
+    for msg in MESSAGES:
+        spec = codec.message(msg.name)
+        for end in ("minimum", "maximum"):
+            values = {s.name: getattr(s, end) for s in spec.signals}
+            strict = msg.encode({**values, COUNTER_SIGNAL: 15, CRC_SIGNAL: 0}, strict=True)
+            data = codec.encode_frame(msg.name, values, counter=15).data
+            assert data == _crc_filled(msg.frame_id, strict), (msg.name, end)
+
+
+def test_frame_crc_from_the_id_state_is_the_reference_crc() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        fid = int(rng.integers(0, 0x800))
+        payload = bytes(rng.integers(0, 256, size=int(rng.integers(1, 65)), dtype=np.uint8))
+        want = crc8_sae_j1850(fid.to_bytes(2, "little") + payload[:-1])
+        assert frame_crc(fid, payload) == want
+        assert frame_crc(fid, bytearray(payload)) == want
+
+
+def test_fast_frame_records_equal_the_dataclass_constructors() -> None:
+    codec = BenchCodec(db=DB)
+    values = {"torque_ref_nm": 1.5, "enable": 1, "estop": 0}
+    enc = codec.encode_frame("MC_Command", values, clamp=True)
+    dec = codec.decode(enc.arbitration_id, enc.data)
+    assert isinstance(dec, DecodedFrame)
+    for frame, cls in ((enc, EncodedFrame), (dec, DecodedFrame)):
+        names = [f.name for f in dataclasses.fields(cls)]
+        assert list(vars(frame)) == names          # every field set, nothing else
+        assert frame == cls(**vars(frame))
+        assert repr(frame) == repr(cls(**vars(frame)))
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            frame.name = "x"  # type: ignore[misc]

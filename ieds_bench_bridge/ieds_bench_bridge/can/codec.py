@@ -1,7 +1,13 @@
-"""Bench codec: cantools encode/decode plus alive counter, CRC-8 and range protection.
+"""Bench codec: the DBC's bit layouts plus alive counter, CRC-8 and range protection.
 
-No bus, no ROS. :meth:`BenchCodec.encode` fills the 4-bit alive counter and the CRC itself and
-refuses NaN/inf or out-of-range values (or clamps them, reporting what it clamped).
+No bus, no ROS. cantools loads and checks the DBC (:func:`~ieds_bench_bridge.can.dbc.load_dbc`);
+each message is then compiled once into a fixed bit layout
+(:class:`~ieds_bench_bridge.can.layout.FrameLayout`, checked against cantools' encoding), and
+encoding and decoding are integer arithmetic on that layout, with the per-message facts (signal
+set, raw bounds, scale and offset, the CRC state after the id bytes) computed at load.
+
+:meth:`BenchCodec.encode` fills the 4-bit alive counter and the CRC itself and refuses NaN/inf
+or out-of-range values (or clamps them, reporting what it clamped).
 :meth:`BenchCodec.decode` never raises for bus input: every bad frame comes back as a
 :class:`Rejection` with a :class:`RejectReason`, counted in :attr:`BenchCodec.stats`.
 
@@ -32,6 +38,7 @@ from ieds_bench_bridge.can.dbc import (
     load_dbc,
     message_specs,
 )
+from ieds_bench_bridge.can.layout import FrameLayout
 from ieds_bench_bridge.errors import CanCodecError, FrameRejected
 
 CRC8_POLY = 0x1D
@@ -67,8 +74,27 @@ def crc8_sae_j1850(data: bytes | bytearray) -> int:
     return crc ^ CRC8_XOROUT
 
 
+def _crc8_id_state(frame_id: int) -> int:
+    """CRC-8/SAE-J1850 register after the frame id's 2 bytes (little-endian), before the
+    payload and the final XOR: constant per id, so the codec computes it once."""
+    crc = CRC8_INIT
+    for byte in frame_id.to_bytes(2, "little"):
+        crc = _CRC8_TABLE[crc ^ byte]
+    return crc
+
+
+def _crc8_continue(state: int, data: bytes) -> int:
+    """Finish the CRC-8/SAE-J1850 started in ``state`` (:func:`_crc8_id_state`) over ``data``."""
+    crc = state
+    for byte in data:
+        crc = _CRC8_TABLE[crc ^ byte]
+    return crc ^ CRC8_XOROUT
+
+
 def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
     """CRC of a bench frame: over the id (2 bytes, little-endian) and ``payload[:-1]``.
+
+    Equal to ``crc8_sae_j1850(frame_id.to_bytes(2, "little") + bytes(payload[:-1]))``.
 
     Args:
         frame_id: 11-bit arbitration id.
@@ -77,7 +103,11 @@ def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
     Returns:
         The CRC byte value.
     """
-    return crc8_sae_j1850(frame_id.to_bytes(2, "little") + bytes(payload[:-1]))
+    return _crc8_continue(_crc8_id_state(frame_id), bytes(payload[:-1]))
+
+
+#: ``bytes((i,))`` for every byte value (the CRC byte appended to a payload).
+_ONE_BYTE = tuple(bytes((i,)) for i in range(256))
 
 
 class RejectReason(enum.Enum):
@@ -170,6 +200,46 @@ class EncodedFrame:
     clamped: tuple[ClampEvent, ...] = ()
 
 
+_new = object.__new__
+
+
+def _decoded_frame(
+    name: str, frame_id: int, signals: Mapping[str, float], counter: int, lost_frames: int
+) -> DecodedFrame:
+    """``DecodedFrame(...)`` without the frozen dataclass' ``object.__setattr__`` per field
+    (the same object, no ``__post_init__`` to skip; a third of the cost at 1 kHz per id)."""
+    frame: DecodedFrame = _new(DecodedFrame)
+    d = frame.__dict__
+    d["name"] = name
+    d["frame_id"] = frame_id
+    d["signals"] = signals
+    d["counter"] = counter
+    d["lost_frames"] = lost_frames
+    return frame
+
+
+def _encoded_frame(
+    name: str,
+    arbitration_id: int,
+    data: bytes,
+    is_fd: bool,
+    counter: int,
+    signals: Mapping[str, float],
+    clamped: tuple[ClampEvent, ...],
+) -> EncodedFrame:
+    """``EncodedFrame(...)`` the same way as :func:`_decoded_frame`."""
+    frame: EncodedFrame = _new(EncodedFrame)
+    d = frame.__dict__
+    d["name"] = name
+    d["arbitration_id"] = arbitration_id
+    d["data"] = data
+    d["is_fd"] = is_fd
+    d["counter"] = counter
+    d["signals"] = signals
+    d["clamped"] = clamped
+    return frame
+
+
 @dataclass
 class CodecStats:
     """Counters of a codec (all mutation under the codec's lock).
@@ -221,8 +291,77 @@ def _bump(counts: dict, key: Any, n: int = 1) -> None:
     counts[key] = counts.get(key, 0) + n
 
 
+class _Compiled:
+    """One message as the run-time paths use it, computed once at load.
+
+    Attributes:
+        spec: the message's spec.
+        layout: its bit layout (payload signals in spec order, then counter and CRC).
+        known: names of the payload signals.
+        conv: ``(name, scale, offset)`` per payload signal (spec order): the physical value
+            is ``raw * scale + offset`` as cantools converts it, with ints where cantools'
+            conversion gives ints (scale 1 and offset 0, or integer scale and offset), else
+            cantools' own scale and offset.
+        checks: ``(index, raw_min, raw_max, signal)`` of the payload signals whose DBC range
+            is narrower than their bit field, in spec order (the others cannot be out of
+            range: the decode range check skips them).
+        unused: bits no signal owns, in ``int.from_bytes(payload, "little")``.
+        crc_state: CRC register after the 2 id bytes (:func:`_crc8_id_state`).
+        counter_index: position of the counter in the layout's order.
+    """
+
+    __slots__ = ("spec", "layout", "known", "conv", "checks", "unused", "crc_state",
+                 "counter_index")
+
+    def __init__(self, spec: MessageSpec, msg: Message) -> None:
+        self.spec = spec
+        self.layout = FrameLayout.from_message(msg)
+        names = tuple(s.name for s in spec.signals)
+        if self.layout.names != (*names, COUNTER_SIGNAL, CRC_SIGNAL):
+            raise CanCodecError(
+                f"message {spec.name}: layout order {self.layout.names} is not the spec's "
+                f"{names} + ({COUNTER_SIGNAL}, {CRC_SIGNAL})"
+            )
+        self.known = frozenset(names)
+        conv: list[tuple[str, Any, Any]] = []
+        for sig in spec.signals:
+            c = msg.get_signal_by_name(sig.name).conversion
+            zero, one = c.raw_to_scaled(0, False), c.raw_to_scaled(1, False)
+            if isinstance(zero, int) and isinstance(one, int):
+                conv.append((sig.name, one - zero, zero))
+            else:
+                conv.append((sig.name, c.scale, c.offset))
+        self.conv = tuple(conv)
+        fields = self.layout.signals
+        self.checks = tuple(
+            (i, s.raw_min, s.raw_max, s)
+            for i, s in enumerate(spec.signals)
+            if (s.raw_min, s.raw_max) != (fields[i].raw_min, fields[i].raw_max)
+        )
+        self.unused = int.from_bytes(bytes(0xFF ^ b for b in spec.used_mask), "little")
+        self.crc_state = _crc8_id_state(spec.frame_id)
+        self.counter_index = len(names)
+
+    def physical(self, raws: list[int]) -> dict[str, float]:
+        """Physical value of each payload signal (cantools' conversion) from raws in layout
+        order (counter and CRC, at the end, are left out)."""
+        out = {}
+        for (name, scale, offset), raw in zip(self.conv, raws):  # stops at the payload's end
+            out[name] = raw * scale + offset
+        return out
+
+    def seal(self, raws: list[int]) -> bytes:
+        """Payload of raws in layout order with the CRC filled (the CRC's own raw is ignored:
+        the DBC check guarantees the CRC signal is exactly the last byte)."""
+        body = self.layout.pack(raws)[:-1]
+        return body + _ONE_BYTE[_crc8_continue(self.crc_state, body)]
+
+
 class BenchCodec:
-    """Encode and decode bench frames with cantools (strict), counter, CRC and range checks.
+    """Encode and decode bench frames: DBC bit layouts, counter, CRC and range checks.
+
+    The DBC is loaded and checked with cantools (strict); at run time the codec packs and
+    unpacks with the layouts compiled from it (:mod:`ieds_bench_bridge.can.layout`).
 
     Thread-safe: the bus listener decodes while periodic send tasks encode.
 
@@ -248,17 +387,12 @@ class BenchCodec:
         self.max_counter_delta = max_counter_delta
         self.specs: dict[str, MessageSpec] = message_specs(self.db)
         self._by_id: dict[int, MessageSpec] = {s.frame_id: s for s in self.specs.values()}
-        self._msgs: dict[str, Message] = {m.name: m for m in self.db.messages}
-        # cantools' own raw -> physical conversion, per payload signal.
-        self._conv = {
-            s.name: tuple(
-                (sig.name, self._msgs[s.name].get_signal_by_name(sig.name).conversion)
-                for sig in s.signals
-            )
-            for s in self.specs.values()
+        msgs: dict[str, Message] = {m.name: m for m in self.db.messages}
+        self._compiled: dict[str, _Compiled] = {
+            name: _Compiled(spec, msgs[name]) for name, spec in self.specs.items()
         }
-        self._unused: dict[int, bytes] = {
-            s.frame_id: bytes(0xFF ^ b for b in s.used_mask) for s in self.specs.values()
+        self._compiled_by_id: dict[int, _Compiled] = {
+            c.spec.frame_id: c for c in self._compiled.values()
         }
         self._tx_counter: dict[str, int] = {}
         self._rx_counter: dict[int, int] = {}
@@ -280,30 +414,31 @@ class BenchCodec:
         """Spec of the message with ``frame_id``, or None."""
         return self._by_id.get(frame_id)
 
-    def _physical(self, name: str, raws: Mapping[str, int]) -> dict[str, float]:
-        # cantools' conversion: physical value of each raw value (int for 1:1 signals).
-        return {sname: conv.raw_to_scaled(raws[sname], False) for sname, conv in self._conv[name]}
+    def layout(self, name: str) -> FrameLayout:
+        """Bit layout of message ``name`` (CanCodecError if the DBC lacks it)."""
+        return self._compiled[self.message(name).name].layout
 
     # ---- encode -----------------------------------------------------------------------------
 
     def _raw_for(
         self, spec: MessageSpec, sig: SignalSpec, value: Any, clamp: bool
     ) -> tuple[int, ClampEvent | None]:
-        where = f"{spec.name}.{sig.name}"
-        if isinstance(value, str):
-            labels = {label: raw for raw, label in sig.choices}
-            if value not in labels:
-                raise CanCodecError(
-                    f"{where}: {value!r} is not one of {', '.join(labels) or 'no labels'}"
-                )
-            value = labels[value]
-        if isinstance(value, bool):
-            value = int(value)
-        if not isinstance(value, (int, float)):
-            raise CanCodecError(f"{where}: value {value!r} is not a number")
-        value = float(value)
+        if type(value) is not float:  # a plain float (the usual case) needs none of these
+            if isinstance(value, str):
+                labels = {label: raw for raw, label in sig.choices}
+                if value not in labels:
+                    raise CanCodecError(
+                        f"{spec.name}.{sig.name}: {value!r} is not one of "
+                        f"{', '.join(labels) or 'no labels'}"
+                    )
+                value = labels[value]
+            if isinstance(value, bool):
+                value = int(value)
+            if not isinstance(value, (int, float)):
+                raise CanCodecError(f"{spec.name}.{sig.name}: value {value!r} is not a number")
+            value = float(value)
         if not math.isfinite(value):
-            raise CanCodecError(f"{where}: value {value} is not finite")
+            raise CanCodecError(f"{spec.name}.{sig.name}: value {value} is not finite")
         if sig.wraps:
             span = (sig.raw_max - sig.raw_min + 1) * sig.scale
             value = math.fmod(value - sig.minimum, span)
@@ -315,7 +450,8 @@ class BenchCodec:
             return raw, None
         if not clamp:
             raise CanCodecError(
-                f"{where}: value {value:g} {sig.unit} outside [{sig.minimum:g}, {sig.maximum:g}]"
+                f"{spec.name}.{sig.name}: value {value:g} {sig.unit} outside "
+                f"[{sig.minimum:g}, {sig.maximum:g}]"
             )
         raw = min(max(raw, sig.raw_min), sig.raw_max)
         return raw, ClampEvent(spec.name, sig.name, value, raw * sig.scale + sig.offset)
@@ -346,56 +482,56 @@ class BenchCodec:
             CanCodecError: unknown message or signal, missing signal, NaN/inf, out of range
                 (``clamp=False``), bad counter.
         """
-        spec = self.message(name)
-        given = set(signals)
-        known = {s.name for s in spec.signals}
-        extra = given - known
-        if extra:
-            raise CanCodecError(
-                f"message {name}: unknown signal(s) {', '.join(sorted(extra))} "
-                f"(payload signals: {', '.join(s.name for s in spec.signals)}; "
-                f"{COUNTER_SIGNAL} and {CRC_SIGNAL} are filled by the codec)"
-            )
-        missing = known - given
-        if missing:
-            raise CanCodecError(f"message {name}: missing signal(s) {', '.join(sorted(missing))}")
-        raws: dict[str, int] = {}
+        compiled = self._compiled.get(name)
+        if compiled is None:  # not a message name: message() raises CanCodecError
+            compiled = self._compiled[self.message(name).name]
+        spec = compiled.spec
+        if signals.keys() != compiled.known:
+            given = set(signals)
+            known = compiled.known
+            extra = given - known
+            if extra:
+                raise CanCodecError(
+                    f"message {name}: unknown signal(s) {', '.join(sorted(extra))} "
+                    f"(payload signals: {', '.join(s.name for s in spec.signals)}; "
+                    f"{COUNTER_SIGNAL} and {CRC_SIGNAL} are filled by the codec)"
+                )
+            missing = known - given
+            if missing:
+                raise CanCodecError(
+                    f"message {name}: missing signal(s) {', '.join(sorted(missing))}"
+                )
+        raws: list[int] = []
         clamped: list[ClampEvent] = []
+        raw_for = self._raw_for
         for sig in spec.signals:
-            raw, event = self._raw_for(spec, sig, signals[sig.name], clamp)
-            raws[sig.name] = raw
+            raw, event = raw_for(spec, sig, signals[sig.name], clamp)
+            raws.append(raw)
             if event is not None:
                 clamped.append(event)
         if counter is not None and not (
             isinstance(counter, int) and 0 <= counter < COUNTER_MODULO
         ):
             raise CanCodecError(f"message {name}: counter must be 0..15, got {counter!r}")
-        msg = self._msgs[name]
         with self._lock:
             if counter is None:
                 counter = self._tx_counter.get(name, 0)
                 self._tx_counter[name] = (counter + 1) % COUNTER_MODULO
-            _bump(self.stats.encoded, name)
+            encoded = self.stats.encoded
+            encoded[name] = encoded.get(name, 0) + 1
             for ev in clamped:
                 _bump(self.stats.clamped, f"{ev.message}.{ev.signal}")
-        physical = self._physical(name, raws)
-        values: dict[str, float | int] = dict(physical)
-        values[COUNTER_SIGNAL] = counter
-        values[CRC_SIGNAL] = 0
-        try:
-            data = bytearray(msg.encode(values, scaling=True, padding=False, strict=True))
-        except Exception as exc:  # cantools' own strict check: should not trigger after ours
-            raise CanCodecError(f"message {name}: cantools refused {values}: {exc}") from exc
-        # The DBC check guarantees the CRC signal is exactly the last byte.
-        data[-1] = frame_crc(spec.frame_id, data)
-        return EncodedFrame(
-            name=name,
-            arbitration_id=spec.frame_id,
-            data=bytes(data),
-            is_fd=spec.is_fd,
-            counter=counter,
-            signals=MappingProxyType(physical),
-            clamped=tuple(clamped),
+        physical = compiled.physical(raws)
+        raws.append(counter)
+        raws.append(0)
+        return _encoded_frame(
+            name,
+            spec.frame_id,
+            compiled.seal(raws),
+            spec.is_fd,
+            counter,
+            MappingProxyType(physical),
+            tuple(clamped),
         )
 
     def encode(
@@ -409,6 +545,26 @@ class BenchCodec:
         """Like :meth:`encode_frame` but return only ``(arbitration_id, data)``."""
         frame = self.encode_frame(name, signals, clamp=clamp, counter=counter)
         return frame.arbitration_id, frame.data
+
+    def pack_raw(self, name: str, raws: list[int]) -> bytes:
+        """Payload of message ``name`` from raw values, CRC filled: no checks, no counter.
+
+        The packing :meth:`encode_frame` uses, for an encoder that has checked its raw values
+        itself (the bench emulator).
+
+        Args:
+            name: message name.
+            raws: raw values in the order of :meth:`layout` (the payload signals in
+                :attr:`MessageSpec.signals` order, the alive counter, then any value for the
+                CRC, which is computed); each inside its signal's bit field.
+
+        Returns:
+            The payload bytes.
+
+        Raises:
+            CanCodecError: unknown message.
+        """
+        return self._compiled[self.message(name).name].seal(raws)
 
     def reset_tx(self, name: str | None = None) -> None:
         """Restart the alive counter of one message (or all) at 0."""
@@ -454,12 +610,13 @@ class BenchCodec:
             payload = bytes(data)
         except Exception as exc:  # garbage from a driver: still no exception out of here
             return self._reject(-1, RejectReason.UNDECODABLE, f"not a frame: {exc}", None)
-        spec = None if is_extended_id else self._by_id.get(fid)
-        if spec is None:
+        compiled = None if is_extended_id else self._compiled_by_id.get(fid)
+        if compiled is None:
             kind = "29-bit id" if is_extended_id else "id"
             return self._reject(
                 fid, RejectReason.UNKNOWN_ID, f"{kind} 0x{fid:X} not in the DBC", None
             )
+        spec = compiled.spec
         name = spec.name
         if spec.is_fd and not is_fd:
             return self._reject(
@@ -472,7 +629,7 @@ class BenchCodec:
                 f"{name}: {len(payload)} bytes, expected {spec.length_bytes}",
                 name,
             )
-        crc = frame_crc(fid, payload)
+        crc = _crc8_continue(compiled.crc_state, payload[:-1])
         if payload[-1] != crc:
             return self._reject(
                 fid,
@@ -480,25 +637,17 @@ class BenchCodec:
                 f"{name}: CRC 0x{payload[-1]:02X}, expected 0x{crc:02X}",
                 name,
             )
-        unused = self._unused[fid]
-        if any(b & m for b, m in zip(payload, unused, strict=True)):
+        if int.from_bytes(payload, "little") & compiled.unused:
             return self._reject(
                 fid, RejectReason.RESERVED_BITS, f"{name}: reserved bits set", name
             )
-        msg = self._msgs[name]
         try:
-            raws = msg.decode(
-                payload,
-                decode_choices=False,
-                scaling=False,
-                allow_truncated=False,
-                allow_excess=False,
-            )
+            raws = compiled.layout.unpack(payload)
         except Exception as exc:
             return self._reject(fid, RejectReason.UNDECODABLE, f"{name}: {exc}", name)
-        for sig in spec.signals:
-            raw = raws[sig.name]
-            if not sig.raw_min <= raw <= sig.raw_max:
+        for i, raw_min, raw_max, sig in compiled.checks:
+            raw = raws[i]
+            if not raw_min <= raw <= raw_max:
                 value = raw * sig.scale + sig.offset
                 return self._reject(
                     fid,
@@ -507,7 +656,7 @@ class BenchCodec:
                     f"[{sig.minimum:g}, {sig.maximum:g}]",
                     name,
                 )
-        counter = int(raws[COUNTER_SIGNAL])
+        counter = raws[compiled.counter_index]
         with self._lock:
             last = self._rx_counter.get(fid)
             lost = 0
@@ -527,16 +676,12 @@ class BenchCodec:
                     )
                 lost = delta - 1
             self._rx_counter[fid] = counter
-            _bump(self.stats.accepted, fid)
+            accepted = self.stats.accepted
+            accepted[fid] = accepted.get(fid, 0) + 1
             if lost:
                 _bump(self.stats.lost_frames, fid, lost)
-        signals = self._physical(name, raws)
-        return DecodedFrame(
-            name=name,
-            frame_id=fid,
-            signals=MappingProxyType(signals),
-            counter=counter,
-            lost_frames=lost,
+        return _decoded_frame(
+            name, fid, MappingProxyType(compiled.physical(raws)), counter, lost
         )
 
     def decode_strict(
