@@ -71,8 +71,8 @@ from ieds_bench_bridge.can.bus import (
     CanLog,
     open_bus,
 )
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame, frame_crc
-from ieds_bench_bridge.can.dbc import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, MessageSpec
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_bench_bridge.can.dbc import COUNTER_MODULO, MessageSpec
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator.config import (
     DYN_MESSAGES,
@@ -96,18 +96,18 @@ from ieds_plant.plant import Plant, PlantOutput
 
 
 class _FeedbackEncoder:
-    """Feedback encoding of the emulated ECUs: clamp/wrap to the DBC ranges, cantools packs.
+    """Feedback encoding of the emulated ECUs: clamp/wrap to the DBC ranges, the codec packs.
 
     The same frames as :meth:`BenchCodec.encode_frame` with ``clamp=True`` (alive counter per
-    message, CRC-8 over id + payload) at a fifth of the cost: the ranges are checked once here
-    and cantools encodes raw values without re-checking them (``strict=False``). The bridge
-    side keeps the strict codec; the tests check that every frame this encoder makes is
-    accepted by it.
+    message, CRC-8 over id + payload) for less: the ranges are checked once here (NaN/inf
+    become 0 instead of raising) and the codec's own layout packing
+    (:meth:`BenchCodec.pack_raw`) puts the raw values in, with no frame record or statistics.
+    The bridge side keeps the strict codec; the tests check that every frame this encoder
+    makes is the codec's own frame and accepted by it.
     """
 
     def __init__(self, codec: BenchCodec) -> None:
         self.codec = codec
-        self._msgs = {m.name: m for m in codec.db.messages}
         self._counter: dict[str, int] = {}
         self.clamped = 0
 
@@ -116,7 +116,7 @@ class _FeedbackEncoder:
         self._counter.clear()
 
     def encode(self, spec: MessageSpec, signals: Mapping[str, float]) -> bytes:
-        raws: dict[str, int] = {}
+        raws: list[int] = []
         for sig in spec.signals:
             value = float(signals[sig.name])
             if not math.isfinite(value):
@@ -138,17 +138,13 @@ class _FeedbackEncoder:
                 elif raw > sig.raw_max:
                     raw = sig.raw_max
                     self.clamped += 1
-            raws[sig.name] = raw
+            raws.append(raw)
         name = spec.name
         counter = self._counter.get(name, 0)
         self._counter[name] = (counter + 1) % COUNTER_MODULO
-        raws[COUNTER_SIGNAL] = counter
-        raws[CRC_SIGNAL] = 0
-        data = bytearray(
-            self._msgs[name].encode(raws, scaling=False, padding=False, strict=False)
-        )
-        data[-1] = frame_crc(spec.frame_id, data)
-        return bytes(data)
+        raws.append(counter)
+        raws.append(0)  # the CRC: computed by pack_raw
+        return self.codec.pack_raw(name, raws)
 
 
 @dataclass
