@@ -106,6 +106,8 @@ def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
     return _crc8_continue(_crc8_id_state(frame_id), bytes(payload[:-1]))
 
 
+_isfinite = math.isfinite
+
 #: ``bytes((i,))`` for every byte value (the CRC byte appended to a payload).
 _ONE_BYTE = tuple(bytes((i,)) for i in range(256))
 
@@ -505,7 +507,14 @@ class BenchCodec:
         clamped: list[ClampEvent] = []
         raw_for = self._raw_for
         for sig in spec.signals:
-            raw, event = raw_for(spec, sig, signals[sig.name], clamp)
+            value = signals[sig.name]
+            if type(value) is float and not sig.wraps and _isfinite(value):
+                # the usual case, as _raw_for has it: a finite float inside the range
+                raw = round((value - sig.offset) / sig.scale)
+                if sig.raw_min <= raw <= sig.raw_max:
+                    raws.append(raw)
+                    continue
+            raw, event = raw_for(spec, sig, value, clamp)
             raws.append(raw)
             if event is not None:
                 clamped.append(event)
@@ -531,7 +540,7 @@ class BenchCodec:
             spec.is_fd,
             counter,
             MappingProxyType(physical),
-            tuple(clamped),
+            tuple(clamped) if clamped else (),
         )
 
     def encode(
