@@ -110,9 +110,10 @@ _Field = tuple[int, int, int]
 class FrameLayout:
     """The bit layout of one message: every signal's field, in one fixed order.
 
-    The order is the DBC's order of the payload signals, then ``counter``, then ``crc``
-    (:data:`TRAILING_SIGNALS`), so the codec's payload signals plus the counter and a 0 for the
-    CRC are exactly the values :meth:`pack` takes.
+    The order is the payload signals in the order of the cantools message's signals (the order
+    of :attr:`MessageSpec.signals <ieds_bench_bridge.can.dbc.MessageSpec.signals>`), then
+    ``counter``, then ``crc`` (:data:`TRAILING_SIGNALS`), so the codec's payload raws plus the
+    counter and a 0 for the CRC are exactly the values :meth:`pack` takes.
 
     The pack and unpack loops work on one integer, the layout's *word*: the payload read
     little-endian when the message has Intel signals only, big-endian when it has Motorola
@@ -180,7 +181,7 @@ class FrameLayout:
                 (integer signals, no multiplexing).
 
         Returns:
-            Its layout: payload signals in DBC order, then ``counter`` and ``crc``.
+            Its layout: payload signals in ``msg.signals`` order, then ``counter`` and ``crc``.
 
         Raises:
             DbcError: a float or multiplexed signal, or a field that does not land on the bits
