@@ -58,6 +58,8 @@ def main(args: argparse.Namespace) -> int:
         if args.only and name not in args.only:
             continue
         mod = importlib.import_module(f"{benchmarks.__name__}.{name}")
+        if not callable(getattr(mod, "run", None)):
+            continue          # a benchmark's helper process module (latency_node, pingpong_node)
         t0 = time.perf_counter()
         print(f"[bench] {name} ...", file=sys.stderr, flush=True)
         out = mod.run(quick=args.quick)
