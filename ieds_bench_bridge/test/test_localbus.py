@@ -349,3 +349,30 @@ def test_classic_bus_and_fileno(directory: Path) -> None:
         fd.shutdown()
     with pytest.raises(can.CanOperationError, match="shut down"):
         classic.send(can.Message(arbitration_id=1))
+
+
+def test_a_burst_is_read_at_once_and_fileno_stays_readable_until_taken(directory: Path) -> None:
+    """One receive reads the waiting frames of every sender in one go (one epoll per burst);
+    the rest wait in the receive queue, each sender's order kept, and ``fileno()`` stays
+    readable until the last one is taken (asyncio readers call ``recv(0)`` once per wake)."""
+    rx = can.Bus(interface=INTERFACE, channel="b", directory=directory)
+    a = can.Bus(interface=INTERFACE, channel="b", directory=directory)
+    b = can.Bus(interface=INTERFACE, channel="b", directory=directory)
+    try:
+        for k in range(20):
+            a.send(can.Message(arbitration_id=0x100, data=bytes([k])))
+            b.send(can.Message(arbitration_id=0x200, data=bytes([k])))
+        assert select.select([rx.fileno()], [], [], 2.0)[0] == [rx.fileno()]
+        got = [rx.recv(1.0)]
+        assert rx.stats()["rx_frames"] == 40                 # all read by the first receive
+        while len(got) < 40:
+            assert select.select([rx.fileno()], [], [], 0.0)[0] == [rx.fileno()]
+            got.append(rx.recv(0.0))
+        assert select.select([rx.fileno()], [], [], 0.0)[0] == []   # queue empty: not readable
+        assert rx.recv(0.0) is None
+        for fid in (0x100, 0x200):
+            assert [m.data[0] for m in got if m is not None and m.arbitration_id == fid] == \
+                list(range(20))
+    finally:
+        for bus_ in (rx, a, b):
+            bus_.shutdown()

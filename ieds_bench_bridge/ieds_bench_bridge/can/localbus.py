@@ -43,6 +43,7 @@ channel="bench-1")``.
 """
 from __future__ import annotations
 
+import collections
 import errno
 import itertools
 import os
@@ -75,6 +76,10 @@ RECENT_CHANGE_NS = 100_000_000
 _CHANNEL_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 _GONE = (errno.ECONNREFUSED, errno.ENOENT, errno.EPIPE, errno.ECONNRESET, errno.ENOTCONN)
 _counter = itertools.count()
+
+
+#: Frames read from the sockets in one go (the rest on the next receive).
+RX_BURST = 64
 
 
 def encode_frame(msg: can.Message, sender_id: int, timestamp_s: float) -> bytes:
@@ -205,6 +210,11 @@ class LocalBus(can.BusABC):
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
         self._by_fd: dict[int, socket.socket] = {}
         self._rr = 0
+        self._rx: collections.deque[can.Message] = collections.deque()  # read, not yet taken
+        # readable while the queue holds frames, so fileno() (select, asyncio) sees them
+        self._rx_evt = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        self._rx_flag = False
+        self._poll.register(self._rx_evt, select.EPOLLIN)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     # -- membership --
@@ -298,6 +308,8 @@ class LocalBus(can.BusABC):
             self.tx_frames += 1
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._rx:                       # read in the same burst as an earlier frame
+            return self._take_queued(), False
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             wait = -1.0 if deadline is None else max(0.0, deadline - time.monotonic())
@@ -316,38 +328,60 @@ class LocalBus(can.BusABC):
                 return None, False
 
     def _read_ready(self, fds: list[int]) -> can.Message | None:
-        """One frame from the ready sockets (round robin over senders), accepting new
-        connections on the way."""
+        """The frames waiting on the ready sockets (up to :data:`RX_BURST`, one per sender in
+        turn, so each sender's order holds), accepting new connections on the way: the first
+        is returned, the rest wait in the receive queue. One ``epoll`` per burst, not per
+        frame (a tick of the bench emulator sends six or seven at once)."""
         lfd = self._listener.fileno()
         if lfd in fds:
             fds = fds + self._accept()   # a new connection may hold frames already
         ready = [self._by_fd[fd] for fd in fds if fd in self._by_fd]
-        for i in range(len(ready)):
-            conn = ready[(self._rr + i) % len(ready)]
-            try:
-                raw = conn.recv(HEADER.size + FD_MAX_BYTES)
-            except BlockingIOError:
-                continue
-            except OSError:
-                raw = b""
-            if not raw:                       # the sender shut its bus down
-                self._drop_incoming(conn)
-                continue
+        if len(ready) > 1:               # round robin over senders from burst to burst
+            k = self._rr % len(ready)
+            ready = ready[k:] + ready[:k]
             self._rr += 1
+        rx, now, n = self._rx, time.time(), 0
+        while ready and n < RX_BURST:
+            for conn in list(ready):
+                try:
+                    raw = conn.recv(HEADER.size + FD_MAX_BYTES)
+                except BlockingIOError:
+                    ready.remove(conn)
+                    continue
+                except OSError:
+                    raw = b""
+                if not raw:                       # the sender shut its bus down
+                    ready.remove(conn)
+                    self._drop_incoming(conn)
+                    continue
+                try:
+                    msg, sender, _ = decode_frame(raw)
+                except ValueError:
+                    self.rx_invalid += 1
+                    continue
+                if msg.is_fd and not self.fd:
+                    self.rx_fd_dropped += 1
+                    continue
+                msg.timestamp = now
+                msg.channel = self._channel
+                msg.is_rx = sender != self.sender_id
+                self.rx_frames += 1
+                rx.append(msg)
+                n += 1
+        if len(rx) > 1 and not self._rx_flag:  # fileno() stays readable while frames wait
+            os.eventfd_write(self._rx_evt, 1)
+            self._rx_flag = True
+        return self._take_queued() if rx else None
+
+    def _take_queued(self) -> can.Message:
+        msg = self._rx.popleft()
+        if not self._rx and self._rx_flag:
             try:
-                msg, sender, _ = decode_frame(raw)
-            except ValueError:
-                self.rx_invalid += 1
-                continue
-            if msg.is_fd and not self.fd:
-                self.rx_fd_dropped += 1
-                continue
-            msg.timestamp = time.time()
-            msg.channel = self._channel
-            msg.is_rx = sender != self.sender_id
-            self.rx_frames += 1
-            return msg
-        return None
+                os.eventfd_read(self._rx_evt)
+            except BlockingIOError:
+                pass
+            self._rx_flag = False
+        return msg
 
     def _accept(self) -> list[int]:
         """Accept the waiting connections of new senders; returns their descriptors."""
@@ -373,7 +407,8 @@ class LocalBus(can.BusABC):
 
     def fileno(self) -> int:
         """A file descriptor that is readable when a frame (or a new member's connection)
-        waits: an epoll descriptor over this member's sockets (for ``select``/asyncio)."""
+        waits: an epoll descriptor over this member's sockets and the receive queue (frames
+        read in one burst, not yet taken; for ``select``/asyncio)."""
         return self._poll.fileno()
 
     @property
@@ -401,6 +436,8 @@ class LocalBus(can.BusABC):
         self._by_fd.clear()
         self._listener.close()
         self._poll.close()
+        os.close(self._rx_evt)
+        self._rx.clear()
         self.path.unlink(missing_ok=True)
         try:
             self._dir.rmdir()
