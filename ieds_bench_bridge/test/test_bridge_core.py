@@ -438,12 +438,11 @@ def test_dyn_command_goes_out_at_once_when_its_content_changes() -> None:
     due = dict(core.frames_due(1.002))
     assert due["DYN_Command"]["dyn_load_torque_nm"] == pytest.approx(340.0)
     assert core.counters["event_frames"] == 1
-    # the event took the cycle's frame: the backstop waits until 3.2 frames are earned again
-    # (1.4 left at 1.002 -> 1.020, schedule.py); the same value again is no change
+    # the cycle restarts at the event; the same value again is no change
     core.on_load_torque(40.0, 1.0025)
     assert "DYN_Command" not in dict(core.frames_due(1.003))
-    assert "DYN_Command" not in dict(core.frames_due(1.0195))
-    assert "DYN_Command" in dict(core.frames_due(1.0201))
+    assert "DYN_Command" not in dict(core.frames_due(1.0115))
+    assert "DYN_Command" in dict(core.frames_due(1.012))
     sent = []
     core.on_change = sent.append
     core.on_dyn_speed(30.0, 1.013)

@@ -2,8 +2,10 @@
 
 A command message (MC_Command, MC_HarmonicVoltage) goes out *on event*, when the controller's
 command arrives, so the command does not wait up to a cycle for its frame; an on-change message
-(DYN_Command) when its content changes. Every message also goes out *cyclic* (the backstop: the
-receivers' timeouts and alive-counter rules rely on it). One token bucket per message sets both:
+(DYN_Command) when its content changes, which restarts its cycle (the backstop one cycle later;
+the bench behind the dynamometer then sees the timing of a cyclic frame). Every message also
+goes out *cyclic* (the backstop: the receivers' timeouts and alive-counter rules rely on it).
+One token bucket per message sets both:
 
 - The message earns one frame per cycle time; every frame it sends spends one.
 - **An event** goes at once if a frame is earned (``tokens >= 1``). An event without one is
@@ -132,11 +134,19 @@ class TxSchedule:
         """An event for ``name`` at ``now_s``: True = send it now; False = the rate limit defers
         it to the message's next frame (a later event or the backstop).
 
-        ``force``: send now whatever the tokens say (an on-change message such as the
-        dynamometer's load during a ramp: every new value goes out when it changes, as the
-        emulated and offline plants apply it; the token is still spent)."""
+        ``force``: send now whatever the tokens say, and restart the message's cycle there
+        (the backstop one cycle later): an on-change message such as the dynamometer's load
+        during a ramp, every new value goes out when it changes, as the emulated and offline
+        plants apply it."""
         tokens = self._refill(name, now_s)
-        if force or tokens >= 1.0 - _EPS:
+        if force:
+            # an on-change frame restarts the message's cycle: the backstop one cycle later,
+            # as after a cyclic frame (the dynamometer's command has no command stream)
+            self._spend(name, now_s)
+            self._tokens[name] = self._backstop_at - 1.0
+            self.event_sent[name] += 1
+            return True
+        if tokens >= 1.0 - _EPS:
             self._spend(name, now_s)
             self.event_sent[name] += 1
             return True
