@@ -86,7 +86,7 @@ def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
     return out
 
 
-class ControllerNode(Node):
+class ControllerNode(rn.FastLogging, Node):
     """The controller node (module docstring)."""
 
     def __init__(self, stop: rn.StopFlag) -> None:

@@ -22,10 +22,12 @@
     publish_batches: true          # current_abc_batch from MC_PhaseCurrentFD (FD benches)
     publish_time_reference: true   # /ieds/bench/time_reference: hardware stamp per state set
     state_set: [""]                # "" = the received messages with the shortest cycle
-    switch_interval_s: 0.0         # sys.setswitchinterval (0 = Python's default 5 ms)
+    switch_interval_s: 0.001       # sys.setswitchinterval (0 = Python's default 5 ms): the
+                                   # DDS thread (commands) and the host loop share one GIL
     bus_thread: auto               # with emulator.enabled: shared (the emulator's thread also
-                                   # sends/takes the host's frames) | separate (BenchBus, as on
-                                   # hardware) | auto (shared on a virtual bus)
+                                   # sends/takes the host's frames) | separate (the host loop in
+                                   # a thread of its own, as on hardware) | auto (shared on a
+                                   # virtual bus)
     emulator:
       enabled: false               # bench emulator in this process (virtual bus only)
       scenario: ""                 # initial operating point, road load, duration from it

@@ -38,6 +38,7 @@ from rcl_interfaces.msg import (
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -591,7 +592,67 @@ def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
 UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = "unconfigured", "inactive", "active", "finalized"
 
 
-class ManagedNode(LifecycleNode):
+class FastLogger:
+    """A node's rcutils logger without rclpy's per-call caller lookup.
+
+    ``RcutilsLogger.log`` finds its caller with ``inspect.getframeinfo`` and ``realpath`` on
+    every call (it keys its throttle/once filters by call site): measured 10-40 ms per line on
+    the 2-core VM, on the thread that also takes the 1 kHz commands. This one hands the same
+    record (name, severity, message, function, file, line) to rcutils directly; it has no
+    filters (the nodes rate-limit their lines themselves: diagnostics.py).
+
+    Args:
+        logger: the node's ``RcutilsLogger`` (``Node.get_logger()``).
+    """
+
+    def __init__(self, logger: Any) -> None:
+        self._logger = logger
+        self.name: str = logger.name
+
+    def _log(self, severity: Any, message: str) -> bool:
+        if not self._logger.is_enabled_for(severity):
+            return False
+        f = sys._getframe(2)
+        _rclpy.rclpy_logging_rcutils_log(severity, self.name, str(message), f.f_code.co_name,
+                                         f.f_code.co_filename, f.f_lineno)
+        return True
+
+    def debug(self, message: str) -> bool:
+        return self._log(LoggingSeverity.DEBUG, message)
+
+    def info(self, message: str) -> bool:
+        return self._log(LoggingSeverity.INFO, message)
+
+    def warning(self, message: str) -> bool:
+        return self._log(LoggingSeverity.WARN, message)
+
+    warn = warning
+
+    def error(self, message: str) -> bool:
+        return self._log(LoggingSeverity.ERROR, message)
+
+    def fatal(self, message: str) -> bool:
+        return self._log(LoggingSeverity.FATAL, message)
+
+    def get_effective_level(self) -> Any:
+        return self._logger.get_effective_level()
+
+    def set_level(self, level: Any) -> Any:
+        return self._logger.set_level(level)
+
+
+class FastLogging:
+    """Mixin for the suite's nodes: ``get_logger()`` is a :class:`FastLogger`."""
+
+    _fast_logger: FastLogger | None = None
+
+    def get_logger(self) -> Any:
+        if self._fast_logger is None:
+            self._fast_logger = FastLogger(super().get_logger())  # type: ignore[misc]
+        return self._fast_logger
+
+
+class ManagedNode(FastLogging, LifecycleNode):
     """A lifecycle node (``lifecycle_msgs`` services ``~/get_state``, ``~/change_state``...)
     whose transitions report why they fail.
 

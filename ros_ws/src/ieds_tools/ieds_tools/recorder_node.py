@@ -87,7 +87,7 @@ def _batch_span_ns(data: bytes) -> int:
         return 0
 
 
-class RecorderNode(Node):
+class RecorderNode(rn.FastLogging, Node):
     """The recorder node (module docstring)."""
 
     def __init__(self, stop: rn.StopFlag) -> None:
