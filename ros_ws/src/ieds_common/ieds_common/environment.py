@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DOMAIN_ENV = "ROS_DOMAIN_ID"
@@ -61,6 +62,17 @@ def apply_cpu_affinity(cpus: str | None = None) -> set[int]:
               file=sys.stderr)
         return set()
     return want
+
+
+def rt_budget_us() -> tuple[int, int] | None:
+    """The kernel's budget of SCHED_FIFO threads: ``(sched_rt_runtime_us, sched_rt_period_us)``
+    (runtime -1: unlimited), or None where it cannot be read."""
+    try:
+        runtime = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return runtime, period
 
 
 def apply_rt_priority(priority: int | None = None) -> int:

@@ -118,3 +118,52 @@ def grade_run(summaries: Mapping[str, Mapping[str, Any]], mode: str,
                 if val > bound:
                     reasons.append(f"{node}: {label} = {val:.6g} > limit {limit} = {bound:g}")
     return RunVerdict(not reasons, tuple(reasons), checked)
+
+
+#: Summary keys holding the longest stall a node saw in a real-time run [ms].
+STALL_KEYS = ("command_age_ms_max", "emulator.tick_late_ms_max", "main_loop_gap_ms_max")
+
+
+def timing_hints(summaries: Mapping[str, Mapping[str, Any]], mode: str,
+                 rt_budget: tuple[int, int] | None) -> list[str]:
+    """What an invalid real-time run's longest stalls point to, for the user at the bench.
+
+    Args:
+        summaries: {node name: its ``IEDS_SUMMARY`` object}.
+        mode: the run's mode (nothing to say in lockstep).
+        rt_budget: the kernel's real-time budget ``(sched_rt_runtime_us,
+            sched_rt_period_us)`` (:func:`ieds_common.environment.rt_budget_us`), None if
+            unknown.
+
+    Returns:
+        One line per finding (empty: nothing recognised).
+    """
+    if mode != "realtime":
+        return []
+    stalls = {f"{node}.{key}": float(s[key]) for node, s in summaries.items() if s
+              for key in STALL_KEYS
+              if isinstance(s.get(key), (int, float)) and not isinstance(s.get(key), bool)
+              and math.isfinite(float(s[key]))}
+    if not stalls:
+        return []
+    worst_key = max(stalls, key=lambda k: stalls[k])
+    worst = stalls[worst_key]
+    out = []
+    if rt_budget is not None and 0 <= rt_budget[0] < rt_budget[1]:
+        gap_ms = (rt_budget[1] - rt_budget[0]) / 1e3
+        if 0.6 * gap_ms <= worst <= 1.6 * gap_ms:
+            out.append(
+                f"the longest stall ({worst_key} = {worst:.1f} ms) matches the kernel's "
+                f"real-time throttling: SCHED_FIFO threads together get {rt_budget[0]} us of "
+                f"every {rt_budget[1]} us per CPU and all stop for the remaining "
+                f"{gap_ms:.0f} ms when they reach it. Remedies: fewer real-time threads per "
+                f"core (a bench PC with more cores, the emulator on hardware), or on a "
+                f"dedicated machine 'sysctl kernel.sched_rt_runtime_us=-1' (a runaway "
+                f"real-time thread can then freeze the machine)")
+    if not out and 1.0 <= worst < 20.0:
+        out.append(
+            f"the longest stall ({worst_key} = {worst:.1f} ms) is of the size of this "
+            f"machine's timer wake-up jitter; check it with a cyclictest-like probe "
+            f"(a PREEMPT_RT kernel, isolated CPUs or a bench PC without virtualisation "
+            f"keep it below 0.1 ms)")
+    return out

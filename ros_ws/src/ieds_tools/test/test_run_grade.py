@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from ieds_tools.run_grade import EXIT_INVALID_RUN, RunLimits, grade_run
+from ieds_tools.run_grade import EXIT_INVALID_RUN, RunLimits, grade_run, timing_hints
 
 
 def test_realtime_misses_beyond_the_limit_make_the_run_invalid():
@@ -66,3 +66,23 @@ def test_verdict_goes_into_the_bag_metadata(tmp_path):
     assert "deadline misses" in custom["ieds.run.reasons"]
     warn = invalid_run_warnings({"A": str(bag)})
     assert len(warn) == 1 and "broke its limits" in warn[0] and "7.5" in warn[0]
+
+
+def test_timing_hints_name_throttling_and_jitter() -> None:
+    budget = (950_000, 1_000_000)             # the kernel's default: 50 ms stop per second
+    throttled = {"plant_node": {"command_age_ms_max": 47.1, "deadline_miss_pct": 0.9}}
+    (hint,) = timing_hints(throttled, "realtime", budget)
+    assert "plant_node.command_age_ms_max = 47.1 ms" in hint and "throttling" in hint
+    assert "950000 us of every 1000000 us" in hint and "50 ms" in hint
+    # the longest of the nodes' stalls counts (the emulator's tick here)
+    both = {"bridge_node": {"main_loop_gap_ms_max": 3.0},
+            "bench_emulator": {"emulator.tick_late_ms_max": 49.3}}
+    assert "bench_emulator.emulator.tick_late_ms_max" in timing_hints(both, "realtime",
+                                                                       budget)[0]
+    # unlimited budget: a 47 ms stall is no throttling (and too long to be timer jitter)
+    assert timing_hints(throttled, "realtime", (-1, 1_000_000)) == []
+    # a stall of a few ms: the machine's wake-up jitter
+    (jitter,) = timing_hints({"plant_node": {"command_age_ms_max": 12.2}}, "realtime", budget)
+    assert "12.2 ms" in jitter and "jitter" in jitter
+    assert timing_hints(throttled, "lockstep", budget) == []
+    assert timing_hints({"plant_node": {"command_age_ms_max": 0.4}}, "realtime", budget) == []

@@ -152,6 +152,13 @@ def main(args: argparse.Namespace) -> int:
         checked = ", ".join(f"{k} {v:.4g}" for k, v in res.verdict.checked.items())
         print(f"[launch] run {'valid' if res.verdict.valid else 'INVALID'} "
               f"(limits: {checked or 'nothing to check'})", file=sys.stderr)
+    if res.verdict is not None and not res.verdict.valid:
+        from ieds_common.environment import rt_budget_us
+        from ieds_tools.run_grade import timing_hints
+
+        for hint in timing_hints({n: r.summary or {} for n, r in res.nodes.items()},
+                                 opts.mode, rt_budget_us()):
+            print(f"[launch] hint: {hint}", file=sys.stderr)
     status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
     print(f"[launch] {status}: {res.message} ({res.wall_s:.1f} s wall)", file=sys.stderr)
     return res.returncode
