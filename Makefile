@@ -46,12 +46,15 @@ bench: setup
 sweep: setup
 	$(IEDS) sweep --out bags/sweep/paper_question --resume
 
-# 10 minutes of real-time sim-can with PD-HCI and the recorder (not in CI): the launcher prints
-# lost messages, skipped ticks, watchdog trips, deadline misses and the run's verdict (exit 5 if
-# it broke its limits; the bag says ieds.run.valid).
+# 10 minutes of real-time sim-can with PD-HCI and the recorder (not in CI): the emulated bench as
+# its own process (sim-can-2p; the one-process bench cannot hold 1 kHz), the bridge going on after
+# a watchdog trip and re-arming, so the whole 10 minutes are measured. The launcher prints lost
+# messages, skipped ticks, watchdog trips, deadline misses and the run's verdict (exit 5 if it
+# broke its limits; the bag says ieds.run.valid).
 soak: setup
-	$(IEDS) launch sim-can --mode realtime --scenario steady_3000rpm_40Nm --controller pd-hci \
-		--duration 600 --record soak --overwrite
+	$(IEDS) launch sim-can-2p --mode realtime --scenario steady_3000rpm_40Nm --controller pd-hci \
+		--duration 600 --record soak --overwrite \
+		--set bridge_node:end_on_trip=false --set bridge_node:auto_arm=always
 
 lint: setup
 	$(VENV)/bin/ruff check .
