@@ -177,11 +177,12 @@ def test_shared_host_event_and_cyclic_frames_share_one_counter_sequence() -> Non
         assert host.send_command_frames() == 2         # on this thread, now
         d = wire.next(time.monotonic() + 0.5)
         assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
-        # the event restarted the cycle: the emulator's next tick sends no MC_Command
+        # the event took the cycle's frame: the emulator's next tick sends no MC_Command
         host.before_tick(time.monotonic())
         assert wire.next(time.monotonic() + 0.05) is None, "a cyclic frame right after the event"
-        # the backstop (1.5 cycles after the event) continues the same counter sequence
-        time.sleep(1.5 * SHARED_CYCLE_S)
+        # the backstop continues the same counter sequence: it comes once 3.2 frames are
+        # earned, at most 2 cycles after the event (which left at least 1.2; schedule.py)
+        time.sleep(2.05 * SHARED_CYCLE_S)
         host.before_tick(time.monotonic())
         d = wire.next(time.monotonic() + 0.5)
         assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)

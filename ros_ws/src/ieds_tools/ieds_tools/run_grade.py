@@ -151,9 +151,11 @@ def timing_hints(summaries: Mapping[str, Mapping[str, Any]], mode: str,
     out = []
     if rt_budget is not None and 0 <= rt_budget[0] < rt_budget[1]:
         gap_ms = (rt_budget[1] - rt_budget[0]) / 1e3
-        if 0.6 * gap_ms <= worst <= 1.6 * gap_ms:
+        near = {k: v for k, v in stalls.items() if 0.6 * gap_ms <= v <= 1.6 * gap_ms}
+        if near:
+            key = max(near, key=lambda k: near[k])
             out.append(
-                f"the longest stall ({worst_key} = {worst:.1f} ms) matches the kernel's "
+                f"a stall of {near[key]:.1f} ms ({key}) matches the kernel's "
                 f"real-time throttling: SCHED_FIFO threads together get {rt_budget[0]} us of "
                 f"every {rt_budget[1]} us per CPU and all stop for the remaining "
                 f"{gap_ms:.0f} ms when they reach it. Remedies: fewer real-time threads per "

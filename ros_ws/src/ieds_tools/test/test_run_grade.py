@@ -72,13 +72,16 @@ def test_timing_hints_name_throttling_and_jitter() -> None:
     budget = (950_000, 1_000_000)             # the kernel's default: 50 ms stop per second
     throttled = {"plant_node": {"command_age_ms_max": 47.1, "deadline_miss_pct": 0.9}}
     (hint,) = timing_hints(throttled, "realtime", budget)
-    assert "plant_node.command_age_ms_max = 47.1 ms" in hint and "throttling" in hint
+    assert "47.1 ms (plant_node.command_age_ms_max)" in hint and "throttling" in hint
     assert "950000 us of every 1000000 us" in hint and "50 ms" in hint
     # the longest of the nodes' stalls counts (the emulator's tick here)
     both = {"bridge_node": {"main_loop_gap_ms_max": 3.0},
             "bench_emulator": {"emulator.tick_late_ms_max": 49.3}}
     assert "bench_emulator.emulator.tick_late_ms_max" in timing_hints(both, "realtime",
                                                                        budget)[0]
+    # a longer stall elsewhere (a node's loop held up for 0.5 s) does not hide the 50 ms ones
+    both["bridge_node"]["main_loop_gap_ms_max"] = 500.0
+    assert "49.3 ms (bench_emulator" in timing_hints(both, "realtime", budget)[0]
     # unlimited budget: a 47 ms stall is no throttling (and too long to be timer jitter)
     assert timing_hints(throttled, "realtime", (-1, 1_000_000)) == []
     # a stall of a few ms: the machine's wake-up jitter
