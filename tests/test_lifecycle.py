@@ -56,7 +56,7 @@ def _launch(domain: int, log_dir: Path, *args: str) -> subprocess.Popen[str]:
         stderr=subprocess.STDOUT, text=True)
 
 
-def _stop(proc: subprocess.Popen[str]) -> None:
+def _stop(proc: subprocess.Popen) -> None:
     """A failed test stops its launcher the polite way (it stops its nodes), then kills."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -271,11 +271,7 @@ def test_plant_node_cleanup_before_the_run_then_configure_again_runs(tmp_path) -
         assert proc.wait(timeout=60) in (0, 5)            # 5: graded invalid (no controller)
     finally:
         _stop(proc)
-        ctrl.send_signal(signal.SIGINT)
-        try:
-            ctrl.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            ctrl.kill()
+        _stop(ctrl)
         log.close()
     st = _summary(tmp_path / "plant.log")
     assert st["steps"] == 3000 and st["lifecycle"] == "active", st

@@ -114,10 +114,9 @@ from ieds_common.paramfile import parse_pairs as _parse_pairs
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 AUTO_ARM = ("off", "once", "always")
-#: Core counters whose change is a safety transition (logged and reported at once).
 #: While a message flaps between stale and fresh, at most one log line per message this often [s].
 STALENESS_LOG_INTERVAL_S = 2.0
-
+#: Core counters whose change is a safety transition (logged and reported at once).
 _TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops",
                         "bus_off", "bus_recovered")
 _TRIP_COUNTERS = ("watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops", "bus_off")

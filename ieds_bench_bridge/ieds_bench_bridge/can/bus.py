@@ -213,6 +213,26 @@ class FrameListener(can.Listener):
             self.core.on_bus_error(BusErrorKind.RX_ERROR, self.clock(), str(exc))
 
 
+def check_bus_state(bus: can.BusABC, core: BridgeCore, codec: BenchCodec,
+                    last_state: can.BusState, now_s: float) -> can.BusState:
+    """The interface's bus state into the core: bus-off -> FAULT, error passive -> WARN, and
+    ACTIVE again after ERROR -> the recovery (the codec forgets its counters). Returns the
+    state read (ACTIVE for interfaces without state support)."""
+    try:
+        state = bus.state
+    except Exception:  # interfaces without state support
+        state = can.BusState.ACTIVE
+    if state is can.BusState.ERROR:
+        core.on_bus_error(BusErrorKind.BUS_OFF, now_s, "interface: bus state ERROR")
+    elif state is can.BusState.PASSIVE:
+        core.on_bus_error(BusErrorKind.ERROR_PASSIVE, now_s, "error passive")
+    elif last_state is can.BusState.ERROR:
+        # the interface reports the bus active again: that is the recovery
+        codec.reset()
+        core.on_bus_recovered(now_s)
+    return state
+
+
 class CanLog(can.Listener):
     """Thread-safe CAN log: ``.asc`` (ASCWriter) or ``.blf`` (BLFWriter) via ``can.Logger``.
 
@@ -637,19 +657,8 @@ class BenchBus:
     def poll(self) -> None:
         """Supervise (call at a few Hz): bus state, dead send tasks, recovery after bus-off."""
         now_s = self.clock()
-        try:
-            state = self.bus.state
-        except Exception:  # interfaces without state support
-            state = can.BusState.ACTIVE
-        if state is can.BusState.ERROR:
-            self.core.on_bus_error(BusErrorKind.BUS_OFF, now_s, "interface: bus state ERROR")
-        elif state is can.BusState.PASSIVE:
-            self.core.on_bus_error(BusErrorKind.ERROR_PASSIVE, now_s, "error passive")
-        elif self._last_state is can.BusState.ERROR:
-            # the interface reports the bus active again: that is the recovery
-            self.codec.reset()
-            self.core.on_bus_recovered(now_s)
-        self._last_state = state
+        self._last_state = check_bus_state(self.bus, self.core, self.codec, self._last_state,
+                                           now_s)
         sender = self.sender
         dead = sender.dead_tasks() if sender is not None else []
         if dead:
@@ -893,19 +902,8 @@ class HostLoop:
         now_s = self.clock()
         if self.bus is None:
             return
-        try:
-            state = self.bus.state
-        except Exception:  # interfaces without state support
-            state = can.BusState.ACTIVE
-        if state is can.BusState.ERROR:
-            self.core.on_bus_error(BusErrorKind.BUS_OFF, now_s, "interface: bus state ERROR")
-        elif state is can.BusState.PASSIVE:
-            self.core.on_bus_error(BusErrorKind.ERROR_PASSIVE, now_s, "error passive")
-        elif self._last_state is can.BusState.ERROR:
-            # the interface reports the bus active again: that is the recovery
-            self.codec.reset()
-            self.core.on_bus_recovered(now_s)
-        self._last_state = state
+        self._last_state = check_bus_state(self.bus, self.core, self.codec, self._last_state,
+                                           now_s)
         if self.mode == "loop" and not self._stop.is_set() and (
                 self._thread is None or not self._thread.is_alive()):
             self.core.on_bus_error(BusErrorKind.TX_FAILED, now_s, "host loop thread stopped")
