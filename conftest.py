@@ -15,30 +15,36 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # timers wake a sleeping thread on time (an idle Linux host: p99 well below 0.5 ms); a VM whose
 # own wake-up jitter exceeds the limit cannot hold them whatever the code does. The jitter is
 # measured once per session (6 s of 2 ms periodic sleeps of a thread, as the bench emulator's
-# loop: 2 s once passed on a quiet moment of this VM and let the tests run, and fail) and the
-# skip reason gives the number.
+# loop: 2 s once passed on a quiet moment of this VM and let the tests run, and fail), and again
+# for 1 s right before each such test (the VM's host got noisy minutes after a good first probe,
+# and a later real-time test failed in a fresh-clone CI run); the skip reason gives the number.
 REALTIME_JITTER_LIMIT_MS = 0.5
 _JITTER: list[float] = []
+
+
+def _jitter_p99_ms(n: int, period_s: float) -> float:
+    """99th percentile of the wake-up lateness of ``n`` periodic sleeps of ``period_s`` [ms]."""
+    import threading
+    import time
+
+    late: list[float] = []
+    ev = threading.Event()
+    nxt = time.monotonic()
+    while len(late) < n:
+        now = time.monotonic()
+        if now >= nxt:
+            late.append(now - nxt)
+            nxt += period_s
+            continue
+        ev.wait(max(0.0, nxt - time.monotonic()))
+    late.sort()
+    return 1e3 * late[int(0.99 * (len(late) - 1))]
 
 
 def timer_jitter_p99_ms(n: int = 3000, period_s: float = 0.002) -> float:
     """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
     if not _JITTER:
-        import threading
-        import time
-
-        late: list[float] = []
-        ev = threading.Event()
-        nxt = time.monotonic()
-        while len(late) < n:
-            now = time.monotonic()
-            if now >= nxt:
-                late.append(now - nxt)
-                nxt += period_s
-                continue
-            ev.wait(max(0.0, nxt - time.monotonic()))
-        late.sort()
-        _JITTER.append(1e3 * late[int(0.99 * (len(late) - 1))])
+        _JITTER.append(_jitter_p99_ms(n, period_s))
     return _JITTER[0]
 
 
@@ -48,6 +54,8 @@ def pytest_runtest_setup(item):  # noqa: ANN001, ANN201 - pytest hook
     import pytest
 
     p99 = timer_jitter_p99_ms()
+    if p99 <= REALTIME_JITTER_LIMIT_MS:
+        p99 = max(p99, _jitter_p99_ms(500, 0.002))      # the machine now, not at the start
     if p99 > REALTIME_JITTER_LIMIT_MS:
         pytest.skip(f"this machine's timer wake-up jitter p99 {p99:.2f} ms exceeds "
                     f"{REALTIME_JITTER_LIMIT_MS} ms: its wall-clock assertions cannot hold here "

@@ -28,6 +28,16 @@ from ieds_tools.errors import LifecycleError
 #: Transition labels of the lifecycle_msgs state machine accepted by :meth:`change_state`.
 TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
 
+#: The state each transition ends in when it succeeds.
+TARGET_STATE = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
+                "cleanup": "unconfigured", "shutdown": "finalized"}
+
+#: A query (get_state, get_available_transitions) unanswered this long is sent again [s].
+#: Fast DDS drops a response when the server has not yet matched the client's response reader
+#: (``failed to send response (timeout): client will not receive response``, rmw_fastrtps
+#: waits 100 ms for it): on a loaded machine that happens to the first request of a client.
+RESEND_S = 1.0
+
 
 class LifecycleClient:
     """Calls the lifecycle services of managed nodes.
@@ -67,19 +77,25 @@ class LifecycleClient:
             cli = self._clients[service] = self.node.create_client(srv_type, service)
         return cli
 
-    def _call(self, srv_type: type, service: str, request: Any, timeout_s: float) -> Any:
+    def _call(self, srv_type: type, service: str, request: Any, timeout_s: float,
+              resend: bool = True) -> Any:
+        """Call ``service``; ``resend``: send the (idempotent) request again every
+        :data:`RESEND_S` while unanswered, within ``timeout_s``."""
         cli = self._client(srv_type, service)
         end = time.monotonic() + timeout_s
         if not cli.wait_for_service(timeout_sec=timeout_s):
             raise LifecycleError(f"service {service} not available within {timeout_s:.1f} s "
                                  f"(node not running, or another ROS_DOMAIN_ID?)")
-        fut = cli.call_async(request)
-        self.executor.spin_until_future_complete(fut, timeout_sec=max(0.0, end -
-                                                                      time.monotonic()))
-        if not fut.done():
+        while True:
+            fut = cli.call_async(request)
+            left = end - time.monotonic()
+            self.executor.spin_until_future_complete(
+                fut, timeout_sec=max(0.0, min(left, RESEND_S) if resend else left))
+            if fut.done():
+                return fut.result()
             cli.remove_pending_request(fut)
-            raise LifecycleError(f"service {service}: no answer within {timeout_s:.1f} s")
-        return fut.result()
+            if not resend or time.monotonic() >= end:
+                raise LifecycleError(f"service {service}: no answer within {timeout_s:.1f} s")
 
     # -- the services --
     def wait_for(self, node: str, timeout_s: float = 10.0) -> None:
@@ -118,7 +134,13 @@ class LifecycleClient:
                                  f"(possible: {', '.join(possible) or 'none'})")
         req = ChangeState.Request()
         req.transition.label = transition
-        r = self._call(ChangeState, f"/{node}/change_state", req, timeout_s)
+        try:       # not idempotent: sent once; a lost answer is judged by the state reached
+            r = self._call(ChangeState, f"/{node}/change_state", req, timeout_s, resend=False)
+        except LifecycleError:
+            after = self.get_state(node)
+            if after == TARGET_STATE[transition]:
+                return after                  # it happened; only the answer was lost
+            raise
         after = self.get_state(node)
         if not r.success:
             raise LifecycleError(f"{node}: {transition} failed, the node stays {after} (the "
