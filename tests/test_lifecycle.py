@@ -176,7 +176,7 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_
     dom = _domain()
     blf = tmp_path / "bridge.blf"
     proc = _launch(dom, tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
-                   "--controller", "pd-hci", "--mode", "realtime", "--duration", "6",
+                   "--controller", "pd-hci", "--mode", "realtime", "--duration", "10",
                    "--set", f"bridge_node:can_log_path={blf}",
                    "--set", "bridge_node:end_on_trip=false")
     try:
@@ -186,7 +186,12 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_
             assert services.get("/bridge_node/get_state") == ["lifecycle_msgs/srv/GetState"]
             assert _wait_state(lc, "bridge_node", "active", 120.0) == "active"
             diag = _collect_diagnostics(lc)
-            _spin_count(lc, [], 1.5)                   # armed, torque flowing
+            end = time.monotonic() + 60.0               # armed, torque flowing (the first
+            while time.monotonic() < end and not any(  # commands may come late here)
+                    m == "armed: commands fresh"
+                    for _, m, _, _ in diag.get("ieds/bridge_node/watchdog", [])):
+                _spin_count(lc, [], 0.2)
+            _spin_count(lc, [], 0.5)
             assert lc.change_state("bridge_node", "deactivate") == "inactive"
             t_off = time.time()                        # deactivated by now
             assert "activate" in lc.available_transitions("bridge_node")
