@@ -1099,14 +1099,14 @@ class BridgeNode(rn.ManagedNode):
 
     def _start_threads(self) -> None:
         """Start receiving and the cyclic frames (and the emulator's own clock)."""
-        if isinstance(self.bench, BenchBus) or (isinstance(self.bench, HostLoop)
-                                                and self.bench is not self._emulator_host()):
+        shared = self._shared_host()
+        if self.bench is not None and not shared:
             self.bench.start()
         if self.emulator is not None and not self.lockstep:
             self.emulator.start()        # lockstep: run() ticks it
         self._threads_started = True
-        mode = (self.bench.sender.mode if isinstance(self.bench, BenchBus)
-                else "shared with the emulator" if self.bench is self._emulator_host()
+        mode = ("shared with the emulator" if shared
+                else self.bench.sender.mode if isinstance(self.bench, BenchBus)
                 else "one loop thread")
         log_path = self._log_path
         self.get_logger().info(
@@ -1119,9 +1119,10 @@ class BridgeNode(rn.ManagedNode):
                if self.lockstep else "")
             + (f", CAN log {log_path}" if log_path else ""))
 
-    def _emulator_host(self) -> Any:
-        """The host side the emulator's thread drives (one-process bench), else None."""
-        return getattr(self.emulator, "host", None) if self.emulator is not None else None
+    def _shared_host(self) -> bool:
+        """The host side is driven by the emulator's thread (one-process bench)."""
+        return (self.bench is not None and self.emulator is not None
+                and self.bench is self.emulator.host)
 
     def _close(self) -> None:
         """Stop the emulator, sending, receiving and logging, close the bus (idempotent; the
@@ -1130,7 +1131,7 @@ class BridgeNode(rn.ManagedNode):
             return
         self._closed = True
         self._threads_started = False
-        if self.bench is not None and self.bench is self._emulator_host():
+        if self._shared_host():
             self.emulator.stop()             # its thread drives the host side
         if self.bench is not None:
             self.bench.stop()

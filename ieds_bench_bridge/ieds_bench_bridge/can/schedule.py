@@ -78,8 +78,7 @@ class TxSchedule:
         # its phase (what it earned while late is not capped away)
         self._backstop_at = self.burst_frames + BACKSTOP_MARGIN_FRAMES
         self._capacity = self._backstop_at + 1.0
-        self._tokens: dict[str, float] = dict.fromkeys(self.cycle_times_s,
-                                                       self.burst_frames + BACKSTOP_MARGIN_FRAMES)
+        self._tokens: dict[str, float] = dict.fromkeys(self.cycle_times_s, self._backstop_at)
         self._tokens_at_s: dict[str, float] = {}
         self._last_sent_s: dict[str, float] = {}
         #: frames sent on event (at once) and events deferred by the rate limit, per message
