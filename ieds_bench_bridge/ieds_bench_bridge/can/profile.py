@@ -37,7 +37,7 @@ FORBIDDEN_INTERFACES = {
     "vcan/can0",
 }
 CAN_LOG_FORMATS = ("asc", "blf", "none")
-PERIODIC_MODES = ("auto", "loop", "bus", "thread")
+PERIODIC_MODES = ("auto", "native", "loop", "bus", "thread")
 # Keys of can.Bus that have their own profile key.
 _RESERVED_BUS_OPTIONS = {"interface", "bustype", "channel", "bitrate", "fd", "data_bitrate"}
 DEFAULT_REQUIRED_FEEDBACK = ("MC_Feedback1", "MC_Status", "DYN_Feedback")
@@ -137,10 +137,13 @@ class BenchProfile:
         pole_pairs: motor pole pairs (electrical speed = pole_pairs * mechanical speed).
         max_counter_delta: largest accepted alive-counter step (lost frames tolerated + 1).
         can_log: CAN log format beside the bag (``asc``, ``blf`` or ``none``).
-        periodic: how the host frames go out. ``auto``/``loop``: one loop thread sends the due
-            frames and receives (:class:`~ieds_bench_bridge.can.bus.HostLoop`); ``bus``: the
-            bus's ``send_periodic`` beside a Notifier; ``thread``: a send thread of its own
-            beside a Notifier (both :class:`~ieds_bench_bridge.can.bus.BenchBus`).
+        periodic: which path sends and receives the frames. ``native``: the compiled engine's
+            thread (:mod:`~ieds_bench_bridge.can.native`); ``auto``: ``native`` where the
+            engine is built and reaches the interface (socketcan, ieds_local, the one-process
+            emulated bench), else ``loop``; ``loop``: one Python thread sends the due frames
+            and receives (:class:`~ieds_bench_bridge.can.bus.HostLoop`); ``bus``: the bus's
+            ``send_periodic`` beside a Notifier; ``thread``: a send thread of its own beside a
+            Notifier (both :class:`~ieds_bench_bridge.can.bus.BenchBus`).
         bus_options: extra keyword arguments for ``can.Bus`` (e.g. FD bit timing of pcan).
         source: file the profile came from (None if built in code).
         bus_load: the bus load of ``cycle_times_s`` (computed).

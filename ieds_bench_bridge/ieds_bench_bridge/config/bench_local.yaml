@@ -51,5 +51,5 @@ drivetrain:
   gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
   pole_pairs: 4
 can_log: blf                # asc | blf | none, written beside the bag
-periodic: loop              # one thread sends and receives (bus/thread: BenchBus)
+periodic: auto              # the compiled engine (docs/can.md); loop: the Python host loop
 bus_options: {}             # extra can.Bus keyword arguments

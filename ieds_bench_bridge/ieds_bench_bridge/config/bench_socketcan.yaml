@@ -48,5 +48,5 @@ drivetrain:
   gear_ratio: 8.5
   pole_pairs: 4
 can_log: blf
-periodic: loop              # one thread on the socket: sends the due frames, receives
+periodic: auto              # the compiled engine on the socket (docs/can.md); loop: Python
 bus_options: {}

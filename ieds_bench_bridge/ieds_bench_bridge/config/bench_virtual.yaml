@@ -43,5 +43,5 @@ drivetrain:
   gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
   pole_pairs: 4
 can_log: blf                # asc | blf | none, written beside the bag
-periodic: loop              # auto/loop: one thread sends and receives; bus/thread: BenchBus
+periodic: auto              # python-can virtual: the Python host loop (auto); bus/thread: BenchBus
 bus_options: {}             # extra can.Bus keyword arguments
