@@ -10,6 +10,10 @@ numeric field:
 - the bag tools encode and decode blocks of thousands of messages at once
   (:meth:`FixedLayout.encode`, :meth:`FixedLayout.matches_rows`, :meth:`FixedLayout.decode`).
 
+The contract v2 layouts: :func:`state_layout` / :func:`state_buffer` (``/ieds/state``),
+:func:`command_layout` (``/ieds/command``) and :func:`batch_layout` with the
+:class:`BatchAccumulator` that gathers N periods of full-rate samples into one batch message.
+
 Alignment padding and the encapsulation options are never compared: rclpy leaves them
 uninitialised. ROS-free (numpy only); equality with the rosbags serializer is tested.
 """
@@ -23,7 +27,20 @@ from typing import Any
 
 import numpy as np
 
-from ieds_common.contract import CLOCK_TYPE, JOINT_STATE, VECTOR3_STAMPED, WRENCH_STAMPED
+from ieds_common.contract import (
+    CLOCK_TYPE,
+    COMMAND_NAMES,
+    JOINT_NAMES,
+    JOINT_STATE,
+    STATE_HARMONIC,
+    STATE_I_ABC,
+    STATE_I_DQ,
+    STATE_INDEX,
+    STATE_JOINTS,
+    STATE_NAMES,
+    VECTOR3_STAMPED,
+    WRENCH_STAMPED,
+)
 from ieds_common.errors import ContractError
 
 NS = 1_000_000_000
@@ -276,3 +293,152 @@ def parse_batch_dt_ns(frame_id: str) -> int:
     if not m or int(m.group(1)) <= 0:
         raise ContractError(f"batch frame_id {frame_id!r} is not 'dt_ns=<sample period in ns>'")
     return int(m.group(1))
+
+
+def batch_layout(names: Sequence[str], n_samples: int, dt_ns: int) -> FixedLayout:
+    """A batch message (docs/interfaces.md *batches*): JointState with ``names`` (three
+    channels: position, velocity, effort) of ``n_samples`` samples each, frame_id
+    ``dt_ns=<dt_ns>``."""
+    return joint_state_layout(tuple(names), n_samples, n_samples, n_samples,
+                              batch_frame_id(dt_ns))
+
+
+# --- contract v2: one state and one command per period -----------------------------------------
+
+@lru_cache(maxsize=1)
+def state_layout() -> FixedLayout:
+    """``/ieds/state``: JointState with :data:`~ieds_common.contract.STATE_NAMES`, 18 values
+    in each array (velocity and effort NaN for the electrical channels), empty frame_id."""
+    n = len(STATE_NAMES)
+    return joint_state_layout(STATE_NAMES, n, n, n)
+
+
+def state_buffer() -> CdrBuffer:
+    """A writable ``/ieds/state`` whose electrical channels' velocity and effort are NaN (the
+    contract); the writer fills the stamp, ``position`` and the joints' velocity/effort."""
+    buf = state_layout().buffer()
+    nj = len(JOINT_NAMES)
+    buf["velocity"][nj:] = np.nan
+    buf["effort"][nj:] = np.nan
+    return buf
+
+
+def fill_state(buf: CdrBuffer, stamp_ns: int, position: Any, velocity: Any, effort: Any,
+               i_dq: Sequence[float], theta_e: float, i_abc: Sequence[float],
+               harmonic: Any, omega_e: float) -> bytes:
+    """Write one period's state into ``buf`` (from :func:`state_buffer`) and return its bytes.
+
+    Args:
+        buf: the state buffer (reused every period).
+        stamp_ns: the period's stamp [ns].
+        position, velocity, effort: the seven joints [rad, rad/s, N*m], shape (7,).
+        i_dq: (i_d, i_q) [A].
+        theta_e: electrical angle [rad].
+        i_abc: (i_a, i_b, i_c) [A] at the stamp.
+        harmonic: the filtered harmonic-frame currents (i_d5, i_q5, i_d7, i_q7) [A], (4,).
+        omega_e: electrical speed [rad/s].
+    """
+    buf.set_stamp(stamp_ns)
+    pos = buf.views["position"]
+    pos[STATE_JOINTS] = position
+    buf.views["velocity"][STATE_JOINTS] = velocity
+    buf.views["effort"][STATE_JOINTS] = effort
+    pos[STATE_I_DQ] = i_dq
+    pos[_THETA_E] = theta_e
+    pos[STATE_I_ABC] = i_abc
+    pos[STATE_HARMONIC] = harmonic
+    pos[_OMEGA_E] = omega_e
+    return bytes(buf.buf)
+
+
+_THETA_E, _OMEGA_E = STATE_INDEX["theta_e"], STATE_INDEX["omega_e"]
+
+
+@lru_cache(maxsize=1)
+def command_layout() -> FixedLayout:
+    """``/ieds/command``: JointState with :data:`~ieds_common.contract.COMMAND_NAMES`, the
+    values in ``position``, velocity and effort empty, empty frame_id."""
+    return joint_state_layout(COMMAND_NAMES, len(COMMAND_NAMES), 0, 0)
+
+
+class BatchAccumulator:
+    """Gathers the full-rate samples of N periods into one batch message (v2: a batch every
+    N periods, docs/interfaces.md *batches*); ROS-free, used by the plant and the bridge.
+
+    :meth:`add` appends one period's samples of the three channels; a full batch, or the
+    samples gathered so far when the new ones do not follow on (a missing period: a batch's
+    samples are always contiguous, ``t[k] = stamp + k * dt``), comes back as message bytes.
+    :meth:`flush` returns what is left at the end of a run (a shorter batch).
+
+    Args:
+        names: the three channel names (e.g. ``i_a, i_b, i_c``).
+        samples_per_period: samples each :meth:`add` brings (> 0).
+        periods: periods per message, N (> 0).
+        dt_ns: sample period [ns] (> 0).
+
+    Raises:
+        ContractError: a count below 1.
+    """
+
+    __slots__ = ("names", "dt_ns", "capacity", "buf", "_pos", "_vel", "_eff", "n",
+                 "first_ns")
+
+    def __init__(self, names: Sequence[str], samples_per_period: int, periods: int,
+                 dt_ns: int) -> None:
+        if int(samples_per_period) < 1 or int(periods) < 1 or int(dt_ns) < 1:
+            raise ContractError(f"batch of {periods} periods x {samples_per_period} samples, "
+                                f"dt {dt_ns} ns: each must be >= 1")
+        self.names = tuple(names)
+        self.dt_ns = int(dt_ns)
+        self.capacity = int(samples_per_period) * int(periods)
+        self.buf = batch_layout(self.names, self.capacity, self.dt_ns).buffer()
+        self._pos = self.buf.views["position"]
+        self._vel = self.buf.views["velocity"]
+        self._eff = self.buf.views["effort"]
+        self.n = 0
+        self.first_ns = 0
+
+    def add(self, first_ns: int, a: Any, b: Any, c: Any) -> tuple[bytes, ...]:
+        """Append one period: the stamp of its first sample [ns] and the three channels'
+        samples (equal lengths). Returns the finished messages (usually none, one when the
+        batch is full, a short one first if ``first_ns`` does not follow on).
+
+        Raises:
+            ContractError: more samples than fit into one batch.
+        """
+        out: tuple[bytes, ...] = ()
+        k = len(a)
+        n = self.n
+        if n and first_ns != self.first_ns + n * self.dt_ns:
+            out = (self._partial(),)
+            n = 0
+        if n + k > self.capacity:
+            raise ContractError(f"{k} samples do not fit a batch of {self.capacity} "
+                                f"({n} already in it)")
+        if n == 0:
+            self.first_ns = int(first_ns)
+        self._pos[n:n + k] = a
+        self._vel[n:n + k] = b
+        self._eff[n:n + k] = c
+        n += k
+        if n == self.capacity:
+            self.buf.set_stamp(self.first_ns)
+            self.n = 0
+            return (*out, bytes(self.buf.buf))
+        self.n = n
+        return out
+
+    def flush(self) -> bytes | None:
+        """The samples gathered but not yet sent, as a shorter batch (None: nothing left)."""
+        if not self.n:
+            return None
+        return self._partial()
+
+    def _partial(self) -> bytes:
+        n, self.n = self.n, 0
+        m = batch_layout(self.names, n, self.dt_ns).buffer()
+        m.set_stamp(self.first_ns)
+        m["position"][:] = self._pos[:n]
+        m["velocity"][:] = self._vel[:n]
+        m["effort"][:] = self._eff[:n]
+        return m.tobytes()

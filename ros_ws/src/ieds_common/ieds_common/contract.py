@@ -1,62 +1,93 @@
-"""The ROS interface contract v1 (docs/interfaces.md) in one place, ROS-free.
+"""The ROS interface contract (docs/interfaces.md) in one place, ROS-free: v2, which the nodes
+speak, and v1, the format of older bags, which the bag tools still read.
 
-- topic, joint and channel names, and each topic's ROS type (:data:`CONTRACT_TYPES`);
+- topic, joint and channel names, and each topic's ROS type (:data:`CONTRACT_TYPES`,
+  :data:`CONTRACT_TYPES_V1`);
+- v2's per-period messages: one state (:data:`STATE`, names :data:`STATE_NAMES`, index
+  :data:`STATE_INDEX`) and one command (:data:`COMMAND`, :data:`COMMAND_NAMES`,
+  :data:`COMMAND_INDEX`); their fixed CDR layouts are :mod:`ieds_common.cdr`;
 - the QoS table: :class:`QosSpec` (a plain record), the named profiles (:data:`COMMAND_QOS`,
-  :data:`CLOCK_QOS`, :data:`DIAGNOSTICS_QOS`, :data:`STATE_QOS`) and the per-topic table
-  :data:`CONTRACT_TOPICS`; adapters turn a spec into a rosbags ``Qos``
-  (:meth:`QosSpec.to_rosbags`) or an rclpy ``QoSProfile`` (:func:`ieds_common.node.to_rclpy`);
+  :data:`PERIOD_COMMAND_QOS`, :data:`CLOCK_QOS`, :data:`DIAGNOSTICS_QOS`, :data:`STATE_QOS`)
+  and the per-topic tables :data:`CONTRACT_TOPICS` (v2) and :data:`CONTRACT_TOPICS_V1`;
+  adapters turn a spec into a rosbags ``Qos`` (:meth:`QosSpec.to_rosbags`) or an rclpy
+  ``QoSProfile`` (:func:`ieds_common.node.to_rclpy`);
+- :func:`bag_contract_version`: which contract a bag was recorded in (``ieds.contract`` in its
+  metadata's custom_data; none: v1);
 - :func:`qos_from_offers`: one profile to publish with from the profiles a bag recorded.
 
 The plant core, the nodes and the bag tools all take their names from here.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from ieds_common.errors import ContractError
 
+#: The contract the nodes speak; bags carry it as ``ieds.contract`` in custom_data.
+CONTRACT_VERSION = 2
+#: metadata.yaml custom_data key of the contract version (absent in v1 bags).
+CONTRACT_KEY = "ieds.contract"
+
+# --- topic names ----------------------------------------------------------------------------
+
 CLOCK = "/clock"
-JOINT_STATES = "/ieds/drivetrain/joint_states"
-CURRENT_DQ = "/ieds/motor/current_dq"
-CURRENT_ABC = "/ieds/motor/current_abc"
-HARMONIC_CURRENT = "/ieds/motor/harmonic_current"
+#: v2: the state of one loop period (joints and the motor's electrical channels).
+STATE = "/ieds/state"
+#: v2: the controller's answer to one state (torque, harmonic voltages, references).
+COMMAND = "/ieds/command"
 CURRENT_ABC_BATCH = "/ieds/motor/current_abc_batch"
 TORQUE_BATCH = "/ieds/drivetrain/torque_batch"
-MOTOR_TORQUE = "/ieds/command/motor_torque"
-HARMONIC_VOLTAGE = "/ieds/command/harmonic_voltage"
-SPEED_REFERENCE = "/ieds/command/speed_reference"
 LOAD_TORQUE = "/ieds/bench/load_torque"
 DIAGNOSTICS = "/diagnostics"
 #: Lockstep flow control between the plant and the recorder (docs/ros.md; not a data topic).
 RECORDER_PROGRESS = "/ieds/recorder/progress"
-#: Hardware vs host receive stamps of the bench feedback (bridge only).
+#: Hardware vs host receive stamps of the bench feedback (bridge only; not recorded).
 TIME_REFERENCE = "/ieds/bench/time_reference"
+# v1 (older bags): three state topics and three command topics per period
+JOINT_STATES = "/ieds/drivetrain/joint_states"
+CURRENT_DQ = "/ieds/motor/current_dq"
+CURRENT_ABC = "/ieds/motor/current_abc"
+HARMONIC_CURRENT = "/ieds/motor/harmonic_current"
+MOTOR_TORQUE = "/ieds/command/motor_torque"
+HARMONIC_VOLTAGE = "/ieds/command/harmonic_voltage"
+SPEED_REFERENCE = "/ieds/command/speed_reference"
 
-#: Joint names of joint_states, in state order.
+# --- names inside the messages --------------------------------------------------------------
+
+#: Joint names (v1 joint_states; the first seven names of the v2 state), in state order.
 JOINT_NAMES: tuple[str, ...] = ("motor", "stage1_pinion", "stage1_gear", "stage2_pinion",
                                 "stage2_gear", "wheel", "vehicle")
-#: Harmonic-frame channels.
+#: v2 state: the motor's electrical channels after the joints; the value is in ``position``
+#: [A, rad, rad/s], velocity and effort are NaN. i_d5..i_q7: the low-pass-filtered
+#: harmonic-frame currents (v1 harmonic_current).
+ELECTRICAL_NAMES: tuple[str, ...] = ("i_d", "i_q", "theta_e", "i_a", "i_b", "i_c", "i_d5",
+                                     "i_q5", "i_d7", "i_q7", "omega_e")
+#: v2 state names, in message order.
+STATE_NAMES: tuple[str, ...] = JOINT_NAMES + ELECTRICAL_NAMES
+#: name -> index in the v2 state's arrays.
+STATE_INDEX: dict[str, int] = {n: i for i, n in enumerate(STATE_NAMES)}
+#: v2 state: slices of ``position`` (joints, i_d/i_q, i_a/i_b/i_c, the four harmonic currents).
+STATE_JOINTS = slice(0, len(JOINT_NAMES))
+STATE_I_DQ = slice(STATE_INDEX["i_d"], STATE_INDEX["i_q"] + 1)
+STATE_I_ABC = slice(STATE_INDEX["i_a"], STATE_INDEX["i_c"] + 1)
+STATE_HARMONIC = slice(STATE_INDEX["i_d5"], STATE_INDEX["i_q7"] + 1)
+#: v2 command names, values in ``position`` [N*m, V, rad/s]; velocity and effort empty.
+#: load_assumed: the load the command assumes (v1 motor_torque force.z); omega_ref and
+#: load_scenario: the scenario's speed reference and load (v1 speed_reference x, y).
+COMMAND_NAMES: tuple[str, ...] = ("t_ref", "t_target", "pd_correction", "load_assumed", "u_d5",
+                                  "u_q5", "u_d7", "u_q7", "omega_ref", "load_scenario")
+#: name -> index in the v2 command's ``position``.
+COMMAND_INDEX: dict[str, int] = {n: i for i, n in enumerate(COMMAND_NAMES)}
+#: v2 command: the harmonic-frame voltages u_d5, u_q5, u_d7, u_q7 in ``position``.
+COMMAND_HARMONIC = slice(COMMAND_INDEX["u_d5"], COMMAND_INDEX["u_q7"] + 1)
+#: Harmonic-frame channels (v1 harmonic_current and harmonic_voltage).
 HARMONIC_NAMES: tuple[str, ...] = ("d5", "q5", "d7", "q7")
 ABC_BATCH_NAMES: tuple[str, ...] = ("i_a", "i_b", "i_c")
 TORQUE_BATCH_NAMES: tuple[str, ...] = ("te", "omega_m", "half_shaft")
-
-#: topic -> ROS type name (``pkg/msg/Type``), in contract order.
-CONTRACT_TYPES: dict[str, str] = {
-    CLOCK: "rosgraph_msgs/msg/Clock",
-    JOINT_STATES: "sensor_msgs/msg/JointState",
-    CURRENT_DQ: "geometry_msgs/msg/Vector3Stamped",
-    CURRENT_ABC: "geometry_msgs/msg/Vector3Stamped",
-    HARMONIC_CURRENT: "sensor_msgs/msg/JointState",
-    CURRENT_ABC_BATCH: "sensor_msgs/msg/JointState",
-    TORQUE_BATCH: "sensor_msgs/msg/JointState",
-    MOTOR_TORQUE: "geometry_msgs/msg/WrenchStamped",
-    HARMONIC_VOLTAGE: "sensor_msgs/msg/JointState",
-    SPEED_REFERENCE: "geometry_msgs/msg/Vector3Stamped",
-    LOAD_TORQUE: "geometry_msgs/msg/WrenchStamped",
-    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
-}
+#: Default number of loop periods per batch message (and per /clock, per recorder progress).
+BATCH_PERIODS = 10
 
 #: ROS type names used by the contract.
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -64,11 +95,64 @@ VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+TIME_REFERENCE_TYPE = "sensor_msgs/msg/TimeReference"
 
-#: Topics published once per loop period (the recorder's progress is their minimum stamp).
-LOOP_RATE_TOPICS: tuple[str, ...] = (CLOCK, JOINT_STATES, CURRENT_DQ, CURRENT_ABC,
-                                     HARMONIC_CURRENT, CURRENT_ABC_BATCH, TORQUE_BATCH,
-                                     MOTOR_TORQUE, HARMONIC_VOLTAGE, SPEED_REFERENCE)
+#: v2 topic -> ROS type name (``pkg/msg/Type``), in contract order.
+CONTRACT_TYPES: dict[str, str] = {
+    CLOCK: CLOCK_TYPE,
+    STATE: JOINT_STATE,
+    COMMAND: JOINT_STATE,
+    CURRENT_ABC_BATCH: JOINT_STATE,
+    TORQUE_BATCH: JOINT_STATE,
+    LOAD_TORQUE: WRENCH_STAMPED,
+    DIAGNOSTICS: DIAGNOSTIC_ARRAY,
+}
+#: v1 topic -> ROS type name, in contract order.
+CONTRACT_TYPES_V1: dict[str, str] = {
+    CLOCK: CLOCK_TYPE,
+    JOINT_STATES: JOINT_STATE,
+    CURRENT_DQ: VECTOR3_STAMPED,
+    CURRENT_ABC: VECTOR3_STAMPED,
+    HARMONIC_CURRENT: JOINT_STATE,
+    CURRENT_ABC_BATCH: JOINT_STATE,
+    TORQUE_BATCH: JOINT_STATE,
+    MOTOR_TORQUE: WRENCH_STAMPED,
+    HARMONIC_VOLTAGE: JOINT_STATE,
+    SPEED_REFERENCE: VECTOR3_STAMPED,
+    LOAD_TORQUE: WRENCH_STAMPED,
+    DIAGNOSTICS: DIAGNOSTIC_ARRAY,
+}
+
+#: v2 topics whose newest stamp holds the recorder's progress back (each one published per
+#: period or per batch; the progress is the minimum over those with a publisher).
+LOOP_RATE_TOPICS: tuple[str, ...] = (CLOCK, STATE, COMMAND, CURRENT_ABC_BATCH, TORQUE_BATCH)
+#: The same for v1 (one message per period each).
+LOOP_RATE_TOPICS_V1: tuple[str, ...] = (CLOCK, JOINT_STATES, CURRENT_DQ, CURRENT_ABC,
+                                        HARMONIC_CURRENT, CURRENT_ABC_BATCH, TORQUE_BATCH,
+                                        MOTOR_TORQUE, HARMONIC_VOLTAGE, SPEED_REFERENCE)
+#: Topics only v2 has (their presence makes a bag v2).
+V2_ONLY_TOPICS: tuple[str, ...] = (STATE, COMMAND)
+
+
+def bag_contract_version(custom_data: Mapping[str, Any] | None) -> int:
+    """The contract a bag was recorded in, from its metadata's custom_data: the value of
+    ``ieds.contract``; a bag without the key is v1 (bags from before v2).
+
+    Raises:
+        ContractError: the key holds something other than a known version.
+    """
+    value = (custom_data or {}).get(CONTRACT_KEY)
+    if value is None or str(value).strip() == "":
+        return 1
+    try:
+        version = int(str(value).strip())
+    except ValueError:
+        version = -1
+    if version not in (1, 2):
+        raise ContractError(f"custom_data {CONTRACT_KEY} = {value!r} is not a known contract "
+                            f"version (1 or 2)")
+    return version
+
 
 # --- QoS ------------------------------------------------------------------------------------
 
@@ -151,14 +235,25 @@ def qos(reliability: str = "reliable", depth: int = 10, durability: str = "volat
     return QosSpec(reliability, durability, depth)
 
 
-#: Commands: reliable, keep-last 10, volatile (docs/interfaces.md).
+#: keep-last depth of the per-period topics (v2 /ieds/state and /ieds/command): above the
+#: lockstep recorder window (a few batches of periods), so a sample the recorder has to ask
+#: again for is still in the writer's history. Depth does not change the cost per message.
+PERIOD_DEPTH = 100
+#: Commands on change (load_torque; the v1 commands): reliable, keep-last 10, volatile.
 COMMAND_QOS = qos("reliable", 10)
-#: /clock: reliable keep-last 1, as rosgraph publishes it.
+#: The per-period command (v2 /ieds/command): reliable, keep-last :data:`PERIOD_DEPTH`.
+PERIOD_COMMAND_QOS = qos("reliable", PERIOD_DEPTH)
+#: /clock: reliable keep-last 1.
 CLOCK_QOS = qos("reliable", 1)
 #: /diagnostics: reliable keep-last 10.
 DIAGNOSTICS_QOS = qos("reliable", 10)
-#: Default state QoS (measured in docs/ros.md): reliable keep-last 10.
-STATE_QOS = qos("reliable", 10)
+#: Default state QoS (measured in docs/ros.md): reliable keep-last :data:`PERIOD_DEPTH`
+#: (real time chooses best effort: the nodes' ``state_qos.reliability: auto``).
+STATE_QOS = qos("reliable", PERIOD_DEPTH)
+#: Batches (every N periods): reliable keep-last 10.
+BATCH_QOS = qos("reliable", 10)
+#: The recorder's progress: reliable keep-last 1, transient local (a late plant sees it).
+PROGRESS_QOS = qos("reliable", 1, "transient_local")
 
 
 def _enum_name(value: object) -> str:
@@ -206,25 +301,54 @@ class TopicSpec:
     meaning: str = ""
 
 
-# State topics: reliable keep-last 10 -- in lockstep the state the controller answers must
-# arrive; the recorder passes the QoS its publishers actually offer when the run chooses
-# best-effort for real time.
+# State topics: reliable -- in lockstep the state the controller answers must arrive; the
+# recorder passes the QoS its publishers actually offer when the run chooses best-effort for
+# real time.
 CONTRACT_TOPICS: dict[str, TopicSpec] = {
     s.name: s
     for s in (
+        TopicSpec(CLOCK, CLOCK_TYPE, CLOCK_QOS, rate="every N periods", role="clock",
+                  meaning="simulation time (lockstep)"),
+        TopicSpec(STATE, JOINT_STATE,
+                  meaning="7 joints (position rad, velocity rad/s, effort N*m; wheel: 2*Ta), "
+                          "then i_d, i_q, theta_e, i_a, i_b, i_c, i_d5, i_q5, i_d7, i_q7, "
+                          "omega_e in position (velocity, effort NaN)"),
+        TopicSpec(COMMAND, JOINT_STATE, PERIOD_COMMAND_QOS, role="command",
+                  meaning="t_ref, t_target, pd_correction, load_assumed [N*m], u_d5..u_q7 "
+                          "[V], omega_ref [rad/s], load_scenario [N*m] in position"),
+        TopicSpec(CURRENT_ABC_BATCH, JOINT_STATE, BATCH_QOS, rate="every N periods",
+                  role="batch", meaning="full-rate i_a,i_b,i_c samples of N periods; "
+                                        "frame_id dt_ns=<n>"),
+        TopicSpec(TORQUE_BATCH, JOINT_STATE, BATCH_QOS, rate="every N periods", role="batch",
+                  meaning="full-rate Te, omega_m, 2*Ta samples of N periods; "
+                          "frame_id dt_ns=<n>"),
+        TopicSpec(LOAD_TORQUE, WRENCH_STAMPED, COMMAND_QOS, rate="on change", role="command",
+                  meaning="torque.z = dynamometer load torque, motor side [N*m]"),
+        TopicSpec(DIAGNOSTICS, DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS, rate="1 Hz",
+                  role="diagnostics", meaning="health of every node"),
+    )
+}
+
+#: v1 (bags recorded before v2; ``ieds replay`` republishes them as they are).
+CONTRACT_TOPICS_V1: dict[str, TopicSpec] = {
+    s.name: s
+    for s in (
         TopicSpec(CLOCK, CLOCK_TYPE, CLOCK_QOS, role="clock", meaning="simulation time"),
-        TopicSpec(JOINT_STATES, JOINT_STATE,
+        TopicSpec(JOINT_STATES, JOINT_STATE, qos("reliable", 10),
                   meaning="7 joints: position rad, velocity rad/s, effort N*m (wheel: 2*Ta)"),
-        TopicSpec(CURRENT_DQ, VECTOR3_STAMPED, meaning="x=i_d, y=i_q [A], z=theta_e [rad]"),
-        TopicSpec(CURRENT_ABC, VECTOR3_STAMPED, meaning="x,y,z = i_a,i_b,i_c [A]"),
-        TopicSpec(HARMONIC_CURRENT, JOINT_STATE,
+        TopicSpec(CURRENT_DQ, VECTOR3_STAMPED, qos("reliable", 10),
+                  meaning="x=i_d, y=i_q [A], z=theta_e [rad]"),
+        TopicSpec(CURRENT_ABC, VECTOR3_STAMPED, qos("reliable", 10),
+                  meaning="x,y,z = i_a,i_b,i_c [A]"),
+        TopicSpec(HARMONIC_CURRENT, JOINT_STATE, qos("reliable", 10),
                   meaning="d5,q5,d7,q7 harmonic-frame currents [A]; velocity[0]=omega_e"),
-        TopicSpec(CURRENT_ABC_BATCH, JOINT_STATE, role="batch",
+        TopicSpec(CURRENT_ABC_BATCH, JOINT_STATE, BATCH_QOS, role="batch",
                   meaning="full-rate i_a,i_b,i_c samples; frame_id dt_ns=<n>"),
-        TopicSpec(TORQUE_BATCH, JOINT_STATE, role="batch",
+        TopicSpec(TORQUE_BATCH, JOINT_STATE, BATCH_QOS, role="batch",
                   meaning="full-rate Te, omega_m, 2*Ta samples; frame_id dt_ns=<n>"),
         TopicSpec(MOTOR_TORQUE, WRENCH_STAMPED, COMMAND_QOS, role="command",
-                  meaning="torque.z=T_ref; force.x=T_target, force.y=PD correction"),
+                  meaning="torque.z=T_ref; force.x=T_target, force.y=PD correction, "
+                          "force.z=the load the command assumes"),
         TopicSpec(HARMONIC_VOLTAGE, JOINT_STATE, COMMAND_QOS, role="command",
                   meaning="d5,q5,d7,q7 harmonic-frame voltages [V]"),
         TopicSpec(SPEED_REFERENCE, VECTOR3_STAMPED, COMMAND_QOS, role="command",
@@ -236,27 +360,61 @@ CONTRACT_TOPICS: dict[str, TopicSpec] = {
     )
 }
 
+#: Topics outside the recorded contract: the recorder's flow control and the bridge's stamps.
+EXTRA_TOPICS: dict[str, TopicSpec] = {
+    s.name: s
+    for s in (
+        TopicSpec(RECORDER_PROGRESS, CLOCK_TYPE, PROGRESS_QOS, rate="every N periods",
+                  role="extra", meaning="newest stamp the recorder has of every stream"),
+        TopicSpec(TIME_REFERENCE, TIME_REFERENCE_TYPE, qos("reliable", 10),
+                  rate="every N sets", role="extra",
+                  meaning="hardware receive stamp of the feedback vs host receive time"),
+    )
+}
+
+
+def contract_topics(version: int = CONTRACT_VERSION) -> dict[str, TopicSpec]:
+    """The topic table of contract ``version`` (1 or 2).
+
+    Raises:
+        ContractError: an unknown version.
+    """
+    if version == 2:
+        return CONTRACT_TOPICS
+    if version == 1:
+        return CONTRACT_TOPICS_V1
+    raise ContractError(f"unknown contract version {version!r} (1 or 2)")
+
+
+def loop_rate_topics(version: int = CONTRACT_VERSION) -> tuple[str, ...]:
+    """:data:`LOOP_RATE_TOPICS` of contract ``version``."""
+    contract_topics(version)
+    return LOOP_RATE_TOPICS if version == 2 else LOOP_RATE_TOPICS_V1
+
 
 def topic_spec(name: str, msgtype: str | None = None) -> TopicSpec:
-    """The contract row of ``name``; a topic outside the contract needs its ``msgtype``.
+    """The contract row of ``name`` (v2, else v1, else the extra topics); a topic outside
+    the contract needs its ``msgtype``.
 
     Raises:
         ContractError: the type disagrees with the contract, or an unknown topic has none.
     """
-    if name in CONTRACT_TOPICS:
-        spec = CONTRACT_TOPICS[name]
+    spec = CONTRACT_TOPICS.get(name) or CONTRACT_TOPICS_V1.get(name) or EXTRA_TOPICS.get(name)
+    if spec is not None:
         if msgtype is not None and msgtype != spec.msgtype:
             raise ContractError(f"topic {name} is {spec.msgtype} in the contract, not {msgtype}")
         return spec
     if msgtype is None:
+        known = list(dict.fromkeys([*CONTRACT_TOPICS, *CONTRACT_TOPICS_V1]))
         raise ContractError(
             f"topic {name} is not in the interface contract; give its message type "
-            f"(contract topics: {', '.join(CONTRACT_TOPICS)})"
+            f"(contract topics: {', '.join(known)})"
         )
     return TopicSpec(name, msgtype, role="extra")
 
 
 def contract_qos(topic: str) -> QosSpec | None:
-    """The contract's QoS of ``topic`` (docs/interfaces.md), ``None`` outside the contract."""
-    spec = CONTRACT_TOPICS.get(topic)
+    """The contract's QoS of ``topic`` (docs/interfaces.md; v2, else v1, else the extra
+    topics), ``None`` outside the contract."""
+    spec = CONTRACT_TOPICS.get(topic) or CONTRACT_TOPICS_V1.get(topic) or EXTRA_TOPICS.get(topic)
     return None if spec is None else spec.qos

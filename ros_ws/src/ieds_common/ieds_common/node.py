@@ -104,9 +104,12 @@ def spec_of(profile: QoSProfile) -> QosSpec:
 
 
 COMMAND_QOS = to_rclpy(contract.COMMAND_QOS)
+PERIOD_COMMAND_QOS = to_rclpy(contract.PERIOD_COMMAND_QOS)
 CLOCK_QOS = to_rclpy(contract.CLOCK_QOS)
 DIAGNOSTICS_QOS = to_rclpy(contract.DIAGNOSTICS_QOS)
 STATE_QOS = to_rclpy(contract.STATE_QOS)
+BATCH_QOS = to_rclpy(contract.BATCH_QOS)
+PROGRESS_QOS = to_rclpy(contract.PROGRESS_QOS)
 
 
 # --- readers of raw CDR, with a fallback for messages of another shape ------------------------

@@ -21,14 +21,109 @@ class _Err(Exception):
 
 def test_contract_table_types_and_qos() -> None:
     assert {n: s.msgtype for n, s in CONTRACT_TOPICS.items()} == contract.CONTRACT_TYPES
+    assert ({n: s.msgtype for n, s in contract.CONTRACT_TOPICS_V1.items()}
+            == contract.CONTRACT_TYPES_V1)
     assert CONTRACT_TOPICS[contract.CLOCK].qos == contract.CLOCK_QOS == QosSpec(depth=1)
-    assert all(CONTRACT_TOPICS[t].qos == contract.COMMAND_QOS
+    assert all(contract.CONTRACT_TOPICS_V1[t].qos == contract.COMMAND_QOS
                for t in (contract.MOTOR_TORQUE, contract.HARMONIC_VOLTAGE))
+    # v2: one state and one command per period, the per-period depth above any recorder window
+    assert CONTRACT_TOPICS[contract.COMMAND].qos == contract.PERIOD_COMMAND_QOS
+    assert CONTRACT_TOPICS[contract.STATE].qos.depth == contract.PERIOD_DEPTH > 10
+    assert set(contract.V2_ONLY_TOPICS).isdisjoint(contract.CONTRACT_TOPICS_V1)
+    assert contract.contract_topics(1) is contract.CONTRACT_TOPICS_V1
+    assert contract.loop_rate_topics(1) == contract.LOOP_RATE_TOPICS_V1
+    with pytest.raises(ContractError, match="unknown contract version 3"):
+        contract.contract_topics(3)
+    # v1 names stay known (the readers of older bags), and the extra topics too
+    assert topic_spec(contract.JOINT_STATES).msgtype == contract.JOINT_STATE
+    assert topic_spec(contract.RECORDER_PROGRESS).qos == contract.PROGRESS_QOS
     assert topic_spec("/x", "std_msgs/msg/String").role == "extra"
     with pytest.raises(ContractError, match="not in the interface contract"):
         topic_spec("/x")
     with pytest.raises(ContractError, match="is sensor_msgs/msg/JointState"):
-        topic_spec(contract.JOINT_STATES, "std_msgs/msg/String")
+        topic_spec(contract.STATE, "std_msgs/msg/String")
+
+
+def test_v2_names_and_the_bag_version_key() -> None:
+    assert contract.STATE_NAMES[:7] == contract.JOINT_NAMES
+    assert contract.STATE_NAMES[7:] == ("i_d", "i_q", "theta_e", "i_a", "i_b", "i_c", "i_d5",
+                                        "i_q5", "i_d7", "i_q7", "omega_e")
+    names = contract.STATE_NAMES
+    assert names[contract.STATE_I_DQ] == ("i_d", "i_q")
+    assert names[contract.STATE_I_ABC] == ("i_a", "i_b", "i_c")
+    assert names[contract.STATE_HARMONIC] == ("i_d5", "i_q5", "i_d7", "i_q7")
+    assert contract.COMMAND_NAMES[contract.COMMAND_HARMONIC] == ("u_d5", "u_q5", "u_d7", "u_q7")
+    assert contract.bag_contract_version({}) == 1 == contract.bag_contract_version(None)
+    assert contract.bag_contract_version({contract.CONTRACT_KEY: "2"}) == 2
+    with pytest.raises(ContractError, match="ieds.contract = 'x' is not a known contract"):
+        contract.bag_contract_version({contract.CONTRACT_KEY: "x"})
+
+
+def _typestore_joint_state(stamp_ns: int, names, pos, vel, eff, frame_id: str = "") -> bytes:
+    """The rosbags serializer's bytes of a JointState: the independent oracle of the layouts."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    t = ts.types
+    sec, nsec = divmod(stamp_ns, 1_000_000_000)
+    msg = t["sensor_msgs/msg/JointState"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+            sec=sec, nanosec=nsec), frame_id=frame_id),
+        name=list(names), position=np.asarray(pos, float), velocity=np.asarray(vel, float),
+        effort=np.asarray(eff, float))
+    return bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+
+def test_v2_state_and_command_layouts_are_the_typestores_bytes() -> None:
+    rng = np.random.default_rng(3)
+    pos, vel, eff = rng.normal(size=7), rng.normal(size=7), rng.normal(size=7)
+    harm = rng.normal(size=4)
+    data = cdr.fill_state(cdr.state_buffer(), 2_000_000_123, pos, vel, eff, (1.5, -2.5), 0.25,
+                          (3.0, -1.0, -2.0), harm, 1256.6)
+    nan = np.full(11, np.nan)
+    want = _typestore_joint_state(
+        2_000_000_123, contract.STATE_NAMES,
+        [*pos, 1.5, -2.5, 0.25, 3.0, -1.0, -2.0, *harm, 1256.6],
+        [*vel, *nan], [*eff, *nan])
+    assert data == want
+    lay = cdr.state_layout()
+    assert lay.matches(data)
+    np.testing.assert_array_equal(lay.read(data, "effort")[:7], eff)
+    cmd = cdr.command_layout().buffer()
+    cmd.set_stamp(7)
+    cmd["position"][:] = np.arange(10.0)
+    assert cmd.tobytes() == _typestore_joint_state(7, contract.COMMAND_NAMES, np.arange(10.0),
+                                                   [], [])
+
+
+def test_batch_accumulator_full_short_and_discontinuous_batches() -> None:
+    dt = 50_000
+    acc = cdr.BatchAccumulator(contract.ABC_BATCH_NAMES, 4, 3, dt)
+    period = 4 * dt
+    out = []
+    for k in range(7):                      # 7 periods of 4 samples: 2 full batches, 1 left
+        s = np.arange(4.0) + 4 * k
+        out += acc.add(k * period, s, -s, 2 * s)
+    assert len(out) == 2
+    lay = cdr.batch_layout(contract.ABC_BATCH_NAMES, 12, dt)
+    assert all(lay.matches(m) for m in out)
+    assert [cdr.read_stamp_ns(m) for m in out] == [0, 3 * period]
+    np.testing.assert_array_equal(lay.read(out[1], "position"), np.arange(12.0, 24.0))
+    assert out[0] == _typestore_joint_state(0, contract.ABC_BATCH_NAMES, np.arange(12.0),
+                                            -np.arange(12.0), 2 * np.arange(12.0),
+                                            cdr.batch_frame_id(dt))
+    # a period missing: the gathered samples go out first as a short batch
+    (short,) = acc.add(8 * period, np.zeros(4), np.zeros(4), np.zeros(4))
+    assert cdr.read_stamp_ns(short) == 6 * period
+    np.testing.assert_array_equal(
+        cdr.batch_layout(contract.ABC_BATCH_NAMES, 4, dt).read(short, "position"),
+        np.arange(24.0, 28.0))
+    last = acc.flush()
+    assert last is not None and cdr.read_stamp_ns(last) == 8 * period and acc.flush() is None
+    with pytest.raises(ContractError, match="do not fit a batch of 12"):
+        acc.add(0, np.zeros(13), np.zeros(13), np.zeros(13))
+    with pytest.raises(ContractError, match="must be >= 1"):
+        cdr.BatchAccumulator(contract.ABC_BATCH_NAMES, 4, 0, dt)
 
 
 def test_qos_spec_checks_and_adapts_to_rosbags() -> None:
