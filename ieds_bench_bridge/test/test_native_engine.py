@@ -187,12 +187,14 @@ def test_live_window_shuts_on_the_deadline_and_on_stale_feedback(fd_bench, tmp_p
     ep.set_content(cmd, [20.0, 1.0, 0.0], [0.0, 0.0, 0.0])
     now = _canio.monotonic_ns()
     ep.set_window(1, True, now + 50_000_000)          # the watchdog: 50 ms
-    # driven (no thread): every call is a decision at a given time
+
     def torque(t_ns: int) -> tuple[float, int]:
         ep.force(cmd, t_ns)
         m = peer.recv(1.0)
         d = db.decode_message(m.arbitration_id, m.data)
         return d["torque_ref_nm"], d["enable"]
+
+    # driven (no thread): every call is a decision at a given time
     assert torque(now + 10_000_000) == (20.0, 1)
     assert ep.take_events() == []
     assert torque(now + 50_000_000) == (0.0, 0)       # at the deadline: safe content
@@ -208,7 +210,6 @@ def test_live_window_shuts_on_the_deadline_and_on_stale_feedback(fd_bench, tmp_p
     (ev,) = ep.take_events()
     assert "feedback lost: MC_Feedback1" in ev[2]
     ep.stop()
-    del ep
     peer.shutdown()
 
 

@@ -115,6 +115,25 @@ class CommandResult:
 
 
 @dataclass(frozen=True)
+class TxWindow:
+    """The host frames as the compiled path sends them (:meth:`BridgeCore.tx_window`).
+
+    Attributes:
+        live: signals per host message while armed (zero torque unless a command arrived).
+        safe: signals per host message once disarmed (zero torque, disabled).
+        deadline_s: steady-clock time from which the live content must not go out (last
+            command, or the arming, + watchdog age) [s]; None while not armed.
+        epoch: the arming's number (the core's ``arms`` counter): a window shut by the
+            compiled path opens again only with a new arming.
+    """
+
+    live: Mapping[str, Mapping[str, Any]]
+    safe: Mapping[str, Mapping[str, Any]]
+    deadline_s: float | None
+    epoch: int
+
+
+@dataclass(frozen=True)
 class StalenessEvent:
     """A received frame id went stale or became fresh again.
 
@@ -614,31 +633,78 @@ class BridgeCore:
         with self._lock:
             self._update(now_s)
             live = self._state is BridgeState.ARMED
-            use_cmd = live and self._cmd_usable
-            estop = self._state is BridgeState.ESTOP
+            sig = self._content(name, self._state, live and self._cmd_usable)
             if name == "MC_Command":
-                torque = self._torque_nm if use_cmd else 0.0
                 self.counters["torque_frames"] += 1
-                if torque != 0.0:
+                if sig["torque_ref_nm"] != 0.0:
                     self.counters["torque_frames_nonzero"] += 1
-                return {"torque_ref_nm": torque, "enable": int(live), "estop": int(estop)}
-            if name == "MC_HarmonicVoltage":
-                u = self._harmonic_v if use_cmd else (0.0, 0.0, 0.0, 0.0)
-                return {f"u_{n}_v": v for n, v in zip(HARMONIC_NAMES, u, strict=True)}
-            if name == "DYN_Command":
-                mode = self._dyn_mode if live else "OFF"
-                return {
-                    "dyn_load_torque_nm": self._dyn_torque_nm if mode == "TORQUE" else 0.0,
-                    "dyn_speed_setpoint_radps": self._dyn_speed_radps if mode == "SPEED" else 0.0,
-                    "dyn_mode": DYN_MODES[mode],
-                    "dyn_enable": int(live),
-                }
-            if name == "HOST_Heartbeat":
-                return {"host_state": self._state.value, "host_estop": int(estop)}
-            raise IedsBridgeError(
-                f"{name!r} is not a message the bridge sends "
-                "(MC_Command, MC_HarmonicVoltage, DYN_Command, HOST_Heartbeat)"
-            )
+            return sig
+
+    def _content(self, name: str, state: BridgeState, use_cmd: bool) -> dict[str, Any]:
+        """Under the lock: the signals of host message ``name`` in safety state ``state``
+        (``use_cmd``: the stored command may go out)."""
+        live = state is BridgeState.ARMED
+        estop = state is BridgeState.ESTOP
+        if name == "MC_Command":
+            torque = self._torque_nm if use_cmd else 0.0
+            return {"torque_ref_nm": torque, "enable": int(live), "estop": int(estop)}
+        if name == "MC_HarmonicVoltage":
+            u = self._harmonic_v if use_cmd else (0.0, 0.0, 0.0, 0.0)
+            return {f"u_{n}_v": v for n, v in zip(HARMONIC_NAMES, u, strict=True)}
+        if name == "DYN_Command":
+            mode = self._dyn_mode if live else "OFF"
+            return {
+                "dyn_load_torque_nm": self._dyn_torque_nm if mode == "TORQUE" else 0.0,
+                "dyn_speed_setpoint_radps": self._dyn_speed_radps if mode == "SPEED" else 0.0,
+                "dyn_mode": DYN_MODES[mode],
+                "dyn_enable": int(live),
+            }
+        if name == "HOST_Heartbeat":
+            return {"host_state": state.value, "host_estop": int(estop)}
+        raise IedsBridgeError(
+            f"{name!r} is not a message the bridge sends "
+            "(MC_Command, MC_HarmonicVoltage, DYN_Command, HOST_Heartbeat)"
+        )
+
+    def tx_window(self, now_s: float, names: Sequence[str] | None = None) -> TxWindow:
+        """What the compiled path sends (:mod:`~ieds_bench_bridge.can.native_host`): each host
+        message's content while armed and once disarmed, and until when the armed content may
+        go out (the watchdog).
+
+        The compiled path sends the live content only before ``deadline_s`` and while the
+        required feedback is fresh (the rules of :meth:`_update`, applied per frame by the
+        engine even when this interpreter stalls), else the safe one; it reports the expiry
+        (:meth:`on_tx_expired`).
+
+        Args:
+            now_s: steady clock [s] (the watchdog and staleness are applied first).
+            names: host messages (default: all of the profile's).
+        """
+        with self._lock:
+            self._update(now_s)
+            armed = self._state is BridgeState.ARMED
+            after = BridgeState.DISARMED if armed else self._state
+            names = tuple(names if names is not None else self.config.host_cycle_times_s)
+            live = {n: self._content(n, self._state, armed and self._cmd_usable) for n in names}
+            safe = {n: self._content(n, after, False) for n in names}
+            deadline = None
+            if armed:
+                usable = self._cmd_usable and self._cmd_s is not None
+                ref_s = self._cmd_s if usable else self._armed_at_s
+                deadline = float(ref_s) + self.config.watchdog_age_s
+            return TxWindow(live, safe, deadline, self.counters["arms"])
+
+    def on_tx_expired(self, now_s: float, detail: str) -> None:
+        """The compiled path stopped sending the armed content at ``now_s`` (its watchdog
+        deadline passed, or required feedback went stale, before this core saw it): the same
+        trip as :meth:`_update`'s."""
+        with self._lock:
+            self._update(now_s)
+            if self._state is not BridgeState.ARMED:
+                return
+            key = "feedback_lost" if detail.startswith("feedback lost") else "watchdog_trips"
+            self.counters[key] += 1
+            self._disarm(f"{detail} (compiled path): zero torque, disarmed")
 
     def frames_due(self, now_s: float) -> list[tuple[str, dict[str, Any]]]:
         """Host messages whose cycle time has come, with their signals (for a send loop).
@@ -661,6 +727,14 @@ class BridgeCore:
                     continue
                 if sched.due(now_s, (name,)):
                     out.append((name, self.frame_signals(name, now_s)))
+            return out
+
+    def take_changed(self) -> tuple[str, ...]:
+        """The host messages whose content changed since the last call (on-change frames a
+        driven host side sends in its next pass, as :meth:`frames_due` does)."""
+        with self._lock:
+            out = tuple(n for n in self.config.host_cycle_times_s if n in self._changed)
+            self._changed.clear()
             return out
 
     def next_frame_due_s(self) -> float | None:
@@ -692,28 +766,45 @@ class BridgeCore:
         """An accepted frame from the bus (host receive time ``now_s``, steady clock)."""
         with self._lock:
             self._touch(now_s)
-            name = frame.name
-            if name not in self.config.staleness_s:
-                # a command id from someone else, or a message this profile does not watch
-                self.counters["foreign_frames"] += 1
-                self._update(now_s)
-                return
-            self.counters["feedback_frames"] += 1
-            self._last_rx[name] = now_s
-            sig = frame.signals
-            self._values[name] = sig
-            if name == "MC_Feedback1":
-                self._motor_angle.update(sig["motor_angle_rad"], sig["motor_speed_radps"], now_s)
-            elif name == "DYN_Feedback":
-                self._wheel_angle.update(sig["wheel_angle_rad"], sig["wheel_speed_radps"], now_s)
-            elif name == "DYN_VehicleSim":
-                self._vehicle_angle.update(sig["vehicle_angle_rad"], sig["vehicle_speed_radps"],
-                                           now_s)
-            elif name == "MC_Status":
-                self._on_mc_status(sig, now_s)
-            elif name == "DYN_Status":
-                self._on_dyn_status(sig)
+            self._feedback(frame, now_s)
             self._update(now_s)
+
+    def on_feedback_batch(self, frames: Sequence[tuple[DecodedFrame, float]]) -> None:
+        """Several accepted frames ``(frame, host receive time [s])`` in arrival order (a
+        state set of the compiled path), the watchdog and staleness checked once after them
+        at the newest receive time."""
+        if not frames:
+            return
+        with self._lock:
+            newest = frames[0][1]
+            for frame, now_s in frames:
+                self._touch(now_s)
+                self._feedback(frame, now_s)
+                newest = max(newest, now_s)
+            self._update(newest)
+
+    def _feedback(self, frame: DecodedFrame, now_s: float) -> None:
+        """Under the lock: take one accepted frame (no watchdog/staleness pass)."""
+        name = frame.name
+        if name not in self.config.staleness_s:
+            # a command id from someone else, or a message this profile does not watch
+            self.counters["foreign_frames"] += 1
+            return
+        self.counters["feedback_frames"] += 1
+        self._last_rx[name] = now_s
+        sig = frame.signals
+        self._values[name] = sig
+        if name == "MC_Feedback1":
+            self._motor_angle.update(sig["motor_angle_rad"], sig["motor_speed_radps"], now_s)
+        elif name == "DYN_Feedback":
+            self._wheel_angle.update(sig["wheel_angle_rad"], sig["wheel_speed_radps"], now_s)
+        elif name == "DYN_VehicleSim":
+            self._vehicle_angle.update(sig["vehicle_angle_rad"], sig["vehicle_speed_radps"],
+                                       now_s)
+        elif name == "MC_Status":
+            self._on_mc_status(sig, now_s)
+        elif name == "DYN_Status":
+            self._on_dyn_status(sig)
 
     def _mc_state(self) -> int | None:
         status = self._values.get("MC_Status")

@@ -41,8 +41,8 @@ else:
 NATIVE_INTERFACES = ("socketcan", "ieds_local")
 #: Checksum algorithm codes of the engine (canio.hpp ``Checksum``).
 CHECKSUM_NONE, CHECKSUM_CRC8, CHECKSUM_XOR8, CHECKSUM_SUM8 = 0, 1, 2, 3
-#: Queue modes of :meth:`Endpoint.queue_frame` (the emulator's feedback faults).
-QUEUE_NORMAL, QUEUE_FROZEN, QUEUE_BAD_CRC, QUEUE_DROP = 0, 1, 2, 3
+#: Flags of ``queue_frame`` (the emulator's feedback faults; they combine).
+QUEUE_NORMAL, QUEUE_FROZEN, QUEUE_BAD_CRC, QUEUE_DROP = 0, 1, 2, 4
 #: Event kinds of ``take_events``.
 EVENT_ERROR_FRAME, EVENT_TX_ERROR, EVENT_RX_ERROR, EVENT_EXPIRED = 0, 1, 2, 3
 #: Send buffer per ieds_local connection [bytes] (as LocalBus).

@@ -51,11 +51,10 @@ steady clock (``time.monotonic()``).
 """
 from __future__ import annotations
 
-import heapq
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,16 +62,14 @@ from typing import Any
 import can
 import numpy as np
 
+from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bus import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL,
     CAN_ERR_CRTL_ACTIVE,
     CAN_ERR_RESTARTED,
-    CanLog,
-    open_bus,
 )
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
-from ieds_bench_bridge.can.dbc import COUNTER_MODULO, MessageSpec
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator.config import (
     DYN_MESSAGES,
@@ -89,6 +86,15 @@ from ieds_bench_bridge.emulator.config import (
     EmulatorConfig,
     dyno_bench_params,
 )
+from ieds_bench_bridge.emulator.port import (
+    MODE_BAD_CRC,
+    MODE_DROP,
+    MODE_FROZEN,
+    MODE_NORMAL,
+    FeedbackEncoder,
+    NativePort,
+    PythonPort,
+)
 from ieds_bench_bridge.errors import EmulatorError
 from ieds_plant.errors import IedsPlantError
 from ieds_plant.params import PlantParams, load_params
@@ -96,58 +102,6 @@ from ieds_plant.plant import Plant, PlantOutput
 
 #: Wake-up slack of the tick thread on the normal scheduler (see ``wake_slack_s``) [s].
 NORMAL_SCHED_WAKE_SLACK_S = 0.0002
-
-
-class _FeedbackEncoder:
-    """Feedback encoding of the emulated ECUs: clamp/wrap to the DBC ranges, the codec packs.
-
-    The same frames as :meth:`BenchCodec.encode_frame` with ``clamp=True`` (alive counter per
-    message, CRC-8 over id + payload) for less: the ranges are checked once here (NaN/inf
-    become 0 instead of raising) and the codec's own layout packing
-    (:meth:`BenchCodec.pack_raw`) puts the raw values in, with no frame record or statistics.
-    The bridge side keeps the strict codec; the tests check that every frame this encoder
-    makes is the codec's own frame and accepted by it.
-    """
-
-    def __init__(self, codec: BenchCodec) -> None:
-        self.codec = codec
-        self._counter: dict[str, int] = {}
-        self.clamped = 0
-
-    def reset(self) -> None:
-        """Restart every alive counter at 0 (a node restart)."""
-        self._counter.clear()
-
-    def encode(self, spec: MessageSpec, signals: Mapping[str, float]) -> bytes:
-        raws: list[int] = []
-        for sig in spec.signals:
-            value = float(signals[sig.name])
-            if not math.isfinite(value):
-                value = 0.0
-                self.clamped += 1
-            if sig.wraps:
-                span = (sig.raw_max - sig.raw_min + 1) * sig.scale
-                value = math.fmod(value - sig.minimum, span)
-                if value < 0.0:
-                    value += span
-                raw = round(value / sig.scale) + sig.raw_min
-                if raw > sig.raw_max:
-                    raw = sig.raw_min
-            else:
-                raw = round((value - sig.offset) / sig.scale)
-                if raw < sig.raw_min:
-                    raw = sig.raw_min
-                    self.clamped += 1
-                elif raw > sig.raw_max:
-                    raw = sig.raw_max
-                    self.clamped += 1
-            raws.append(raw)
-        name = spec.name
-        counter = self._counter.get(name, 0)
-        self._counter[name] = (counter + 1) % COUNTER_MODULO
-        raws.append(counter)
-        raws.append(0)  # the CRC: computed by pack_raw
-        return self.codec.pack_raw(name, raws)
 
 
 @dataclass
@@ -165,8 +119,13 @@ class BenchEmulator:
         profile: the bench profile (bus, DBC, cycle times of the feedback it sends).
         params: plant parameters of the emulated bench (default: ``paper``).
         config: deviations (latency, noise, faults...).
-        bus: an open bus to use (default: :func:`open_bus` of the profile in :meth:`start`;
-            with a virtual profile it must be in the same process as the bridge).
+        bus: an open python-can bus to use (the Python port); with a virtual profile it must
+            be in the same process as the bridge.
+        hub: the compiled engine's in-process loopback (the one-process bench on the compiled
+            path, :mod:`~ieds_bench_bridge.emulator.port`).
+        port: ``auto`` (the compiled engine where the profile's path is native and no
+            python-can ``bus`` is given, else python-can), ``native`` or ``python``.
+        driven: no threads of the port's own (lockstep: the caller ticks and flushes).
         initial_speed_rad_s: motor speed of the initial operating point [rad/s].
         initial_load_nm: external load of the initial operating point, motor side [N·m].
         road_load: the plant's road load model on (False: a dynamometer bench).
@@ -197,6 +156,9 @@ class BenchEmulator:
         config: EmulatorConfig | None = None,
         *,
         bus: can.BusABC | None = None,
+        hub: Any = None,
+        port: str = "auto",
+        driven: bool = False,
         initial_speed_rad_s: float = 0.0,
         initial_load_nm: float = 0.0,
         road_load: bool = True,
@@ -213,7 +175,6 @@ class BenchEmulator:
         self.params = (dyno_bench_params(self.model_params) if self.config.dyno_bench
                        else self.model_params)
         self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
-        self.encoder = _FeedbackEncoder(self.codec)
         self.clock = clock
         self.on_tick = on_tick
         self.host = host
@@ -223,10 +184,16 @@ class BenchEmulator:
         self.rt_priority_requested = rt_priority
         self.rt_priority = 0                 # what the tick thread runs at (set in start())
         self.wake_slack_s = wake_slack_s
-        self._bus = bus
-        self._own_bus = bus is None
         self.log_path = Path(log_path) if log_path is not None else None
-        self.log: CanLog | None = None
+        if port not in ("auto", "native", "python"):
+            raise EmulatorError(f"port = {port!r}: must be auto, native or python")
+        use_native = port == "native" or (port == "auto" and bus is None and (
+            hub is not None or native.choose_path(profile)[0] == "native"))
+        self.port: PythonPort | NativePort = (
+            NativePort(profile, self.codec, hub=hub, log_path=self.log_path, driven=driven)
+            if use_native else PythonPort(profile, self.codec, bus=bus, log_path=self.log_path))
+        self.port_name = "native" if use_native else "python"
+        self.port_description = ""
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -307,9 +274,9 @@ class BenchEmulator:
                 self._pending_error_frame = "bus_off" if active else "restarted"
                 if not active:
                     # the nodes restart with the bus: counters and command state from scratch
-                    self.codec.reset()
-                    self.encoder.reset()
+                    self.port.restart()
                     self._pending_cmds.clear()
+            self.port.set_silent([n for n in self._cycles if self._silent(n)])
 
     def clear_fault(self, name: str) -> None:
         """Clear an injected fault."""
@@ -329,10 +296,8 @@ class BenchEmulator:
             self._cmd: dict[str, DecodedFrame] = {}
             self._cmd_rx_s: dict[str, float] = {}
             self._pending_cmds: list[_Timed] = []
-            self._tx_queue: list[tuple[float, int, can.Message, str]] = []
-            self._tx_seq = 0
+            self.port.clear()
             self._last_due: dict[int, float] = {}
-            self._last_data: dict[str, bytes] = {}
             self._mc_enabled_since: float | None = None
             self._mc_fault_flags: set[str] = set()
             self._dyn_fault_flags: set[str] = set()
@@ -352,7 +317,6 @@ class BenchEmulator:
                 ),
                 0,
             )
-            self.sent: dict[str, int] = dict.fromkeys(self._cycles, 0)
             self._lateness = np.zeros(4096)  # the tick thread's last lateness samples [s]
             self._n_late = 0
 
@@ -376,36 +340,41 @@ class BenchEmulator:
 
     @property
     def bus(self) -> can.BusABC:
-        if self._bus is None:
-            raise EmulatorError("the bench emulator is not started")
-        return self._bus
+        """The python-can bus of the Python port."""
+        bus = getattr(self.port, "bus", None)
+        if bus is None:
+            raise EmulatorError("the bench emulator is not started, or runs the compiled "
+                                "port (no python-can bus)")
+        return bus
+
+    @property
+    def sent(self) -> dict[str, int]:
+        """Feedback frames sent per message."""
+        return {n: self.port.sent.get(n, 0) for n in self._cycles}
+
+    @property
+    def _own_bus(self) -> bool:
+        """The Python port shuts its python-can bus down at :meth:`stop`."""
+        return bool(getattr(self.port, "own_bus", True))
+
+    @_own_bus.setter
+    def _own_bus(self, value: bool) -> None:
+        if isinstance(self.port, PythonPort):
+            self.port.own_bus = bool(value)
+
+    @property
+    def encoder(self) -> FeedbackEncoder:
+        """The Python port's feedback encoder."""
+        if not isinstance(self.port, PythonPort):
+            raise EmulatorError("the compiled port encodes in the engine")
+        return self.port.encoder
 
     # ---- receive ------------------------------------------------------------------------------
 
     def _receive(self, now_s: float) -> None:
-        bus = self._bus
-        if bus is None:
-            return
-        while True:
-            try:
-                msg = bus.recv(timeout=0.0)
-            except Exception:  # a bus that is gone: nothing to receive
-                return
-            if msg is None:
-                return
-            if self.log is not None:
-                self.log.on_message_received(msg)
-            if msg.is_error_frame:
-                continue
-            if "bus_off" in self.faults:
-                self.counters["ignored_while_bus_off"] += 1
-                continue
-            spec = self.codec.message_by_id(msg.arbitration_id)
-            if spec is not None and not spec.is_command:
-                continue  # another node's feedback (or our own echo)
-            result = self.codec.decode(
-                msg.arbitration_id, msg.data, is_fd=msg.is_fd, is_extended_id=msg.is_extended_id
-            )
+        results, ignored = self.port.receive(now_s, "bus_off" in self.faults)
+        self.counters["ignored_while_bus_off"] += ignored
+        for result in results:
             if isinstance(result, DecodedFrame):
                 self.counters["commands_accepted"] += 1
                 if result.name in ("MC_Command", "MC_HarmonicVoltage"):
@@ -697,82 +666,57 @@ class BenchEmulator:
 
     def _queue_feedback(self, now_s: float) -> None:
         cfg = self.config
+        frozen = MODE_FROZEN if "frozen_feedback" in self.faults else MODE_NORMAL
+        bad = MODE_BAD_CRC if "bad_crc" in self.faults else MODE_NORMAL
+        port, codec = self.port, self.codec
         for name, every in self._cycles.items():
             if self.ticks % every:
                 continue
             if self._silent(name):
                 continue
-            spec = self.codec.message(name)
-            if "frozen_feedback" in self.faults and name in self._last_data:
-                data = self._last_data[name]
-            else:
-                data = self.encoder.encode(spec, self._signals(name))
-                self._last_data[name] = data
-            if "bad_crc" in self.faults:
-                data = data[:-1] + bytes([data[-1] ^ 0x5A])
+            spec = codec.message(name)
+            sig = self._signals(name)
+            mode = frozen | bad
             drops = cfg.drop_rate > 0.0 and (not cfg.drop_messages or name in cfg.drop_messages)
             if drops and self._rng.random() < cfg.drop_rate:
                 self.counters["feedback_dropped"] += 1
-                continue
-            is_fd = self.profile.fd or spec.is_fd
-            msg = can.Message(
-                arbitration_id=spec.frame_id, data=data, is_extended_id=False, is_fd=is_fd,
-                bitrate_switch=is_fd and self.profile.brs,
-            )
+                mode |= MODE_DROP           # encoded (the counter advances), never sent
             due = now_s + cfg.latency_s
-            if cfg.jitter_s > 0.0:
+            if cfg.jitter_s > 0.0 and not mode & MODE_DROP:
                 due += cfg.jitter_s * float(self._rng.random())
-            due = max(due, self._last_due.get(spec.frame_id, due))  # one sender keeps its order
-            self._last_due[spec.frame_id] = due
-            heapq.heappush(self._tx_queue, (due, self._tx_seq, msg, name))
-            self._tx_seq += 1
-
-    def _send(self, msg: can.Message) -> bool:
-        try:
-            self.bus.send(msg)
-        except Exception:  # a full or closed bus: counted, never fatal for the loop
-            self.counters["tx_errors"] += 1
-            return False
-        if self.log is not None:
-            self.log.log_tx(msg)
-        return True
+            if not mode & MODE_DROP:
+                due = max(due, self._last_due.get(spec.frame_id, due))  # one sender's order
+                self._last_due[spec.frame_id] = due
+            port.queue(spec, [sig[s.name] for s in spec.signals], due, mode)
 
     def _send_error_frame(self) -> None:
         kind, self._pending_error_frame = self._pending_error_frame, None
-        if kind is None or not self.config.error_frames or self._bus is None:
+        if kind is None or not self.config.error_frames:
             return
         if kind == "bus_off":
             cls, data = CAN_ERR_BUSOFF, bytes(8)
         else:
             cls = CAN_ERR_RESTARTED | CAN_ERR_CRTL
             data = bytes([0, CAN_ERR_CRTL_ACTIVE]) + bytes(6)
-        msg = can.Message(arbitration_id=cls, data=data, is_error_frame=True, is_extended_id=True)
-        if self._send(msg):
+        if self.port.send_error_frame(cls, data):
             self.counters["error_frames"] += 1
 
     def flush(self, now_s: float | None = None, *, notify_host: bool = True) -> int:
         """Send the queued feedback frames that are due at ``now_s``; returns how many (the
         host sharing the thread then takes them, unless ``notify_host`` is False)."""
         now_s = self.clock() if now_s is None else now_s
-        n = 0
         with self._lock:
-            q = self._tx_queue
-            while q and q[0][0] <= now_s + 1e-9:
-                _, _, msg, name = heapq.heappop(q)
-                if self._silent(name):
-                    continue  # fell silent while the frame was in flight
-                if self._send(msg):
-                    self.counters["feedback_sent"] += 1
-                    self.sent[name] += 1
-                    n += 1
+            n = self.port.flush(now_s, self._silent)
+            self.counters["feedback_sent"] += n
         if n and notify_host and self.host is not None:
             self.host.after_tick(now_s)
         return n
 
     def next_due_s(self) -> float | None:
-        """Steady-clock time of the next queued feedback frame (None: queue empty)."""
+        """Steady-clock time of the next queued feedback frame (None: queue empty, or the
+        compiled port's own thread sends it)."""
         with self._lock:
-            return self._tx_queue[0][0] if self._tx_queue else None
+            return self.port.next_due_s()
 
     # ---- thread -------------------------------------------------------------------------------
 
@@ -783,15 +727,12 @@ class BenchEmulator:
 
         if self._thread is not None:
             return self
-        if self._bus is None:
-            self._bus = open_bus(self.profile)
-        if self.log_path is not None and self.log is None:
-            self.log = CanLog(self.log_path)
         self._stop.clear()
         want = self.rt_priority_requested
         if want is None:
             caller = current_fifo_priority()
             want = caller + 1 if caller > 0 else 0
+        self.port_description = self.port.start(want)
         started = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(want, started),
                                         name="ieds-bench-emulator", daemon=True)
@@ -846,12 +787,7 @@ class BenchEmulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        if self.log is not None:
-            self.log.stop()
-            self.log = None
-        if self._own_bus and self._bus is not None:
-            self._bus.shutdown()
-            self._bus = None
+        self.port.stop()
 
     def __enter__(self) -> BenchEmulator:
         return self.start()
@@ -889,11 +825,14 @@ class BenchEmulator:
         the tick thread's SCHED_FIFO priority (0: normal scheduler)."""
         with self._lock:
             late = self.tick_lateness
+            sent = self.sent
             return {
                 **self.counters,
-                "clamped": self.encoder.clamped,
-                "sent": dict(self.sent),
-                "codec": self.codec.stats.as_dict(),
+                "feedback_sent": sum(sent.values()),
+                "clamped": self.port.clamped,
+                "sent": sent,
+                "codec": self.port.codec_stats(),
+                "port": self.port_name,
                 "tick_late_ms_p99": float(np.percentile(late, 99) * 1e3) if late.size else 0.0,
                 "tick_late_ms_max": float(late.max() * 1e3) if late.size else 0.0,
                 "rt_priority": self.rt_priority,

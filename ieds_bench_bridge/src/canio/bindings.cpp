@@ -214,6 +214,9 @@ PYBIND11_MODULE(_canio, mod) {
       .def("set_queue_rx", &Endpoint::set_queue_rx)
       .def("set_ignore_foreign", &Endpoint::set_ignore_foreign)
       .def("set_guard", &Endpoint::set_guard)
+      .def("set_trigger", &Endpoint::set_trigger, py::arg("fn"), py::arg("arg"))
+      .def("reset_rx", &Endpoint::reset_rx)
+      .def("reset_tx", &Endpoint::reset_tx)
       .def("set_content",
            [](Endpoint& e, int msg, const std::vector<double>& live,
               const std::vector<double>& safe) {
@@ -223,7 +226,8 @@ PYBIND11_MODULE(_canio, mod) {
            })
       .def("set_window", &Endpoint::set_window, R())
       .def("set_silent", &Endpoint::set_silent)
-      .def("send_due", &Endpoint::send_due, R())
+      .def("send_due", &Endpoint::send_due, py::arg("now_ns"),
+           py::arg("forced") = std::vector<int>{}, R())
       .def("events", &Endpoint::events, R())
       .def("force", &Endpoint::force, R())
       .def("send_raw",
@@ -324,6 +328,7 @@ PYBIND11_MODULE(_canio, mod) {
         d["error_frames"] = e.error_frames();
         d["expiries"] = e.expiries();
         d["loop_errors"] = e.loop_errors();
+        d["triggers"] = e.triggers();
         d["log_frames"] = e.log_frames();
         d["log_errors"] = e.log_errors();
         d["tx_frames"] = t.tx_frames;

@@ -4,6 +4,7 @@
 #include <pthread.h>
 #include <sched.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -82,6 +83,24 @@ void Endpoint::set_guard(const std::vector<int>& msgs, const std::vector<int64_t
   std::lock_guard<std::mutex> lk(tx_mu_);
   guard_.clear();
   for (size_t k = 0; k < msgs.size(); ++k) guard_.emplace_back(msgs[k], limits_ns.at(k));
+}
+
+void Endpoint::set_trigger(uintptr_t fn, uintptr_t arg) {
+  std::lock_guard<std::mutex> lk(rx_mu_);
+  trigger_fn_ = reinterpret_cast<int (*)(void*)>(fn);
+  trigger_arg_ = reinterpret_cast<void*>(arg);
+}
+
+void Endpoint::reset_rx() {
+  std::lock_guard<std::mutex> lk(rx_mu_);
+  std::fill(rx_counter_.begin(), rx_counter_.end(), -1);
+  ref_counter_ = -1;
+}
+
+void Endpoint::reset_tx() {
+  std::lock_guard<std::mutex> lk(tx_mu_);
+  std::fill(tx_counter_.begin(), tx_counter_.end(), 0);
+  std::fill(has_last_sealed_.begin(), has_last_sealed_.end(), false);
 }
 
 int Endpoint::set_content(int msg, const std::vector<double>& live,
@@ -185,13 +204,21 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   return true;
 }
 
-int Endpoint::send_due(int64_t now_ns) {
+int Endpoint::send_due(int64_t now_ns, const std::vector<int>& forced) {
   std::lock_guard<std::mutex> lk(tx_mu_);
   double now_s = now_ns * 1e-9;
   int n = 0;
-  for (size_t k = 0; k < cyclic_.size(); ++k)
-    if (content_[cyclic_[k]].have && sched_.due(static_cast<int>(k), now_s))
-      n += send_msg(cyclic_[k], now_ns);
+  for (size_t k = 0; k < cyclic_.size(); ++k) {
+    int msg = cyclic_[k];
+    if (!content_[msg].have) continue;
+    bool force = std::find(forced.begin(), forced.end(), msg) != forced.end();
+    if (force) {
+      sched_.event(static_cast<int>(k), now_s, true);
+      n += send_msg(msg, now_ns);
+    } else if (sched_.due(static_cast<int>(k), now_s)) {
+      n += send_msg(msg, now_ns);
+    }
+  }
   return n;
 }
 
@@ -243,7 +270,7 @@ void Endpoint::queue_frame(int msg, const std::vector<double>& values, int64_t d
   f.flags = static_cast<uint8_t>((m.extended ? kExtended : 0) | (m.send_fd ? kFd : 0) |
                                  (m.send_fd && m.brs ? kBrs : 0));
   f.len = static_cast<uint8_t>(m.length);
-  if (mode == kFrozen && has_last_sealed_[msg]) {
+  if ((mode & kFrozen) && has_last_sealed_[msg]) {
     f.data = last_sealed_[msg];  // same bytes: same counter, same checksum
   } else {
     stats_[msg].clamped += encode_values(m, values.data(), f.data.data(), nullptr);
@@ -253,12 +280,14 @@ void Endpoint::queue_frame(int msg, const std::vector<double>& values, int64_t d
     last_sealed_[msg] = f.data;
     has_last_sealed_[msg] = true;
   }
-  if (mode == kDrop) return;  // encoded (the counter advanced), never sent
-  if (mode == kBadCrc) {
+  if (mode & kDrop) return;  // encoded (the counter advanced), never sent
+  if (mode & kBadCrc) {
     int b = m.prot.checksum_byte >= 0 ? m.prot.checksum_byte : m.length - 1;
     f.data[b] ^= 0x5A;
   }
   queue_.push(Queued{due_ns, queue_seq_++, msg, f});
+  // the loop's thread sleeps until its announced deadline: wake it for an earlier frame
+  if (thread_.joinable() && due_ns < wake_at_ns_.load() && tr_) tr_->wake();
 }
 
 int Endpoint::flush_queue(int64_t now_ns) {
@@ -429,7 +458,19 @@ void Endpoint::handle_one(Frame& f) {
 }
 
 void Endpoint::handle_rx(Frame* frames, int n) {
+  uint64_t before = set_seq_;
   for (int i = 0; i < n; ++i) handle_one(frames[i]);
+  int (*fn)(void*);
+  void* arg;
+  {
+    std::lock_guard<std::mutex> lk(rx_mu_);
+    fn = trigger_fn_;
+    arg = trigger_arg_;
+  }
+  if (fn && set_seq_ != before) {
+    fn(arg);
+    ++triggers_;
+  }
 }
 
 int Endpoint::poll(int64_t now_ns, int64_t timeout_ns) {
@@ -471,8 +512,15 @@ void Endpoint::loop(int64_t max_wait_ns) {
         wait = std::min<int64_t>(wait, static_cast<int64_t>(next * 1e9) - monotonic_ns());
     }
     if (wait < 0) wait = 0;
+    // announce when this thread wakes, then look again: a frame queued before the
+    // announcement is seen here, one queued after it wakes the thread (queue_frame)
+    int64_t planned = monotonic_ns() + wait;
+    wake_at_ns_.store(planned);
+    double again = next_due_s();
+    if (!std::isnan(again) && again * 1e9 < static_cast<double>(planned)) wait = 0;
     std::string err;
     int n = tr_->recv(buf, 64, wait, &err);
+    wake_at_ns_.store(INT64_MIN);
     if (stop_.load()) break;
     if (n < 0) {
       ++loop_errors_;

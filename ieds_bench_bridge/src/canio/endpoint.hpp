@@ -61,7 +61,8 @@ struct Event {
   Frame frame;
 };
 
-enum QueueMode : int { kNormal = 0, kFrozen = 1, kBadCrc = 2, kDrop = 3 };
+// Flags of queue_frame (the emulated ECUs' feedback faults; they combine).
+enum QueueMode : int { kNormal = 0, kFrozen = 1, kBadCrc = 2, kDrop = 4 };
 
 struct MsgStats {
   uint64_t accepted = 0, lost = 0, foreign = 0;
@@ -85,6 +86,13 @@ class Endpoint {
   // counted): an emulated ECU does not listen to the other ECUs' feedback
   void set_ignore_foreign(bool on) { ignore_foreign_ = on; }
   void set_guard(const std::vector<int>& msgs, const std::vector<int64_t>& limits_ns);
+  // Called (with arg) after every received burst that completed a state set: the owner's
+  // wake-up, e.g. rcl_trigger_guard_condition on the guard condition its wait set waits on.
+  void set_trigger(uintptr_t fn, uintptr_t arg);
+  // Forget the last accepted alive counters (the bus recovered: the nodes restart theirs).
+  void reset_rx();
+  // Restart every alive counter this endpoint sends at 0 (an ECU restart).
+  void reset_tx();
 
   // ---- content and the live window ----
   int set_content(int msg, const std::vector<double>& live, const std::vector<double>& safe,
@@ -93,7 +101,9 @@ class Endpoint {
   void set_silent(const std::vector<int>& msgs);
 
   // ---- sending (any thread) ----
-  int send_due(int64_t now_ns);
+  // The cyclic frames due at now_ns, in the schedule's order; `forced` go out whatever the
+  // schedule says (changed content: their cycle restarts), in the same pass.
+  int send_due(int64_t now_ns, const std::vector<int>& forced = {});
   int events(const std::vector<int>& msgs, int64_t now_ns);
   int force(int msg, int64_t now_ns);
   bool send_raw(const Frame& f, std::string* err);
@@ -125,6 +135,7 @@ class Endpoint {
   uint64_t error_frames() const { return error_frames_; }
   uint64_t expiries() const { return expiries_; }
   uint64_t loop_errors() const { return loop_errors_; }
+  uint64_t triggers() const { return triggers_; }
   TransportStats transport_stats();
   uint64_t log_frames() const { return log_ ? log_->frames() : 0; }
   uint64_t log_errors() const { return log_ ? log_->errors() : 0; }
@@ -201,6 +212,9 @@ class Endpoint {
   bool queue_rx_ = false;
   bool ignore_foreign_ = false;
   std::vector<RxItem> rx_items_;
+  int (*trigger_fn_)(void*) = nullptr;
+  void* trigger_arg_ = nullptr;
+  std::atomic<uint64_t> triggers_{0};
   std::atomic<uint64_t> unknown_frames_{0}, error_frames_{0}, expiries_{0}, loop_errors_{0};
 
   std::mutex ev_mu_;
@@ -208,6 +222,7 @@ class Endpoint {
 
   std::thread thread_;
   std::atomic<bool> stop_{false};
+  std::atomic<int64_t> wake_at_ns_{INT64_MIN};  // the loop thread's next wake-up (MIN: awake)
   int rt_priority_ = 0;
 };
 

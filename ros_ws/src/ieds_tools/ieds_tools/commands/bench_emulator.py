@@ -246,12 +246,12 @@ def main(args: argparse.Namespace) -> int:
         stopping.append(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(f"[bench-emulator] {prof.name}: {prof.interface}:{prof.channel}, plant "
-          f"{emu.params.name}, faults {sorted(emu.faults) or 'none'}, SCHED_FIFO "
-          f"{rt or 'off'}; Ctrl-C stops",
-          file=sys.stderr, flush=True)
     t0 = time.monotonic()
     emu.start()
+    print(f"[bench-emulator] {prof.name}: {prof.interface}:{prof.channel}, frames: "
+          f"{emu.port_description}, plant {emu.params.name}, faults "
+          f"{sorted(emu.faults) or 'none'}, SCHED_FIFO {rt or 'off'}; Ctrl-C stops",
+          file=sys.stderr, flush=True)
     try:
         next_status = t0 + (args.status_period or 1e12)
         while not stopping:
@@ -270,8 +270,7 @@ def main(args: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)
             time.sleep(0.05)
     finally:
-        bus_stats = getattr(emu._bus, "stats", None)   # ieds_local: frames dropped at receivers
-        bus_counts = bus_stats() if callable(bus_stats) else {}
+        bus_counts = emu.port.bus_stats()      # ieds_local: frames dropped at receivers
         emu.stop()
         for s, h in old.items():
             signal.signal(s, h)
