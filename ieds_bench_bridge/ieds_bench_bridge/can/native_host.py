@@ -176,6 +176,12 @@ class NativeHost:
         self.ep.poll(self._now_ns(now_s), 0)
         return self.take_sets()
 
+    def close_set(self) -> list[SetInfo]:
+        """Driven: the tick ended with a set in progress -- queue it as incomplete and return
+        it (an empty list: no frame of a new set came)."""
+        self.ep.close_set()
+        return self.take_sets()
+
     def take_sets(self, timeout_s: float = 0.0) -> list[SetInfo]:
         """The state sets completed since the last call (waiting up to ``timeout_s`` for the
         first, the GIL released), each after the core took its frames."""

@@ -52,5 +52,5 @@ drivetrain:
   gear_ratio: 8.5           # motor-side load torque x ratio = dynamometer (wheel-side) torque
   pole_pairs: 4
 can_log: blf                # asc | blf | none, written beside the bag
-periodic: loop              # one thread sends and receives (bus/thread: BenchBus)
+periodic: auto              # the compiled engine (the emulator beside it on the in-process loopback); loop: Python
 bus_options: {}             # extra can.Bus keyword arguments

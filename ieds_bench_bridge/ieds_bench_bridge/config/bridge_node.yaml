@@ -18,9 +18,12 @@
     supervise_period_s: 0.01       # staleness / state-change checks, auto-arm attempts
     state_qos:
       reliability: reliable        # as the plant: a bag of the bench must be complete
-      depth: 10
+      depth: 100
+    batch_periods: 10              # sets per current_abc_batch / time_reference (/clock in
+                                   # lockstep): contract v2
     publish_batches: true          # current_abc_batch from MC_PhaseCurrentFD (FD benches)
-    publish_time_reference: true   # /ieds/bench/time_reference: hardware stamp per state set
+    publish_time_reference: true   # /ieds/bench/time_reference: hardware stamp every
+                                   # batch_periods sets
     state_set: [""]                # "" = the received messages with the shortest cycle
     switch_interval_s: 0.001       # sys.setswitchinterval (0 = Python's default 5 ms): the
                                    # DDS thread (commands) and the host loop share one GIL

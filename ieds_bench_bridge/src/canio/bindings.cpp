@@ -276,6 +276,7 @@ PYBIND11_MODULE(_canio, mod) {
              d["received"] = got;
              return d;
            })
+      .def("close_set", &Endpoint::close_set)
       .def("take_rx",
            [](Endpoint& e) {
              py::list out;

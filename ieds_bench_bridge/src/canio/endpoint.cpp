@@ -571,6 +571,13 @@ bool Endpoint::wait_set(int64_t timeout_ns, SetRecord* out) {
   return true;
 }
 
+bool Endpoint::close_set() {
+  std::lock_guard<std::mutex> lk(rx_mu_);
+  if (!seen_) return false;
+  emit_set(false);
+  return true;
+}
+
 bool Endpoint::latest(SetRecord* out) {
   std::lock_guard<std::mutex> lk(rx_mu_);
   out->seq = set_seq_;

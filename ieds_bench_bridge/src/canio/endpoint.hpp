@@ -121,6 +121,7 @@ class Endpoint {
   // ---- owner side ----
   bool wait_set(int64_t timeout_ns, SetRecord* out);
   bool latest(SetRecord* out);  // a snapshot now (no set)
+  bool close_set();             // queue the set in progress as incomplete (false: none)
   std::vector<RxItem> take_rx();
   std::vector<Event> take_events();
 

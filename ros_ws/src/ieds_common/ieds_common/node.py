@@ -20,10 +20,12 @@
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -459,6 +461,7 @@ class FastLoop:
         self._ws: Any = None
         self._ws_trig: Any = None
         self._triggers: list[Any] = []
+        self._guards: list[tuple[Any, Callable[[], Any]]] = []
         self._executor = SingleThreadedExecutor(context=node.context)
         self._executor.add_node(node)
         self._hk_ns = int(housekeeping_s * NS)
@@ -481,6 +484,13 @@ class FastLoop:
             self._triggers.append(sub)
         self._resize()
 
+    def add_guard(self, guard: Any, handler: Callable[[], Any]) -> None:
+        """Wake :meth:`spin_once` when ``guard`` (an rclpy guard condition) is triggered --
+        from any thread, or from C code through :func:`guard_trigger` -- and call
+        ``handler()``."""
+        self._guards.append((guard, handler))
+        self._resize()
+
     def remove(self, sub: Any) -> None:
         """Stop serving ``sub`` (before the node destroys it); the loop itself goes on, so a
         node may drop and re-create its topics from inside :meth:`housekeeping` (a lifecycle
@@ -492,7 +502,8 @@ class FastLoop:
 
     def _resize(self) -> None:
         ctx = self.node.context.handle
-        self._ws = _rclpy.WaitSet(len(self._subs), 0, 0, 0, 0, 0, ctx) if self._subs else None
+        self._ws = (_rclpy.WaitSet(len(self._subs), len(self._guards), 0, 0, 0, 0, ctx)
+                    if self._subs or self._guards else None)
         self._ws_trig = (_rclpy.WaitSet(len(self._triggers), 0, 0, 0, 0, 0, ctx)
                          if self._triggers else None)
 
@@ -528,10 +539,18 @@ class FastLoop:
         ws.clear_entities()
         for sub in self._subs:
             ws.add_subscription(sub.handle)
+        for guard, _ in self._guards:
+            ws.add_guard_condition(guard.handle)
         ws.wait(timeout_ns)
+        n = 0
+        if self._guards:
+            fired = set(ws.get_ready_entities("guard_condition"))
+            for guard, handler in self._guards:
+                if guard.handle.pointer in fired:
+                    handler()
+                    n += 1
         ready = ws.get_ready_entities("subscription")
         handlers = self._handlers
-        n = 0
         for ptr in ready:
             sub, h = handlers[ptr]
             n += _drain(sub, h)
@@ -571,6 +590,24 @@ class FastLoop:
     def destroy(self) -> None:
         self._executor.remove_node(self.node)
         self._executor.shutdown(timeout_sec=0.1)
+
+
+def guard_trigger(guard: Any) -> tuple[int, int]:
+    """``(address of rcl_trigger_guard_condition, address of guard's rcl guard condition)``:
+    C code (the compiled CAN path's thread) wakes a :class:`FastLoop` with ``fn(arg)``, no
+    interpreter involved (rcl guard conditions are made to be triggered from any thread).
+
+    Raises:
+        RuntimeError: librcl is not loaded in this process (no rclpy).
+    """
+    import ctypes
+
+    path = next((line.split()[-1] for line in Path("/proc/self/maps").read_text().splitlines()
+                 if line.rstrip().endswith("/librcl.so")), None)
+    if path is None:
+        raise RuntimeError("librcl.so is not loaded in this process")
+    fn = ctypes.CDLL(path, mode=os.RTLD_NOLOAD).rcl_trigger_guard_condition
+    return int(ctypes.cast(fn, ctypes.c_void_p).value or 0), int(guard.handle.pointer)
 
 
 def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:

@@ -12,18 +12,21 @@ import argparse
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import rclpy
 
 from ieds_bench_bridge.bridge_node import BridgeNode
-from ieds_bench_bridge.can.bus import BenchBus, open_bus
+from ieds_bench_bridge.can.bus import open_bus
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator import BenchEmulator
 from ieds_common import cdr
@@ -52,11 +55,12 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     rate, duration = a.rate, a.duration
     rn.init_ros([])
-    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
 
     node = rclpy.create_node("bridge_bench_publisher")
-    pub = node.create_publisher(WrenchStamped, C.MOTOR_TORQUE, rn.COMMAND_QOS)
-    m = cdr.wrench_stamped_layout().buffer()
+    pub = node.create_publisher(JointState, C.COMMAND, rn.PERIOD_COMMAND_QOS)
+    m = cdr.command_layout().buffer()
+    t_ref = C.COMMAND_INDEX["t_ref"]
     end = time.monotonic() + 20.0
     while pub.get_subscription_count() < 1 and time.monotonic() < end:
         time.sleep(0.01)
@@ -67,7 +71,7 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
     k = 0
     while time.monotonic() < t_end:
         m.set_stamp(time.time_ns())
-        m["torque"][2] = (-1) ** k * 0.01 * (k % BENCH_KEYS + 1)
+        m["position"][t_ref] = (-1) ** k * 0.01 * (k % BENCH_KEYS + 1)
         pub.publish(m.tobytes())
         k += 1
         t_next += period
@@ -91,6 +95,28 @@ def _unwrap(keys: Sequence[int], modulo: int = BENCH_KEYS) -> np.ndarray:
         prev = k
         out[i] = k + wraps * modulo
     return out
+
+
+def _first_frames(can_log: Path) -> list[tuple[int, float]]:
+    """``(command key, send time [s])`` of the first MC_Command frame of every new command,
+    from the bridge's CAN log (the frames it sent, stamped when sent, on either CAN path)."""
+    import can
+
+    from ieds_bench_bridge.can.codec import BenchCodec
+
+    codec = BenchCodec()
+    seen: list[tuple[int, float]] = []
+    last = 0
+    for msg in can.LogReader(str(can_log)):
+        if msg.is_rx or msg.arbitration_id != 0x0A0:
+            continue
+        codec.reset()
+        d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
+        key = int(round(d.signals["torque_ref_nm"] * 100)) if d.accepted else 0
+        if key and key != last:
+            seen.append((key, msg.timestamp))
+        last = key
+    return seen
 
 
 def _command_latencies_ms(stamps: Sequence[tuple[int, int]],
@@ -123,7 +149,7 @@ class FeedbackReplayer:
     def __init__(self, profile: BenchProfile, bus: Any) -> None:
         import can
 
-        emu = BenchEmulator(profile, initial_speed_rad_s=100.0)
+        emu = BenchEmulator(profile, initial_speed_rad_s=100.0, port="python")   # its encoder
         self.bus = bus
         self.period_s = emu.period_s
         self.frames: dict[str, list[Any]] = {}
@@ -237,7 +263,10 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     emulated = feedback == "emulator"
     if profile is None:
         profile = "bench_sim_can.yaml" if emulated else "bench_local.yaml"
+    log_dir = tempfile.mkdtemp(prefix="ieds-latency-")
+    can_log = Path(log_dir) / "bridge.blf"
     overrides = [Parameter("profile", value=profile), Parameter("channel", value="unique"),
+                 Parameter("can_log_path", value=str(can_log)),
                  Parameter("emulator.enabled", value=emulated),
                  Parameter("bus_thread", value=bus_thread if emulated else "separate"),
                  Parameter("auto_arm", value="always"), Parameter("switch_interval_s",
@@ -259,27 +288,6 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
             env=penv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     stamps: list[tuple[int, int]] = []   # (key, publication stamp [ns]) of armed commands
     node.command_stamps = stamps
-    seen: list[tuple[int, float]] = []          # (command key, frame send time [s])
-    from ieds_bench_bridge.can.codec import BenchCodec
-
-    codec = BenchCodec()
-    last = [0]
-
-    def on_sent(msg: Any) -> None:
-        if msg.arbitration_id != 0x0A0:
-            return
-        codec.reset()
-        d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
-        key = int(round(d.signals["torque_ref_nm"] * 100)) if d.accepted else 0
-        if key and key != last[0]:             # the first frame of a new command
-            seen.append((key, msg.timestamp))
-        last[0] = key
-
-    bench = node.bench
-    if isinstance(bench, BenchBus):
-        bench.sender.on_sent = on_sent
-    else:
-        bench.on_sent = on_sent
     proc = subprocess.Popen(
         [sys.executable, "-c", "import sys; from ieds_tools.benchmarks.latency_node import "
          "bench_publisher_main; "
@@ -300,12 +308,24 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     if replayer is not None:
         replayer.terminate()
         replayer.communicate(timeout=10)
+    bench = node.bench
+    sched_stats = bench.stats().get("schedule")
+    node.shutdown()                       # closes the CAN log: every frame sent, with its stamp
+    seen = _first_frames(can_log)
+    shutil.rmtree(log_dir, ignore_errors=True)
     lat = _command_latencies_ms(stamps, seen)
     st = node._stats(time.monotonic())
     cycles = node.profile.cycle_times_s
     host_sent = node.core.config.host_cycle_times_s
     tx_frames = sum(stats1["sent"].values()) - sum(stats0["sent"].values())
-    sched = getattr(getattr(bench, "sender", None), "schedule", None) or node.core.schedule
+    if sched_stats is not None:           # the compiled path's schedule
+        event_sent = sum(v["event_sent"] for v in sched_stats.values())
+        event_deferred = sum(v["event_deferred"] for v in sched_stats.values())
+    else:
+        host = bench.host
+        sched = getattr(getattr(host, "sender", None), "schedule", None) or node.core.schedule
+        event_sent = sum(sched.event_sent.values())
+        event_deferred = sum(sched.event_deferred.values())
     nominal = float(sum(1.0 / c for c in host_sent.values()))
     res = {
         "bridge_latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else math.nan,
@@ -321,15 +341,15 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         # every frame the bridge handled: sent + accepted feedback (all the profile's cycles)
         "bridge_frames_all_per_s": frames / wall,
         "bridge_frames_all_nominal_per_s": float(sum(1.0 / c for c in cycles.values())),
-        "bridge_event_frames": float(sum(sched.event_sent.values())),
-        "bridge_event_deferred": float(sum(sched.event_deferred.values())),
+        "bridge_event_frames": float(event_sent),
+        "bridge_event_deferred": float(event_deferred),
+        "bridge_can_path_native": float(bench.path == "native"),
         "bridge_commands_armed": float(len(stamps)),
         "bridge_commands_on_bus": float(len(seen)),
         "bridge_frames_lost": float(sum(stats1["codec"]["lost_frames"].values())),
         "bridge_watchdog_trips": float(node.core.counters["watchdog_trips"]),
         "bridge_rt_priority": float(rt_priority),
     }
-    node.shutdown()
     node.loop.destroy()
     node.destroy_node()
     rclpy.try_shutdown()

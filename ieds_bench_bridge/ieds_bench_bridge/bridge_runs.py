@@ -1,0 +1,193 @@
+"""The bridge node's two run loops: real time (the bench keeps wall-clock time) and lockstep
+(the node ticks the in-process emulator one period per answer of the controller). No rclpy
+import: the loops work on the node through its loop (:class:`ieds_common.node.FastLoop`), its
+publishers and its methods.
+"""
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+from ieds_common import cdr
+from ieds_common.errors import LockstepTimeout
+
+if TYPE_CHECKING:
+    from ieds_bench_bridge.bridge_node import BridgeNode
+
+NS = cdr.NS
+EXIT_OK, EXIT_TRIP = 0, 3
+
+
+def run_realtime(node: BridgeNode) -> int | None:
+    """The real-time loop (None: cleaned up, the node waits for configure again).
+
+    The node's one Python thread waits on its command subscriptions and -- on the compiled
+    path -- on the guard condition the engine triggers when a state set is queued; between
+    them it supervises (staleness, transitions, auto-arm), polls the bus and publishes
+    ``/diagnostics`` and the progress line.
+    """
+    s, loop, c = node.cfg, node.loop, node.counters
+    wall0 = time.monotonic()
+    next_diag = wall0 + s.diag_period
+    next_prog = wall0 + (s.progress_period or 1e9)
+    next_sup = wall0
+    next_poll = wall0
+    last_sets, last_wall = 0, wall0
+    last_iter = wall0
+    reason = "stopped by signal"
+    ctx = node.context
+    while not node.stop and ctx.ok():
+        loop.spin_once(int(min(s.supervise_period, 0.01) * NS))
+        now = time.monotonic()
+        gap = now - last_iter
+        last_iter = now
+        if gap > c.loop_gap_max_s:
+            c.loop_gap_max_s = gap
+        if now >= next_sup:
+            next_sup = now + s.supervise_period
+            node.serve_safety_services()
+            node.supervise(now)
+        if now >= next_poll and node.bench is not None:
+            next_poll = now + 0.1
+            node.bench.poll()
+        if now >= next_diag:
+            next_diag = now + s.diag_period
+            node.diagnose(now)
+        if now >= next_prog:
+            next_prog = now + s.progress_period
+            rate = (c.sets - last_sets) / max(now - last_wall, 1e-9)
+            last_sets, last_wall = c.sets, now
+            node.progress(node.run_time_s(), rate)
+        if s.duration_s > 0 and node.run_time_s() >= s.duration_s:
+            reason = "duration reached"
+            break
+        if node.supervisor.trip_ends_run(s.end_on_trip, s.auto_arm):
+            node.finish(f"safety trip: {node.supervisor.trip_reason}")
+            return EXIT_TRIP
+        loop.housekeeping()
+        node.report_lifecycle(now)
+        if node.lifecycle_exit():
+            if node.unconfigured():
+                return None
+            reason = node.end_reason or "shut down (lifecycle)"
+            break
+    node.finish(reason)
+    return EXIT_OK
+
+
+def run_lockstep(node: BridgeNode) -> int | None:
+    """Tick the emulator one period per answer of the controller (simulated clock).
+
+    Period k: the state set stamped ``(k+1)·T`` (sim time, the plant node's convention) is
+    published (``/clock`` every ``batch_periods``); once the controller's command stamped so
+    has arrived (and the load it assumes), the command goes into the core at the simulated
+    time, the clock advances one period and the emulator ticks: the host frames due go out on
+    the bus, the emulated MC and dyno decode and apply them, the plant advances, the feedback
+    frames come back through the strict codec and form the next set. A set that does not
+    complete in its tick (a dropped frame) is published from the newest values and counted.
+    """
+    s, loop, c = node.cfg, node.loop, node.counters
+    bench = node.bench
+    assert bench is not None and bench.emulator is not None
+    period_s = bench.emulator.period_s
+    period_ns = int(round(period_s * NS))
+    n_end = int(round(s.duration_s / period_s)) if s.duration_s > 0 else -1
+    reason = "duration reached"
+    try:
+        wait_peers(node)
+        if node.stop:
+            node.finish("stopped by signal")
+            return EXIT_OK
+        node.ls_stamp = period_ns
+        node.ls_tick()
+        wall0 = time.monotonic()
+        next_diag = wall0 + s.diag_period
+        next_prog = wall0 + (s.progress_period or 1e9)
+        while True:
+            wait_answer(node, node.ls_stamp)
+            while not node.active and not node.lifecycle_exit() and not node.stop:
+                loop.spin_once(int(0.01 * NS))     # inactive: the simulated clock holds
+                loop.housekeeping(force=True)
+                node.serve_safety_services()
+            if node.lifecycle_exit():
+                if node.unconfigured():
+                    return None
+                reason = node.end_reason or "shut down (lifecycle)"
+                break
+            if node.stop or not node.context.ok():
+                reason = "stopped by signal"
+                break
+            if c.steps == n_end:
+                break
+            now = node.vnow
+            node.core.on_command(node.cmd_torque, node.cmd_hv, now)
+            node.serve_safety_services()
+            node.supervise(now)
+            if node.supervisor.trip_ends_run(s.end_on_trip, s.auto_arm):
+                node.finish(f"safety trip: {node.supervisor.trip_reason}")
+                return EXIT_TRIP
+            c.steps += 1
+            node.vnow += period_s
+            node.ls_stamp += period_ns
+            if s.wait_for_recorder:
+                node.ls.wait_recorder(node.ls_stamp, lambda: node.recorder_progress,
+                                      s.recorder_window * period_ns)
+            node.ls_tick()
+            wall = time.monotonic()
+            if wall >= next_diag:
+                next_diag = wall + s.diag_period
+                node.diagnose(node.vnow)
+            if wall >= next_prog:
+                next_prog = wall + s.progress_period
+                node.progress(node.run_time_s(), c.steps / max(wall - wall0, 1e-9))
+            loop.housekeeping()
+    except LockstepTimeout as exc:
+        node.get_logger().error(str(exc))
+        node.last_error = str(exc)
+        node.finish(f"lockstep timeout: {exc}")
+        return EXIT_TRIP
+    wall = time.monotonic() - wall0
+    k = c.steps
+    node.get_logger().info(f"lockstep: {k} periods in {wall:.2f} s = "
+                           f"{k / wall if wall > 0 else 0:.0f} periods/s")
+    node.finish(reason)
+    return EXIT_OK
+
+
+def wait_peers(node: BridgeNode) -> None:
+    """Lockstep: the first state set must find the controller (and the recorder)."""
+    s = node.cfg
+    wait_s = max(30.0, s.lockstep_timeout)
+    deadline = time.monotonic() + wait_s
+    need_subs = 1 + (1 if s.wait_for_recorder else 0)
+    while not node.stop:
+        ok = (node.sub_command.get_publisher_count() >= 1
+              and node.pub_state.get_subscription_count() >= need_subs
+              and (node.recorder_ready or not s.wait_for_recorder))
+        if ok:
+            return
+        if time.monotonic() >= deadline:
+            raise LockstepTimeout(
+                f"lockstep: controller_node{' or recorder_node' if need_subs > 1 else ''} not "
+                f"seen within {wait_s:.0f} s (publishers of /ieds/command "
+                f"{node.sub_command.get_publisher_count()}; /ieds/state subscribers "
+                f"{node.pub_state.get_subscription_count()}): same ROS_DOMAIN_ID?")
+        node.loop.spin_once(int(0.02 * NS))
+        node.loop.housekeeping()
+
+
+def wait_answer(node: BridgeNode, stamp: int) -> None:
+    """Lockstep: spin until the command stamped ``stamp`` is in, and the load it assumes has
+    arrived; re-publish the state every 100 ms meanwhile (a state lost on the way is not a
+    dead controller)."""
+    def resend() -> None:
+        node.counters.republished += 1
+        node.republish()
+
+    node.ls.wait_answer(stamp, lambda: {"command": node.cmd_stamp}, resend=resend)
+    if node.stop:
+        return
+    # the load message ahead of the command that announces it (another topic: it may come
+    # a little later)
+    node.ls.sync_load(stamp, lambda: node.last_load, lambda: node.cmd_load, 1.0)
+
