@@ -70,6 +70,7 @@ from ieds_bench_bridge.can.bus import (
     CAN_ERR_RESTARTED,
 )
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_bench_bridge.can.dbc import MessageSpec
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator.config import (
     DYN_MESSAGES,
@@ -86,6 +87,7 @@ from ieds_bench_bridge.emulator.config import (
     EmulatorConfig,
     dyno_bench_params,
 )
+from ieds_bench_bridge.emulator.feedback import STATUS_MESSAGES, FeedbackMap, source_vector
 from ieds_bench_bridge.emulator.port import (
     MODE_BAD_CRC,
     MODE_DROP,
@@ -206,6 +208,7 @@ class BenchEmulator:
         self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(FD_SAMPLES - 1, -1, -1)
         self._rng = np.random.default_rng(self.config.seed)
         self.faults: set[str] = set(self.config.faults)
+        self._map_feedback()
         self.reset()
 
     # ---- configuration ----------------------------------------------------------------------
@@ -251,6 +254,12 @@ class BenchEmulator:
             out[name] = int(round(n))
         return out
 
+    def _map_feedback(self) -> None:
+        """Where every fast feedback value comes from (after a configuration change)."""
+        out = self.plant._output()
+        self._fb = FeedbackMap([self.codec.message(n) for n in self._cycles], out.vector.size,
+                               self._fd_rows, out.batch.shape[1], self.config)
+
     def configure(self, config: EmulatorConfig) -> None:
         """Replace the deviations at run time (faults listed in it are added)."""
         self._check_config(config)
@@ -259,6 +268,7 @@ class BenchEmulator:
             self.config = config
             self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(FD_SAMPLES - 1, -1, -1)
             self.faults |= set(config.faults)
+            self._map_feedback()
 
     def set_fault(self, name: str, active: bool = True) -> None:
         """Inject (or clear) a fault of :data:`FAULTS`."""
@@ -668,14 +678,26 @@ class BenchEmulator:
         cfg = self.config
         frozen = MODE_FROZEN if "frozen_feedback" in self.faults else MODE_NORMAL
         bad = MODE_BAD_CRC if "bad_crc" in self.faults else MODE_NORMAL
-        port, codec = self.port, self.codec
+        codec, fb = self.codec, self._fb
+        out = self.output
+        base = None
+        rng = self._rng if cfg.noise else None
+        batch: list[tuple[MessageSpec, Any, float, int]] = []
         for name, every in self._cycles.items():
             if self.ticks % every:
                 continue
             if self._silent(name):
                 continue
             spec = codec.message(name)
-            sig = self._signals(name)
+            if name in STATUS_MESSAGES:
+                sig = self._signals(name)
+                values: Any = [sig[s.name] for s in spec.signals]
+            else:
+                if base is None:
+                    base = fb.gather(source_vector(out.vector, out.batch))
+                values = base[fb.slices[name]]
+                if rng is not None:
+                    fb.add_noise(name, values, rng)
             mode = frozen | bad
             drops = cfg.drop_rate > 0.0 and (not cfg.drop_messages or name in cfg.drop_messages)
             if drops and self._rng.random() < cfg.drop_rate:
@@ -687,7 +709,8 @@ class BenchEmulator:
             if not mode & MODE_DROP:
                 due = max(due, self._last_due.get(spec.frame_id, due))  # one sender's order
                 self._last_due[spec.frame_id] = due
-            port.queue(spec, [sig[s.name] for s in spec.signals], due, mode)
+            batch.append((spec, values, due, mode))
+        self.port.queue_many(batch)
 
     def _send_error_frame(self) -> None:
         kind, self._pending_error_frame = self._pending_error_frame, None

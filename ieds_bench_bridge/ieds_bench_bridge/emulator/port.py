@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bus import CanLog, open_bus
@@ -182,6 +183,12 @@ class PythonPort:
         heapq.heappush(self._queue, (due_s, self._seq, msg, name))
         self._seq += 1
 
+    def queue_many(self, frames: Sequence[tuple[MessageSpec, Sequence[float], float, int]]
+                   ) -> None:
+        """:meth:`queue` for every ``(spec, values, due_s, mode)`` of a tick."""
+        for spec, values, due_s, mode in frames:
+            self.queue(spec, values, due_s, mode)
+
     def flush(self, now_s: float, silent: Callable[[str], bool]) -> int:
         """Send the queued frames due at ``now_s`` (a message fallen silent in between is not
         sent); returns how many went out."""
@@ -323,8 +330,18 @@ class NativePort:
         return out, ignored
 
     def queue(self, spec: MessageSpec, values: Sequence[float], due_s: float, mode: int) -> None:
-        self.ep.queue_frame(self.index[spec.name], [float(v) for v in values],
-                            int(round(due_s * NS)), int(mode))
+        self.ep.queue_frame(self.index[spec.name], values, int(round(due_s * NS)), int(mode))
+
+    def queue_many(self, frames: Sequence[tuple[MessageSpec, Sequence[float], float, int]]
+                   ) -> None:
+        """Every frame of a tick in one call into the engine."""
+        if not frames:
+            return
+        idx = self.index
+        flat = np.concatenate([np.asarray(v, dtype=float) for _, v, _, _ in frames])
+        self.ep.queue_frames_flat([idx[s.name] for s, _, _, _ in frames], flat,
+                                  [int(round(d * NS)) for _, _, d, _ in frames],
+                                  [int(m) for _, _, _, m in frames])
 
     def flush(self, now_s: float, silent: Callable[[str], bool]) -> int:
         """Send what is due at ``now_s`` from the calling thread (the engine's thread sends the

@@ -241,7 +241,28 @@ PYBIND11_MODULE(_canio, mod) {
              }
              if (!ok) throw std::runtime_error(err);
            })
-      .def("queue_frame", &Endpoint::queue_frame)
+      .def("queue_frame",
+           [](Endpoint& e, int msg, py::array_t<double, py::array::c_style | py::array::forcecast>
+                  values, int64_t due_ns, int mode) {
+             auto r = values.unchecked<1>();
+             std::vector<double> v(r.data(0), r.data(0) + r.shape(0));
+             e.queue_frame(msg, v, due_ns, mode);
+           })
+      .def("queue_frames_flat",
+           [](Endpoint& e, const std::vector<int>& msgs,
+              py::array_t<double, py::array::c_style | py::array::forcecast> flat,
+              const std::vector<int64_t>& due, const std::vector<int>& modes) {
+             auto r = flat.unchecked<1>();
+             const double* p = r.data(0);
+             py::ssize_t left = r.shape(0);
+             for (size_t k = 0; k < msgs.size(); ++k) {
+               int n = e.plan().at(msgs[k]).n_payload;
+               if (left < n) throw std::invalid_argument("queue_frames_flat: too few values");
+               e.queue_frame(msgs[k], std::vector<double>(p, p + n), due.at(k), modes.at(k));
+               p += n;
+               left -= n;
+             }
+           })
       .def("queue_frames",
            [](Endpoint& e, const std::vector<int>& msgs,
               const std::vector<std::vector<double>>& values, const std::vector<int64_t>& due,
