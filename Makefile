@@ -17,11 +17,16 @@ setup: $(STAMP)
 PACKAGES := ros_ws/src/ieds_common ieds_plant ieds_controller ieds_bench_bridge ros_ws/src/ieds_tools \
 	ros_ws/src/ieds_uq
 
-$(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES)) $(wildcard $(addsuffix /setup.cfg,$(PACKAGES)))
+# the compiled CAN path (C++17, pybind11, zlib) is built by the editable install of
+# ieds_bench_bridge: a change of its sources re-runs the install
+NATIVE_SRC := $(wildcard ieds_bench_bridge/src/canio/*.cpp ieds_bench_bridge/src/canio/*.hpp)
+
+$(STAMP): requirements.txt $(addsuffix /setup.py,$(PACKAGES)) $(wildcard $(addsuffix /setup.cfg,$(PACKAGES))) $(NATIVE_SRC)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.txt
 	$(PY) -m pip install -q --no-deps $(addprefix -e ,$(PACKAGES))
+	$(PY) -c "from ieds_bench_bridge.can import native; print('compiled CAN path:', 'built' if native.available() else 'NOT built (' + native.IMPORT_ERROR + '): the bridge runs the Python path')"
 	touch $(STAMP)
 
 demo: setup

@@ -101,7 +101,7 @@ class BridgeNode(rn.ManagedNode):
         self._started = False
         self._closed = True
         self.end_reason: str | None = None
-        self._last_lifecycle = ""
+        self.last_lifecycle = ""
 
     # ---- lifecycle -----------------------------------------------------------------------------
     def configure_node(self) -> None:
@@ -151,24 +151,12 @@ class BridgeNode(rn.ManagedNode):
         return self.lifecycle_state not in (rn.ACTIVE, rn.INACTIVE) or (
             self.end_reason is not None)
 
-    def unconfigured(self) -> bool:
-        """A cleanup (not a shutdown) ended the phase: wait for the next configure."""
-        return self.end_reason is None and self.lifecycle_state == rn.UNCONFIGURED
-
-    def report_lifecycle(self, now: float) -> None:
-        """Report a lifecycle transition at once."""
-        lc = self.lifecycle_state
-        if lc != self._last_lifecycle:
-            self._last_lifecycle = lc
-            if lc in (rn.ACTIVE, rn.INACTIVE):
-                self.diagnose(now)
-
     def _reset_run_state(self) -> None:
         s = self.cfg
         self.counters = RunCounters()
         set_cycle_s = min(self.profile.cycle_times_s[n] for n in self.members)
         self.smoother = StampSmoother(int(round(set_cycle_s * NS))) if s.smooth_stamps else None
-        self.supervisor = Supervisor(self.core, self.get_logger(), self._diagnose_with,
+        self.supervisor = Supervisor(self.core, self.get_logger(), self.diagnose,
                                      self.profile.watchdog_age_s)
         source = f"{self.profile.interface}:{self.profile.channel}"
         self.writer = StateWriter(self.core, s.batch_periods, source,
@@ -479,9 +467,6 @@ class BridgeNode(rn.ManagedNode):
                          smoother=self.smoother, mode=self.cfg.mode,
                          lifecycle=self.lifecycle_state, auto_arm=self.cfg.auto_arm,
                          lockstep=ls, closed=self._closed)
-
-    def _diagnose_with(self, now: float, diag: Mapping[str, Any] | None) -> None:
-        self.diagnose(now, diag)
 
     def diagnose(self, now: float, diag: Mapping[str, Any] | None = None) -> None:
         """Publish ``/diagnostics``: the core's level and message with the run statistics,

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 
 from ieds_common import cdr
 from ieds_common.errors import LockstepTimeout
+from ieds_common.lifecycle_states import ACTIVE, INACTIVE, UNCONFIGURED
 
 if TYPE_CHECKING:
     from ieds_bench_bridge.bridge_node import BridgeNode
@@ -65,9 +66,9 @@ def run_realtime(node: BridgeNode) -> int | None:
             node.finish(f"safety trip: {node.supervisor.trip_reason}")
             return EXIT_TRIP
         loop.housekeeping()
-        node.report_lifecycle(now)
+        report_lifecycle(node, now)
         if node.lifecycle_exit():
-            if node.unconfigured():
+            if unconfigured(node):
                 return None
             reason = node.end_reason or "shut down (lifecycle)"
             break
@@ -110,7 +111,7 @@ def run_lockstep(node: BridgeNode) -> int | None:
                 loop.housekeeping(force=True)
                 node.serve_safety_services()
             if node.lifecycle_exit():
-                if node.unconfigured():
+                if unconfigured(node):
                     return None
                 reason = node.end_reason or "shut down (lifecycle)"
                 break
@@ -152,6 +153,20 @@ def run_lockstep(node: BridgeNode) -> int | None:
                            f"{k / wall if wall > 0 else 0:.0f} periods/s")
     node.finish(reason)
     return EXIT_OK
+
+
+def unconfigured(node: BridgeNode) -> bool:
+    """A cleanup (not a shutdown) ended the configured phase: wait for the next configure."""
+    return node.end_reason is None and node.lifecycle_state == UNCONFIGURED
+
+
+def report_lifecycle(node: BridgeNode, now: float) -> None:
+    """Report a lifecycle transition in ``/diagnostics`` at once."""
+    lc = node.lifecycle_state
+    if lc != node.last_lifecycle:
+        node.last_lifecycle = lc
+        if lc in (ACTIVE, INACTIVE):
+            node.diagnose(now)
 
 
 def wait_peers(node: BridgeNode) -> None:

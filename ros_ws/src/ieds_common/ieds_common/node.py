@@ -64,6 +64,7 @@ from ieds_common.diagnostics import (
     diagnostic_statuses_cdr,
 )
 from ieds_common.environment import apply_cpu_affinity, apply_rt_priority, ensure_local_discovery
+from ieds_common.lifecycle_states import ACTIVE, FINALIZED, INACTIVE, UNCONFIGURED
 
 
 def msg_type(type_name: str) -> type:
@@ -628,8 +629,9 @@ def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
 
 # --- managed (lifecycle) nodes ----------------------------------------------------------------
 
-#: Lifecycle primary states a run loop acts on (lifecycle_msgs/msg/State labels).
-UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = "unconfigured", "inactive", "active", "finalized"
+#: Lifecycle primary states a run loop acts on (lifecycle_msgs/msg/State labels; defined in
+#: :mod:`ieds_common.lifecycle_states`, re-exported here for the nodes).
+LIFECYCLE_STATES = (UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED)
 
 
 class FastLogger:
