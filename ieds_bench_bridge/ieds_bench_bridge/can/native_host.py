@@ -23,10 +23,9 @@ thread, :meth:`tick` and :meth:`receive` at simulated times).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 from ieds_bench_bridge.can import native
@@ -59,6 +58,31 @@ class SetInfo:
     periods: int
     members: frozenset[str]
     updated: frozenset[str]
+
+
+class SignalView(Mapping[str, float]):
+    """One message's signals in a state record, by name: a view, not a copy (the record's
+    values of the message start at ``offset``; ``positions`` maps a signal to its place)."""
+
+    __slots__ = ("_pos", "_values", "_off")
+
+    def __init__(self, positions: dict[str, int], values: list[float], offset: int) -> None:
+        self._pos = positions
+        self._values = values
+        self._off = offset
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[self._off + self._pos[name]]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._pos)
+
+    def __len__(self) -> int:
+        return len(self._pos)
+
+    def get(self, name: str, default: Any = None) -> Any:
+        k = self._pos.get(name)
+        return default if k is None else self._values[self._off + k]
 
 
 class NativeHost:
@@ -112,6 +136,11 @@ class NativeHost:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self.ep.open_log(str(self.log_path))
         self._offsets = list(self.ep.value_offsets)
+        self._positions = [{sig: k for k, sig in enumerate(self.signal_names[n])}
+                           for n in self.names]
+        self._ids = [self.codec.specs[n].frame_id for n in self.names]
+        self._members: dict[int, frozenset[str]] = {}
+        self._updated: dict[tuple[int, ...], frozenset[str]] = {}
         self._fd_index = idx.get("MC_PhaseCurrentFD")
         self.event_names = tuple(n for n in core.event_messages)
         self._event_idx = [idx[n] for n in self.event_names]
@@ -194,29 +223,29 @@ class NativeHost:
         return out
 
     def _feed(self, rec: dict[str, Any]) -> SetInfo:
-        names, offs, sigs = self.names, self._offsets, self.signal_names
+        names, offs, pos = self.names, self._offsets, self._positions
         values = rec["values"].tolist()
         rx_ns = rec["rx_ns"]
         counters = rec["counters"]
-        updates = rec["updates"]
         frames: list[tuple[DecodedFrame, float]] = []
-        updated = []
-        for i in updates.nonzero()[0].tolist():
+        updated = tuple(rec["updates"].nonzero()[0].tolist())
+        for i in updated:
             name = names[i]
-            order = sigs[name]
-            off = offs[i]
-            signals = dict(zip(order, values[off:off + len(order)]))
-            frame = _decoded_frame(name, self.codec.specs[name].frame_id,
-                                   MappingProxyType(signals), int(counters[i]), 0)
+            frame = _decoded_frame(name, self._ids[i], SignalView(pos[i], values, offs[i]),
+                                   int(counters[i]), 0)
             frames.append((frame, int(rx_ns[i]) / NS))
-            updated.append(name)
-        frames.sort(key=lambda f: f[1])              # in arrival order
         self.core.on_feedback_batch(frames)
         self._records += 1
         mask = int(rec["seen_mask"])
-        members = frozenset(n for k, n in enumerate(self.members) if mask >> k & 1)
+        members = self._members.get(mask)
+        if members is None:
+            members = self._members[mask] = frozenset(
+                n for k, n in enumerate(self.members) if mask >> k & 1)
+        upd = self._updated.get(updated)
+        if upd is None:
+            upd = self._updated[updated] = frozenset(names[i] for i in updated)
         return SetInfo(bool(rec["complete"]), int(rec["mono_ns"]), float(rec["wall_s"]),
-                       int(rec["periods"]), members, frozenset(updated))
+                       int(rec["periods"]), members, upd)
 
     def set_trigger(self, fn_address: int, arg_address: int) -> None:
         """Call ``fn(arg)`` (C function addresses, e.g. ``rcl_trigger_guard_condition`` on
