@@ -11,7 +11,8 @@
     initial_load_nm: 0.0
     road_load: true
     duration_s: 0.0                # plant time to run; 0 = until stopped
-    command_timeout_periods: 2.0   # realtime: no command for 2 periods = fault (reported < 3)
+    command_timeout_ms: 100.0      # realtime: the inverter's watchdog: no command this long = fault
+                                   # (the bench's watchdog age; the newest command is applied until then)
     command_grace_periods: 0.3     # realtime: wait this long past a tick for the fresh answer
     fallback: zero_ramp            # zero_ramp | hold | zero
     fallback_ramp_nm_per_s: 400.0  # zero_ramp slope
@@ -19,12 +20,13 @@
     lockstep_timeout_s: 5.0        # lockstep: no answer this long -> exit 3
     load_sync_timeout_s: 0.5
     startup_timeout_s: 30.0        # wait for the controller (and recorder)
-    discovery_settle_s: 0.3
+    discovery_settle_s: 0.0        # extra wait once every peer has matched
     wait_for_recorder: false       # `ieds launch --record` sets it
-    recorder_window_periods: 8     # lockstep flow control (< the publishers' depth 10)
+    recorder_window_periods: 40    # lockstep flow control (>= 2 batches, < the publishers' depth 100)
     publish_batches: true          # full-rate current_abc_batch / torque_batch
+    batch_periods: 10              # periods per batch message (and per /clock in lockstep)
     state_qos:
       reliability: auto            # lockstep: reliable, realtime: best_effort; see docs/ros.md
-      depth: 10
+      depth: 100
     diagnostics_period_s: 1.0
     progress_period_s: 0.5

@@ -283,6 +283,29 @@ def batch_frame_id(dt_ns: int) -> str:
     return f"dt_ns={int(dt_ns)}"
 
 
+def batch_span_ns(data: bytes) -> int:
+    """Time one batch message covers [ns]: its number of samples x the sample period of its
+    frame_id (any length: a v2 batch carries N periods, a short one at the end of a run).
+    0 for a message that is not a batch (or is malformed)."""
+    try:
+        off = 12                                    # encapsulation 4 + stamp 8
+        (n,) = struct.unpack_from("<I", data, off)
+        frame_id = bytes(data[off + 4:off + 4 + n]).rstrip(b"\x00").decode()
+        off += 4 + n
+        off += (-(off - 4)) % 4
+        (count,) = struct.unpack_from("<I", data, off)
+        off += 4
+        for _ in range(count):
+            off += (-(off - 4)) % 4
+            (n,) = struct.unpack_from("<I", data, off)
+            off += 4 + n
+        off += (-(off - 4)) % 4
+        (samples,) = struct.unpack_from("<I", data, off)
+        return int(samples) * parse_batch_dt_ns(frame_id)
+    except (struct.error, UnicodeDecodeError, ContractError):
+        return 0
+
+
 def parse_batch_dt_ns(frame_id: str) -> int:
     """Sample period [ns] of a batch message's ``header.frame_id`` (``dt_ns=<n>``).
 
