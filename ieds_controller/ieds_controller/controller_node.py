@@ -1,25 +1,25 @@
 """rclpy controller node: :class:`ieds_controller.pdhci.PdHciController` over ROS.
 
-Per state (``/ieds/drivetrain/joint_states``, ``/ieds/motor/harmonic_current`` and
-``/ieds/motor/current_dq`` with the same stamp t_k) the node evaluates the scenario at the
-scenario time, runs one controller step and answers, all stamped t_k, in this order:
+Per state (``/ieds/state``, stamped t_k; contract v2, docs/interfaces.md) the node evaluates
+the scenario at the scenario time, runs one controller step and answers, both stamped t_k:
 
-1. ``/ieds/bench/load_torque`` (only when the scenario's load changes: the dynamometer command),
-2. ``/ieds/command/harmonic_voltage``,
-3. ``/ieds/command/motor_torque`` (torque.z = T_ref, force.x = T_target, force.y = PD
-   correction, force.z = the scenario load the command assumes: the plant's trigger, and in
-   lockstep its check that the dynamometer load of this period has arrived),
-4. ``/ieds/command/speed_reference`` (x = speed reference, y = scenario load; recorded, nobody
-   waits for it: one message less on the loop's critical path).
+1. ``/ieds/bench/load_torque`` (only when the scenario's load changes: the dynamometer command,
+   sent ahead of the command that assumes it),
+2. ``/ieds/command``: t_ref, t_target, pd_correction, load_assumed (the scenario load the
+   command assumes: in lockstep the plant's check that the dynamometer load of this period has
+   arrived), the harmonic voltages u_d5..u_q7, omega_ref and load_scenario.
 
-The control law is all in :mod:`ieds_controller.pdhci`; the node translates and keeps time.
-Scenario time is the stamp itself in lockstep (``use_sim_time``: plant time, 0 at the plant's
-reset, so the first state is at one period, as in the offline runner), and ``stamp - first
-stamp`` in real time (wall time since the first state: a restarted controller restarts the
-scenario there).
+One take and one publish per period. The control law is all in :mod:`ieds_controller.pdhci`;
+the node translates and keeps time from the states' stamps (never from ``/clock``, which comes
+only every N periods): scenario time is the stamp itself in lockstep (``use_sim_time``: plant
+time, 0 at the plant's reset, so the first state is at one period, as in the offline runner),
+and ``stamp - first stamp`` in real time (wall time since the first state: a restarted
+controller restarts the scenario there). A state that comes again with the stamp just answered
+(a server re-sending a state whose answer it has not seen) is answered again with the same
+command.
 When the state stamps jump by more than ``state_timeout_s`` (periods missing) or go backwards
 (plant restarted) the controller is reset bumplessly: the integrators restart so that the first
-T_ref equals the motor torque being measured (joint_states effort[motor]).
+T_ref equals the motor torque being measured (the state's effort[motor]).
 
 Every setting is a ROS parameter: the controller configuration (``config/controller.yaml``,
 :class:`ieds_controller.controller_config.ControllerConfig`, validated on set with its
@@ -56,6 +56,11 @@ from ieds_plant.params import load_params
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 _SECTIONS = ("pd", "hci", "speed")
+_WHEEL, _VEHICLE = C.STATE_INDEX["wheel"], C.STATE_INDEX["vehicle"]
+_I_D, _OMEGA_E = C.STATE_INDEX["i_d"], C.STATE_INDEX["omega_e"]
+_T_REF, _T_TARGET, _CORR, _LOAD_ASSUMED, _OMEGA_REF, _LOAD_SCENARIO = (
+    C.COMMAND_INDEX[n] for n in ("t_ref", "t_target", "pd_correction", "load_assumed",
+                                 "omega_ref", "load_scenario"))
 
 
 def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
@@ -153,16 +158,13 @@ class ControllerNode(rn.FastLogging, Node):
         self._make_io()
         self.t0 = -1
         self.answered = -1
-        self.last_state_rx = 0
         self.resets = 0
         self.states = 0
         self.commands = 0
-        self.unmatched = 0
         self.compute = stats.RingStats()
         self.sat_torque = 0
         self.last_load: float | None = None
         self.t_ref = 0.0
-        self.last = None
 
     def _warm_up(self) -> None:
         """Run the step path on a scratch controller so the first real periods are not slow
@@ -177,8 +179,7 @@ class ControllerNode(rn.FastLogging, Node):
             if self.scenario is not None:
                 self.scenario.speed_ref(t)
                 self.scenario.load_torque(t)
-            c.step_values(t, w, meas.omega_wheel_rad_s, self.hc if hasattr(self, "hc")
-                          else np.zeros(4), 4 * w, w, 0.0, None)
+            c.step_values(t, w, meas.omega_wheel_rad_s, np.zeros(4), 4 * w, w, 0.0, None)
 
     def _cfg_values(self, new: dict[str, Any]) -> dict[str, Any]:
         return {k: new[k] if k in new else self.get_parameter(k).value for k in self._cfg_keys}
@@ -199,89 +200,41 @@ class ControllerNode(rn.FastLogging, Node):
 
     # ---- io --------------------------------------------------------------------------------
     def _make_io(self) -> None:
-        from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+        from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
 
         cp = self.create_publisher
         self.pub_load = cp(WrenchStamped, C.LOAD_TORQUE, rn.COMMAND_QOS)
-        self.pub_sr = cp(Vector3Stamped, C.SPEED_REFERENCE, rn.COMMAND_QOS)
-        self.pub_hv = cp(JointState, C.HARMONIC_VOLTAGE, rn.COMMAND_QOS)
-        self.pub_tq = cp(WrenchStamped, C.MOTOR_TORQUE, rn.COMMAND_QOS)
+        self.pub_cmd = cp(JointState, C.COMMAND, rn.PERIOD_COMMAND_QOS)
         self.diag = rn.Diagnostics(self, "ieds/controller_node")
         self.m_load = cdr.wrench_stamped_layout().buffer()
-        self.m_sr = cdr.vector3_stamped_layout().buffer()
-        self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
-        self.m_tq = cdr.wrench_stamped_layout().buffer()
+        self.m_cmd = cdr.command_layout().buffer()
+        self._cmd_pos = self.m_cmd.views["position"]
+        self._last_cmd = b""
         self.loop = rn.FastLoop(self)
-        self.r_js = rn.JointStateReader(C.JOINT_NAMES, 7, 7, 7)
-        self.r_hc = rn.JointStateReader(C.HARMONIC_NAMES, 4, 1, 0)
-        self.r_dq = rn.Vector3StampedReader()
-        self.js_stamp = -1
-        self.hc_stamp = -1
-        self.dq_stamp = -1
-        self.w_m = self.w_w = self.w_v = self.te = self.w_e = 0.0
-        self.hc = np.zeros(4)
-        self.i_dq: tuple[float, float] | None = None
-        # i_dq feeds the HCI's voltage headroom (and its ripple references): always needed
-        self.need_dq = True
+        n = len(C.STATE_NAMES)
+        self.r_state = rn.JointStateReader(C.STATE_NAMES, n, n, n)
         self.bad = 0
         rel = self.state_reliability
         if rel == "auto":
             rel = "reliable" if self.sim_time else "best_effort"
-        state_qos = rn.qos(rel, rn.STATE_QOS.depth)
-        self.sub_js = self.loop.subscribe(JointState, C.JOINT_STATES, self._on_js, state_qos)
-        self.sub_hc = self.loop.subscribe(JointState, C.HARMONIC_CURRENT, self._on_hc,
-                                          state_qos)
-        # current_dq is the plant's last message of a state: the trigger
-        self.sub_dq = self.loop.subscribe(Vector3Stamped, C.CURRENT_DQ, self._on_dq,
-                                          state_qos, trigger=True)
+        self.sub_state = self.loop.subscribe(JointState, C.STATE, self._on_state,
+                                             rn.qos(rel, rn.STATE_QOS.depth), trigger=True)
         # the time source's /clock subscription (use_sim_time) stays off the hot loop: scenario
         # time is the state's stamp and nothing here reads the ROS clock, so housekeeping
-        # (after the answer, at most every 50 ms, keep-last 1) keeps it current -- one typed
-        # take and callback less on every period's critical path
-
-    def _read(self, reader: Any, data: bytes) -> Any:
-        """``reader.read(data)``, or None (counted in ``bad``) for a message it refuses."""
-        try:
-            return reader.read(data)
-        except ValueError:
-            self.bad += 1
-            return None
-
-    def _on_js(self, data: bytes, info: dict | None) -> None:
-        if (r := self._read(self.r_js, data)) is None:
-            return
-        stamp, pos, vel, eff = r
-        self.js_stamp = stamp
-        self.w_m, self.w_w, self.w_v = float(vel[0]), float(vel[5]), float(vel[6])
-        self.te = float(eff[0])
-        self._maybe_answer()
-
-    def _on_hc(self, data: bytes, info: dict | None) -> None:
-        if (r := self._read(self.r_hc, data)) is None:
-            return
-        stamp, pos, vel, _ = r
-        self.hc_stamp = stamp
-        self.hc[:] = pos
-        self.w_e = float(vel[0]) if vel.size else 0.0
-        self._maybe_answer()
-
-    def _on_dq(self, data: bytes, info: dict | None) -> None:
-        if (r := self._read(self.r_dq, data)) is None:
-            return
-        stamp, v = r
-        self.dq_stamp = stamp
-        self.i_dq = (float(v[0]), float(v[1]))
-        self._maybe_answer()
+        # (at most every 50 ms) keeps it current
 
     # ---- the step --------------------------------------------------------------------------
-    def _maybe_answer(self) -> None:
-        st = self.js_stamp
-        if st != self.hc_stamp or (self.need_dq and st != self.dq_stamp):
+    def _on_state(self, data: bytes, info: dict | None) -> None:
+        try:
+            st, pos, vel, eff = self.r_state.read(data)
+        except ValueError:
+            self.bad += 1
             return
-        if st == self.answered:
+        if st == self.answered:               # the server sent it again: answer again
+            if self._last_cmd:
+                self.pub_cmd.publish(self._last_cmd)
             return
-        now = time.monotonic_ns()
         c0 = time.perf_counter_ns()
         restart = False
         if st < self.answered:                # stamps went back: the plant restarted
@@ -291,10 +244,13 @@ class ControllerNode(rn.FastLogging, Node):
             restart = True                    # states came back after a gap (in their time)
         if self.t0 < 0:
             self.t0 = 0 if self.sim_time else st
-        self.last_state_rx = now
         self.answered = st
         self.states += 1
         t_s = (st - self.t0) / NS
+        w_m, w_w, w_v = float(vel[0]), float(vel[_WHEEL]), float(vel[_VEHICLE])
+        hc = pos[C.STATE_HARMONIC]
+        w_e = float(pos[_OMEGA_E])
+        i_dq = (float(pos[_I_D]), float(pos[_I_D + 1]))
         sc = self.scenario
         if sc is not None:
             ref, load = sc.speed_ref(t_s), sc.load_torque(t_s)
@@ -305,52 +261,44 @@ class ControllerNode(rn.FastLogging, Node):
             self.ctrl = PdHciController(self.plant_params, config=self.cfg)
             restart = True
         if restart or self.states == 1:
-            meas = Measurement(t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load,
-                               self.i_dq, omega_vehicle_rad_s=self.w_v)
-            first = self.states == 1 and not restart and self.start_source == "parameter"
-            self.ctrl.reset(meas, torque_nm=self.initial_torque if first else self.te)
-            if self.states > 1:
-                self.resets += 1
-                self.get_logger().warning(
-                    f"t = {t_s:.3f} s: states resumed/restarted: controller reset bumplessly "
-                    f"at T = {self.te:.2f} N·m")
+            self._reset(t_s, w_m, w_w, w_v, hc, w_e, ref, load, i_dq, float(eff[0]), restart)
         (t_ref, t_tgt, corr, hv, sat_t, _, _, _, _, _) = self.ctrl.step_values(
-            t_s, self.w_m, self.w_w, self.hc, self.w_e, ref, load, self.i_dq, self.w_v)
+            t_s, w_m, w_w, hc, w_e, ref, load, i_dq, w_v)
         if sat_t:
             self.sat_torque += 1
-        # answer: the load (on change) ahead of the command that announces it (force.z), then
-        # what the plant applies (voltage, torque: its trigger), then the speed reference
-        # (recorded, not waited for)
-        self._send_load(st, load)
-        m = self.m_hv
-        m.set_stamp(st)
-        m["position"][:] = hv
-        self.pub_hv.publish(m.tobytes())
-        m = self.m_tq
-        m.set_stamp(st)
-        f = m["force"]
-        f[0], f[1], f[2] = t_tgt, corr, load
-        m["torque"][2] = t_ref
-        self.pub_tq.publish(m.tobytes())
-        self._send_sr(st, ref, load)
-        self.commands += 1
-        self.t_ref = t_ref
-        self.compute.add(time.perf_counter_ns() - c0)
-
-    def _send_load(self, st: int, load: float) -> None:
+        # the load (on change) ahead of the command that assumes it (load_assumed)
         if self.publish_load and load != self.last_load:
             m = self.m_load
             m.set_stamp(st)
             m["torque"][2] = load
             self.pub_load.publish(m.tobytes())
             self.last_load = load
-
-    def _send_sr(self, st: int, ref: float, load: float) -> None:
-        m = self.m_sr
+        m = self.m_cmd
         m.set_stamp(st)
-        v = m["vector"]
-        v[0], v[1] = ref, load
-        self.pub_sr.publish(m.tobytes())
+        p = self._cmd_pos
+        p[_T_REF], p[_T_TARGET], p[_CORR], p[_LOAD_ASSUMED] = t_ref, t_tgt, corr, load
+        p[C.COMMAND_HARMONIC] = hv
+        p[_OMEGA_REF], p[_LOAD_SCENARIO] = ref, load
+        self._last_cmd = bytes(m.buf)
+        self.pub_cmd.publish(self._last_cmd)
+        self.commands += 1
+        self.t_ref = t_ref
+        self.compute.add(time.perf_counter_ns() - c0)
+
+    def _reset(self, t_s: float, w_m: float, w_w: float, w_v: float, hc: Any, w_e: float,
+               ref: float, load: float, i_dq: tuple[float, float], te: float,
+               restart: bool) -> None:
+        """Bumpless (re)start: the integrators preset so the first T_ref is the measured
+        torque (or ``initial_torque_nm`` at the first state with ``start_torque_source:
+        parameter``)."""
+        meas = Measurement(t_s, w_m, w_w, hc, w_e, ref, load, i_dq, omega_vehicle_rad_s=w_v)
+        first = self.states == 1 and not restart and self.start_source == "parameter"
+        self.ctrl.reset(meas, torque_nm=self.initial_torque if first else te)
+        if self.states > 1:
+            self.resets += 1
+            self.get_logger().warning(
+                f"t = {t_s:.3f} s: states resumed/restarted: controller reset bumplessly "
+                f"at T = {te:.2f} N·m")
 
     # ---- run -------------------------------------------------------------------------------
     def _stats(self) -> dict[str, Any]:
@@ -366,9 +314,7 @@ class ControllerNode(rn.FastLogging, Node):
         loop = self.loop
         next_diag = time.monotonic() + self.diag_period
         while not self.stop and rclpy.ok(context=self.context):
-            # wake on current_dq; a state still incomplete then waits on every topic
-            complete = self.js_stamp == self.hc_stamp == self.dq_stamp
-            loop.spin_once(rn.MAX_WAIT_NS if complete else 2_000_000, triggers_only=complete)
+            loop.spin_once(rn.MAX_WAIT_NS)
             now = time.monotonic()
             if now >= next_diag:
                 next_diag = now + self.diag_period

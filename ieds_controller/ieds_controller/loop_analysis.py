@@ -195,7 +195,7 @@ def resonances_hz(model: LinearDrivetrain) -> np.ndarray:
     """Damped natural frequencies |Im λ|/2π of the non-rigid modes, ascending, (6,) [Hz]."""
     a, _, _ = model.state_space()
     lam = np.linalg.eigvals(a)
-    f = np.sort(np.abs(lam.imag[lam.imag > 1e-6])) / (2.0 * math.pi)
+    f: np.ndarray = np.sort(np.abs(lam.imag[lam.imag > 1e-6])) / (2.0 * math.pi)
     return f
 
 
