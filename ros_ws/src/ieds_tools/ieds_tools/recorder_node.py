@@ -9,10 +9,12 @@ Message timestamps in the bag are the messages' header stamps (sim time in locks
 Startup: wait (``ready_timeout_s``) until every topic of ``expect_topics`` has a publisher,
 subscribe with the reliability those publishers offer (reliable if all of them are, as
 ``ros2 bag record`` adapts), then announce readiness on ``/ieds/recorder/progress``
-(rosgraph_msgs/Clock, transient local). In lockstep the plant never runs more than
-``recorder_window_periods`` ahead of the progress this node publishes (the minimum of the
-latest stamps of the loop-rate topics recorded), so the bag is lossless at any loop speed;
-``queue_depth`` must exceed that window.
+(rosgraph_msgs/Clock, transient local). The progress is the minimum over the recorded streams
+(``ieds_common.contract.LOOP_RATE_TOPICS``: state, command, batches, /clock) of the newest
+stamp each has reached (a batch reaches the end of its samples); published when it moves, so
+in contract v2 about once per batch (every N periods). In lockstep the plant never runs more
+than ``recorder_window_periods`` ahead of it, so the bag is lossless at any loop speed;
+``queue_depth`` must exceed that window. Bags of v2 topics carry ``ieds.contract: 2``.
 
 Dropped messages are reported: gaps in the publishers' sequence numbers (lost in transport or
 overwritten in a full queue) per topic, plus writes the bag refused, in ``/diagnostics``, in the
@@ -53,12 +55,15 @@ REC = "recorder"
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 #: Topics that carry a sequence-number stream from a single publisher (gap = loss).
 _MULTI_PUBLISHER = {C.DIAGNOSTICS}
+#: Streams whose newest stamp holds the progress back (v2, and v1 for a v1 recording).
+_PROGRESS_TOPICS = frozenset(C.LOOP_RATE_TOPICS) | frozenset(C.LOOP_RATE_TOPICS_V1)
+_BATCHES = (C.CURRENT_ABC_BATCH, C.TORQUE_BATCH)
 
 
 class TopicState:
     """Per-topic bookkeeping of the recorder."""
 
-    __slots__ = ("name", "count", "latest", "last_seq", "lost", "sub", "loop_rate", "span_ns",
+    __slots__ = ("name", "count", "latest", "last_seq", "lost", "sub", "loop_rate",
                  "first_seq", "gaps")
 
     def __init__(self, name: str, loop_rate: bool) -> None:
@@ -69,22 +74,8 @@ class TopicState:
         self.lost = 0
         self.sub: Any = None
         self.loop_rate = loop_rate
-        self.span_ns = -1      # batches: time covered by one message (its stamp is the start)
         self.first_seq = 0
         self.gaps: list[tuple[int, int]] = []   # (after seq, missing), the first few
-
-
-def _batch_span_ns(data: bytes) -> int:
-    """Time one batch message covers (N samples x dt_ns from its frame_id); 0 if unknown."""
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    try:
-        msg = deserialize_message(data, JointState)
-        dt_ns = int(msg.header.frame_id.partition("=")[2])
-        return dt_ns * len(msg.position)
-    except Exception:  # noqa: BLE001 - not a batch layout: no span
-        return 0
 
 
 class RecorderNode(rn.FastLogging, Node):
@@ -125,21 +116,22 @@ class RecorderNode(rn.FastLogging, Node):
                                  lo=0.0, hi=10.0)
         if not self.bag_path:
             raise BagError("recorder_node: parameter bag_path is required")
-        unknown = [t for t in self.topic_names if t not in C.CONTRACT_TOPICS]
+        unknown = [t for t in self.topic_names
+                   if t not in C.CONTRACT_TOPICS and t not in C.CONTRACT_TOPICS_V1]
         if unknown:
+            v1 = [t for t in C.CONTRACT_TOPICS_V1 if t not in C.CONTRACT_TOPICS]
             raise BagError(f"recorder_node: not contract topics: {', '.join(unknown)} "
-                           f"(known: {', '.join(C.CONTRACT_TOPICS)})")
+                           f"(known: {', '.join(C.CONTRACT_TOPICS)}; v1: {', '.join(v1)})")
         from rosgraph_msgs.msg import Clock
 
-        self.pub_progress = self.create_publisher(
-            Clock, C.RECORDER_PROGRESS, rn.qos("reliable", 1, "transient_local"))
+        self.pub_progress = self.create_publisher(Clock, C.RECORDER_PROGRESS, rn.PROGRESS_QOS)
         self.diag = rn.Diagnostics(self, "ieds/recorder_node", period_s=self.diag_period)
         self.diag.board.add(REC, hardware_id=str(Path(self.bag_path).absolute()))
         self._diag_prev = (time.monotonic(), 0, 0)   # (when, messages, write drops)
         self._last_msg_change = time.monotonic()
         self.m_progress = cdr.clock_layout().buffer()
         self.loop = rn.FastLoop(self)
-        self.topics = {t: TopicState(t, t in C.LOOP_RATE_TOPICS) for t in self.topic_names}
+        self.topics = {t: TopicState(t, t in _PROGRESS_TOPICS) for t in self.topic_names}
         self.writer: BagWriter | None = None
         self.progress = -1
         self.offered: dict[str, list[dict[str, Any]]] = {}
@@ -169,7 +161,7 @@ class RecorderNode(rn.FastLogging, Node):
         sub_qos = {}
         for t in self.topic_names:
             infos = self._pubs_of(t)
-            spec = C.CONTRACT_TOPICS[t]
+            spec = C.topic_spec(t)
             if infos:
                 # DDS discovery does not carry the history depth: the contract's
                 profs = [rn.spec_of(i.qos_profile) for i in infos]
@@ -192,7 +184,7 @@ class RecorderNode(rn.FastLogging, Node):
                                 storage=self.storage, flush_interval_s=self.flush_s,
                                 custom_data=custom)
         for t, st in self.topics.items():
-            cls = rn.msg_type(C.CONTRACT_TOPICS[t].msgtype)
+            cls = rn.msg_type(C.topic_spec(t).msgtype)
             st.sub = self.loop.subscribe(cls, t, self._handler(st), sub_qos[t])
         # a loop-rate topic only holds the progress back if someone publishes it
         for t, st in self.topics.items():
@@ -205,7 +197,8 @@ class RecorderNode(rn.FastLogging, Node):
         topic = st.name
         check_seq = topic not in _MULTI_PUBLISHER
         read_stamp = cdr.read_stamp_ns
-        is_batch = topic in (C.CURRENT_ABC_BATCH, C.TORQUE_BATCH)
+        span = cdr.batch_span_ns
+        is_batch = topic in _BATCHES
 
         def on_msg(data: bytes, info: dict | None) -> None:
             try:
@@ -214,9 +207,7 @@ class RecorderNode(rn.FastLogging, Node):
                 stamp = 0
             writer.write_raw(topic, stamp, data)
             st.count += 1
-            if is_batch and st.span_ns < 0:
-                st.span_ns = _batch_span_ns(data)
-            end = stamp + st.span_ns if is_batch else stamp
+            end = stamp + span(data) if is_batch else stamp    # a batch: the end of its samples
             if end > st.latest:
                 st.latest = end
             if check_seq and info is not None:

@@ -27,6 +27,7 @@ from pathlib import Path
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
+from ieds_common.contract import CONTRACT_KEY, CONTRACT_VERSION, V2_ONLY_TOPICS
 from ieds_tools.bags.topics import (
     CONTRACT_TOPICS,
     TYPESTORE,
@@ -66,7 +67,8 @@ class BagWriter:
     what the recorder saw the publishers offer). ``strict``: raise :class:`BagError` on a write
     that cannot be done instead of counting it in ``dropped``. ``storage``: ``"mcap"`` (default)
     or ``"sqlite3"``. ``custom_data`` goes into metadata.yaml; the writer adds
-    ``ieds.dropped`` (JSON per topic) at close.
+    ``ieds.contract: 2`` when a topic only contract v2 has is registered (unless
+    ``custom_data`` names the version) and ``ieds.dropped`` (JSON per topic) at close.
     """
 
     def __init__(
@@ -105,6 +107,7 @@ class BagWriter:
             raise BagError(f"bag {self.path} exists already; not overwriting")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer = Writer(self.path, version=ROSBAG2_VERSION, storage_plugin=plugin)
+        self._version_given = CONTRACT_KEY in (custom_data or {})
         for key, value in (custom_data or {}).items():
             self._writer.set_custom_data(str(key), str(value))
         try:
@@ -138,6 +141,9 @@ class BagWriter:
                 offered_qos_profiles=list(profiles),
             )
             self._specs[spec.name] = spec
+            if spec.name in V2_ONLY_TOPICS and not self._version_given:
+                self._writer.set_custom_data(CONTRACT_KEY, str(CONTRACT_VERSION))
+                self._version_given = True
             self._connections[spec.name] = conn
             self.counts[spec.name] = 0
 
