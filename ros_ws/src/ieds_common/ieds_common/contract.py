@@ -154,6 +154,58 @@ def bag_contract_version(custom_data: Mapping[str, Any] | None) -> int:
     return version
 
 
+# --- v1 signals in v2 ------------------------------------------------------------------------
+
+#: Where each v1 per-period topic's signals are in v2 (docs/interfaces.md, v1 -> v2).
+V1_TOPIC_IN_V2: dict[str, str] = {JOINT_STATES: STATE, CURRENT_DQ: STATE, CURRENT_ABC: STATE,
+                                  HARMONIC_CURRENT: STATE, MOTOR_TORQUE: COMMAND,
+                                  HARMONIC_VOLTAGE: COMMAND, SPEED_REFERENCE: COMMAND}
+_V1_VECTORS: dict[tuple[str, str], tuple[str, ...]] = {
+    (CURRENT_DQ, "vector"): ("i_d", "i_q", "theta_e"),
+    (CURRENT_ABC, "vector"): ("i_a", "i_b", "i_c"),
+    (MOTOR_TORQUE, "force"): ("t_target", "pd_correction", "load_assumed"),
+    (MOTOR_TORQUE, "torque"): ("", "", "t_ref"),
+    (SPEED_REFERENCE, "vector"): ("omega_ref", "load_scenario", ""),
+    (HARMONIC_CURRENT, "velocity"): ("omega_e",),
+}
+
+
+def v1_signal_in_v2(topic: str, field_name: str, selector: str | int) -> tuple[str, str, str]:
+    """Where a v1 signal, addressed as (topic, field, joint name or index) the way the bag
+    tools address it, is in v2: ``(v2 topic, "position" | "velocity" | "effort", name)``.
+
+    Examples: ``(joint_states, "velocity", "motor")`` -> ``(/ieds/state, "velocity",
+    "motor")``; ``(motor_torque, "torque", 2)`` -> ``(/ieds/command, "position", "t_ref")``.
+
+    Raises:
+        ContractError: not a v1 signal with a v2 counterpart.
+    """
+    def bad() -> ContractError:
+        return ContractError(f"v1 signal {topic} {field_name}[{selector!r}] has no v2 "
+                             f"counterpart (docs/interfaces.md, v1 -> v2)")
+
+    if topic == JOINT_STATES and field_name in ("position", "velocity", "effort"):
+        if isinstance(selector, int):
+            if not 0 <= selector < len(JOINT_NAMES):
+                raise bad()
+            selector = JOINT_NAMES[selector]
+        if selector not in JOINT_NAMES:
+            raise bad()
+        return STATE, field_name, selector
+    if topic in (HARMONIC_CURRENT, HARMONIC_VOLTAGE) and field_name == "position":
+        name = HARMONIC_NAMES[selector] if isinstance(selector, int) and 0 <= selector < 4 \
+            else selector
+        if name not in HARMONIC_NAMES:
+            raise bad()
+        prefix = "i_" if topic == HARMONIC_CURRENT else "u_"
+        return V1_TOPIC_IN_V2[topic], "position", prefix + str(name)
+    names = _V1_VECTORS.get((topic, field_name))
+    if names is None or not isinstance(selector, int) or not 0 <= selector < len(names) \
+            or not names[selector]:
+        raise bad()
+    return V1_TOPIC_IN_V2[topic], "position", names[selector]
+
+
 # --- QoS ------------------------------------------------------------------------------------
 
 RELIABILITIES = ("reliable", "best_effort")

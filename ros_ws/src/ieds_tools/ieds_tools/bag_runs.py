@@ -11,13 +11,8 @@ import numpy as np
 from ieds_controller.simulate import SimRun
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader
-from ieds_tools.bags.signals import R_TYRE_M, extract_waveforms
+from ieds_tools.bags.signals import R_TYRE_M, extract_waveforms, read_topics
 from ieds_tools.errors import BagError
-
-
-def _stamp_s(msg: object) -> float:
-    st = msg.header.stamp  # type: ignore[attr-defined]
-    return st.sec + st.nanosec * 1e-9
 
 
 def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str = "?",
@@ -28,29 +23,27 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
     not carry (controller internals) are NaN. A bench bag (``sim-can``, ``hil``) has no
     full-rate torque: its Te, motor speed and half-shaft torque come from joint_states
     (the loop rate), linearly interpolated onto the phase-current batch's sample times (no new
-    extremes: the peak-to-peak is the loop-rate one).
+    extremes: the peak-to-peak is the loop-rate one). Both contracts: a v2 bag's state and
+    command carry the same signals (:func:`ieds_tools.bags.signals.read_topics`).
 
     Raises:
         MissingTopicError: the bag lacks joint states or the phase-current batch.
     """
     reader = BagReader(path, recover=recover)
     reader.require([T.JOINT_STATES, T.CURRENT_ABC_BATCH])
-    t, vel, eff = [], [], []
-    ref_t, ref_v, load_v = [], [], []
-    for m in reader.messages([T.JOINT_STATES, T.SPEED_REFERENCE]
-                             if T.SPEED_REFERENCE in reader.topics else [T.JOINT_STATES]):
-        msg = m.decode()
-        if m.topic == T.JOINT_STATES:
-            t.append(_stamp_s(msg))
-            vel.append(np.asarray(msg.velocity, dtype=float))
-            eff.append(np.asarray(msg.effort, dtype=float))
-        else:
-            ref_t.append(_stamp_s(msg))
-            ref_v.append(msg.vector.x)
-            load_v.append(msg.vector.y)
-    if not t:
+    cols = [(f"{f}.{j}", f, j) for f in ("velocity", "effort") for j in T.JOINT_NAMES]
+    data = read_topics(reader, {T.JOINT_STATES: cols,
+                                T.SPEED_REFERENCE: [("ref", "vector", 0), ("load", "vector", 1)]})
+    st, js = data[T.JOINT_STATES]
+    if st.size == 0:
         raise BagError(f"bag {path}: no joint states")
-    t_s = np.asarray(t)
+    vel = np.stack([js[f"velocity.{j}"] for j in T.JOINT_NAMES], axis=1)
+    eff = np.stack([js[f"effort.{j}"] for j in T.JOINT_NAMES], axis=1)
+    ref_t: np.ndarray | list[float] = []
+    if T.SPEED_REFERENCE in data:
+        rst, rc = data[T.SPEED_REFERENCE]
+        ref_t, ref_v, load_v = rst / 1e9, rc["ref"], rc["load"]
+    t_s = st / 1e9
     order = np.argsort(t_s, kind="stable")
     # one sample per stamp: a lockstep bridge re-sends a state set (same stamp) when the
     # controller is slow to answer; the first copy is the one answered
@@ -58,9 +51,9 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
     keep[1:] = np.diff(t_s[order]) != 0
     order = order[keep]
     t_s = t_s[order]
-    velocity = np.asarray(vel)[order]
-    effort = np.asarray(eff)[order]
-    if ref_t:
+    velocity = vel[order]
+    effort = eff[order]
+    if len(ref_t):
         rt = np.asarray(ref_t)
         speed_ref = np.interp(t_s, rt, np.asarray(ref_v))
         load = np.interp(t_s, rt, np.asarray(load_v))

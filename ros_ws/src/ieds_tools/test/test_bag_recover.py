@@ -152,7 +152,7 @@ def test_repair_writes_a_complete_bag_that_other_readers_read(complete, tmp_path
     with AnyReader([out]) as r:
         assert r.message_count == n_ok
         qos = {c.topic: c.ext.offered_qos_profiles for c in r.connections}
-    assert qos[T.JOINT_STATES][0].depth == T.CONTRACT_TOPICS[T.JOINT_STATES].qos.depth
+    assert qos[T.JOINT_STATES][0].depth == T.CONTRACT_TOPICS_V1[T.JOINT_STATES].qos.depth
     with (out / "repaired.mcap").open("rb") as f:
         n = sum(1 for _ in make_reader(f, decoder_factories=[DecoderFactory()])
                 .iter_decoded_messages())

@@ -28,10 +28,12 @@ N = 300
 
 
 def _write_all_topics(path, n=N):
-    """Every contract topic, through the typestore builders (independent of FixedLayout)."""
+    """Every topic of contract v1 (the format of older bags, which the writer keeps writing:
+    a repaired copy, a replay's recording), through the typestore builders (independent of
+    FixedLayout)."""
     rng = np.random.default_rng(3)
     expect = {}
-    with BagWriter(path) as w:
+    with BagWriter(path, list(T.CONTRACT_TOPICS_V1)) as w:
         for k in range(n):
             st = 1_000_000 * k + 7
             msgs = {
@@ -75,8 +77,9 @@ def test_bag_is_a_rosbag2_directory_with_qos_and_type_hashes(bag):
     assert info["storage_identifier"] == "mcap" and info["version"] == 9
     assert info["message_count"] == sum(len(v) for v in expect.values())
     topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
-    assert set(topics) == set(T.CONTRACT_TOPICS)
-    for name, spec in T.CONTRACT_TOPICS.items():
+    assert set(topics) == set(T.CONTRACT_TOPICS_V1)
+    assert "ieds.contract" not in (info["custom_data"] or {})  # a v1 bag carries no version
+    for name, spec in T.CONTRACT_TOPICS_V1.items():
         md = topics[name]["topic_metadata"]
         assert md["type"] == spec.msgtype
         assert md["type_description_hash"] == T.TYPESTORE.hash_rihs01(spec.msgtype)
@@ -118,13 +121,60 @@ def test_read_back_by_mcap_ros2_support(bag):
 def test_read_back_by_rosbags_anyreader(bag):
     path, expect = bag
     with AnyReader([path]) as r:
-        assert {c.topic for c in r.connections} == set(T.CONTRACT_TOPICS)
+        assert {c.topic for c in r.connections} == set(T.CONTRACT_TOPICS_V1)
         for c in r.connections:
             q = c.ext.offered_qos_profiles[0]
             assert q.reliability == QosReliability.RELIABLE
         conns = [c for c in r.connections if c.topic == T.SPEED_REFERENCE]
         got = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)]
     assert [m.vector.x for m in got] == [m.vector.x for _, m in expect[T.SPEED_REFERENCE]]
+
+
+def test_v2_bag_carries_its_version_and_reads_back_independently(tmp_path):
+    """A bag of contract v2 topics says ``ieds.contract: 2`` (the readers' switch); mcap-ros2
+    decodes the state and the command by name; the v2 table's QoS is recorded."""
+    from ieds_tools.bags.signals import read_topics
+
+    path = tmp_path / "v2"
+    rng = np.random.default_rng(5)
+    states, cmds = [], []
+    with BagWriter(path, list(T.CONTRACT_TOPICS)) as w:
+        for k in range(20):
+            st = 1_000_000 * (k + 1)
+            pos, vel = rng.normal(size=18), np.r_[rng.normal(size=7), np.full(11, np.nan)]
+            states.append((pos, vel))
+            w.write(T.STATE, st, T.joint_state_msg(st, T.STATE_NAMES, pos, vel, vel))
+            c = rng.normal(size=10)
+            cmds.append(c)
+            w.write(T.COMMAND, st, T.joint_state_msg(st, T.COMMAND_NAMES, c))
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"]["ieds.contract"] == "2"
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert topics[T.COMMAND]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == 100
+    with (path / "v2.mcap").open("rb") as f:
+        got = {T.STATE: [], T.COMMAND: []}
+        for _s, ch, _m, ros in make_reader(f, decoder_factories=[DecoderFactory()]
+                                           ).iter_decoded_messages():
+            got[ch.topic].append(ros)
+    assert list(got[T.STATE][0].name) == list(T.STATE_NAMES)
+    np.testing.assert_array_equal(got[T.STATE][3].position, states[3][0])
+    np.testing.assert_array_equal(got[T.COMMAND][7].position, cmds[7])
+    # the v1 signals of the shared extraction come out of the v2 messages
+    with BagReader(path) as r:
+        assert r.contract_version == 2
+        r.require([T.JOINT_STATES, T.MOTOR_TORQUE, T.SPEED_REFERENCE])
+        data = read_topics(r, {T.JOINT_STATES: [("w", "velocity", "motor")],
+                               T.CURRENT_DQ: [("i_q", "vector", 1)],
+                               T.HARMONIC_CURRENT: [("w_e", "velocity", 0)],
+                               T.MOTOR_TORQUE: [("tref", "torque", 2), ("load", "force", 2)],
+                               T.SPEED_REFERENCE: [("ref", "vector", 0)]})
+    np.testing.assert_array_equal(data[T.JOINT_STATES][1]["w"], [v[0] for _, v in states])
+    np.testing.assert_array_equal(data[T.CURRENT_DQ][1]["i_q"], [p[8] for p, _ in states])
+    np.testing.assert_array_equal(data[T.HARMONIC_CURRENT][1]["w_e"], [p[17] for p, _ in states])
+    np.testing.assert_array_equal(data[T.MOTOR_TORQUE][1]["tref"], [c[0] for c in cmds])
+    np.testing.assert_array_equal(data[T.MOTOR_TORQUE][1]["load"], [c[3] for c in cmds])
+    np.testing.assert_array_equal(data[T.SPEED_REFERENCE][1]["ref"], [c[8] for c in cmds])
+    assert data[T.MOTOR_TORQUE][0].tolist() == [1_000_000 * (k + 1) for k in range(20)]
 
 
 def test_fixed_layout_is_byte_identical_to_the_typestore_serializer():

@@ -266,3 +266,86 @@ def test_multi_start_mapper_runs_on_a_local_dask_cluster():
         assert mapper(operator.neg, [1, 2, 3]) == [-1, -2, -3]
     with _mapper(argparse.Namespace(workers=None, scheduler=None)) as mapper:
         assert mapper is map
+
+
+def _as_v2(src: Path, dst: Path) -> None:
+    """The v1 bag ``src`` rewritten in contract v2 (what the bridge publishes now): one state
+    per joint_states stamp from the four v1 state topics, one command from the three command
+    topics, the other topics as they are. Only the shared extraction reads it back."""
+    from ieds_tools.bags import topics as T
+    from ieds_tools.bags.reader import BagReader
+    from ieds_tools.bags.signals import read_topics
+    from ieds_tools.bags.writer import BagWriter
+
+    state_cols = {T.JOINT_STATES: [(f"{f}{j}", f, j) for f in ("position", "velocity", "effort")
+                                   for j in range(7)],
+                  T.CURRENT_DQ: [(f"v{i}", "vector", i) for i in range(3)],
+                  T.CURRENT_ABC: [(f"v{i}", "vector", i) for i in range(3)],
+                  T.HARMONIC_CURRENT: [(f"h{i}", "position", i) for i in range(4)]
+                  + [("we", "velocity", 0)]}
+    cmd_cols = {T.MOTOR_TORQUE: [("tref", "torque", 2)] + [(f"f{i}", "force", i)
+                                                            for i in range(3)],
+                T.HARMONIC_VOLTAGE: [(f"u{i}", "position", i) for i in range(4)],
+                T.SPEED_REFERENCE: [("ref", "vector", 0), ("load", "vector", 1)]}
+    with BagReader(src) as r:
+        data = read_topics(r, {**state_cols, **cmd_cols})
+        others = [(m.topic, m.log_ns, bytes(m.data))
+                  for m in r.messages([t for t in r.topics if t not in data])]
+        custom = dict(r.custom_data)
+
+    def on(stamps: np.ndarray, topic: str, col: str) -> np.ndarray:
+        if topic not in data:                 # not recorded: a channel the reader never uses
+            return np.zeros(stamps.size)
+        st, cols = data[topic]
+        idx = np.searchsorted(st, stamps)
+        assert np.array_equal(st[np.minimum(idx, st.size - 1)], stamps), topic
+        return cols[col][idx]
+
+    st = data[T.JOINT_STATES][0]
+    js = data[T.JOINT_STATES][1]
+    pos = np.column_stack([js[f"position{j}"] for j in range(7)]
+                          + [on(st, T.CURRENT_DQ, f"v{i}") for i in range(3)]
+                          + [on(st, T.CURRENT_ABC, f"v{i}") for i in range(3)]
+                          + [on(st, T.HARMONIC_CURRENT, f"h{i}") for i in range(4)]
+                          + [on(st, T.HARMONIC_CURRENT, "we")])
+    nan = np.full((st.size, 11), np.nan)
+    vel = np.column_stack([np.column_stack([js[f"velocity{j}"] for j in range(7)]), nan])
+    eff = np.column_stack([np.column_stack([js[f"effort{j}"] for j in range(7)]), nan])
+    cs = data[T.MOTOR_TORQUE][0]
+    cmd = np.column_stack([on(cs, T.MOTOR_TORQUE, "tref")]
+                          + [on(cs, T.MOTOR_TORQUE, f"f{i}") for i in range(3)]
+                          + [on(cs, T.HARMONIC_VOLTAGE, f"u{i}") for i in range(4)]
+                          + [on(cs, T.SPEED_REFERENCE, "ref"), on(cs, T.SPEED_REFERENCE, "load")])
+    topics = [T.STATE, T.COMMAND] + sorted({t for t, _, _ in others})
+    rows = [(T.STATE, int(s), bytes(b)) for s, b in zip(
+        st, T.state_layout().encode(st.size, stamp_ns=st, position=pos, velocity=vel,
+                                    effort=eff))]
+    rows += [(T.COMMAND, int(s), bytes(b)) for s, b in zip(
+        cs, T.command_layout().encode(cs.size, stamp_ns=cs, position=cmd))]
+    rows += others
+    with BagWriter(dst, topics, custom_data=custom) as w:
+        w.write_many_raw(sorted(rows, key=lambda x: x[1]))
+
+
+def test_v2_bag_reads_as_its_v1_original(tmp_path, small_bag):
+    """calibrate's extraction (ieds_tools.bags.signals) takes a v2 bag: the recording of a v2
+    copy of a bench bag equals the v1 original's, command by command, sample by sample."""
+    from ieds_tools.bags.reader import BagReader
+    from ieds_tools.calibrate import read_recording
+
+    _, bag = small_bag
+    v2 = tmp_path / "small_v2"
+    _as_v2(bag, v2)
+    with BagReader(v2) as r:
+        assert r.contract_version == 2 and "/ieds/drivetrain/joint_states" not in r.topics
+    params = load_params("paper", warn=False)
+    a, b = read_recording(bag, params), read_recording(v2, params)
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_array_equal(a.inputs.torque_ref_nm, b.inputs.torque_ref_nm)
+    np.testing.assert_array_equal(a.inputs.load_torque_nm, b.inputs.load_torque_nm)
+    # the v1 original has no harmonic voltages (None: zero); a v2 command always carries them
+    hv_a = np.zeros((a.t_s.size, 4)) if a.inputs.harmonic_v is None else a.inputs.harmonic_v
+    np.testing.assert_array_equal(hv_a, b.inputs.harmonic_v)
+    assert a.source == b.source and a.dyno_bench == b.dyno_bench
+    for name, v in a.measurements.values.items():
+        np.testing.assert_array_equal(v, b.measurements.values[name], err_msg=name)

@@ -288,3 +288,19 @@ def test_cli_refuses_a_truncated_bag_unless_recover(bags, tmp_path, capsys):
     assert not d["health"]["b"]["complete"]
     assert d["align"]["delay_s"] == pytest.approx(0.2503, abs=1e-9)
     assert 0 < d["n_points"] < N
+
+
+def test_v1_and_v2_bags_of_one_run_compare_identically(tmp_path):
+    """The same run written in both contracts (v2: one state, one command, 10-period batches;
+    v1: the older bags' topics) gives the same Section 4.2 signals and 4.1 metrics, to the
+    bit: the readers map both onto one extraction."""
+    c2 = write_synthetic_bag(tmp_path / "v2", 2.0, seed=3, speed_noise_rpm=0.5, contract=2)
+    c1 = write_synthetic_bag(tmp_path / "v1", 2.0, seed=3, speed_noise_rpm=0.5, contract=1)
+    assert T.STATE in c2 and T.JOINT_STATES in c1 and T.JOINT_STATES not in c2
+    assert c2[T.CURRENT_ABC_BATCH] == c1[T.CURRENT_ABC_BATCH] // T.BATCH_PERIODS
+    res, _, _ = compare_bags(tmp_path / "v2", tmp_path / "v1", CompareOptions())
+    assert res.align["delay_s"] == 0.0
+    for name, s in res.signals.items():
+        assert s["max_error"] == 0.0, name
+    assert res.metrics["a"] == res.metrics["b"]
+    assert res.metrics["a"]["thd_ia"]["gaps"] == 0

@@ -69,9 +69,16 @@ def _states(n: int = N_STEPS) -> dict[str, np.ndarray]:
             "load": load}
 
 
+#: The synthetic recordings' vehicle speed: this share of the wheel speed (1: the PD's
+#: vehicle-side speed is the wheel's, so its correction stays out of the torque limit and a
+#: perturbation shows at its own stamp; a node's bag, in tests/test_ros_nodes.py, has both).
+VEHICLE_SHARE = 1.0
+
+
 def _controller_commands(s: dict, mode: str) -> np.ndarray:
-    """The commands of the controller core on ``s``, stepped like the node: (n, 7) in CHANNELS
-    order (T_ref, T_target, PD correction, d5, q5, d7, q7)."""
+    """The commands of the controller core on ``s``, stepped like the node (the vehicle speed
+    beside the wheel's): (n, 7) in CHANNELS order (T_ref, T_target, PD correction, d5, q5, d7,
+    q7)."""
     cfg = load_controller_config().with_overrides({"mode": mode})
     ctrl = PdHciController(load_params("paper", warn=False), config=cfg)
     n = s["t"].size
@@ -79,9 +86,10 @@ def _controller_commands(s: dict, mode: str) -> np.ndarray:
     for k in range(n):
         args = (float(s["t"][k] - s["t"][0]), float(s["w_m"][k]), float(s["w_w"][k]),
                 s["hc"][k], float(s["w_e"][k]), float(s["ref"][k]), float(s["load"][k]))
+        w_v = float(s["w_w"][k]) * VEHICLE_SHARE
         if k == 0:
-            ctrl.reset(Measurement(*args), torque_nm=float(s["te"][k]))
-        r = ctrl.step_values(*args, None)
+            ctrl.reset(Measurement(*args, omega_vehicle_rad_s=w_v), torque_nm=float(s["te"][k]))
+        r = ctrl.step_values(*args, None, w_v)
         out[k, :3] = r[0], r[1], r[2]
         out[k, 3:] = r[3]
     return out
@@ -107,7 +115,7 @@ def write_recording(path, s: dict, cmds: np.ndarray, *, mode: str | None = "pd-h
             stamps.append(st)
             if clock:
                 w.write(T.CLOCK, st, T.clock_msg(st))
-            vel = [s["w_m"][k], 0, 0, 0, 0, s["w_w"][k], s["w_w"][k] * 0.99]
+            vel = [s["w_m"][k], 0, 0, 0, 0, s["w_w"][k], s["w_w"][k] * VEHICLE_SHARE]
             eff = [s["te"][k], 0, 0, 0, 0, 8 * s["te"][k], 0]
             w.write(T.JOINT_STATES, st, T.joint_state_msg(st, T.JOINT_NAMES, np.zeros(7), vel,
                                                           eff))

@@ -16,7 +16,10 @@ are read by the scanner too.
 
 Topics: :attr:`BagReader.topics` lists name, type, count and offered QoS; :meth:`BagReader.require`
 raises :class:`~ieds_bench_bridge.errors.MissingTopicError` naming what is missing and what the bag
-has; extra topics are simply not read.
+has; extra topics are simply not read. :attr:`BagReader.contract_version` is the interface
+contract the bag was recorded in (``ieds.contract`` in its metadata; none: v1); a v1 per-period
+topic asked of a v2 bag is there when its v2 message is (``/ieds/state``, ``/ieds/command``:
+:func:`ieds_tools.bags.signals.read_topics` reads the v1 signals from them).
 """
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
+from ieds_common.contract import V1_TOPIC_IN_V2, bag_contract_version
+from ieds_common.errors import ContractError
 from ieds_tools.bags.recover import BagHealth, McapScanner, bag_files, inspect_bag
 from ieds_tools.bags.topics import TYPESTORE, decode_cdr
 from ieds_tools.errors import BagError, BagTruncatedError, MissingTopicError
@@ -256,10 +261,36 @@ class BagReader:
     def complete(self) -> bool:
         return self.health is None or self.health.complete
 
+    @property
+    def contract_version(self) -> int:
+        """The interface contract of the bag: ``ieds.contract`` of its custom_data, else 1
+        (bags from before v2).
+
+        Raises:
+            BagError: the key holds something that is not a known version.
+        """
+        try:
+            return bag_contract_version(self.custom_data)
+        except ContractError as exc:
+            raise BagError(f"bag {self.path}: {exc}") from None
+
+    def has(self, topic: str) -> bool:
+        """The topic is in the bag with at least one message."""
+        info = self._topics.get(topic)
+        return info is not None and info.count > 0
+
+    def source_of(self, topic: str) -> str:
+        """The topic that holds ``topic``'s signals here: itself, or for a v1 per-period topic
+        absent from a v2 bag its v2 message (``/ieds/state`` or ``/ieds/command``)."""
+        if not self.has(topic) and topic in V1_TOPIC_IN_V2 and self.has(V1_TOPIC_IN_V2[topic]):
+            return V1_TOPIC_IN_V2[topic]
+        return topic
+
     def require(self, topics: Iterable[str]) -> None:
-        """Raise :class:`MissingTopicError` if any of ``topics`` is absent or has no message."""
+        """Raise :class:`MissingTopicError` if any of ``topics`` is absent or has no message (a
+        v1 per-period topic is present in a v2 bag that has its v2 message)."""
         wanted = list(topics)
-        missing = [t for t in wanted if self._topics.get(t) is None or not self._topics[t].count]
+        missing = [t for t in wanted if not self.has(self.source_of(t))]
         if missing:
             raise MissingTopicError(str(self.path), missing, sorted(self._topics))
 

@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ieds_common.contract import v1_signal_in_v2
+from ieds_common.errors import ContractError
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.reader import BagReader, RawBlock
 from ieds_tools.errors import BagError
@@ -355,12 +357,44 @@ def read_topics(
     start_ns: int | None = None,
     stop_ns: int | None = None,
 ) -> dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]:
-    present = {t: c for t, c in specs.items() if t in reader.topics and reader.topics[t].count}
-    ex = {t: _TopicExtractor(t, c, reader.typestore) for t, c in present.items()}
+    """Columns of several topics in one streaming pass: ``{topic: (stamps_ns, {name:
+    values})}`` for each topic of ``specs`` the bag has (with messages).
+
+    Signals are addressed the v1 way, one topic per signal group (``(name, field,
+    selector)``: ``("w", "velocity", "motor")`` of joint_states, ``("tref", "torque", 2)`` of
+    motor_torque...). In a v2 bag the v1 per-period topics are absent; their signals are read
+    from ``/ieds/state`` and ``/ieds/command`` (:func:`ieds_common.contract.v1_signal_in_v2`)
+    and returned under the v1 topic's name, so every reader takes both contracts.
+    """
+    plan: dict[str, list[Column]] = {}
+    alias: dict[str, tuple[str, list[tuple[str, str]]]] = {}
+    for topic, cols in specs.items():
+        src = reader.source_of(topic)
+        if not reader.has(src):
+            continue
+        if src == topic:
+            plan.setdefault(topic, []).extend(cols)
+            continue
+        pairs = []
+        for name, fname, sel in cols:
+            try:
+                _, f2, n2 = v1_signal_in_v2(topic, fname, sel)
+            except ContractError as exc:
+                raise BagError(f"bag {reader.path}: {exc}") from None
+            key = f"{topic}|{name}"              # the v1 topics share one v2 message
+            plan.setdefault(src, []).append((key, f2, n2))
+            pairs.append((name, key))
+        alias[topic] = (src, pairs)
+    ex = {t: _TopicExtractor(t, c, reader.typestore) for t, c in plan.items()}
     if ex:
         for blk in reader.blocks(list(ex), start_ns=start_ns, stop_ns=stop_ns):
             ex[blk.topic].add_block(blk)
-    return {t: e.result() for t, e in ex.items()}
+    got = {t: e.result() for t, e in ex.items()}
+    out = {t: got[t] for t in specs if t in got and t not in alias}
+    for topic, (src, pairs) in alias.items():
+        st, cols = got[src]
+        out[topic] = (st, {name: cols[key] for name, key in pairs})
+    return out
 
 
 def extract_signals(
@@ -425,10 +459,12 @@ def extract_signals(
     return sig
 
 
-def _batch_arrays(
+def _batch_groups(
     block: RawBlock, typestore: object
-) -> tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]:
-    """(stamps_ns, dt_ns per message, names, {"position"|"velocity"|"effort": (n, N)})."""
+) -> list[tuple[np.ndarray, np.ndarray, list[str], dict[str, np.ndarray]]]:
+    """A block of batch messages as groups of equal length: ``[(stamps_ns, dt_ns per message,
+    names, {"position"|"velocity"|"effort": (n, N)})]`` (a v2 batch carries N periods, and the
+    last one of a run, or one after a missing period, fewer)."""
     rows = block.rows
     if rows is not None:
         first = T.decode_cdr(rows[0].tobytes(), block.msgtype, typestore)
@@ -439,21 +475,26 @@ def _batch_arrays(
                 n = fixed.shape[0]
                 dt = np.full(n, T.parse_batch_dt_ns(first.header.frame_id), dtype=np.int64)
                 arrs = {f: lay.decode(fixed, f) for f in ("position", "velocity", "effort")}
-                return lay.decode(fixed, "stamp_ns"), dt, list(first.name), arrs
+                return [(lay.decode(fixed, "stamp_ns"), dt, list(first.name), arrs)]
     msgs = [T.decode_cdr(d, block.msgtype, typestore) for d in block.as_bytes()]
-    lengths = {(len(m.position), len(m.velocity), len(m.effort)) for m in msgs}
-    if len(lengths) != 1:
-        raise BagError(f"{block.topic}: batch lengths change between messages: {sorted(lengths)}")
     names = {tuple(m.name) for m in msgs}
     if len(names) != 1:
         raise BagError(f"{block.topic}: batch channel names change: {sorted(names)}")
-    st = np.array([T.stamp_ns(m) for m in msgs], dtype=np.int64)
-    dt = np.array([T.parse_batch_dt_ns(m.header.frame_id) for m in msgs], dtype=np.int64)
-    arrs = {
-        f: np.array([np.asarray(getattr(m, f), dtype=float) for m in msgs]).reshape(len(msgs), -1)
-        for f in ("position", "velocity", "effort")
-    }
-    return st, dt, list(msgs[0].name), arrs
+    groups: dict[int, list[object]] = {}
+    for m in msgs:
+        n_pos, n_vel, n_eff = len(m.position), len(m.velocity), len(m.effort)
+        if not n_pos == n_vel == n_eff:
+            raise BagError(f"{block.topic}: batch channels differ in length: {n_pos}, "
+                           f"{n_vel}, {n_eff}")
+        groups.setdefault(n_pos, []).append(m)
+    out = []
+    for group in groups.values():
+        st = np.array([T.stamp_ns(m) for m in group], dtype=np.int64)
+        dt = np.array([T.parse_batch_dt_ns(m.header.frame_id) for m in group], dtype=np.int64)
+        arrs = {f: np.array([np.asarray(getattr(m, f), dtype=float) for m in group]
+                            ).reshape(len(group), -1) for f in ("position", "velocity", "effort")}
+        out.append((st, dt, list(msgs[0].name), arrs))
+    return out
 
 
 def extract_waveforms(
@@ -470,55 +511,75 @@ def extract_waveforms(
     """Full-rate samples of a batch topic with ``t0_s <= t <= t1_s`` (bag axis, origin
     ``t0_ns``). ``channels``: names of the batch (default all, e.g. ``i_a, i_b, i_c``). Reads only
     the part of the bag around the window (log time +- ``margin_s``), so the memory is that of the
-    window, whatever the bag's length."""
+    window, whatever the bag's length. Batches of any length (v1: one period each; v2: N
+    periods, shorter at the end of a run)."""
     own = not isinstance(bag, BagReader)
     reader = BagReader(bag, recover=recover) if own else bag
     lo_ns = t0_ns + int(round(t0_s * 1e9))
     hi_ns = t0_ns + int(round(t1_s * 1e9))
-    parts: list[tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]] = []
+    fields = ("position", "velocity", "effort")
+    times: list[np.ndarray] = []
+    values: dict[str, list[np.ndarray]] = {f: [] for f in fields}
+    starts: list[np.ndarray] = []
+    ends: list[np.ndarray] = []
+    dts: list[np.ndarray] = []
     names: list[str] | None = None
     try:
         reader.require([topic])
         lo = t0_ns + int((t0_s - margin_s) * 1e9)
         hi = t0_ns + int((t1_s + margin_s) * 1e9)
         for blk in reader.blocks([topic], start_ns=max(0, lo), stop_ns=hi):
-            st, dt, nm, arrs = _batch_arrays(blk, reader.typestore)
-            if names is None:
-                names = nm
-            elif nm != names:
-                raise BagError(f"{topic}: batch channel names change: {names} vs {nm}")
-            nsamp = arrs["position"].shape[1]
-            keep = (st + nsamp * dt >= lo_ns) & (st <= hi_ns)
-            if keep.any():
-                parts.append((st[keep], dt[keep], {k: v[keep] for k, v in arrs.items()}))
+            for st, dt, nm, arrs in _batch_groups(blk, reader.typestore):
+                if names is None:
+                    names = nm
+                elif nm != names:
+                    raise BagError(f"{topic}: batch channel names change: {names} vs {nm}")
+                nsamp = arrs["position"].shape[1]
+                keep = (st + nsamp * dt >= lo_ns) & (st <= hi_ns)
+                if not keep.any():
+                    continue
+                st, dt = st[keep], dt[keep]
+                times.append((st[:, None] + dt[:, None] * np.arange(nsamp)[None, :]).reshape(-1))
+                for f in fields:
+                    values[f].append(arrs[f][keep].reshape(-1))
+                starts.append(st)
+                ends.append(st + nsamp * dt)
+                dts.append(dt)
     finally:
         if own:
             reader.close()
-    if not parts or names is None:
+    if not times or names is None:
         raise BagError(
             f"bag {reader.path}: no {topic} batch in {t0_s:.6g}..{t1_s:.6g} s "
             f"(bag spans {reader.duration_s:.6g} s)"
         )
-    st = np.concatenate([p[0] for p in parts])
-    dt = np.concatenate([p[1] for p in parts])
-    order = np.argsort(st, kind="stable")
-    st, dt = st[order], dt[order]
-    if np.any(dt != dt[0]):
-        raise BagError(f"{topic}: sample period changes within the window ({np.unique(dt)} ns)")
-    dtn = int(dt[0])
-    wanted = names if channels is None else list(channels)
-    fields = ("position", "velocity", "effort")
-    out: dict[str, Waveform] = {}
-    nsamp = parts[0][2]["position"].shape[1]
-    t_all = ((st[:, None] + dtn * np.arange(nsamp)[None, :]).reshape(-1) - t0_ns) / 1e9
+    dt_all = np.concatenate(dts)
+    if np.any(dt_all != dt_all[0]):
+        raise BagError(f"{topic}: sample period changes within the window "
+                       f"({np.unique(dt_all)} ns)")
+    dtn = int(dt_all[0])
+    t_ns = np.concatenate(times)
+    order = np.argsort(t_ns, kind="stable") if np.any(np.diff(t_ns) < 0) else None
+    st_all, end_all = np.concatenate(starts), np.concatenate(ends)
+    if np.any(np.diff(st_all) < 0):
+        o = np.argsort(st_all, kind="stable")
+        st_all, end_all = st_all[o], end_all[o]
+    # batches whose first sample does not follow the previous batch's last one
+    gaps = int(np.count_nonzero(np.abs(st_all[1:] - end_all[:-1]) > dtn // 2))
+    t_all = (t_ns - t0_ns) / 1e9
+    if order is not None:
+        t_all = t_all[order]
     keep = (t_all >= t0_s) & (t_all <= t1_s)
-    gaps = int(np.count_nonzero(np.abs(np.diff(st) - nsamp * dtn) > dtn // 2))
+    wanted = names if channels is None else list(channels)
+    out: dict[str, Waveform] = {}
     for ch in wanted:
         if ch not in names:
             raise BagError(f"{topic}: channel {ch!r} missing (names: {', '.join(names)})")
         k = names.index(ch)
         if k > 2:
             raise BagError(f"{topic}: channel {ch!r} beyond position/velocity/effort")
-        v = np.concatenate([p[2][fields[k]] for p in parts])[order].reshape(-1)
+        v = np.concatenate(values[fields[k]])
+        if order is not None:
+            v = v[order]
         out[ch] = Waveform(t_all[keep], v[keep], dtn / 1e9, "", ch, gaps)
     return out

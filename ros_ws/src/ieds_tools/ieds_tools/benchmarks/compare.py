@@ -1,8 +1,9 @@
 """Benchmark: ``ieds compare`` of a 10-minute 1 kHz bag with every contract topic.
 
 ``run(quick)`` writes two synthetic bags with :class:`~ieds_tools.bags.writer.BagWriter`
-(every topic of docs/interfaces.md at its contract rate: the 1 kHz state and command topics, the
-20 kHz phase-current and torque batches, /clock, load torque on change, /diagnostics at 1 Hz):
+(every topic of docs/interfaces.md at its contract rate: in contract v2 the 1 kHz state and
+command, the 20 kHz phase-current and torque batches and /clock every 10 periods, load torque on
+change, /diagnostics at 1 Hz; :func:`write_synthetic_bag` writes the same run as a v1 bag too):
 ``A`` and a perturbed copy ``B`` (delayed 0.25 s, half-shaft torque offset +5 N*m, Gaussian
 noise on motor speed and torque). Then it times :func:`~ieds_tools.bags.compare.
 compare_bags` (alignment on the speed command, torque offset removal, resampling, errors, and the
@@ -63,8 +64,10 @@ def write_synthetic_bag(
     seed: int = 0,
     t_cmd: float = 0.5,
     rate_hz: float = 1000.0,
+    contract: int = 2,
 ) -> dict[str, int]:
-    """Write a synthetic bag with every contract topic; returns the message counts.
+    """Write a synthetic bag with every topic of contract ``contract`` (2, or 1: the format of
+    older bags; the same run either way); returns the message counts.
 
     Stamps are sim time ``k / rate + delay_s``; the physics seen by the bag is the profile of
     :func:`_profile` evaluated at ``k / rate`` (so ``delay_s`` shifts the whole run in time).
@@ -86,10 +89,12 @@ def write_synthetic_bag(
     lay_v3 = T.vector3_stamped_layout()
     lay_wr = T.wrench_stamped_layout()
     lay_ck = T.clock_layout()
+    nb = T.BATCH_PERIODS
     theta_e = 0.0
     last_load = None
     block = 1000
-    with BagWriter(path, flush_interval_s=None) as w:
+    topics_of = T.CONTRACT_TOPICS if contract == 2 else T.CONTRACT_TOPICS_V1
+    with BagWriter(path, list(topics_of.values()), flush_interval_s=None) as w:
         for k0 in range(0, n_total, block):
             n = min(block, n_total - k0)
             k = np.arange(k0, k0 + n)
@@ -125,45 +130,50 @@ def write_synthetic_bag(
             eff = np.column_stack(
                 [te[:, 0], te[:, 0], te[:, 0] * 3, te[:, 0] * 3, half_l, half_l, loadl * IG]
             )
-            rows = {
-                T.CLOCK: lay_ck.encode(n, stamp_ns=st),
-                T.JOINT_STATES: lay_js.encode(n, stamp_ns=st, position=pos, velocity=vel,
-                                              effort=eff),
-                T.CURRENT_DQ: lay_v3.encode(
-                    n, stamp_ns=st, vector=np.column_stack([np.zeros(n), i1[:, 0], th[:, 0]])
-                ),
-                T.CURRENT_ABC: lay_v3.encode(
-                    n, stamp_ns=st, vector=np.column_stack([ia[:, 0], ib[:, 0], ic[:, 0]])
-                ),
-                T.HARMONIC_CURRENT: lay_hc.encode(
-                    n, stamp_ns=st, position=np.tile([0.8, -0.3, 0.2, 0.1], (n, 1)),
-                    velocity=we_s[:, :1],
-                ),
-                T.CURRENT_ABC_BATCH: lay_ab.encode(n, stamp_ns=st, position=ia, velocity=ib,
-                                                   effort=ic),
-                T.TORQUE_BATCH: lay_tb.encode(n, stamp_ns=st, position=te, velocity=wm_s,
-                                              effort=half_b),
-                T.MOTOR_TORQUE: lay_wr.encode(
-                    n, stamp_ns=st, force=np.column_stack([te[:, 0], np.zeros(n), np.zeros(n)]),
-                    torque=np.column_stack([np.zeros(n), np.zeros(n), te[:, 0]]),
-                ),
-                T.HARMONIC_VOLTAGE: lay_hv.encode(
-                    n, stamp_ns=st, position=np.tile([0.1, 0.2, -0.1, 0.05], (n, 1))
-                ),
-                T.SPEED_REFERENCE: lay_v3.encode(
-                    n, stamp_ns=st, vector=np.column_stack([refl, loadl, np.zeros(n)])
-                ),
-            }
+            hc = np.tile([0.8, -0.3, 0.2, 0.1], (n, 1))
+            hv = np.tile([0.1, 0.2, -0.1, 0.05], (n, 1))
+            zero = np.zeros(n)
+            if contract == 2:
+                rows = _v2_rows(n, st, pos, vel, eff, i1[:, 0], th[:, 0], ia, ib, ic, hc,
+                                we_s[:, 0], te, wm_s, half_b, refl, loadl, hv, sub_ns)
+                every = {name: nb for name in (T.CLOCK, T.CURRENT_ABC_BATCH, T.TORQUE_BATCH)}
+            else:
+                every = {}
+                rows = {
+                    T.CLOCK: lay_ck.encode(n, stamp_ns=st),
+                    T.JOINT_STATES: lay_js.encode(n, stamp_ns=st, position=pos, velocity=vel,
+                                                  effort=eff),
+                    T.CURRENT_DQ: lay_v3.encode(
+                        n, stamp_ns=st, vector=np.column_stack([zero, i1[:, 0], th[:, 0]])),
+                    T.CURRENT_ABC: lay_v3.encode(
+                        n, stamp_ns=st, vector=np.column_stack([ia[:, 0], ib[:, 0], ic[:, 0]])),
+                    T.HARMONIC_CURRENT: lay_hc.encode(n, stamp_ns=st, position=hc,
+                                                      velocity=we_s[:, :1]),
+                    T.CURRENT_ABC_BATCH: lay_ab.encode(n, stamp_ns=st, position=ia,
+                                                       velocity=ib, effort=ic),
+                    T.TORQUE_BATCH: lay_tb.encode(n, stamp_ns=st, position=te, velocity=wm_s,
+                                                  effort=half_b),
+                    T.MOTOR_TORQUE: lay_wr.encode(
+                        n, stamp_ns=st, force=np.column_stack([te[:, 0], zero, zero]),
+                        torque=np.column_stack([zero, zero, te[:, 0]])),
+                    T.HARMONIC_VOLTAGE: lay_hv.encode(n, stamp_ns=st, position=hv),
+                    T.SPEED_REFERENCE: lay_v3.encode(
+                        n, stamp_ns=st, vector=np.column_stack([refl, loadl, zero])),
+                }
             views = {name: (memoryview(r.tobytes()), r.shape[1]) for name, r in rows.items()}
             order = list(rows)
             topics, stamps, datas = [], [], []
             for i in range(n):
                 s_i = int(st[i])
                 for name in order:
+                    per = every.get(name, 1)         # v2: batches and /clock every N periods
+                    if (i + 1) % per:
+                        continue
+                    j = i // per
                     mv, size = views[name]
                     topics.append(name)
-                    stamps.append(s_i)
-                    datas.append(mv[i * size:(i + 1) * size])
+                    stamps.append(s_i if name == T.CLOCK or per == 1 else int(st[i + 1 - per]))
+                    datas.append(mv[j * size:(j + 1) * size])
                 if last_load is None or loadl[i] != last_load:
                     last_load = float(loadl[i])
                     topics.append(T.LOAD_TORQUE)
@@ -177,6 +187,39 @@ def write_synthetic_bag(
                     )))
             w.write_many_raw(zip(topics, stamps, datas))
     return dict(w.counts)
+
+
+def _v2_rows(n: int, st: np.ndarray, pos: np.ndarray, vel: np.ndarray, eff: np.ndarray,
+             i_q: np.ndarray, th: np.ndarray, ia: np.ndarray, ib: np.ndarray, ic: np.ndarray,
+             hc: np.ndarray, we: np.ndarray, te: np.ndarray, wm_s: np.ndarray,
+             half_b: np.ndarray, ref: np.ndarray, load: np.ndarray, hv: np.ndarray,
+             sub_ns: int) -> dict[str, np.ndarray]:
+    """The v2 rows of a block of ``n`` periods (``n`` a multiple of N): a state and a command
+    per period, a batch and a /clock per N periods."""
+    nb = T.BATCH_PERIODS
+    if n % nb:
+        raise ValueError(f"a block of {n} periods is not a multiple of {nb}")
+    zero = np.zeros(n)
+    nan = np.full((n, len(T.STATE_NAMES) - 7), np.nan)
+    elec = np.column_stack([zero, i_q, th, ia[:, 0], ib[:, 0], ic[:, 0], hc, we])
+    cmd = np.column_stack([te[:, 0], te[:, 0], zero, zero, hv, ref, load])
+    m = n // nb
+    samples = ia.shape[1] * nb
+    lay_ab = T.batch_layout(T.ABC_BATCH_NAMES, samples, sub_ns)
+    lay_tb = T.batch_layout(T.TORQUE_BATCH_NAMES, samples, sub_ns)
+    first = st[::nb]
+    return {
+        T.CLOCK: T.clock_layout().encode(m, stamp_ns=st[nb - 1::nb]),
+        T.STATE: T.state_layout().encode(n, stamp_ns=st, position=np.column_stack([pos, elec]),
+                                         velocity=np.column_stack([vel, nan]),
+                                         effort=np.column_stack([eff, nan])),
+        T.CURRENT_ABC_BATCH: lay_ab.encode(m, stamp_ns=first, position=ia.reshape(m, -1),
+                                           velocity=ib.reshape(m, -1), effort=ic.reshape(m, -1)),
+        T.TORQUE_BATCH: lay_tb.encode(m, stamp_ns=first, position=te.reshape(m, -1),
+                                      velocity=wm_s.reshape(m, -1),
+                                      effort=half_b.reshape(m, -1)),
+        T.COMMAND: T.command_layout().encode(n, stamp_ns=st, position=cmd),
+    }
 
 
 _CHILD = r"""

@@ -1,7 +1,8 @@
 """Controller re-run on a bag's recorded states, ROS-free (``ieds replay --rerun-controller``).
 
 :func:`rerun_controller`: the recorded states (``joint_states``, ``harmonic_current``,
-``speed_reference``; ``current_dq`` for the HCI ``ripple`` mode) are fed through
+``speed_reference``; ``current_dq`` for the HCI ``ripple`` mode; in a v2 bag the same signals
+of ``/ieds/state`` and ``/ieds/command``) are fed through
 :class:`ieds_controller.pdhci.PdHciController` offline, exactly as the controller node does
 (bumpless reset at the first state with the measured motor torque, then one step per answered
 state), and the commands are compared with the recorded ``/ieds/command/motor_torque`` and
@@ -39,6 +40,8 @@ CUSTOM_PLANT = "ieds.controller.plant_parameter_set"
 CONTROLLER_DIAG_NAME = "controller_node"
 #: ``ieds launch --record`` stores ``ieds.controller=<mode or 'default'>``.
 LAUNCH_MODE_KEY = "ieds.controller"
+#: ... and the operating-point torque the controller started from (``initial_torque_nm``).
+START_TORQUE_KEY = "ieds.initial_torque_nm"
 _MODES = CONTROLLER_MODES
 
 
@@ -454,22 +457,30 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
         ripple = setup.config.hci.mode == "ripple" and setup.mode in ("hci", "pd-hci")
         if ripple:
             reader.require([T.CURRENT_DQ])
+        # the node feeds i_dq (the HCI's voltage headroom) whenever the bag has it
+        with_dq = ripple or reader.has(reader.source_of(T.CURRENT_DQ))
+        start_torque = reader.custom_data.get(START_TORQUE_KEY)
         ro = ReplayOptions(rate=0, start_s=opts.start_s, stop_s=opts.stop_s)
         lo, hi = window_ns(reader, ro)
         specs: dict[str, list] = {
             T.JOINT_STATES: [("w_m", "velocity", "motor"), ("w_w", "velocity", "wheel"),
-                             ("te", "effort", "motor")],
+                             ("w_v", "velocity", "vehicle"), ("te", "effort", "motor")],
             T.HARMONIC_CURRENT: [(n, "position", n) for n in T.HARMONIC_NAMES],
             T.SPEED_REFERENCE: [("ref", "vector", 0), ("load", "vector", 1)],
             T.MOTOR_TORQUE: [("t_tgt", "force", 0), ("corr", "force", 1),
                              ("t_ref", "torque", 2)],
             T.HARMONIC_VOLTAGE: [(n, "position", n) for n in T.HARMONIC_NAMES],
         }
-        if ripple:
+        if with_dq:
             specs[T.CURRENT_DQ] = [("i_d", "vector", 0), ("i_q", "vector", 1)]
-        # omega_e = harmonic_current velocity[0]; without velocities the node uses 0.0 too
-        first_hc = next(reader.messages([T.HARMONIC_CURRENT], start_ns=lo, stop_ns=hi), None)
-        has_we = first_hc is not None and len(first_hc.decode().velocity) > 0
+        # omega_e = harmonic_current velocity[0] (v1; without velocities the node used 0.0
+        # too), the state's omega_e (v2)
+        if reader.source_of(T.HARMONIC_CURRENT) != T.HARMONIC_CURRENT:
+            has_we = True
+        else:
+            first_hc = next(reader.messages([T.HARMONIC_CURRENT], start_ns=lo, stop_ns=hi),
+                            None)
+            has_we = first_hc is not None and len(first_hc.decode().velocity) > 0
         if has_we:
             specs[T.HARMONIC_CURRENT].append(("w_e", "velocity", 0))
         data = read_topics(reader, specs, lo, hi)
@@ -484,7 +495,7 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
     sj, js = data[T.JOINT_STATES]
     sh, hc = data[T.HARMONIC_CURRENT]
     states = np.intersect1d(sj, sh, assume_unique=True)
-    if ripple:
+    if with_dq:
         states = np.intersect1d(states, data[T.CURRENT_DQ][0], assume_unique=True)
     n_states = int(states.size)
     sm, mt = data[T.MOTOR_TORQUE]
@@ -507,11 +518,11 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
         notes.append(f"{k} answered state(s) before the first speed_reference: reference 0 used")
     ref = np.where(pos >= 0, sr["ref"][np.maximum(pos, 0)], 0.0)
     load = np.where(pos >= 0, sr["load"][np.maximum(pos, 0)], 0.0)
-    w_m, w_w, te = js["w_m"][ij], js["w_w"][ij], js["te"][ij]
+    w_m, w_w, w_v, te = js["w_m"][ij], js["w_w"][ij], js["w_v"][ij], js["te"][ij]
     hcur = np.stack([hc[n][ih] for n in T.HARMONIC_NAMES], axis=1)
     w_e_a = hc["w_e"][ih] if has_we else np.zeros(answered.size)
     idq = None
-    if ripple:
+    if with_dq:
         sd, dq = data[T.CURRENT_DQ]
         idd, _ = _lookup(sd, answered)
         idq = np.stack([dq["i_d"][idd], dq["i_q"][idd]], axis=1)
@@ -545,8 +556,12 @@ def rerun_controller(bag: str | os.PathLike[str] | BagReader,
         args = (t_s, float(w_m[k]), float(w_w[k]), hcur[k], float(w_e_a[k]), float(ref[k]),
                 float(load[k]))
         if k == 0:
-            ctrl.reset(Measurement(*args, i_dq), torque_nm=float(te[k]))
-        out = ctrl.step_values(*args, i_dq)
+            # as the node starts: from the operating-point torque ieds launch gave it, else
+            # from the measured one
+            t0_nm = float(start_torque) if start_torque is not None else float(te[k])
+            ctrl.reset(Measurement(*args, i_dq, omega_vehicle_rad_s=float(w_v[k])),
+                       torque_nm=t0_nm)
+        out = ctrl.step_values(*args, i_dq, float(w_v[k]))
         rerun[k, 0], rerun[k, 1], rerun[k, 2] = (out.torque_ref_nm, out.torque_target_nm,
                                                  out.pd_correction_nm)
         rerun[k, 3:] = out.harmonic_v
