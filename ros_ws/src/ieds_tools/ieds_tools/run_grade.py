@@ -22,6 +22,9 @@ EXIT_INVALID_RUN = 5
 #: quantity it bounds. Real-time quantities are not checked in lockstep (no wall clock).
 LIMITS: dict[str, tuple[float, tuple[tuple[str, str, str], ...]]] = {
     "deadline_miss_pct": (1.0, (("deadline_miss_pct", "realtime", "deadline misses [%]"),)),
+    # periods that ran on a command older than one period (the newest one held, as the
+    # inverter behind CAN applies it until its watchdog age)
+    "late_command_pct": (0.5, (("late_command_pct", "realtime", "late commands [%]"),)),
     "command_timeouts": (0.0, (("command_timeouts", "realtime",
                                 "command timeouts (zero-torque fallbacks)"),)),
     "command_age_ms_p99": (1.5, (("command_age_ms_p99", "realtime", "command age p99 [ms]"),)),
@@ -37,8 +40,9 @@ LIMITS: dict[str, tuple[float, tuple[tuple[str, str, str], ...]]] = {
 class RunLimits:
     """Limits a run must keep to be valid (a profile's ``limits:`` section overrides them).
 
-    ``values`` maps each name of :data:`LIMITS` to its bound: deadline misses [% of periods],
-    zero-torque fallbacks of the plant's supervisor, command age p99 [ms], skipped emulator
+    ``values`` maps each name of :data:`LIMITS` to its bound: deadline misses and late
+    commands [% of periods], zero-torque fallbacks of the plant's supervisor (after the
+    watchdog age), command age p99 [ms], skipped emulator
     ticks (real time); incomplete state sets, messages lost or dropped, CAN frames lost (always).
     """
 

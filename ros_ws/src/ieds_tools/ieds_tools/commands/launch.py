@@ -124,8 +124,8 @@ def main(args: argparse.Namespace) -> int:
     res = launcher.run()
     plant = res.summary(profile.primary) or {}
     if plant:
-        keys = ("steps", "sim_time_s", "deadline_miss_pct", "command_age_ms_p99",
-                "command_timeouts",          # the plant node; the bridge node:
+        keys = ("steps", "sim_time_s", "deadline_miss_pct", "late_command_pct",
+                "command_age_ms_p99", "command_timeouts",   # the plant node; the bridge node:
                 "run_time_s", "mode", "sets_published", "incomplete_sets", "frames_rx_accepted",
                 "frames_rx_rejected", "frames_lost", "emulator.skipped_ticks", "state")
         info = ", ".join(f"{k} {plant[k]:.4g}" if isinstance(plant.get(k), float)
@@ -148,6 +148,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"[launch] bag {rec.get('bag')}: {rec.get('messages')} messages, lost in "
               f"transport {rec.get('lost_in_transport')}, write dropped "
               f"{rec.get('write_dropped')}", file=sys.stderr)
+    if res.cpu:
+        window = max(c.window_s for c in res.cpu.values())
+        parts = "; ".join(f"{name} {c.text()}" for name, c in res.cpu.items())
+        print(f"[launch] CPU, % of one core over the last {window:.1f} s (busiest threads): "
+              f"{parts}", file=sys.stderr)
     if res.verdict is not None:
         checked = ", ".join(f"{k} {v:.4g}" for k, v in res.verdict.checked.items())
         print(f"[launch] run {'valid' if res.verdict.valid else 'INVALID'} "

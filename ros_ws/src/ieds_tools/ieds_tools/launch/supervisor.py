@@ -1,36 +1,10 @@
-"""The process launcher behind ``ieds launch`` (the pip install of ROS 2 has no ``ros2 launch``).
-
-A *profile* (``config/profiles/<name>.yaml``) lists the nodes of a setup: package, executable,
-parameter files (``package:path``), an optional condition (``when: record``) and which node is
-*primary* (the run ends when it exits). A node of ``kind: command`` is no ROS node but an ``ieds``
-command (``executable: bench-emulator``, ``args: [...]``), started as ``python -m ieds_tools.cli
-<executable> <args> <options>``; the run's options reach it as command-line options (the
-two-process sim-can: the bench emulator in a process of its own, on the ``ieds_local`` bus).
-:func:`run_options` turns the command-line options
-(scenario, controller mode, run mode, rate, duration, bag) into per-node parameter overrides --
-the same function the ROS launch file ``ieds_bringup/launch/sim.launch.py`` uses, so both start
-the same thing. :class:`Launcher` then
-
-- starts every node as a process (``python -m <module> --ros-args --params-file ...``) with
-  ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of its own unless the user
-  set them,
-- writes each node's output to ``<log_dir>/<node>.log``, shows warnings and errors, and keeps a
-  progress line on stderr from the plant's ``IEDS_PROGRESS`` lines,
-- forwards SIGINT/SIGTERM to the nodes and stops them all (SIGINT, then SIGTERM, then SIGKILL),
-- drives the *managed* nodes (plant_node, bridge_node: lifecycle nodes started with
-  ``lifecycle.autostart: false``) through configure and activate over their ``lifecycle_msgs``
-  services, as a lifecycle manager does (:mod:`ieds_tools.lifecycle_client_node`, on a thread
-  of its own; the only part of the launcher that joins the ROS graph); a refused transition
-  stops the run with exit code 2 and the node's reason,
-- returns when the primary node exits: 0 if every node ended cleanly, otherwise the primary's
-  non-zero code (or 1 when another node died first), with a message naming the node.
+"""Process supervision of ``ieds launch``: start a profile's nodes, bring the managed ones up,
+watch them, grade the run, stop them (:class:`Launcher`; the package docstring says what a run
+does).
 """
 from __future__ import annotations
 
 import collections
-import importlib
-import importlib.metadata
-import importlib.util
 import os
 import re
 import signal
@@ -38,7 +12,6 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,403 +19,44 @@ from typing import Any, TextIO
 
 import yaml
 
-from ieds_common.paramfile import check_keys, read_yaml_mapping
-from ieds_controller.controller_config import CONTROLLER_MODES
+from ieds_tools.cpu_usage import CpuMeter, ProcessCpu
 from ieds_tools.errors import LaunchError
+from ieds_tools.launch.options import RunOptions, effective_mode, node_command, run_options
+from ieds_tools.launch.profiles import (
+    EMULATOR_COMMAND,
+    MANAGED_EXECUTABLES,
+    NodeSpec,
+    Profile,
+    load_profile,
+    resolve_param_file,
+)
 from ieds_tools.run_grade import EXIT_INVALID_RUN, RunLimits, RunVerdict, grade_run
 
-PROFILE_DIR = Path(__file__).resolve().parent / "config" / "profiles"
-RUN_MODES = ("lockstep", "realtime")
 #: SIGINT -> SIGTERM -> SIGKILL grace periods when stopping nodes [s].
 STOP_GRACE_S = (10.0, 5.0)
-#: Executables that are lifecycle nodes: the launcher configures and activates them.
-MANAGED_EXECUTABLES = ("plant_node", "bridge_node")
-#: Node kinds of a profile: a ROS node (``--ros-args``), or an ``ieds`` command (no ROS).
-NODE_KINDS = ("ros", "command")
-#: The ``ieds`` command that runs the bench emulator as a process of its own.
-EMULATOR_COMMAND = "bench-emulator"
 #: Exit code of a run whose managed node refused a transition (as invalid parameters).
 EXIT_TRANSITION = 2
 #: Wait for a managed node's services / for its configure (the plant's warm-up) [s].
 LIFECYCLE_WAIT_S, CONFIGURE_TIMEOUT_S = 60.0, 120.0
+#: The launcher's own entry in :attr:`LaunchResult.cpu`.
+LAUNCHER = "launcher"
+#: CPU sampling period of the processes [s] (a sample costs well under a millisecond).
+CPU_SAMPLE_S = 0.5
+#: The run's CPU per process, written into the log directory (benchmarks read it).
+CPU_FILE = "cpu.json"
 
 
-# --- profiles -------------------------------------------------------------------------------
+def _write_cpu(path: Path, cpu: Mapping[str, ProcessCpu]) -> None:
+    """``{process: {"pct", "window_s", "threads": {name: pct}}}`` as JSON (best effort)."""
+    import json
 
-@dataclass(frozen=True)
-class NodeSpec:
-    """One node of a profile."""
-
-    name: str
-    package: str
-    executable: str
-    parameters: tuple[str, ...] = ()
-    when: str | None = None
-    kind: str = "ros"                  # NODE_KINDS
-    args: tuple[str, ...] = ()         # kind command: the command's own arguments
-
-    def enabled(self, conditions: Mapping[str, bool]) -> bool:
-        return self.when is None or bool(conditions.get(self.when, False))
-
-
-@dataclass(frozen=True)
-class Profile:
-    """A validated launch profile (``limits``: what a valid run keeps, see run_grade)."""
-
-    name: str
-    nodes: tuple[NodeSpec, ...]
-    primary: str
-    description: str = ""
-    source: str = ""
-    limits: RunLimits = field(default_factory=RunLimits)
-
-    def node(self, name: str) -> NodeSpec:
-        for n in self.nodes:
-            if n.name == name:
-                return n
-        raise LaunchError(f"profile {self.name}: no node {name!r}")
-
-
-def builtin_profiles() -> list[str]:
-    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
-
-
-def load_profile(spec: str | os.PathLike[str]) -> Profile:
-    """Load a packaged profile by name (``sim``) or a YAML path."""
-    path = Path(spec)
-    if not path.is_file():
-        path = PROFILE_DIR / f"{spec}.yaml"
-        if not path.is_file():
-            raise LaunchError(f"unknown launch profile {str(spec)!r} (packaged: "
-                              f"{', '.join(builtin_profiles()) or 'none'})")
-    data = read_yaml_mapping(path, LaunchError, "launch profile")
-    src = str(path)
-    if not isinstance(data.get("nodes"), list):
-        raise LaunchError(f"{src}: a profile needs 'profile' and a list 'nodes'")
-    nodes = []
-    for i, n in enumerate(data["nodes"]):
-        if not isinstance(n, Mapping):
-            raise LaunchError(f"{src}: nodes[{i}] must be a mapping")
-        missing = [k for k in ("name", "package", "executable") if not n.get(k)]
-        if missing:
-            raise LaunchError(f"{src}: nodes[{i}] lacks {', '.join(missing)}")
-        check_keys(n, ("name", "package", "executable", "parameters", "when", "kind", "args"),
-                   LaunchError, f"{src}: nodes[{i}]")
-        kind = str(n.get("kind") or "ros")
-        if kind not in NODE_KINDS:
-            raise LaunchError(f"{src}: node {n['name']}: kind {kind!r} must be one of "
-                              f"{', '.join(NODE_KINDS)}")
-        args = n.get("args") or []
-        if not isinstance(args, list) or (args and kind != "command"):
-            raise LaunchError(f"{src}: node {n['name']}: args {args!r} must be a list, and only "
-                              f"a node of kind command takes them")
-        if kind == "command" and n.get("parameters"):
-            raise LaunchError(f"{src}: node {n['name']}: a node of kind command takes args, "
-                              f"not ROS parameter files")
-        params = n.get("parameters") or []
-        for p in params:
-            if not isinstance(p, str) or ":" not in p:
-                raise LaunchError(f"{src}: node {n['name']}: parameter file {p!r} must be "
-                                  f"'package:path'")
-        nodes.append(NodeSpec(str(n["name"]), str(n["package"]), str(n["executable"]),
-                              tuple(params), n.get("when"), kind, tuple(str(a) for a in args)))
-    names = [n.name for n in nodes]
-    if len(set(names)) != len(names):
-        raise LaunchError(f"{src}: node names must be unique, got {names}")
-    primary = data.get("primary") or names[0]
-    if primary not in names:
-        raise LaunchError(f"{src}: primary {primary!r} is not a node ({', '.join(names)})")
+    data = {name: {"pct": c.pct, "window_s": c.window_s, "threads": dict(c.threads)}
+            for name, c in cpu.items()}
     try:
-        limits = RunLimits.from_mapping(data.get("limits"), src)
-    except ValueError as exc:
-        raise LaunchError(str(exc)) from None
-    return Profile(str(data.get("profile") or path.stem), tuple(nodes), primary,
-                   str(data.get("description") or ""), src, limits)
+        path.write_text(json.dumps(data, indent=1))
+    except OSError:
+        pass
 
-
-def package_dirs(package: str) -> list[Path]:
-    """Candidate directories of an importable Python package.
-
-    A regular package's own directory; with an editable install seen from a checkout (the
-    project directory ``ieds_plant/`` then shadows the package as a namespace) also the
-    directory of the package's console-script modules and the namespace portions.
-    """
-    out: list[Path] = []
-    try:
-        mod = importlib.import_module(package)
-    except ImportError:
-        mod = None
-    if mod is not None and getattr(mod, "__file__", None):
-        out.append(Path(mod.__file__).resolve().parent)
-    for ep in importlib.metadata.entry_points(group="console_scripts"):
-        name = ep.value.split(":")[0]
-        if name.split(".")[0] == package and "." in name:
-            try:
-                spec = importlib.util.find_spec(name)
-            except (ImportError, ValueError):
-                spec = None
-            if spec is not None and spec.origin:
-                out.append(Path(spec.origin).resolve().parent)
-    for loc in getattr(mod, "__path__", []) if mod is not None else []:
-        out += [Path(loc) / package, Path(loc)]
-    if not out:
-        raise LaunchError(f"package {package} is not installed (pip install -e {package})")
-    return list(dict.fromkeys(out))
-
-
-def package_dir(package: str) -> Path:
-    """The first candidate of :func:`package_dirs`."""
-    return package_dirs(package)[0]
-
-
-def resolve_param_file(ref: str) -> Path:
-    """``package:relative/path`` -> the file inside the installed package."""
-    pkg, _, rel = ref.partition(":")
-    tried = []
-    for d in package_dirs(pkg):
-        path = d / rel
-        if path.is_file():
-            return path
-        tried.append(str(path))
-    raise LaunchError(f"parameter file {ref} not found (looked for {', '.join(tried)})")
-
-
-def node_module(package: str, executable: str) -> str:
-    """The module of a console script (``plant_node`` -> ``ieds_plant.plant_node``)."""
-    for ep in importlib.metadata.entry_points(group="console_scripts"):
-        if ep.name == executable and ep.value.split(":")[0].split(".")[0] == package:
-            return ep.value.split(":")[0]
-    guess = f"{package}.{executable}"
-    if importlib.util.find_spec(guess) is None:
-        raise LaunchError(f"executable {executable} of package {package} not found")
-    return guess
-
-
-# --- options -> parameters ------------------------------------------------------------------
-
-@dataclass
-class RunOptions:
-    """What ``ieds launch`` was asked for."""
-
-    scenario: str | None = None
-    controller: str | None = None
-    mode: str = "lockstep"
-    rate_hz: float | None = None
-    duration_s: float | None = None
-    record: str | None = None          # bag directory (absolute path) or None
-    parameter_set: str | None = None
-    rt_priority: int | None = None     # SCHED_FIFO priority (None: default in real time
-                                       # where permitted, 0: the normal scheduler)
-    limits: dict[str, float] = field(default_factory=dict)   # --limit overrides of the profile
-    pin_cpus: str = "auto"             # auto (lockstep: on) | on | off: see Launcher.cpu_pins
-    extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # node -> {param: value}
-
-    def conditions(self) -> dict[str, bool]:
-        return {"record": self.record is not None}
-
-
-def realtime_only(profile: Profile) -> bool:
-    """A profile with a bridge to a real CAN bench and no plant node (``hil``) runs in real
-    time only: a bus and the hardware behind it have no lockstep. A bridge with the
-    in-process bench emulator (``sim-can``) can: it ticks the emulator itself."""
-    names = {n.executable for n in profile.nodes}
-    if "bridge_node" not in names or "plant_node" in names:
-        return False
-    return not _bridge_emulated(profile.node("bridge_node"))
-
-
-def effective_mode(opts: RunOptions, profile: Profile) -> tuple[str, str]:
-    """The run mode to use and, when ``opts.mode`` was overridden, why (else "")."""
-    if opts.mode not in RUN_MODES:
-        raise LaunchError(f"--mode must be one of {', '.join(RUN_MODES)}, got {opts.mode!r}")
-    if opts.mode == "lockstep" and realtime_only(profile):
-        return "realtime", (f"profile {profile.name}: real time only (the CAN bus and the "
-                            f"bench behind it have no lockstep); running --mode realtime")
-    return opts.mode, ""
-
-
-def _bridge_emulated(spec: NodeSpec) -> bool:
-    """Whether the bridge's parameter files enable the in-process bench emulator."""
-    enabled = False
-    for ref in spec.parameters:
-        try:
-            data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
-        except (LaunchError, OSError, yaml.YAMLError):
-            continue
-        for node in data.values() if isinstance(data, Mapping) else ():
-            params = (node or {}).get("ros__parameters", {}) if isinstance(node, Mapping) else {}
-            emu = params.get("emulator") if isinstance(params, Mapping) else None
-            if isinstance(emu, Mapping) and "enabled" in emu:
-                enabled = bool(emu["enabled"])
-    return enabled
-
-
-def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]:
-    """Per-node parameter overrides for ``opts`` (applied after the profile's files).
-
-    Bench profiles (a ``bridge_node``, no ``plant_node``) run in real time whatever
-    ``opts.mode`` says (:func:`effective_mode`); the bridge gets the run's duration, the
-    recorder hand-shake and the CAN log beside the bag, and with the in-process emulator the
-    scenario (its initial operating point and road load) and the parameter set.
-    """
-    mode, _ = effective_mode(opts, profile)
-    if opts.controller is not None and opts.controller not in CONTROLLER_MODES:
-        raise LaunchError(f"--controller must be one of {', '.join(CONTROLLER_MODES)}, "
-                          f"got {opts.controller!r}")
-    names = {n.name for n in profile.nodes if n.enabled(opts.conditions())}
-    out: dict[str, dict[str, Any]] = {n: {} for n in names}
-    plant, ctrl, rec = (out.get("plant_node"), out.get("controller_node"),
-                        out.get("recorder_node"))
-    bridge = out.get("bridge_node")
-    emus = [n.name for n in profile.nodes if n.name in out and n.kind == "command"
-            and n.executable == EMULATOR_COMMAND]
-    lockstep = mode == "lockstep"
-    duration = opts.duration_s
-    if opts.scenario:
-        from ieds_controller.errors import ScenarioError
-        from ieds_controller.scenarios import load_scenario
-
-        try:
-            sc = load_scenario(opts.scenario)
-        except ScenarioError as exc:
-            raise LaunchError(str(exc)) from None
-        if duration is None:
-            duration = sc.duration_s
-        if plant is not None:
-            plant.update(initial_speed_rad_s=float(sc.initial_speed_rad_s),
-                         initial_load_nm=float(sc.initial_load_nm), road_load=bool(sc.road_load))
-        if ctrl is not None:
-            ctrl["scenario"] = opts.scenario
-            ctrl["start_torque_source"] = "parameter"
-            ctrl["initial_torque_nm"] = operating_torque(
-                opts.parameter_set or "paper", sc.initial_speed_rad_s, sc.initial_load_nm,
-                sc.road_load)
-    if duration is not None and duration <= 0:
-        raise LaunchError(f"--duration must be > 0 s, got {duration}")
-    if opts.rate_hz is not None and not 1.0 <= opts.rate_hz <= 100_000.0:
-        raise LaunchError(f"--rate must be within 1..100000 Hz, got {opts.rate_hz}")
-    if plant is not None:
-        plant["mode"] = mode
-        if duration is not None:
-            plant["duration_s"] = float(duration)
-        if opts.rate_hz:
-            plant["solver.loop_period_s"] = 1.0 / opts.rate_hz
-        if opts.parameter_set:
-            plant["parameter_set"] = opts.parameter_set
-        plant["wait_for_recorder"] = rec is not None
-    if bridge is not None:
-        if _bridge_emulated(profile.node("bridge_node")):
-            bridge["mode"] = mode
-        if duration is not None:
-            bridge["duration_s"] = float(duration)
-        bridge["wait_for_recorder"] = rec is not None
-        if rec is not None:
-            bridge["can_log_path"] = f"{opts.record}.can.blf"
-        if _bridge_emulated(profile.node("bridge_node")):
-            if opts.scenario:
-                bridge["emulator.scenario"] = opts.scenario
-            if opts.parameter_set:
-                bridge["emulator.parameter_set"] = opts.parameter_set
-    if emus:
-        # the bench emulator as a process of its own: one bus channel per run, shared with the
-        # bridge; the scenario's operating point and road load; its summary for the grading
-        channel = f"ieds-{os.getpid()}-{uuid.uuid4().hex[:6]}"
-        if bridge is not None:
-            bridge["channel"] = channel
-        for name in emus:
-            out[name].update({"channel": channel, "summary": True, "status-period": 0})
-            if opts.scenario:
-                out[name]["scenario"] = opts.scenario
-            if opts.parameter_set:
-                out[name]["params"] = opts.parameter_set
-    if ctrl is not None:
-        ctrl["use_sim_time"] = lockstep
-        if opts.controller:
-            ctrl["mode"] = opts.controller
-        if opts.rate_hz:
-            ctrl["loop_period_s"] = 1.0 / opts.rate_hz
-        if opts.parameter_set:
-            ctrl["plant_parameter_set"] = opts.parameter_set
-    if rec is not None:
-        rec["bag_path"] = str(opts.record)
-        # lockstep: progress after every pass (the plant's flow control waits on it); real
-        # time: the plant reads it only at the start and the end
-        rec["progress_period_s"] = 0.0 if lockstep else 0.05
-        from ieds_tools.bags.topics import CLOCK, CONTRACT_TOPICS, DIAGNOSTICS, TORQUE_BATCH
-
-        if not lockstep:     # no /clock in real time: do not wait for it, do not record it
-            topics = [t for t in CONTRACT_TOPICS if t != CLOCK]
-            rec["topics"] = topics
-            # a bench (no plant node) has no full-rate torque signal: do not wait for it
-            # (recorder_bench.yaml's list; /diagnostics is recorded, not waited for)
-            rec["expect_topics"] = topics if plant is not None else [
-                t for t in topics if t not in (TORQUE_BATCH, DIAGNOSTICS)]
-        elif plant is None:  # the emulated bench in lockstep: /clock from the bridge
-            rec["expect_topics"] = [t for t in CONTRACT_TOPICS
-                                    if t not in (TORQUE_BATCH, DIAGNOSTICS)]
-        rec["custom_data"] = [f"ieds.scenario={opts.scenario or ''}",
-                              f"ieds.controller={opts.controller or 'default'}",
-                              f"ieds.mode={mode}",
-                              f"ieds.rate_hz={opts.rate_hz or 1000.0}",
-                              f"ieds.duration_s={duration or 0.0}"]
-        if ctrl is not None and "initial_torque_nm" in ctrl:
-            rec["custom_data"].append(f"ieds.initial_torque_nm={ctrl['initial_torque_nm']!r}")
-    for spec in profile.nodes:       # the launcher drives their transitions
-        if spec.name in out and spec.executable in MANAGED_EXECUTABLES:
-            out[spec.name]["lifecycle.autostart"] = False
-    for node, params in opts.extra.items():
-        if node not in out:
-            raise LaunchError(f"parameter override for {node}, which is not in the run "
-                              f"({', '.join(sorted(out))})")
-        out[node].update(params)
-    return out
-
-
-def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
-                     road_load: bool) -> float:
-    """The motor torque of the plant's initial steady state (what ``Plant.reset`` balances), so
-    the controller's first command starts from it -- as the offline runner does."""
-    import warnings
-
-    from ieds_plant.errors import IedsPlantError
-    from ieds_plant.params import load_params
-    from ieds_plant.plant import Plant
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            plant = Plant(load_params(parameter_set, warn=False))
-        return float(plant.reset(speed_rad_s, load_nm, road_load=road_load))
-    except IedsPlantError as exc:
-        raise LaunchError(f"plant parameter set {parameter_set!r}: {exc}") from None
-
-
-def command_options(options: Mapping[str, Any] | None) -> list[str]:
-    """Run options of a ``kind: command`` node as command-line options: ``{"channel": "x",
-    "summary": True}`` -> ``["--channel", "x", "--summary"]`` (False/None: left out)."""
-    argv: list[str] = []
-    for key, val in (options or {}).items():
-        if val is None or val is False:
-            continue
-        argv += [f"--{key}"] if val is True else [f"--{key}", str(val)]
-    return argv
-
-
-def node_command(spec: NodeSpec, param_files: Sequence[Path],
-                 options: Mapping[str, Any] | None = None) -> list[str]:
-    """The argv that starts a node from this Python environment (``options``: the run's
-    overrides of a ``kind: command`` node; a ROS node gets them in ``param_files``)."""
-    if spec.kind == "command":
-        return [sys.executable, "-m", "ieds_tools.cli", spec.executable, *spec.args,
-                *command_options(options)]
-    cmd = [sys.executable, "-m", node_module(spec.package, spec.executable), "--ros-args",
-           "-r", f"__node:={spec.name}"]
-    for f in param_files:
-        cmd += ["--params-file", str(f)]
-    return cmd
-
-
-# --- running --------------------------------------------------------------------------------
 
 @dataclass
 class NodeResult:
@@ -465,6 +79,9 @@ class LaunchResult:
     domain_id: str
     bag: Path | None = None
     verdict: RunVerdict | None = None    # None: the run did not complete
+    #: CPU of each process (and of the launcher itself) from the managed nodes' activation
+    #: to the end of the run
+    cpu: dict[str, ProcessCpu] = field(default_factory=dict)
 
     def summary(self, node: str) -> dict[str, Any] | None:
         r = self.nodes.get(node)
@@ -716,11 +333,12 @@ class Launcher:
                 for s in specs}
         old = {}
         if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                old[s] = signal.signal(s, self._on_signal)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, self._on_signal)
         procs: dict[str, _Proc] = {}
         t0 = time.monotonic()
         code, message = 0, ""
+        cpu: dict[str, ProcessCpu] = {}
         try:
             # the primary last: it waits for the others anyway
             for s in sorted(specs, key=lambda s: s.name == self.profile.primary):
@@ -730,10 +348,19 @@ class Launcher:
                        if s.kind == "ros" and s.executable in MANAGED_EXECUTABLES]
             bringup = _BringUp(int(self.env["ROS_DOMAIN_ID"]), managed, self._echo)
             bringup.start()
-            next_draw = 0.0
+            meter = CpuMeter({name: p.proc.pid for name, p in procs.items()})
+            meter.add(LAUNCHER, os.getpid())
+            marked = False
+            next_draw = next_cpu = 0.0
             while True:
                 time.sleep(0.05)
                 now = time.monotonic()
+                if not marked and not bringup.is_alive() and bringup.error is None:
+                    meter.mark()         # the run starts: every managed node is active
+                    marked, next_cpu = True, now + CPU_SAMPLE_S
+                elif marked and now >= next_cpu:
+                    meter.sample()
+                    next_cpu = now + CPU_SAMPLE_S
                 if bringup.error is not None:
                     name, why = bringup.error
                     node_why = ""
@@ -776,6 +403,10 @@ class Launcher:
                 if self.progress and now >= next_draw:
                     next_draw = now + (0.25 if self._tty else 5.0)
                     self._draw_progress(procs, now - t0)
+            if marked:
+                meter.sample()           # the nodes still running, at the end of the run
+                cpu = meter.report()
+                _write_cpu(self.log_dir / CPU_FILE, cpu)
             if self.progress:
                 self._draw_progress(procs, time.monotonic() - t0)
                 with self._lock:
@@ -790,8 +421,8 @@ class Launcher:
                     p.proc.kill()
                     p.proc.wait()
                 p.join(2.0)
-            for s, h in old.items():
-                signal.signal(s, h)
+            for sig, h in old.items():
+                signal.signal(sig, h)
         results = {}
         for name, p in procs.items():
             results[name] = NodeResult(name, p.poll(), p.log_path, p.summary, p.last_error)
@@ -816,7 +447,7 @@ class Launcher:
 
             update_custom_data(bag, verdict.metadata())
         return LaunchResult(code, message, results, self.log_dir, time.monotonic() - t0,
-                            self.env["ROS_DOMAIN_ID"], bag, verdict)
+                            self.env["ROS_DOMAIN_ID"], bag, verdict, cpu)
 
     @staticmethod
     def _thread_settle(p: _Proc) -> None:
@@ -923,7 +554,3 @@ def launch(profile: str | Profile, opts: RunOptions, log_dir: Path | None = None
     return Launcher(prof, opts, log_dir, **kw).run()
 
 
-__all__ = ["EMULATOR_COMMAND", "NODE_KINDS", "LaunchError", "LaunchResult", "Launcher",
-           "NodeSpec", "Profile", "RunOptions", "builtin_profiles", "command_options",
-           "effective_mode", "launch", "load_profile", "node_command", "realtime_only",
-           "resolve_param_file", "run_options"]
