@@ -26,16 +26,15 @@ PINGPONG_VARIANTS = ("executor", "typed", "raw")
 
 
 def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = "reliable",
-             depth: int = 10, timeout_s: float = 60.0) -> float:
-    """One side of a bare rclpy ping-pong with the contract's message types.
+             depth: int = C.PERIOD_DEPTH, timeout_s: float = 60.0) -> float:
+    """One side of a bare rclpy ping-pong with the contract's (v2) messages.
 
-    ``ping`` publishes a 7-joint ``sensor_msgs/JointState`` (like joint_states) and waits for
-    the ``geometry_msgs/WrenchStamped`` answer (like motor_torque) of ``pong``, ``n`` times;
+    ``ping`` publishes a state (``sensor_msgs/JointState`` of the 18 ``/ieds/state`` names)
+    and waits for the command answer (the 10 ``/ieds/command`` names) of ``pong``, ``n`` times;
     returns round trips per second (``pong`` returns 0). Variants: ``executor`` (typed
     messages, ``SingleThreadedExecutor.spin_once``), ``typed`` (typed messages, a wait set),
     ``raw`` (serialized bytes, a wait set: what the nodes do).
     """
-    from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
 
     if variant not in PINGPONG_VARIANTS:
@@ -47,9 +46,9 @@ def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = 
     got: list[Any] = []
     if role == "ping":
         pub = node.create_publisher(JointState, "/ieds_bench/ping", q)
-        sub = node.create_subscription(WrenchStamped, "/ieds_bench/pong", got.append, q, raw=raw)
+        sub = node.create_subscription(JointState, "/ieds_bench/pong", got.append, q, raw=raw)
     else:
-        pub = node.create_publisher(WrenchStamped, "/ieds_bench/pong", q)
+        pub = node.create_publisher(JointState, "/ieds_bench/pong", q)
         sub = node.create_subscription(JointState, "/ieds_bench/ping", got.append, q, raw=raw)
     ex = None
     if variant == "executor":
@@ -87,9 +86,9 @@ def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = 
                 raise TimeoutError("ping-pong peer not found")
             time.sleep(0.3)
             m = JointState()
-            m.name = list(C.JOINT_NAMES)
-            m.position = m.velocity = m.effort = [0.0] * 7
-            lay = cdr.joint_state_layout(C.JOINT_NAMES, 7, 7, 7).buffer()
+            m.name = list(C.STATE_NAMES)
+            m.position = m.velocity = m.effort = [0.0] * len(C.STATE_NAMES)
+            lay = cdr.state_buffer()
             warm = max(n // 20, 10)
             t0 = 0.0
 
@@ -117,8 +116,10 @@ def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = 
                         sent = time.monotonic()
             rate = n / (time.perf_counter() - t0)
         else:
-            w = WrenchStamped()
-            wl = cdr.wrench_stamped_layout().buffer()
+            w = JointState()
+            w.name = list(C.COMMAND_NAMES)
+            w.position = [0.0] * len(C.COMMAND_NAMES)
+            wl = cdr.command_layout().buffer()
             last = time.monotonic() + timeout_s / 2      # generous before the first ping
             while time.monotonic() - last < 2.0:        # ends 2 s after the last ping
                 r = take_one()
@@ -151,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("-n", type=int, default=5000, help="round trips")
     ap.add_argument("--reliability", choices=("reliable", "best_effort"), default="reliable")
     ap.add_argument("--timeout", type=float, default=60.0, help="[s]")
-    ap.add_argument("--depth", type=int, default=10)
+    ap.add_argument("--depth", type=int, default=C.PERIOD_DEPTH)
     a = ap.parse_args(argv)
     rate = pingpong(a.role, a.variant, a.n, a.reliability, depth=a.depth, timeout_s=a.timeout)
     if a.role == "ping":

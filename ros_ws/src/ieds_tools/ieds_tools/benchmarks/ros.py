@@ -3,8 +3,8 @@
 All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``):
 
 - ``ros_pingpong_round_trips_per_s``: bare rclpy ping-pong between two processes with the
-  contract's message types (a 7-joint ``sensor_msgs/JointState`` out, a
-  ``geometry_msgs/WrenchStamped`` back), reliable keep-last 10, the fastest bare way
+  contract's (v2) messages (a ``/ieds/state`` JointState out, a ``/ieds/command`` JointState
+  back), reliable keep-last 100, the fastest bare way
   (serialized bytes and a wait set). Also ``..._typed_...`` (message objects, wait set),
   ``..._executor_...`` (message objects, ``SingleThreadedExecutor.spin_once``) and
   ``..._best_effort_...`` (raw, best effort).
@@ -18,6 +18,9 @@ All in one run, on one domain of its own (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALH
   with the recorder on (``quick``: 5 s); ``ros_realtime_recorder_lost`` counts messages the
   recorder missed.
 - ``ros_rt_priority``: the SCHED_FIFO priority the processes ran at (0: normal scheduler).
+- ``sim_rt_cpu_pct_{plant,controller,recorder,launcher}``: CPU of each process (% of one
+  core, from ``/proc``, as the launcher reports it) over a 10 s real-time ``sim`` run with the
+  recorder, at 1 kHz.
 - ``machine_timer_miss_pct`` / ``machine_timer_late_p99_ms``: the machine's own floor, side by
   side -- a bare 1 kHz sleep loop at the same priority (no ROS, no work) for 20 s (quick: 3 s),
   counting wake-ups more than half a period late (the plant's overrun rule). On this 2-vCPU
@@ -38,6 +41,9 @@ from typing import Any
 
 from ieds_tools.launch import RunOptions, launch
 from ieds_tools.run_grade import EXIT_INVALID_RUN
+
+#: Length of the real-time run whose CPU per process is reported [s].
+SIM_RT_CPU_S = 10.0
 
 
 def _env(domain: int | None = None) -> dict[str, str]:
@@ -102,6 +108,7 @@ def _sim_run(env: dict[str, str], record: bool, timeout_s: float, **options: Any
             raise RuntimeError(f"{opts.mode} run failed: {res.message}")
         out = dict(res.summary("plant_node") or {})
         out["run_valid"] = bool(res.verdict and res.verdict.valid)
+        out["cpu_pct"] = {name: c.pct for name, c in res.cpu.items()}
         rec = res.summary("recorder_node") or {}
         out["recorder_lost"] = rec.get("lost_in_transport", 0)
         out["recorder_messages"] = rec.get("messages", 0)
@@ -203,6 +210,10 @@ def run(quick: bool) -> dict[str, float]:
     res["ros_command_age_p50_ms"] = float(rt.get("command_age_ms_p50") or 0.0)
     res["ros_round_trip_p99_ms"] = float(rt.get("round_trip_ms_p99") or 0.0)
     res["ros_realtime_recorder_lost"] = float(rt.get("recorder_lost") or 0)
+    cpu = realtime(SIM_RT_CPU_S, env, rt_priority=prio)["cpu_pct"]
+    for name, key in (("plant_node", "plant"), ("controller_node", "controller"),
+                      ("recorder_node", "recorder"), ("launcher", "launcher")):
+        res[f"sim_rt_cpu_pct_{key}"] = float(cpu.get(name, float("nan")))
     return res
 
 

@@ -21,6 +21,10 @@ The two-process bench (``ieds launch sim-can-2p``: the emulator as a process of 
 ``ieds_local`` bus) is measured the same way, its emulator's numbers read from the emulator
 process's summary: ``simcan2p_realtime_*`` (and ``simcan2p_normal_sched_*`` in full runs).
 
+The two-process run records a bag (as ``make soak`` does), and the launcher's CPU per process
+over it gives ``simcan2p_cpu_pct_{bridge,emulator,controller,recorder,launcher}`` (% of one
+core, ``/proc``).
+
 Both profiles also report the bridge's ``*_latency_cmd_to_frame_ms_p99`` (ROS command -> CAN
 frame), ``*_frames_tx_per_s`` / ``*_frames_rx_per_s`` (frames the bridge sent / accepted per
 second of run time) and ``*_watchdog_trips`` / ``*_feedback_lost`` (disarms). The runs keep
@@ -51,10 +55,17 @@ def _summary(log: Path) -> dict[str, Any]:
     raise RuntimeError(f"no IEDS_SUMMARY in {log}: {log.read_text(errors='replace')[-2000:]}")
 
 
+#: Processes of a bench run and their short names in the ``*_cpu_pct_*`` keys.
+CPU_NAMES = {"bridge_node": "bridge", "bench_emulator": "emulator",
+             "controller_node": "controller", "recorder_node": "recorder",
+             "launcher": "launcher"}
+
+
 def measure(duration_s: float, rt_priority: int | None, domain: int,
-            profile: str = "sim-can") -> dict[str, float]:
+            profile: str = "sim-can", record: bool = False) -> dict[str, float]:
     """One real-time run of ``profile`` (``sim-can`` or ``sim-can-2p``); ``rt_priority`` None =
-    the launcher's default."""
+    the launcher's default; ``record``: with the recorder (a bag in a temporary directory).
+    The launcher's CPU per process over the run comes back as ``cpu_pct_<process>``."""
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(domain)
@@ -64,6 +75,8 @@ def measure(duration_s: float, rt_priority: int | None, domain: int,
                "--no-progress", "--log-dir", tmp, "--set", "bridge_node:end_on_trip=false"]
         if rt_priority is not None:
             cmd += ["--rt-priority", str(rt_priority)]
+        if record:
+            cmd += ["--record", "bench", "--bag-dir", tmp]
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True,
                               timeout=duration_s + 180)
         log = Path(tmp) / "bridge_node.log"
@@ -74,6 +87,8 @@ def measure(duration_s: float, rt_priority: int | None, domain: int,
         emu_log = Path(tmp) / "bench_emulator.log"
         if emu_log.is_file():             # sim-can-2p: the emulator's own summary
             s.update({k: v for k, v in _summary(emu_log).items() if k.startswith("emulator.")})
+        cpu_file = Path(tmp) / "cpu.json"
+        cpu = json.loads(cpu_file.read_text()) if cpu_file.is_file() else {}
     run_s = float(s.get("run_time_s", 0) or 0)
     counters = s.get("counters") if isinstance(s.get("counters"), dict) else {}
     ticks = float(s.get("emulator.ticks", 0) or 0)
@@ -93,6 +108,7 @@ def measure(duration_s: float, rt_priority: int | None, domain: int,
                             else float("nan")),
         "watchdog_trips": float((counters or {}).get("watchdog_trips", 0) or 0),
         "feedback_lost": float((counters or {}).get("feedback_lost", 0) or 0),
+        **{f"cpu_pct_{CPU_NAMES.get(name, name)}": float(c["pct"]) for name, c in cpu.items()},
     }
 
 
@@ -104,8 +120,11 @@ def run(quick: bool = False) -> dict[str, float]:
     domain = 100 + os.getpid() % 40
     out = {f"simcan_realtime_{k}": v for k, v in measure(duration, None, domain).items()}
     out["simcan_realtime_rt_priority"] = float(rt_priority_of_a_bench_run())
-    two = measure(duration, None, domain + 1, "sim-can-2p")
-    out.update({f"simcan2p_realtime_{k}": v for k, v in two.items()})
+    two = measure(duration, None, domain + 1, "sim-can-2p", record=True)
+    out.update({f"simcan2p_realtime_{k}": v for k, v in two.items()
+                if not k.startswith("cpu_pct_")})
+    # CPU per process of the recorded two-process run (the soak's setup), % of one core
+    out.update({f"simcan2p_{k}": v for k, v in two.items() if k.startswith("cpu_pct_")})
     if not quick:
         normal = measure(duration, 0, domain + 40)
         out.update({f"simcan_normal_sched_{k}": v for k, v in normal.items()})

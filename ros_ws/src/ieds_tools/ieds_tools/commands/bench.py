@@ -22,6 +22,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "closed_loop_realtime_factor": (">=", 20.0),
     "ros_lockstep_steps_per_s": (">=", 1000.0),        # the loop rate
     "ros_lockstep_vs_pingpong": (">=", 0.5),
+    "ros_lockstep_recorded_steps_per_s": (">=", 2500.0),   # lossless, with the recorder
     "ros_realtime_deadline_miss_pct": ("<", 1.0),
     "sweep_scaling_2_workers": (">=", 1.7),           # issue 13, on this 2-core machine
     "sweep_overhead_per_sample_pct": ("<", 5.0),
