@@ -107,7 +107,7 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_pa
             assert json.loads(cli.stdout) == {"node": "plant_node", "state": "active",
                                               "transitions": ["deactivate", "shutdown"]}
             counts: list[int] = []
-            sub = lc.node.create_subscription(JointState, C.JOINT_STATES,   # best effort:
+            sub = lc.node.create_subscription(JointState, C.STATE,   # best effort:
                                               lambda m: counts.append(1),  # real time's QoS
                                               rn.qos("best_effort", 10))
             assert _spin_count(lc, counts, 1.0) > 0          # running
@@ -268,7 +268,7 @@ def test_plant_node_cleanup_before_the_run_then_configure_again_runs(tmp_path) -
             assert lc.change_state("plant_node", "cleanup") == "unconfigured"
             assert lc.change_state("plant_node", "configure") == "inactive"
             counts: list[int] = []
-            lc.node.create_subscription(JointState, C.JOINT_STATES, lambda m: counts.append(1),
+            lc.node.create_subscription(JointState, C.STATE, lambda m: counts.append(1),
                                         rn.qos("best_effort", 10))
             assert lc.change_state("plant_node", "activate") == "active"
             assert _spin_count(lc, counts, 1.5) > 100     # states at ~1 kHz, no controller

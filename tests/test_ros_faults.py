@@ -90,7 +90,7 @@ def stop(p: subprocess.Popen, timeout: float = 20.0) -> int:
 
 PLANT = {"initial_speed_rad_s": W0, "initial_load_nm": 20.0, "road_load": False,
          "fallback": "zero_ramp", "fallback_ramp_nm_per_s": RAMP_NM_PER_S,
-         "resume_ramp_nm_per_s": RAMP_NM_PER_S, "command_timeout_periods": 2.0,
+         "resume_ramp_nm_per_s": RAMP_NM_PER_S, "command_timeout_ms": 2.0 * PERIOD_MS,
          "progress_period_s": 0.2}
 CONTROLLER = {"mode": "pd-hci", "speed_reference_rad_s": W0, "load_torque_nm": 20.0}
 
@@ -102,8 +102,7 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     plant = start("ieds_plant.plant_node", {**PLANT, "mode": "realtime", "duration_s": 7.0,
                                             "wait_for_recorder": True},
                   env, tmp_path / "plant.log")
-    rec_topics = ("[/ieds/drivetrain/joint_states,/ieds/command/motor_torque,"
-                  "/ieds/bench/load_torque,/diagnostics]")
+    rec_topics = "[/ieds/state,/ieds/command,/ieds/bench/load_torque,/diagnostics]"
     recorder = start("ieds_tools.recorder_node",
                      {"bag_path": str(bag), "topics": rec_topics, "expect_topics": rec_topics},
                      {**env, "IEDS_RT_PRIORITY": "5" if env.get("IEDS_RT_PRIORITY") else ""},
@@ -149,7 +148,7 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     assert (ev_ns - kill_ns) / 1e6 <= 3 * PERIOD_MS + 2.0, kv
     assert int(kv["published_steady_ns"]) - ev_ns < PERIOD_MS * 1e6, kv   # same period
     # torque falls to the fallback (zero ramp at 400 N·m/s: 20 N·m in 50 ms)
-    js = data["/ieds/drivetrain/joint_states"]
+    js = data["/ieds/state"]
     st = np.array([s for s, _ in js])
     te = np.array([m.effort[0] for _, m in js])
     # real time: stamps are wall time (not sim time); steady -> stamp via the event's stamp
@@ -202,7 +201,7 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     # the restarted controller answers again (its integrators start from the measured torque;
     # with the PD the first T_ref also carries the correction of the oscillating drivetrain,
     # which is why the plant ramps to the command instead of jumping to it)
-    tq = data["/ieds/command/motor_torque"]
+    tq = data["/ieds/command"]
     assert any(s >= r_stamp - 5_000_000 for s, _ in tq)
     rep = json.loads((bag / "recorder.json").read_text())
     assert rep["write_dropped"] == 0

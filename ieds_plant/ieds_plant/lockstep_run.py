@@ -17,8 +17,9 @@ from ieds_plant.plant import PlantOutput
 from ieds_plant.run_io import PlantPort
 
 NS = 1_000_000_000
-#: Re-publish an unanswered state after this long [s] (a state or its answer lost at the
-#: start, before both sides had matched; the controller answers a repeated state again).
+#: Re-publish the first state while it is unanswered, this often [s] (it or its answer may be
+#: lost at the start, before both sides have matched; the controller answers a repeated state
+#: again). Later states need no resend: reliable delivery is established by then.
 RESEND_S = 0.1
 
 
@@ -76,7 +77,7 @@ def run_lockstep(node: PlantPort) -> None:
     try:
         while True:
             ls.wait_answer(t_ns, stamps, period_ns=period, trigger="command", on_slow=slow,
-                           resend=resend, resend_s=RESEND_S)
+                           resend=resend if k == 0 else None, resend_s=RESEND_S)
             if not node.active:
                 node.pause()
             if node.end_reason is not None:

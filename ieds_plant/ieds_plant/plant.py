@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -169,6 +170,51 @@ def _loaded_pinion_angle(te: TeSpectrum, z_p: int, x_m: float, cos_beta: float, 
     return th_p
 
 
+#: The road load of the steady state, evaluated in Python (the core's source, not compiled):
+#: the operating point is computed once per run, and the launcher gets the same torque bit for
+#: bit without loading the compiled core.
+_ROAD_LOAD_PY: Callable[[np.ndarray, float, float], float] = getattr(
+    core.road_load, "py_func", core.road_load)
+
+
+def _balance(params: PlantParams, p: np.ndarray, omega_m_rad_s: float, load_torque_nm: float,
+             road_load_fn: Callable[[np.ndarray, float, float], float]
+             ) -> tuple[np.ndarray, tuple[float, float, float, float, float, float]]:
+    """The steady operating point's speeds (7,) [rad/s] and torque chain (total wheel torque,
+    stage-2 mesh force, intermediate-shaft torque, stage-1 mesh force, motor-shaft torque,
+    motor torque) [N·m, N]: the road load at the wheels passed down the gears."""
+    s1, s2 = params.stage1, params.stage2
+    r1, r2 = s1.base_radii_m
+    r3, r4 = s2.base_radii_m
+    w = np.empty(7)
+    w[0] = w[1] = omega_m_rad_s
+    w[2] = w[3] = omega_m_rad_s * r1 / r2
+    w[4] = w[5] = w[6] = w[3] * r3 / r4
+    t_wheel = road_load_fn(p, float(w[6]), load_torque_nm)  # 2 Tw = 2 Ta = r4 F2 = Tl
+    f2 = t_wheel / r4
+    ts2 = r3 * f2
+    f1 = ts2 / r2
+    ts1 = r1 * f1
+    t_motor = ts1 + params.motor.viscous_b_nms * omega_m_rad_s
+    return w, (t_wheel, f2, ts2, f1, ts1, t_motor)
+
+
+def steady_state_torque(params: PlantParams, omega_m_rad_s: float, load_torque_nm: float,
+                        road_load: bool = True) -> float:
+    """The motor torque of the steady operating point that :meth:`Plant.reset` starts from
+    [N·m], without compiling the core (the launcher gives it to the controller as its start
+    torque: the plant is built only in the plant node).
+
+    Raises:
+        SimulationError: a non-finite speed or load.
+    """
+    for name, val in (("omega_m_rad_s", omega_m_rad_s), ("load_torque_nm", load_torque_nm)):
+        if not math.isfinite(val):
+            raise SimulationError(f"steady_state_torque: {name} must be finite, got {val!r}")
+    p, _, _ = pack_params(params, road_load=road_load)
+    return _balance(params, p, omega_m_rad_s, load_torque_nm, _ROAD_LOAD_PY)[1][-1]
+
+
 class Plant:
     """The plant, advanced one loop period at a time.
 
@@ -242,20 +288,11 @@ class Plant:
         s1, s2 = self.params.stage1, self.params.stage2
         r1, r2 = s1.base_radii_m
         r3, r4 = s2.base_radii_m
-        w = np.empty(7)
-        w[0] = w[1] = omega_m_rad_s
-        w[2] = w[3] = omega_m_rad_s * r1 / r2
-        w[4] = w[5] = w[6] = w[3] * r3 / r4
+        w, (t_wheel, f2, ts2, f1, ts1, t_motor) = _balance(
+            self.params, p, omega_m_rad_s, load_torque_nm, _ROAD_LOAD_PY)
         y = np.zeros(core.NY)
         y[7:14] = w
-        tl = core.road_load(p, w[6], load_torque_nm)   # at the wheels
-        t_wheel = tl                                 # 2 Tw = 2 Ta = r4 F2 = Tl in steady state
         ta, tw = t_wheel / 2, t_wheel / 2
-        f2 = t_wheel / r4
-        ts2 = r3 * f2
-        f1 = ts2 / r2
-        ts1 = r1 * f1
-        t_motor = ts1 + self.params.motor.viscous_b_nms * omega_m_rad_s
         # shaft twists, then mesh compressions x = F/k +- b; angles from the wheel upwards
         d = self.params.drivetrain
         y[core.TH_V] = 0.0

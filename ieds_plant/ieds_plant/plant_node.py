@@ -30,6 +30,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from typing import Any
 
@@ -116,6 +117,16 @@ def _none_sentinel(field_name: str) -> float:
     return 0.0 if field_name.startswith("rb_") else -1.0
 
 
+def _preload_core(params: PlantParams) -> None:
+    """Load the compiled plant core (numba's cache) on a throw-away plant; configure builds
+    the real one. A failure here is left for configure to report."""
+    try:
+        plant = Plant(params)
+        plant.step(plant.reset(100.0, 0.0), None, 0.0)
+    except Exception:  # noqa: BLE001, S110 - configure repeats it and reports
+        pass
+
+
 def declare_settings(node: Any) -> PlantNodeSettings:
     """Declare every :class:`PlantNodeSettings` field as a parameter (descriptor from its
     metadata) and build the settings from the values given.
@@ -177,6 +188,11 @@ class PlantNode(rn.ManagedNode):
         self.loads = LoadSchedule(self.settings.initial_load_nm)
         self.recorder_progress = -1
         self._event_log: dict[str, tuple[float, int]] = {}
+        # load the compiled core while the launcher discovers us (configure then finds it
+        # loaded: numba's cache and the scipy BLAS it imports take ~1 s here)
+        self._preload = threading.Thread(target=_preload_core, args=(base,), daemon=True,
+                                         name="ieds-preload")
+        self._preload.start()
 
     # ---- lifecycle -------------------------------------------------------------------------
     def configure_node(self) -> None:
@@ -186,6 +202,7 @@ class PlantNode(rn.ManagedNode):
         except ParameterError as exc:
             raise NodeConfigError(str(exc)) from None
         s = self.settings
+        self._preload.join()
         self.period_s = self.params.solver.loop_period_s
         self.period_ns = int(round(self.period_s * NS))
         self.plant = Plant(self.params)

@@ -210,18 +210,20 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
 def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
                      road_load: bool) -> float:
     """The motor torque of the plant's initial steady state (what ``Plant.reset`` balances), so
-    the controller's first command starts from it -- as the offline runner does."""
+    the controller's first command starts from it -- as the offline runner does. Computed
+    without building the plant (:func:`ieds_plant.plant.steady_state_torque`: no compiled
+    core to load, so the nodes start sooner)."""
     import warnings
 
     from ieds_plant.errors import IedsPlantError
     from ieds_plant.params import load_params
-    from ieds_plant.plant import Plant
+    from ieds_plant.plant import steady_state_torque
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            plant = Plant(load_params(parameter_set, warn=False))
-        return float(plant.reset(speed_rad_s, load_nm, road_load=road_load))
+            params = load_params(parameter_set, warn=False)
+        return float(steady_state_torque(params, speed_rad_s, load_nm, road_load=road_load))
     except IedsPlantError as exc:
         raise LaunchError(f"plant parameter set {parameter_set!r}: {exc}") from None
 
