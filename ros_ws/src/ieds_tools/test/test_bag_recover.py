@@ -189,6 +189,7 @@ def test_bag_info_reports_status_and_repairs(complete, tmp_path, capsys):
     assert cli_main(["bag-info", str(complete)]) == 0
     out = capsys.readouterr().out
     assert "status:    complete" in out and T.JOINT_STATES in out and str(N) in out
+    assert "contract:  v1" in out                          # no ieds.contract: an older bag
     cut = tmp_path / "cut"
     _cut_copy(complete, cut, int((complete / "full.mcap").stat().st_size * 0.5))
     rep = tmp_path / "rep"
@@ -197,7 +198,7 @@ def test_bag_info_reports_status_and_repairs(complete, tmp_path, capsys):
     assert "TRUNCATED" in out and "Lost:" in out
     assert cli_main(["bag-info", str(rep), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["complete"] and info["recovered_copy"]
+    assert info["complete"] and info["recovered_copy"] and info["contract"] == 1
     assert info["recovered_from"] == str(cut.resolve())
     meta = yaml.safe_load((rep / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["message_count"] == info["messages"]

@@ -37,7 +37,12 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
-from ieds_common.contract import V1_TOPIC_IN_V2, bag_contract_version
+from ieds_common.contract import (
+    CONTRACT_KEY,
+    V1_TOPIC_IN_V2,
+    V2_ONLY_TOPICS,
+    bag_contract_version,
+)
 from ieds_common.errors import ContractError
 from ieds_tools.bags.recover import BagHealth, McapScanner, bag_files, inspect_bag
 from ieds_tools.bags.topics import TYPESTORE, decode_cdr
@@ -263,16 +268,20 @@ class BagReader:
 
     @property
     def contract_version(self) -> int:
-        """The interface contract of the bag: ``ieds.contract`` of its custom_data, else 1
-        (bags from before v2).
+        """The interface contract of the bag: ``ieds.contract`` of its custom_data; without
+        the key 1 (bags from before v2), unless the bag holds a topic only v2 has (a bare MCAP
+        file or a repaired copy of a v2 bag, whose metadata did not survive).
 
         Raises:
             BagError: the key holds something that is not a known version.
         """
         try:
-            return bag_contract_version(self.custom_data)
+            version = bag_contract_version(self.custom_data)
         except ContractError as exc:
             raise BagError(f"bag {self.path}: {exc}") from None
+        if CONTRACT_KEY not in self.custom_data and any(self.has(t) for t in V2_ONLY_TOPICS):
+            return 2
+        return version
 
     def has(self, topic: str) -> bool:
         """The topic is in the bag with at least one message."""

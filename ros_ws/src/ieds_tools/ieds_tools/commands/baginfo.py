@@ -52,6 +52,7 @@ def main(args: argparse.Namespace) -> int:
             "complete": health.complete,
             "recovered_copy": reader.recovered,
             "recovered_from": reader.custom_data.get("ieds.recovered_from"),
+            "contract": _contract(reader),
             "messages": reader.message_count,
             "start_s": None if reader.start_ns is None else reader.start_ns / 1e9,
             "duration_s": reader.duration_s,
@@ -71,6 +72,8 @@ def main(args: argparse.Namespace) -> int:
                                     f"{info['recovered_from']}]" if reader.recovered else ""))
     if not health.complete:
         print(f"           {health.describe()}")
+    print(f"contract:  v{info['contract']}" if info["contract"] else
+          "contract:  unknown (ieds.contract holds no known version)")
     start = "-" if info["start_s"] is None else f"{info['start_s']:.6f} s"
     print(f"messages:  {info['messages']}   start: {start}   duration: "
           f"{info['duration_s']:.3f} s")
@@ -81,3 +84,14 @@ def main(args: argparse.Namespace) -> int:
     if args.repair:
         print(f"\nrepaired copy written to {args.repair}", file=sys.stderr)
     return 0 if health.complete else 3
+
+
+def _contract(reader: object) -> int | None:
+    """The interface contract of the bag (docs/interfaces.md; no ``ieds.contract``: v1), or
+    None for a value that is not a known version."""
+    from ieds_tools.errors import BagError
+
+    try:
+        return int(reader.contract_version)  # type: ignore[attr-defined]
+    except BagError:
+        return None
