@@ -152,7 +152,7 @@ def test_repair_writes_a_complete_bag_that_other_readers_read(complete, tmp_path
     with AnyReader([out]) as r:
         assert r.message_count == n_ok
         qos = {c.topic: c.ext.offered_qos_profiles for c in r.connections}
-    assert qos[T.JOINT_STATES][0].depth == T.CONTRACT_TOPICS[T.JOINT_STATES].qos.depth
+    assert qos[T.JOINT_STATES][0].depth == T.CONTRACT_TOPICS_V1[T.JOINT_STATES].qos.depth
     with (out / "repaired.mcap").open("rb") as f:
         n = sum(1 for _ in make_reader(f, decoder_factories=[DecoderFactory()])
                 .iter_decoded_messages())
@@ -189,6 +189,7 @@ def test_bag_info_reports_status_and_repairs(complete, tmp_path, capsys):
     assert cli_main(["bag-info", str(complete)]) == 0
     out = capsys.readouterr().out
     assert "status:    complete" in out and T.JOINT_STATES in out and str(N) in out
+    assert "contract:  v1" in out                          # no ieds.contract: an older bag
     cut = tmp_path / "cut"
     _cut_copy(complete, cut, int((complete / "full.mcap").stat().st_size * 0.5))
     rep = tmp_path / "rep"
@@ -197,7 +198,7 @@ def test_bag_info_reports_status_and_repairs(complete, tmp_path, capsys):
     assert "TRUNCATED" in out and "Lost:" in out
     assert cli_main(["bag-info", str(rep), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["complete"] and info["recovered_copy"]
+    assert info["complete"] and info["recovered_copy"] and info["contract"] == 1
     assert info["recovered_from"] == str(cut.resolve())
     meta = yaml.safe_load((rep / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["message_count"] == info["messages"]
