@@ -39,3 +39,7 @@ class EmulatorError(IedsBridgeError):
 
 class BridgeConfigError(IedsBridgeError):
     """The bridge node's parameters are invalid (names the parameter and the value)."""
+
+
+class MappingError(ProfileError):
+    """A bench mapping is invalid: names the role, the message and the signal, and why."""

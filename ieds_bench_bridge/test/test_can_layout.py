@@ -159,10 +159,63 @@ def test_mixed_byte_orders_in_one_message_as_cantools() -> None:
         assert layout.unpack(want) == ordered
 
 
-def test_multiplexed_message_refused() -> None:
-    text = _MIXED_DBC.replace(" SG_ moto_u : 23|13@0+", " SG_ moto_u M : 23|13@0+")
-    msg = cantools.database.load_string(text, database_format="dbc").messages[0]
-    with pytest.raises(DbcError, match="multiplexed signals are not used"):
+_MUX_DBC = """VERSION ""
+BS_:
+BU_: A
+BO_ 2566914305 Paged: 8 A
+ SG_ page M : 0|4@1+ (1,0) [0|0] "" A
+ SG_ state m0 : 4|4@1+ (1,0) [0|0] "" A
+ SG_ flags m0 : 15|11@0+ (1,0) [0|0] "" A
+ SG_ volts m1 : 8|16@1+ (0.05,0) [0|0] "V" A
+ SG_ temp m1 : 24|8@1- (1,-40) [0|0] "degC" A
+ SG_ ratio m2 : 8|32@1- (1,0) [0|0] "" A
+ SG_ counter : 48|4@1+ (1,0) [0|15] "" A
+ SG_ crc : 63|8@0+ (1,0) [0|255] "" A
+SIG_VALTYPE_ 2566914305 ratio : 1;
+"""
+
+
+def test_multiplexed_and_float_fields_land_where_cantools_puts_them() -> None:
+    """Pages of a multiplexed message share bits (0, 1 and 2 overlap in bytes 1..4), a float
+    page carries IEEE bits, the id is a 29-bit one: each page's raws pack to cantools'
+    encoding of that page and unpack back."""
+    import struct
+
+    msg = cantools.database.load_string(_MUX_DBC, database_format="dbc").messages[0]
+    assert msg.is_extended_frame
+    layout = FrameLayout.from_message(msg)
+    assert set(layout.names) == {"page", "state", "flags", "volts", "temp", "ratio", "counter",
+                                 "crc"} and layout.names[-2:] == ("counter", "crc")
+    pages = {0: ("state", "flags"), 1: ("volts", "temp"), 2: ("ratio",)}
+    rng = np.random.default_rng(11)
+    for _ in range(DRAWS):
+        page = int(rng.integers(0, 3))
+        raws = dict.fromkeys(layout.names, 0)
+        raws["page"] = page
+        raws["counter"] = int(rng.integers(0, 16))
+        values = {"page": page, "counter": raws["counter"], "crc": 0}
+        for name in pages[page]:
+            sig = msg.get_signal_by_name(name)
+            if sig.is_float:
+                x = float(np.float32(rng.normal(0.0, 1e3)))
+                raws[name] = int.from_bytes(struct.pack("<f", x), "little")
+                values[name] = x
+            else:
+                lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+                hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+                raws[name] = values[name] = int(rng.integers(lo, hi + 1))
+        want = msg.encode(values, scaling=False, padding=False, strict=False)
+        got = layout.pack([raws[n] for n in layout.names])
+        assert got == want, (page, values)
+        back = dict(zip(layout.names, layout.unpack(got), strict=True))
+        for name in ("page", "counter", *(n for n in pages[page] if n != "ratio")):
+            assert back[name] == raws[name]
+
+
+def test_fields_of_one_page_may_not_overlap() -> None:
+    text = _MUX_DBC.replace(" SG_ temp m1 : 24|8@1-", " SG_ temp m1 : 20|8@1-")
+    msg = cantools.database.load_string(text, database_format="dbc", strict=False).messages[0]
+    with pytest.raises(DbcError, match="signal temp overlaps volts"):
         FrameLayout.from_message(msg)
 
 

@@ -73,6 +73,8 @@ class SignalLayout:
         length: field length [bit].
         signed: two's-complement raw value.
         big_endian: Motorola byte order (``@0``); False: Intel (``@1``).
+        mux_value: present only when the message's multiplexer has this raw value (None:
+            always); fields of different values may share bits.
         mask: ``2**length - 1``, the field's bits once shifted down (derived).
     """
 
@@ -81,6 +83,7 @@ class SignalLayout:
     length: int
     signed: bool
     big_endian: bool
+    mux_value: int | None = None
     mask: int = field(init=False)
 
     def __post_init__(self) -> None:
@@ -89,6 +92,16 @@ class SignalLayout:
                 f"signal {self.name}: bad field (shift {self.shift}, length {self.length})"
             )
         object.__setattr__(self, "mask", (1 << self.length) - 1)
+
+    def little_mask(self, length_bytes: int) -> int:
+        """The field's bits in ``int.from_bytes(payload, "little")``."""
+        bits = self.mask << self.shift
+        return _big_to_little(bits, length_bytes) if self.big_endian else bits
+
+    def coexists(self, other: SignalLayout) -> bool:
+        """Both can be in one frame (not two pages of a multiplexed message)."""
+        return self.mux_value is None or other.mux_value is None or (
+            self.mux_value == other.mux_value)
 
     @property
     def raw_min(self) -> int:
@@ -111,9 +124,11 @@ class FrameLayout:
     """The bit layout of one message: every signal's field, in one fixed order.
 
     The order is the payload signals in the order of the cantools message's signals (the order
-    of :attr:`MessageSpec.signals <ieds_bench_bridge.can.dbc.MessageSpec.signals>`), then
-    ``counter``, then ``crc`` (:data:`TRAILING_SIGNALS`), so the codec's payload raws plus the
-    counter and a 0 for the CRC are exactly the values :meth:`pack` takes.
+    of :attr:`MessageSpec.signals <ieds_bench_bridge.can.dbc.MessageSpec.signals>`), then the
+    protection signals (the shipped DBC's ``counter``, then ``crc``: :data:`TRAILING_SIGNALS`),
+    so the codec's payload raws plus the counter and a 0 for the checksum are exactly the values
+    :meth:`pack` takes. Fields of different pages of a multiplexed message may share bits: the
+    codec packs the raws of the other pages as 0.
 
     The pack and unpack loops work on one integer, the layout's *word*: the payload read
     little-endian when the message has Intel signals only, big-endian when it has Motorola
@@ -144,68 +159,70 @@ class FrameLayout:
         # Motorola fields sit above the Intel half of the word when the message has both.
         big_offset = nbits if has_little else 0
         fields: list[_Field] = []
-        used_le = 0
-        used_be = 0
+        used = 0
+        seen: list[tuple[SignalLayout, int]] = []
         for sig in self.signals:
             if sig.shift + sig.length > nbits:
                 raise DbcError(
                     f"message {self.name}: signal {sig.name} (bits {sig.shift}.."
                     f"{sig.shift + sig.length - 1}) is outside its {self.length_bytes} bytes"
                 )
-            bits = sig.mask << sig.shift
-            if sig.big_endian:
-                overlap = used_be & bits
-                used_be |= bits
-            else:
-                overlap = used_le & bits
-                used_le |= bits
-            if overlap:
-                raise DbcError(f"message {self.name}: signal {sig.name} overlaps another one")
+            bits = sig.little_mask(self.length_bytes)
+            for other, other_bits in seen:   # pages of a multiplexed message may share bits
+                if bits & other_bits and sig.coexists(other):
+                    raise DbcError(f"message {self.name}: signal {sig.name} overlaps "
+                                   f"{other.name}")
+            seen.append((sig, bits))
+            used |= bits
             shift = sig.shift + big_offset if sig.big_endian else sig.shift
             fields.append((shift, sig.mask, 1 << (sig.length - 1) if sig.signed else 0))
-        used_be_le = _big_to_little(used_be, self.length_bytes)
-        if used_le & used_be_le:
-            raise DbcError(f"message {self.name}: Intel and Motorola signals overlap")
         object.__setattr__(self, "names", tuple(s.name for s in self.signals))
-        object.__setattr__(self, "used_mask", used_le | used_be_le)
+        object.__setattr__(self, "used_mask", used)
         object.__setattr__(self, "_fields", tuple(fields))
         object.__setattr__(self, "_byteorder", "big" if has_big and not has_little else "little")
         object.__setattr__(self, "_mixed", has_big and has_little)
 
+    @staticmethod
+    def fields_of(msg: Message) -> list[SignalLayout]:
+        """Every signal's field of a cantools message, in ``msg.signals`` order (a float
+        signal is its 32 or 64 raw bits; multiplexed ones carry their selector value)."""
+        n = int(msg.length)
+        out: list[SignalLayout] = []
+        for sig in msg.signals:
+            big = sig.byte_order == "big_endian"
+            shift = motorola_lsb_shift(sig.start, sig.length, n) if big else int(sig.start)
+            ids = sig.multiplexer_ids
+            mux = int(ids[0]) if ids else None
+            out.append(SignalLayout(sig.name, shift, int(sig.length),
+                                    bool(sig.is_signed) and not sig.is_float, big, mux))
+        return out
+
     @classmethod
-    def from_message(cls, msg: Message) -> FrameLayout:
+    def from_message(cls, msg: Message,
+                     trailing: tuple[str, ...] = TRAILING_SIGNALS) -> FrameLayout:
         """Compile a cantools message (once, at load) and check it against cantools.
 
         Args:
-            msg: a message of a database loaded with :func:`~ieds_bench_bridge.can.dbc.load_dbc`
-                (integer signals, no multiplexing).
+            msg: a message of a database loaded with :func:`~ieds_bench_bridge.can.dbc.load_dbc`.
+            trailing: signals put last, in this order (the protection signals: the shipped
+                DBC's ``counter`` and ``crc``); those the message lacks are left out.
 
         Returns:
-            Its layout: payload signals in ``msg.signals`` order, then ``counter`` and ``crc``.
+            Its layout: the other signals in ``msg.signals`` order, then ``trailing``.
 
         Raises:
-            DbcError: a float or multiplexed signal, or a field that does not land on the bits
-                cantools encodes for it.
+            DbcError: a field that does not land on the bits cantools encodes for it.
         """
-        n = int(msg.length)
-        fields: list[SignalLayout] = []
-        for sig in msg.signals:
-            where = f"{msg.name}.{sig.name}"
-            if sig.is_float:
-                raise DbcError(f"signal {where}: float signals are not used on the bench")
-            if sig.is_multiplexer or sig.multiplexer_ids is not None:
-                raise DbcError(f"signal {where}: multiplexed signals are not used on the bench")
-            big = sig.byte_order == "big_endian"
-            shift = motorola_lsb_shift(sig.start, sig.length, n) if big else int(sig.start)
-            fields.append(SignalLayout(sig.name, shift, int(sig.length), bool(sig.is_signed), big))
-        trailing = [f for name in TRAILING_SIGNALS for f in fields if f.name == name]
-        ordered = [f for f in fields if f.name not in TRAILING_SIGNALS] + trailing
-        layout = cls(name=msg.name, length_bytes=n, signals=tuple(ordered))
+        fields = cls.fields_of(msg)
+        last = [f for name in trailing for f in fields if f.name == name]
+        ordered = [f for f in fields if f.name not in trailing] + last
+        layout = cls(name=msg.name, length_bytes=int(msg.length), signals=tuple(ordered))
         layout.check_against(msg)
         return layout
 
     def check_against(self, msg: Message) -> None:
-        """Check that every field, all ones, is where cantools encodes it (the others 0).
+        """Check that every field, all ones, is where cantools puts it (the others 0): its
+        encoding, or for a multiplexed message its decoding (the field's page selected).
 
         Args:
             msg: the cantools message the layout was compiled from.
@@ -213,18 +230,49 @@ class FrameLayout:
         Raises:
             DbcError: a field differs from cantools' encoding.
         """
+        import struct
+
+        muxer = next((s.name for s in msg.signals if s.is_multiplexer), None)
         for k, sig in enumerate(self.signals):
-            ones = -1 if sig.signed else sig.mask
+            cs = msg.get_signal_by_name(sig.name)
+            if cs.is_float:      # a finite pattern (all ones is a NaN)
+                want_value: float = -1.5
+                ones = int.from_bytes(struct.pack("<f" if sig.length == 32 else "<d", -1.5),
+                                      "little")
+            else:
+                ones = -1 if sig.signed else sig.mask
+                want_value = ones
             raws = [ones if i == k else 0 for i in range(len(self.signals))]
-            want = msg.encode(
-                dict(zip(self.names, raws)), scaling=False, padding=False, strict=False
-            )
-            got = self.pack(raws)
-            if got != want:
-                raise DbcError(
-                    f"message {self.name}: layout of {sig.name} gives {got.hex()}, "
-                    f"cantools {want.hex()}"
+            if muxer is None:
+                values = [want_value if i == k else 0 for i in range(len(self.signals))]
+                want = msg.encode(
+                    dict(zip(self.names, values)), scaling=False, padding=False, strict=False
                 )
+                got = self.pack(raws)
+                if got != want:
+                    raise DbcError(
+                        f"message {self.name}: layout of {sig.name} gives {got.hex()}, "
+                        f"cantools {want.hex()}"
+                    )
+                continue
+            sel = self.names.index(muxer)
+            pages = sorted({f.mux_value for f in self.signals if f.mux_value is not None})
+            tries = [(sig.mux_value if sig.mux_value is not None else pages[0], want_value)]
+            if k == sel:          # the multiplexer itself: each page's value (all ones is none)
+                tries = [(p, p) for p in pages]
+            elif self.signals[sel].little_mask(self.length_bytes) & (
+                    sig.little_mask(self.length_bytes)):
+                raise DbcError(f"message {self.name}: {sig.name} overlaps the multiplexer")
+            for page, want_value in tries:
+                raws[sel] = page
+                if k != sel:
+                    raws[k] = ones
+                data = self.pack(raws)
+                got_values = msg.decode(data, decode_choices=False, scaling=False)
+                if got_values.get(sig.name) != want_value:
+                    raise DbcError(
+                        f"message {self.name}: layout of {sig.name} gives {data.hex()}, which "
+                        f"cantools decodes to {got_values.get(sig.name)!r}")
 
     def index(self, name: str) -> int:
         """Position of signal ``name`` in the layout's order (DbcError if absent)."""

@@ -24,7 +24,6 @@ from collections.abc import Sequence
 from typing import Any
 
 from ieds_bench_bridge.can.codec import BenchCodec
-from ieds_bench_bridge.can.dbc import COUNTER_MODULO
 from ieds_bench_bridge.can.localbus import channel_directory
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.errors import ProfileError
@@ -97,11 +96,13 @@ def choose_path(profile: BenchProfile, in_process_emulator: bool = False) -> tup
 
 
 def message_plan(codec: BenchCodec, name: str, *, bus_fd: bool, brs: bool) -> dict[str, Any]:
-    """One DBC message as the engine's plan: fields, conversions, counter and CRC.
+    """One DBC message as the engine's plan: fields, conversions, counter and checksum.
 
     The fields are the codec's compiled layout (payload signals in the spec's order, then the
-    4-bit counter and the CRC byte); the CRC is CRC-8/SAE-J1850 over the frame id (2 bytes,
-    little endian) and every payload byte but the last (codec.py).
+    message's alive counter and checksum, those it has); scale and offset are the spec's (a
+    mapping's SI conversion and sign folded in); the checksum is the message's
+    (:class:`~ieds_bench_bridge.can.protection.Checksum`: its family, polynomial, init,
+    final XOR and prefix by counter parity).
 
     Args:
         codec: the codec of the DBC.
@@ -111,6 +112,7 @@ def message_plan(codec: BenchCodec, name: str, *, bus_fd: bool, brs: bool) -> di
     """
     spec = codec.message(name)
     layout = codec.layout(name)
+    prot = spec.protection
     signals: list[dict[str, Any]] = []
     n_payload = len(spec.signals)
     for k, field in enumerate(layout.signals):
@@ -123,18 +125,31 @@ def message_plan(codec: BenchCodec, name: str, *, bus_fd: bool, brs: bool) -> di
             sig = spec.signals[k]
             entry.update(scale=sig.scale, offset=sig.offset, raw_min=sig.raw_min,
                          raw_max=sig.raw_max, wraps=sig.wraps, minimum=sig.minimum,
-                         check_range=(sig.raw_min, sig.raw_max) != (field.raw_min,
-                                                                    field.raw_max))
+                         float_bits=sig.float_bits,
+                         mux_value=-1 if sig.mux_value is None else sig.mux_value,
+                         check_range=not sig.float_bits and (sig.raw_min, sig.raw_max) != (
+                             field.raw_min, field.raw_max))
+            if sig.float_bits:
+                entry.update(raw_min=0, raw_max=(1 << sig.float_bits) - 1)
         signals.append(entry)
     send_fd = bool(bus_fd or spec.is_fd)
-    return {
-        "name": name, "id": spec.frame_id, "extended": False, "fd": spec.is_fd,
+    out: dict[str, Any] = {
+        "name": name, "id": spec.frame_id, "extended": spec.is_extended, "fd": spec.is_fd,
         "send_fd": send_fd, "brs": send_fd and brs, "length": spec.length_bytes,
-        "signals": signals, "counter": n_payload, "counter_modulo": COUNTER_MODULO,
-        "checksum": n_payload + 1, "checksum_byte": spec.length_bytes - 1,
-        "algo": CHECKSUM_CRC8, "poly": 0x1D, "init": 0xFF, "xorout": 0xFF,
-        "prefix_even": spec.frame_id.to_bytes(2, "little"),
+        "signals": signals,
+        "mux_selector": (layout.names.index(spec.mux_selector)
+                         if spec.mux_selector is not None else -1),
     }
+    index = {n: i for i, n in enumerate(layout.names)}
+    if prot.counter is not None:
+        out.update(counter=index[prot.counter], counter_modulo=prot.counter_modulo)
+    if prot.checksum_signal is not None and prot.checksum.kind != "none":
+        out.update(checksum=index[prot.checksum_signal], checksum_byte=prot.checksum_byte,
+                   **prot.checksum.engine_plan())
+    elif prot.checksum_signal is not None:      # a checksum byte nobody computes: payload 0
+        out.update(checksum=index[prot.checksum_signal], checksum_byte=prot.checksum_byte,
+                   algo=CHECKSUM_NONE)
+    return out
 
 
 def plan(codec: BenchCodec, profile: BenchProfile,

@@ -128,8 +128,11 @@ int encode_values(const MessagePlan& m, const double* values, uint8_t* payload,
                   std::string* first_clamped);
 
 // Checks before the counter: returns kNone and the payload values (payload order; NaN for a
-// multiplexed signal not present) and the counter raw.
+// multiplexed signal not present) and the counter raw (a counter at or above its modulo is
+// out of range).
 Reject check_frame(const MessagePlan& m, const Frame& f, double* values, int* counter);
+// The multiplexer's raw value in a payload (-1: the message has none).
+int64_t mux_selector_value(const MessagePlan& m, const uint8_t* payload);
 
 // The host's send schedule: one token bucket per message (ieds_bench_bridge/can/schedule.py).
 class TxSchedule {

@@ -205,9 +205,7 @@ Reject check_frame(const MessagePlan& m, const Frame& f, double* values, int* co
     return Reject::kBadCrc;
   for (int i = 0; i < m.length; ++i)
     if (d[i] & static_cast<uint8_t>(~m.used[i])) return Reject::kReservedBits;
-  int64_t selector = -1;
-  if (m.mux_selector >= 0)
-    selector = sign_extend(m.signals[m.mux_selector], get_raw_bits(m.signals[m.mux_selector], d));
+  int64_t selector = mux_selector_value(m, d);
   for (int k = 0; k < m.n_payload; ++k) {
     const SignalPlan& s = m.signals[m.payload[k]];
     if (s.mux_value >= 0 && s.mux_value != selector) {
@@ -221,8 +219,16 @@ Reject check_frame(const MessagePlan& m, const Frame& f, double* values, int* co
     }
     values[k] = raw_to_value(s, bits);
   }
+  // an alive counter that cannot count this value (E2E profile 1: 0..14, 15 is invalid)
+  if (p.counter >= 0 && ctr >= p.counter_modulo) return Reject::kOutOfRange;
   *counter = ctr;
   return Reject::kNone;
+}
+
+int64_t mux_selector_value(const MessagePlan& m, const uint8_t* payload) {
+  if (m.mux_selector < 0) return -1;
+  const SignalPlan& s = m.signals[m.mux_selector];
+  return sign_extend(s, get_raw_bits(s, payload));
 }
 
 // ---- schedule ----------------------------------------------------------------------------

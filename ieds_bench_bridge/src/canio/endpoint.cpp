@@ -431,7 +431,15 @@ void Endpoint::handle_one(Frame& f) {
   ++st.accepted;
   st.lost += lost;
   if (!rx_[msg]) ++st.foreign;
-  std::memcpy(values_.data() + offsets_[msg], vals, sizeof(double) * m.n_payload);
+  if (m.mux_selector < 0) {
+    std::memcpy(values_.data() + offsets_[msg], vals, sizeof(double) * m.n_payload);
+  } else {  // a multiplexed frame updates its page: the other pages keep their latest values
+    int64_t sel = mux_selector_value(m, f.data.data());
+    for (int k = 0; k < m.n_payload; ++k) {
+      int64_t mv = m.signals[m.payload[k]].mux_value;
+      if (mv < 0 || mv == sel) values_[offsets_[msg] + k] = vals[k];
+    }
+  }
   rx_ns_[msg].store(f.mono_ns, std::memory_order_relaxed);
   rx_wall_[msg] = f.wall_s;
   ++updates_[msg];
