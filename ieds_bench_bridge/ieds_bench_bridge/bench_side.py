@@ -45,13 +45,16 @@ class SetAssembler:
 
     A set is complete when every member arrived; a member that arrives a second time closes
     the set before it (a frame was lost: an incomplete set). The reference member's alive
-    counter gives the periods between two sets (lost sets count).
+    counter (counting modulo ``modulo``; None: it has none, every set is one period) gives
+    the periods between two sets (lost sets count).
     """
 
-    def __init__(self, members: frozenset[str], ref: str, on_set: OnSet) -> None:
+    def __init__(self, members: frozenset[str], ref: str, on_set: OnSet,
+                 modulo: int | None = 16) -> None:
         self.members = members
         self.ref = ref
         self.on_set = on_set
+        self.modulo = modulo
         self._seen: set[str] = set()
         self._last: ReceivedFrame | None = None
         self._ref_counter: int | None = None
@@ -59,10 +62,10 @@ class SetAssembler:
 
     def on_frame(self, rf: ReceivedFrame) -> None:
         name = rf.frame.name
-        if name == self.ref:
+        if name == self.ref and self.modulo is not None:
             c = rf.frame.counter
             if self._ref_counter is not None:
-                self._periods = (c - self._ref_counter) % 16 or 16
+                self._periods = (c - self._ref_counter) % self.modulo or self.modulo
             self._ref_counter = c
         if name not in self.members:
             return
@@ -133,7 +136,7 @@ class BenchSide:
         self.host: NativeHost | HostLoop | BenchBus
         self.assembler: SetAssembler | None = None
         self.feedback_lag_s = 0.0
-        ref = set_reference(members)
+        ref = set_reference(members, profile)
         emu_params = None
         if s.emu_enabled:
             emu_params = perturbed_params(
@@ -151,7 +154,9 @@ class BenchSide:
                 self.emulator = BenchEmulator(profile, emu_params, emulator_config(s), hub=hub,
                                               driven=s.lockstep, host=hooks, **emu_kw)
         else:
-            self.assembler = SetAssembler(members, ref, on_set)
+            prot = profile.specs[ref].protection
+            self.assembler = SetAssembler(members, ref, on_set,
+                                          prot.counter_modulo if prot.counter else None)
             shared = s.emu_enabled and (s.lockstep or s.bus_thread == "shared" or (
                 s.bus_thread == "auto" and profile.interface == "virtual"))
             bus = open_bus(profile)

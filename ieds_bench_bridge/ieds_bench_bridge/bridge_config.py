@@ -80,7 +80,7 @@ PARAMETERS: tuple[Param, ...] = (
           "state sets per batch message (current_abc_batch), per time_reference and per /clock "
           "in lockstep (contract v2)", lo=1, hi=1000),
     Param("publish_batches", "publish_batches", True,
-          "publish current_abc_batch from MC_PhaseCurrentFD"),
+          "publish current_abc_batch from the phase-current batch (MC_PhaseCurrentFD)"),
     Param("publish_time_ref", "publish_time_reference", True,
           "publish the hardware stamp of every batch_periods-th set on "
           "/ieds/bench/time_reference"),
@@ -272,9 +272,15 @@ def state_set(s: BridgeSettings, profile: BenchProfile) -> frozenset[str]:
     return frozenset(n for n, c in cycles.items() if c <= fastest * 1.0001)
 
 
-def set_reference(names: frozenset[str]) -> str:
-    """The member whose alive counter counts the periods between two sets."""
-    return "MC_Feedback1" if "MC_Feedback1" in names else sorted(names)[0]
+def set_reference(names: frozenset[str], profile: BenchProfile) -> str:
+    """The member whose alive counter counts the periods between two sets: the motor speed's
+    message (MC_Feedback1 on the shipped DBC) if it is a member, else the first member with
+    an alive counter (by name), else the first by name."""
+    speed = profile.bench_map.message_of("motor_speed")
+    if speed in names:
+        return speed
+    counted = sorted(n for n in names if profile.specs[n].protection.counter is not None)
+    return counted[0] if counted else sorted(names)[0]
 
 
 def can_log_file(s: BridgeSettings, profile: BenchProfile) -> Path | None:

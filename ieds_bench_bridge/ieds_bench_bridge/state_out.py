@@ -4,8 +4,10 @@ feedback. No ROS: bytes out, the node publishes them.
 Per state set, one ``/ieds/state`` (``sensor_msgs/JointState``: the seven joints as the bench
 sensors see them -- gear stages NaN -- then i_d, i_q, θe, i_a, i_b, i_c, the harmonic-frame
 currents and ωe); every ``batch_periods`` sets one ``/ieds/motor/current_abc_batch`` with the
-phase-current samples of MC_PhaseCurrentFD (10 per set at 10 kHz) and one
-``/ieds/bench/time_reference`` (the hardware stamp against the host receive time).
+phase-current samples of the batch (MC_PhaseCurrentFD on the shipped DBC: 10 per set at 10 kHz)
+and one ``/ieds/bench/time_reference`` (the hardware stamp against the host receive time).
+Every value comes by role (:mod:`~ieds_bench_bridge.can.mapping`), NaN where the bench has no
+such signal.
 """
 from __future__ import annotations
 
@@ -13,23 +15,26 @@ import math
 from collections.abc import Iterable
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore
+from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES, PHASE_ROLES
 from ieds_bench_bridge.emulator.config import FD_SAMPLES
 from ieds_bench_bridge.stamps import TimeReferenceBuffer
 from ieds_common import cdr
 from ieds_common import contract as C
 
 NAN = math.nan
-_FD_A = tuple(f"i_a_{j}_a" for j in range(FD_SAMPLES))
-_FD_B = tuple(f"i_b_{j}_a" for j in range(FD_SAMPLES))
-_FD_C = tuple(f"i_c_{j}_a" for j in range(FD_SAMPLES))
-_HARMONIC = ("i_d5_a", "i_q5_a", "i_d7_a", "i_q7_a")
+_BATCH_A = tuple(trio[0] for trio in BATCH_ROLES)
+_BATCH_B = tuple(trio[1] for trio in BATCH_ROLES)
+_BATCH_C = tuple(trio[2] for trio in BATCH_ROLES)
+_BATCH = _BATCH_A + _BATCH_B + _BATCH_C
+_NEWEST = (_BATCH_A[-1], _BATCH_B[-1], _BATCH_C[-1])
+_STATE_ROLES = ("i_d", "i_q", "theta_e", *HARMONIC_CURRENT_ROLES)
 
 
 class StateWriter:
     """The contract-v2 messages of the bridge (module docstring).
 
     Args:
-        core: the safety core (its latest feedback values).
+        core: the safety core (its latest feedback values, by role: the bench mapping's).
         batch_periods: sets per batch and per time reference (N).
         source: ``TimeReference.source`` (``<interface>:<channel>``).
         batches: publish current_abc_batch.
@@ -39,9 +44,13 @@ class StateWriter:
     def __init__(self, core: BridgeCore, batch_periods: int, source: str, *,
                  batches: bool = True, time_reference: bool = True) -> None:
         self.core = core
+        bench_map = core.map
         self.batch_periods = int(batch_periods)
         self.m_state = cdr.state_buffer()
-        self.batches = batches
+        self.batches = batches and bench_map.has("phase_batch_a_0")
+        self.batch_message = bench_map.message_of("phase_batch_a_0")
+        self._fixed_period_us = bench_map.batch_sample_period_us
+        self._has_batch = bench_map.has("phase_batch_a_0")
         self.m_tref = TimeReferenceBuffer(source) if time_reference else None
         self._acc: cdr.BatchAccumulator | None = None
         self._dt_ns = 0
@@ -51,36 +60,35 @@ class StateWriter:
         """``/ieds/state`` stamped ``stamp_ns`` from the core's latest values."""
         core = self.core
         js = core.joint_states()
-        dq = core.latest("MC_CurrentDQ")
-        hc = core.latest("MC_HarmonicCurrent")
-        i_dq = (dq["i_d_a"], dq["i_q_a"]) if dq is not None else (NAN, NAN)
-        theta = dq["theta_e_rad"] if dq is not None else NAN
-        harmonic = tuple(hc[k] for k in _HARMONIC) if hc is not None else (NAN,) * 4
+        i_d, i_q, theta, *harmonic = core.values(_STATE_ROLES)
         return cdr.fill_state(self.m_state, stamp_ns, js.position, js.velocity, js.effort,
-                              i_dq, theta, self._i_abc(), harmonic, core.omega_e_radps())
+                              (i_d, i_q), theta, self._i_abc(), tuple(harmonic),
+                              core.omega_e_radps())
 
     def _i_abc(self) -> tuple[float, float, float]:
-        """The newest phase-current sample: the last of MC_PhaseCurrentFD, else
-        MC_PhaseCurrent (classic bench), else NaN."""
+        """The newest phase-current sample: the last of the batch, else the single-sample
+        message (classic bench), else NaN."""
         core = self.core
-        fd = core.latest("MC_PhaseCurrentFD")
-        if fd is not None:
-            return fd[_FD_A[-1]], fd[_FD_B[-1]], fd[_FD_C[-1]]
-        pc = core.latest("MC_PhaseCurrent")
-        if pc is not None:
-            return pc["i_a_a"], pc["i_b_a"], pc["i_c_a"]
+        if self._has_batch and core.received("phase_batch_a_0"):
+            a, b, c = core.values(_NEWEST)
+            return a, b, c
+        if core.received("phase_current_a"):
+            a, b, c = core.values(PHASE_ROLES)
+            return a, b, c
         return NAN, NAN, NAN
 
     def batch(self, stamp_ns: int, members: Iterable[str]) -> tuple[bytes, ...]:
-        """The batch messages this set finishes (its MC_PhaseCurrentFD samples, the last one
-        at ``stamp_ns``): none, or one every ``batch_periods`` sets (a short one first when a
+        """The batch messages this set finishes (its batch samples, the last one at
+        ``stamp_ns``): none, or one every ``batch_periods`` sets (a short one first when a
         set is missing, so every batch is contiguous)."""
-        if not self.batches or "MC_PhaseCurrentFD" not in members:
+        if not self.batches or self.batch_message not in members:
             return ()
-        fd = self.core.latest("MC_PhaseCurrentFD")
-        if fd is None:
+        core = self.core
+        if not core.received("phase_batch_a_0"):
             return ()
-        dt_ns = int(fd["sample_period_us"]) * 1000
+        period_us = (self._fixed_period_us if self._fixed_period_us is not None
+                     else core.value("phase_batch_sample_period"))
+        dt_ns = int(period_us) * 1000
         out: tuple[bytes, ...] = ()
         if self._acc is None or dt_ns != self._dt_ns:
             if self._acc is not None:
@@ -90,9 +98,9 @@ class StateWriter:
             self._acc = cdr.BatchAccumulator(C.ABC_BATCH_NAMES, FD_SAMPLES, self.batch_periods,
                                              dt_ns)
         first = stamp_ns - (FD_SAMPLES - 1) * dt_ns     # the last sample is at the stamp
-        return out + self._acc.add(first, [fd[k] for k in _FD_A], [fd[k] for k in _FD_B],
-                                   [fd[k] for k in _FD_C])
-
+        v = core.values(_BATCH)
+        n = FD_SAMPLES
+        return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:])
     def flush(self) -> tuple[bytes, ...]:
         """The samples gathered but not yet sent (end of a run)."""
         rest = self._acc.flush() if self._acc is not None else None

@@ -34,9 +34,15 @@ from types import MappingProxyType
 from typing import Any
 
 from ieds_bench_bridge.can.codec import DecodedFrame
-from ieds_bench_bridge.can.dbc import MessageSpec
-from ieds_bench_bridge.can.profile import ArmingRules, BenchProfile
-from ieds_bench_bridge.can.schedule import COMMAND_EVENT_MESSAGES, TxSchedule
+from ieds_bench_bridge.can.mapping import (
+    DYN_FAULTS,
+    HARMONIC_VOLTAGE_ROLES,
+    MC_FAULTS,
+    BenchMap,
+    Binding,
+)
+from ieds_bench_bridge.can.profile import ArmingRules, BenchProfile, default_bench_map
+from ieds_bench_bridge.can.schedule import TxSchedule
 from ieds_bench_bridge.errors import IedsBridgeError
 
 TWO_PI = 2.0 * math.pi
@@ -47,16 +53,12 @@ JOINT_NAMES = (
 )
 HARMONIC_NAMES = ("d5", "q5", "d7", "q7")
 
-MC_FAULT_SIGNALS = (
-    "fault_overcurrent", "fault_overvoltage", "fault_undervoltage", "fault_overtemp",
-    "fault_overspeed", "fault_position_sensor", "fault_cmd_timeout", "fault_cmd_crc",
-)
-DYN_FAULT_SIGNALS = (
-    "dyn_fault_overspeed", "dyn_fault_overtorque", "dyn_fault_cmd_timeout", "dyn_fault_drive",
-)
-MC_STATE_FAULT, MC_STATE_ESTOP = 4, 5
-DYN_STATE_FAULT = 4
-DYN_MODES = {"OFF": 0, "TORQUE": 1, "SPEED": 2}
+#: The command roles that carry the controller's command (their frames go out on arrival).
+COMMAND_ROLES = ("torque_command", *HARMONIC_VOLTAGE_ROLES)
+#: The dynamometer's command roles (their frames go out when their content changes).
+DYN_COMMAND_ROLES = ("dyn_load_torque", "dyn_speed_setpoint", "dyn_mode", "dyn_enable")
+NAN = math.nan
+_HARMONIC_INDEX = {r: k for k, r in enumerate(HARMONIC_VOLTAGE_ROLES)}
 
 
 class BridgeState(enum.Enum):
@@ -177,6 +179,7 @@ class CoreConfig:
         dyn_speed_limit_radps: |dynamometer speed set-point| limit [rad/s].
         gear_ratio: motor-side torque times this = wheel-side torque.
         pole_pairs: motor pole pairs.
+        bench_map: which message and signal serves each role (None: the shipped DBC's).
     """
 
     watchdog_age_s: float
@@ -190,6 +193,7 @@ class CoreConfig:
     dyn_speed_limit_radps: float = 250.0
     gear_ratio: float = 8.5
     pole_pairs: int = 4
+    bench_map: BenchMap = field(default_factory=default_bench_map)
 
     def __post_init__(self) -> None:
         for key in ("watchdog_age_s", "torque_limit_nm", "harmonic_limit_v",
@@ -213,27 +217,29 @@ class CoreConfig:
 
     @classmethod
     def from_profile(cls, profile: BenchProfile) -> CoreConfig:
-        """Take ages, rates and arming rules from the profile and limits from its DBC."""
-        specs: Mapping[str, MessageSpec] = profile.specs
+        """Take ages, rates and arming rules from the profile and limits from the ranges of
+        the signals its mapping gives each command role."""
+        bench_map = profile.bench_map
 
-        def limit(msg: str, sig: str, default: float) -> float:
-            if msg not in specs:
+        def limit(role: str, default: float) -> float:
+            if not bench_map.has(role):
                 return default
-            s = specs[msg].signal(sig)
-            return min(abs(s.minimum), abs(s.maximum))
+            lo, hi = bench_map.role_range(role)
+            return min(abs(lo), abs(hi))
 
         return cls(
             watchdog_age_s=profile.watchdog_age_s,
             staleness_s=profile.staleness_s,
-            frame_ids={n: s.frame_id for n, s in specs.items()},
+            frame_ids={n: s.frame_id for n, s in profile.specs.items()},
             host_cycle_times_s={n: profile.cycle_times_s[n] for n in profile.sent_by_host},
             arming=profile.arming,
-            torque_limit_nm=limit("MC_Command", "torque_ref_nm", 180.0),
-            harmonic_limit_v=limit("MC_HarmonicVoltage", "u_d5_v", 50.0),
-            dyn_torque_limit_nm=limit("DYN_Command", "dyn_load_torque_nm", 3000.0),
-            dyn_speed_limit_radps=limit("DYN_Command", "dyn_speed_setpoint_radps", 250.0),
+            torque_limit_nm=limit("torque_command", 180.0),
+            harmonic_limit_v=limit("harmonic_voltage_d5", 50.0),
+            dyn_torque_limit_nm=limit("dyn_load_torque", 3000.0),
+            dyn_speed_limit_radps=limit("dyn_speed_setpoint", 250.0),
             gear_ratio=profile.gear_ratio,
             pole_pairs=profile.pole_pairs,
+            bench_map=bench_map,
         )
 
 
@@ -313,10 +319,11 @@ class BridgeCore:
         self._wheel_angle = _Unwrapper()
         self._vehicle_angle = _Unwrapper()
         self._bus_warnings: dict[str, str] = {}
+        self._map_roles(self.config.bench_map)
         # cyclic and on event, rate-limited (schedule.py): the schedule of frames_due()
         self.schedule = TxSchedule(self.config.host_cycle_times_s)
         #: the command messages this bench sends when a command arrives (event_frames())
-        self.event_messages = tuple(n for n in COMMAND_EVENT_MESSAGES
+        self.event_messages = tuple(n for n in self.map.messages_of(COMMAND_ROLES)
                                     if n in self.config.host_cycle_times_s)
         # cyclic-and-on-change: a host message whose content changed goes out at once (the
         # dynamometer's load step must not wait up to a whole DYN_Command cycle)
@@ -339,6 +346,80 @@ class BridgeCore:
         self.last_clamp = ""
         self.last_refusal = ""
         self.last_disarm_reason = ""
+
+    def _map_roles(self, bench_map: BenchMap) -> None:
+        """What each message means to the core (from the mapping, once)."""
+        self.map = bench_map
+        b = bench_map.bindings
+        self._b = b
+        #: per host message: (signal, binding or None, constant) for every payload signal
+        self._tx_plan: dict[str, tuple[tuple[str, Binding | None, Any], ...]] = {}
+        for name in self.config.host_cycle_times_s:
+            spec = bench_map.specs[name]
+            by_sig = {x.signal: x for x in bench_map.roles_in(name)}
+            fixed = bench_map.fixed.get(name, {})
+            self._tx_plan[name] = tuple(
+                (sig.name, by_sig.get(sig.name), fixed.get(sig.name, 0))
+                for sig in spec.signals)
+        self._torque_message = bench_map.message_of("torque_command")
+        self._has_harmonic = bench_map.has_all(HARMONIC_VOLTAGE_ROLES)
+        self._dyn_messages = tuple(n for n in bench_map.messages_of(DYN_COMMAND_ROLES)
+                                   if n in self.config.host_cycle_times_s)
+        mc_roles = ("inverter_state", *(f"mc_fault_{f}" for f in MC_FAULTS))
+        dyn_roles = ("dyn_state", *(f"dyn_fault_{f}" for f in DYN_FAULTS))
+        self._mc_status = frozenset(bench_map.messages_of(mc_roles))
+        self._dyn_status = frozenset(bench_map.messages_of(dyn_roles))
+        self._mc_fault_roles = tuple((f, b[f"mc_fault_{f}"]) for f in MC_FAULTS
+                                     if f"mc_fault_{f}" in b)
+        self._dyn_fault_roles = tuple((f, b[f"dyn_fault_{f}"]) for f in DYN_FAULTS
+                                      if f"dyn_fault_{f}" in b)
+        #: messages that move an angle: (message, unwrapper, angle role, speed role)
+        self._angles = tuple(
+            (b[a].message, u, a, v) for u, a, v in (
+                (self._motor_angle, "motor_angle", "motor_speed"),
+                (self._wheel_angle, "wheel_angle", "wheel_speed"),
+                (self._vehicle_angle, "vehicle_angle", "vehicle_speed"))
+            if a in b and v in b)
+        self._mux = frozenset(n for n, sp in bench_map.specs.items()
+                              if sp.mux_selector is not None)
+
+    def value(self, role: str) -> float:
+        """The latest received value of ``role`` [SI] (NaN: not received, or not on this
+        bench)."""
+        with self._lock:
+            return self._value(role)
+
+    def _value(self, role: str) -> float:
+        b = self._b.get(role)
+        if b is None:
+            return NAN
+        values = self._values.get(b.message)
+        if values is None:
+            return NAN
+        v = values.get(b.signal)
+        return NAN if v is None else v
+
+    def values(self, roles: Sequence[str]) -> list[float]:
+        """:meth:`value` of each of ``roles``, at one instant."""
+        with self._lock:
+            return [self._value(r) for r in roles]
+
+    def received(self, role: str) -> bool:
+        """A frame carrying ``role`` has arrived."""
+        b = self._b.get(role)
+        return b is not None and b.message in self._values
+
+    def _flag(self, role: str, binding: Binding) -> bool:
+        """A flag role is on (any value but its ``off`` value; not received: off)."""
+        v = self._value(role)
+        return not math.isnan(v) and int(round(v)) != binding.values.get("off", 0)
+
+    def _state_name(self, role: str) -> str | None:
+        b = self._b.get(role)
+        if b is None:
+            return None
+        v = self._value(role)
+        return None if math.isnan(v) else b.state_of(v)
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -472,7 +553,7 @@ class BridgeCore:
         with self._lock:
             self._update(now_s)
             if self._state is BridgeState.ESTOP:
-                if MC_STATE_ESTOP == self._mc_state():
+                if self._state_name("inverter_state") == "estop":
                     return ArmResult(False, "the motor controller still reports ESTOP")
                 self._state = BridgeState.FAULT if self._bus_off else BridgeState.DISARMED
                 self._error = "bus-off: disarmed" if self._bus_off else ""
@@ -529,6 +610,8 @@ class BridgeCore:
         """
         with self._lock:
             self._update(now_s)
+            if not self._has_harmonic:      # nothing carries them on this bench (said at start)
+                harmonic_v4 = None
             harmonic = tuple(harmonic_v4) if harmonic_v4 is not None else (0.0,) * 4
             if len(harmonic) != 4:
                 self.counters["commands_refused_malformed"] += 1
@@ -577,8 +660,7 @@ class BridgeCore:
             if notes:
                 self.counters["commands_clamped"] += 1
                 self.last_clamp = "; ".join(notes)
-            changed = self._mark_changed("DYN_Command",
-                                         before != (self._dyn_mode, self._dyn_torque_nm))
+            changed = self._mark_changed(before != (self._dyn_mode, self._dyn_torque_nm))
             result = CommandResult(True, tuple(notes), reaches_bus=self.armed)
         self._notify_change(changed)
         return result
@@ -596,8 +678,7 @@ class BridgeCore:
             self._dyn_speed_radps = _clamp(
                 "dyn_speed_setpoint_radps", speed_radps, self.config.dyn_speed_limit_radps, notes
             )
-            changed = self._mark_changed("DYN_Command", before != (
-                "SPEED", self._dyn_speed_radps))
+            changed = self._mark_changed(before != ("SPEED", self._dyn_speed_radps))
             self._dyn_mode = "SPEED"
             if notes:
                 self.counters["commands_clamped"] += 1
@@ -606,17 +687,20 @@ class BridgeCore:
         self._notify_change(changed)
         return result
 
-    def _mark_changed(self, name: str, changed: bool) -> str | None:
-        """Under the lock: remember that ``name``'s content changed (sent at once)."""
-        if not changed or name not in self.config.host_cycle_times_s:
-            return None
-        self._changed.add(name)
-        self.counters["event_frames"] += 1
-        return name
+    def _mark_changed(self, changed: bool) -> tuple[str, ...]:
+        """Under the lock: remember that the dynamometer command's content changed (its
+        messages are sent at once)."""
+        if not changed:
+            return ()
+        for name in self._dyn_messages:
+            self._changed.add(name)
+            self.counters["event_frames"] += 1
+        return self._dyn_messages
 
-    def _notify_change(self, name: str | None) -> None:
-        if name is not None and self.on_change is not None:
-            self.on_change(name)
+    def _notify_change(self, names: tuple[str, ...]) -> None:
+        if self.on_change is not None:
+            for name in names:
+                self.on_change(name)
 
     def command_age_s(self, now_s: float) -> float | None:
         """Age of the last accepted command [s] (None if none yet)."""
@@ -634,37 +718,56 @@ class BridgeCore:
             self._update(now_s)
             live = self._state is BridgeState.ARMED
             sig = self._content(name, self._state, live and self._cmd_usable)
-            if name == "MC_Command":
+            if name == self._torque_message:
                 self.counters["torque_frames"] += 1
-                if sig["torque_ref_nm"] != 0.0:
+                if sig[self._b["torque_command"].signal] != 0.0:
                     self.counters["torque_frames_nonzero"] += 1
             return sig
 
     def _content(self, name: str, state: BridgeState, use_cmd: bool) -> dict[str, Any]:
         """Under the lock: the signals of host message ``name`` in safety state ``state``
-        (``use_cmd``: the stored command may go out)."""
+        (``use_cmd``: the stored command may go out): each signal its role's value (the
+        mapping's raw value for a state or flag), a signal no role serves its fixed value
+        (0 unless the mapping fixes one)."""
+        plan = self._tx_plan.get(name)
+        if plan is None:
+            raise IedsBridgeError(
+                f"{name!r} is not a message the bridge sends "
+                f"({', '.join(self.config.host_cycle_times_s)})"
+            )
         live = state is BridgeState.ARMED
         estop = state is BridgeState.ESTOP
-        if name == "MC_Command":
-            torque = self._torque_nm if use_cmd else 0.0
-            return {"torque_ref_nm": torque, "enable": int(live), "estop": int(estop)}
-        if name == "MC_HarmonicVoltage":
-            u = self._harmonic_v if use_cmd else (0.0, 0.0, 0.0, 0.0)
-            return {f"u_{n}_v": v for n, v in zip(HARMONIC_NAMES, u, strict=True)}
-        if name == "DYN_Command":
-            mode = self._dyn_mode if live else "OFF"
-            return {
-                "dyn_load_torque_nm": self._dyn_torque_nm if mode == "TORQUE" else 0.0,
-                "dyn_speed_setpoint_radps": self._dyn_speed_radps if mode == "SPEED" else 0.0,
-                "dyn_mode": DYN_MODES[mode],
-                "dyn_enable": int(live),
-            }
-        if name == "HOST_Heartbeat":
-            return {"host_state": state.value, "host_estop": int(estop)}
-        raise IedsBridgeError(
-            f"{name!r} is not a message the bridge sends "
-            "(MC_Command, MC_HarmonicVoltage, DYN_Command, HOST_Heartbeat)"
-        )
+        mode = self._dyn_mode if live else "OFF"
+        out: dict[str, Any] = {}
+        for sig, b, const in plan:
+            if b is None:
+                out[sig] = const
+                continue
+            role = b.role
+            if role == "torque_command":
+                v: Any = self._torque_nm if use_cmd else 0.0
+            elif role == "enable_request":
+                vals = b.values
+                v = (vals["armed"] if live else
+                     vals.get("estop", vals["disarmed"]) if estop else vals["disarmed"])
+            elif role.startswith("harmonic_voltage_"):
+                v = self._harmonic_v[_HARMONIC_INDEX[role]] if use_cmd else 0.0
+            elif role in ("estop_request", "heartbeat_estop"):
+                v = b.values["on" if estop else "off"]
+            elif role == "heartbeat_state":
+                v = b.values[state.name.lower()]
+            elif role == "dyn_load_torque":
+                v = self._dyn_torque_nm if mode == "TORQUE" else 0.0
+            elif role == "dyn_speed_setpoint":
+                v = self._dyn_speed_radps if mode == "SPEED" else 0.0
+            elif role == "dyn_mode":
+                v = b.values[mode.lower()]
+            elif role == "dyn_enable":
+                v = b.values["on" if live else "off"]
+            else:                                    # a feedback role: never in a command
+                v = const
+            out[sig] = v
+        return out
 
     def tx_window(self, now_s: float, names: Sequence[str] | None = None) -> TxWindow:
         """What the compiled path sends (:mod:`~ieds_bench_bridge.can.native_host`): each host
@@ -793,29 +896,28 @@ class BridgeCore:
         self.counters["feedback_frames"] += 1
         self._last_rx[name] = now_s
         sig = frame.signals
+        if name in self._mux:       # a page of a multiplexed message: the others stay
+            merged = dict(self._values.get(name, ()))
+            merged.update(sig)
+            sig = merged
         self._values[name] = sig
-        if name == "MC_Feedback1":
-            self._motor_angle.update(sig["motor_angle_rad"], sig["motor_speed_radps"], now_s)
-        elif name == "DYN_Feedback":
-            self._wheel_angle.update(sig["wheel_angle_rad"], sig["wheel_speed_radps"], now_s)
-        elif name == "DYN_VehicleSim":
-            self._vehicle_angle.update(sig["vehicle_angle_rad"], sig["vehicle_speed_radps"],
-                                       now_s)
-        elif name == "MC_Status":
-            self._on_mc_status(sig, now_s)
-        elif name == "DYN_Status":
-            self._on_dyn_status(sig)
+        for msg, unwrapper, angle, speed in self._angles:
+            if msg == name:
+                w = self._value(speed)
+                unwrapper.update(sig[self._b[angle].signal], 0.0 if math.isnan(w) else w,
+                                 now_s)
+        if name in self._mc_status:
+            self._on_mc_status(now_s)
+        if name in self._dyn_status:
+            self._on_dyn_status()
 
-    def _mc_state(self) -> int | None:
-        status = self._values.get("MC_Status")
-        return None if status is None else int(status["mc_state"])
-
-    def _on_mc_status(self, sig: Mapping[str, float], now_s: float) -> None:
-        faults = tuple(n[len("fault_"):] for n in MC_FAULT_SIGNALS if sig.get(n))
-        if int(sig["mc_state"]) == MC_STATE_FAULT and not faults:
+    def _on_mc_status(self, now_s: float) -> None:
+        faults = tuple(f for f, b in self._mc_fault_roles if self._flag(b.role, b))
+        state = self._state_name("inverter_state")
+        if state == "fault" and not faults:
             faults = ("state FAULT",)
         self._mc_faults = tuple(f"motor controller {f}" for f in faults)
-        if int(sig["mc_state"]) == MC_STATE_ESTOP and self._state is not BridgeState.ESTOP:
+        if state == "estop" and self._state is not BridgeState.ESTOP:
             self.counters["estops"] += 1
             self._disarm("")
             self._state = BridgeState.ESTOP
@@ -825,9 +927,9 @@ class BridgeCore:
             self.counters["mc_fault_disarms"] += 1
             self._disarm(", ".join(self._mc_faults) + ": zero torque, disarmed")
 
-    def _on_dyn_status(self, sig: Mapping[str, float]) -> None:
-        faults = tuple(n[len("dyn_fault_"):] for n in DYN_FAULT_SIGNALS if sig.get(n))
-        if int(sig["dyn_state"]) == DYN_STATE_FAULT and not faults:
+    def _on_dyn_status(self) -> None:
+        faults = tuple(f for f, b in self._dyn_fault_roles if self._flag(b.role, b))
+        if self._state_name("dyn_state") == "fault" and not faults:
             faults = ("state FAULT",)
         self._dyn_faults = tuple(f"dynamometer {f}" for f in faults)
         if self._dyn_faults and self._state is BridgeState.ARMED:
@@ -855,31 +957,31 @@ class BridgeCore:
             return self._values.get(name)
 
     def joint_states(self) -> JointStateSample:
-        """joint_states from the bench sensors.
+        """joint_states from the bench sensors (the mapping's roles).
 
-        motor: unwrapped encoder angle, speed, Te estimate (MC_Feedback1). wheel: unwrapped
-        dynamometer angle, speed, half-shaft torque (total of both shafts, DYN_Feedback).
-        vehicle: the vehicle the dynamometer emulates (DYN_VehicleSim: the dyno's own speed on
-        a dyno bench, the emulated vehicle's in a road-load simulation); without that frame
-        on this bench, the wheel's position and velocity. Effort = the road-load torque it
-        applies (DYN_Status).
-        The four gear stages have no sensors: NaN.
+        motor: unwrapped encoder angle, speed, Te estimate. wheel: unwrapped dynamometer
+        angle, speed, half-shaft torque (total of both shafts). vehicle: the vehicle the
+        dynamometer emulates (its speed at the wheel: the dyno's own on a dyno bench, the
+        emulated vehicle's in a road-load simulation); without it on this bench, the wheel's
+        position and velocity. Effort = the road-load torque it applies. NaN where the bench
+        has no such signal (or none has arrived). The four gear stages have no sensors: NaN.
         """
-        nan = math.nan
+        nan = NAN
         with self._lock:
-            fb = self._values.get("MC_Feedback1")
-            dyn = self._values.get("DYN_Feedback")
-            dst = self._values.get("DYN_Status")
-            veh = self._values.get("DYN_VehicleSim")
-            m_pos = self._motor_angle.angle if fb is not None else nan
-            m_vel = fb["motor_speed_radps"] if fb is not None else nan
-            m_eff = fb["te_nm"] if fb is not None else nan
-            w_pos = self._wheel_angle.angle if dyn is not None else nan
-            w_vel = dyn["wheel_speed_radps"] if dyn is not None else nan
-            w_eff = dyn["dyn_shaft_torque_nm"] if dyn is not None else nan
-            v_eff = dst["dyn_road_load_nm"] if dst is not None else nan
-            v_pos, v_vel = ((self._vehicle_angle.angle, veh["vehicle_speed_radps"])
-                            if veh is not None else (w_pos, w_vel))
+            val = self._value
+            m_pos = (self._motor_angle.angle if self.received("motor_angle")
+                     and self._motor_angle.angle is not None else nan)
+            w_pos = (self._wheel_angle.angle if self.received("wheel_angle")
+                     and self._wheel_angle.angle is not None else nan)
+            m_vel, m_eff = val("motor_speed"), val("torque_estimate")
+            w_vel, w_eff = val("wheel_speed"), val("shaft_torque")
+            v_eff = val("road_load")
+            if self.received("vehicle_speed"):
+                v_pos = (self._vehicle_angle.angle if self.received("vehicle_angle")
+                         and self._vehicle_angle.angle is not None else nan)
+                v_vel = val("vehicle_speed")
+            else:
+                v_pos, v_vel = w_pos, w_vel
         return JointStateSample(
             name=JOINT_NAMES,
             position=(m_pos, nan, nan, nan, nan, w_pos, v_pos),
@@ -888,10 +990,10 @@ class BridgeCore:
         )
 
     def omega_e_radps(self) -> float:
-        """Electrical speed = pole pairs x motor speed [rad/s] (NaN before MC_Feedback1)."""
+        """Electrical speed = pole pairs x motor speed [rad/s] (NaN before the motor speed)."""
         with self._lock:
-            fb = self._values.get("MC_Feedback1")
-        return math.nan if fb is None else self.config.pole_pairs * fb["motor_speed_radps"]
+            w = self._value("motor_speed")
+        return self.config.pole_pairs * w
 
     # ---- diagnostics --------------------------------------------------------------------------
 

@@ -379,7 +379,7 @@ class PeriodicSender:
         return can.Message(
             arbitration_id=spec.frame_id,
             data=bytearray(spec.length_bytes),
-            is_extended_id=False,
+            is_extended_id=spec.is_extended,
             is_fd=is_fd,
             bitrate_switch=is_fd and self.brs,
         )
@@ -582,9 +582,7 @@ class BenchBus:
     ) -> None:
         self.profile = profile
         self.burst_frames = burst_frames
-        self.codec = codec or BenchCodec(
-            profile.dbc_path, max_counter_delta=profile.max_counter_delta
-        )
+        self.codec = codec or profile.codec()
         self.core = core or BridgeCore(profile)
         self.clock = clock
         self._own_bus = bus is None
@@ -646,7 +644,8 @@ class BenchBus:
         frame = self.codec.encode_frame(name, signals)
         is_fd = self.profile.fd or frame.is_fd
         msg = can.Message(
-            arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False,
+            arbitration_id=frame.arbitration_id, data=frame.data,
+            is_extended_id=self.codec.message(name).is_extended,
             is_fd=is_fd, bitrate_switch=is_fd and self.profile.brs,
         )
         self.bus.send(msg)
@@ -752,8 +751,7 @@ class HostLoop:
         self.profile = profile
         self.core = core
         self.bus: can.BusABC | None = bus
-        self.codec = codec or BenchCodec(profile.dbc_path,
-                                         max_counter_delta=profile.max_counter_delta)
+        self.codec = codec or profile.codec()
         self.listener = FrameListener(self.codec, core, on_frame=on_frame, clock=clock)
         self.clock = clock
         self.max_wait_s = max_wait_s
@@ -776,7 +774,7 @@ class HostLoop:
         spec = self.codec.message(name)
         is_fd = self.profile.fd or spec.is_fd
         return can.Message(arbitration_id=spec.frame_id, data=bytearray(spec.length_bytes),
-                           is_extended_id=False, is_fd=is_fd,
+                           is_extended_id=spec.is_extended, is_fd=is_fd,
                            bitrate_switch=is_fd and self.profile.brs)
 
     # ---- sending ------------------------------------------------------------------------------

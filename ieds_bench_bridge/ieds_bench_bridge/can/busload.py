@@ -217,12 +217,13 @@ def compute_bus_load(
                 f"{name} is a CAN FD message ({spec.length_bytes} bytes): "
                 "it cannot be sent on a classic CAN bus"
             )
+        ext = spec.is_extended
         if fd:
-            nominal, data = fd_frame_bits(spec.length_bytes)
+            nominal, data = fd_frame_bits(spec.length_bytes, extended=ext)
             if not use_data_rate:
                 nominal, data = nominal + data, 0
         else:
-            nominal, data = classic_frame_bits(spec.length_bytes), 0
+            nominal, data = classic_frame_bits(spec.length_bytes, extended=ext), 0
         frame_time = nominal / bitrate + (data / data_bitrate if data else 0.0)
         rate = 1.0 / float(cycle_s)
         loads.append(

@@ -692,6 +692,32 @@ class BenchCodec:
         """
         return self._compiled[self.message(name).name].seal(raws)
 
+    def pack_payload(self, name: str, raws: list[int], counter: int) -> bytes:
+        """Payload of message ``name`` from its payload raws (spec order) and an alive
+        counter, checksum filled: no checks (the emulator's encoder checked the raws itself).
+        The raws of the pages a multiplexed frame does not carry are packed as 0; a message
+        without a counter ignores ``counter``.
+
+        Raises:
+            CanCodecError: unknown message.
+        """
+        c = self._compiled.get(name)
+        if c is None:
+            c = self._compiled[self.message(name).name]
+        if c.mux_index is not None:
+            raws = [r if here else 0 for r, here in zip(raws, c.present(raws[c.mux_index]))]
+        else:
+            raws = list(raws)
+        if c.counter_index is not None:
+            raws.append(counter)
+        if c.checksum_byte >= 0:
+            raws.append(0)
+        return c.seal(raws)
+
+    def counter_modulo(self, name: str) -> int:
+        """The alive counter's modulo of message ``name`` (16 where it has none)."""
+        return self._compiled[self.message(name).name].modulo
+
     def reset_tx(self, name: str | None = None) -> None:
         """Restart the alive counter of one message (or all) at 0."""
         with self._lock:

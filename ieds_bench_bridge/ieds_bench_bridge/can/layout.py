@@ -268,11 +268,12 @@ class FrameLayout:
                 if k != sel:
                     raws[k] = ones
                 data = self.pack(raws)
-                got_values = msg.decode(data, decode_choices=False, scaling=False)
-                if got_values.get(sig.name) != want_value:
+                decoded = msg.decode(data, decode_choices=False, scaling=False)
+                got = decoded.get(sig.name) if isinstance(decoded, dict) else None
+                if got != want_value:
                     raise DbcError(
                         f"message {self.name}: layout of {sig.name} gives {data.hex()}, which "
-                        f"cantools decodes to {got_values.get(sig.name)!r}")
+                        f"cantools decodes to {got!r}")
 
     def index(self, name: str) -> int:
         """Position of signal ``name`` in the layout's order (DbcError if absent)."""

@@ -30,7 +30,7 @@ from typing import Any
 
 from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BusErrorKind
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame, _decoded_frame
+from ieds_bench_bridge.can.codec import DecodedFrame, _decoded_frame
 from ieds_bench_bridge.can.profile import BenchProfile
 
 NS = 1_000_000_000
@@ -113,7 +113,7 @@ class NativeHost:
         self.clock = clock
         self.driven = driven
         self.rt_priority_requested = rt_priority
-        self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
+        self.codec = profile.codec()
         self.names = tuple(self.codec.specs)
         self.index = {n: i for i, n in enumerate(self.names)}
         self.signal_names = {n: tuple(s.name for s in self.codec.message(n).signals)

@@ -8,6 +8,11 @@ warning, since plugins add names; this package's ``ieds_local`` bus between proc
 machine is one, :mod:`ieds_bench_bridge.can.localbus`), except ``udp_multicast``, which is
 refused: it carries the frames as UDP multicast datagrams that leave the machine.
 
+The profile's ``mapping`` (a file, an inline section, or none: the shipped DBC's) says which
+message and signal serves each role of the bridge, in which unit, with which protection
+(:mod:`ieds_bench_bridge.can.mapping`); the profile resolves it against the DBC at load, and its
+:attr:`BenchProfile.specs` are the mapped messages in SI units.
+
 Times are milliseconds in YAML (``*_ms`` keys) and seconds in the dataclasses (``*_s``).
 """
 from __future__ import annotations
@@ -22,13 +27,18 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from cantools.database.can import Database
+
 from ieds_bench_bridge.can.busload import DEFAULT_LIMIT_PCT, BusLoadReport, check_bus_load
-from ieds_bench_bridge.can.dbc import DEFAULT_DBC_PATH, MessageSpec, load_dbc, message_specs
-from ieds_bench_bridge.errors import BusLoadError, DbcError, ProfileError
+from ieds_bench_bridge.can.dbc import DEFAULT_DBC_PATH, MessageSpec, load_dbc
+from ieds_bench_bridge.can.mapping import BenchMap, resolve_mapping
+from ieds_bench_bridge.errors import BusLoadError, DbcError, MappingError, ProfileError
 from ieds_common.paramfile import read_yaml_mapping
 
 #: Directory of the example profiles and the DBC shipped with the package.
 CONFIG_DIR = DEFAULT_DBC_PATH.parent
+#: The mapping of the shipped DBC (a profile without ``mapping``).
+DEFAULT_MAPPING_PATH = CONFIG_DIR / "ieds_bench_map.yaml"
 
 #: Interfaces that are refused whatever python-can offers.
 FORBIDDEN_INTERFACES = {
@@ -40,19 +50,44 @@ CAN_LOG_FORMATS = ("asc", "blf", "none")
 PERIODIC_MODES = ("auto", "native", "loop", "bus", "thread")
 # Keys of can.Bus that have their own profile key.
 _RESERVED_BUS_OPTIONS = {"interface", "bustype", "channel", "bitrate", "fd", "data_bitrate"}
-DEFAULT_REQUIRED_FEEDBACK = ("MC_Feedback1", "MC_Status", "DYN_Feedback")
+#: Without ``arming.required_feedback``: the messages of these roles must be fresh to arm.
+REQUIRED_FEEDBACK_ROLES = ("motor_speed", "inverter_state", "wheel_speed")
 #: Default feedback staleness: this many cycle times, but at least the floor [s].
 STALE_CYCLES = 5
 STALE_FLOOR_S = 0.020
+
+
+def default_bench_map() -> BenchMap:
+    """The mapping of the shipped DBC (:data:`DEFAULT_MAPPING_PATH`, drivetrain defaults)."""
+    return _map_for(DEFAULT_DBC_PATH.resolve(), None, None, 8.5, None)
 
 
 class ProfileWarning(UserWarning):
     """A profile is usable but suspicious (e.g. an interface python-can does not list)."""
 
 
-@functools.lru_cache(maxsize=8)
-def _specs_for(dbc_path: Path) -> Mapping[str, MessageSpec]:
-    return MappingProxyType(message_specs(load_dbc(dbc_path)))
+@functools.lru_cache(maxsize=16)
+def dbc_for(dbc_path: Path) -> Database:
+    """The DBC at ``dbc_path`` (loaded once per process; its mapping states the protection)."""
+    return load_dbc(dbc_path, bench_rules=False)
+
+
+@functools.lru_cache(maxsize=32)
+def _map_for(dbc_path: Path, mapping_path: Path | None, inline: str | None, gear_ratio: float,
+             wheel_radius_m: float | None) -> BenchMap:
+    import json
+
+    if inline is not None:
+        raw, source = json.loads(inline), "mapping (inline)"
+    else:
+        path = mapping_path or DEFAULT_MAPPING_PATH
+        raw, source = read_yaml_mapping(path, MappingError, "mapping"), str(path)
+    try:
+        return resolve_mapping(raw, dbc_for(dbc_path), gear_ratio=gear_ratio,
+                               wheel_radius_m=wheel_radius_m, source=source)
+    except MappingError as exc:
+        where = "mapping (inline)" if inline is not None else f"mapping {Path(source).name}"
+        raise MappingError(f"{where}: {exc}") from None
 
 
 def known_interfaces() -> frozenset[str]:
@@ -87,13 +122,16 @@ class ArmingRules:
     """When ``arm()`` is allowed.
 
     Attributes:
-        required_feedback: feedback messages that must be fresh.
+        required_feedback: feedback messages that must be fresh (a profile that does not list
+            them, or an empty tuple: the messages of the motor speed, the inverter state and
+            the wheel speed, :data:`REQUIRED_FEEDBACK_ROLES`; on the shipped DBC MC_Feedback1,
+            MC_Status and DYN_Feedback).
         max_torque_nm: largest |commanded torque| at the moment of arming [N·m] (no torque step
             into an armed drive).
         require_no_fault: refuse while the motor controller or dynamometer reports a fault.
     """
 
-    required_feedback: tuple[str, ...] = DEFAULT_REQUIRED_FEEDBACK
+    required_feedback: tuple[str, ...] = ()
     max_torque_nm: float = 1.0
     require_no_fault: bool = True
 
@@ -146,6 +184,10 @@ class BenchProfile:
             Notifier (both :class:`~ieds_bench_bridge.can.bus.BenchBus`).
         bus_options: extra keyword arguments for ``can.Bus`` (e.g. FD bit timing of pcan).
         source: file the profile came from (None if built in code).
+        mapping: the bench mapping: a YAML file, an inline mapping, or None (the shipped DBC's,
+            :data:`DEFAULT_MAPPING_PATH`); :mod:`~ieds_bench_bridge.can.mapping`.
+        wheel_radius_m: wheel radius, for speeds a mapping gives as km/h or m/s [m].
+        bench_map: the resolved mapping (computed).
         bus_load: the bus load of ``cycle_times_s`` (computed).
         warnings: non-fatal findings (computed).
     """
@@ -170,6 +212,9 @@ class BenchProfile:
     periodic: str = "auto"
     bus_options: Mapping[str, Any] = field(default_factory=dict)
     source: Path | None = None
+    mapping: str | Path | Mapping[str, Any] | None = None
+    wheel_radius_m: float | None = None
+    bench_map: BenchMap = field(default=None, init=False, compare=False)  # type: ignore[assignment]
     bus_load: BusLoadReport | None = field(default=None, init=False, compare=False)
     warnings: tuple[str, ...] = field(default=(), init=False, compare=False)
 
@@ -204,10 +249,8 @@ class BenchProfile:
                 f"data_bitrate = {self.data_bitrate!r}: only for CAN FD (fd is false)"
             )
         object.__setattr__(self, "dbc_path", Path(self.dbc_path))
-        try:
-            specs = _specs_for(self.dbc_path.resolve())
-        except DbcError as exc:
-            raise ProfileError(f"dbc = {str(self.dbc_path)!r}: {exc}") from exc
+        self._resolve_mapping()
+        specs = self.specs
         self._check_cycles(specs)
         self._check_timing(specs)
         self._check_arming()
@@ -228,6 +271,31 @@ class BenchProfile:
         object.__setattr__(self, "warnings", tuple(found))
         for text in found:
             _warnings.warn(text, ProfileWarning, stacklevel=3)
+
+    def _resolve_mapping(self) -> None:
+        import json
+
+        if self.wheel_radius_m is not None:
+            _positive("drivetrain.wheel_radius_m", self.wheel_radius_m, upper=5.0)
+        _positive("drivetrain.gear_ratio", self.gear_ratio)
+        m = self.mapping
+        inline = path = None
+        if isinstance(m, Mapping):
+            inline = json.dumps(m, sort_keys=True, default=str)
+        elif m is not None:
+            if not isinstance(m, (str, Path)) or not str(m):
+                raise ProfileError(f"mapping = {m!r}: must be a file path, a mapping or null")
+            path = Path(m).resolve()
+        try:
+            bench_map = _map_for(self.dbc_path.resolve(), path, inline, float(self.gear_ratio),
+                                 self.wheel_radius_m)
+        except DbcError as exc:
+            raise ProfileError(f"dbc = {str(self.dbc_path)!r}: {exc}") from exc
+        object.__setattr__(self, "bench_map", bench_map)
+        if not self.arming.required_feedback:
+            names = bench_map.messages_of(REQUIRED_FEEDBACK_ROLES)
+            object.__setattr__(self, "arming", dataclasses.replace(
+                self.arming, required_feedback=tuple(names)))
 
     def _check_interface(self, found: list[str]) -> None:
         if not isinstance(self.interface, str) or not self.interface:
@@ -301,6 +369,13 @@ class BenchProfile:
         mcd = self.max_counter_delta
         if isinstance(mcd, bool) or not isinstance(mcd, int) or not 1 <= mcd <= 14:
             raise ProfileError(f"max_counter_delta = {mcd!r}: must be an int 1..14")
+        for name in self.cycle_times_s:
+            prot = self.specs[name].protection
+            if prot.counter is not None and mcd > prot.counter_modulo - 2:
+                raise ProfileError(
+                    f"max_counter_delta = {mcd}: message {name}'s alive counter "
+                    f"{prot.counter} counts modulo {prot.counter_modulo}, so at most "
+                    f"{prot.counter_modulo - 2}")
         if self.can_log not in CAN_LOG_FORMATS:
             raise ProfileError(f"can_log = {self.can_log!r}: must be one of {CAN_LOG_FORMATS}")
         if self.periodic not in PERIODIC_MODES:
@@ -322,8 +397,20 @@ class BenchProfile:
 
     @property
     def specs(self) -> Mapping[str, MessageSpec]:
-        """Message specs of the profile's DBC."""
-        return _specs_for(self.dbc_path.resolve())
+        """Message specs of the profile's DBC under its mapping (protection, SI units)."""
+        return self.bench_map.specs
+
+    @property
+    def db(self) -> Database:
+        """The profile's DBC (cantools)."""
+        return dbc_for(self.dbc_path.resolve())
+
+    def codec(self) -> Any:
+        """A :class:`~ieds_bench_bridge.can.codec.BenchCodec` of this bench (its mapping's
+        protection and SI units, its counter window)."""
+        from ieds_bench_bridge.can.codec import BenchCodec
+
+        return BenchCodec(db=self.db, specs=self.specs, max_counter_delta=self.max_counter_delta)
 
     @property
     def sent_by_host(self) -> tuple[str, ...]:
@@ -339,10 +426,10 @@ class BenchProfile:
 _TOP_KEYS = {
     "name", "interface", "channel", "bitrate", "fd", "data_bitrate", "brs", "dbc",
     "cycle_times_ms", "watchdog_age_ms", "staleness_ms", "arming", "bus_load_limit_pct",
-    "drivetrain", "max_counter_delta", "can_log", "periodic", "bus_options",
+    "drivetrain", "max_counter_delta", "can_log", "periodic", "bus_options", "mapping",
 }
 _ARMING_KEYS = {"required_feedback", "max_torque_nm", "require_no_fault"}
-_DRIVETRAIN_KEYS = {"gear_ratio", "pole_pairs"}
+_DRIVETRAIN_KEYS = {"gear_ratio", "pole_pairs", "wheel_radius_m"}
 
 
 def _ms_map(key: str, value: Any) -> dict[str, float]:
@@ -370,11 +457,9 @@ def _refuse_unknown_keys(raw: Mapping[str, Any], allowed: set[str], prefix: str 
         )
 
 
-def _resolve_dbc(value: Any, base: Path | None) -> Path:
-    if value is None:
-        return DEFAULT_DBC_PATH
+def _resolve_file(key: str, value: Any, base: Path | None) -> Path:
     if not isinstance(value, str) or not value:
-        raise ProfileError(f"dbc = {value!r}: must be a file path or null")
+        raise ProfileError(f"{key} = {value!r}: must be a file path or null")
     path = Path(value).expanduser()
     if path.is_absolute():
         candidates = [path]
@@ -384,8 +469,18 @@ def _resolve_dbc(value: Any, base: Path | None) -> Path:
         if cand.is_file():
             return cand
     raise ProfileError(
-        f"dbc = {value!r}: no such file (looked in {', '.join(str(c) for c in candidates)})"
+        f"{key} = {value!r}: no such file (looked in {', '.join(str(c) for c in candidates)})"
     )
+
+
+def _resolve_dbc(value: Any, base: Path | None) -> Path:
+    return DEFAULT_DBC_PATH if value is None else _resolve_file("dbc", value, base)
+
+
+def _resolve_mapping_key(value: Any, base: Path | None) -> Path | Mapping[str, Any] | None:
+    if value is None or isinstance(value, Mapping):
+        return value
+    return _resolve_file("mapping", value, base)
 
 
 def profile_from_mapping(raw: Mapping[str, Any], *, source: Path | None = None) -> BenchProfile:
@@ -410,7 +505,7 @@ def profile_from_mapping(raw: Mapping[str, Any], *, source: Path | None = None) 
     arming_raw = _submap(raw, "arming", _ARMING_KEYS)
     drive_raw = _submap(raw, "drivetrain", _DRIVETRAIN_KEYS)
     base = source.parent if source is not None else None
-    required = arming_raw.get("required_feedback", list(DEFAULT_REQUIRED_FEEDBACK))
+    required = arming_raw.get("required_feedback", [])
     if not isinstance(required, list):
         raise ProfileError(f"arming.required_feedback = {required!r}: must be a list of names")
     arming = ArmingRules(
@@ -440,6 +535,8 @@ def profile_from_mapping(raw: Mapping[str, Any], *, source: Path | None = None) 
         "periodic": raw.get("periodic", "auto"),
         "bus_options": raw.get("bus_options") or {},
         "source": source,
+        "mapping": _resolve_mapping_key(raw.get("mapping"), base),
+        "wheel_radius_m": drive_raw.get("wheel_radius_m"),
     }
     return BenchProfile(**kwargs)
 

@@ -21,7 +21,8 @@ algorithm           definition                                         check ("1
                     byte when odd), then the data; counter 0..14
 =================== ================================================== ========================
 
-All CRCs are MSB-first (no reflection), as AUTOSAR ``Crc_CalculateCRC8`` / ``Crc_CalculateCRC8H2F``.
+All CRCs are MSB-first (no reflection), as AUTOSAR ``Crc_CalculateCRC8`` and
+``Crc_CalculateCRC8H2F``.
 The compiled engine runs the same definitions (``canio.hpp`` ``Checksum``: the CRC family, XOR and
 sum, each as ``init``, the bytes, ``xorout``); :meth:`Checksum.engine_plan` hands them over.
 """

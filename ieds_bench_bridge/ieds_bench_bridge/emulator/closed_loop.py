@@ -15,7 +15,7 @@ import numpy as np
 from ieds_bench_bridge.can.bus import (
     open_bus,
 )
-from ieds_bench_bridge.can.codec import BenchCodec
+from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES
 from ieds_bench_bridge.emulator.config import EmulatorConfig
 from ieds_bench_bridge.emulator.emulator import BenchEmulator
 from ieds_bench_bridge.errors import EmulatorError
@@ -23,6 +23,8 @@ from ieds_plant.params import PlantParams, load_params
 
 if TYPE_CHECKING:                     # the controller is imported when the loop runs
     from ieds_controller.pdhci import StepValues
+
+_BATCH_A = tuple(trio[0] for trio in BATCH_ROLES)
 
 
 class PeriodRecorder(Protocol):
@@ -111,7 +113,7 @@ def run_closed_loop(
                         initial_load_nm=sc.initial_load_nm, road_load=sc.road_load, clock=clock)
     emu._own_bus = True
     core = BridgeCore(prof)
-    codec = BenchCodec(prof.dbc_path, max_counter_delta=prof.max_counter_delta)
+    codec = prof.codec()
     host_bus = open_bus(prof)
     listener = FrameListener(codec, core, clock=clock)
     ctrl = PdHciController(model, mode, emu.period_s)
@@ -137,9 +139,8 @@ def run_closed_loop(
             while (msg := host_bus.recv(0.0)) is not None:
                 listener.on_message_received(msg)
             js = core.joint_states()
-            hc_sig = core.latest("MC_HarmonicCurrent")
-            dq = core.latest("MC_CurrentDQ")
-            if feedback == "exact" or hc_sig is None or dq is None:
+            have = core.received("harmonic_current_d5") and core.received("i_d")
+            if feedback == "exact" or not have:
                 out = emu.output
                 wm, ww, we = float(out.velocity[0]), float(out.velocity[5]), float(out.omega_e)
                 wv = ww if emu.config.dyno_bench else float(out.velocity[6])
@@ -148,9 +149,9 @@ def run_closed_loop(
             else:
                 wm, ww, we = js.velocity[0], js.velocity[5], core.omega_e_radps()
                 wv = js.velocity[6]
-                hc = np.array([hc_sig["i_d5_a"], hc_sig["i_q5_a"], hc_sig["i_d7_a"],
-                               hc_sig["i_q7_a"]])
-                i_dq = (dq["i_d_a"], dq["i_q_a"])
+                hc = np.array(core.values(HARMONIC_CURRENT_ROLES))
+                i_d, i_q = core.values(("i_d", "i_q"))
+                i_dq = (i_d, i_q)
             ref, load = sc.speed_ref(t), sc.load_torque(t)
             if k == 0:
                 ctrl.reset(Measurement(t, wm, ww, hc, we, ref, load, i_dq,
@@ -163,9 +164,8 @@ def run_closed_loop(
             core.on_load_torque(load, now[0])
             if not armed:
                 armed = core.arm(now[0]).ok
-            fd = core.latest("MC_PhaseCurrentFD")
-            if fd is not None:
-                ia.append(np.array([fd[f"i_a_{j}_a"] for j in range(10)]))
+            if core.received("phase_batch_a_0"):
+                ia.append(np.array(core.values(_BATCH_A)))
             ts[k], w_m[k], t_hs[k] = emu.plant_time_s, wm, js.effort[5]
             t_ref[k] = out_c.torque_ref_nm
             if bag is not None:

@@ -25,17 +25,9 @@ FAULTS = (
 )
 MC_STATES = {"INIT": 0, "STANDBY": 1, "READY": 2, "RUNNING": 3, "FAULT": 4, "ESTOP": 5}
 DYN_STATES = {"OFF": 0, "READY": 1, "TORQUE_CONTROL": 2, "SPEED_CONTROL": 3, "FAULT": 4}
-DYN_MODE_OFF, DYN_MODE_TORQUE, DYN_MODE_SPEED = 0, 1, 2
-#: Feedback messages sent by the motor controller (the rest of the feedback is the dyno's).
-MC_MESSAGES = (
-    "MC_Feedback1", "MC_CurrentDQ", "MC_HarmonicCurrent", "MC_PhaseCurrent", "MC_PhaseCurrentFD",
-    "MC_Status",
-)
-DYN_MESSAGES = ("DYN_Feedback", "DYN_VehicleSim", "DYN_Status")
 #: Convenience noise/bias key for every phase-current signal.
 PHASE_CURRENT_KEY = "phase_current_a"
 FD_SAMPLES = 10
-FD_NAMES = tuple(f"i_{p}_{j}_a" for j in range(FD_SAMPLES) for p in "abc")
 
 
 @dataclass(frozen=True)
@@ -63,7 +55,8 @@ class EmulatorConfig:
         dyn_speed_ki: dyno speed mode, integral gain [N·m per rad, wheel side].
         inverter_temp_c: reported inverter temperature [°C].
         error_frames: on bus-off / recovery put SocketCAN-style error frames on the bus.
-        sample_period_us: phase-current sample period of MC_PhaseCurrentFD [µs].
+        sample_period_us: phase-current sample period of the batch (MC_PhaseCurrentFD on the
+            shipped DBC) [µs].
         dyno_bench: the plant is a dynamometer bench (:func:`dyno_bench_params`): the
             vehicle's inertia sits on the dynamometer at the half shafts, which is what the
             bench measures (DYN_Feedback and DYN_VehicleSim: both the dyno speed). False: a

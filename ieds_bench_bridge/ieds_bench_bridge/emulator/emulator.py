@@ -69,25 +69,27 @@ from ieds_bench_bridge.can.bus import (
     CAN_ERR_CRTL_ACTIVE,
     CAN_ERR_RESTARTED,
 )
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_bench_bridge.can.codec import DecodedFrame
 from ieds_bench_bridge.can.dbc import MessageSpec
+from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_VOLTAGE_ROLES, ROLES, Binding
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator.config import (
-    DYN_MESSAGES,
-    DYN_MODE_SPEED,
-    DYN_MODE_TORQUE,
     DYN_STATES,
     FAULTS,
-    FD_NAMES,
     FD_SAMPLES,
-    MC_MESSAGES,
     MC_STATES,
     PHASE_CURRENT_KEY,
     Clock,
     EmulatorConfig,
     dyno_bench_params,
 )
-from ieds_bench_bridge.emulator.feedback import STATUS_MESSAGES, FeedbackMap, source_vector
+from ieds_bench_bridge.emulator.feedback import (
+    FeedbackMap,
+    is_status_message,
+    plant_sources,
+    sensor_key,
+    source_vector,
+)
 from ieds_bench_bridge.emulator.port import (
     MODE_BAD_CRC,
     MODE_DROP,
@@ -102,6 +104,8 @@ from ieds_plant.errors import IedsPlantError
 from ieds_plant.params import PlantParams, load_params
 from ieds_plant.plant import Plant, PlantOutput
 
+#: The batch roles: (sample, phase).
+_BATCH = {role: (k, p) for k, trio in enumerate(BATCH_ROLES) for p, role in enumerate(trio)}
 #: Wake-up slack of the tick thread on the normal scheduler (see ``wake_slack_s``) [s].
 NORMAL_SCHED_WAKE_SLACK_S = 0.0002
 
@@ -176,7 +180,7 @@ class BenchEmulator:
         self.model_params = params if params is not None else load_params("paper", warn=False)
         self.params = (dyno_bench_params(self.model_params) if self.config.dyno_bench
                        else self.model_params)
-        self.codec = BenchCodec(profile.dbc_path, max_counter_delta=profile.max_counter_delta)
+        self.codec = profile.codec()
         self.clock = clock
         self.on_tick = on_tick
         self.host = host
@@ -208,6 +212,7 @@ class BenchEmulator:
         self._fd_rows = self.plant.n_sub - 1 - stride * np.arange(FD_SAMPLES - 1, -1, -1)
         self._rng = np.random.default_rng(self.config.seed)
         self.faults: set[str] = set(self.config.faults)
+        self._map_roles()
         self._map_feedback()
         self.reset()
 
@@ -217,21 +222,22 @@ class BenchEmulator:
         feedback = {
             s.name for n, spec in self.codec.specs.items() if not spec.is_command
             for s in spec.signals
-        }
+        } | {r.name for r in ROLES.values() if not r.command}
         for key in ("noise", "bias"):
             for sig in getattr(cfg, key):
                 if sig != PHASE_CURRENT_KEY and sig not in feedback:
                     raise EmulatorError(
-                        f"emulator {key}.{sig}: not a feedback signal of the DBC "
-                        f"(e.g. motor_speed_radps, te_nm, dyn_shaft_torque_nm, "
-                        f"wheel_speed_radps, {PHASE_CURRENT_KEY})"
+                        f"emulator {key}.{sig}: not a feedback signal of the DBC nor a "
+                        f"feedback role (e.g. motor_speed_radps, te_nm, dyn_shaft_torque_nm, "
+                        f"wheel_speed_radps, motor_speed, shaft_torque, {PHASE_CURRENT_KEY})"
                     )
         for name in cfg.drop_messages:
             spec = self.codec.specs.get(name)
             if spec is None or spec.is_command:
                 raise EmulatorError(f"emulator drop_messages: {name!r} is not a feedback message")
         stride = cfg.sample_period_us * 1e-6 / self.plant.dt_s
-        if "MC_PhaseCurrentFD" in self.profile.cycle_times_s and (
+        batch = self.profile.bench_map.message_of("phase_batch_a_0")
+        if batch in self.profile.cycle_times_s and (
             abs(stride - round(stride)) > 1e-6 or round(stride) * FD_SAMPLES > self.plant.n_sub
         ):
             raise EmulatorError(
@@ -254,11 +260,48 @@ class BenchEmulator:
             out[name] = int(round(n))
         return out
 
+    def _map_roles(self) -> None:
+        """What the emulated ECUs read and write, by role (the profile's mapping, once)."""
+        bm = self.profile.bench_map
+        self.bench_map = bm
+        b = bm.bindings
+        self._b = b
+        self._torque_msg = bm.message_of("torque_command")
+        self._command_msgs = frozenset(bm.messages_of(("torque_command",
+                                                       *HARMONIC_VOLTAGE_ROLES)))
+        self._hv_msg = (bm.message_of(HARMONIC_VOLTAGE_ROLES[0])
+                        if bm.has_all(HARMONIC_VOLTAGE_ROLES) else None)
+        self._dyn_msg = bm.message_of("dyn_load_torque") or bm.message_of("dyn_speed_setpoint")
+        self._hb_msg = bm.message_of("heartbeat_estop")
+        specs = bm.specs
+        mc_sender = specs[b["inverter_state"].message].sender
+        dyn_sender = specs[b["wheel_speed"].message].sender
+        received = self.profile.received_by_host
+        self._mc_msgs = frozenset(n for n in received if specs[n].sender == mc_sender)
+        self._dyn_msgs = frozenset(n for n in received if specs[n].sender == dyn_sender
+                                   and n not in self._mc_msgs)
+        # per feedback message: (signal, role or None, constant) for every payload signal
+        self._plans: dict[str, tuple[tuple[str, str | None, float], ...]] = {}
+        self._pages: dict[str, tuple[int, ...]] = {}
+        for name in received:
+            spec = specs[name]
+            roles = {x.signal: x.role for x in bm.roles_in(name)}
+            fixed = bm.fixed.get(name, {})
+            self._plans[name] = tuple((sig.name, roles.get(sig.name), fixed.get(sig.name, 0.0))
+                                      for sig in spec.signals)
+            if spec.mux_selector is not None:
+                mapped = {x.mux_value for x in bm.roles_in(name) if x.mux_value is not None}
+                every = {s.mux_value for s in spec.signals if s.mux_value is not None}
+                self._pages[name] = tuple(sorted(mapped or every))
+        self._status = frozenset(n for n in received if is_status_message(specs[n], bm))
+        self._src = plant_sources(self.config.dyno_bench)
+
     def _map_feedback(self) -> None:
         """Where every fast feedback value comes from (after a configuration change)."""
         out = self.plant._output()
-        self._fb = FeedbackMap([self.codec.message(n) for n in self._cycles], out.vector.size,
-                               self._fd_rows, out.batch.shape[1], self.config)
+        self._src = plant_sources(self.config.dyno_bench)
+        self._fb = FeedbackMap([self.codec.message(n) for n in self._cycles], self.bench_map,
+                               out.vector.size, self._fd_rows, out.batch.shape[1], self.config)
 
     def configure(self, config: EmulatorConfig) -> None:
         """Replace the deviations at run time (faults listed in it are added)."""
@@ -314,6 +357,7 @@ class BenchEmulator:
             self._bad_cmd_run = 0
             self._dyn_integral = 0.0
             self._pending_error_frame: str | None = None
+            self._page_k: dict[str, int] = {}
             self.applied_torque_nm = 0.0
             self.applied_harmonic_v = np.zeros(4)
             self.applied_load_nm = 0.0
@@ -387,7 +431,7 @@ class BenchEmulator:
         for result in results:
             if isinstance(result, DecodedFrame):
                 self.counters["commands_accepted"] += 1
-                if result.name in ("MC_Command", "MC_HarmonicVoltage"):
+                if result.name in self._command_msgs:
                     self._bad_cmd_run = 0
                 due = now_s + self.config.command_latency_s
                 if self.config.command_latency_s > 0.0:
@@ -396,20 +440,41 @@ class BenchEmulator:
                     self._apply_cmd(result, now_s)
             else:
                 self.counters["commands_rejected"] += 1
-                if result.name in ("MC_Command", "MC_HarmonicVoltage"):
+                if result.name in self._command_msgs:
                     self._bad_cmd_run += 1
                     if self._bad_cmd_run >= self.config.crc_fault_threshold:
                         self._mc_fault_flags.add("fault_cmd_crc")
 
+    def _cmd_value(self, role: str, default: float = 0.0) -> float:
+        """The newest accepted command value of ``role`` (``default``: none yet, or not on
+        this bench)."""
+        b = self._b.get(role)
+        if b is None:
+            return default
+        frame = self._cmd.get(b.message)
+        if frame is None:
+            return default
+        v = frame.signals.get(b.signal)
+        return default if v is None else float(v)
+
+    def _cmd_is(self, role: str, state: str) -> bool:
+        """The newest command of ``role`` (a state or flag) has the value of ``state``."""
+        b = self._b.get(role)
+        if b is None or b.message not in self._cmd:
+            return False
+        return int(round(self._cmd_value(role))) == b.values.get(state)
+
     def _apply_cmd(self, frame: DecodedFrame, now_s: float) -> None:
         self._cmd[frame.name] = frame
         self._cmd_rx_s[frame.name] = now_s
-        sig = frame.signals
-        if frame.name == "MC_Command" and not sig["enable"]:
+        enable = self._b["enable_request"]
+        if frame.name == enable.message and not self._cmd_is("enable_request", "armed"):
             # the host disarmed: the MC clears its command faults (a fault reset request)
             self._mc_fault_flags.discard("fault_cmd_timeout")
             self._mc_fault_flags.discard("fault_cmd_crc")
-        if frame.name == "DYN_Command" and not sig["dyn_enable"]:
+        dyn_enable = self._b.get("dyn_enable")
+        if dyn_enable is not None and frame.name == dyn_enable.message and self._cmd_is(
+                "dyn_enable", "off"):
             self._dyn_fault_flags.discard("dyn_fault_cmd_timeout")
 
     def _apply_due_commands(self, now_s: float) -> None:
@@ -432,17 +497,15 @@ class BenchEmulator:
     def _mc_update(self, now_s: float) -> bool:
         """MC state machine; returns whether the power stage is on."""
         cfg = self.config
-        cmd = self._cmd.get("MC_Command")
-        hb = self._cmd.get("HOST_Heartbeat")
+        cmd = self._cmd.get(self._torque_msg)   # type: ignore[arg-type]
         if "mc_overtemp" in self.faults:
             self._mc_fault_flags.add("fault_overtemp")
         else:
             self._mc_fault_flags.discard("fault_overtemp")
-        host_estop = bool(cmd is not None and cmd.signals["estop"]) or bool(
-            hb is not None and hb.signals["host_estop"]
-        )
-        wants = cmd is not None and bool(cmd.signals["enable"]) and not host_estop
-        fresh = self._fresh("MC_Command", now_s, cfg.mc_command_timeout_s)
+        host_estop = self._cmd_is("estop_request", "on") or self._cmd_is("heartbeat_estop",
+                                                                         "on")
+        wants = cmd is not None and self._cmd_is("enable_request", "armed") and not host_estop
+        fresh = self._fresh(self._torque_msg, now_s, cfg.mc_command_timeout_s)  # type: ignore[arg-type]
         if wants and not fresh and self.mc_state == MC_STATES["RUNNING"]:
             self._mc_fault_flags.add("fault_cmd_timeout")
         if "mc_estop" in self.faults:
@@ -466,13 +529,15 @@ class BenchEmulator:
     def _dyn_update(self, now_s: float, wheel_speed: float) -> float:
         """Dynamometer state machine; returns the load torque, motor side [N·m]."""
         cfg = self.config
-        cmd = self._cmd.get("DYN_Command")
+        cmd = self._cmd.get(self._dyn_msg) if self._dyn_msg is not None else None
         if "dyn_drive" in self.faults:
             self._dyn_fault_flags.add("dyn_fault_drive")
         else:
             self._dyn_fault_flags.discard("dyn_fault_drive")
-        enabled = cmd is not None and bool(cmd.signals["dyn_enable"])
-        fresh = self._fresh("DYN_Command", now_s, cfg.dyn_command_timeout_s)
+        enabled = cmd is not None and (self._cmd_is("dyn_enable", "on")
+                                       if "dyn_enable" in self._b else True)
+        fresh = self._dyn_msg is not None and self._fresh(self._dyn_msg, now_s,
+                                                          cfg.dyn_command_timeout_s)
         if enabled and not fresh and self.dyn_state in (2, 3):
             self._dyn_fault_flags.add("dyn_fault_cmd_timeout")
         ratio = self.profile.gear_ratio
@@ -483,13 +548,16 @@ class BenchEmulator:
             self.dyn_state = DYN_STATES["OFF"]
             self._dyn_integral = 0.0
             return 0.0
-        mode = int(cmd.signals["dyn_mode"])
-        if mode == DYN_MODE_TORQUE:
+        if "dyn_mode" in self._b:
+            mode = self._b["dyn_mode"].state_of(self._cmd_value("dyn_mode"))
+        else:                            # the bench's one command says the mode
+            mode = "torque" if "dyn_load_torque" in self._b else "speed"
+        if mode == "torque":
             self.dyn_state = DYN_STATES["TORQUE_CONTROL"]
-            return float(cmd.signals["dyn_load_torque_nm"]) / ratio
-        if mode == DYN_MODE_SPEED:
+            return self._cmd_value("dyn_load_torque") / ratio
+        if mode == "speed":
             self.dyn_state = DYN_STATES["SPEED_CONTROL"]
-            err = wheel_speed - float(cmd.signals["dyn_speed_setpoint_radps"])
+            err = wheel_speed - self._cmd_value("dyn_speed_setpoint")
             self._dyn_integral += err * self.period_s
             wheel_nm = cfg.dyn_speed_kp * err + cfg.dyn_speed_ki * self._dyn_integral
             wheel_nm = max(-3000.0, min(3000.0, wheel_nm))
@@ -516,14 +584,12 @@ class BenchEmulator:
                 grace = now_s - (self._mc_enabled_since or now_s) >= self.config.dyn_enable_grace_s
                 self.running = dyn_on or grace
             if mc_on:
-                cmd = self._cmd["MC_Command"]
-                torque = float(cmd.signals["torque_ref_nm"])
-                hv_frame = self._cmd.get("MC_HarmonicVoltage")
-                if hv_frame is not None and self._fresh(
-                    "MC_HarmonicVoltage", now_s, self.config.mc_command_timeout_s
+                torque = self._cmd_value("torque_command")
+                hv_msg = self._hv_msg
+                if hv_msg is not None and hv_msg in self._cmd and self._fresh(
+                    hv_msg, now_s, self.config.mc_command_timeout_s
                 ):
-                    s = hv_frame.signals
-                    hv = np.array([s["u_d5_v"], s["u_q5_v"], s["u_d7_v"], s["u_q7_v"]])
+                    hv = np.array([self._cmd_value(r) for r in HARMONIC_VOLTAGE_ROLES])
                 else:
                     hv = np.zeros(4)
             else:
@@ -557,20 +623,13 @@ class BenchEmulator:
 
     # ---- feedback -----------------------------------------------------------------------------
 
-    @property
-    def _sensor_active(self) -> bool:
-        return bool(self.config.noise or self.config.bias)
-
-    def _sensor(self, name: str, value: float) -> float:
-        """A measured value: the true one plus the configured bias and Gaussian noise."""
+    def _sensor(self, name: str, value: float, role: str | None = None) -> float:
+        """A measured value: the true one plus the configured bias and Gaussian noise (keyed
+        by the signal, its role, or ``phase_current_a``)."""
         cfg = self.config
         if not (cfg.noise or cfg.bias):
             return value
-        key = name
-        if key not in cfg.bias and key not in cfg.noise and name[:2] == "i_" and (
-            name[2:3] in ("a", "b", "c") and name[3:4] == "_"
-        ):
-            key = PHASE_CURRENT_KEY
+        key = sensor_key(name, role, cfg)
         b = cfg.bias.get(key)
         if b is not None:
             value += b
@@ -588,91 +647,76 @@ class BenchEmulator:
         """The physical signal values feedback message ``name`` carries now."""
         return self._signals(name)
 
+    def _status_value(self, role: str, b: Binding) -> float:
+        """The value of a state, flag or setting role from the state machines."""
+        kind = ROLES[role].kind
+        if role == "inverter_state":
+            name = {v: k for k, v in MC_STATES.items()}[self.mc_state].lower()
+            vals = b.values
+            fallback = {"init": "standby", "estop": "fault"}
+            return vals[name] if name in vals else vals[fallback[name]]
+        if role == "dyn_state":
+            name = {v: k for k, v in DYN_STATES.items()}[self.dyn_state].lower()
+            return b.values[name]
+        if role == "power_stage_on":
+            return b.values["on" if self.mc_state == MC_STATES["RUNNING"] else "off"]
+        if role.startswith("mc_fault_"):
+            on = f"fault_{role[len('mc_fault_'):]}" in self._mc_fault_flags
+            return b.values["on" if on else "off"]
+        if role.startswith("dyn_fault_"):
+            on = role in self._dyn_fault_flags
+            return b.values["on" if on else "off"]
+        if role == "dc_bus_voltage":
+            return self.params.inverter.v_dc_v
+        if role == "inverter_temperature":
+            return self.config.inverter_temp_c
+        if role == "phase_batch_sample_period":
+            return self.config.sample_period_us
+        raise EmulatorError(f"role {role} ({kind}) is not a feedback role the emulator sends")
+
     def _signals(self, name: str) -> dict[str, Any]:
+        """Every payload signal of feedback message ``name`` now, by the role it serves (a
+        multiplexed message: the next page, its selector set)."""
+        plan = self._plans.get(name)
+        if plan is None:
+            raise EmulatorError(f"{name} is not a feedback message the emulator sends")
         out = self.output
+        vec = out.vector
+        src = self._src
+        b = self._b
         sen = self._sensor
-        if name == "MC_Feedback1":
-            return {
-                "motor_speed_radps": sen("motor_speed_radps", float(out.velocity[0])),
-                "te_nm": sen("te_nm", float(out.effort[0])),
-                "motor_angle_rad": sen("motor_angle_rad", float(out.position[0])),
-            }
-        if name == "MC_CurrentDQ":
-            return {
-                "i_d_a": sen("i_d_a", float(out.i_dq[0])),
-                "i_q_a": sen("i_q_a", float(out.i_dq[1])),
-                "theta_e_rad": sen("theta_e_rad", out.theta_e),
-            }
-        if name == "MC_HarmonicCurrent":
-            h = out.harmonic_current
-            return {
-                f"i_{n}_a": sen(f"i_{n}_a", float(h[k]))
-                for k, n in enumerate(("d5", "q5", "d7", "q7"))
-            }
-        if name == "MC_PhaseCurrent":
-            i = out.i_abc
-            return {f"i_{p}_a": sen(f"i_{p}_a", float(i[k])) for k, p in enumerate("abc")}
-        if name == "MC_PhaseCurrentFD":
-            batch = out.i_abc_batch
-            rows = batch[self._fd_rows]                # oldest first, the last one at the end
-            values = rows.ravel().tolist()            # i_a_0, i_b_0, i_c_0, i_a_1, ...
-            sig = dict(zip(FD_NAMES, values, strict=True))
-            if self._sensor_active:
-                for key in FD_NAMES:
-                    sig[key] = sen(key, sig[key])
-            sig["sample_period_us"] = self.config.sample_period_us
-            return sig
-        if name == "MC_Status":
-            flags = self._mc_fault_flags
-            return {
-                "mc_state": self.mc_state,
-                "mc_armed": int(self.mc_state == MC_STATES["RUNNING"]),
-                **{
-                    f: int(f in flags)
-                    for f in (
-                        "fault_overcurrent", "fault_overvoltage", "fault_undervoltage",
-                        "fault_overtemp", "fault_overspeed", "fault_position_sensor",
-                        "fault_cmd_timeout", "fault_cmd_crc",
-                    )
-                },
-                "dc_bus_voltage_v": self.params.inverter.v_dc_v,
-                "inverter_temp_c": self.config.inverter_temp_c,
-            }
-        if name == "DYN_Feedback":
-            return {
-                "dyn_shaft_torque_nm": sen("dyn_shaft_torque_nm", float(out.effort[5])),
-                "wheel_speed_radps": sen("wheel_speed_radps", float(out.velocity[5])),
-                "wheel_angle_rad": sen("wheel_angle_rad", float(out.position[5])),
-            }
-        if name == "DYN_VehicleSim":
-            # the vehicle the dyno emulates: on the dyno bench its rotor (the wheel node),
-            # in the road-load simulation the model's vehicle behind the tyres
-            j = 5 if self.config.dyno_bench else 6
-            return {
-                "vehicle_speed_radps": sen("vehicle_speed_radps", float(out.velocity[j])),
-                "vehicle_angle_rad": sen("vehicle_angle_rad", float(out.position[j])),
-            }
-        if name == "DYN_Status":
-            flags = self._dyn_fault_flags
-            return {
-                "dyn_state": self.dyn_state,
-                **{
-                    f: int(f in flags)
-                    for f in (
-                        "dyn_fault_overspeed", "dyn_fault_overtorque", "dyn_fault_cmd_timeout",
-                        "dyn_fault_drive",
-                    )
-                },
-                "dyn_road_load_nm": sen("dyn_road_load_nm", float(out.effort[6])),
-            }
-        raise EmulatorError(f"{name} is not a feedback message the emulator sends")
+        page = None
+        pages = self._pages.get(name)
+        if pages:
+            k = self._page_k.get(name, 0)
+            page = pages[k % len(pages)]
+            self._page_k[name] = k + 1
+        spec = self.codec.specs[name]
+        sig_out: dict[str, Any] = {}
+        for (sig, role, const), sspec in zip(plan, spec.signals, strict=True):
+            if sig == spec.mux_selector:
+                sig_out[sig] = page if page is not None else const
+                continue
+            if page is not None and sspec.mux_value is not None and sspec.mux_value != page:
+                sig_out[sig] = 0.0          # another page: not sent in this frame
+                continue
+            if role is None:
+                sig_out[sig] = const
+            elif role in src:
+                sig_out[sig] = sen(sig, float(vec[src[role]]), role)
+            elif role in _BATCH:
+                j, p = _BATCH[role]
+                sig_out[sig] = sen(sig, float(out.i_abc_batch[self._fd_rows[j], p]), role)
+            else:
+                sig_out[sig] = self._status_value(role, b[role])
+        return sig_out
 
     def _silent(self, name: str) -> bool:
         if "bus_off" in self.faults:
             return True
-        if "mc_silent" in self.faults and name in MC_MESSAGES:
+        if "mc_silent" in self.faults and name in self._mc_msgs:
             return True
-        return "dyn_silent" in self.faults and name in DYN_MESSAGES
+        return "dyn_silent" in self.faults and name in self._dyn_msgs
 
     def _queue_feedback(self, now_s: float) -> None:
         cfg = self.config
@@ -689,7 +733,7 @@ class BenchEmulator:
             if self._silent(name):
                 continue
             spec = codec.message(name)
-            if name in STATUS_MESSAGES:
+            if name in self._status:
                 sig = self._signals(name)
                 values: Any = [sig[s.name] for s in spec.signals]
             else:

@@ -3,9 +3,11 @@ plant's output, with the configured bias and noise. No ROS, no bus.
 
 The fast messages (everything but the status messages) are one gather from the plant's packed
 output (:class:`~ieds_plant.plant.PlantOutput`: the ``core.O_*`` vector and the sub-step
-batch) per tick; the status messages, every 10 ticks, are built from the state machines by the
-emulator. Bias and noise follow the signal order of each message, drawn in the order a
-signal-by-signal loop would draw them (the same numbers for the same seed).
+batch) per tick, each signal by the role the bench mapping gives it; the status messages (those
+with a state, flag or setting role, and multiplexed ones), every 10 ticks on the shipped
+bench, are built from the state machines by the emulator. Bias and noise follow the signal
+order of each message, drawn in the order a signal-by-signal loop would draw them (the same
+numbers for the same seed).
 """
 from __future__ import annotations
 
@@ -14,30 +16,57 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ieds_bench_bridge.can.dbc import MessageSpec
+from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES, BenchMap
 from ieds_bench_bridge.emulator.config import FD_SAMPLES, PHASE_CURRENT_KEY, EmulatorConfig
 from ieds_plant import core
 
-#: Messages built from the state machines, not the plant output (see the emulator).
-STATUS_MESSAGES = ("MC_Status", "DYN_Status")
-#: Non-plant constants of a fast message, by signal name (set per configuration).
-CONSTANT_SIGNALS = ("sample_period_us",)
+#: Roles the emulator builds from its state machines (and settings), not the plant output: a
+#: message carrying any of them (a status message) is built by the emulator every time it is
+#: due (:meth:`BenchEmulator._signals <ieds_bench_bridge.emulator.BenchEmulator>`).
+STATUS_KINDS = ("enum", "flag")
+STATUS_ROLES = ("dc_bus_voltage", "inverter_temperature", "road_load")
+#: The batch roles, oldest sample first: (role, sample, phase).
+_BATCH_INDEX = {role: (k, p) for k, trio in enumerate(BATCH_ROLES) for p, role in enumerate(trio)}
 
 
-def _sources(dyno_bench: bool) -> dict[str, int]:
-    """Signal name -> index into the plant output vector."""
+def plant_sources(dyno_bench: bool) -> dict[str, int]:
+    """Role -> index into the plant output vector (the measured quantities)."""
     j = 5 if dyno_bench else 6   # the vehicle the dyno emulates: its rotor, or the model's
     out = {
-        "motor_speed_radps": core.O_VEL, "te_nm": core.O_EFF, "motor_angle_rad": core.O_POS,
-        "i_d_a": core.O_IDQ, "i_q_a": core.O_IDQ + 1, "theta_e_rad": core.O_THE,
-        "dyn_shaft_torque_nm": core.O_EFF + 5, "wheel_speed_radps": core.O_VEL + 5,
-        "wheel_angle_rad": core.O_POS + 5, "vehicle_speed_radps": core.O_VEL + j,
-        "vehicle_angle_rad": core.O_POS + j,
+        "motor_speed": core.O_VEL, "torque_estimate": core.O_EFF, "motor_angle": core.O_POS,
+        "i_d": core.O_IDQ, "i_q": core.O_IDQ + 1, "theta_e": core.O_THE,
+        "shaft_torque": core.O_EFF + 5, "wheel_speed": core.O_VEL + 5,
+        "wheel_angle": core.O_POS + 5, "vehicle_speed": core.O_VEL + j,
+        "vehicle_angle": core.O_POS + j, "road_load": core.O_EFF + 6,
     }
-    for k, h in enumerate(("d5", "q5", "d7", "q7")):
-        out[f"i_{h}_a"] = core.O_HARM + k
+    for k, role in enumerate(HARMONIC_CURRENT_ROLES):
+        out[role] = core.O_HARM + k
     for k, p in enumerate("abc"):
-        out[f"i_{p}_a"] = core.O_IABC + k
+        out[f"phase_current_{p}"] = core.O_IABC + k
     return out
+
+
+def is_status_message(spec: MessageSpec, bench_map: BenchMap) -> bool:
+    """Built from the state machines: it carries a state, flag or setting role, or it is
+    multiplexed (its pages take turns)."""
+    from ieds_bench_bridge.can.mapping import ROLES
+
+    if spec.mux_selector is not None:
+        return True
+    return any(ROLES[b.role].kind in STATUS_KINDS or b.role in STATUS_ROLES
+               for b in bench_map.roles_in(spec.name))
+
+
+def sensor_key(signal: str, role: str | None, config: EmulatorConfig) -> str:
+    """The noise/bias key of a signal: its name, else its role, else ``phase_current_a`` for
+    every phase-current signal (the configuration names any of them)."""
+    if signal in config.bias or signal in config.noise or role is None:
+        return signal
+    if role in config.bias or role in config.noise:
+        return role
+    if role.startswith(("phase_current_", "phase_batch_")) and role != "phase_batch_sample_period":
+        return PHASE_CURRENT_KEY
+    return signal
 
 
 class FeedbackMap:
@@ -45,15 +74,16 @@ class FeedbackMap:
 
     Args:
         specs: the feedback messages (DBC specs) the emulator sends.
+        bench_map: the bench mapping (which role each signal serves).
         n_vector: length of the plant output vector.
-        fd_rows: sub-step rows of the MC_PhaseCurrentFD samples (oldest first).
+        fd_rows: sub-step rows of the batch samples (oldest first).
         n_batch_cols: columns of the plant's batch.
         config: the emulator configuration (bias, noise, sample period, dyno bench).
     """
 
-    def __init__(self, specs: Sequence[MessageSpec], n_vector: int, fd_rows: np.ndarray,
-                 n_batch_cols: int, config: EmulatorConfig) -> None:
-        src = _sources(config.dyno_bench)
+    def __init__(self, specs: Sequence[MessageSpec], bench_map: BenchMap, n_vector: int,
+                 fd_rows: np.ndarray, n_batch_cols: int, config: EmulatorConfig) -> None:
+        src = plant_sources(config.dyno_bench)
         self.names: list[str] = []
         self.index: dict[str, np.ndarray] = {}
         self.constant: dict[str, np.ndarray] = {}   # value where the index is -1
@@ -61,31 +91,30 @@ class FeedbackMap:
         self.noise_at: dict[str, np.ndarray] = {}
         self.noise_std: dict[str, np.ndarray] = {}
         for spec in specs:
-            if spec.name in STATUS_MESSAGES:
+            if is_status_message(spec, bench_map):
                 continue
+            roles = {b.signal: b.role for b in bench_map.roles_in(spec.name)}
+            fixed = bench_map.fixed.get(spec.name, {})
             idx, const, bias, std = [], [], [], []
             for sig in spec.signals:
-                name = sig.name
-                if name == "sample_period_us":
+                role = roles.get(sig.name)
+                if role is None or role == "phase_batch_sample_period":
                     idx.append(-1)
-                    const.append(float(config.sample_period_us))
+                    const.append(float(config.sample_period_us) if role is not None
+                                 else float(fixed.get(sig.name, 0.0)))
                     bias.append(0.0)
                     std.append(0.0)
                     continue
-                if name.startswith("i_") and name[3:4] == "_" and name[2] in "abc" and (
-                        spec.name == "MC_PhaseCurrentFD"):
-                    sample = int(name.split("_")[2])          # i_a_<j>_a
-                    row = int(fd_rows[sample])
-                    idx.append(n_vector + row * n_batch_cols + "abc".index(name[2]))
-                elif name in src:
-                    idx.append(src[name])
+                if role in _BATCH_INDEX:
+                    sample, phase = _BATCH_INDEX[role]
+                    idx.append(n_vector + int(fd_rows[sample]) * n_batch_cols + phase)
+                elif role in src:
+                    idx.append(src[role])
                 else:
-                    raise KeyError(f"feedback signal {spec.name}.{name}: no plant source")
+                    raise KeyError(f"feedback signal {spec.name}.{sig.name} (role {role}): "
+                                   f"no plant source")
                 const.append(0.0)
-                key = name
-                if key not in config.bias and key not in config.noise and name[:2] == "i_" and (
-                        name[2:3] in ("a", "b", "c") and name[3:4] == "_"):
-                    key = PHASE_CURRENT_KEY
+                key = sensor_key(sig.name, role, config)
                 bias.append(float(config.bias.get(key, 0.0)))
                 std.append(float(config.noise.get(key, 0.0)))
             self.names.append(spec.name)
@@ -145,4 +174,5 @@ def as_mapping(spec: MessageSpec, values: np.ndarray) -> Mapping[str, float]:
     return {s.name: float(v) for s, v in zip(spec.signals, values, strict=True)}
 
 
-__all__ = ["FeedbackMap", "STATUS_MESSAGES", "source_vector", "as_mapping", "FD_SAMPLES"]
+__all__ = ["FD_SAMPLES", "FeedbackMap", "as_mapping", "is_status_message", "plant_sources",
+           "sensor_key", "source_vector"]

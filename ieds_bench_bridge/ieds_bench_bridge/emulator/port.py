@@ -27,8 +27,10 @@ from ieds_bench_bridge.can.codec import (
     Rejection,
     RejectReason,
     _decoded_frame,
+    float_raw,
+    wrap_raw,
 )
-from ieds_bench_bridge.can.dbc import COUNTER_MODULO, MessageSpec
+from ieds_bench_bridge.can.dbc import MessageSpec
 from ieds_bench_bridge.can.profile import BenchProfile
 
 NS = 1_000_000_000
@@ -69,14 +71,10 @@ class FeedbackEncoder:
             if not math.isfinite(value):
                 value = 0.0
                 self.clamped += 1
-            if sig.wraps:
-                span = (sig.raw_max - sig.raw_min + 1) * sig.scale
-                value = math.fmod(value - sig.minimum, span)
-                if value < 0.0:
-                    value += span
-                raw = round(value / sig.scale) + sig.raw_min
-                if raw > sig.raw_max:
-                    raw = sig.raw_min
+            if sig.float_bits:
+                raw = float_raw(sig, value)
+            elif sig.wraps:
+                raw = wrap_raw(sig, value)
             else:
                 raw = round((value - sig.offset) / sig.scale)
                 if raw < sig.raw_min:
@@ -88,10 +86,8 @@ class FeedbackEncoder:
             raws.append(raw)
         name = spec.name
         counter = self._counter.get(name, 0)
-        self._counter[name] = (counter + 1) % COUNTER_MODULO
-        raws.append(counter)
-        raws.append(0)  # the CRC: computed by pack_raw
-        return self.codec.pack_raw(name, raws)
+        self._counter[name] = (counter + 1) % self.codec.counter_modulo(name)
+        return self.codec.pack_payload(name, raws, counter)
 
 
 class PythonPort:
@@ -157,7 +153,7 @@ class PythonPort:
             if ignore:
                 ignored += 1
                 continue
-            spec = self.codec.message_by_id(msg.arbitration_id)
+            spec = self.codec.message_by_id(msg.arbitration_id, msg.is_extended_id)
             if spec is not None and not spec.is_command:
                 continue  # another node's feedback (or our own echo)
             out.append(self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd,
@@ -176,9 +172,12 @@ class PythonPort:
         if mode & MODE_DROP:
             return
         if mode & MODE_BAD_CRC:
-            data = data[:-1] + bytes([data[-1] ^ 0x5A])
+            b = spec.protection.checksum_byte if spec.protection.checksum_byte >= 0 else (
+                len(data) - 1)
+            data = data[:b] + bytes([data[b] ^ 0x5A]) + data[b + 1:]
         is_fd = self.profile.fd or spec.is_fd
-        msg = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False,
+        msg = can.Message(arbitration_id=spec.frame_id, data=data,
+                          is_extended_id=spec.is_extended,
                           is_fd=is_fd, bitrate_switch=is_fd and self.profile.brs)
         heapq.heappush(self._queue, (due_s, self._seq, msg, name))
         self._seq += 1

@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES
 from ieds_bench_bridge.emulator import BenchEmulator
 from ieds_bench_bridge.emulator.config import FD_SAMPLES
 from ieds_bench_bridge.errors import EmulatorError
@@ -56,28 +57,23 @@ class ReferenceBagWriter:
     def period(self, stamp: int, core: Any, out_c: StepValues, ref: float, load: float,
                now_s: float, plant_t_s: float) -> None:
         T, w, want = self.T, self.writer, self.want
-        if any(core.latest(n) is None for n in ("MC_Feedback1", "DYN_Feedback", "DYN_Status")):
+        if not all(core.received(r) for r in ("motor_speed", "shaft_torque", "road_load")):
             return                    # as the bridge: no state before the first feedback
         if T.JOINT_STATES in want:
             js = core.joint_states()
             w.write(T.JOINT_STATES, stamp, T.joint_state_msg(stamp, js.name, js.position,
                                                              js.velocity, js.effort))
-        hc = core.latest("MC_HarmonicCurrent")
-        if hc is not None and T.HARMONIC_CURRENT in want:
+        if core.received("harmonic_current_d5") and T.HARMONIC_CURRENT in want:
             w.write(T.HARMONIC_CURRENT, stamp, T.joint_state_msg(
-                stamp, ("d5", "q5", "d7", "q7"),
-                (hc["i_d5_a"], hc["i_q5_a"], hc["i_d7_a"], hc["i_q7_a"]),
+                stamp, ("d5", "q5", "d7", "q7"), tuple(core.values(HARMONIC_CURRENT_ROLES)),
                 (core.omega_e_radps(),)))
-        dq = core.latest("MC_CurrentDQ")
-        if dq is not None and T.CURRENT_DQ in want:
-            w.write(T.CURRENT_DQ, stamp, T.vector3_stamped(stamp, dq["i_d_a"], dq["i_q_a"],
-                                                           dq["theta_e_rad"]))
-        fd = core.latest("MC_PhaseCurrentFD")
-        if fd is not None and (T.CURRENT_ABC in want or T.CURRENT_ABC_BATCH in want):
-            ia = [fd[f"i_a_{j}_a"] for j in range(FD_SAMPLES)]
-            ib = [fd[f"i_b_{j}_a"] for j in range(FD_SAMPLES)]
-            ic = [fd[f"i_c_{j}_a"] for j in range(FD_SAMPLES)]
-            dt_ns = int(fd["sample_period_us"]) * 1000
+        if core.received("i_d") and T.CURRENT_DQ in want:
+            i_d, i_q, theta = core.values(("i_d", "i_q", "theta_e"))
+            w.write(T.CURRENT_DQ, stamp, T.vector3_stamped(stamp, i_d, i_q, theta))
+        if core.received("phase_batch_a_0") and (T.CURRENT_ABC in want
+                                                  or T.CURRENT_ABC_BATCH in want):
+            ia, ib, ic = ([*core.values([trio[p] for trio in BATCH_ROLES])] for p in range(3))
+            dt_ns = int(core.value("phase_batch_sample_period")) * 1000
             if T.CURRENT_ABC in want:
                 w.write(T.CURRENT_ABC, stamp, T.vector3_stamped(stamp, ia[-1], ib[-1], ic[-1]))
             win = self.batch_window

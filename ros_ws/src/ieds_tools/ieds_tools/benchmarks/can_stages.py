@@ -39,7 +39,6 @@ import can
 from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bridge_core import BridgeCore
 from ieds_bench_bridge.can.bus import CanLog, FrameListener
-from ieds_bench_bridge.can.codec import BenchCodec
 from ieds_bench_bridge.can.localbus import LocalBus
 from ieds_bench_bridge.can.native_host import NativeHost
 from ieds_bench_bridge.can.profile import BenchProfile, load_profile
@@ -92,7 +91,7 @@ def run(quick: bool = False) -> dict[str, float]:
     tx = LocalBus(channel=str(prof.channel))
     rx = LocalBus(channel=str(prof.channel))
     core = BridgeCore(prof)
-    codec = BenchCodec(prof.dbc_path, max_counter_delta=prof.max_counter_delta)
+    codec = prof.codec()
     listener = FrameListener(codec, core, on_frame=lambda rf: None)
     res: dict[str, float] = {}
 
@@ -153,7 +152,7 @@ def run(quick: bool = False) -> dict[str, float]:
     # ---- the compiled path: an engine sends the same frames, the host engine receives ----
     prof2 = _profile("native")
     eng = native.engine()
-    send_codec = BenchCodec(prof2.dbc_path)
+    send_codec = prof2.codec()
     names = list(send_codec.specs)
     sender = eng.Endpoint(native.plan(send_codec, prof2, names), prof2.max_counter_delta)
     native.attach(sender, prof2)
