@@ -37,6 +37,7 @@ import os
 import sys
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from ieds_bench_bridge import bridge_runs
@@ -280,6 +281,11 @@ class BridgeNode(rn.ManagedNode):
             + (" (lockstep: ticked on the controller's answers, simulated clock)"
                if self.cfg.lockstep else "")
             + (f", CAN log {log}" if log else ""))
+        src = prof.bench_map.source
+        self.get_logger().info(f"bench mapping: {Path(src).name if src != 'inline' else src}, "
+                               f"{len(prof.bench_map.bindings)} roles")
+        for note in prof.notes:                  # what this bench lacks, said once
+            self.get_logger().warning(f"bench {prof.name}: {note}")
 
     def _close(self) -> None:
         """Stop the emulator, sending, receiving and logging, close the bus (idempotent; the

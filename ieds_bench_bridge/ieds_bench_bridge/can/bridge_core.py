@@ -362,7 +362,8 @@ class BridgeCore:
                 (sig.name, by_sig.get(sig.name), fixed.get(sig.name, 0))
                 for sig in spec.signals)
         self._torque_message = bench_map.message_of("torque_command")
-        self._has_harmonic = bench_map.has_all(HARMONIC_VOLTAGE_ROLES)
+        self._has_harmonic = bench_map.has_all(HARMONIC_VOLTAGE_ROLES) and (
+            bench_map.message_of(HARMONIC_VOLTAGE_ROLES[0]) in self.config.host_cycle_times_s)
         self._dyn_messages = tuple(n for n in bench_map.messages_of(DYN_COMMAND_ROLES)
                                    if n in self.config.host_cycle_times_s)
         mc_roles = ("inverter_state", *(f"mc_fault_{f}" for f in MC_FAULTS))

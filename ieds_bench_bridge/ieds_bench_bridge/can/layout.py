@@ -269,11 +269,11 @@ class FrameLayout:
                     raws[k] = ones
                 data = self.pack(raws)
                 decoded = msg.decode(data, decode_choices=False, scaling=False)
-                got = decoded.get(sig.name) if isinstance(decoded, dict) else None
-                if got != want_value:
+                value = decoded.get(sig.name) if isinstance(decoded, dict) else None
+                if value != want_value:
                     raise DbcError(
                         f"message {self.name}: layout of {sig.name} gives {data.hex()}, which "
-                        f"cantools decodes to {got!r}")
+                        f"cantools decodes to {value!r}")
 
     def index(self, name: str) -> int:
         """Position of signal ``name`` in the layout's order (DbcError if absent)."""

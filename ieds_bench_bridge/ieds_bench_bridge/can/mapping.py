@@ -193,7 +193,7 @@ def _roles() -> dict[str, Role]:
             f"dynamometer fault: {f.replace('_', ' ')}")
     add("vehicle_speed", False, "value", "speed", False, "vehicle_sim", "wheel_speed",
         "the vehicle the dynamometer emulates, its speed at the wheel", linear=True)
-    add("vehicle_angle", False, "angle", "angle", False, "vehicle_sim", "",
+    add("vehicle_angle", False, "angle", "angle", False, "vehicle_angle", "",
         "the emulated vehicle's angle at the wheel (wrapped)")
     add("road_load", False, "value", "torque", False, "road_load", "wheel_torque",
         "road-load torque the dynamometer applies (wheel side)")
@@ -223,6 +223,8 @@ GROUP_NOTES = {
     "theta_e": "no electrical angle on this bench: θe in /ieds/state is NaN",
     "wheel_angle": "no wheel angle on this bench: the wheel position in /ieds/state is NaN",
     "vehicle_sim": "no vehicle simulation on this bench: the vehicle joint is the wheel",
+    "vehicle_angle": "no vehicle angle on this bench: the vehicle position in /ieds/state is "
+                     "NaN",
     "road_load": "no road-load torque on this bench: the vehicle effort is NaN",
     "heartbeat": "no host heartbeat on this bench: the command's alive counter is the host's "
                  "only sign of life",
@@ -235,7 +237,39 @@ GROUP_NOTES = {
     "dyn_faults": "no dynamometer fault bits on this bench",
     "power_stage_on": "no power-stage flag on this bench",
     "inverter_temperature": "no inverter temperature on this bench",
+    "dyn_load_torque": "no dynamometer load-torque command on this bench: "
+                       "/ieds/bench/load_torque is ignored (speed mode only)",
+    "dyn_speed_setpoint": "no dynamometer speed set-point on this bench: torque mode only",
 }
+
+
+def group_notes(absent: set[str], off_bus: Mapping[str, Iterable[str]] | None = None
+                ) -> tuple[str, ...]:
+    """What a bench lacks, one line per absent optional group (:data:`GROUP_NOTES`), in the
+    role table's order; a group mapped to a message that is not on the bus names it
+    (``off_bus``: group -> messages). A group that says nothing new beside another absent one
+    is left out (the vehicle angle without a vehicle simulation, the single-sample phase
+    current beside a phase-current batch)."""
+    off_bus = off_bus or {}
+    skip = set()
+    if "vehicle_sim" in absent:
+        skip.add("vehicle_angle")
+    if "phase_current_batch" not in absent:
+        skip.add("phase_current")
+    order = [*dict.fromkeys(r.group for r in ROLES.values() if r.group), "dyn_load_torque",
+             "dyn_speed_setpoint"]
+    out = []
+    for group in order:
+        if group not in absent or group in skip:
+            continue
+        note = GROUP_NOTES.get(group)
+        if note is None:
+            continue
+        msgs = sorted(set(off_bus.get(group, ())))
+        out.append(note + (f" (mapped, but {', '.join(msgs)} "
+                           f"{'is' if len(msgs) == 1 else 'are'} not on the bus)" if msgs
+                           else ""))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -287,7 +321,8 @@ class BenchMap:
         host_node: the DBC node of the bridge.
         limits: the bench's limits (:data:`DEFAULT_LIMITS` keys).
         fixed: constant value of signals no role serves, by message (physical, DBC units).
-        notes: what the bench lacks, one line per optional group.
+        notes: what the bench lacks, one line per optional group (:func:`group_notes`).
+        absent: the optional groups (and dynamometer commands) it lacks.
         required_protection: minimum protection of the command messages.
         source: where the mapping came from (file or ``inline``).
         batch_sample_period_us: the phase-current batch's sample period when the bench states
@@ -303,6 +338,7 @@ class BenchMap:
     required_protection: str
     source: str
     batch_sample_period_us: float | None = None
+    absent: frozenset[str] = frozenset()
 
     def has(self, role: str) -> bool:
         """The bench has ``role``."""
@@ -748,7 +784,7 @@ def resolve_mapping(raw: Mapping[str, Any], db: Database, *, gear_ratio: float =
     for role in ROLES.values():
         if role.group:
             groups.setdefault(role.group, []).append(role.name)
-    notes: list[str] = []
+    absent: set[str] = set()
     for group, members in groups.items():
         have = [m for m in members if m in bindings]
         if group == "phase_current_batch" and res.batch_period_us is not None:
@@ -759,13 +795,12 @@ def resolve_mapping(raw: Mapping[str, Any], db: Database, *, gear_ratio: float =
             missing = [m for m in members if m not in bindings]
             raise MappingError(f"roles {', '.join(missing)}: missing; group {group} is mapped "
                                f"in part ({', '.join(have)})")
-        if not have and group in GROUP_NOTES:
-            notes.append(GROUP_NOTES[group])
-    if "dyn_load_torque" not in bindings:
-        notes.append("no dynamometer load-torque command on this bench: "
-                     "/ieds/bench/load_torque is ignored (speed mode only)")
-    if "dyn_speed_setpoint" not in bindings:
-        notes.append("no dynamometer speed set-point on this bench: torque mode only")
+        if not have:
+            absent.add(group)
+    for dyn in ("dyn_load_torque", "dyn_speed_setpoint"):
+        if dyn not in bindings:
+            absent.add(dyn)
+    notes = group_notes(absent)
     # protection of the commands
     for name, spec in dbc_specs.items():
         if not spec.is_command or name not in used:
@@ -806,11 +841,11 @@ def resolve_mapping(raw: Mapping[str, Any], db: Database, *, gear_ratio: float =
         limits=MappingProxyType(limits),
         fixed=MappingProxyType({k: MappingProxyType(v) for k, v in fixed.items()}),
         notes=tuple(notes), required_protection=required, source=source,
-        batch_sample_period_us=res.batch_period_us)
+        batch_sample_period_us=res.batch_period_us, absent=frozenset(absent))
 
 
 __all__ = [
     "BATCH_ROLES", "BATCH_SAMPLES", "DEFAULT_LIMITS", "DYN_FAULTS",
     "HARMONIC_CURRENT_ROLES", "HARMONIC_VOLTAGE_ROLES", "MC_FAULTS", "PHASE_ROLES",
-    "QUANTITIES", "ROLES", "BenchMap", "Binding", "Role", "resolve_mapping",
+    "QUANTITIES", "ROLES", "BenchMap", "Binding", "Role", "group_notes", "resolve_mapping",
 ]

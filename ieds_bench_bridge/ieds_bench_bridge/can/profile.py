@@ -190,6 +190,8 @@ class BenchProfile:
         bench_map: the resolved mapping (computed).
         bus_load: the bus load of ``cycle_times_s`` (computed).
         warnings: non-fatal findings (computed).
+        notes: what this bench lacks (optional roles without a signal, or whose message is
+            not on the bus), said at start (computed).
     """
 
     name: str
@@ -217,6 +219,7 @@ class BenchProfile:
     bench_map: BenchMap = field(default=None, init=False, compare=False)  # type: ignore[assignment]
     bus_load: BusLoadReport | None = field(default=None, init=False, compare=False)
     warnings: tuple[str, ...] = field(default=(), init=False, compare=False)
+    notes: tuple[str, ...] = field(default=(), init=False, compare=False)
 
     def __post_init__(self) -> None:
         found: list[str] = []
@@ -252,6 +255,7 @@ class BenchProfile:
         self._resolve_mapping()
         specs = self.specs
         self._check_cycles(specs)
+        self._check_roles_on_bus(found)
         self._check_timing(specs)
         self._check_arming()
         self._check_misc()
@@ -326,6 +330,35 @@ class BenchProfile:
                     f"({specs[name].length_bytes} bytes) but fd is false"
                 )
         object.__setattr__(self, "cycle_times_s", MappingProxyType(dict(cycles)))
+
+    def _check_roles_on_bus(self, found: list[str]) -> None:
+        """What this bench lacks, said at start (:attr:`notes`): optional groups without a
+        signal, or mapped to messages that are not on the bus (an FD-only message on the
+        classic variant); a required role off the bus is a warning too (its value is NaN)."""
+        from ieds_bench_bridge.can.mapping import ROLES, group_notes
+
+        bm = self.bench_map
+        cycles = self.cycle_times_s
+        off: dict[str, set[str]] = {}
+        required: list[str] = []
+        for name, b in bm.bindings.items():
+            if b.message in cycles:
+                continue
+            role = ROLES[name]
+            if role.required:
+                required.append(f"role {name} -> {b.message}.{b.signal}: {b.message} is not on "
+                                f"the bus (no cycle time): {name} is NaN")
+                continue
+            group = name if role.group == "dyn_command" else role.group
+            off.setdefault(group, set()).add(b.message)
+        absent = set(bm.absent)
+        for group in off:
+            on = [r for r, x in ROLES.items() if (x.group == group or r == group)
+                  and r in bm.bindings and bm.bindings[r].message in cycles]
+            if not on:
+                absent.add(group)
+        found.extend(required)
+        object.__setattr__(self, "notes", (*required, *group_notes(absent, off)))
 
     def _check_timing(self, specs: Mapping[str, MessageSpec]) -> None:
         _seconds("watchdog_age_ms", self.watchdog_age_s, 1.0)
