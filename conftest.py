@@ -3,9 +3,19 @@ from __future__ import annotations
 
 import os
 
+from ieds_common import environment as _ros_environment
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-# A domain per test session so parallel runs on one machine never see each other.
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# ---- ROS domain ids ---------------------------------------------------------------------------
+# One helper for every test: the user's ROS_DOMAIN_ID when set (every test then runs on it);
+# otherwise ids claimed on this machine (ieds_common.environment.claim_domain_id, 1..101: a lock
+# file per id, as `ieds launch` claims its own), so parallel suites and launches never share one.
+# The session's own id (in os.environ, for tests that start ROS without asking for one) is held
+# for the whole run; the `ros_domain_id` fixture gives a test a fresh one, given back after it.
+USER_DOMAIN_ID: int | None = (int(os.environ["ROS_DOMAIN_ID"])
+                              if os.environ.get("ROS_DOMAIN_ID") else None)
+if USER_DOMAIN_ID is None:
+    os.environ["ROS_DOMAIN_ID"] = str(_ros_environment.process_domain_id())
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
@@ -76,3 +86,56 @@ def paper():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return load_params("paper")
+
+
+class _DomainIds:
+    """``ids(n=1)`` -> ``n`` ROS domain ids, distinct from each other and from every id given
+    before: the user's ``ROS_DOMAIN_ID`` first when set, then claimed ones (``release()`` gives
+    those back)."""
+
+    def __init__(self) -> None:
+        self.given: list[int] = []
+        self.claimed: list[int] = []
+
+    def __call__(self, n: int = 1) -> list[int]:
+        out: list[int] = []
+        while len(out) < n:
+            if USER_DOMAIN_ID is not None and not self.given:
+                dom = USER_DOMAIN_ID
+            else:
+                dom = _ros_environment.claim_domain_id()
+                self.claimed.append(dom)
+                if dom in self.given:      # the user's id, free of claims: hold it, take another
+                    continue
+            self.given.append(dom)
+            out.append(dom)
+        return out
+
+    def release(self) -> None:
+        for dom in self.claimed:
+            _ros_environment.release_domain_id(dom)
+        self.claimed.clear()
+
+
+@pytest.fixture
+def ros_domain_ids():
+    """``ids(n=1)`` -> ``n`` distinct ROS domain ids for this test (the user's
+    ``ROS_DOMAIN_ID`` first when set, then ids claimed for this test alone)."""
+    ids = _DomainIds()
+    yield ids
+    ids.release()
+
+
+@pytest.fixture
+def ros_domain_id(ros_domain_ids) -> int:
+    """The ROS domain id of this test: the user's ``ROS_DOMAIN_ID`` when set, else one claimed
+    for this test alone (no other test or parallel suite on this machine has it)."""
+    return ros_domain_ids()[0]
+
+
+@pytest.fixture(scope="module")
+def module_ros_domain_id():
+    """As ``ros_domain_id``, for a module-scoped fixture (one id for the whole module)."""
+    ids = _DomainIds()
+    yield ids()[0]
+    ids.release()

@@ -12,19 +12,17 @@ import time
 import uuid
 
 import pytest
+import rclpy
+from rclpy.parameter import Parameter
+
+from ieds_bench_bridge.bridge_node import BridgeNode
+from ieds_bench_bridge.can.bridge_core import BridgeCore
+from ieds_bench_bridge.can.bus import HostLoop, open_bus
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile
+from ieds_common import cdr
 
 pytestmark = pytest.mark.ros
-
-rclpy = pytest.importorskip("rclpy")
-
-from rclpy.parameter import Parameter  # noqa: E402
-
-from ieds_bench_bridge.bridge_node import BridgeNode  # noqa: E402
-from ieds_bench_bridge.can.bridge_core import BridgeCore  # noqa: E402
-from ieds_bench_bridge.can.bus import HostLoop, open_bus  # noqa: E402
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
-from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile  # noqa: E402
-from ieds_common import cdr  # noqa: E402
 
 CYCLE_S = 0.5          # the command frames' cycle: a frame within WAIT_S is the command's own
 WAIT_S = 0.1
@@ -110,9 +108,10 @@ def _wrench(torque_nm: float) -> bytes:
 
 
 @pytest.mark.parametrize("periodic", ["loop", "thread"])  # HostLoop; BenchBus's send thread
-def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic) -> None:
+def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
+                                                           ros_domain_id) -> None:
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=40 + uuid.uuid4().int % 50,
+    rclpy.init(context=ctx, domain_id=ros_domain_id,
                signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = BridgeNode(False, context=ctx, parameter_overrides=[
         Parameter("profile", value=_profile_yaml(tmp_path, periodic)),

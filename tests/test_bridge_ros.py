@@ -6,13 +6,12 @@ buses of one process only); a tester node publishes the controller's commands, c
 services and reads /diagnostics; every CAN frame the bridge sends is recorded at send time
 (``on_sent``, the frame's bytes and wall-clock stamp) and decoded with the strict codec.
 
-Fault tests (issue 5): controller stops -> a zero-torque frame within the watchdog age; bus-off
+Fault tests: controller stops -> a zero-torque frame within the watchdog age; bus-off
 -> disarm and ERROR, then recovery when the bus returns; a command arriving while disarmed never
 reaches the bus; NaN / out-of-range commands refused / clamped and reported.
 """
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import threading
@@ -21,24 +20,21 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from ieds_bench_bridge.bridge_node import BridgeNode
+from ieds_bench_bridge.can.bridge_core import BridgeState
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_common import cdr
+from ieds_common import contract as C
+from ieds_common import node as rn
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
-
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from ieds_bench_bridge.bridge_node import BridgeNode  # noqa: E402
-from ieds_bench_bridge.can.bridge_core import BridgeState  # noqa: E402
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
-from ieds_common import cdr  # noqa: E402
-from ieds_common import contract as C  # noqa: E402
-from ieds_common import node as rn  # noqa: E402
-
-_COUNTER = itertools.count()
 W3000 = 3000 * 2 * math.pi / 60
 WATCHDOG_S = 0.250          # the test bench profile (bench_sim_can.yaml, 2 ms cycles, 250 ms)
 CYCLE_S = 0.002             # MC_Command cycle
@@ -75,8 +71,8 @@ def _test_profile(directory) -> str:
 class Rig:
     """Bridge node (+ in-process emulator) and a tester node on a private domain."""
 
-    def __init__(self, profile: str, **params: object) -> None:
-        self.domain = 60 + (os.getpid() * 7 + next(_COUNTER)) % 40
+    def __init__(self, profile: str, domain: int, **params: object) -> None:
+        self.domain = domain
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=self.domain,
@@ -231,12 +227,12 @@ class Rig:
 
 
 @pytest.fixture
-def rig_factory(tmp_path):
+def rig_factory(tmp_path, ros_domain_ids):
     made: list[Rig] = []
     profile = _test_profile(tmp_path)
 
     def make(**params: object) -> Rig:
-        r = Rig(profile, **params)
+        r = Rig(profile, ros_domain_ids()[0], **params)
         made.append(r)
         return r
 
@@ -347,6 +343,19 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
     assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
 
 
+def _report_matches_its_values(rig: Rig, lvl: int, msg: str, vals: dict[str, str]) -> None:
+    """A disarmed bridge's report: OK "disarmed, ready" with no warnings; WARN only with the
+    warnings it carries, every message it calls stale having gone stale in the node's events
+    (a frame late on a loaded machine), never ERROR."""
+    if not vals["warnings"]:
+        assert (lvl, msg) == (0, "disarmed, ready"), (lvl, msg, vals)
+        return
+    assert (lvl, msg) == (1, vals["warnings"]), (lvl, msg, vals)
+    events = list(rig.node.events)
+    for name in filter(None, vals["stale"].split(",")):
+        assert any(e.startswith(name) and "stale" in e for e in events), (name, events[-5:])
+
+
 def _reported(rig: Rig, t0: float, word: str) -> bool:
     return any(lvl >= 1 and (word in m or word in v.get("warnings", ""))
                for _, lvl, m, v in rig.diag_since(t0))
@@ -432,9 +441,9 @@ def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     assert sum(s in js_stamps for s in tr_stamps) >= 190       # the set's stamp
     assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
                                 for _, _, _, v in rig.diag_since(t0)), 2.5)   # 1 Hz
-    lvl, msg, vals = rig.diag[-1][1:]
-    assert vals["state"] == "DISARMED" and lvl in (0, 1)   # WARN only if a stall made a
-    assert msg == "disarmed, ready" or "stale" in msg       # frame late on a loaded machine
+    for _, lvl, msg, vals in rig.diag_since(t0):
+        assert vals["state"] == "DISARMED", vals
+        _report_matches_its_values(rig, lvl, msg, vals)
     assert float(vals["hw_to_host_ms_p50"]) < 20.0
 
 

@@ -3,7 +3,6 @@
 a plain rclpy subscriber in this process reads it; the log has no line per update."""
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import subprocess
@@ -12,26 +11,24 @@ import time
 from pathlib import Path
 
 import pytest
+import rclpy
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
-
-_COUNTER = itertools.count()
 TORQUE = "/ieds/command/motor_torque"
 NAME = "ieds/recorder_node/recorder"
 
 
-def ros_env() -> dict[str, str]:
-    """LOCALHOST and a domain of this test's own (200..232)."""
+def ros_env(domain: int) -> dict[str, str]:
+    """LOCALHOST and the test's domain (the ``ros_domain_id`` fixture)."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(200 + (os.getpid() * 17 + next(_COUNTER)) % 33)
+    env["ROS_DOMAIN_ID"] = str(domain)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
 
-def test_recorder_publishes_its_component(tmp_path: Path) -> None:
+def test_recorder_publishes_its_component(tmp_path: Path, ros_domain_id: int) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context
@@ -39,7 +36,7 @@ def test_recorder_publishes_its_component(tmp_path: Path) -> None:
 
     from ieds_common import node as rn
 
-    env = ros_env()
+    env = ros_env(ros_domain_id)
     bag = tmp_path / "diag_bag"
     log = tmp_path / "rec.log"
     args = [sys.executable, "-m", "ieds_tools.recorder_node", "--ros-args",
@@ -108,3 +105,39 @@ def test_recorder_publishes_its_component(tmp_path: Path) -> None:
     text = log.read_text()
     assert text.count("recorder: ") <= 1, text[-2000:]
     assert "bag closed:" in text
+
+
+def test_clock_qos_is_what_docs_interfaces_says(ros_domain_id: int) -> None:
+    """docs/interfaces.md, QoS: the contract publishes /clock reliable keep-last 1; rclpy's time
+    source (a use_sim_time node) subscribes best effort keep-last 1."""
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.qos import ReliabilityPolicy
+
+    from ieds_common import contract as C
+    from ieds_common import node as rn
+
+    assert (C.CLOCK_QOS.reliability, C.CLOCK_QOS.depth) == ("reliable", 1)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain_id)
+    try:
+        node = rclpy.create_node("clock_qos_probe", context=ctx, parameter_overrides=[
+            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        pub = rclpy.create_node("clock_qos_pub", context=ctx)
+        from rosgraph_msgs.msg import Clock
+
+        pub.create_publisher(Clock, C.CLOCK, rn.CLOCK_QOS)
+        end = time.monotonic() + 10
+        subs = []
+        while time.monotonic() < end and not subs:
+            subs = [i for i in pub.get_subscriptions_info_by_topic(C.CLOCK)
+                    if i.node_name == "clock_qos_probe"]
+            time.sleep(0.05)
+        assert subs, "the time source's /clock subscription never showed up"
+        assert subs[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        pubs = node.get_publishers_info_by_topic(C.CLOCK)
+        assert pubs and pubs[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        node.destroy_node()
+        pub.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

@@ -3,7 +3,6 @@ parameter validation on the running nodes (refusals with a reason)."""
 from __future__ import annotations
 
 import importlib.util
-import itertools
 import os
 import subprocess
 import sys
@@ -28,12 +27,6 @@ from ieds_tools.launch import (
 
 ROOT = Path(__file__).resolve().parents[1]
 BRINGUP = ROOT / "ros_ws" / "src" / "ieds_bringup"
-_COUNTER = itertools.count()
-
-
-def domain_id() -> int:
-    """A ROS domain of this test's own (200..232, apart from the session's 100..199)."""
-    return 200 + (os.getpid() * 7 + next(_COUNTER)) % 33
 
 
 def test_sim_profile_nodes_and_parameter_files() -> None:
@@ -222,14 +215,33 @@ def _launch_module(monkeypatch):
     return mod
 
 
-@pytest.mark.parametrize("cfg", [
-    {"scenario": "steady_3000rpm_40Nm", "controller": "pd-hci", "mode": "lockstep",
-     "record": "b1", "bag_dir": "/tmp/bags"},
-    {"scenario": "load_reversal", "controller": "none", "mode": "realtime", "rate": "500",
-     "duration": "2.0"},
-    {},
-])
-def test_launch_file_matches_the_profile(monkeypatch, cfg) -> None:
+# Each case: the launch arguments, the RunOptions `ieds launch` gets for the same request (its
+# command line written out, not derived from the launch file), and parameters stated outright.
+_B1 = str(Path("/tmp/bags").resolve() / "b1")
+LAUNCH_CASES = [
+    ({"scenario": "steady_3000rpm_40Nm", "controller": "pd-hci", "mode": "lockstep",
+      "record": "b1", "bag_dir": "/tmp/bags"},
+     RunOptions(scenario="steady_3000rpm_40Nm", controller="pd-hci", mode="lockstep",
+                record=_B1),
+     {"plant_node": {"mode": "lockstep", "duration_s": 3.0, "wait_for_recorder": True},
+      "controller_node": {"mode": "pd-hci", "use_sim_time": True},
+      "recorder_node": {"bag_path": _B1}}),
+    ({"scenario": "load_reversal", "controller": "none", "mode": "realtime", "rate": "500",
+      "duration": "2.0"},
+     RunOptions(scenario="load_reversal", controller="none", mode="realtime", rate_hz=500.0,
+                duration_s=2.0),
+     {"plant_node": {"mode": "realtime", "duration_s": 2.0, "solver.loop_period_s": 0.002,
+                     "wait_for_recorder": False},
+      "controller_node": {"mode": "none", "loop_period_s": 0.002, "use_sim_time": False}}),
+    ({}, RunOptions(),
+     {"plant_node": {"mode": "lockstep", "wait_for_recorder": False},
+      "controller_node": {"use_sim_time": True}}),
+]
+
+
+@pytest.mark.parametrize(("cfg", "opts", "stated"), LAUNCH_CASES,
+                         ids=["record-lockstep", "realtime-rate", "defaults"])
+def test_launch_file_matches_the_profile(monkeypatch, cfg, opts, stated) -> None:
     mod = _launch_module(monkeypatch)
     ld = mod.generate_launch_description()
     acts = ld.args[0]
@@ -239,23 +251,31 @@ def test_launch_file_matches_the_profile(monkeypatch, cfg) -> None:
     opaque = [a for a in acts if type(a).__name__ == "OpaqueFunction"][0]
     ctx = types.SimpleNamespace(launch_configurations=cfg)
     nodes = [a for a in opaque.kwargs["function"](ctx) if type(a).__name__ == "Node"]
-    # what `ieds launch` would start
+    # the launch arguments mean what the same `ieds launch` options mean
+    assert mod.options_from(cfg) == opts
     prof = load_profile("sim")
-    opts = mod.options_from(cfg)
-    expect = run_options(opts, prof)
+    expect = run_options(opts, prof)               # what `ieds launch` passes each node
     enabled = [n for n in prof.nodes if n.enabled(opts.conditions())]
     assert [n.kwargs["name"] for n in nodes] == [n.name for n in enabled]
+    assert {n.name for n in enabled} == set(stated) | ({"recorder_node"} if opts.record
+                                                       else set())
     for node, spec in zip(nodes, enabled):
         kw = node.kwargs
         assert (kw["package"], kw["executable"]) == (spec.package, spec.executable)
         files = [p for p in kw["parameters"] if isinstance(p, str)]
         assert files == [str(resolve_param_file(r)) for r in spec.parameters]
         dicts = [p for p in kw["parameters"] if isinstance(p, dict)]
+        got = dicts[0] if dicts else {}
         want = dict(expect.get(spec.name, {}))
         if spec.executable in MANAGED_EXECUTABLES:      # no lifecycle manager in ros2 launch
             assert want.pop("lifecycle.autostart") is False    # ieds launch drives them
+            assert got["lifecycle.autostart"] is True          # they bring themselves up
             want["lifecycle.autostart"] = True
-        assert (dicts[0] if dicts else {}) == want
+        assert got == want
+        for key, value in stated.get(spec.name, {}).items():
+            assert got[key] == pytest.approx(value), (spec.name, key)
+        if not cfg:                  # nothing asked: the parameter files' settings stand
+            assert not {"duration_s", "scenario", "solver.loop_period_s"} & set(got), got
     handlers = [a for a in opaque.kwargs["function"](ctx)
                 if type(a).__name__ == "RegisterEventHandler"]
     assert handlers and handlers[0].args[0].kwargs["target_action"].kwargs["name"] == \
@@ -338,8 +358,8 @@ print("RESULT " + json.dumps(out))
 
 
 @pytest.mark.ros
-def test_param_files_are_declared_and_bad_sets_are_refused_with_a_reason() -> None:
-    res = subprocess.run([sys.executable, "-c", NODES_IN_PROCESS], env=_ros_env(domain_id()),
+def test_param_files_are_declared_and_bad_sets_are_refused_with_a_reason(ros_domain_id) -> None:
+    res = subprocess.run([sys.executable, "-c", NODES_IN_PROCESS], env=_ros_env(ros_domain_id),
                          capture_output=True, text=True, timeout=120)
     line = [x for x in res.stdout.splitlines() if x.startswith("RESULT ")]
     assert line, res.stderr[-3000:]
@@ -363,23 +383,24 @@ def test_param_files_are_declared_and_bad_sets_are_refused_with_a_reason() -> No
 
 
 @pytest.mark.ros
-def test_invalid_parameter_file_exits_2_with_the_reason(tmp_path) -> None:
+def test_invalid_parameter_file_exits_2_with_the_reason(tmp_path, ros_domain_id) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("/plant_node:\n  ros__parameters:\n    inverter:\n      v_dc_v: 0.0\n")
     res = subprocess.run([sys.executable, "-m", "ieds_plant.plant_node", "--ros-args",
-                          "--params-file", str(bad)], env=_ros_env(domain_id()),
+                          "--params-file", str(bad)], env=_ros_env(ros_domain_id),
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stderr[-2000:]
     assert "v_dc_v" in res.stderr and "invalid parameters" in res.stderr
     bad.write_text("/controller_node:\n  ros__parameters:\n    scenario: no_such_scenario\n")
     res = subprocess.run([sys.executable, "-m", "ieds_controller.controller_node",
-                          "--ros-args", "--params-file", str(bad)], env=_ros_env(domain_id()),
+                          "--ros-args", "--params-file", str(bad)], env=_ros_env(ros_domain_id),
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "no_such_scenario" in res.stderr, res.stderr[-2000:]
 
 
 @pytest.mark.ros
-def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(tmp_path) -> None:
+def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(
+        tmp_path, ros_domain_id) -> None:
     """A real-time run held to an impossible limit (command age p99 0 ms) exits 5 with the
     violated limit named and its bag marked invalid; a lockstep run is graded valid."""
     def run(name: str, *extra: str) -> subprocess.CompletedProcess[str]:
@@ -387,7 +408,7 @@ def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(tmp_path) 
             [sys.executable, "-m", "ieds_tools.cli", "launch", "sim", "--scenario",
              "steady_3000rpm_40Nm", "--controller", "pd-hci", "--duration", "0.4", "--record",
              name, "--bag-dir", str(tmp_path), "--no-progress", *extra],
-            env=_ros_env(domain_id()), capture_output=True, text=True, timeout=240)
+            env=_ros_env(ros_domain_id), capture_output=True, text=True, timeout=240)
 
     def verdict(name: str) -> dict[str, str]:
         meta = yaml.safe_load((tmp_path / name / "metadata.yaml").read_text())

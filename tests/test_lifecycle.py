@@ -13,7 +13,6 @@ the nodes ``ieds launch`` started and brought up itself.
 """
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import signal
@@ -23,23 +22,13 @@ import time
 from pathlib import Path
 
 import pytest
+from sensor_msgs.msg import JointState
+
+from ieds_common import contract as C
+from ieds_common import node as rn
+from ieds_tools.lifecycle_client_node import LifecycleClient
 
 pytestmark = pytest.mark.ros
-
-pytest.importorskip("rclpy")
-
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from ieds_common import contract as C  # noqa: E402
-from ieds_common import node as rn  # noqa: E402
-from ieds_tools.lifecycle_client_node import LifecycleClient  # noqa: E402
-
-_COUNTER = itertools.count()
-
-
-def _domain() -> int:
-    """A domain of these tests' own (1..19: apart from the other suites' ranges)."""
-    return 1 + (os.getpid() * 7 + next(_COUNTER)) % 19
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -85,8 +74,9 @@ def _summary(log: Path) -> dict:
     raise AssertionError(f"no IEDS_SUMMARY in {log}")
 
 
-def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(tmp_path) -> None:
-    dom = _domain()
+def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(
+        tmp_path, ros_domain_id) -> None:
+    dom = ros_domain_id
     # real time: the run's length is wall time, whatever the machine's speed (a lockstep run
     # may be over before the client has looked)
     proc = _launch(dom, tmp_path, "sim", "--scenario", "steady_3000rpm_40Nm", "--controller",
@@ -167,13 +157,14 @@ def _spin_count(lc: LifecycleClient, counts: list[int], seconds: float) -> int:
     return len(counts) - n0
 
 
-def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_path) -> None:
+def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(
+        tmp_path, ros_domain_id) -> None:
     import can
     import cantools
 
     from ieds_bench_bridge.can.profile import CONFIG_DIR
 
-    dom = _domain()
+    dom = ros_domain_id
     blf = tmp_path / "bridge.blf"
     proc = _launch(dom, tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
                    "--controller", "pd-hci", "--mode", "realtime", "--duration", "10",
@@ -233,8 +224,9 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(tmp_
     assert "inactive" in lifecycle and lifecycle[-1] == "active", lifecycle
 
 
-def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(tmp_path) -> None:
-    proc = _launch(_domain(), tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
+def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(
+        tmp_path, ros_domain_id) -> None:
+    proc = _launch(ros_domain_id, tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
                    "--duration", "0.5", "--set", "bridge_node:profile=no_such_bench.yaml")
     out, _ = proc.communicate(timeout=180)
     assert proc.returncode == 2, out[-3000:]
@@ -242,13 +234,14 @@ def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(tmp_path) ->
     assert "[launch] ok" not in out
 
 
-def test_plant_node_cleanup_before_the_run_then_configure_again_runs(tmp_path) -> None:
+def test_plant_node_cleanup_before_the_run_then_configure_again_runs(
+        tmp_path, ros_domain_id) -> None:
     """configure -> cleanup -> configure -> activate on a plant node started on its own: the
     cleanup (served inside the node's loop) drops and re-creates the topics without taking the
     loop down, and the run then publishes states, answers its services and ends by itself."""
     from ieds_controller.controller_node import __file__ as ctrl_file
 
-    dom = _domain()
+    dom = ros_domain_id
     log = (tmp_path / "plant.log").open("w")
     ctrl = subprocess.Popen(                 # the plant's real time waits for a controller
         [sys.executable, "-m", "ieds_controller.controller_node", "--ros-args", "-r",

@@ -27,11 +27,6 @@ PERIOD_NS = 5 * MS
 T0_NS = 10 * MS
 
 
-def _domain(i: int) -> int:
-    """A domain id of this test alone (pid- and time-derived, 1..230)."""
-    return 1 + (os.getpid() * 31 + i * 7 + int(time.time()) // 60) % 230
-
-
 def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -156,9 +151,9 @@ def bag(tmp_path_factory):
     return path, _write_bag(path)
 
 
-def test_replay_at_10x_delivers_every_message_qos_and_clock(bag):
+def test_replay_at_10x_delivers_every_message_qos_and_clock(bag, ros_domain_id):
     path, recorded = bag
-    domain = _domain(1)
+    domain = ros_domain_id
     data_topics = {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED,
                    T.HARMONIC_CURRENT: T.JOINT_STATE}
     lis = Listener(domain, data_topics)
@@ -184,9 +179,9 @@ def test_replay_at_10x_delivers_every_message_qos_and_clock(bag):
         lis.close()
 
 
-def test_recorded_qos_and_rate_zero(bag):
+def test_recorded_qos_and_rate_zero(bag, ros_domain_id):
     path, recorded = bag
-    domain = _domain(2)
+    domain = ros_domain_id
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
     lis = Listener(domain, {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED})

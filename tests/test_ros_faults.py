@@ -8,7 +8,6 @@ message and exit code 3; one that never appears, after ``startup_timeout_s`` wit
 """
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import signal
@@ -18,14 +17,12 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import mcap_ros2.reader as mcap_ros2_reader
 import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
 
-mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
-
-_COUNTER = itertools.count()
 W0 = 1000 * 3.141592653589793 / 30
 PERIOD_MS = 1.0
 RAMP_NM_PER_S = 400.0
@@ -44,10 +41,12 @@ def smooth(x: np.ndarray) -> np.ndarray:
     return np.convolve(x, np.ones(SMOOTH) / SMOOTH, mode="valid")
 
 
-def ros_env(rt_priority: int = 0) -> dict[str, str]:
+def ros_env(domain: int, rt_priority: int = 0) -> dict[str, str]:
+    """LOCALHOST, the test's domain (the ``ros_domain_id`` fixture) and an optional SCHED_FIFO
+    priority for the nodes."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(200 + (os.getpid() * 13 + next(_COUNTER)) % 33)
+    env["ROS_DOMAIN_ID"] = str(domain)
     env["PYTHONUNBUFFERED"] = "1"
     if rt_priority:
         env["IEDS_RT_PRIORITY"] = str(rt_priority)
@@ -96,8 +95,8 @@ CONTROLLER = {"mode": "pd-hci", "speed_reference_rad_s": W0, "load_torque_nm": 2
 
 
 @pytest.mark.realtime
-def test_realtime_controller_killed_then_back(tmp_path) -> None:
-    env = ros_env(20 if _fifo_allowed() else 0)
+def test_realtime_controller_killed_then_back(tmp_path, ros_domain_id) -> None:
+    env = ros_env(ros_domain_id, 20 if _fifo_allowed() else 0)
     bag = tmp_path / "fault"
     plant = start("ieds_plant.plant_node", {**PLANT, "mode": "realtime", "duration_s": 7.0,
                                             "wait_for_recorder": True},
@@ -124,7 +123,8 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     finally:
         for p in (ctrl, plant):
             stop(p)
-        assert stop(recorder) == 0, (tmp_path / "rec.log").read_text()[-2000:]
+        rec_code = stop(recorder)      # checked below: an assert here would hide the failure
+    assert rec_code == 0, (tmp_path / "rec.log").read_text()[-2000:]
     data = defaultdict(list)
     for m in mcap_ros2_reader.read_ros2_messages(str(next(bag.glob("*.mcap")))):
         msg = m.ros_msg
@@ -208,8 +208,8 @@ def test_realtime_controller_killed_then_back(tmp_path) -> None:
     assert rep["write_dropped"] == 0
 
 
-def test_lockstep_missing_controller_ends_the_run(tmp_path) -> None:
-    env = ros_env()
+def test_lockstep_missing_controller_ends_the_run(tmp_path, ros_domain_id) -> None:
+    env = ros_env(ros_domain_id)
     plant = start("ieds_plant.plant_node", {**PLANT, "mode": "lockstep", "duration_s": 600.0,
                                             "lockstep_timeout_s": 1.0},
                   env, tmp_path / "plant.log")
@@ -233,7 +233,7 @@ def test_lockstep_missing_controller_ends_the_run(tmp_path) -> None:
     assert "is controller_node running" in log
 
 
-def test_controller_never_starts(tmp_path) -> None:
+def test_controller_never_starts(tmp_path, ros_domain_id) -> None:
     prof = tmp_path / "plant_only.yaml"
     prof.write_text("profile: plant_only\nprimary: plant_node\nnodes:\n"
                     "  - {name: plant_node, package: ieds_plant, executable: plant_node,\n"
@@ -241,6 +241,6 @@ def test_controller_never_starts(tmp_path) -> None:
     res = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", str(prof),
                           "--no-progress", "--duration", "1.0",
                           "--set", "plant_node:startup_timeout_s=1.5"],
-                         env=ros_env(), capture_output=True, text=True, timeout=120)
+                         env=ros_env(ros_domain_id), capture_output=True, text=True, timeout=120)
     assert res.returncode == 4, res.stderr[-2000:]
     assert "controller_node did not appear within startup_timeout_s = 1.5 s" in res.stderr

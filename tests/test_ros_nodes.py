@@ -6,7 +6,6 @@ stamp, the load steps at the scenario's instant), the bag reads back with an ind
 """
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os
@@ -17,15 +16,13 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import mcap_ros2.reader as mcap_ros2_reader
 import numpy as np
 import pytest
 import yaml
 
 pytestmark = pytest.mark.ros
 
-mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
-
-_COUNTER = itertools.count()
 RPM = math.pi / 30
 #: Controller mode of the loop tests.
 LOOP_CONTROLLER = "pd-hci"
@@ -44,11 +41,11 @@ CONTRACT = ["/clock", "/ieds/drivetrain/joint_states", "/ieds/motor/current_dq",
             "/ieds/command/speed_reference", "/ieds/bench/load_torque", "/diagnostics"]
 
 
-def ros_env() -> dict[str, str]:
-    """LOCALHOST and a domain of this test's own (200..232)."""
+def ros_env(domain: int) -> dict[str, str]:
+    """LOCALHOST and the test's domain (the ``ros_domain_id`` fixture)."""
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(200 + (os.getpid() * 11 + next(_COUNTER)) % 33)
+    env["ROS_DOMAIN_ID"] = str(domain)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
@@ -78,10 +75,10 @@ def write_scenario(path: Path, **changes) -> Path:
 
 
 @pytest.fixture(scope="module")
-def lockstep_bag(tmp_path_factory):
+def lockstep_bag(tmp_path_factory, module_ros_domain_id):
     tmp = tmp_path_factory.mktemp("ros_nodes")
     sc = write_scenario(tmp / "scenario.yaml")
-    env = ros_env()
+    env = ros_env(module_ros_domain_id)
     p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--mode",
                      "lockstep", "--record", "run1", "--bag-dir", str(tmp)], env)
     out, err = p.communicate(timeout=180)
@@ -146,9 +143,9 @@ def test_lockstep_loop_closes_and_bag_reads_back(lockstep_bag) -> None:
     assert {"ieds/plant_node", "ieds/controller_node"} <= names
 
 
-def test_lockstep_runs_are_reproducible(lockstep_bag) -> None:
+def test_lockstep_runs_are_reproducible(lockstep_bag, ros_domain_id) -> None:
     bag, _, sc, tmp = lockstep_bag
-    env = ros_env()
+    env = ros_env(ros_domain_id)
     p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--duration",
                      "0.7", "--record", "run2", "--bag-dir", str(tmp)], env)
     _, err = p.communicate(timeout=180)
@@ -165,7 +162,7 @@ def test_lockstep_runs_are_reproducible(lockstep_bag) -> None:
         assert len(xb) == 701 and xa == xb, topic     # bit for bit
 
 
-def test_lockstep_bag_equals_the_offline_runner(tmp_path) -> None:
+def test_lockstep_bag_equals_the_offline_runner(tmp_path, ros_domain_id) -> None:
     """The nodes run the same controller as the library: bit-identical to ``run_scenario``
     (so the bag's Section 4.1 metrics equal ``ieds simulate``'s, not just within 5 %)."""
     import warnings
@@ -174,7 +171,7 @@ def test_lockstep_bag_equals_the_offline_runner(tmp_path) -> None:
     from ieds_controller.simulate import run_scenario
     from ieds_plant.params import load_params
 
-    env = ros_env()
+    env = ros_env(ros_domain_id)
     p = ieds_launch(["--scenario", "steady_3000rpm_40Nm", "--controller", "pd-hci",
                      "--duration", "0.4", "--record", "same", "--bag-dir", str(tmp_path)], env)
     _, err = p.communicate(timeout=180)
@@ -203,9 +200,9 @@ def test_lockstep_bag_equals_the_offline_runner(tmp_path) -> None:
     assert [s for s, _, _ in js[1:]] == [int(round(t * 1e9)) for t in run.t_s[:n]]
 
 
-def test_sigint_leaves_a_complete_bag(tmp_path) -> None:
+def test_sigint_leaves_a_complete_bag(tmp_path, ros_domain_id) -> None:
     sc = write_scenario(tmp_path / "scenario.yaml", duration_s=30.0)
-    env = ros_env()
+    env = ros_env(ros_domain_id)
     p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--mode",
                      "realtime", "--record", "cut", "--bag-dir", str(tmp_path)], env)
     log = tmp_path / "cut.launch" / "plant_node.log"
@@ -237,10 +234,10 @@ def test_sigint_leaves_a_complete_bag(tmp_path) -> None:
     assert rep["messages"] == sum(counts.values())
 
 
-def test_pingpong_baseline_runs() -> None:
+def test_pingpong_baseline_runs(ros_domain_id) -> None:
     """The benchmark's transport baseline (bare rclpy ping-pong, two processes)."""
     from ieds_tools.benchmarks.ros import pingpong
 
-    env = ros_env()
+    env = ros_env(ros_domain_id)
     for variant in ("raw", "typed"):
         assert pingpong(variant, 200, env=env, timeout_s=60) > 50.0

@@ -16,17 +16,16 @@ import warnings
 from collections import Counter
 from pathlib import Path
 
+import mcap_ros2.reader as mcap_ros2_reader
 import pytest
 
 from ieds_tools.launch import RunOptions, load_profile, run_options
 
-mcap_ros2_reader = pytest.importorskip("mcap_ros2.reader")
 
-
-def _env() -> dict[str, str]:
-    """LOCALHOST and a domain of this test's own (170..179)."""
+def _env(domain: int) -> dict[str, str]:
+    """LOCALHOST and the test's domain (the ``ros_domain_id`` fixture)."""
     return dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                ROS_DOMAIN_ID=str(170 + os.getpid() % 10), PYTHONUNBUFFERED="1")
+                ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
 
 
 def _counts(bag: Path) -> Counter:
@@ -51,7 +50,7 @@ def test_sim_can_runs_in_lockstep_and_hil_in_real_time() -> None:
 
 
 @pytest.mark.ros
-def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
+def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path, ros_domain_id) -> None:
     from ieds_controller.paper_results import run_metrics
     from ieds_controller.scenarios import load_scenario
     from ieds_controller.simulate import run_scenario
@@ -61,7 +60,7 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
     p = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can",
                         "--no-progress", "--scenario", "load_reversal", "--controller",
                         "pd-hci", "--record", "lr", "--bag-dir", str(tmp_path)],
-                       env=_env(), capture_output=True, text=True, timeout=300)
+                       env=_env(ros_domain_id), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     log = (tmp_path / "lr.launch" / "bridge_node.log").read_text()
     summary = json.loads(next(line for line in log.splitlines()
@@ -95,11 +94,12 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path) -> None:
 
 
 @pytest.mark.ros
-def test_sim_can_lockstep_refuses_feedback_slower_than_a_period(tmp_path) -> None:
+def test_sim_can_lockstep_refuses_feedback_slower_than_a_period(tmp_path,
+                                                              ros_domain_id) -> None:
     p = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can",
                         "--no-progress", "--scenario", "steady_3000rpm_40Nm", "--duration",
                         "0.2", "--set", "bridge_node:emulator.latency_ms=2",
                         "--log-dir", str(tmp_path)],
-                       env=_env(), capture_output=True, text=True, timeout=120)
+                       env=_env(ros_domain_id), capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr[-2000:]
     assert "latency + jitter = 2.000 ms must stay below the loop period" in p.stderr

@@ -405,7 +405,13 @@ def test_extended_id_is_unknown_even_if_the_number_matches(codec: BenchCodec) ->
 
 
 def test_classic_message_accepted_in_fd_frame(codec: BenchCodec) -> None:
-    assert isinstance(codec.decode(0x0A0, _cmd_frame(1), is_fd=True), DecodedFrame)
+    # raw torque -1234 at 0.01 N·m/bit (the DBC's scale, little-endian signed): -12.34 N·m
+    fd = codec.decode(0x0A0, _cmd_frame(1, -1234 & 0xFFFF), is_fd=True)
+    assert isinstance(fd, DecodedFrame), fd
+    assert fd.name == "MC_Command" and fd.counter == 1 and fd.lost_frames == 0
+    assert fd["torque_ref_nm"] == pytest.approx(-12.34, abs=1e-9)
+    classic = BenchCodec().decode(0x0A0, _cmd_frame(1, -1234 & 0xFFFF))
+    assert dict(fd.signals) == dict(classic.signals)        # the FD flag changes nothing
 
 
 def test_decode_never_raises_on_garbage_types(codec: BenchCodec) -> None:

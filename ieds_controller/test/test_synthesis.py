@@ -1,19 +1,18 @@
-"""PD pole placement, HCI and speed-loop synthesis (issue 3 must-show: Table 5 gains and poles)."""
+"""PD pole placement, HCI and speed-loop synthesis (Table 5 gains and poles)."""
 from __future__ import annotations
 
 import dataclasses
 import math
 import warnings
 
+import control
 import numpy as np
 import pytest
 
-control = pytest.importorskip("control")
-
-from ieds_controller import synthesis as syn  # noqa: E402
-from ieds_controller.errors import SynthesisError  # noqa: E402
-from ieds_plant.params import load_params  # noqa: E402
-from ieds_plant.reduction import Reduction2Dof, reduce_2dof  # noqa: E402
+from ieds_controller import synthesis as syn
+from ieds_controller.errors import SynthesisError
+from ieds_plant.params import load_params
+from ieds_plant.reduction import Reduction2Dof, reduce_2dof
 
 
 @pytest.fixture(scope="module")

@@ -187,8 +187,9 @@ def test_lpf_discretisations_match_continuous_gain() -> None:
 
 
 def test_scalar_versions_compile_with_numba() -> None:
-    numba = pytest.importorskip("numba")
     import inspect
+
+    import numba
     names = ["clarke_scalar", "inv_clarke_scalar", "rotate_scalar", "park_scalar",
              "inv_park_scalar", "abc_to_dq_scalar", "dq_to_abc_scalar", "dq_to_harmonic_scalar",
              "harmonic_to_dq_scalar", "dq_to_dq57_scalar", "dq57_to_dq_scalar", "lpf1_step",

@@ -8,25 +8,19 @@ import warnings
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 
-pytest.importorskip("rclpy")
-
-from geometry_msgs.msg import Vector3Stamped, WrenchStamped  # noqa: E402
-from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from ieds_common import (
-    cdr,  # noqa: E402
-    stats,  # noqa: E402
-)
-from ieds_common import contract as C  # noqa: E402
-from ieds_common import diagnostics as dg  # noqa: E402
-from ieds_common import environment as env  # noqa: E402
-from ieds_common import node as rn  # noqa: E402
-from ieds_plant import supervisor as sv  # noqa: E402
-from ieds_plant.params import SECTIONS, load_params  # noqa: E402
-from ieds_plant.plant_node import plant_param_descriptors, ros_to_plant_value  # noqa: E402
+from ieds_common import cdr, stats
+from ieds_common import contract as C
+from ieds_common import diagnostics as dg
+from ieds_common import environment as env
+from ieds_common import node as rn
+from ieds_plant import supervisor as sv
+from ieds_plant.params import SECTIONS, load_params
+from ieds_plant.plant_node import plant_param_descriptors, ros_to_plant_value
 
 P = 1e-3
 PNS = 1_000_000
@@ -246,4 +240,6 @@ def test_local_env_keeps_ros_on_this_machine() -> None:
     assert e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and e["ROS_DOMAIN_ID"] == "42"
     e = env.local_ros_env({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
     assert e["ROS_DOMAIN_ID"] == "7" and e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
-    assert 1 <= env.pick_domain_id(12345) <= 99
+    e = env.local_ros_env({"PATH": "/bin"})          # none set: this process's claimed id
+    assert e["ROS_DOMAIN_ID"] == str(env.process_domain_id())
+    assert env.DOMAIN_RANGE[0] <= env.process_domain_id() <= env.DOMAIN_RANGE[1] <= 101

@@ -114,6 +114,8 @@ def generate_launch_description() -> LaunchDescription:
     if not os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"):
         actions.append(SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"))
     if not os.environ.get("ROS_DOMAIN_ID"):
-        actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", str(1 + os.getpid() % 99)))
+        from ieds_common.environment import process_domain_id
+
+        actions.append(SetEnvironmentVariable("ROS_DOMAIN_ID", str(process_domain_id())))
     actions.append(OpaqueFunction(function=make_nodes))
     return LaunchDescription(actions)

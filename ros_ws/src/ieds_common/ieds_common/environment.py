@@ -1,29 +1,98 @@
 """The process environment of every ROS process of the suite (ROS-free).
 
 Every ROS process stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and on
-a domain of its own; a node may be pinned to CPUs and run under SCHED_FIFO before rclpy
-creates its threads (so the DDS threads inherit both).
+a domain of its own, claimed so that parallel runs on one machine never share one (the user's
+``ROS_DOMAIN_ID`` wins when set); a node may be pinned to CPUs and run under SCHED_FIFO before
+rclpy creates its threads (so the DDS threads inherit both).
 """
 from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
+from ieds_common.errors import DomainIdError
+
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DOMAIN_ENV = "ROS_DOMAIN_ID"
-#: Domain ids the launcher picks from when the user set none (Fast DDS on Linux: 0..232).
-LAUNCH_DOMAIN_RANGE = (1, 99)
+#: Domain ids picked when the user set none. The ROS 2 docs keep ids <= 101 on Linux (from 102
+#: on, a participant's ports fall into the ephemeral port range); 0 is the default every other
+#: ROS process on the machine shares.
+DOMAIN_RANGE = (1, 101)
+#: Where the claims live: one lock file per domain id, ``ieds-ros-domain-<id>.lock``.
+DOMAIN_LOCK_DIR = Path("/tmp") if Path("/tmp").is_dir() else Path(tempfile.gettempdir())
 RT_PRIORITY_ENV = "IEDS_RT_PRIORITY"
 CPU_AFFINITY_ENV = "IEDS_CPU_AFFINITY"
 
+_HELD: dict[int, int] = {}          # domain id -> descriptor of its locked file
+_CURSOR: list[int] = []             # where this process's next search starts
+_PROCESS_DOMAIN: list[int] = []     # process_domain_id()'s claim
 
-def pick_domain_id(seed: int | None = None, lo: int = LAUNCH_DOMAIN_RANGE[0],
-                   hi: int = LAUNCH_DOMAIN_RANGE[1]) -> int:
-    """A domain id in ``[lo, hi]`` derived from ``seed`` (default: this process id)."""
-    seed = os.getpid() if seed is None else int(seed)
-    return lo + seed % (hi - lo + 1)
+
+def claim_domain_id(lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1]) -> int:
+    """A domain id in ``[lo, hi]`` that no other process on this machine holds, held by this one
+    until :func:`release_domain_id` or its end.
+
+    A claim is an exclusive ``flock`` on ``DOMAIN_LOCK_DIR/ieds-ros-domain-<id>.lock``; the
+    kernel drops it when the process ends, so a killed process leaves no claim behind. The
+    search starts at an id derived from the process id (parallel processes start apart) and,
+    for every later claim of this process, after the id it claimed last (consecutive claims
+    differ even when one was released in between).
+
+    Raises:
+        DomainIdError: every id in the range is held.
+    """
+    if not 0 <= lo <= hi:
+        raise DomainIdError(f"domain id range {lo}..{hi} is empty or negative")
+    n = hi - lo + 1
+    if not _CURSOR:
+        _CURSOR.append((os.getpid() * 37) % n)
+    for k in range(n):
+        dom = lo + (_CURSOR[0] + k) % n
+        if dom in _HELD or not _lock(dom):
+            continue
+        _CURSOR[0] = (dom - lo + 1) % n
+        return dom
+    raise DomainIdError(f"no free ROS domain id in {lo}..{hi}: all {n} are held by processes "
+                        f"on this machine (lock files {DOMAIN_LOCK_DIR}/ieds-ros-domain-*.lock); "
+                        f"set {DOMAIN_ENV} to choose one")
+
+
+def _lock(dom: int) -> bool:
+    """Take the lock of ``dom``; False when another process holds it (or it cannot be read)."""
+    import fcntl
+
+    try:
+        fd = os.open(DOMAIN_LOCK_DIR / f"ieds-ros-domain-{dom}.lock", os.O_RDONLY | os.O_CREAT,
+                     0o666)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _HELD[dom] = fd
+    return True
+
+
+def release_domain_id(domain_id: int) -> None:
+    """Give back a claim of :func:`claim_domain_id` (an id this process does not hold: no-op)."""
+    fd = _HELD.pop(int(domain_id), None)
+    if fd is not None:
+        os.close(fd)
+        if _PROCESS_DOMAIN and _PROCESS_DOMAIN[0] == int(domain_id):
+            _PROCESS_DOMAIN.clear()
+
+
+def process_domain_id() -> int:
+    """This process's own domain id: claimed on the first call (:func:`claim_domain_id`), the
+    same on every later one."""
+    if not _PROCESS_DOMAIN:
+        _PROCESS_DOMAIN.append(claim_domain_id())
+    return _PROCESS_DOMAIN[0]
 
 
 def local_ros_env(env: Mapping[str, str] | None = None, domain_id: int | None = None
@@ -31,12 +100,13 @@ def local_ros_env(env: Mapping[str, str] | None = None, domain_id: int | None = 
     """A copy of ``env`` (default ``os.environ``) that keeps ROS on this machine.
 
     ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST`` and ``ROS_DOMAIN_ID`` to
-    ``domain_id`` (or one derived from the pid); values the user set are kept.
+    ``domain_id`` (or this process's own, :func:`process_domain_id`); values the user set are
+    kept.
     """
     out = dict(os.environ if env is None else env)
     out.setdefault(DISCOVERY_ENV, "LOCALHOST")
     if not out.get(DOMAIN_ENV):
-        out[DOMAIN_ENV] = str(pick_domain_id() if domain_id is None else int(domain_id))
+        out[DOMAIN_ENV] = str(process_domain_id() if domain_id is None else int(domain_id))
     return out
 
 

@@ -24,3 +24,7 @@ class LockstepTimeout(IedsCommonError, TimeoutError):
 
 class StartupTimeout(IedsCommonError, TimeoutError):
     """A peer never appeared at start-up (exit code 4)."""
+
+
+class DomainIdError(IedsCommonError, RuntimeError):
+    """No ROS domain id could be claimed (every id of the range is held on this machine)."""

@@ -137,3 +137,46 @@ def test_ring_stats_percentiles() -> None:
     assert st.n == 100 and st.max == 100.0 and st.mean == pytest.approx(50.5)
     p50, p99 = st.percentiles((50, 99))
     assert 49.0 <= p50 <= 51.0 and p99 == 100.0
+
+
+# ---- ROS domain ids: claimed per machine ----------------------------------------------------
+
+_CLAIM_CHILD = """
+import sys
+from pathlib import Path
+from ieds_common import environment as env
+env.DOMAIN_LOCK_DIR = Path(sys.argv[3])
+print(env.claim_domain_id(int(sys.argv[1]), int(sys.argv[2])), flush=True)
+sys.stdin.readline()          # hold the claim until the parent says so
+"""
+
+
+def test_domain_ids_are_claimed_once_per_machine(monkeypatch, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from ieds_common import environment as env
+    from ieds_common.errors import DomainIdError
+
+    monkeypatch.setattr(env, "DOMAIN_LOCK_DIR", tmp_path)   # a machine of this test's own
+    lo, hi = 205, 207         # outside DOMAIN_RANGE: the session's own claims stay untouched
+    child = subprocess.Popen([sys.executable, "-c", _CLAIM_CHILD, str(lo), str(hi), str(tmp_path)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        theirs = int(child.stdout.readline())
+        assert lo <= theirs <= hi
+        mine = [env.claim_domain_id(lo, hi), env.claim_domain_id(lo, hi)]
+        # the other process's id is never handed out here, nor one id twice
+        assert sorted([theirs, *mine]) == [205, 206, 207]
+        with pytest.raises(DomainIdError, match=r"no free ROS domain id in 205\.\.207: all 3"):
+            env.claim_domain_id(lo, hi)
+        env.release_domain_id(mine[0])
+        assert env.claim_domain_id(lo, hi) == mine[0]      # given back: free again
+    finally:
+        child.communicate("\n", timeout=30)
+    # the child ended: the kernel dropped its lock, its id is free
+    assert env.claim_domain_id(lo, hi) == theirs
+    for dom in (205, 206, 207):
+        env.release_domain_id(dom)
+    with pytest.raises(DomainIdError, match="empty"):
+        env.claim_domain_id(9, 8)

@@ -34,7 +34,6 @@ STATUSES = [
 
 @pytest.mark.parametrize("n", [0, 1, 2, 4])
 def test_cdr_of_n_statuses_is_what_rclpy_reads(n: int) -> None:
-    pytest.importorskip("rclpy")
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import deserialize_message, serialize_message
 

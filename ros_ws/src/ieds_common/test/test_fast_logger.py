@@ -7,10 +7,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
-pytest.importorskip("rclpy")
-
 CHILD = r"""
 import os
 import rclpy
@@ -30,8 +26,9 @@ assert n.get_logger().error("shown error") is True
 """
 
 
-def test_fast_logger_records_and_level() -> None:
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID="58",
+def test_fast_logger_records_and_level(ros_domain_id: int) -> None:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(ros_domain_id),
                RCUTILS_CONSOLE_OUTPUT_FORMAT="[{severity}] [{name}] {function_name} "
                                              "{file_name}:{line_number}: {message}")
     out = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True,

@@ -60,17 +60,18 @@ def rt_priority_of_a_bench_run() -> int:
 
 def run(quick: bool = False) -> dict[str, float]:
     """Measure (see the module docstring); returns the ``bridge_*`` keys."""
+    from ieds_common.environment import claim_domain_id
+
     duration = 3.0 if quick else 10.0
-    domain = 150 + os.getpid() % 40
     rt = rt_priority_of_a_bench_run()
-    out = _measure(duration, "separate", domain, rt_priority=rt)
+    out = _measure(duration, "separate", claim_domain_id(), rt_priority=rt)
     if not quick:
-        shared = _measure(duration, "shared", domain + 40, "emulator", rt_priority=rt)
+        shared = _measure(duration, "shared", claim_domain_id(), "emulator", rt_priority=rt)
         out["bridge_simcan_latency_p99_ms"] = shared["bridge_latency_p99_ms"]
         out["bridge_simcan_frames_per_s"] = shared["bridge_frames_per_s"]
         out["bridge_simcan_frames_pct_of_nominal"] = shared["bridge_frames_pct_of_nominal"]
         if rt:                 # the same on the normal scheduler, for comparison (no target)
-            normal = _measure(duration, "separate", domain + 80)
+            normal = _measure(duration, "separate", claim_domain_id())
             out["bridge_normal_sched_latency_p99_ms"] = normal["bridge_latency_p99_ms"]
             out["bridge_normal_sched_frames_pct_of_nominal"] = normal[
                 "bridge_frames_pct_of_nominal"]

@@ -221,7 +221,7 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     """
     from rclpy.parameter import Parameter
 
-    env_domain = domain_id if domain_id is not None else env.pick_domain_id()
+    env_domain = domain_id if domain_id is not None else env.process_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(env_domain)
     os.environ.setdefault(env.DISCOVERY_ENV, "LOCALHOST")
     os.environ[env.RT_PRIORITY_ENV] = str(rt_priority)   # rn.init_ros applies it (and the

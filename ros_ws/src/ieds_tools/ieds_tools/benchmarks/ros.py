@@ -41,10 +41,9 @@ from ieds_tools.run_grade import EXIT_INVALID_RUN
 
 
 def _env(domain: int | None = None) -> dict[str, str]:
-    from ieds_common.environment import local_ros_env, pick_domain_id
+    from ieds_common.environment import claim_domain_id, local_ros_env
 
-    env = local_ros_env(domain_id=domain if domain is not None
-                        else pick_domain_id(os.getpid() + 7))
+    env = local_ros_env(domain_id=domain if domain is not None else claim_domain_id())
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 

@@ -1,4 +1,4 @@
-"""Benchmark: real-time sim-can keeps wall time (issue 12, part 3).
+"""Benchmark: real-time sim-can keeps wall time.
 
 ``run(quick)`` runs ``ieds launch sim-can --mode realtime`` (the bridge node with the bench
 emulator in its process, the PD-HCI controller, ``steady_3000rpm_40Nm``) for 10 s of plant time
@@ -98,17 +98,18 @@ def measure(duration_s: float, rt_priority: int | None, domain: int,
 
 def run(quick: bool = False) -> dict[str, float]:
     """Measure (see the module docstring); returns the ``simcan_*`` keys."""
+    from ieds_common.environment import claim_domain_id
     from ieds_tools.benchmarks.bridge import rt_priority_of_a_bench_run
 
     duration = 3.0 if quick else 10.0
-    domain = 100 + os.getpid() % 40
-    out = {f"simcan_realtime_{k}": v for k, v in measure(duration, None, domain).items()}
+    out = {f"simcan_realtime_{k}": v
+           for k, v in measure(duration, None, claim_domain_id()).items()}
     out["simcan_realtime_rt_priority"] = float(rt_priority_of_a_bench_run())
-    two = measure(duration, None, domain + 1, "sim-can-2p")
+    two = measure(duration, None, claim_domain_id(), "sim-can-2p")
     out.update({f"simcan2p_realtime_{k}": v for k, v in two.items()})
     if not quick:
-        normal = measure(duration, 0, domain + 40)
+        normal = measure(duration, 0, claim_domain_id())
         out.update({f"simcan_normal_sched_{k}": v for k, v in normal.items()})
-        normal2 = measure(duration, 0, domain + 41, "sim-can-2p")
+        normal2 = measure(duration, 0, claim_domain_id(), "sim-can-2p")
         out.update({f"simcan2p_normal_sched_{k}": v for k, v in normal2.items()})
     return out
