@@ -58,12 +58,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         from ieds_common.errors import IedsCommonError
         from ieds_controller.errors import IedsControllerError
         from ieds_plant.errors import IedsPlantError
-        from ieds_tools.errors import IedsToolsError
+        from ieds_tools.errors import BagTruncatedError, IedsToolsError
 
         roots = (IedsCommonError, IedsPlantError, IedsControllerError, IedsBridgeError,
                  IedsToolsError)
         if isinstance(exc, roots):
-            print(f"ieds {args.command}: error: {exc}", file=sys.stderr)
+            text = (exc.for_command_line(recover_option=hasattr(args, "recover"))
+                    if isinstance(exc, BagTruncatedError) else str(exc))
+            print(f"ieds {args.command}: error: {text}", file=sys.stderr)
             return 1
         raise
 

@@ -28,6 +28,22 @@ class BagTruncatedError(BagError):
         super().__init__(message)
         self.health = health
 
+    def for_command_line(self, recover_option: bool) -> str:
+        """The message for a user of the ``ieds`` commands: what was lost, then the options
+        that read or repair the bag (``recover_option``: the command has ``--recover``) where
+        the library's message names its Python API."""
+        describe = getattr(self.health, "describe", None)
+        if describe is None:
+            return str(self)
+        bag = getattr(self.health, "path", "BAG")
+        how = "Use --recover to read what is readable, or write" if recover_option else "Write"
+        return f"{describe()} {how} a repaired copy with `ieds bag-info {bag} --repair OUT`."
+
+
+class NotABagError(BagError):
+    """A file that is no bag at all (random bytes, another format): not a bag cut short, so
+    there is nothing to recover or repair (names the file and what it starts with)."""
+
 
 class MissingTopicError(BagError):
     """A bag lacks topics that the caller needs (names the bag, the missing and present topics)."""

@@ -367,7 +367,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry ``python -m ieds_tools.replay_node BAG [options]``."""
     import argparse
 
-    from ieds_tools.errors import IedsToolsError
+    from ieds_tools.errors import BagTruncatedError, IedsToolsError
     from ieds_tools.replay.playback import add_playback_arguments
 
     p = argparse.ArgumentParser(prog="replay_node", description=__doc__.splitlines()[0])
@@ -380,7 +380,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except IedsToolsError as exc:
-        print(f"replay_node: error: {exc}", file=sys.stderr)
+        text = (exc.for_command_line(recover_option=True) if isinstance(exc, BagTruncatedError)
+                else str(exc))
+        print(f"replay_node: error: {text}", file=sys.stderr)
         return 1
 
 

@@ -26,7 +26,7 @@ from ieds_tools.bags.reader import BagReader
 from ieds_tools.bags.recover import inspect_bag, repair_bag
 from ieds_tools.bags.writer import BagWriter
 from ieds_tools.cli import main as cli_main
-from ieds_tools.errors import BagTruncatedError
+from ieds_tools.errors import BagTruncatedError, NotABagError
 
 N = 2500  # ~2.4 MiB: three chunks
 
@@ -201,3 +201,57 @@ def test_bag_info_reports_status_and_repairs(complete, tmp_path, capsys):
     assert info["recovered_from"] == str(cut.resolve())
     meta = yaml.safe_load((rep / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["message_count"] == info["messages"]
+
+
+def _random_bytes(path, n=4096, seed=3):
+    path.write_bytes(np.random.default_rng(seed).integers(0, 256, n, dtype=np.uint8).tobytes())
+    return path
+
+
+@pytest.mark.parametrize("where", ["file", "directory", "no-suffix", "db3"])
+def test_bag_info_on_random_bytes_says_not_a_bag_and_repairs_nothing(tmp_path, capsys, where):
+    if where == "directory":                  # a "bag" directory whose only MCAP is noise
+        bag = tmp_path / "noise"
+        bag.mkdir()
+        _random_bytes(bag / "noise_0.mcap")
+    else:
+        name = {"file": "noise.mcap", "no-suffix": "noise", "db3": "noise.db3"}[where]
+        bag = _random_bytes(tmp_path / name)
+    want = {"db3": "is not an SQLite database", "no-suffix": "is not a bag"}.get(
+        where, "is not an MCAP file")
+    rep = tmp_path / "rep"
+    for argv in (["bag-info", str(bag)], ["bag-info", str(bag), "--json"],
+                 ["bag-info", str(bag), "--repair", str(rep)]):
+        assert cli_main(argv) == 1, argv
+        out, err = capsys.readouterr()
+        assert want in err and "TRUNCATED" not in out + err and "Lost" not in out + err, err
+        assert not rep.exists()                               # --repair wrote nothing
+    with pytest.raises(NotABagError, match=want):
+        repair_bag(bag, rep)
+    assert not rep.exists()
+    with pytest.raises(NotABagError, match=want):
+        BagReader(bag, recover=True)
+
+
+def test_a_bag_cut_short_is_not_taken_for_noise(complete, tmp_path):
+    # cut inside the magic or before it: an MCAP cut short (empty, or a prefix of the magic)
+    for offset in (0, 3):
+        cut = tmp_path / f"cut{offset}"
+        _cut_copy(complete, cut, offset)
+        h = inspect_bag(cut)
+        assert not h.complete and h.messages_readable == 0, h.reason
+
+
+def test_command_line_errors_name_the_options_not_the_python_api(complete, tmp_path, capsys):
+    cut = tmp_path / "cut"
+    _cut_copy(complete, cut, int((complete / "full.mcap").stat().st_size * 0.5))
+    with pytest.raises(BagTruncatedError, match=r"recover=True"):      # the library: its API
+        BagReader(cut)
+    # a command with --recover names it; every command names bag-info --repair
+    assert cli_main(["replay", str(cut), "--rerun-controller"]) == 1
+    err = capsys.readouterr().err
+    assert "INCOMPLETE" in err and "Use --recover" in err, err
+    assert f"`ieds bag-info {cut} --repair OUT`" in err and "recover=True" not in err
+    assert cli_main(["compare", str(cut), str(complete)]) == 1
+    err = capsys.readouterr().err
+    assert "--recover" in err and "recover=True" not in err, err

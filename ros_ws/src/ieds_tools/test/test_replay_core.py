@@ -474,11 +474,11 @@ def test_playback_refuses_missing_and_truncated_bags_before_ros(recording, tmp_p
     with pytest.raises(BagError, match="does not exist"):
         run_replay(tmp_path / "nope")
     cut = _cut_copy(recording[0], tmp_path / "cut", lambda n: 20000)
-    with pytest.raises(BagTruncatedError, match="--recover"):
+    with pytest.raises(BagTruncatedError, match=r"recover=True"):     # the Python API's words
         run_replay(cut)
     assert cli_main(["replay", str(cut)]) == 1
-    err = capsys.readouterr().err
-    assert "ieds replay: error:" in err and "--recover" in err
+    err = capsys.readouterr().err                                       # the command line's
+    assert "ieds replay: error:" in err and "--recover" in err and "recover=True" not in err
     with pytest.raises(MissingTopicError, match="/not/there"):
         run_replay(recording[0], ReplayOptions(topics=("/not/there",)))
     # the playback modules import rclpy only when playing

@@ -155,8 +155,9 @@ class BagReader:
             if not health.complete:
                 if not self.recover:
                     raise BagTruncatedError(
-                        health.describe() + " Read it with recover=True (ieds ... --recover) or "
-                        "write a repaired copy with `ieds bag-info BAG --repair OUT`.",
+                        health.describe() + " Open it with BagReader(path, recover=True) to "
+                        "read what is readable, or write a repaired copy with "
+                        "ieds_tools.bags.recover.repair_bag(path, out).",
                         health,
                     )
                 warnings.warn(health.describe(), UserWarning, stacklevel=3)

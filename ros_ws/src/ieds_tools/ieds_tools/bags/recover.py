@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from ieds_tools.errors import BagError
+from ieds_tools.errors import BagError, NotABagError
 
 __all__ = [
     "BagHealth",
@@ -361,25 +361,62 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[str, list[Path], dict | Non
     if not p.exists():
         raise BagError(f"bag {p} does not exist")
     if p.is_file():
-        if p.suffix == ".mcap":
-            return "mcap", [p], None
-        if p.suffix == ".db3":
-            return "sqlite3", [p], None
-        raise BagError(f"{p} is neither a rosbag2 directory nor a .mcap/.db3 file")
+        storage = {".mcap": "mcap", ".db3": "sqlite3"}.get(p.suffix) or _sniff(p)
+        if storage is None:
+            raise NotABagError(f"{p} is not a bag: neither a rosbag2 directory nor an MCAP "
+                               f"file nor an SQLite database (it starts with "
+                               f"{_head(p)[:8]!r})")
+        _check_format(p, storage)
+        return storage, [p], None
     meta = read_metadata(p)
     if meta is not None:
         storage = str(meta.get("storage_identifier", "")).lower()
         files = [p / f for f in meta.get("relative_file_paths", [])]
         if storage not in ("mcap", "sqlite3"):
             storage = "mcap" if all(f.suffix == ".mcap" for f in files) else "sqlite3"
-        return storage, files, meta
-    mcaps = sorted(p.glob("*.mcap"))
-    if mcaps:
-        return "mcap", mcaps, None
-    dbs = sorted(p.glob("*.db3"))
-    if dbs:
-        return "sqlite3", dbs, None
-    raise BagError(f"{p} holds no metadata.yaml and no .mcap or .db3 file: not a bag")
+    else:
+        files = sorted(p.glob("*.mcap"))
+        storage = "mcap"
+        if not files:
+            files = sorted(p.glob("*.db3"))
+            storage = "sqlite3"
+        if not files:
+            raise BagError(f"{p} holds no metadata.yaml and no .mcap or .db3 file: not a bag")
+    for f in files:
+        if f.is_file():
+            _check_format(f, storage)
+    return storage, files, meta
+
+
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def _head(path: Path) -> bytes:
+    with path.open("rb") as f:
+        return f.read(16)
+
+
+def _sniff(path: Path) -> str | None:
+    """``"mcap"`` / ``"sqlite3"`` from a file's first bytes, None for anything else."""
+    head = _head(path)
+    return ("mcap" if head.startswith(MAGIC) else
+            "sqlite3" if head.startswith(SQLITE_MAGIC) else None)
+
+
+def _check_format(path: Path, storage: str) -> None:
+    """Refuse a file whose first bytes are not its storage format's: that is no bag cut short
+    (those start right, or are shorter than the magic), there is nothing in it to recover.
+
+    Raises:
+        NotABagError: naming the file, what it starts with and what it should.
+    """
+    head = _head(path)
+    magic, what = (MAGIC, "an MCAP file") if storage == "mcap" else (SQLITE_MAGIC,
+                                                                        "an SQLite database")
+    if head.startswith(magic) or magic.startswith(head):       # intact, empty or cut in it
+        return
+    raise NotABagError(f"{path} is not {what}: it starts with {head[:len(magic)]!r}, "
+                       f"{what} with {magic!r}; there is nothing to read, recover or repair")
 
 
 @dataclass
