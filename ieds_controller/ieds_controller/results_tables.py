@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ieds_common import docblock
 from ieds_controller.controller_config import (
     CONTROLLER_MODES,
     DEFAULT_CONFIG_PATH,
@@ -180,8 +181,4 @@ def loop_table(params: PlantParams) -> list[str]:
 
 def replace_block(text: str, block: str) -> str:
     """``text`` with its generated block replaced by ``block`` (appended if there is none)."""
-    if BEGIN in text and END in text:
-        head, _, rest = text.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        return head + block + tail
-    return text.rstrip("\n") + "\n\n" + block + "\n"
+    return docblock.replace_block(text, block, BEGIN, END)

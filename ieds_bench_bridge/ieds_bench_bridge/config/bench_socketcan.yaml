@@ -1,13 +1,13 @@
 # Bench profile: SocketCAN can0, classic CAN 500 kbit/s.
 # A classic 8-byte frame costs up to 135 bits (270 us at 500 kbit/s), so the bus carries at most
-# ~3700 such frames/s: the 1 kHz loop does not fit (about 197 % load, refused). This profile runs
-# the loop frames at 250 Hz (4 ms) and sends one phase-current sample set per 10 ms
-# (MC_PhaseCurrent); load about 52 %.
+# ~3700 such frames/s: the 1 kHz loop does not fit (refused). This profile runs the loop frames
+# at 250 Hz (4 ms) and sends one phase-current sample set per 10 ms (MC_PhaseCurrent). Bus loads:
+# docs/can.md, section 3 (`ieds busload`).
 #
 # CAN FD variant (recommended for the 1 kHz loop), e.g. can0 set up with
 #   ip link set can0 type can bitrate 1000000 dbitrate 4000000 fd on
 # change:  bitrate: 1000000, fd: true, data_bitrate: 4000000, every loop frame to 1 ms,
-# and MC_PhaseCurrent -> MC_PhaseCurrentFD: 1 (10 samples per frame); load about 60 %.
+# and MC_PhaseCurrent -> MC_PhaseCurrentFD: 1 (10 samples per frame).
 # See bench_virtual.yaml, which models exactly that bus.
 #
 # Other adapters need only other interface/channel values, e.g.

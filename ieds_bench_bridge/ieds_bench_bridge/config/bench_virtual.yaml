@@ -1,6 +1,6 @@
 # Bench profile: python-can "virtual" bus (one process: bridge + bench emulator), modelled as the
 # CAN FD bench (1 Mbit/s arbitration, 4 Mbit/s data) so the bus-load check means something.
-# Times in milliseconds. Load: see docs/can.md (about 60 % with everything at 1 kHz).
+# Times in milliseconds. Bus load: docs/can.md, section 3 (`ieds busload`).
 name: virtual-fd
 interface: virtual          # never udp_multicast: it leaves the machine and is refused
 channel: ieds_bench         # tests use a unique channel per test

@@ -1,1 +1,31 @@
 """Subcommands of ``ieds``: one module each (see :mod:`ieds_tools.cli`)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_doc_arguments(p: argparse.ArgumentParser, example: str) -> None:
+    """``--write FILE`` / ``--check FILE`` of a command that generates tables of a doc."""
+    p.add_argument("--write", metavar="FILE", default=None,
+                   help=f"replace the generated block of FILE (e.g. {example})")
+    p.add_argument("--check", metavar="FILE", default=None,
+                   help="exit 1 if FILE's generated block differs from a fresh computation")
+
+
+def print_or_sync_doc(args: argparse.Namespace, block: str, begin: str, end: str,
+                      command: str) -> int:
+    """Print ``block``, or write it into / check it against ``--write`` / ``--check`` FILE.
+
+    Returns:
+        The exit status: 1 when the checked file is out of date, else 0.
+    """
+    from ieds_common.docblock import sync_doc
+
+    target = args.write or args.check
+    if target is None:
+        print(block)
+        return 0
+    ok, message = sync_doc(target, block, begin, end, check=bool(args.check), command=command)
+    print(f"{command}: {message}", file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1

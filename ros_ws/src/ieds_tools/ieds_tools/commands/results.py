@@ -5,7 +5,8 @@ import argparse
 import sys
 import time
 import warnings
-from pathlib import Path
+
+from ieds_tools.commands import add_doc_arguments, print_or_sync_doc
 
 NAME = "results"
 HELP = "compute the ablation / literal / ripple-mode tables of docs/results.md"
@@ -13,14 +14,11 @@ HELP = "compute the ablation / literal / ripple-mode tables of docs/results.md"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default="paper", help="parameter set or YAML file")
-    p.add_argument("--write", metavar="FILE", default=None,
-                   help="replace the generated block of FILE (e.g. docs/results.md)")
-    p.add_argument("--check", metavar="FILE", default=None,
-                   help="exit 1 if FILE's generated block differs from a fresh computation")
+    add_doc_arguments(p, "docs/results.md")
 
 
 def main(args: argparse.Namespace) -> int:
-    from ieds_controller.results_tables import BEGIN, END, build_markdown, replace_block
+    from ieds_controller.results_tables import BEGIN, END, build_markdown
     from ieds_plant.params import load_params
 
     with warnings.catch_warnings():
@@ -34,20 +32,4 @@ def main(args: argparse.Namespace) -> int:
 
     block = build_markdown(params, progress=say)
     print(file=sys.stderr)
-    target = args.write or args.check
-    if target is None:
-        print(block)
-        return 0
-    path = Path(target)
-    text = path.read_text() if path.exists() else ""
-    if args.check:
-        current = text[text.find(BEGIN):text.find(END) + len(END)] if BEGIN in text else ""
-        if current != block:
-            print(f"ieds results: {path}'s generated tables are out of date "
-                  f"(ieds results --write {path})", file=sys.stderr)
-            return 1
-        print(f"ieds results: {path} is current")
-        return 0
-    path.write_text(replace_block(text, block))
-    print(f"ieds results: wrote the tables of {path}")
-    return 0
+    return print_or_sync_doc(args, block, BEGIN, END, "ieds results")
