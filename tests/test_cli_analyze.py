@@ -114,7 +114,7 @@ def test_bad_params_is_one_clear_error(tmp_path):
 
 
 def test_analyze_json_has_pd_synthesis():
-    """Issue 3 item 6: Table 5 gains within 5 % of the paper's, poles at the target (ξ = 1)."""
+    """Table 5 gains within 5 % of the paper's, poles at the target (ξ = 1)."""
     import json
     import subprocess
     import sys

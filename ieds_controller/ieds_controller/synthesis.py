@@ -628,7 +628,7 @@ def _pole_list(poles) -> list[list[float]]:
 
 def analysis_summary(params: PlantParams | None = None, *, gain: float = 1.5, zeta: float = 1.0,
                      omega_rad_s: float | None = None) -> dict:
-    """JSON-ready PD synthesis results for ``ieds analyze --json`` (issue 3, item 6).
+    """JSON-ready PD synthesis results for ``ieds analyze --json``.
 
     Keys: ``pd_gains_table5`` (``Kp``, ``Kd``, ``Gain``), ``closed_loop_poles_table5`` (list of
     [re, im]), the same for the paper's printed rounded transfer function

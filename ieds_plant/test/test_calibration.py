@@ -26,7 +26,7 @@ def test_shipped_flux_harmonics_equal_the_fit():
 
 def test_calibration_regression_uncontrolled_spectrum():
     """A calibration regression, not agreement: psi5/psi7 are fitted to the paper's 5th/7th, so
-    THD 8.69 ± 1.5 %, 5th 8.28 ± 1.5 %, 7th 1.68 ± 0.7 % (issue 3 tolerances) checks the fit."""
+    THD 8.69 ± 1.5 %, 5th 8.28 ± 1.5 %, 7th 1.68 ± 0.7 % (its tolerances) checks the fit."""
     spec = steady_spectrum(_paper())
     assert abs(spec.thd_pct - 8.693) < 1.5
     assert abs(spec.harmonic_5_pct - 8.28) < 1.5

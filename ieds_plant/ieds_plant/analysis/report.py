@@ -157,11 +157,12 @@ def _stages(pair: Sequence[float]) -> dict[str, float]:
 
 
 def extra_sections(result: AnalysisResult) -> dict[str, Any]:
-    """Hook for sections later issues add to the JSON report.
+    """Hook for sections other packages add to the JSON report.
 
-    HOOK: the PD-synthesis issue adds ``pd_gains_table5`` and ``closed_loop_poles_table5`` here
-    (computed from ``result.reduction_table5``). Keys returned are merged into the top level of
-    :func:`to_json_dict`; they must not reuse an existing key.
+    HOOK: the PD synthesis (``ieds analyze``) adds ``pd_gains_table5`` and
+    ``closed_loop_poles_table5`` here (computed from ``result.reduction_table5``). Keys
+    returned are merged into the top level of :func:`to_json_dict`; they must not reuse an
+    existing key.
     """
     del result
     return {}

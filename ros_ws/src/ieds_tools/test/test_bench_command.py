@@ -1,4 +1,4 @@
-"""``ieds bench``: the table says which measured value meets its issue's target."""
+"""``ieds bench``: the table says which measured value meets its target."""
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,4 @@
-"""Uncertainty quantification and parameter sweeps of the IEDS model (issue 13).
+"""Uncertainty quantification and parameter sweeps of the IEDS model.
 
 A YAML spec (:mod:`.spec`) names the uncertain parameters by the parameter files' dotted keys;
 :mod:`.samplers` draws the sample table, :mod:`.evaluate` turns one sample into outputs (no ROS),

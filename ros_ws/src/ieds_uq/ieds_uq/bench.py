@@ -1,4 +1,4 @@
-"""Benchmark of the sweep engine for ``ieds bench`` (issue 13 targets).
+"""Benchmark of the sweep engine for ``ieds bench`` (its targets).
 
 The same samples (the paper set with the half-shaft stiffness and damping varied; modal,
 2-DOF/margins and the 3 s steady scenario with PD-HCI per sample) run three ways: a bare loop

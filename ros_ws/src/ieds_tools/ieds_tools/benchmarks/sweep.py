@@ -1,4 +1,4 @@
-"""Sweep-engine benchmark (issue 13): the rates and the overhead come from ``ieds_uq.bench``."""
+"""Sweep-engine benchmark: the rates and the overhead come from ``ieds_uq.bench``."""
 from __future__ import annotations
 
 

@@ -46,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
 
             plots = write_plots(result, args.out)
     others = [f"{w.category.__name__}: {w.message}" for w in caught]
-    # PD pole-placement synthesis (issue 3): the controller package owns it, the plant's
+    # PD pole-placement synthesis: the controller package owns it, the plant's
     # analysis must not import the controller, so it is merged here.
     from ieds_controller.synthesis import analysis_summary
 

@@ -14,7 +14,7 @@ NAME = "bench"
 HELP = "measure speed targets (plant real-time factor, speedups, ROS/CAN rates) in one run"
 
 
-#: The issues' speed targets: key -> (">=" | "<", bound). The table says met / MISSED.
+#: The speed targets: key -> (">=" | "<", bound). The table says met / MISSED.
 TARGETS: dict[str, tuple[str, float]] = {
     "plant_realtime_factor": (">=", 50.0),
     "plant_te_spectrum_cost_ratio": (">=", 0.90),
@@ -23,10 +23,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "ros_lockstep_steps_per_s": (">=", 1000.0),        # the loop rate
     "ros_lockstep_vs_pingpong": (">=", 0.5),
     "ros_realtime_deadline_miss_pct": ("<", 1.0),
-    "sweep_scaling_2_workers": (">=", 1.7),           # issue 13, on this 2-core machine
+    "sweep_scaling_2_workers": (">=", 1.7),           # on this 2-core machine
     "sweep_overhead_per_sample_pct": ("<", 5.0),
-    "calibrate_reference_s": ("<", 60.0),             # issue 14: one 6 s bag on one core
-    # issue 12: ROS command -> CAN frame, the bridge's frames at (not above) the nominal rate
+    "calibrate_reference_s": ("<", 60.0),             # one 6 s bag on one core
+    # ROS command -> CAN frame, the bridge's frames at (not above) the nominal rate
     "bridge_latency_p99_ms": ("<", 1.0),
     "bridge_frames_pct_of_nominal": (">=", 99.0),
     "bridge_frames_over_budget_pct": ("<", 1.0),

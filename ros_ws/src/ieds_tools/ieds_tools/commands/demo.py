@@ -25,7 +25,7 @@ NAME = "demo"
 HELP = "run the paper's analysis and scenarios over ROS, record bags, write bags/report/"
 
 SCENARIOS = ("steady_3000rpm_40Nm", "load_reversal")
-#: The ablation: every controller mode of the paper (issue: none, PD, HCI, PD-HCI).
+#: The ablation: every controller mode of the paper (none, PD, HCI, PD-HCI).
 MODES = ("none", "pd", "hci", "pd-hci")
 
 
