@@ -1437,7 +1437,5 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
-# --- benchmark: ROS command in -> CAN frame out ---------------------------------------------
-
 if __name__ == "__main__":
     sys.exit(main())

@@ -200,11 +200,6 @@ def sixth(c: float, s: float) -> tuple[float, float]:
     return c3 * c3 - s3 * s3, 2.0 * c3 * s3
 
 
-def pm_flux(p: np.ndarray, th_e: float) -> tuple[float, float, float, float]:
-    """:func:`pm_flux_cs` at an angle (Python helper for tests and analysis)."""
-    return pm_flux_cs(p, math.cos(6.0 * th_e), math.sin(6.0 * th_e))
-
-
 @_jit(inline="always")
 def torque_cs(p: np.ndarray, i_d: float, i_q: float, c6: float, s6: float,
               th_m: float) -> float:
@@ -215,13 +210,6 @@ def torque_cs(p: np.ndarray, i_d: float, i_q: float, c6: float, s6: float,
     if p[P_TCOG] != 0.0:
         te += p[P_TCOG] * math.sin(p[P_NCOG] * th_m + p[P_PHICOG])
     return te
-
-
-@_jit()
-def electromagnetic_torque(p: np.ndarray, i_d: float, i_q: float, th_e: float,
-                           th_m: float) -> float:
-    """Te [N·m] at an electrical angle (see :func:`torque_cs`)."""
-    return torque_cs(p, i_d, i_q, math.cos(6.0 * th_e), math.sin(6.0 * th_e), th_m)
 
 
 @_jit(inline="always")

@@ -190,11 +190,6 @@ def package_dirs(package: str) -> list[Path]:
     return list(dict.fromkeys(out))
 
 
-def package_dir(package: str) -> Path:
-    """The first candidate of :func:`package_dirs`."""
-    return package_dirs(package)[0]
-
-
 def resolve_param_file(ref: str) -> Path:
     """``package:relative/path`` -> the file inside the installed package."""
     pkg, _, rel = ref.partition(":")
