@@ -195,8 +195,7 @@ def resonances_hz(model: LinearDrivetrain) -> np.ndarray:
     """Damped natural frequencies |Im λ|/2π of the non-rigid modes, ascending, (6,) [Hz]."""
     a, _, _ = model.state_space()
     lam = np.linalg.eigvals(a)
-    f = np.sort(np.abs(lam.imag[lam.imag > 1e-6])) / (2.0 * math.pi)
-    return f
+    return np.asarray(np.sort(np.abs(lam.imag[lam.imag > 1e-6])) / (2.0 * math.pi))
 
 
 def rotation_lines_hz(params: PlantParams, motor_rpm: float = MOTOR_RPM) -> dict[str, float]:

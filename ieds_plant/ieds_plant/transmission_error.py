@@ -239,5 +239,5 @@ def te_value(spec: TeSpectrum, z_p: int, th_p: np.ndarray | float,
                                         start=1))
     mod = 1.0 + spec.am_index * (np.sin(th_p + spec.phase_p_rad) +
                                  np.sin(th_g + spec.phase_g_rad))
-    return (em * mod + spec.runout_p_m * np.sin(th_p + spec.phase_p_rad)
-            + spec.runout_g_m * np.sin(th_g + spec.phase_g_rad))
+    return np.asarray(em * mod + spec.runout_p_m * np.sin(th_p + spec.phase_p_rad)
+                      + spec.runout_g_m * np.sin(th_g + spec.phase_g_rad), dtype=float)

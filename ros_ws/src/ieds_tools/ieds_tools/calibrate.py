@@ -111,7 +111,7 @@ class BenchRecording:
 def _hold(t_src: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Zero-order hold of (t_src, v) at t (the first value before the first sample)."""
     idx = np.searchsorted(t_src, t + 1e-9, side="right") - 1
-    return v[np.clip(idx, 0, v.size - 1)]
+    return np.asarray(v[np.clip(idx, 0, v.size - 1)])
 
 
 def read_recording(path: str | os.PathLike[str], params: PlantParams, *,
