@@ -211,7 +211,7 @@ def run(quick: bool = False) -> dict[str, float]:
     res["can_native_set_us"] = _best(native_set, rounds)
     res["can_native_send_us"] = _best(native_send, rounds)
     host.close()
-    del sender
+    sender.stop()
     # per millisecond of the FD bench's traffic: received and sent frames, one set
     rx_per_ms = n_frames / periods
     tx_per_ms = sum(1e-3 / c for c in core.config.host_cycle_times_s.values())
