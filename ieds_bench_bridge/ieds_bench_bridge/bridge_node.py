@@ -419,7 +419,7 @@ class BridgeNode(rn.ManagedNode):
             c.incomplete_sets += 1
         try:
             self.pub_state.publish(self.writer.state(stamp))
-            for raw in self.writer.batch(stamp, info.members):
+            for raw in self.writer.batch(stamp, info.members, info.periods):
                 self.pub_batch.publish(raw)
             tref = self.writer.time_reference(stamp, info.hw_s, host)
             if tref is not None:

@@ -71,10 +71,12 @@ class StateWriter:
             return pc["i_a_a"], pc["i_b_a"], pc["i_c_a"]
         return NAN, NAN, NAN
 
-    def batch(self, stamp_ns: int, members: Iterable[str]) -> tuple[bytes, ...]:
+    def batch(self, stamp_ns: int, members: Iterable[str], periods: int = 1
+              ) -> tuple[bytes, ...]:
         """The batch messages this set finishes (its MC_PhaseCurrentFD samples, the last one
-        at ``stamp_ns``): none, or one every ``batch_periods`` sets (a short one first when a
-        set is missing, so every batch is contiguous)."""
+        at ``stamp_ns``; ``periods`` since the previous set, from the alive counters): none,
+        or one every ``batch_periods`` sets (a short one first when a set is missing, so
+        every batch is contiguous)."""
         if not self.batches or "MC_PhaseCurrentFD" not in members:
             return ()
         fd = self.core.latest("MC_PhaseCurrentFD")
@@ -91,7 +93,7 @@ class StateWriter:
                                              dt_ns)
         first = stamp_ns - (FD_SAMPLES - 1) * dt_ns     # the last sample is at the stamp
         return out + self._acc.add(first, [fd[k] for k in _FD_A], [fd[k] for k in _FD_B],
-                                   [fd[k] for k in _FD_C])
+                                   [fd[k] for k in _FD_C], follows=periods == 1)
 
     def flush(self) -> tuple[bytes, ...]:
         """The samples gathered but not yet sent (end of a run)."""

@@ -351,6 +351,8 @@ PYBIND11_MODULE(_canio, mod) {
         d["expiries"] = e.expiries();
         d["loop_errors"] = e.loop_errors();
         d["triggers"] = e.triggers();
+        d["loop_passes"] = e.loop_passes();
+        d["loop_zero_waits"] = e.loop_zero_waits();
         d["log_frames"] = e.log_frames();
         d["log_errors"] = e.log_errors();
         d["tx_frames"] = t.tx_frames;

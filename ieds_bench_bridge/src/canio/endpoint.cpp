@@ -503,21 +503,20 @@ void Endpoint::loop(int64_t max_wait_ns) {
     int64_t now = monotonic_ns();
     send_due(now);
     flush_queue(now);
+    // the absolute deadline of this wait: the next cyclic or queued frame, or max_wait
+    int64_t deadline = now + max_wait_ns;
     double next = next_due_s();
-    int64_t wait = max_wait_ns;
-    if (!std::isnan(next)) {
-      if (std::isinf(next))
-        wait = 0;
-      else
-        wait = std::min<int64_t>(wait, static_cast<int64_t>(next * 1e9) - monotonic_ns());
-    }
-    if (wait < 0) wait = 0;
-    // announce when this thread wakes, then look again: a frame queued before the
-    // announcement is seen here, one queued after it wakes the thread (queue_frame)
-    int64_t planned = monotonic_ns() + wait;
-    wake_at_ns_.store(planned);
+    if (!std::isnan(next))
+      deadline = std::isinf(next) ? now : std::min(deadline, static_cast<int64_t>(next * 1e9));
+    // announce it, then look again: a frame queued before the announcement is seen here, one
+    // queued after it wakes the thread (queue_frame)
+    wake_at_ns_.store(deadline);
     double again = next_due_s();
-    if (!std::isnan(again) && again * 1e9 < static_cast<double>(planned)) wait = 0;
+    if (!std::isnan(again) && (std::isinf(again) || static_cast<int64_t>(again * 1e9) < deadline))
+      deadline = now;
+    int64_t wait = std::max<int64_t>(0, deadline - monotonic_ns());
+    ++loop_passes_;
+    if (wait == 0) ++loop_zero_waits_;
     std::string err;
     int n = tr_->recv(buf, 64, wait, &err);
     wake_at_ns_.store(INT64_MIN);

@@ -137,6 +137,8 @@ class Endpoint {
   uint64_t expiries() const { return expiries_; }
   uint64_t loop_errors() const { return loop_errors_; }
   uint64_t triggers() const { return triggers_; }
+  uint64_t loop_passes() const { return loop_passes_; }
+  uint64_t loop_zero_waits() const { return loop_zero_waits_; }
   TransportStats transport_stats();
   uint64_t log_frames() const { return log_ ? log_->frames() : 0; }
   uint64_t log_errors() const { return log_ ? log_->errors() : 0; }
@@ -216,6 +218,7 @@ class Endpoint {
   int (*trigger_fn_)(void*) = nullptr;
   void* trigger_arg_ = nullptr;
   std::atomic<uint64_t> triggers_{0};
+  std::atomic<uint64_t> loop_passes_{0}, loop_zero_waits_{0};
   std::atomic<uint64_t> unknown_frames_{0}, error_frames_{0}, expiries_{0}, loop_errors_{0};
 
   std::mutex ev_mu_;

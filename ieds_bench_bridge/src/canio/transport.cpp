@@ -30,10 +30,18 @@ namespace {
 
 std::string errstr(const std::string& what) { return what + ": " + std::strerror(errno); }
 
-int epoll_timeout_ms(int64_t timeout_ns) {
-  if (timeout_ns < 0) return -1;
-  if (timeout_ns == 0) return 0;
-  return static_cast<int>((timeout_ns + 999999) / 1000000);  // round up: never wake early
+// epoll_wait with a nanosecond timeout (epoll_pwait2, Linux >= 5.11; else whole
+// milliseconds, rounded up: never early). timeout_ns < 0: forever.
+int epoll_wait_ns(int ep, epoll_event* ev, int n, int64_t timeout_ns) {
+  static bool have_pwait2 = true;
+  if (have_pwait2) {
+    timespec ts{static_cast<time_t>(timeout_ns / 1000000000), static_cast<long>(timeout_ns % 1000000000)};
+    int k = epoll_pwait2(ep, ev, n, timeout_ns < 0 ? nullptr : &ts, nullptr);
+    if (k >= 0 || errno != ENOSYS) return k;
+    have_pwait2 = false;
+  }
+  int ms = timeout_ns < 0 ? -1 : timeout_ns == 0 ? 0 : static_cast<int>((timeout_ns + 999999) / 1000000);
+  return epoll_wait(ep, ev, n, ms);
 }
 
 // ---- ieds_local ---------------------------------------------------------------------------
@@ -163,7 +171,7 @@ class LocalTransport : public Transport {
     while (true) {
       int64_t left = deadline < 0 ? -1 : std::max<int64_t>(0, deadline - monotonic_ns());
       epoll_event ev[16];
-      int k = epoll_wait(ep_, ev, 16, epoll_timeout_ms(left));
+      int k = epoll_wait_ns(ep_, ev, 16, left);
       if (k < 0 && errno != EINTR) {
         *err = errstr("ieds_local: epoll_wait");
         return -1;
@@ -418,7 +426,7 @@ class SocketCanTransport : public Transport {
     int n = read_ready(out, max, err);
     if (n != 0 || timeout_ns == 0) return n;
     epoll_event ev[4];
-    int k = epoll_wait(ep_, ev, 4, epoll_timeout_ms(timeout_ns));
+    int k = epoll_wait_ns(ep_, ev, 4, timeout_ns);
     if (k < 0 && errno != EINTR) {
       *err = errstr("socketcan: epoll_wait");
       return -1;

@@ -421,10 +421,19 @@ class BatchAccumulator:
         self.n = 0
         self.first_ns = 0
 
-    def add(self, first_ns: int, a: Any, b: Any, c: Any) -> tuple[bytes, ...]:
+    def add(self, first_ns: int, a: Any, b: Any, c: Any, follows: bool | None = None
+            ) -> tuple[bytes, ...]:
         """Append one period: the stamp of its first sample [ns] and the three channels'
         samples (equal lengths). Returns the finished messages (usually none, one when the
-        batch is full, a short one first if ``first_ns`` does not follow on).
+        batch is full, a short one first if the period does not follow on).
+
+        Args:
+            first_ns: stamp of the period's first sample [ns].
+            a, b, c: the three channels' samples.
+            follows: whether the samples follow the previous period's without a gap; None:
+                judged from ``first_ns`` (exactly one batch sample period after the last
+                sample). A bench whose stamps are host receive times jitters by some µs, so
+                the bridge says it from the senders' alive counters instead.
 
         Raises:
             ContractError: more samples than fit into one batch.
@@ -432,7 +441,9 @@ class BatchAccumulator:
         out: tuple[bytes, ...] = ()
         k = len(a)
         n = self.n
-        if n and first_ns != self.first_ns + n * self.dt_ns:
+        if follows is None:
+            follows = first_ns == self.first_ns + n * self.dt_ns
+        if n and not follows:
             out = (self._partial(),)
             n = 0
         if n + k > self.capacity:
