@@ -378,11 +378,14 @@ class BridgeCore:
                     f"watchdog: {what} {age:.3f} s old >= {cfg.watchdog_age_s:.3f} s: "
                     "zero torque, disarmed"
                 )
+        last_rx, stale_now = self._last_rx, self._stale
         for name, limit in cfg.staleness_s.items():
-            last = self._last_rx.get(name)
+            last = last_rx.get(name)
             age = None if last is None else now_s - last
             stale = age is None or age > limit
-            prev = self._stale[name]
+            prev = stale_now[name]
+            if prev is False and not stale:
+                continue  # fresh, as before (the usual case: nothing to report or check)
             if prev is None and stale and now_s - self._start_s < limit:
                 continue  # start-up grace: not received yet, not late yet
             if prev is None or prev != stale:

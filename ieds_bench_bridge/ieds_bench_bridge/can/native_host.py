@@ -180,7 +180,7 @@ class NativeHost:
         """A command just reached the core: its frames go out now from the calling thread
         (within the schedule's rate limit). Returns the frames sent."""
         now = self.clock()
-        self.sync(now)
+        self.sync(now, self.event_names)
         return int(self.ep.events(self._event_idx, self._now_ns(now)))
 
     def _on_change(self, name: str) -> None:

@@ -466,6 +466,8 @@ class FastLoop:
         self._executor = SingleThreadedExecutor(context=node.context)
         self._executor.add_node(node)
         self._hk_ns = int(housekeeping_s * NS)
+        self._hk_ws: Any = None
+        self._hk_key: tuple[int, int] = (0, 0)
         self._next_hk = 0
         self.taken = 0
 
@@ -572,7 +574,12 @@ class FastLoop:
         cold = [s for s in node.subscriptions if s.handle.pointer not in hot]
         if not services and not cold:
             return 0
-        ws = _rclpy.WaitSet(len(cold), 0, 0, 0, len(services), 0, node.context.handle)
+        key = (len(cold), len(services))
+        if self._hk_ws is None or self._hk_key != key:     # one wait set while they last
+            self._hk_ws = _rclpy.WaitSet(len(cold), 0, 0, 0, len(services), 0,
+                                         node.context.handle)
+            self._hk_key = key
+        ws = self._hk_ws
         ws.clear_entities()
         for s in cold:
             ws.add_subscription(s.handle)
