@@ -248,11 +248,18 @@ def test_flush_puts_written_messages_on_disk_before_close(tmp_path):
     assert inspect_bag(path).complete
 
 
+# The writing child. argv: bag path, SIGINT disposition at start ("default": as a program
+# started from a terminal; "ignored": as one started in the background of a non-interactive
+# shell). Without setting it, the child inherits the suite's: a suite started in the background
+# (`make test &` in a script, CI) has SIGINT ignored, and the SIGINT case then waited 20 s for
+# an exit that never came (the handler closed the bag and the loop wrote on).
 _CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     from ieds_tools.bags import topics as T
     from ieds_tools.bags.writer import BagWriter, install_signal_close
+    signal.signal(signal.SIGINT, signal.default_int_handler if sys.argv[2] == "default"
+                  else signal.SIG_IGN)
     w = BagWriter(sys.argv[1], [T.JOINT_STATES], flush_interval_s=0.05)
     install_signal_close(w)
     k = 0
@@ -268,14 +275,22 @@ _CHILD = textwrap.dedent(
 )
 
 
-def _run_child(path, sig):
+def _start_child(path, sigint: str = "default") -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=env)
+    p = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), sigint],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    assert p.stdout.readline().strip() == "ready", p.stderr.read()
+    return p
+
+
+def _run_child(path, sig):
+    p = _start_child(path)
     try:
-        assert p.stdout.readline().strip() == "ready"
         time.sleep(0.1)
         p.send_signal(sig)
+        # the handler closes the bag (milliseconds; at worst after request_close's 5 s wait
+        # for a write lock held by another thread, none here) and ends the process: 20 s only
+        # tells a hang from a slow machine
         _, err = p.communicate(timeout=20)
     finally:
         if p.poll() is None:
@@ -294,6 +309,36 @@ def test_signal_closes_the_bag_cleanly(tmp_path, sig):
     h = inspect_bag(path)
     assert h.complete, h.describe()
     assert h.messages_readable >= 200 and h.messages_lost == 0
+
+
+def test_an_ignored_signal_neither_stops_the_writer_nor_closes_its_bag(tmp_path):
+    path = tmp_path / "ign"
+    p = _start_child(path, sigint="ignored")
+    try:
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.5)                           # ~1000 more writes after the signal
+        assert p.poll() is None                   # ignored: still writing
+        assert not (path / "metadata.yaml").exists()     # and the bag still open
+        p.send_signal(signal.SIGTERM)             # not ignored: closes the bag, then ends
+        _, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == -signal.SIGTERM, err
+    h = inspect_bag(path)
+    assert h.complete and h.messages_lost == 0, h.describe()
+    assert h.messages_readable > 400             # the writes after the ignored SIGINT kept
+
+
+def test_request_close_in_the_window_around_the_lock_closes_at_once(tmp_path):
+    # a signal handler running just after this thread took the write lock (or just before it
+    # gives it back) sees no write in progress: it closes at once instead of waiting 5 s
+    w = BagWriter(tmp_path / "win", [T.JOINT_STATES])
+    with w._lock:
+        t0 = time.monotonic()
+        w.request_close()
+        assert w.closed and time.monotonic() - t0 < 1.0
+    assert inspect_bag(tmp_path / "win").complete
 
 
 def test_sigkill_leaves_a_recoverable_bag(tmp_path):

@@ -89,7 +89,10 @@ class BagWriter:
         self.last_drop_reason = ""
         self.start_ns: int | None = None
         self.end_ns: int | None = None
-        self._lock = threading.Lock()
+        # reentrant: a signal handler that interrupts this thread just after it took the lock
+        # (or just before it gives it back) can close at once, where a plain lock made
+        # request_close wait its 5 s out and give up (the record is not begun, or complete)
+        self._lock = threading.RLock()
         self._close_requested = False
         self._after_close: Callable[[], None] | None = None
         self._owner: int | None = None
@@ -330,8 +333,12 @@ def install_signal_close(
 
     After closing, the previous handler runs (a Python handler is called; the default action of
     SIGINT raises KeyboardInterrupt; the default of SIGTERM terminates the process with that
-    signal) unless ``then(signum)`` is given, which replaces that step. Must be called from the
-    main thread. Returns a function that restores the previous handlers.
+    signal) unless ``then(signum)`` is given, which replaces that step. A signal this process
+    ignores (``SIG_IGN``, e.g. SIGINT inherited as ignored by a program started in the
+    background of a non-interactive shell) stays ignored: it neither stops the program nor
+    closes the bag (closing it while the program goes on writing would drop every later
+    message). Must be called from the main thread. Returns a function that restores the
+    previous handlers.
 
     With rclpy: ``rclpy.init()`` installs its SIGINT/SIGTERM handlers in C (Python still sees the
     defaults), and ``signal.signal`` here replaces them. So either init rclpy with
@@ -343,6 +350,7 @@ def install_signal_close(
     if threading.current_thread() is not threading.main_thread():
         raise BagError("install_signal_close must be called from the main thread")
     previous = {s: signal.getsignal(s) for s in signals}
+    previous = {s: h for s, h in previous.items() if h != signal.SIG_IGN}
 
     def restore() -> None:
         for s, h in previous.items():
@@ -356,8 +364,6 @@ def install_signal_close(
         prev = previous.get(signum)
         if callable(prev):
             writer.request_close(lambda: prev(signum, frame))
-        elif prev == signal.SIG_IGN:
-            writer.request_close()
         elif signum == signal.SIGINT:
             writer.request_close(_raise_keyboard_interrupt)
         else:  # SIG_DFL: terminate with the signal, as without the handler
@@ -368,7 +374,7 @@ def install_signal_close(
 
             writer.request_close(terminate)
 
-    for s in signals:
+    for s in previous:
         signal.signal(s, handler)
     return restore
 
