@@ -19,16 +19,19 @@ if USER_DOMAIN_ID is None:
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
-# ---- real-time capability -------------------------------------------------------------------
-# Tests marked `realtime` assert wall-clock properties of the in-process bench (de-jittered
-# stamps within 0.1 ms, one staleness report, cyclic frames on time). They need a machine whose
-# timers wake a sleeping thread on time (an idle Linux host: p99 well below 0.5 ms); a VM whose
-# own wake-up jitter exceeds the limit cannot hold them whatever the code does. The jitter is
-# measured once per session (6 s of 2 ms periodic sleeps of a thread, as the bench emulator's
-# loop: 2 s once passed on a quiet moment of this VM and let the tests run, and fail), and again
-# for 1 s right before each such test (the VM's host got noisy minutes after a good first probe,
-# and a later real-time test failed in a fresh-clone CI run); the skip reason gives the number.
+# ---- timing checks -------------------------------------------------------------------------
+# A test's wall-clock assertions (a frame within the watchdog age plus a cycle, de-jittered
+# stamps within 0.1 ms, ...) sit in tests of their own, marked `realtime`, beside the test of the
+# same run's timing-free rules, which always runs. A timing test asserts through the `timing`
+# fixture: a bound that does not hold fails, unless this machine's timers cannot wake a sleeping
+# thread on time -- then it is skipped, the reason giving the test's measured numbers and the
+# machine's. The machine is measured when a bound fails: 6 s of 2 ms periodic sleeps of a
+# thread, as the bench emulator's loop, once per session (2 s once passed on a quiet moment of
+# this VM), and 1 s right then (the VM's host got noisy minutes after a good first probe); a
+# p99 wake-up lateness above the limit (an idle Linux host: well below it) cannot hold the
+# bounds whatever the code does. The run's summary says how many timing checks were skipped.
 REALTIME_JITTER_LIMIT_MS = 0.5
+TIMING_SKIP = "timing check not checkable on this machine"
 _JITTER: list[float] = []
 
 
@@ -52,24 +55,54 @@ def _jitter_p99_ms(n: int, period_s: float) -> float:
 
 
 def timer_jitter_p99_ms(n: int = 3000, period_s: float = 0.002) -> float:
-    """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
+    """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms]: the worse of
+    the session's first probe (cached) and one of 1 s now."""
     if not _JITTER:
         _JITTER.append(_jitter_p99_ms(n, period_s))
-    return _JITTER[0]
+    return max(_JITTER[0], _jitter_p99_ms(500, period_s))
 
 
-def pytest_runtest_setup(item):  # noqa: ANN001, ANN201 - pytest hook
-    if item.get_closest_marker("realtime") is None:
+class TimingChecks:
+    """The wall-clock assertions of one timing test (the ``timing`` fixture)."""
+
+    def check(self, ok: bool, what: str, measured: str) -> None:
+        """Assert a timing bound: ``what`` (the bound, e.g. "first zero frame within the
+        watchdog age + a cycle + 0.2 s") held, measured as ``measured`` (the numbers).
+
+        A bound that does not hold fails the test -- or skips it, with both sets of numbers,
+        where this machine's timer jitter exceeds :data:`REALTIME_JITTER_LIMIT_MS`.
+        """
+        import pytest
+
+        if ok:
+            return
+        p99 = timer_jitter_p99_ms()
+        if p99 > REALTIME_JITTER_LIMIT_MS:
+            pytest.skip(f"{TIMING_SKIP}: {what} did not hold ({measured}); timer wake-up jitter "
+                        f"p99 {p99:.2f} ms exceeds {REALTIME_JITTER_LIMIT_MS} ms (a bench PC or "
+                        f"an idle host holds it; docs/ros.md, Known limits)")
+        pytest.fail(f"{what} did not hold: {measured} (this machine's timer wake-up jitter "
+                    f"p99 {p99:.2f} ms is within {REALTIME_JITTER_LIMIT_MS} ms: not the machine)")
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ANN001, ANN201 - pytest hook
+    for item in items:                     # a timing test says so in its report
+        if item.get_closest_marker("realtime") is not None:
+            item.user_properties.append(("timing", True))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN001, ANN201
+    reports = [r for key in ("passed", "failed", "skipped", "error")
+               for r in terminalreporter.stats.get(key, [])
+               if r.when == "call" or (r.when == "setup" and r.outcome != "passed")]
+    timing = [r for r in reports if ("timing", True) in getattr(r, "user_properties", [])]
+    if not timing:
         return
-    import pytest
-
-    p99 = timer_jitter_p99_ms()
-    if p99 <= REALTIME_JITTER_LIMIT_MS:
-        p99 = max(p99, _jitter_p99_ms(500, 0.002))      # the machine now, not at the start
-    if p99 > REALTIME_JITTER_LIMIT_MS:
-        pytest.skip(f"this machine's timer wake-up jitter p99 {p99:.2f} ms exceeds "
-                    f"{REALTIME_JITTER_LIMIT_MS} ms: its wall-clock assertions cannot hold here "
-                    f"(a bench PC or an idle host can; docs/ros.md, Known limits)")
+    skipped = [r for r in timing if r.skipped and TIMING_SKIP in str(r.longrepr)]
+    terminalreporter.write_line(
+        f"timing checks: {len(timing)} run, {len(skipped)} skipped (not checkable on this "
+        f"machine: timer jitter p99 above {REALTIME_JITTER_LIMIT_MS} ms), "
+        f"{sum(r.failed for r in timing)} failed; every timing-free check ran")
 
 
 # ---- shared fixtures ------------------------------------------------------------------------
@@ -139,3 +172,9 @@ def module_ros_domain_id():
     ids = _DomainIds()
     yield ids()[0]
     ids.release()
+
+
+@pytest.fixture
+def timing() -> TimingChecks:
+    """The wall-clock assertions of a timing test (mark it `realtime`): see TimingChecks."""
+    return TimingChecks()

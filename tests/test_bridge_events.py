@@ -20,13 +20,21 @@ from ieds_bench_bridge.can.bridge_core import BridgeCore
 from ieds_bench_bridge.can.bus import HostLoop, open_bus
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile
+from ieds_bench_bridge.can.schedule import BACKSTOP_MARGIN_FRAMES, DEFAULT_BURST_FRAMES
 from ieds_common import cdr
 
 pytestmark = pytest.mark.ros
 
 CYCLE_S = 0.5          # the command frames' cycle: a frame within WAIT_S is the command's own
+#: How long to look for a frame the call under test has already put on the bus (it is sent in
+#: the calling thread, so only its delivery is waited for).
 WAIT_S = 0.1
 SHARED_CYCLE_S = 0.2   # the same for the one-process host (its ticks are driven by the test)
+#: Longest wait for what comes within a few cycles: a hang detector, not a bound.
+HANG_S = 10.0
+#: Frames a message has earned and not spent right after a frame went out (the backstop level
+#: of can/schedule.py, less the frame): a command event needs one.
+AFTER_A_FRAME = DEFAULT_BURST_FRAMES + BACKSTOP_MARGIN_FRAMES - 1.0
 FEEDBACK = {
     "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 0.0, "motor_angle_rad": 1.0},
     "MC_Status": {
@@ -78,6 +86,7 @@ class Wire:
         self.codec = BenchCodec(profile.dbc_path, max_counter_delta=1)
         self.frame_id = self.codec.message("MC_Command").frame_id
         self.counters: list[int] = []
+        self.last_sent_s = 0.0
 
     def next(self, deadline_s: float) -> DecodedFrame | None:
         while True:
@@ -89,6 +98,7 @@ class Wire:
             d = self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
             assert isinstance(d, DecodedFrame), f"MC_Command rejected by the receiver: {d}"
             self.counters.append(d.counter)
+            self.last_sent_s = msg.timestamp            # the sender's stamp (wall clock)
             return d
 
     def drain(self) -> None:
@@ -107,6 +117,14 @@ def _wrench(torque_nm: float) -> bytes:
     return m.tobytes()
 
 
+def _events(node: BridgeNode) -> tuple[int, int]:
+    """MC_Command's (events sent, events deferred) in the schedule that decides them: the
+    core's (HostLoop) or the send thread's (BenchBus)."""
+    sender = getattr(node.bench, "sender", None)
+    sched = sender.schedule if sender is not None else node.core.schedule
+    return sched.event_sent["MC_Command"], sched.event_deferred["MC_Command"]
+
+
 @pytest.mark.parametrize("periodic", ["loop", "thread"])  # HostLoop; BenchBus's send thread
 def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
                                                            ros_domain_id) -> None:
@@ -120,33 +138,50 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
     try:
         node.start()                                   # configure + activate (lifecycle)
         wire = Wire(node.profile)
-        assert wire.next(time.monotonic() + 2.0) is not None        # the first cyclic frame
+        assert wire.next(time.monotonic() + HANG_S) is not None     # the first cyclic frame
         wire.drain()
         _arm(node.core)
         time.sleep(0.02)          # a cyclic frame decided before the arming may be in flight
         wire.drain()
+        t_cyclic = wire.last_sent_s     # the message's last frame: AFTER_A_FRAME left then
         t0 = time.monotonic()
         node._on_torque(_wrench(0.75), None)           # armed: the command itself, at once
         d = wire.next(t0 + WAIT_S)
         while d is not None and (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 1):
-            d = wire.next(t0 + WAIT_S)     # the armed core's cyclic frame may come first
+            t_cyclic = wire.last_sent_s    # the armed core's cyclic frame may come first
+            d = wire.next(t0 + WAIT_S)
         assert d is not None, f"no MC_Command within {WAIT_S} s (cycle {CYCLE_S} s)"
         assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (pytest.approx(0.75), 1)
         # a second command within the same cycle goes at once too (the burst: DDS delivers
         # commands in pairs); a third one the rate limit defers to the message's next frame
         # (here the backstop, once 3.2 frames are earned again: the bus load budget), and the
-        # core decides that frame's content when it goes: disarmed meanwhile -> 0 N·m
+        # core decides that frame's content when it goes: disarmed meanwhile -> 0 N·m. Unless
+        # most of a cycle has passed since the cyclic frame before the first event (0.2-0.3 s
+        # of the 0.5 s went by here on an idle machine: arming builds four codecs; a loaded
+        # one took the rest): the third one has earned its frame then, and goes at once. The
+        # test assumed it never did, and failed then; now the tokens are counted, not assumed
         node._on_torque(_wrench(0.5), None)
         d = wire.next(time.monotonic() + WAIT_S)
         assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
+        events = _events(node)
+        t3 = time.time()
         node._on_torque(_wrench(0.25), None)
+        earned = AFTER_A_FRAME - 2.0 + (t3 - t_cyclic) / CYCLE_S
         node.core.disarm(time.monotonic())
-        assert wire.next(time.monotonic() + WAIT_S) is None
-        d = wire.next(t0 + 3.2 * CYCLE_S + 0.3)
-        assert d is not None, "the deferred command frame never came"
-        assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 0)
+        d = wire.next(time.monotonic() + WAIT_S)
+        if abs(earned - 1.0) < 0.02:          # the two clocks' reads apart (10 ms): either way
+            earned = 0.0 if d is None else 2.0
+        if earned < 1.0:
+            assert d is None, f"sent at once with {earned:.2f} frames earned"
+            assert _events(node) == (events[0], events[1] + 1)           # deferred
+            d = wire.next(t0 + 3.2 * CYCLE_S + HANG_S)
+            assert d is not None, "the deferred command frame never came"
+            assert (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 0)
+        else:
+            assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.25)
+        events = _events(node)
         node._on_torque(_wrench(math.nan), None)       # refused: no frame for it
-        assert wire.next(time.monotonic() + 0.05) is None
+        assert _events(node) == events                 # neither sent nor deferred
         assert wire.consecutive() and wire.codec.stats.as_dict()["total_rejected"] == 0
     finally:
         node.shutdown()

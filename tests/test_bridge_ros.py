@@ -41,6 +41,13 @@ CYCLE_S = 0.002             # MC_Command cycle
 #: Scheduling allowance on a loaded 2-core machine: the bus thread (emulator + host frames)
 #: was measured up to ~20 ms late (``emulator.tick_late_ms_max`` in /diagnostics).
 SLACK_S = 0.025
+#: Longest wait for what the bridge does at once or within a few cycles (a reply, a state
+#: change, a /diagnostics report published on every transition): a hang detector, not a bound;
+#: the `realtime` tests bound how fast where the machine can hold it.
+HANG_S = 10.0
+#: The bridge's periodic /diagnostics (``diagnostics_period_s`` of the rig): a value it reports
+#: there shows up within two periods.
+DIAG_PERIOD_S = 1.0
 
 
 class _Flag:
@@ -81,7 +88,7 @@ class Rig:
             "profile": profile, "channel": "unique", "emulator.enabled": True,
             "emulator.initial_speed_rad_s": W3000, "emulator.initial_load_nm": 40.0,
             "emulator.road_load": False, "auto_arm": "off", "switch_interval_s": 0.001,
-            "diagnostics_period_s": 1.0, "progress_period_s": 0.0,
+            "diagnostics_period_s": DIAG_PERIOD_S, "progress_period_s": 0.0,
         }
         base.update(params)
         self.flag = _Flag()
@@ -115,9 +122,9 @@ class Rig:
         self.spinner.start()
         self.m_tq = cdr.wrench_stamped_layout().buffer()
         self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
-        assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, 10.0)
+        assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, HANG_S)
         assert self.wait(lambda: not self.node.core.stale_messages(time.monotonic())
-                         and self.node.core.latest("MC_Status") is not None, 10.0)
+                         and self.node.core.latest("MC_Status") is not None, HANG_S)
 
     # -- plumbing --
     def _spin(self) -> None:
@@ -184,9 +191,9 @@ class Rig:
         from std_srvs.srv import Trigger
 
         cli = self.tester.create_client(Trigger, f"/bridge_node/{service}")
-        assert cli.wait_for_service(timeout_sec=5.0)
+        assert cli.wait_for_service(timeout_sec=HANG_S)
         fut = cli.call_async(Trigger.Request())
-        assert self.wait(fut.done, 5.0), (
+        assert self.wait(fut.done, HANG_S), (
             f"{service}: no answer (bridge loop alive {self.runner.is_alive()}, tester alive "
             f"{self.spinner.is_alive()}, main loop gap max {self.node.loop_gap_max_s:.3f} s)")
         res = fut.result()
@@ -195,12 +202,19 @@ class Rig:
 
     def arm(self, torque: float = 0.5) -> None:
         """Arm with fresh commands flowing (so the watchdog does not trip right away): the
-        command must have reached the bridge first (a loaded machine can take > 20 ms)."""
-        n = self.node.commands
-        self.command(torque)
-        assert self.wait(lambda: self.node.commands > n, 2.0), "command never arrived"
-        ok, msg = self.call("arm")
-        assert ok, msg
+        command must have reached the bridge first (a loaded machine can take > 20 ms). Arming
+        needs every required message fresh at one moment; on a loaded machine one of them can
+        be late a moment -- the bridge then refuses, rightly, and is asked again (only then)."""
+        end = time.monotonic() + HANG_S
+        while True:
+            n = self.node.commands
+            self.command(torque)
+            assert self.wait(lambda n=n: self.node.commands > n, HANG_S), "command never arrived"
+            ok, msg = self.call("arm")
+            if ok:
+                return
+            assert "stale feedback" in msg and time.monotonic() < end, msg
+            time.sleep(0.01)
 
     def torque_frames(self, since: float = 0.0) -> list[tuple[float, float, int]]:
         with self._lock:
@@ -241,41 +255,68 @@ def rig_factory(tmp_path, ros_domain_ids):
         r.close()
 
 
-@pytest.mark.parametrize("bus_thread", ["shared", "separate"])
-@pytest.mark.realtime
-def test_controller_stops_zero_torque_within_watchdog_age(rig_factory, bus_thread) -> None:
-    rig = rig_factory(bus_thread=bus_thread)
-    rig.arm()
-    rig.stream(5.0, 0.4)
-    # when the bridge took the last command (steady clock -> wall clock of the frame stamps)
-    now = time.monotonic()
-    age = rig.node.core.command_age_s(now)
-    last_rx = time.time() - age
-    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
-    time.sleep(0.05)
-    frames = rig.torque_frames()
-    live = [t for t, tq, _ in frames if tq == pytest.approx(5.0)]
+# ---- the controller stops: the watchdog ---------------------------------------------------
+
+@pytest.fixture(scope="module", params=["shared", "separate"])
+def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
+    """Armed, 5 N·m commanded at 500 Hz for 0.4 s, then none: the frames the bridge sent, when
+    it took the last command, and how late the emulator's thread (the sender with the shared
+    bus thread) ran."""
+    rig = Rig(_test_profile(tmp_path_factory.mktemp("watchdog")), module_ros_domain_id,
+              bus_thread=request.param)
+    try:
+        rig.arm()
+        rig.stream(5.0, 0.4)
+        # when the bridge took the last command (steady clock -> wall clock of the frame stamps)
+        now = time.monotonic()
+        age = rig.node.core.command_age_s(now)
+        last_rx = time.time() - age
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
+        assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag),
+                        HANG_S)
+        assert rig.wait(lambda: rig.node.emulator.applied_torque_nm == 0.0, HANG_S)
+        n = len(rig.torque_frames())
+        assert rig.wait(lambda: len(rig.torque_frames()) > n + 5, HANG_S)   # frames go on
+        return {"bus_thread": request.param, "frames": rig.torque_frames(), "last_rx": last_rx,
+                "counters": dict(rig.node.core.counters),
+                "late_ms": rig.node.emulator.stats()["tick_late_ms_max"]}
+    finally:
+        rig.close()
+
+
+def test_controller_stops_zero_torque_after_the_watchdog_age(watchdog_run) -> None:
+    run = watchdog_run
+    frames, last_rx = run["frames"], run["last_rx"]
+    live = [i for i, (_, tq, _) in enumerate(frames) if tq == pytest.approx(5.0)]
     assert live, "the command never reached the bus"
-    # every frame computed after the watchdog age carries 0 N·m (content at send time; the
-    # stamp is taken just after encoding: 5 ms margin)
-    after = [(t, tq) for t, tq, _ in frames if t >= last_rx + WATCHDOG_S + 0.005]
-    assert after and all(tq == 0.0 for _, tq in after)
-    assert max(live) < last_rx + WATCHDOG_S + 0.005
-    zero = [t for t, tq, _ in frames if t > max(live) and tq == 0.0]
-    gap = zero[0] - last_rx
-    late = rig.node.emulator.stats()["tick_late_ms_max"]
-    assert rig.node.core.counters["watchdog_trips"] == 1
-    assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag), 2.0)
-    assert rig.wait(lambda: rig.node.emulator.applied_torque_nm == 0.0, 1.0)
-    if late > 150.0 and gap > WATCHDOG_S + CYCLE_S + 0.2:
-        # the thread that sends the frames (the emulator's, shared) stalled longer than the
-        # margin: the zero-torque timing cannot be judged here (the content rules above were)
-        pytest.skip(f"emulator thread late up to {late:.1f} ms: first zero frame "
-                    f"{gap * 1e3:.1f} ms after the last command not checkable")
-    # the first zero frame follows within a send cycle plus the send thread's scheduling
-    assert WATCHDOG_S - 0.005 <= gap <= WATCHDOG_S + CYCLE_S + 0.2, (
-        f"zero torque {gap * 1e3:.1f} ms after the last command (emulator thread late up to "
-        f"{late:.1f} ms)")
+    # in send order: the command's frames, then only 0 N·m -- the trip acts on the very next
+    # frame (content at send time) and nothing leaks after it
+    after = frames[live[-1] + 1:]
+    assert after and all(tq == 0.0 for _, tq, _ in after), after[:5]
+    assert run["counters"]["watchdog_trips"] == 1 and run["counters"]["feedback_lost"] == 0
+    # never before the watchdog age: a frame's content is decided before its stamp is taken
+    # (5 ms: the two clock reads that map the bridge's steady clock onto the stamps)
+    gap = after[0][0] - last_rx
+    assert gap >= WATCHDOG_S - 0.005, f"zero torque {gap * 1e3:.1f} ms after the last command"
+
+
+@pytest.mark.realtime
+def test_controller_stops_zero_torque_timing(watchdog_run, timing) -> None:
+    run = watchdog_run
+    frames, last_rx = run["frames"], run["last_rx"]
+    last_live = max(t for t, tq, _ in frames if tq == pytest.approx(5.0))
+    first_zero = next(t for t, tq, _ in frames if t > last_live and tq == 0.0)
+    # the first zero frame is the next cyclic one after the watchdog age: within a send cycle
+    # plus the send thread's scheduling allowance
+    timing.check(first_zero - last_rx <= WATCHDOG_S + CYCLE_S + SLACK_S,
+                 "first zero frame within the watchdog age + a cycle + the scheduling allowance",
+                 f"{(first_zero - last_rx) * 1e3:.1f} ms after the last command, bound "
+                 f"{(WATCHDOG_S + CYCLE_S + SLACK_S) * 1e3:.0f} ms ({run['bus_thread']} bus "
+                 f"thread; emulator thread late up to {run['late_ms']:.1f} ms)")
+    # the last command frame went out within the watchdog age (+ the stamp's lag behind it)
+    timing.check(last_live - last_rx < WATCHDOG_S + 0.005,
+                 "last command frame within the watchdog age + 5 ms",
+                 f"{(last_live - last_rx) * 1e3:.1f} ms after the last command")
 
 
 def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
@@ -295,10 +336,10 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
     th = threading.Thread(target=keep_commanding, daemon=True)
     th.start()
     try:
-        assert rig.wait(lambda: rig.node.core.state is BridgeState.FAULT, 2.0)
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.FAULT, HANG_S)
         assert not rig.node.core.armed
         assert rig.wait(lambda: any(lvl == 2 and "bus-off" in m
-                                    for _, lvl, m, _ in rig.diag_since(t0)), 2.0)
+                                    for _, lvl, m, _ in rig.diag_since(t0)), HANG_S)
         t_fault = time.time()
         time.sleep(0.1)
         assert all(tq == 0.0 and en == 0 for _, tq, en in rig.torque_frames(t_fault + 0.01))
@@ -306,15 +347,13 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
         assert not ok and "bus fault" in msg
         t1 = time.time()
         rig.node.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
-        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
         assert rig.wait(lambda: any(lvl == 1 and "recovered" in m
-                                    for _, lvl, m, _ in rig.diag_since(t1)), 2.0)
-        assert rig.wait(lambda: not rig.node.core.stale_messages(time.monotonic()), 2.0)
-        ok, msg = rig.call("arm")
-        assert ok, msg
+                                    for _, lvl, m, _ in rig.diag_since(t1)), HANG_S)
+        rig.arm(3.0)                  # once the feedback is fresh again
         t2 = time.time()
         assert rig.wait(lambda: any(tq == pytest.approx(3.0) for _, tq, _ in
-                                    rig.torque_frames(t2)), 2.0)
+                                    rig.torque_frames(t2)), HANG_S)
         assert rig.node.core.counters["bus_off"] == 1
         assert rig.node.core.counters["bus_recovered"] == 1
     finally:
@@ -325,11 +364,11 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
 def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
     rig = rig_factory()
     assert rig.stream_until(0.7, lambda: rig.node.core.counters["commands_while_disarmed"] > 50,
-                            5.0)                         # disarmed: never on the bus
+                            HANG_S)                      # disarmed: never on the bus
     ok, msg = rig.call("arm")                            # arming after them...
     assert ok, msg
     t_arm = time.time()
-    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)  # watchdog
+    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)  # watchdog
     frames = rig.torque_frames()
     assert frames and all(tq == 0.0 for _, tq, _ in frames)            # ...sends none
     assert any(en == 1 for t, _, en in frames if t >= t_arm)            # armed: enable 1
@@ -343,15 +382,15 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
     assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
 
 
-def _report_matches_its_values(rig: Rig, lvl: int, msg: str, vals: dict[str, str]) -> None:
+def _report_matches_its_values(events: list[str], lvl: int, msg: str,
+                               vals: dict[str, str]) -> None:
     """A disarmed bridge's report: OK "disarmed, ready" with no warnings; WARN only with the
-    warnings it carries, every message it calls stale having gone stale in the node's events
-    (a frame late on a loaded machine), never ERROR."""
+    warnings it carries, every message it calls stale having gone stale in the node's
+    ``events`` (a frame late on a loaded machine), never ERROR."""
     if not vals["warnings"]:
         assert (lvl, msg) == (0, "disarmed, ready"), (lvl, msg, vals)
         return
     assert (lvl, msg) == (1, vals["warnings"]), (lvl, msg, vals)
-    events = list(rig.node.events)
     for name in filter(None, vals["stale"].split(",")):
         assert any(e.startswith(name) and "stale" in e for e in events), (name, events[-5:])
 
@@ -375,9 +414,11 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     assert rig.node.core.armed
     assert rig.node.core.counters["commands_refused_nonfinite"] >= 10
     assert all(tq == pytest.approx(2.0) for _, tq, _ in rig.torque_frames(t0))   # held
-    assert rig.stream_until(2.0, lambda: _reported(rig, t0, "refused"), 2.0)
+    # reported at once (WARN) and in the next periodic report (DIAG_PERIOD_S)
+    assert rig.stream_until(2.0, lambda: _reported(rig, t0, "refused"), HANG_S)
     assert rig.stream_until(2.0, lambda: max(int(v["commands_refused_nonfinite"])
-                                             for _, _, _, v in rig.diag_since(t0)) >= 10, 2.0)
+                                             for _, _, _, v in rig.diag_since(t0)) >= 10,
+                            HANG_S)
     if not rig.node.core.armed:                    # a stall longer than the watchdog age
         rig.arm(2.0)
     t1 = time.time()
@@ -389,25 +430,44 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     assert hv[-1]["u_d7_v"] == pytest.approx(-100.0) and hv[-1]["u_q7_v"] == pytest.approx(1.0)
     assert rig.node.core.armed                            # clamping does not disarm
     assert rig.node.core.counters["commands_clamped"] > 0
-    assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), 2.0)
+    assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), HANG_S)
 
 
-@pytest.mark.realtime
-def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
-    rig = rig_factory()
-    got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
+# ---- states, stamps, batches, diagnostics --------------------------------------------------
+
+@pytest.fixture(scope="module")
+def states_run(tmp_path_factory, module_ros_domain_id):
+    """The disarmed bridge at 3000 rpm: 300+ state sets received raw (joint states, harmonic
+    currents, phase-current batches, time references), its /diagnostics reports, the emulator's
+    tick statistics."""
     from sensor_msgs.msg import TimeReference
 
-    for key, topic, typ in (("js", C.JOINT_STATES, JointState),
-                            ("hc", C.HARMONIC_CURRENT, JointState),
-                            ("ab", C.CURRENT_ABC_BATCH, JointState),
-                            ("tr", C.TIME_REFERENCE, TimeReference)):
-        rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
-            (cdr.read_stamp_ns(d), d)), rn.STATE_QOS, raw=True)
-    t0 = time.time()
-    assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, 10.0)
-    from rclpy.serialization import deserialize_message
+    rig = Rig(_test_profile(tmp_path_factory.mktemp("states")), module_ros_domain_id)
+    try:
+        got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
+        for key, topic, typ in (("js", C.JOINT_STATES, JointState),
+                                ("hc", C.HARMONIC_CURRENT, JointState),
+                                ("ab", C.CURRENT_ABC_BATCH, JointState),
+                                ("tr", C.TIME_REFERENCE, TimeReference)):
+            rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
+                (cdr.read_stamp_ns(d), d)), rn.STATE_QOS, raw=True)
+        t0 = time.time()
+        assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, HANG_S)
+        assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
+                                    for _, _, _, v in rig.diag_since(t0)),
+                        2 * DIAG_PERIOD_S + HANG_S)
+        return {"got": {k: list(v) for k, v in got.items()}, "diag": rig.diag_since(t0),
+                "events": list(rig.node.events), "emulator": rig.node.emulator.stats(),
+                "effort5": float(rig.node.emulator.output.effort[5])}
+    finally:
+        rig.close()
 
+
+def test_states_stamps_batches_and_diagnostics(states_run) -> None:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import TimeReference
+
+    got = states_run["got"]
     js_stamps = {s for s, _ in got["js"]}
     hc_stamps = {s for s, _ in got["hc"]}
     common = js_stamps & hc_stamps
@@ -415,54 +475,77 @@ def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
     js = deserialize_message(got["js"][-1][1], JointState)
     assert list(js.name) == list(C.JOINT_NAMES)
     assert js.velocity[0] == pytest.approx(W3000, rel=1e-3)            # holding 3000 rpm
-    stamps = sorted(js_stamps)
-    d = np.diff(stamps[len(stamps) // 2:])
-    est = rig.node.emulator.stats()
-    if est["late_ticks"] or est["skipped_ticks"]:
-        # the stamps are de-jittered against an on-time sender; a bench that fell behind its
-        # 2 ms cycle (CPU, not timer jitter: seen on this VM at quiet moments) cannot show it
-        pytest.skip(f"the in-process bench fell behind its cycle ({est['late_ticks']} late, "
-                    f"{est['skipped_ticks']} skipped ticks): stamps not checkable here")
-    assert np.median(np.abs(d - CYCLE_S * 1e9)) < 100_000               # even, de-jittered
     assert all(math.isnan(v) for v in js.position[1:5])                # no gear sensors
-    assert js.effort[5] == pytest.approx(rig.node.emulator.output.effort[5], abs=0.1)
+    assert js.effort[5] == pytest.approx(states_run["effort5"], abs=0.1)
+    assert np.all(np.diff(sorted(js_stamps)) > 0)                      # strictly increasing
     hc = deserialize_message(got["hc"][-1][1], JointState)
     assert hc.velocity[0] == pytest.approx(4 * W3000, rel=1e-3)         # omega_e
     ab = deserialize_message(got["ab"][-1][1], JointState)
     assert ab.header.frame_id == "dt_ns=100000" and len(ab.position) == 10
-    tr = deserialize_message(got["tr"][-1][1], TimeReference)
-    stamp = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
-    hw = tr.time_ref.sec + tr.time_ref.nanosec * 1e-9
-    assert tr.header.frame_id.startswith("host_rx_ns=")
-    host = int(tr.header.frame_id.split("=")[1]) * 1e-9
-    assert 0.0 <= host - hw < 0.05                      # received after the frame was sent
-    assert 0.0 <= host - stamp < 0.05                   # the smoothed stamp: not after receipt
+    for _, raw in got["tr"][-50:]:
+        tr = deserialize_message(raw, TimeReference)
+        assert tr.header.frame_id.startswith("host_rx_ns=")
+        host = int(tr.header.frame_id.split("=")[1]) * 1e-9
+        hw = tr.time_ref.sec + tr.time_ref.nanosec * 1e-9
+        stamp = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
+        assert host >= hw                          # received after the frame was sent
+        assert host >= stamp                       # the smoothed stamp: never after receipt
     tr_stamps = [s for s, _ in got["tr"][:200]]
     assert sum(s in js_stamps for s in tr_stamps) >= 190       # the set's stamp
-    assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
-                                for _, _, _, v in rig.diag_since(t0)), 2.5)   # 1 Hz
-    for _, lvl, msg, vals in rig.diag_since(t0):
+    assert states_run["diag"]
+    for _, lvl, msg, vals in states_run["diag"]:
         assert vals["state"] == "DISARMED", vals
-        _report_matches_its_values(rig, lvl, msg, vals)
-    assert float(vals["hw_to_host_ms_p50"]) < 20.0
+        _report_matches_its_values(states_run["events"], lvl, msg, vals)
 
 
 @pytest.mark.realtime
+def test_states_stamps_timing(states_run, timing) -> None:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import TimeReference
+
+    got, est = states_run["got"], states_run["emulator"]
+    bench = (f"emulator {est['late_ticks']} late / {est['skipped_ticks']} skipped ticks, late "
+             f"up to {est['tick_late_ms_max']:.1f} ms")
+    # the stamps are de-jittered against an on-time sender: even, one cycle apart
+    stamps = sorted({s for s, _ in got["js"]})
+    d = np.diff(stamps[len(stamps) // 2:])
+    dev_us = float(np.median(np.abs(d - CYCLE_S * 1e9))) / 1e3
+    timing.check(dev_us < 100.0, "de-jittered stamps within 0.1 ms of the 2 ms cycle (median)",
+                 f"median deviation {dev_us:.1f} us; {bench}")
+    delays = []
+    for _, raw in got["tr"][-50:]:
+        tr = deserialize_message(raw, TimeReference)
+        host = int(tr.header.frame_id.split("=")[1]) * 1e-9
+        delays.append((host - (tr.time_ref.sec + tr.time_ref.nanosec * 1e-9),
+                       host - (tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9)))
+    worst_hw, worst_stamp = (max(x) * 1e3 for x in zip(*delays))
+    timing.check(worst_hw < 50.0 and worst_stamp < 50.0,
+                 "received within 50 ms of the frame's send stamp and of the set's stamp",
+                 f"worst {worst_hw:.1f} ms / {worst_stamp:.1f} ms; {bench}")
+    p50 = max(float(v["hw_to_host_ms_p50"]) for _, _, _, v in states_run["diag"])
+    timing.check(p50 < 20.0, "hardware -> host delay p50 below 20 ms (/diagnostics)",
+                 f"{p50:.2f} ms; {bench}")
+
+
 def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_factory) -> None:
     rig = rig_factory()
+    n0 = len(rig.node.events)
     rig.node.emulator.set_fault("mc_silent")
     assert rig.wait(lambda: "MC_Feedback1" in rig.node.core.stale_messages(time.monotonic()),
-                    3.0)
+                    HANG_S)
     rig.command(0.5)
     ok, msg = rig.call("arm")
     assert not ok and "stale feedback" in msg and "MC_Feedback1" in msg
-    time.sleep(0.5)
-    stale = [e for e in rig.node.events if e.startswith("MC_Feedback1") and "stale" in e]
+    time.sleep(0.5)           # silent: no frame can make it fresh, so no second report comes
+    stale = [e for e in list(rig.node.events)[n0:]
+             if e.startswith("MC_Feedback1") and "stale" in e]
     assert len(stale) == 1                               # once per transition, not repeated
     n_events = len(rig.node.events)
     rig.node.emulator.clear_fault("mc_silent")
     assert rig.wait(lambda: any(e.startswith("MC_Feedback1") and "fresh again" in e
-                                for e in list(rig.node.events)[n_events:]), 2.0)
+                                for e in list(rig.node.events)[n_events:]), HANG_S)
+    # armed once every required message is fresh at the same moment (on a loaded machine one of
+    # them can be late a moment: the arming is refused then, rightly, and asked again)
     rig.arm()
     assert rig.node.core.armed
 

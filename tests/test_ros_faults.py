@@ -68,10 +68,11 @@ def start(module: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
     return subprocess.Popen(args, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
 
 
-def wait_for_line(log: Path, text: str, timeout: float) -> bool:
+def wait_for_line(log: Path, text: str, timeout: float, after: int = 0) -> bool:
+    """Wait until ``log`` holds ``text`` more than ``after`` times."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        if log.exists() and text in log.read_text():
+        if log.exists() and log.read_text().count(text) > after:
             return True
         time.sleep(0.05)
     return False
@@ -94,37 +95,64 @@ PLANT = {"initial_speed_rad_s": W0, "initial_load_nm": 20.0, "road_load": False,
 CONTROLLER = {"mode": "pd-hci", "speed_reference_rad_s": W0, "load_torque_nm": 20.0}
 
 
-@pytest.mark.realtime
-def test_realtime_controller_killed_then_back(tmp_path, ros_domain_id) -> None:
-    env = ros_env(ros_domain_id, 20 if _fifo_allowed() else 0)
-    bag = tmp_path / "fault"
-    plant = start("ieds_plant.plant_node", {**PLANT, "mode": "realtime", "duration_s": 7.0,
+#: Longest wait for a node to come up or finish (process start, DDS discovery, the plant's 7 s
+#: run): a hang detector, not a bound.
+HANG_S = 60.0
+
+
+def _stamp_of(diag: list, ev_ns: int) -> int:
+    """The /diagnostics stamp of the report that carries the event at steady time ``ev_ns``."""
+    return next(s for s, arr in diag for x in arr.status
+                if any(k.key == "event_steady_ns" and int(k.value) == ev_ns for k in x.values))
+
+
+#: What the plant logs when the torque has caught up with the restarted controller.
+CAUGHT_UP = "torque caught up with the command"
+#: Held after that before the run ends, for the speed to settle (the timing test checks it).
+HOLD_S = 1.5
+
+
+@pytest.fixture(scope="module")
+def fault_run(tmp_path_factory, module_ros_domain_id):
+    """Real time: plant, recorder and controller; the controller is SIGKILLed after 1.5 s of
+    progress and started again 1 s later; the run ends (SIGINT) :data:`HOLD_S` after the torque
+    has caught up with it -- not at a fixed time, which a controller starting slowly on a
+    loaded machine missed. The bag read back (mcap_ros2), the plant's events, the kill and
+    restart times (CLOCK_MONOTONIC: the plant's steady clock)."""
+    tmp = tmp_path_factory.mktemp("fault")
+    env = ros_env(module_ros_domain_id, 20 if _fifo_allowed() else 0)
+    bag = tmp / "fault"
+    log = tmp / "plant.log"
+    plant = start("ieds_plant.plant_node", {**PLANT, "mode": "realtime", "duration_s": 120.0,
                                             "wait_for_recorder": True},
-                  env, tmp_path / "plant.log")
+                  env, log)
     rec_topics = ("[/ieds/drivetrain/joint_states,/ieds/command/motor_torque,"
                   "/ieds/bench/load_torque,/diagnostics]")
     recorder = start("ieds_tools.recorder_node",
                      {"bag_path": str(bag), "topics": rec_topics, "expect_topics": rec_topics},
                      {**env, "IEDS_RT_PRIORITY": "5" if env.get("IEDS_RT_PRIORITY") else ""},
-                     tmp_path / "rec.log")
-    ctrl = start("ieds_controller.controller_node", CONTROLLER, env, tmp_path / "ctrl1.log")
+                     tmp / "rec.log")
+    ctrl = start("ieds_controller.controller_node", CONTROLLER, env, tmp / "ctrl1.log")
     try:
-        assert wait_for_line(tmp_path / "plant.log", "IEDS_PROGRESS", 60), \
-            (tmp_path / "plant.log").read_text()[-2000:]
+        assert wait_for_line(log, "IEDS_PROGRESS", HANG_S), log.read_text()[-2000:]
         time.sleep(1.5)
         kill_ns = time.monotonic_ns()          # CLOCK_MONOTONIC: the plant's steady clock
         ctrl.kill()
         ctrl.wait()
         time.sleep(1.0)
         back_ns = time.monotonic_ns()
-        ctrl = start("ieds_controller.controller_node", CONTROLLER, env,
-                     tmp_path / "ctrl2.log")
-        assert plant.wait(60) == 0, (tmp_path / "plant.log").read_text()[-3000:]
+        caught_up = log.read_text().count(CAUGHT_UP)      # (a stall before the kill may have)
+        ctrl = start("ieds_controller.controller_node", CONTROLLER, env, tmp / "ctrl2.log")
+        assert wait_for_line(log, CAUGHT_UP, HANG_S, after=caught_up), log.read_text()[-3000:]
+        time.sleep(HOLD_S)
+        plant.send_signal(signal.SIGINT)
+        plant_code = plant.wait(HANG_S)
     finally:
         for p in (ctrl, plant):
             stop(p)
         rec_code = stop(recorder)      # checked below: an assert here would hide the failure
-    assert rec_code == 0, (tmp_path / "rec.log").read_text()[-2000:]
+    assert plant_code == 0, log.read_text()[-3000:]
+    assert rec_code == 0, (tmp / "rec.log").read_text()[-2000:]
     data = defaultdict(list)
     for m in mcap_ros2_reader.read_ros2_messages(str(next(bag.glob("*.mcap")))):
         msg = m.ros_msg
@@ -132,42 +160,45 @@ def test_realtime_controller_killed_then_back(tmp_path, ros_domain_id) -> None:
                                       msg))
     events = []
     for _, arr in data["/diagnostics"]:
-        for s in arr.status:
-            kv = {x.key: x.value for x in s.values}
-            if s.name == "ieds/plant_node" and "event" in kv:
-                events.append((int(kv["event_steady_ns"]), kv, s.level, s.message))
-    timeouts = [e for e in events if e[1]["event"] == "timeout"]
-    assert timeouts, events
-    # the first timeout after the kill: reported within three periods of the last command
-    ev_ns, kv, level, message = min((e for e in timeouts if e[0] > kill_ns),
-                                    key=lambda e: e[0])
+        for st in arr.status:
+            kv = {x.key: x.value for x in st.values}
+            if st.name == "ieds/plant_node" and "event" in kv:
+                events.append((int(kv["event_steady_ns"]), kv, st.level, st.message))
+    return {"data": data, "events": events, "kill_ns": kill_ns, "back_ns": back_ns,
+            "recorder": json.loads((bag / "recorder.json").read_text())}
+
+
+def _first_timeout_after_the_kill(run: dict) -> tuple[int, dict, object, str]:
+    timeouts = [e for e in run["events"] if e[1]["event"] == "timeout"]
+    assert timeouts, run["events"]
+    after = [e for e in timeouts if e[0] > run["kill_ns"]]
+    assert after, timeouts
+    return min(after, key=lambda e: e[0])
+
+
+def test_realtime_controller_killed_then_back(fault_run) -> None:
+    run = fault_run
+    data, events = run["data"], run["events"]
+    ev_ns, kv, level, message = _first_timeout_after_the_kill(run)
     assert level in (2, b"\x02") and "no command" in message
-    last_rx = int(kv["last_command_steady_ns"])
-    assert last_rx <= kill_ns + 2_000_000          # a command in flight while SIGKILL lands
-    latency_periods = (ev_ns - last_rx) / (PERIOD_MS * 1e6)
-    assert latency_periods <= 3.0, kv
-    assert (ev_ns - kill_ns) / 1e6 <= 3 * PERIOD_MS + 2.0, kv
-    assert int(kv["published_steady_ns"]) - ev_ns < PERIOD_MS * 1e6, kv   # same period
     # torque falls to the fallback (zero ramp at 400 N·m/s: 20 N·m in 50 ms)
     js = data["/ieds/drivetrain/joint_states"]
     st = np.array([s for s, _ in js])
     te = np.array([m.effort[0] for _, m in js])
     # real time: stamps are wall time (not sim time); steady -> stamp via the event's stamp
     assert st[0] > 1000 * 10**9
-    ev_stamp = next(s for s, arr in data["/diagnostics"] for x in arr.status
-                    if any(k.key == "event_steady_ns" and int(k.value) == ev_ns
-                           for k in x.values))
+    ev_stamp = _stamp_of(data["/diagnostics"], ev_ns)
     i_ev = int(np.searchsorted(st, ev_stamp))
     ts = smooth(te)                                  # ts[i] = mean of te[i:i + SMOOTH]
     assert ts[i_ev - 10] == pytest.approx(20.0, abs=2.0)
+    # 100 periods after the event (the 50-period ramp done) to 800 (the controller is back
+    # after >= 1000: 1 s asleep + its start-up)
     assert np.all(np.abs(ts[i_ev + 100:i_ev + 800]) < 1.0), ts[i_ev + 90:i_ev + 110]
     # ... and returns without a jump when the controller is back
-    resumed = [e for e in events if e[1]["event"] == "resumed" and e[0] > back_ns]
-    done = [e for e in events if e[1]["event"] == "resume_done" and e[0] > back_ns]
+    resumed = [e for e in events if e[1]["event"] == "resumed" and e[0] > run["back_ns"]]
+    done = [e for e in events if e[1]["event"] == "resume_done" and e[0] > run["back_ns"]]
     assert resumed and done, events
-    r_stamp = next(s for s, arr in data["/diagnostics"] for x in arr.status
-                   if any(k.key == "event_steady_ns" and int(k.value) == resumed[0][0]
-                          for k in x.values))
+    r_stamp = _stamp_of(data["/diagnostics"], resumed[0][0])
     assert r_stamp > ev_stamp
     # while the controller is dead the plant reports the fault in /diagnostics (1 Hz), and once
     # the 20 N·m ramp is done (50 ms at 400 N·m/s, 100 ms allowed) with no torque applied
@@ -178,34 +209,52 @@ def test_realtime_controller_killed_then_back(tmp_path, ros_domain_id) -> None:
                         for _, d in dead), dead
     done_kv = done[0][1]
     plant_step = float(done_kv["fault_max_step_nm"])
-    d_stamp = next(s for s, arr in data["/diagnostics"] for x in arr.status
-                   if any(k.key == "event_steady_ns" and int(k.value) == done[0][0]
-                          for k in x.values))
-    i_d = int(np.searchsorted(st, d_stamp))
+    i_d = int(np.searchsorted(st, _stamp_of(data["/diagnostics"], done[0][0])))
     seg = te[i_ev:i_d + 1]            # kill -> caught up: the torque the plant shapes
     means = seg[:seg.size // WINDOW * WINDOW].reshape(-1, WINDOW).mean(axis=1)
     win_step = np.abs(np.diff(means)).max()
-    print(f"fault: detect {latency_periods:.2f} periods after the last command, "
-          f"{(ev_ns - kill_ns) / 1e6:.2f} ms after the kill; applied torque max step "
-          f"{plant_step:.3f} N·m/period; Te {WINDOW}-period means max step {win_step:.2f} N·m")
+    print(f"fault: applied torque max step {plant_step:.3f} N·m/period; Te {WINDOW}-period "
+          f"means max step {win_step:.2f} N·m")
     assert plant_step <= STEP_BOUND_NM, done_kv
     assert win_step <= WINDOW_STEP_BOUND_NM, means
-    wm = np.array([m.velocity[0] for _, m in js])
-    print(f"end: Te {te[-500:].mean():.2f} N·m, speed {wm[-500:].mean() / W0:.4f} x reference")
-    later = [e for e in timeouts if e[0] > done[0][0]]
-    if later and abs(wm[-200:].mean() / W0 - 1) >= 0.02:
-        # the machine stalled the loop again after the recovery (the plant fell back to zero
-        # torque once more): how fast the speed comes back is not this test's to judge then
-        pytest.skip(f"{len(later)} command timeouts after the resume (machine stalls): speed "
-                    f"{wm[-200:].mean() / W0:.4f} x reference at the end not checkable")
-    assert abs(wm[-200:].mean() / W0 - 1) < 0.02           # the loop holds the speed again
     # the restarted controller answers again (its integrators start from the measured torque;
     # with the PD the first T_ref also carries the correction of the oscillating drivetrain,
     # which is why the plant ramps to the command instead of jumping to it)
     tq = data["/ieds/command/motor_torque"]
     assert any(s >= r_stamp - 5_000_000 for s, _ in tq)
-    rep = json.loads((bag / "recorder.json").read_text())
-    assert rep["write_dropped"] == 0
+    assert run["recorder"]["write_dropped"] == 0
+
+
+@pytest.mark.realtime
+def test_realtime_controller_killed_then_back_timing(fault_run, timing) -> None:
+    run = fault_run
+    ev_ns, kv, _, _ = _first_timeout_after_the_kill(run)
+    kill_ns = run["kill_ns"]
+    # the first timeout after the kill: reported within three periods of the last command
+    # (command_timeout_periods = 2, noticed at the next period), in the same period
+    last_rx = int(kv["last_command_steady_ns"])
+    latency_periods = (ev_ns - last_rx) / (PERIOD_MS * 1e6)
+    numbers = (f"last command {(last_rx - kill_ns) / 1e6:+.2f} ms from the kill, timeout "
+               f"{latency_periods:.2f} periods after it and {(ev_ns - kill_ns) / 1e6:.2f} ms "
+               f"after the kill, published {(int(kv['published_steady_ns']) - ev_ns) / 1e6:.2f}"
+               f" ms after it")
+    timing.check(last_rx <= kill_ns + 2_000_000, "the last command not after the kill + 2 ms "
+                 "(a command in flight while SIGKILL lands)", numbers)
+    timing.check(latency_periods <= 3.0 and (ev_ns - kill_ns) / 1e6 <= 3 * PERIOD_MS + 2.0,
+                 "timeout within 3 periods of the last command and 3 periods + 2 ms of the kill",
+                 numbers)
+    timing.check(int(kv["published_steady_ns"]) - ev_ns < PERIOD_MS * 1e6,
+                 "timeout published in the period it was found", numbers)
+    # the loop holds the speed again once the controller is back (unless the machine stalled
+    # the loop again after the recovery: command timeouts after the resume)
+    events = run["events"]
+    done = [e for e in events if e[1]["event"] == "resume_done" and e[0] > run["back_ns"]]
+    later = [e for e in events if e[1]["event"] == "timeout" and done and e[0] > done[0][0]]
+    wm = np.array([m.velocity[0] for _, m in run["data"]["/ieds/drivetrain/joint_states"]])
+    ratio = wm[-200:].mean() / W0
+    timing.check(abs(ratio - 1) < 0.02, "speed within 2 % of the reference at the end",
+                 f"speed {ratio:.4f} x reference; {len(later)} command timeouts after the "
+                 f"resume")
 
 
 def test_lockstep_missing_controller_ends_the_run(tmp_path, ros_domain_id) -> None:
@@ -216,7 +265,7 @@ def test_lockstep_missing_controller_ends_the_run(tmp_path, ros_domain_id) -> No
     ctrl = start("ieds_controller.controller_node", {**CONTROLLER, "use_sim_time": True},
                  env, tmp_path / "ctrl.log")
     try:
-        assert wait_for_line(tmp_path / "plant.log", "IEDS_PROGRESS", 60), \
+        assert wait_for_line(tmp_path / "plant.log", "IEDS_PROGRESS", HANG_S), \
             (tmp_path / "plant.log").read_text()[-2000:]
         ctrl.kill()
         ctrl.wait()

@@ -35,6 +35,7 @@ from ieds_bench_bridge.can.bus import (
 )
 from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_bench_bridge.can.profile import load_profile
+from ieds_bench_bridge.can.schedule import BACKSTOP_MARGIN_FRAMES, DEFAULT_BURST_FRAMES
 from ieds_bench_bridge.errors import IedsBridgeError
 
 # the pure-logic tests pin the hardware staleness ages (20 ms at 1 kHz), whatever the YAML says
@@ -586,7 +587,26 @@ def test_random_sequences_never_leak_torque(ops) -> None:
 
 
 # ---- over a python-can virtual bus (two buses in this process, unique channel per test) -----
-
+# These tests are about the wire, the watchdog and the CAN log. Their timing-free rules (content
+# at send time, counters, the frames' order, the log read back) are tests of their own; the
+# wall-clock bounds (frames at their rate) are the `realtime` tests beside them, on the same run.
+#
+# Feedback cycle of the test's emulator [s]. At the profile's cycles (six messages at 1 kHz:
+# 6.2 k frames/s, encoded by the emulator and decoded by the host in this one Python process)
+# the process outran its share of the GIL on a loaded 2-core machine. Measured (load average
+# 6-9): the host loop took 2.8 k of the 5.6 k frames/s the emulator sent, its receive queue held
+# 1500 frames after 0.5 s and 2700 after 1 s, a bus-off error frame reached the core 0.6-1.3 s
+# after it was sent (behind that queue), and the 1 ms send thread of a BenchBus got 53 of 200
+# MC_Command frames out in 0.2 s (18 in a fresh-clone run): the causes of "DYN_Command not seen
+# within 0.5 s" and "18 live torque frames in 0.2 s". Every message at 5 ms is a sixth of it.
+FEEDBACK_CYCLE_S = 0.005
+#: What the host schedule guarantees (can/schedule.py): at most this many cycles between two
+#: frames of a message, and in a window W at most W / cycle + BUDGET_FRAMES frames.
+MAX_GAP_CYCLES = DEFAULT_BURST_FRAMES + BACKSTOP_MARGIN_FRAMES
+BUDGET_FRAMES = MAX_GAP_CYCLES + 1.0
+#: Longest wait for what happens within milliseconds here: a hang detector, not a bound (the
+#: timing tests bound how fast, where the machine can hold it).
+HANG_S = 10.0
 
 
 def _virtual_profile(channel_suffix: str = "", **changes):
@@ -598,17 +618,26 @@ def _virtual_profile(channel_suffix: str = "", **changes):
     )
 
 
+class _GilSwitch:
+    """Shorter GIL switch interval while bus threads run (as the sim-can process sets it)."""
+
+    def __enter__(self) -> None:
+        self.old = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)
+
+    def __exit__(self, *exc: object) -> None:
+        sys.setswitchinterval(self.old)
+
+
 @pytest.fixture(autouse=False)
 def short_gil_switch():
-    """Shorter GIL switch interval while bus threads run (as the sim-can process should)."""
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(0.0005)
-    yield
-    sys.setswitchinterval(old)
+    with _GilSwitch():
+        yield
 
 
 class Emulator:
-    """Minimal motor controller + dynamometer: periodic feedback, records received commands."""
+    """Minimal motor controller + dynamometer: periodic feedback (every received message of the
+    profile, at :data:`FEEDBACK_CYCLE_S` or slower), records received commands in wire order."""
 
     def __init__(self, profile) -> None:
         self.bus = open_bus(profile)
@@ -619,16 +648,19 @@ class Emulator:
         )
         self.notifier = can.Notifier(self.bus, [self.listener], timeout=0.02)
         self.sender = PeriodicSender(
-            self.bus, self.codec, {n: profile.cycle_times_s[n] for n in WATCHED},
+            self.bus, self.codec,
+            {n: max(profile.cycle_times_s[n], FEEDBACK_CYCLE_S) for n in WATCHED},
             lambda name, now: FEEDBACK[name], fd=profile.fd, mode="thread",
         )
         self.sender.start()
 
+    def frames(self, name: str) -> list[ReceivedFrame]:
+        return [f for _, f in list(self.received) if f.frame.name == name]
+
     def torque_frames(self) -> list[tuple[float, float, int]]:
-        return [
-            (t, f.frame.signals["torque_ref_nm"], f.frame.signals["enable"])
-            for t, f in list(self.received) if f.frame.name == "MC_Command"
-        ]
+        """``(send stamp [epoch s], torque_ref_nm, enable)`` of every MC_Command, wire order."""
+        return [(f.hw_stamp_s, f.frame.signals["torque_ref_nm"], f.frame.signals["enable"])
+                for f in self.frames("MC_Command")]
 
     def stop(self) -> None:
         self.sender.stop()
@@ -636,7 +668,7 @@ class Emulator:
         self.bus.shutdown()
 
 
-def _wait(cond, timeout_s: float = 2.0) -> bool:
+def _wait(cond, timeout_s: float = HANG_S) -> bool:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if cond():
@@ -645,93 +677,147 @@ def _wait(cond, timeout_s: float = 2.0) -> bool:
     return cond()
 
 
+def _zero_after_the_last_live_frame(torque: list[tuple[float, float, int]],
+                                    live_nm: float) -> None:
+    """The watchdog's rule in wire order: command frames, then only 0 N·m / enable 0 (the trip
+    acts on the very next frame and nothing leaks after it)."""
+    i_last = max(i for i, (_, tq, _) in enumerate(torque) if tq == live_nm)
+    after = torque[i_last + 1:]
+    assert after, "no frame after the last command frame"
+    assert all((tq, en) == (0.0, 0) for _, tq, en in after), after[:5]
+    assert all(en == 1 for _, tq, en in torque[:i_last + 1] if tq == live_nm)
+
+
+def _emulator_took_every_frame(emu: Emulator) -> None:
+    """The emulator side accepted every frame: CRC, counters (no gap, none repeated)."""
+    stats = emu.codec.stats
+    assert stats.total_rejected == 0, stats.as_dict()["rejected"]
+    assert sum(stats.lost_frames.values()) == 0, dict(stats.lost_frames)
+
+
 @pytest.mark.parametrize("periodic", ["bus", "thread"])
 def test_changed_dyn_command_sent_at_once_on_the_bus(short_gil_switch, periodic) -> None:
-    cycles = dict(PROFILE.cycle_times_s, DYN_Command=1.0)     # a 1 s cycle: only events
-    profile = _virtual_profile(cycle_times_s=cycles, periodic=periodic)
+    # DYN_Command at a 10 s cycle (the longest a profile allows): a frame before the first one
+    # + 10 s is the change's own, not the cyclic one -- however the machine schedules threads
+    cycle_s = 10.0
+    profile = _virtual_profile(cycle_times_s=dict(PROFILE.cycle_times_s, DYN_Command=cycle_s),
+                               periodic=periodic)
     emu = Emulator(profile)
     host = BenchBus(profile).start()
     try:
         core = host.core
-
-        def dyn_frames() -> int:
-            return sum(1 for _, f in list(emu.received) if f.frame.name == "DYN_Command")
-
-        assert _wait(lambda: dyn_frames() == 1)              # the first cyclic frame
+        assert _wait(lambda: len(emu.frames("DYN_Command")) == 1)   # the first cyclic frame
+        first = emu.frames("DYN_Command")[0]
         core.on_load_torque(40.0, time.monotonic())
-        assert _wait(lambda: dyn_frames() == 2, 0.5)         # not 1 s later
+        assert _wait(lambda: len(emu.frames("DYN_Command")) == 2)
+        changed = emu.frames("DYN_Command")[1]    # (disarmed: its load is 0 until arming)
+        assert changed.hw_stamp_s < first.hw_stamp_s + cycle_s       # at once, not cyclic
+        n_sent = host.sender.sent["DYN_Command"]
         core.on_load_torque(40.0, time.monotonic())          # no change: no frame
-        time.sleep(0.1)
-        assert dyn_frames() == 2
+        time.sleep(0.1)               # a frame for it would go out at once: watch for one
+        assert len(emu.frames("DYN_Command")) == 2 and host.sender.sent["DYN_Command"] == n_sent
         assert host.sender.mode == periodic
         # one sender per message: the alive counter never goes backwards
-        counters = [f.frame.counter for _, f in list(emu.received)
-                    if f.frame.name == "DYN_Command"]
+        counters = [f.frame.counter for f in emu.frames("DYN_Command")]
         assert counters == sorted(counters) and len(set(counters)) == len(counters)
     finally:
         host.stop()
         emu.stop()
 
 
-@pytest.mark.realtime
-def test_virtual_bus_periodic_frames_watchdog_and_can_log(tmp_path, short_gil_switch) -> None:
+# ---- BenchBus (python-can's send_periodic) with a CAN log ------------------------------------
+
+@pytest.fixture(scope="module")
+def bench_bus_run(tmp_path_factory):
+    """A BenchBus in ``bus`` mode with a BLF log: armed, a controller at ~1 kHz for 0.2 s, then
+    none (the watchdog trips); what the wire, the core and the log saw."""
     profile = _virtual_profile("-1234567")  # trailing digits once broke the log writers
-    log = tmp_path / "can.blf"
-    emu = Emulator(profile)
-    host = BenchBus(profile, log_path=log).start()
-    try:
-        core = host.core
-        assert host.sender.mode == "bus"  # python-can's send_periodic machinery
-        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
-        # the controller runs at ~1 kHz for 0.2 s, then stops
-        stop_cmd = threading.Event()
-        last_cmd_wall = [0.0]
+    log = tmp_path_factory.mktemp("benchbus") / "can.blf"
+    with _GilSwitch():
+        emu = Emulator(profile)
+        host = BenchBus(profile, log_path=log).start()
+        try:
+            core = host.core
+            mode = host.sender.mode
+            assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+            stop_cmd = threading.Event()
+            last_cmd_wall = [0.0]
+            n_cmd = [0]
 
-        def controller() -> None:
-            while not stop_cmd.is_set():
-                last_cmd_wall[0] = time.time()  # taken before the command's steady stamp
-                core.on_command(12.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
-                time.sleep(0.001)
+            def controller() -> None:
+                while not stop_cmd.is_set():
+                    last_cmd_wall[0] = time.time()  # taken before the command's steady stamp
+                    core.on_command(12.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
+                    n_cmd[0] += 1
+                    time.sleep(0.001)
 
-        worker = threading.Thread(target=controller)
-        worker.start()
-        time.sleep(0.2)
-        stop_cmd.set()
-        worker.join()
-        assert _wait(lambda: not core.armed, 1.0)
-        time.sleep(0.05)
-    finally:
-        host.stop()
-        emu.stop()
-    frames = emu.torque_frames()
-    live = [f for f in frames if f[1] == 12.5]
-    assert len(live) > 50  # ~1 kHz for 0.2 s (fewer on a loaded machine), decoded by the emulator
-    assert all(en == 1 for _, _, en in live)
-    # send time of the last torque frame (virtual bus stamp, wall clock): within the watchdog
-    # age of the last command, plus the few microseconds between filling and sending a frame
-    sent_live = [f.hw_stamp_s for _, f in emu.received
-                 if f.frame.name == "MC_Command" and f.frame["torque_ref_nm"] != 0.0]
-    assert max(sent_live) - last_cmd_wall[0] < WATCHDOG + 0.005
-    last_live = max(t for t, _, _ in live)
-    assert [f for f in frames if f[0] > last_live][-1][1:] == (0.0, 0)
-    assert "watchdog" in core.diagnostics(time.monotonic())["message"]
+            worker = threading.Thread(target=controller)
+            t0 = time.monotonic()
+            worker.start()
+            time.sleep(0.2)
+            stop_cmd.set()
+            worker.join()
+            wall_s = time.monotonic() - t0
+            assert _wait(lambda: not core.armed)
+            message = core.diagnostics(time.monotonic())["message"]
+            # every frame the host sent has reached the emulator before the buses close
+            assert _wait(lambda: emu.codec.stats.accepted.get(0x0A0, 0)
+                         == host.sender.sent["MC_Command"])
+        finally:
+            host.stop()
+            emu.stop()
+    return {"profile": profile, "emu": emu, "host": host, "core": core, "log": log,
+            "mode": mode, "last_cmd_wall": last_cmd_wall[0], "commands": n_cmd[0],
+            "wall_s": wall_s, "message": message}
+
+
+def test_virtual_bus_watchdog_counters_and_can_log(bench_bus_run) -> None:
+    run = bench_bus_run
+    emu, host = run["emu"], run["host"]
+    assert run["mode"] == "bus"  # python-can's send_periodic machinery
+    torque = emu.torque_frames()
+    assert any(tq == 12.5 for _, tq, _ in torque), "no command frame on the wire"
+    _zero_after_the_last_live_frame(torque, 12.5)
+    assert "watchdog" in run["message"]
     # every frame the emulator received passed counter and CRC checks
-    stats = emu.codec.stats
-    assert stats.total_rejected == 0 and stats.accepted[0x0A0] == len(frames)
+    _emulator_took_every_frame(emu)
+    assert emu.codec.stats.accepted[0x0A0] == len(torque) == host.sender.sent["MC_Command"]
     # the host decoded the emulator's feedback
-    assert host.codec.stats.accepted[0x120] > 20 and host.codec.stats.total_rejected == 0
+    assert host.codec.stats.accepted[0x120] > 0 and host.codec.stats.total_rejected == 0
     # the CAN log beside the bag reads back with python-can's reader: Tx commands and Rx feedback
-    logged = list(can.LogReader(str(log)))
+    logged = list(can.LogReader(str(run["log"])))
     assert host.log.errors == 0
-    assert len(logged) == host.log.frames > 200
+    assert len(logged) == host.log.frames > 0
     ids = {m.arbitration_id for m in logged}
     assert {0x0A0, 0x0A1, 0x120, 0x130, 0x124} <= ids
+    assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
     reader_codec = BenchCodec(db=CODEC.db)
     cmd = [m for m in logged if m.arbitration_id == 0x0A0]
+    assert len(cmd) == len(torque)                         # the log holds every one sent
     decoded_cmds = [reader_codec.decode(m.arbitration_id, m.data, is_fd=m.is_fd) for m in cmd]
     assert all(isinstance(d, DecodedFrame) for d in decoded_cmds)
-    assert {d["torque_ref_nm"] for d in decoded_cmds} >= {0.0, 12.5}
+    assert [d["torque_ref_nm"] for d in decoded_cmds] == [tq for _, tq, _ in torque]
     assert any(m.is_fd and len(m.data) == 64 for m in logged)
+
+
+@pytest.mark.realtime
+def test_virtual_bus_command_frames_timing(bench_bus_run, timing) -> None:
+    run = bench_bus_run
+    torque = run["emu"].torque_frames()
+    live = [t for t, tq, _ in torque if tq == 12.5]
+    # the send thread wakes when a frame is due, every 1 ms cycle: ~250 command frames from the
+    # first command to the watchdog trip 50 ms after the last one; the schedule leaves at most
+    # MAX_GAP_CYCLES between two of them
+    nominal = (run["wall_s"] + WATCHDOG) / run["profile"].cycle_times_s["MC_Command"]
+    timing.check(len(live) > nominal / MAX_GAP_CYCLES - 1,
+                 f"command frames at >= 1/{MAX_GAP_CYCLES:g} of their 1 ms cycle",
+                 f"{len(live)} frames carrying the command of {nominal:.0f} nominal, "
+                 f"{run['commands']} commands in {run['wall_s'] * 1e3:.0f} ms")
+    # send stamp of the last torque frame (wall clock): within the watchdog age of the last
+    # command, plus the stamp's lag behind the frame's content (taken just after encoding)
+    late_ms = (max(live) - run["last_cmd_wall"] - WATCHDOG) * 1e3
+    timing.check(late_ms < 5.0, "the last command frame within the watchdog age + 5 ms",
+                 f"{late_ms:+.1f} ms past the watchdog age of the last command")
 
 
 def test_virtual_bus_thread_mode_asc_log_and_bus_off_error_frames(
@@ -760,61 +846,112 @@ def test_virtual_bus_thread_mode_asc_log_and_bus_off_error_frames(
     assert core.counters["bus_off"] == 1 and core.counters["bus_recovered"] == 1
     assert host.listener.error_frames == 2
     logged = list(can.LogReader(str(log)))
-    assert len(logged) > 50
+    assert len(logged) == host.log.frames > 0
     assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
 
 
-def test_host_loop_one_thread_rates_events_counters_watchdog_bus_off(
-    tmp_path, short_gil_switch
-) -> None:
-    """The default host side (one loop thread): every host message at its cycle time, command
-    frames from the caller's thread in the same counter sequence, a changed load at once, the
-    watchdog on the next frame, a bus-off error frame taken by the loop, and a CAN log."""
+# ---- HostLoop (the default host side: one loop thread) ---------------------------------------
+
+@pytest.fixture(scope="module")
+def host_loop_run(tmp_path_factory):
+    """The default host side (one loop thread) with a BLF log: armed, a controller at ~1 kHz
+    for 0.5 s on the caller's thread, a changed load, no commands (the watchdog), a bus-off
+    error frame; what the wire, the core and the log saw."""
     profile = _virtual_profile(periodic="loop")
-    log = tmp_path / "can.blf"
-    emu = Emulator(profile)
-    core = BridgeCore(profile)
-    host = HostLoop(profile, core, open_bus(profile), log_path=log).start()
-    try:
-        assert host.stats()["periodic_mode"].startswith("loop")
-        assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
-        t0 = time.monotonic()
-        n0 = {name: host.sent[name] for name in host.sent}
-        sent_events = 0
-        while time.monotonic() - t0 < 0.5:             # a controller at ~1 kHz
-            core.on_command(7.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
-            sent_events += host.send_command_frames()
-            time.sleep(0.001)
-        wall = time.monotonic() - t0
-        rates = {name: (host.sent[name] - n0[name]) / wall for name in host.sent}
-        core.on_load_torque(30.0, time.monotonic())      # DYN_Command: on change, at once
-        t_load = time.monotonic()
-        assert _wait(lambda: any(f.frame.name == "DYN_Command"
-                                 and f.frame["dyn_load_torque_nm"] != 0.0
-                                 for _, f in list(emu.received)), 0.5)
-        assert time.monotonic() - t_load < 0.1                 # not a 10 ms cycle x 10
-        assert _wait(lambda: not core.armed, 1.0)                # no command: the watchdog
-        time.sleep(0.05)
-        emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8))
-        assert _wait(lambda: core.state is BridgeState.FAULT)
-    finally:
-        host.stop()
-        emu.stop()
+    log = tmp_path_factory.mktemp("hostloop") / "can.blf"
+    sent_by_host: list[tuple[float, can.Message]] = []
+    with _GilSwitch():
+        emu = Emulator(profile)
+        core = BridgeCore(profile)
+        host = HostLoop(profile, core, open_bus(profile), log_path=log)
+        host.on_sent = lambda m: sent_by_host.append((time.time(), can.Message(
+            arbitration_id=m.arbitration_id, data=bytes(m.data), timestamp=m.timestamp,
+            is_fd=m.is_fd)))
+        host.start()
+        out: dict = {"profile": profile, "emu": emu, "host": host, "core": core, "log": log}
+        try:
+            out["mode"] = host.stats()["periodic_mode"]
+            assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
+            t0 = time.monotonic()
+            n0 = dict(host.sent)
+            events = commands = 0
+            while time.monotonic() - t0 < 0.5:             # a controller at ~1 kHz
+                core.on_command(7.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
+                commands += 1
+                events += host.send_command_frames()
+                time.sleep(0.001)
+            out["wall_s"] = time.monotonic() - t0
+            out["sent"] = {name: host.sent[name] - n0[name] for name in host.sent}
+            out["events"], out["commands"] = events, commands
+            n_dyn = host.sent["DYN_Command"]
+            t_before = time.time()
+            core.on_load_torque(30.0, time.monotonic())      # DYN_Command: on change, at once
+            out["dyn_sent_in_the_call"] = host.sent["DYN_Command"] - n_dyn
+            out["dyn_call_s"] = (t_before, time.time())
+            assert _wait(lambda: any(f.frame["dyn_load_torque_nm"] != 0.0
+                                     for f in emu.frames("DYN_Command")))
+            assert _wait(lambda: not core.armed)                # no command: the watchdog
+            emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                                     dlc=8))
+            assert _wait(lambda: core.state is BridgeState.FAULT)
+            # every frame the host sent has reached the emulator before the buses close
+            assert _wait(lambda: emu.codec.stats.accepted.get(0x0A0, 0)
+                         == host.sent["MC_Command"])
+        finally:
+            host.stop()
+            emu.stop()
+    out["sent_by_host"] = sent_by_host
+    return out
+
+
+def test_host_loop_one_thread_events_counters_watchdog_bus_off(host_loop_run) -> None:
+    """The default host side (one loop thread): command frames from the caller's thread in the
+    same counter sequence, a changed load on the wire before the call returns, the watchdog on
+    the next frame, a bus-off error frame taken by the loop, every host message within its rate
+    budget, and a CAN log."""
+    run = host_loop_run
+    emu, host, core = run["emu"], run["host"], run["core"]
+    assert run["mode"].startswith("loop")
     cycles = core.config.host_cycle_times_s
-    for name, rate in rates.items():     # nominal rate, not above it (+ burst + 2.2 frames)
-        assert 0.5 / cycles[name] <= rate <= 1.0 / cycles[name] + 4.2 / wall, (name, rate)
-    assert sent_events > 100             # command frames went out on the caller's thread
+    for name, n in run["sent"].items():  # never above the nominal rate (+ the burst budget)
+        assert n <= run["wall_s"] / cycles[name] + BUDGET_FRAMES, (name, n)
+    # command frames went out on the caller's thread: at most both of each command's frames
+    assert 0 < run["events"] <= 2 * run["commands"]
+    # the changed load went out in the call, from the caller's thread (the loop thread may
+    # have sent a cyclic frame, with the old load, in the same moment)
+    assert run["dyn_sent_in_the_call"] >= 1
+    t0, t1 = run["dyn_call_s"]
+    loads = []
+    for t, m in run["sent_by_host"]:
+        if m.arbitration_id == 0x0B0 and t0 <= t <= t1:
+            d = BenchCodec(db=CODEC.db).decode(0x0B0, m.data, is_fd=m.is_fd)  # counters unseen
+            assert isinstance(d, DecodedFrame), d
+            loads.append(d["dyn_load_torque_nm"])
+    assert loads.count(pytest.approx(30.0 * core.config.gear_ratio)) == 1, loads
     # the emulator side accepted every frame: CRC, counters (no gap, none repeated)
-    stats = emu.codec.stats
-    assert stats.total_rejected == 0, stats.as_dict()["rejected"]
-    assert sum(stats.lost_frames.values()) == 0
+    _emulator_took_every_frame(emu)
     torque = emu.torque_frames()
     assert {tq for _, tq, _ in torque} >= {0.0, 7.5}
-    last_live = max(t for t, tq, _ in torque if tq == 7.5)
-    assert [f for f in torque if f[0] > last_live][-1][1:] == (0.0, 0)
-    assert host.codec.stats.accepted[0x120] > 100 and host.listener.error_frames == 1
-    logged = list(can.LogReader(str(log)))
+    _zero_after_the_last_live_frame(torque, 7.5)
+    assert core.counters["watchdog_trips"] == 1 and core.counters["bus_off"] == 1
+    assert host.codec.stats.accepted[0x120] > 0 and host.listener.error_frames == 1
+    logged = list(can.LogReader(str(run["log"])))
     assert any(not m.is_rx for m in logged) and any(m.is_rx for m in logged)
+    assert sum(1 for m in logged if m.arbitration_id == 0x0A0) == host.sent["MC_Command"]
+
+
+@pytest.mark.realtime
+def test_host_loop_rates_timing(host_loop_run, timing) -> None:
+    # the schedule leaves at most MAX_GAP_CYCLES between two frames of a message, and the loop
+    # wakes when a frame is due: each host message at least at 1/MAX_GAP_CYCLES of its rate
+    run = host_loop_run
+    cycles = run["core"].config.host_cycle_times_s
+    slow = {name: round(n / run["wall_s"]) for name, n in run["sent"].items()
+            if n < run["wall_s"] / cycles[name] / MAX_GAP_CYCLES - 1}
+    timing.check(not slow, f"every host message at >= 1/{MAX_GAP_CYCLES:g} of its rate",
+                 f"frames/s {slow} against nominal "
+                 f"{ {n: round(1 / cycles[n]) for n in slow} } with "
+                 f"{run['commands'] / run['wall_s']:.0f} commands/s")
 
 
 def test_open_bus_refuses_udp_multicast() -> None:

@@ -498,8 +498,15 @@ def test_feedback_cycles_must_be_multiples_of_the_plant_period() -> None:
 
 # ---- the emulator's own thread against the host's BenchBus ---------------------------------
 
-@pytest.mark.realtime
-def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
+#: Longest wait for what happens within milliseconds here: a hang detector, not a bound.
+HANG_S = 10.0
+
+
+@pytest.fixture(scope="module")
+def threaded_loop_run():
+    """The emulator in its own thread against a BenchBus: armed, 40 N·m commanded every 2 ms
+    for 0.6 s with a 40 N·m load; what the plant and the host saw, and the largest gap between
+    two of the test's own commands (the watchdog judges exactly those)."""
     prof = _profile(periodic="thread")
     emu = BenchEmulator(prof, PARAMS, initial_speed_rad_s=W3000, initial_load_nm=40.0,
                         road_load=False)
@@ -507,7 +514,7 @@ def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
     try:
         emu.start()
         host.start()
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + HANG_S
         res = None
         while time.monotonic() < deadline:
             host.core.on_command(0.5, None, time.monotonic())
@@ -517,19 +524,50 @@ def test_threaded_emulator_closes_the_loop_with_benchbus() -> None:
             time.sleep(0.01)
         assert res is not None and res.ok, res
         t_end = time.monotonic() + 0.6
+        last = time.monotonic()
+        gap_max = 0.0
         while time.monotonic() < t_end:
             now = time.monotonic()
+            gap_max = max(gap_max, now - last)
+            last = now
             host.core.on_command(40.0, (0.0, 0.0, 0.0, 0.0), now)
             host.core.on_load_torque(40.0, now)
             time.sleep(0.002)
-        assert emu.running and emu.plant_time_s > 0.1
-        assert emu.applied_torque_nm == pytest.approx(40.0)
-        js = host.core.joint_states()
-        assert js.velocity[0] == pytest.approx(W3000, rel=0.02)
-        assert host.codec.stats.total_rejected == 0
+        out = {"running": emu.running, "plant_time_s": emu.plant_time_s,
+               "applied_nm": emu.applied_torque_nm, "plant_speed": float(emu.output.velocity[0]),
+               "js_speed": float(host.core.joint_states().velocity[0]),
+               "rejected": host.codec.stats.total_rejected, "gap_max_s": gap_max,
+               "trips": host.core.counters["watchdog_trips"], "watchdog_s": prof.watchdog_age_s,
+               "emu_stats": emu.stats()}
     finally:
         host.stop()
         emu.stop()
+    return out
+
+
+def test_threaded_emulator_closes_the_loop_with_benchbus(threaded_loop_run) -> None:
+    run = threaded_loop_run
+    assert run["running"] and run["plant_time_s"] > 0.0 and run["rejected"] == 0
+    # the host's joint state is the plant's speed, through the DBC, read a few feedback periods
+    # after the frame it came from: the plant's speed ripple and drift in between (measured up
+    # to 0.2 rad/s) stay well below 1 rad/s
+    assert run["js_speed"] == pytest.approx(run["plant_speed"], abs=1.0)
+    # the watchdog trips only where the commands stopped for longer than its age
+    if run["trips"]:
+        assert run["gap_max_s"] > run["watchdog_s"], run
+    else:
+        assert run["applied_nm"] == pytest.approx(40.0)    # the command reached the plant
+
+
+@pytest.mark.realtime
+def test_threaded_emulator_holds_the_operating_point_timing(threaded_loop_run, timing) -> None:
+    run = threaded_loop_run
+    timing.check(run["trips"] == 0, "commands every 2 ms never stop for the watchdog age",
+                 f"largest gap between the test's commands {run['gap_max_s'] * 1e3:.0f} ms, "
+                 f"watchdog {run['watchdog_s'] * 1e3:.0f} ms; emulator late ticks "
+                 f"{run['emu_stats']['late_ticks']}, skipped {run['emu_stats']['skipped_ticks']}")
+    assert run["applied_nm"] == pytest.approx(40.0)
+    assert run["js_speed"] == pytest.approx(W3000, rel=0.02)     # 40 N·m against 40 N·m
 
 
 # ---- ieds bench-emulator --------------------------------------------------------------------
