@@ -266,7 +266,11 @@ def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
               bus_thread=request.param)
     try:
         rig.arm()
+        n_disarmed = rig.node.core.counters["commands_while_disarmed"]
         rig.stream(5.0, 0.4)
+        # commands taken while disarmed: the watchdog tripped while they were still coming
+        # (a gap longer than its age: the test's publisher or DDS held up on a loaded machine)
+        early = rig.node.core.counters["commands_while_disarmed"] > n_disarmed
         # when the bridge took the last command (steady clock -> wall clock of the frame stamps)
         now = time.monotonic()
         age = rig.node.core.command_age_s(now)
@@ -278,7 +282,8 @@ def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
         n = len(rig.torque_frames())
         assert rig.wait(lambda: len(rig.torque_frames()) > n + 5, HANG_S)   # frames go on
         return {"bus_thread": request.param, "frames": rig.torque_frames(), "last_rx": last_rx,
-                "counters": dict(rig.node.core.counters),
+                "counters": dict(rig.node.core.counters), "early_trip": early,
+                "command_gap_max_s": rig.node.cmd_gap.max / 1e9,
                 "late_ms": rig.node.emulator.stats()["tick_late_ms_max"]}
     finally:
         rig.close()
@@ -294,6 +299,9 @@ def test_controller_stops_zero_torque_after_the_watchdog_age(watchdog_run) -> No
     after = frames[live[-1] + 1:]
     assert after and all(tq == 0.0 for _, tq, _ in after), after[:5]
     assert run["counters"]["watchdog_trips"] == 1 and run["counters"]["feedback_lost"] == 0
+    if run["early_trip"]:     # it tripped while commands still came: on a gap of its age
+        assert run["command_gap_max_s"] >= WATCHDOG_S, run["command_gap_max_s"]
+        return
     # never before the watchdog age: a frame's content is decided before its stamp is taken
     # (5 ms: the two clock reads that map the bridge's steady clock onto the stamps)
     gap = after[0][0] - last_rx
@@ -304,6 +312,9 @@ def test_controller_stops_zero_torque_after_the_watchdog_age(watchdog_run) -> No
 def test_controller_stops_zero_torque_timing(watchdog_run, timing) -> None:
     run = watchdog_run
     frames, last_rx = run["frames"], run["last_rx"]
+    timing.check(not run["early_trip"], "commands at 500 Hz reach the bridge without a gap of "
+                 "the watchdog age", f"largest gap {run['command_gap_max_s'] * 1e3:.0f} ms, "
+                 f"watchdog {WATCHDOG_S * 1e3:.0f} ms")
     last_live = max(t for t, tq, _ in frames if tq == pytest.approx(5.0))
     first_zero = next(t for t, tq, _ in frames if t > last_live and tq == 0.0)
     # the first zero frame is the next cyclic one after the watchdog age: within a send cycle

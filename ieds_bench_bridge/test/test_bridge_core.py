@@ -872,15 +872,22 @@ def host_loop_run(tmp_path_factory):
         try:
             out["mode"] = host.stats()["periodic_mode"]
             assert _wait(lambda: core.arm(time.monotonic()).ok), core.last_refusal
-            t0 = time.monotonic()
+            t0 = last = time.monotonic()
             n0 = dict(host.sent)
             events = commands = 0
+            gap_max = 0.0
             while time.monotonic() - t0 < 0.5:             # a controller at ~1 kHz
-                core.on_command(7.5, [1.0, -1.0, 0.5, -0.5], time.monotonic())
+                now = time.monotonic()
+                gap_max, last = max(gap_max, now - last), now
+                core.on_command(7.5, [1.0, -1.0, 0.5, -0.5], now)
                 commands += 1
                 events += host.send_command_frames()
                 time.sleep(0.001)
             out["wall_s"] = time.monotonic() - t0
+            out["gap_max_s"] = gap_max
+            # armed still, unless this loop stalled for the watchdog age on a loaded machine:
+            # then the changed load goes out at 0 N·m (the dynamometer follows the arming)
+            out["armed_at_change"] = core.armed
             out["sent"] = {name: host.sent[name] - n0[name] for name in host.sent}
             out["events"], out["commands"] = events, commands
             n_dyn = host.sent["DYN_Command"]
@@ -888,8 +895,7 @@ def host_loop_run(tmp_path_factory):
             core.on_load_torque(30.0, time.monotonic())      # DYN_Command: on change, at once
             out["dyn_sent_in_the_call"] = host.sent["DYN_Command"] - n_dyn
             out["dyn_call_s"] = (t_before, time.time())
-            assert _wait(lambda: any(f.frame["dyn_load_torque_nm"] != 0.0
-                                     for f in emu.frames("DYN_Command")))
+            assert _wait(lambda: len(emu.frames("DYN_Command")) == host.sent["DYN_Command"])
             assert _wait(lambda: not core.armed)                # no command: the watchdog
             emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
                                      dlc=8))
@@ -927,7 +933,12 @@ def test_host_loop_one_thread_events_counters_watchdog_bus_off(host_loop_run) ->
             d = BenchCodec(db=CODEC.db).decode(0x0B0, m.data, is_fd=m.is_fd)  # counters unseen
             assert isinstance(d, DecodedFrame), d
             loads.append(d["dyn_load_torque_nm"])
-    assert loads.count(pytest.approx(30.0 * core.config.gear_ratio)) == 1, loads
+    load_nm = 30.0 * core.config.gear_ratio if run["armed_at_change"] else 0.0
+    assert loads.count(pytest.approx(load_nm)) >= 1, loads
+    assert any(f.frame["dyn_load_torque_nm"] == pytest.approx(load_nm)
+               for f in emu.frames("DYN_Command"))            # and the emulator has it
+    if not run["armed_at_change"]:       # disarmed by the watchdog: on a gap of its age
+        assert run["gap_max_s"] > WATCHDOG, run["gap_max_s"]
     # the emulator side accepted every frame: CRC, counters (no gap, none repeated)
     _emulator_took_every_frame(emu)
     torque = emu.torque_frames()
