@@ -249,7 +249,7 @@ def test_realtime_controller_killed_then_back_timing(fault_run, timing) -> None:
     events = run["events"]
     done = [e for e in events if e[1]["event"] == "resume_done" and e[0] > run["back_ns"]]
     later = [e for e in events if e[1]["event"] == "timeout" and done and e[0] > done[0][0]]
-    wm = np.array([m.velocity[0] for _, m in run["data"]["/ieds/drivetrain/joint_states"]])
+    wm = np.array([m.velocity[0] for _, m in run["data"]["/ieds/state"]])
     ratio = wm[-200:].mean() / W0
     timing.check(abs(ratio - 1) < 0.02, "speed within 2 % of the reference at the end",
                  f"speed {ratio:.4f} x reference; {len(later)} command timeouts after the "
