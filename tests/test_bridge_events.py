@@ -1,5 +1,5 @@
-"""The bridge node's command path on python-can's virtual bus: a torque command handed to the
-node's DDS handler (``_on_torque``, the callback the node's wait-set loop runs) puts its
+"""The bridge node's command path on python-can's virtual bus: a command handed to the
+node's DDS handler (``_on_command``, the callback the node's wait-set loop runs) puts its
 MC_Command frame on the bus at once -- before the next cyclic due time -- with the safety core
 deciding its content (0 N·m disarmed, the command armed); the one-process host
 (HostLoop driven by the emulator's thread sends the cyclic frames) does the same without a
@@ -22,6 +22,7 @@ from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile
 from ieds_bench_bridge.can.schedule import BACKSTOP_MARGIN_FRAMES, DEFAULT_BURST_FRAMES
 from ieds_common import cdr
+from ieds_common import contract as C
 
 pytestmark = pytest.mark.ros
 
@@ -110,23 +111,24 @@ class Wire:
         return len(c) >= 2 and all((b - a) % 16 == 1 for a, b in zip(c, c[1:]))
 
 
-def _wrench(torque_nm: float) -> bytes:
-    m = cdr.wrench_stamped_layout().buffer()
+def _command(torque_nm: float) -> bytes:
+    """A ``/ieds/command`` carrying ``torque_nm`` as T_ref (the rest 0)."""
+    m = cdr.command_layout().buffer()
     m.set_stamp(time.time_ns())
-    m["torque"][2] = torque_nm
+    m["position"][C.COMMAND_INDEX["t_ref"]] = torque_nm
     return m.tobytes()
 
 
 def _events(node: BridgeNode) -> tuple[int, int]:
     """MC_Command's (events sent, events deferred) in the schedule that decides them: the
     core's (HostLoop) or the send thread's (BenchBus)."""
-    sender = getattr(node.bench, "sender", None)
+    sender = getattr(node.bench.host, "sender", None)
     sched = sender.schedule if sender is not None else node.core.schedule
     return sched.event_sent["MC_Command"], sched.event_deferred["MC_Command"]
 
 
 @pytest.mark.parametrize("periodic", ["loop", "thread"])  # HostLoop; BenchBus's send thread
-def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
+def test_on_command_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
                                                            ros_domain_id) -> None:
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=ros_domain_id,
@@ -145,7 +147,7 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
         wire.drain()
         t_cyclic = wire.last_sent_s     # the message's last frame: AFTER_A_FRAME left then
         t0 = time.monotonic()
-        node._on_torque(_wrench(0.75), None)           # armed: the command itself, at once
+        node._on_command(_command(0.75), None)           # armed: the command itself, at once
         d = wire.next(t0 + WAIT_S)
         while d is not None and (d.signals["torque_ref_nm"], d.signals["enable"]) == (0.0, 1):
             t_cyclic = wire.last_sent_s    # the armed core's cyclic frame may come first
@@ -160,12 +162,12 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
         # of the 0.5 s went by here on an idle machine: arming builds four codecs; a loaded
         # one took the rest): the third one has earned its frame then, and goes at once. The
         # test assumed it never did, and failed then; now the tokens are counted, not assumed
-        node._on_torque(_wrench(0.5), None)
+        node._on_command(_command(0.5), None)
         d = wire.next(time.monotonic() + WAIT_S)
         assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.5)
         events = _events(node)
         t3 = time.time()
-        node._on_torque(_wrench(0.25), None)
+        node._on_command(_command(0.25), None)
         earned = AFTER_A_FRAME - 2.0 + (t3 - t_cyclic) / CYCLE_S
         node.core.disarm(time.monotonic())
         d = wire.next(time.monotonic() + WAIT_S)
@@ -180,7 +182,7 @@ def test_on_torque_puts_the_command_frame_on_the_bus_at_once(tmp_path, periodic,
         else:
             assert d is not None and d.signals["torque_ref_nm"] == pytest.approx(0.25)
         events = _events(node)
-        node._on_torque(_wrench(math.nan), None)       # refused: no frame for it
+        node._on_command(_command(math.nan), None)       # refused: no frame for it
         assert _events(node) == events                 # neither sent nor deferred
         assert wire.consecutive() and wire.codec.stats.as_dict()["total_rejected"] == 0
     finally:

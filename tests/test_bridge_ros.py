@@ -1,10 +1,13 @@
-"""bridge_node over DDS with the bench emulator in the same process, on python-can's virtual bus.
+"""bridge_node over DDS with the bench emulator in the same process, on both CAN paths: the
+compiled path (the engine's threads on the in-process loopback) and the Python path (python-can's
+virtual bus, the host loop shared with the emulator's thread or on its own).
 
 Each test gets its own rclpy context with its own ROS_DOMAIN_ID (LOCALHOST discovery) and its
-own virtual channel. The bridge node runs in a thread of this process (the virtual bus connects
-buses of one process only); a tester node publishes the controller's commands, calls the arming
-services and reads /diagnostics; every CAN frame the bridge sends is recorded at send time
-(``on_sent``, the frame's bytes and wall-clock stamp) and decoded with the strict codec.
+own channel. The bridge node runs in a thread of this process; a tester node publishes the
+controller's commands (``/ieds/command``), calls the arming services and reads /diagnostics;
+every CAN frame the bridge sends is recorded and decoded with the strict codec: on the Python path
+at send time (``on_sent``, the frame's wall-clock stamp), on the compiled path by a third node on
+the bus (an engine endpoint on the same loopback, stamped when it takes the frame).
 
 Fault tests: controller stops -> a zero-torque frame within the watchdog age; bus-off
 -> disarm and ERROR, then recovery when the bus returns; a command arriving while disarmed never
@@ -21,7 +24,6 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 import rclpy
-from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -58,7 +60,7 @@ class _Flag:
         return self.value
 
 
-def _test_profile(directory) -> str:
+def _test_profile(directory, periodic: str = "auto") -> str:
     """bench_sim_can.yaml with the loop frames at 2 ms (half the CPU of this one test process:
     bridge, emulator, tester) and a 250 ms watchdog: the bridge's main loop was seen to stall
     for 100+ ms when other sessions load the 2 cores, which must not trip it mid-test."""
@@ -70,7 +72,8 @@ def _test_profile(directory) -> str:
     doc["cycle_times_ms"] = {k: (2 if v == 1 else v) for k, v in doc["cycle_times_ms"].items()}
     doc["staleness_ms"] = {k: 3 * v for k, v in doc["staleness_ms"].items()}
     doc["watchdog_age_ms"] = int(WATCHDOG_S * 1000)
-    path = directory / "bench_test.yaml"
+    doc["periodic"] = periodic
+    path = directory / f"bench_test_{periodic}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return str(path)
 
@@ -100,17 +103,29 @@ class Rig:
         self._lock = threading.Lock()
         self.node.start()
         bench = self.node.bench
-        if hasattr(bench, "sender"):           # BenchBus: the PeriodicSender's hook
-            bench.sender.on_sent = self._on_sent
+        self.emulator = bench.emulator
+        self.sniffer = None
+        if bench.path == "native":             # a third node on the loopback takes the frames
+            from ieds_bench_bridge.can import native
+
+            host = bench.host
+            self.sniffer = native.engine().Endpoint(
+                native.plan(host.codec, host.profile, host.names), 15)
+            self.sniffer.attach_loopback(bench.hub)
+            self.sniffer.set_rx([host.index[n] for n in host.host_names])
+            self.sniffer.set_queue_rx(True)
+            self.sniffer.set_ignore_foreign(True)
+            self._names = host.names
+            self._signals = host.signal_names
+        elif hasattr(bench.host, "sender"):    # BenchBus: the PeriodicSender's hook
+            bench.host.sender.on_sent = self._on_sent
         else:
-            bench.on_sent = self._on_sent
+            bench.host.on_sent = self._on_sent
         self.runner = threading.Thread(target=self.node.run, name="bridge-run", daemon=True)
         self.runner.start()
         self.tester = rclpy.create_node("bridge_tester", context=self.ctx)
-        self.pub_tq = self.tester.create_publisher(WrenchStamped, C.MOTOR_TORQUE,
-                                                   rn.COMMAND_QOS)
-        self.pub_hv = self.tester.create_publisher(JointState, C.HARMONIC_VOLTAGE,
-                                                   rn.COMMAND_QOS)
+        self.pub_cmd = self.tester.create_publisher(JointState, C.COMMAND,
+                                                    rn.PERIOD_COMMAND_QOS)
         self.diag: list[tuple[float, int, str, dict[str, str]]] = []
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -120,9 +135,8 @@ class Rig:
         self.executor.add_node(self.tester)
         self.spinner = threading.Thread(target=self._spin, daemon=True)
         self.spinner.start()
-        self.m_tq = cdr.wrench_stamped_layout().buffer()
-        self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
-        assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, HANG_S)
+        self.m_cmd = cdr.command_layout().buffer()
+        assert self.wait(lambda: self.pub_cmd.get_subscription_count() >= 1, HANG_S)
         assert self.wait(lambda: not self.node.core.stale_messages(time.monotonic())
                          and self.node.core.latest("MC_Status") is not None, HANG_S)
 
@@ -130,9 +144,27 @@ class Rig:
     def _spin(self) -> None:
         while not self.flag and self.ctx.ok():
             try:
-                self.executor.spin_once(timeout_sec=0.05)
+                self.executor.spin_once(timeout_sec=0.005 if self.sniffer else 0.05)
             except Exception:  # noqa: BLE001 - shutting down
                 return
+            if self.sniffer is not None:
+                self._sniff()
+
+    def _sniff(self) -> None:
+        """The compiled path: the frames the sniffer node took from the bus (accepted by its
+        strict check: CRC, counter), stamped with the wall clock when taken."""
+        self.sniffer.poll(-1, 0)
+        items = self.sniffer.take_rx()
+        if not items:
+            return
+        now = time.time()
+        with self._lock:
+            for msg, reject, fid, _, counter, _, _, _, values in items:
+                if reject >= 0:
+                    continue
+                name = self._names[msg]
+                self.frames.append((now, DecodedFrame(name, fid, dict(zip(self._signals[name],
+                                                                          values)), counter)))
 
     def _on_sent(self, msg) -> None:
         d = self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
@@ -157,14 +189,16 @@ class Rig:
         return cond()
 
     def command(self, torque: float, hv: tuple[float, ...] | None = None) -> float:
-        """Publish one command (harmonic voltage first, as the controller does)."""
+        """Publish one ``/ieds/command`` (T_ref and the harmonic voltages, 0 if None)."""
+        m = self.m_cmd
+        m.set_stamp(time.time_ns())
+        pos = m["position"]
+        pos[:] = 0.0
+        pos[C.COMMAND_INDEX["t_ref"]] = torque
         if hv is not None:
-            self.m_hv["position"][:] = hv
-            self.pub_hv.publish(self.m_hv.tobytes())
-        self.m_tq.set_stamp(time.time_ns())
-        self.m_tq["torque"][2] = torque
+            pos[C.COMMAND_HARMONIC] = hv
         t = time.time()
-        self.pub_tq.publish(self.m_tq.tobytes())
+        self.pub_cmd.publish(m.tobytes())
         return t
 
     def stream(self, torque: float, seconds: float, hv=None, rate: float = 500.0) -> float:
@@ -195,7 +229,8 @@ class Rig:
         fut = cli.call_async(Trigger.Request())
         assert self.wait(fut.done, HANG_S), (
             f"{service}: no answer (bridge loop alive {self.runner.is_alive()}, tester alive "
-            f"{self.spinner.is_alive()}, main loop gap max {self.node.loop_gap_max_s:.3f} s)")
+            f"{self.spinner.is_alive()}, main loop gap max "
+            f"{self.node.counters.loop_gap_max_s:.3f} s)")
         res = fut.result()
         self.tester.destroy_client(cli)
         return res.success, res.message
@@ -207,9 +242,10 @@ class Rig:
         be late a moment -- the bridge then refuses, rightly, and is asked again (only then)."""
         end = time.monotonic() + HANG_S
         while True:
-            n = self.node.commands
+            n = self.node.counters.commands
             self.command(torque)
-            assert self.wait(lambda n=n: self.node.commands > n, HANG_S), "command never arrived"
+            assert self.wait(lambda n=n: self.node.counters.commands > n, HANG_S), (
+                "command never arrived")
             ok, msg = self.call("arm")
             if ok:
                 return
@@ -233,6 +269,8 @@ class Rig:
         self.runner.join(5.0)
         self.spinner.join(2.0)
         self.node.shutdown()
+        if self.sniffer is not None:
+            self.sniffer.stop()
         self.node.loop.destroy()
         self.executor.shutdown(timeout_sec=1.0)
         self.tester.destroy_node()
@@ -240,13 +278,17 @@ class Rig:
         rclpy.shutdown(context=self.ctx)
 
 
+#: The CAN paths of the rig's profile: the compiled path, and the Python host loop.
+PATHS = {"native": "auto", "python": "loop"}
+
+
 @pytest.fixture
 def rig_factory(tmp_path, ros_domain_ids):
     made: list[Rig] = []
-    profile = _test_profile(tmp_path)
 
-    def make(**params: object) -> Rig:
-        r = Rig(profile, ros_domain_ids()[0], **params)
+    def make(path: str = "native", **params: object) -> Rig:
+        r = Rig(_test_profile(tmp_path, PATHS[path]), ros_domain_ids()[0], **params)
+        assert r.node.bench.path == path
         made.append(r)
         return r
 
@@ -257,13 +299,15 @@ def rig_factory(tmp_path, ros_domain_ids):
 
 # ---- the controller stops: the watchdog ---------------------------------------------------
 
-@pytest.fixture(scope="module", params=["shared", "separate"])
+@pytest.fixture(scope="module", params=["native", "shared", "separate"])
 def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
     """Armed, 5 N·m commanded at 500 Hz for 0.4 s, then none: the frames the bridge sent, when
     it took the last command, and how late the emulator's thread (the sender with the shared
-    bus thread) ran."""
-    rig = Rig(_test_profile(tmp_path_factory.mktemp("watchdog")), module_ros_domain_id,
-              bus_thread=request.param)
+    bus thread) ran. ``native``: the compiled path; ``shared``/``separate``: the Python path's
+    host loop driven by the emulator's thread or on its own."""
+    native = request.param == "native"
+    rig = Rig(_test_profile(tmp_path_factory.mktemp("watchdog"), "auto" if native else "loop"),
+              module_ros_domain_id, **({} if native else {"bus_thread": request.param}))
     try:
         rig.arm()
         n_disarmed = rig.node.core.counters["commands_while_disarmed"]
@@ -278,13 +322,13 @@ def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
         assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
         assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag),
                         HANG_S)
-        assert rig.wait(lambda: rig.node.emulator.applied_torque_nm == 0.0, HANG_S)
+        assert rig.wait(lambda: rig.emulator.applied_torque_nm == 0.0, HANG_S)
         n = len(rig.torque_frames())
         assert rig.wait(lambda: len(rig.torque_frames()) > n + 5, HANG_S)   # frames go on
         return {"bus_thread": request.param, "frames": rig.torque_frames(), "last_rx": last_rx,
                 "counters": dict(rig.node.core.counters), "early_trip": early,
-                "command_gap_max_s": rig.node.cmd_gap.max / 1e9,
-                "late_ms": rig.node.emulator.stats()["tick_late_ms_max"]}
+                "command_gap_max_s": rig.node.counters.cmd_gap.max / 1e9,
+                "late_ms": rig.emulator.stats()["tick_late_ms_max"]}
     finally:
         rig.close()
 
@@ -330,13 +374,14 @@ def test_controller_stops_zero_torque_timing(watchdog_run, timing) -> None:
                  f"{(last_live - last_rx) * 1e3:.1f} ms after the last command")
 
 
-def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
-    rig = rig_factory()
+@pytest.mark.parametrize("path", list(PATHS))
+def test_bus_off_disarms_with_error_then_recovers(rig_factory, path) -> None:
+    rig = rig_factory(path)
     rig.arm()
     rig.stream(3.0, 0.2)
     assert rig.node.core.armed
     t0 = time.time()
-    rig.node.emulator.set_fault("bus_off")
+    rig.emulator.set_fault("bus_off")
     stop = threading.Event()
 
     def keep_commanding() -> None:
@@ -357,7 +402,7 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
         ok, msg = rig.call("arm")
         assert not ok and "bus fault" in msg
         t1 = time.time()
-        rig.node.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
+        rig.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
         assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
         assert rig.wait(lambda: any(lvl == 1 and "recovered" in m
                                     for _, lvl, m, _ in rig.diag_since(t1)), HANG_S)
@@ -372,8 +417,9 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
         th.join(1.0)
 
 
-def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
-    rig = rig_factory()
+@pytest.mark.parametrize("path", list(PATHS))
+def test_command_while_disarmed_never_reaches_the_bus(rig_factory, path) -> None:
+    rig = rig_factory(path)
     assert rig.stream_until(0.7, lambda: rig.node.core.counters["commands_while_disarmed"] > 50,
                             HANG_S)                      # disarmed: never on the bus
     ok, msg = rig.call("arm")                            # arming after them...
@@ -383,8 +429,8 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
     frames = rig.torque_frames()
     assert frames and all(tq == 0.0 for _, tq, _ in frames)            # ...sends none
     assert any(en == 1 for t, _, en in frames if t >= t_arm)            # armed: enable 1
-    assert rig.node.emulator.counters["plant_steps"] > 0      # enabled once: the plant ran
-    assert rig.node.emulator.applied_torque_nm == 0.0
+    assert rig.emulator.counters["plant_steps"] > 0      # enabled once: the plant ran
+    assert rig.emulator.applied_torque_nm == 0.0
     # a command that arrives while armed does reach the bus
     rig.arm(0.8)
     t3 = time.time()
@@ -455,21 +501,20 @@ def states_run(tmp_path_factory, module_ros_domain_id):
 
     rig = Rig(_test_profile(tmp_path_factory.mktemp("states")), module_ros_domain_id)
     try:
-        got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
-        for key, topic, typ in (("js", C.JOINT_STATES, JointState),
-                                ("hc", C.HARMONIC_CURRENT, JointState),
-                                ("ab", C.CURRENT_ABC_BATCH, JointState),
-                                ("tr", C.TIME_REFERENCE, TimeReference)):
+        got: dict[str, list[tuple[int, bytes]]] = {"js": [], "ab": [], "tr": []}
+        for key, topic, typ, qos in (("js", C.STATE, JointState, rn.STATE_QOS),
+                                     ("ab", C.CURRENT_ABC_BATCH, JointState, rn.BATCH_QOS),
+                                     ("tr", C.TIME_REFERENCE, TimeReference, rn.BATCH_QOS)):
             rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
-                (cdr.read_stamp_ns(d), d)), rn.STATE_QOS, raw=True)
+                (cdr.read_stamp_ns(d), d)), qos, raw=True)
         t0 = time.time()
-        assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, HANG_S)
+        assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 30, HANG_S)
         assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
                                     for _, _, _, v in rig.diag_since(t0)),
                         2 * DIAG_PERIOD_S + HANG_S)
         return {"got": {k: list(v) for k, v in got.items()}, "diag": rig.diag_since(t0),
-                "events": list(rig.node.events), "emulator": rig.node.emulator.stats(),
-                "effort5": float(rig.node.emulator.output.effort[5])}
+                "events": list(rig.node.supervisor.events), "emulator": rig.emulator.stats(),
+                "effort5": float(rig.emulator.output.effort[5])}
     finally:
         rig.close()
 
@@ -479,20 +524,22 @@ def test_states_stamps_batches_and_diagnostics(states_run) -> None:
     from sensor_msgs.msg import TimeReference
 
     got = states_run["got"]
-    js_stamps = {s for s, _ in got["js"]}
-    hc_stamps = {s for s, _ in got["hc"]}
-    common = js_stamps & hc_stamps
-    assert len(common) >= 0.95 * min(len(js_stamps), len(hc_stamps))   # one stamp per set
+    js_stamps = [s for s, _ in got["js"]]
+    assert len(set(js_stamps)) == len(js_stamps)                       # one state per set
     js = deserialize_message(got["js"][-1][1], JointState)
-    assert list(js.name) == list(C.JOINT_NAMES)
+    assert list(js.name) == list(C.STATE_NAMES)
     assert js.velocity[0] == pytest.approx(W3000, rel=1e-3)            # holding 3000 rpm
     assert all(math.isnan(v) for v in js.position[1:5])                # no gear sensors
     assert js.effort[5] == pytest.approx(states_run["effort5"], abs=0.1)
     assert np.all(np.diff(sorted(js_stamps)) > 0)                      # strictly increasing
-    hc = deserialize_message(got["hc"][-1][1], JointState)
-    assert hc.velocity[0] == pytest.approx(4 * W3000, rel=1e-3)         # omega_e
+    omega_e = js.position[C.STATE_INDEX["omega_e"]]
+    assert omega_e == pytest.approx(4 * W3000, rel=1e-3)                # omega_e
+    assert all(math.isnan(v) for v in js.velocity[len(C.JOINT_NAMES):])   # channels: position
     ab = deserialize_message(got["ab"][-1][1], JointState)
-    assert ab.header.frame_id == "dt_ns=100000" and len(ab.position) == 10
+    # batch_periods (10) sets of 10 samples, or fewer where a set was missing
+    assert ab.header.frame_id == "dt_ns=100000" and 10 <= len(ab.position) <= 100
+    assert sum(len(deserialize_message(r, JointState).position) == 100
+               for _, r in got["ab"]) >= 0.9 * len(got["ab"])
     for _, raw in got["tr"][-50:]:
         tr = deserialize_message(raw, TimeReference)
         assert tr.header.frame_id.startswith("host_rx_ns=")
@@ -501,8 +548,9 @@ def test_states_stamps_batches_and_diagnostics(states_run) -> None:
         stamp = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
         assert host >= hw                          # received after the frame was sent
         assert host >= stamp                       # the smoothed stamp: never after receipt
-    tr_stamps = [s for s, _ in got["tr"][:200]]
-    assert sum(s in js_stamps for s in tr_stamps) >= 190       # the set's stamp
+    tr_stamps = [s for s, _ in got["tr"]]
+    js_set = set(js_stamps)
+    assert sum(s in js_set for s in tr_stamps) >= 0.95 * len(tr_stamps)   # the set's stamp
     assert states_run["diag"]
     for _, lvl, msg, vals in states_run["diag"]:
         assert vals["state"] == "DISARMED", vals
@@ -540,21 +588,21 @@ def test_states_stamps_timing(states_run, timing) -> None:
 
 def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_factory) -> None:
     rig = rig_factory()
-    n0 = len(rig.node.events)
-    rig.node.emulator.set_fault("mc_silent")
+    n0 = len(rig.node.supervisor.events)
+    rig.emulator.set_fault("mc_silent")
     assert rig.wait(lambda: "MC_Feedback1" in rig.node.core.stale_messages(time.monotonic()),
                     HANG_S)
     rig.command(0.5)
     ok, msg = rig.call("arm")
     assert not ok and "stale feedback" in msg and "MC_Feedback1" in msg
     time.sleep(0.5)           # silent: no frame can make it fresh, so no second report comes
-    stale = [e for e in list(rig.node.events)[n0:]
+    stale = [e for e in list(rig.node.supervisor.events)[n0:]
              if e.startswith("MC_Feedback1") and "stale" in e]
     assert len(stale) == 1                               # once per transition, not repeated
-    n_events = len(rig.node.events)
-    rig.node.emulator.clear_fault("mc_silent")
+    n_events = len(rig.node.supervisor.events)
+    rig.emulator.clear_fault("mc_silent")
     assert rig.wait(lambda: any(e.startswith("MC_Feedback1") and "fresh again" in e
-                                for e in list(rig.node.events)[n_events:]), HANG_S)
+                                for e in list(rig.node.supervisor.events)[n_events:]), HANG_S)
     # armed once every required message is fresh at the same moment (on a loaded machine one of
     # them can be late a moment: the arming is refused then, rightly, and asked again)
     rig.arm()

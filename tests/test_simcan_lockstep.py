@@ -66,18 +66,27 @@ def test_sim_can_lockstep_reproduces_the_lockstep_ros_run(tmp_path, ros_domain_i
     summary = json.loads(next(line for line in log.splitlines()
                               if line.startswith("IEDS_SUMMARY "))[len("IEDS_SUMMARY "):])
     assert summary["mode"] == "lockstep" and summary["lockstep_periods"] == 6000
+    assert summary["can_path"] == "native"        # the profile's default: the compiled path
     assert summary["incomplete_sets"] == 0 and summary["frames_rx_rejected"] == 0
     assert summary["frames_lost"] == 0 and summary["counters"]["watchdog_trips"] == 0
     assert summary["emulator.dyn_state"] == "TORQUE_CONTROL"
     assert summary["counters"]["event_frames"] >= 2      # the load step went out at once
     assert (tmp_path / "lr.can.blf").stat().st_size > 100_000
-    # the bag reads back with an independent reader; /clock drives the controller
+    # the bag reads back with an independent reader (contract v2: one state and one command
+    # per period; /clock and the phase-current batches every 10 periods, the last batch
+    # shorter at the end of the run)
     n = _counts(tmp_path / "lr")
-    # a state set the controller has not answered within 100 ms is published again (best
-    # effort may lose it): every re-send is counted, none is a new period
-    assert n["/clock"] == 6001
-    assert n["/ieds/drivetrain/joint_states"] == 6001 + summary["lockstep_republished"]
-    assert n["/ieds/command/motor_torque"] == n["/ieds/motor/current_abc_batch"] == 6001
+    # a state set the controller has not answered within 100 ms is published again: every
+    # re-send is counted, none is a new period
+    republished = summary["lockstep_republished"]
+    assert n["/ieds/state"] == 6001 + republished
+    # one answer per period (a re-sent state may be answered again, with its stamp)
+    assert 6001 <= n["/ieds/command"] <= 6001 + republished
+    (mcap,) = (tmp_path / "lr").glob("*.mcap")
+    stamps = {(m.ros_msg.header.stamp.sec, m.ros_msg.header.stamp.nanosec)
+              for m in mcap_ros2_reader.read_ros2_messages(str(mcap), topics=["/ieds/command"])}
+    assert len(stamps) == 6001
+    assert n["/clock"] == 601 and n["/ieds/motor/current_abc_batch"] == 601
 
     sc = load_scenario("load_reversal")
     with warnings.catch_warnings():
@@ -103,3 +112,43 @@ def test_sim_can_lockstep_refuses_feedback_slower_than_a_period(tmp_path,
                        env=_env(ros_domain_id), capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr[-2000:]
     assert "latency + jitter = 2.000 ms must stay below the loop period" in p.stderr
+
+
+def _frames(log: Path) -> list[tuple[bool, int, bytes]]:
+    """Every frame of a CAN log (direction, id, bytes), by python-can's reader."""
+    import can
+
+    return [(m.is_rx, m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(log))]
+
+
+@pytest.mark.ros
+def test_sim_can_lockstep_frames_are_the_same_on_both_paths_and_every_run(
+        tmp_path, ros_domain_id) -> None:
+    """Lockstep sim-can is deterministic down to the bytes: two runs on the compiled path and
+    one on the Python path (the profile's ``periodic: loop``) put the same frames on the bus
+    in the same order, both directions (the CAN logs read back with python-can)."""
+    import yaml
+
+    from ieds_bench_bridge.can.profile import CONFIG_DIR
+
+    doc = yaml.safe_load((CONFIG_DIR / "bench_sim_can.yaml").read_text())
+    doc["periodic"] = "loop"
+    python_profile = tmp_path / "bench_sim_can_python.yaml"
+    python_profile.write_text(yaml.safe_dump(doc, sort_keys=False))   # the frame order
+    logs = {}
+    for run, extra in (("native1", []), ("native2", []),
+                       ("python", ["--set", f"bridge_node:profile={python_profile}"])):
+        p = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "launch", "sim-can",
+                            "--no-progress", "--scenario", "load_reversal", "--controller",
+                            "pd-hci", "--duration", "0.4", "--record", run, "--bag-dir",
+                            str(tmp_path), *extra],
+                           env=_env(ros_domain_id), capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, (run, p.stderr[-3000:])
+        log = (tmp_path / f"{run}.launch" / "bridge_node.log").read_text()
+        assert ("compiled CAN path" if run.startswith("native") else "Python CAN path") in log
+        logs[run] = _frames(tmp_path / f"{run}.can.blf")
+    assert len(logs["native1"]) > 400 * 8                # both directions, every period
+    for run in ("native2", "python"):
+        first = next((i for i, (a, b) in enumerate(zip(logs["native1"], logs[run])) if a != b),
+                     None)
+        assert first is None and len(logs[run]) == len(logs["native1"]), (run, first)

@@ -141,8 +141,10 @@ class BenchSide:
                 scales=parse_pairs(s.emu_scales, "emulator.plant_scales"))
         emu_kw = dict(initial_speed_rad_s=s.emu_speed, initial_load_nm=s.emu_load,
                       road_load=s.emu_road, clock=clock)
+        #: the compiled path's in-process loopback of the one-process bench (None: a real bus)
+        self.hub: Any = None
         if self.path == "native":
-            hub = native.engine().LoopbackHub() if s.emu_enabled else None
+            hub = self.hub = native.engine().LoopbackHub() if s.emu_enabled else None
             self.host = NativeHost(profile, core, state_set=members, set_ref=ref,
                                    log_path=log_path, hub=hub, clock=clock, driven=s.lockstep,
                                    rt_priority=rt_priority)
