@@ -290,6 +290,12 @@ class LocalTransport : public Transport {
   }
 
   void refresh_peers() {
+    // the channel directory at most every kRefreshNs (a member that joins hears the frames
+    // from then on, as on a real bus a node that powers up): one stat per send was 1-2 us of
+    // every frame
+    int64_t mono = monotonic_ns();
+    if (mono - last_refresh_ns_ < kRefreshNs) return;
+    last_refresh_ns_ = mono;
     struct stat st;
     if (stat(dir_.c_str(), &st) != 0) return;
     int64_t mtime = static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000LL + st.st_mtim.tv_nsec;
@@ -342,6 +348,8 @@ class LocalTransport : public Transport {
   std::vector<int> incoming_;
   std::map<std::string, int> peers_;
   int64_t dir_mtime_ = -1;
+  int64_t last_refresh_ns_ = INT64_MIN / 2;
+  static constexpr int64_t kRefreshNs = 2000000;
   size_t rr_ = 0;
   bool closed_ = false;
 };
