@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from ieds_controller.paper_results import run_metrics
+from ieds_controller.paper_results import metric_keys, run_metrics
 from ieds_controller.scenarios import load_scenario
 from ieds_controller.simulate import run_scenario
 
@@ -23,6 +23,7 @@ def test_steady_run_holds_speed_and_torque(paper, steady_runs):
     scn, runs = steady_runs
     for run in runs.values():
         m = run_metrics(run, scn, paper)
+        assert sorted(m) == sorted(metric_keys(scn))     # what a campaign may put limits on
         np.testing.assert_allclose(m["speed_mean_rpm"], 3000.0, rtol=1e-3)
         # 40 N·m motor side through the printed radii (9.45), both half shafts
         np.testing.assert_allclose(m["torque_mean_nm"], 40.0 * paper.kinematic_ratio, rtol=0.02)
@@ -74,6 +75,7 @@ def test_pd_hci_efficacy_on_the_load_reversal_in_the_7dof_model(paper):
     scn = load_scenario("load_reversal")
     runs = {m: run_scenario(paper, scn, m) for m in ("none", "pd-hci")}
     none, ctl = (run_metrics(runs[m], scn, paper) for m in ("none", "pd-hci"))
+    assert sorted(none) == sorted(metric_keys(scn))      # what a campaign may put limits on
     for key in ("settling_time_torque_s", "settling_time_speed_s"):
         assert ctl[key] <= 0.2 * none[key], key
     assert ctl["peak_half_shaft_torque_nm"] < none["peak_half_shaft_torque_nm"]

@@ -52,6 +52,28 @@ PAPER_SECTION_4_1: dict[str, dict[str, float]] = {
 
 RPM_PER_RAD_S = 30.0 / math.pi
 
+#: Keys of :func:`steady_metrics` (with the motor's own ripple, as :func:`run_metrics` asks).
+STEADY_METRIC_KEYS: tuple[str, ...] = (
+    "torque_fluctuation_pct", "torque_pp_nm", "torque_mean_nm", "speed_fluctuation_pct",
+    "speed_pp_rpm", "speed_mean_rpm", "half_shaft_speed_fluctuation_pct",
+    "half_shaft_speed_pp_rpm", "thd_pct", "harmonic_5_pct", "harmonic_7_pct", "fundamental_a",
+    "f1_hz", "te_ripple_pct", "te_pp_nm", "te_6th_nm")
+#: Keys of :func:`reversal_metrics`.
+REVERSAL_METRIC_KEYS: tuple[str, ...] = (
+    "settling_time_torque_s", "settling_band_torque_nm", "settling_time_speed_s",
+    "settling_band_speed_rpm", "peak_half_shaft_torque_nm", "half_shaft_torque_min_nm",
+    "half_shaft_torque_max_nm", "speed_oscillation_peak_rpm", "speed_min_rpm", "speed_max_rpm",
+    "accel_min_m_s2", "accel_max_m_s2")
+
+
+def metric_keys(scenario: Any) -> tuple[str, ...]:
+    """The keys :func:`run_metrics` returns for ``scenario``: the steady-state ones with a
+    ``fluctuation`` window, the load-reversal ones with a ``load_step`` event."""
+    windows = getattr(scenario, "windows", {}) or {}
+    events = getattr(scenario, "events", {}) or {}
+    return ((STEADY_METRIC_KEYS if "fluctuation" in windows else ())
+            + (REVERSAL_METRIC_KEYS if "load_step" in events else ()))
+
 
 def _win(t: np.ndarray, x: np.ndarray, w: tuple[float, float]) -> np.ndarray:
     m = (t >= w[0] - 1e-9) & (t <= w[1] + 1e-9)
