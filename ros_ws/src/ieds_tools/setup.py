@@ -4,7 +4,7 @@ from glob import glob
 from setuptools import setup
 
 P = "ieds_tools"
-CONFIG_DIRS = ('config', 'config/profiles')  # installed to share/ieds_tools/<dir>
+CONFIG_DIRS = ('config', 'config/profiles', 'config/campaigns', 'config/foxglove')  # installed to share/ieds_tools/<dir>
 setup(data_files=[("share/ament_index/resource_index/packages", ["resource/" + P]),
                   ("share/" + P, ["package.xml"]),
                   *[(f"share/{P}/{d}", glob(f"{P}/{d}/*.*")) for d in CONFIG_DIRS]])

@@ -70,3 +70,19 @@ class CalibrationError(IedsToolsError):
 class LifecycleError(IedsToolsError):
     """A managed node's lifecycle service is missing, timed out, or refused a transition
     (names the node, the transition and the state it is in)."""
+
+
+# --- campaigns (ieds_tools.campaign, ieds campaign) -----------------------------------------
+
+
+class CampaignError(IedsToolsError):
+    """A campaign file is invalid (names the file, the case and the key or value), or a
+    campaign cannot run or write its results."""
+
+
+# --- live view (ieds_tools.live, --live) ------------------------------------------------------
+
+
+class LiveError(IedsToolsError):
+    """The live view's Foxglove server cannot start or its process died (names the port and
+    the reason)."""
