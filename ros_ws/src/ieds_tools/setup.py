@@ -4,7 +4,8 @@ from glob import glob
 from setuptools import setup
 
 P = "ieds_tools"
-CONFIG_DIRS = ('config', 'config/profiles', 'config/campaigns', 'config/foxglove')  # installed to share/ieds_tools/<dir>
+# installed to share/ieds_tools/<dir>
+CONFIG_DIRS = ('config', 'config/profiles', 'config/campaigns', 'config/foxglove')
 setup(data_files=[("share/ament_index/resource_index/packages", ["resource/" + P]),
                   ("share/" + P, ["package.xml"]),
                   *[(f"share/{P}/{d}", glob(f"{P}/{d}/*.*")) for d in CONFIG_DIRS]])

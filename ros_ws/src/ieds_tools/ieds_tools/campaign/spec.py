@@ -342,9 +342,11 @@ def _case(raw: Mapping[str, Any], where: str, base_dir: Path) -> Case:
         eff, _ = effective_mode(RunOptions(mode=mode), profile)
     except LaunchError as exc:
         raise CampaignError(f"{where}: {exc}") from None
-    return Case(id=cid, profile=_resolve(str(raw["profile"]), base_dir),
-        scenario=_resolve(str(raw["scenario"]), base_dir), controller=controller, mode=mode, duration_s=duration, rate_hz=rate_hz,
-        parameter_set=pset, set={str(k): dict(v) for k, v in overrides.items()},
+    return Case(
+        id=cid, profile=_resolve(str(raw["profile"]), base_dir),
+        scenario=_resolve(str(raw["scenario"]), base_dir), controller=controller, mode=mode,
+        duration_s=duration, rate_hz=rate_hz, parameter_set=pset,
+        set={str(k): dict(v) for k, v in overrides.items()},
         limits={str(k): float(v) for k, v in limits.items()},
         description=str(raw.get("description") or "").strip(),
         expect_fail=xfail.strip() if xfail else None, run_valid=run_valid, metrics=metrics,
