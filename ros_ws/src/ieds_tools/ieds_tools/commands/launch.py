@@ -53,6 +53,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "temporary directory)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop everything after this wall time (exit 124)")
+    from ieds_tools.live.server import DEFAULT_PORT
+
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the run to Foxglove on ws://127.0.0.1:PORT (default "
+                        f"{DEFAULT_PORT}; 0: any free port) from a process of its own "
+                        f"(docs/ros.md, Live view)")
     p.add_argument("--verbose", action="store_true", help="echo all node output")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
 
@@ -121,7 +128,12 @@ def main(args: argparse.Namespace) -> int:
           f"ROS_DOMAIN_ID={launcher.env['ROS_DOMAIN_ID']} "
           f"ROS_AUTOMATIC_DISCOVERY_RANGE={launcher.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}; "
           f"logs in {log_dir}", file=sys.stderr, flush=True)
-    res = launcher.run()
+    if args.live is None:
+        res = launcher.run()
+    else:
+        from ieds_tools.live.process import launch_with_live
+
+        res = launch_with_live(launcher, args.live)
     plant = res.summary(profile.primary) or {}
     if plant:
         keys = ("steps", "sim_time_s", "deadline_miss_pct", "command_age_ms_p99",
