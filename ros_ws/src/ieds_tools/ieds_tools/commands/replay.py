@@ -50,6 +50,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "after the controller did)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (re-run report, or the playback summary)")
+    from ieds_tools.live.server import DEFAULT_PORT
+
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the replay to Foxglove on ws://127.0.0.1:PORT (default "
+                        f"{DEFAULT_PORT}; 0: any free port); playback starts when a client "
+                        f"subscribes (--wait-subscribers S: at most S s)")
 
 
 def _rerun(args: argparse.Namespace) -> int:
@@ -77,6 +84,10 @@ def _rerun(args: argparse.Namespace) -> int:
 def main(args: argparse.Namespace) -> int:
     if args.rerun_controller:
         return _rerun(args)
+    if args.live is not None:
+        from ieds_tools.live.process import replay_with_live
+
+        return replay_with_live(args)
     from ieds_tools.replay_node import play_from_args
 
     return play_from_args(args)
