@@ -116,10 +116,11 @@ def write_case_plots(case: Case, checks: Sequence[Any], out_dir: Path, run: Any 
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(case.scenario)
     params = load_params(case.parameter_set, warn=False)
-    panels: dict[tuple[str, str], list[Any]] = {}
+    panels: dict[tuple[str, str, str], list[Any]] = {}
     for c in checks:
         if c.kind == "metric" and run is not None:
-            panels.setdefault(("metric",) + _panel_of(c.name), []).append(c)
+            label, wkind = _panel_of(c.name)
+            panels.setdefault(("metric", label, wkind), []).append(c)
         elif c.kind == "signal" and signals is not None:
             panels.setdefault(("signal", c.name.split(" ")[0], ""), []).append(c)
     paths: list[Path] = []

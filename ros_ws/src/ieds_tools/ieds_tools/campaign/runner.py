@@ -455,14 +455,16 @@ def _run_on_dask(runs: Sequence[RunPlan], out: Path, pool: DomainPool, version: 
                  stopped: list[str]) -> int:
     """The lockstep runs on a Dask cluster, at most one per worker thread in flight (each on
     its own domain); returns the worker threads used."""
-    from distributed import Client, as_completed
+    import importlib
 
     from ieds_uq.engine import start_local_cluster
 
+    dist: Any = importlib.import_module("distributed")     # untyped: taken as Any
     cluster = None
+    client: Any
     if scheduler:
         try:
-            client = Client(scheduler, timeout="15s")
+            client = dist.Client(scheduler, timeout="15s")
         except (OSError, TimeoutError) as exc:
             raise CampaignError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
     else:
@@ -472,7 +474,7 @@ def _run_on_dask(runs: Sequence[RunPlan], out: Path, pool: DomainPool, version: 
         pin = "off" if slots > 1 else "auto"
         queue = list(runs)
         inflight: dict[Any, tuple[RunPlan, int]] = {}
-        ac = as_completed()
+        ac = dist.as_completed()
 
         def submit() -> None:
             while queue and len(inflight) < slots and not stopped:

@@ -82,8 +82,9 @@ class LiveServer:
                                                     message_encoding="cdr",
                                                     context=self._ctx)
         try:
+            listener: Any = self      # implements the listener's subscribe callbacks
             self._server = foxglove.start_server(name=name, host=HOST, port=int(port),
-                                                 server_listener=self, context=self._ctx)
+                                                 server_listener=listener, context=self._ctx)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own types
             raise LiveError(f"cannot start the Foxglove server on {HOST}:{port}: "
                             f"{exc}") from None
