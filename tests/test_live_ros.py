@@ -112,7 +112,7 @@ async def _client(port: int, topic: str, n: int, timeout_s: float):
         while len(payloads) < n and time.monotonic() < end:
             try:
                 msg = await asyncio.wait_for(ws.recv(), 0.5)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 continue
             if isinstance(msg, bytes):
                 opcode, sub_id, _recv_ns = struct.unpack_from("<BIQ", msg)

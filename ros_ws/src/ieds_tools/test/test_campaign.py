@@ -85,24 +85,24 @@ def test_paper_campaign_covers_section_4_1_with_the_papers_numbers():
 
 
 @pytest.mark.parametrize("case, match", [
-    ("{id: a, profile: nope, scenario: %s, controller: pd-hci}" % STEADY,
+    ("{id: a, profile: nope, scenario: steady_3000rpm_40Nm, controller: pd-hci}",
      "case a: unknown launch profile 'nope'"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd-hci, expect: {metrics: "
-     "{torque_ripple: {max: 1}}}}" % STEADY, "unknown metric key 'torque_ripple'"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd-hci, expect: {metrics: "
-     "{settling_time_torque_s: {max: 1}}}}" % STEADY, "has no load_step event"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd-hci, expect: {metrics: "
-     "{realtime_factor: {min: 1}}}}" % STEADY, "realtime_factor is the offline runner"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd-hci, expect: {signals: "
-     "[{signal: speed, from_s: 1, to_s: 2, max: 1}]}}" % STEADY, "unknown signal 'speed'"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd-hci, expect: {reference: "
-     "{bag: missing_bag, r2_min: {motor_speed: 0.9}}}}" % STEADY,
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci, expect: {metrics: "
+     "{torque_ripple: {max: 1}}}}", "unknown metric key 'torque_ripple'"),
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci, expect: {metrics: "
+     "{settling_time_torque_s: {max: 1}}}}", "has no load_step event"),
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci, expect: {metrics: "
+     "{realtime_factor: {min: 1}}}}", "realtime_factor is the offline runner"),
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci, expect: {signals: "
+     "[{signal: speed, from_s: 1, to_s: 2, max: 1}]}}", "unknown signal 'speed'"),
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci, expect: "
+     "{reference: {bag: missing_bag, r2_min: {motor_speed: 0.9}}}}",
      "reference bag .*missing_bag.* not found"),
-    ("{id: a, profile: sim, scenario: %s, controller: pid}" % STEADY,
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pid}",
      "controller 'pid' must be one of"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd, expect: {metrics: "
-     "{thd_pct: {max: {paper: pd}}}}}" % STEADY, "gives values for none, pd-hci"),
-    ("{id: a, profile: sim, scenario: %s, controller: pd, colour: red}" % STEADY,
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd, expect: {metrics: "
+     "{thd_pct: {max: {paper: pd}}}}}", "gives values for none, pd-hci"),
+    ("{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd, colour: red}",
      "unknown key.*'colour'"),
 ])
 def test_bad_campaign_files_fail_before_anything_runs(tmp_path, case, match):
@@ -114,7 +114,7 @@ def test_bad_campaign_files_fail_before_anything_runs(tmp_path, case, match):
 def test_duplicate_ids_and_the_command_exit_code(tmp_path, capsys):
     from ieds_tools.cli import main
 
-    case = "{id: a, profile: sim, scenario: %s, controller: pd}" % STEADY
+    case = "{id: a, profile: sim, scenario: steady_3000rpm_40Nm, controller: pd}"
     path = _campaign(tmp_path, f"name: dup\ncases:\n  - {case}\n  - {case}\n")
     with pytest.raises(CampaignError, match="repeated: a"):
         load_campaign(path)
@@ -235,12 +235,12 @@ def test_junit_read_back_by_junitparser(tmp_path):
 def test_plan_shares_runs_and_keys_follow_the_inputs(tmp_path):
     body = """
         name: keys
-        defaults: {profile: sim, scenario: %s, controller: pd-hci}
+        defaults: {profile: sim, scenario: steady_3000rpm_40Nm, controller: pd-hci}
         cases:
           - {id: a, expect: {metrics: {thd_pct: {max: 2.0}}}}
           - {id: b, expect: {metrics: {thd_pct: {max: 3.0}}}}
           - {id: c, duration_s: 2.6, expect: {metrics: {thd_pct: {max: 2.0}}}}
-        """ % STEADY
+        """
     camp = load_campaign(_campaign(tmp_path, body))
     runs = plan(camp, "v1")
     assert [[c.id for c in r.cases] for r in runs] == [["a", "b"], ["c"]]

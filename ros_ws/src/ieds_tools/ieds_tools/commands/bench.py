@@ -32,6 +32,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "bridge_frames_over_budget_pct": ("<", 1.0),
     "simcan_realtime_skipped_ticks": ("<", 1.0),       # none: 10 s of real-time sim-can
     "simcan_realtime_late_ticks_pct": ("<", 1.0),
+    # campaigns: two lockstep runs side by side on 2 cores; the live view costs the loop
+    # nothing that breaks its limits
+    "campaign_scaling_2_workers": (">=", 1.6),
+    "live_rt_deadline_miss_pct_with": ("<", 1.0),
 }
 
 
