@@ -5,7 +5,10 @@ steady scenario with each controller mode, to 2.55 s) with one worker (one run a
 the campaign's process) and with two (a local Dask cluster of two workers), taking turns in
 each round (2 rounds, 1 with ``quick``) on this shared machine, the best of each kept. The
 wall time is the whole :func:`~ieds_tools.campaign.run_campaign` call, the cluster's start
-included. ``campaign_scaling_2_workers`` = wall(1) / wall(2) (target >= 1.6 on 2 cores).
+included (``campaign_wall_s_*``); ``campaign_scaling_2_workers`` compares the time from the
+first run to the last verdict (the wall time less the cluster's start, which is
+``campaign_cluster_startup_s``, as the sweep's benchmark counts it; target >= 1.6 on 2 cores),
+``campaign_scaling_2_workers_wall`` the whole calls.
 
 **Live view cost** (``live_*``): a real-time ``sim`` run (PD-HCI, steady, 5 s; 3 s with
 ``quick``; the normal scheduler, ``--rt-priority 0``) without and with ``--live`` and a
@@ -50,6 +53,8 @@ def campaign_scaling(rounds: int) -> dict[str, float]:
     from ieds_tools.campaign import load_campaign, run_campaign
 
     wall: dict[int, list[float]] = {1: [], 2: []}
+    compute: dict[int, list[float]] = {1: [], 2: []}
+    startup: list[float] = []
     with tempfile.TemporaryDirectory(prefix="ieds-bench-campaign-") as tmp:
         camp = load_campaign(_campaign_file(Path(tmp)))
         for r in range(rounds):
@@ -57,13 +62,19 @@ def campaign_scaling(rounds: int) -> dict[str, float]:
                 t0 = time.perf_counter()
                 res = run_campaign(camp, Path(tmp) / f"w{n}_{r}", workers=n, progress=False)
                 wall[n].append(time.perf_counter() - t0)
+                compute[n].append(wall[n][-1] - res.startup_s)
+                if n == 2:
+                    startup.append(res.startup_s)
                 if not res.ok:
                     raise RuntimeError(f"benchmark campaign with {n} worker(s): "
                                        f"{res.summary_line()}")
     best = {n: min(v) for n, v in wall.items()}
+    comp = {n: min(v) for n, v in compute.items()}
     return {"campaign_runs": float(len(MODES)),
             "campaign_wall_s_1_worker": best[1], "campaign_wall_s_2_workers": best[2],
-            "campaign_scaling_2_workers": best[1] / best[2]}
+            "campaign_cluster_startup_s": min(startup),
+            "campaign_scaling_2_workers": comp[1] / comp[2],
+            "campaign_scaling_2_workers_wall": best[1] / best[2]}
 
 
 async def _subscribe_all(port: int, stop: threading.Event) -> int:

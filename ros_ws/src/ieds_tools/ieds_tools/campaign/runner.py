@@ -119,6 +119,7 @@ class CampaignResult:
     runs: int = 0
     resumed: int = 0
     files: dict[str, str] = field(default_factory=dict)
+    startup_s: float = 0.0          # the Dask cluster's start (part of wall_s)
 
     @property
     def ok(self) -> bool:
@@ -149,7 +150,8 @@ class CampaignResult:
         return {"campaign": self.campaign.name, "source": self.campaign.source,
                 "out": str(self.out_dir), "ok": self.ok, "counts": self.counts(),
                 "wall_s": self.wall_s, "workers": self.workers, "runs": self.runs,
-                "resumed": self.resumed, "code_version": self.code_version,
+                "resumed": self.resumed, "startup_s": self.startup_s,
+                "code_version": self.code_version,
                 "started": self.started, "files": self.files,
                 "cases": [r.to_dict() for r in self.results]}
 
@@ -406,6 +408,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
     prog = Progress(todo, n_workers, stream, progress)
     results: dict[str, CaseResult] = dict(done)
     stopped: list[str] = []
+    startup = [0.0]
 
     def collect(run: RunPlan, dicts: Sequence[dict[str, Any]]) -> None:
         rs = [CaseResult.from_dict(d) for d in dicts]
@@ -419,7 +422,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
 
     if scheduler or (workers > 1 and len(parallel) > 1):
         n_workers = _run_on_dask(parallel, out, pool, version, workers, scheduler, prog,
-                                 collect, stopped)
+                                 collect, stopped, startup)
     else:
         serial = [r for r in todo if r in parallel] + serial
     for run in serial:                          # one at a time: real time, hil, reused bags
@@ -443,7 +446,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
     ordered = [results[c.id] for c in campaign.cases]
     res = CampaignResult(campaign, out, ordered, time.perf_counter() - t_start, n_workers,
                          version, started, runs=sum(1 for r in todo if not r.reuse),
-                         resumed=len(done))
+                         resumed=len(done), startup_s=startup[0])
     (out / "campaign.json").write_text(json.dumps(res.to_dict(), indent=2,
                                                   default=_json_default))
     return res
@@ -452,13 +455,15 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
 def _run_on_dask(runs: Sequence[RunPlan], out: Path, pool: DomainPool, version: str,
                  workers: int, scheduler: str | None, prog: Progress,
                  collect: Callable[[RunPlan, Sequence[dict[str, Any]]], None],
-                 stopped: list[str]) -> int:
+                 stopped: list[str], startup: list[float]) -> int:
     """The lockstep runs on a Dask cluster, at most one per worker thread in flight (each on
-    its own domain); returns the worker threads used."""
+    its own domain); returns the worker threads used (``startup[0]``: the cluster's start
+    [s])."""
     import importlib
 
     from ieds_uq.engine import start_local_cluster
 
+    t0 = time.perf_counter()
     dist: Any = importlib.import_module("distributed")     # untyped: taken as Any
     cluster = None
     client: Any
@@ -471,6 +476,7 @@ def _run_on_dask(runs: Sequence[RunPlan], out: Path, pool: DomainPool, version: 
         cluster, client = start_local_cluster(workers)
     try:
         slots = max(1, sum(client.nthreads().values()))
+        startup[0] = time.perf_counter() - t0
         pin = "off" if slots > 1 else "auto"
         queue = list(runs)
         inflight: dict[Any, tuple[RunPlan, int]] = {}
