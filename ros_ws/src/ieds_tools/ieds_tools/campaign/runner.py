@@ -404,7 +404,7 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
     pool = domains or DomainPool()
     parallel = [r for r in todo if r.lockstep and not r.reuse]
     serial = [r for r in todo if r not in parallel]
-    n_workers = workers if (workers > 1 or scheduler) and parallel else 1
+    n_workers = 1
     prog = Progress(todo, n_workers, stream, progress)
     results: dict[str, CaseResult] = dict(done)
     stopped: list[str] = []
