@@ -18,6 +18,7 @@ of the prediction when it passed.
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -287,7 +288,14 @@ def evaluate_case(case: Case, run: RunInfo, case_dir: Path, *, plots: bool = Tru
 
 
 def _metrics(case: Case, bag: str) -> tuple[Any, dict[str, float]]:
-    """The run rebuilt from the bag and its Section 4.1 metrics."""
+    """The run rebuilt from the bag and its Section 4.1 metrics (computed once for the cases
+    that share a run)."""
+    return _bag_metrics(bag, case.scenario, case.parameter_set, case.controller)
+
+
+@functools.lru_cache(maxsize=2)
+def _bag_metrics(bag: str, scenario_ref: str, parameter_set: str, controller: str
+                 ) -> tuple[Any, dict[str, float]]:
     import warnings
 
     from ieds_controller.paper_results import run_metrics
@@ -295,10 +303,10 @@ def _metrics(case: Case, bag: str) -> tuple[Any, dict[str, float]]:
     from ieds_plant.params import load_params
     from ieds_tools.bag_runs import run_from_bag
 
-    scenario = load_scenario(case.scenario)
+    scenario = load_scenario(scenario_ref)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        params = load_params(case.parameter_set, warn=False)
-    sim_run = run_from_bag(bag, mode=case.controller, scenario=scenario.name)
+        params = load_params(parameter_set, warn=False)
+    sim_run = run_from_bag(bag, mode=controller, scenario=scenario.name)
     metrics = {k: float(v) for k, v in run_metrics(sim_run, scenario, params).items()}
     return sim_run, metrics
