@@ -49,10 +49,12 @@ def _campaign(tmp_path, body: str, name: str = "c.yaml"):
 
 
 def _joint_states(bag):
-    """(t [s], motor speed [rpm]) of a bag, decoded with rosbags (not the signal code)."""
+    """(t [s], motor speed [rpm]) of a bag (v2 /ieds/state or v1 joint_states: the joints
+    first in both), decoded with rosbags (not the signal code)."""
     t, w = [], []
     with BagReader(bag) as r:
-        for m in r.messages([T.JOINT_STATES]):
+        topic = T.STATE if T.STATE in r.topics else T.JOINT_STATES
+        for m in r.messages([topic]):
             msg = m.decode()
             t.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
             w.append(msg.velocity[T.JOINT_NAMES.index("motor")] * 30.0 / np.pi)
@@ -251,14 +253,19 @@ def test_plan_shares_runs_and_keys_follow_the_inputs(tmp_path):
     assert case_key(camp.case("a"), runs[0].key) == ka
 
 
-def test_domain_pool_never_hands_out_an_id_twice():
-    pool = DomainPool(0, 101, start=100)
-    got = [pool.acquire() for _ in range(102)]
-    assert sorted(got) == list(range(102)) and got[:3] == [100, 101, 0]
-    with pytest.raises(CampaignError, match="in use"):
+def test_domain_pool_never_hands_out_an_id_twice(tmp_path, monkeypatch):
+    from ieds_common import environment
+
+    monkeypatch.setattr(environment, "DOMAIN_LOCK_DIR", tmp_path)   # this test's claims only
+    pool = DomainPool(90, 93)
+    got = [pool.acquire() for _ in range(4)]
+    assert sorted(got) == [90, 91, 92, 93]
+    with pytest.raises(CampaignError, match="no free ROS domain id"):
         pool.acquire()
-    pool.release(7)
-    assert pool.acquire() == 7
+    pool.release(91)
+    assert pool.acquire() == 91
+    for d in got:
+        pool.release(d)
 
 
 def test_shipped_layout_is_built_from_the_contract():
@@ -274,7 +281,12 @@ def test_shipped_layout_is_built_from_the_contract():
     for p in paths:
         assert p.split(".")[0] in CONTRACT_TOPICS, p
     assert '"DiagnosticSummary"' in text or "Diagnostic" in text
-    assert live_topics() == {t: s.msgtype for t, s in CONTRACT_TOPICS.items()}
+    from ieds_common.contract import CONTRACT_TOPICS_V1
+
+    served = live_topics()
+    assert {t: served[t] for t in CONTRACT_TOPICS} == {t: s.msgtype for t, s in
+                                                       CONTRACT_TOPICS.items()}
+    assert set(served) == set(CONTRACT_TOPICS) | set(CONTRACT_TOPICS_V1)   # old bags too
     schema = ros2msg_schema(T.JOINT_STATE).decode()
     assert schema.splitlines()[0] == "std_msgs/Header header"
     assert "MSG: builtin_interfaces/Time" in schema

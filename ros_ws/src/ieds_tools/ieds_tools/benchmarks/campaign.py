@@ -146,13 +146,12 @@ def _realtime_run(duration_s: float, live: bool, domain: int) -> dict[str, float
 
 
 def live_cost(duration_s: float, rounds: int) -> dict[str, float]:
-    from ieds_common.environment import pick_domain_id
+    from ieds_common.environment import claim_domain_id
 
     out: dict[str, list[dict[str, float]]] = {"without": [], "with": []}
-    base = pick_domain_id(lo=1, hi=90)
-    for r in range(rounds):
-        for i, key in enumerate(("without", "with")):
-            out[key].append(_realtime_run(duration_s, key == "with", base + 2 * r + i))
+    for _ in range(rounds):
+        for key in ("without", "with"):
+            out[key].append(_realtime_run(duration_s, key == "with", claim_domain_id()))
     res: dict[str, float] = {}
     for key, runs in out.items():
         res[f"live_rt_deadline_miss_pct_{key}"] = min(x["deadline_miss_pct"] for x in runs)

@@ -25,7 +25,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -51,42 +50,28 @@ STARTUP_S, LOCKSTEP_STEPS_PER_S = 9.0, 2000.0
 
 
 class DomainPool:
-    """ROS domain ids for runs in flight: each id at most once at a time.
+    """ROS domain ids for the runs in flight: each one claimed on this machine while its run
+    lasts (:func:`ieds_common.environment.claim_domain_id`: a lock file per id, so neither two
+    runs of this campaign nor another suite or launch on the machine share one)."""
 
-    Ids are handed out from ``start`` on, wrapping within ``lo..hi``: by default from the
-    user's ``ROS_DOMAIN_ID`` when it is in the range, else from a pid-derived id, so two
-    campaigns on one machine rarely meet either.
-    """
-
-    def __init__(self, lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1],
-                 start: int | None = None) -> None:
-        from ieds_common.environment import DOMAIN_ENV, pick_domain_id
-
+    def __init__(self, lo: int = 1, hi: int = DOMAIN_RANGE[1]) -> None:
         if not 0 <= lo <= hi:
             raise CampaignError(f"domain range {lo}..{hi} is empty")
         self.lo, self.hi = lo, hi
-        if start is None:
-            env = os.environ.get(DOMAIN_ENV, "")
-            start = int(env) if env.isdigit() and lo <= int(env) <= hi else pick_domain_id(
-                lo=lo, hi=hi)
-        self._next = int(start)
-        self._busy: set[int] = set()
-        self._lock = threading.Lock()
 
     def acquire(self) -> int:
-        with self._lock:
-            n = self.hi - self.lo + 1
-            for _ in range(n):
-                d = self.lo + (self._next - self.lo) % n
-                self._next = d + 1
-                if d not in self._busy:
-                    self._busy.add(d)
-                    return d
-        raise CampaignError(f"all {n} ROS domains {self.lo}..{self.hi} are in use")
+        from ieds_common.environment import claim_domain_id
+        from ieds_common.errors import DomainIdError
+
+        try:
+            return claim_domain_id(self.lo, self.hi)
+        except DomainIdError as exc:
+            raise CampaignError(str(exc)) from None
 
     def release(self, domain: int) -> None:
-        with self._lock:
-            self._busy.discard(domain)
+        from ieds_common.environment import release_domain_id
+
+        release_domain_id(domain)
 
 
 @dataclass

@@ -2,10 +2,11 @@
 from the contract's names with the SDK's layout types (``foxglove.layouts``), so a renamed
 topic or joint changes the layout with it.
 
-Panels: half-shaft torque (joint_states effort of the wheel: 2 Ta), motor and wheel speed,
-i_d / i_q, the 5th/7th harmonic-frame currents, T_ref with T_target and the PD correction,
-the diagnostics summary and the raw joint states. ``python -m ieds_tools.live.layout`` writes
-the file again; a test checks that the shipped file is what this module builds.
+Panels (contract v2: ``/ieds/state`` and ``/ieds/command``): half-shaft torque (the wheel's
+effort: 2 Ta), motor and wheel speed, i_d / i_q, the 5th/7th harmonic-frame currents, T_ref with
+T_target and the PD correction, the diagnostics summary and the raw state.
+``python -m ieds_tools.live.layout`` writes the file again; a test checks that the shipped file
+is what this module builds.
 """
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from ieds_common.contract import (
-    CURRENT_DQ,
+    COMMAND,
+    COMMAND_INDEX,
     DIAGNOSTICS,
-    HARMONIC_CURRENT,
     HARMONIC_NAMES,
     JOINT_NAMES,
-    JOINT_STATES,
-    MOTOR_TORQUE,
+    STATE,
+    STATE_INDEX,
 )
 
 LAYOUT_PATH = Path(__file__).resolve().parent.parent / "config" / "foxglove" / "ieds_live.json"
@@ -41,22 +42,21 @@ def build_layout() -> dict[str, Any]:
 
     motor, wheel = JOINT_NAMES.index("motor"), JOINT_NAMES.index("wheel")
     torque = _plot("half-shaft torque [N·m] (2 Ta)", [
-        (f"{JOINT_STATES}.effort[{wheel}]", "half-shaft torque")])
+        (f"{STATE}.effort[{wheel}]", "half-shaft torque")])
     speed = _plot("motor and wheel speed [rad/s]", [
-        (f"{JOINT_STATES}.velocity[{motor}]", "motor"),
-        (f"{JOINT_STATES}.velocity[{wheel}]", "wheel")])
-    idq = _plot("i_d, i_q [A]", [(f"{CURRENT_DQ}.vector.x", "i_d"),
-                                 (f"{CURRENT_DQ}.vector.y", "i_q")])
+        (f"{STATE}.velocity[{motor}]", "motor"),
+        (f"{STATE}.velocity[{wheel}]", "wheel")])
+    idq = _plot("i_d, i_q [A]", [(f"{STATE}.position[{STATE_INDEX['i_d']}]", "i_d"),
+                                 (f"{STATE}.position[{STATE_INDEX['i_q']}]", "i_q")])
     harmonic = _plot("harmonic currents [A]", [
-        (f"{HARMONIC_CURRENT}.position[{i}]", f"i_{n}") for i, n in enumerate(HARMONIC_NAMES)])
+        (f"{STATE}.position[{STATE_INDEX['i_' + n]}]", f"i_{n}") for n in HARMONIC_NAMES])
     command = _plot("motor torque command [N·m]", [
-        (f"{MOTOR_TORQUE}.wrench.torque.z", "T_ref"),
-        (f"{MOTOR_TORQUE}.wrench.force.x", "T_target"),
-        (f"{MOTOR_TORQUE}.wrench.force.y", "PD correction")])
+        (f"{COMMAND}.position[{COMMAND_INDEX['t_ref']}]", "T_ref"),
+        (f"{COMMAND}.position[{COMMAND_INDEX['t_target']}]", "T_target"),
+        (f"{COMMAND}.position[{COMMAND_INDEX['pd_correction']}]", "PD correction")])
     diag = fl.DiagnosticsSummaryPanel(title="diagnostics", config=fl.DiagnosticsSummaryConfig(
         topic_to_render=DIAGNOSTICS))
-    raw = fl.RawMessagesPanel(title="joint states", config=fl.RawMessagesConfig(
-        topic_path=JOINT_STATES))
+    raw = fl.RawMessagesPanel(title="state", config=fl.RawMessagesConfig(topic_path=STATE))
 
     def column(*panels: Any) -> Any:
         return fl.SplitContainer(direction="column",

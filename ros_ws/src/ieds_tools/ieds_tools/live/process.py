@@ -204,12 +204,12 @@ def recorded_verdict(bag: str) -> tuple[str, str]:
 
 def replay_with_live(args: Any) -> int:
     """``ieds replay BAG --live PORT`` (module docstring); returns the player's exit code."""
-    from ieds_common.environment import DOMAIN_ENV, pick_domain_id
+    from ieds_common.environment import DOMAIN_ENV, claim_domain_id
     from ieds_tools.replay_node import play_from_args
 
     if args.domain_id is None:
         env = os.environ.get(DOMAIN_ENV, "")
-        args.domain_id = int(env) if env.isdigit() else pick_domain_id()
+        args.domain_id = int(env) if env.isdigit() else claim_domain_id()
     message, level = recorded_verdict(args.bag)
     wait = float(args.wait_subscribers or 0.0)
     with LiveProcess(args.live, args.domain_id, name=f"ieds replay {Path(args.bag).name}",

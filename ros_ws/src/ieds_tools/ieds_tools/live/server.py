@@ -19,7 +19,7 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from ieds_common.contract import CONTRACT_TOPICS
+from ieds_common.contract import CONTRACT_TOPICS, CONTRACT_TOPICS_V1
 from ieds_tools.errors import LiveError
 
 HOST = "127.0.0.1"
@@ -40,8 +40,12 @@ def ros2msg_schema(msgtype: str) -> bytes:
 
 
 def live_topics() -> dict[str, str]:
-    """Topic -> ROS type of every channel the live view serves (the contract's table)."""
-    return {name: spec.msgtype for name, spec in CONTRACT_TOPICS.items()}
+    """Topic -> ROS type of every channel the live view serves: the contract's table (v2),
+    then the v1 topics an older bag replays (``ieds replay OLD_BAG --live``)."""
+    out = {name: spec.msgtype for name, spec in CONTRACT_TOPICS.items()}
+    for name, spec in CONTRACT_TOPICS_V1.items():
+        out.setdefault(name, spec.msgtype)
+    return out
 
 
 class LiveServer:
