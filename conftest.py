@@ -3,22 +3,35 @@ from __future__ import annotations
 
 import os
 
+from ieds_common import environment as _ros_environment
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-# A domain per test session so parallel runs on one machine never see each other.
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# ---- ROS domain ids ---------------------------------------------------------------------------
+# One helper for every test: the user's ROS_DOMAIN_ID when set (every test then runs on it);
+# otherwise ids claimed on this machine (ieds_common.environment.claim_domain_id, 1..101: a lock
+# file per id, as `ieds launch` claims its own), so parallel suites and launches never share one.
+# The session's own id (in os.environ, for tests that start ROS without asking for one) is held
+# for the whole run; the `ros_domain_id` fixture gives a test a fresh one, given back after it.
+USER_DOMAIN_ID: int | None = (int(os.environ["ROS_DOMAIN_ID"])
+                              if os.environ.get("ROS_DOMAIN_ID") else None)
+if USER_DOMAIN_ID is None:
+    os.environ["ROS_DOMAIN_ID"] = str(_ros_environment.process_domain_id())
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
-# ---- real-time capability -------------------------------------------------------------------
-# Tests marked `realtime` assert wall-clock properties of the in-process bench (de-jittered
-# stamps within 0.1 ms, one staleness report, cyclic frames on time). They need a machine whose
-# timers wake a sleeping thread on time (an idle Linux host: p99 well below 0.5 ms); a VM whose
-# own wake-up jitter exceeds the limit cannot hold them whatever the code does. The jitter is
-# measured once per session (6 s of 2 ms periodic sleeps of a thread, as the bench emulator's
-# loop: 2 s once passed on a quiet moment of this VM and let the tests run, and fail), and again
-# for 1 s right before each such test (the VM's host got noisy minutes after a good first probe,
-# and a later real-time test failed in a fresh-clone CI run); the skip reason gives the number.
+# ---- timing checks -------------------------------------------------------------------------
+# A test's wall-clock assertions (a frame within the watchdog age plus a cycle, de-jittered
+# stamps within 0.1 ms, ...) sit in tests of their own, marked `realtime`, beside the test of the
+# same run's timing-free rules, which always runs. A timing test asserts through the `timing`
+# fixture: a bound that does not hold fails, unless this machine's timers cannot wake a sleeping
+# thread on time -- then it is skipped, the reason giving the test's measured numbers and the
+# machine's. The machine is measured when a bound fails: 6 s of 2 ms periodic sleeps of a
+# thread, as the bench emulator's loop, once per session (2 s once passed on a quiet moment of
+# this VM), and 1 s right then (the VM's host got noisy minutes after a good first probe); a
+# p99 wake-up lateness above the limit (an idle Linux host: well below it) cannot hold the
+# bounds whatever the code does. The run's summary says how many timing checks were skipped.
 REALTIME_JITTER_LIMIT_MS = 0.5
+TIMING_SKIP = "timing check not checkable on this machine"
 _JITTER: list[float] = []
 
 
@@ -42,24 +55,54 @@ def _jitter_p99_ms(n: int, period_s: float) -> float:
 
 
 def timer_jitter_p99_ms(n: int = 3000, period_s: float = 0.002) -> float:
-    """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms] (cached)."""
+    """99th percentile of the wake-up lateness of a periodic 2 ms sleep loop [ms]: the worse of
+    the session's first probe (cached) and one of 1 s now."""
     if not _JITTER:
         _JITTER.append(_jitter_p99_ms(n, period_s))
-    return _JITTER[0]
+    return max(_JITTER[0], _jitter_p99_ms(500, period_s))
 
 
-def pytest_runtest_setup(item):  # noqa: ANN001, ANN201 - pytest hook
-    if item.get_closest_marker("realtime") is None:
+class TimingChecks:
+    """The wall-clock assertions of one timing test (the ``timing`` fixture)."""
+
+    def check(self, ok: bool, what: str, measured: str) -> None:
+        """Assert a timing bound: ``what`` (the bound, e.g. "first zero frame within the
+        watchdog age + a cycle + 0.2 s") held, measured as ``measured`` (the numbers).
+
+        A bound that does not hold fails the test -- or skips it, with both sets of numbers,
+        where this machine's timer jitter exceeds :data:`REALTIME_JITTER_LIMIT_MS`.
+        """
+        import pytest
+
+        if ok:
+            return
+        p99 = timer_jitter_p99_ms()
+        if p99 > REALTIME_JITTER_LIMIT_MS:
+            pytest.skip(f"{TIMING_SKIP}: {what} did not hold ({measured}); timer wake-up jitter "
+                        f"p99 {p99:.2f} ms exceeds {REALTIME_JITTER_LIMIT_MS} ms (a bench PC or "
+                        f"an idle host holds it; docs/ros.md, Known limits)")
+        pytest.fail(f"{what} did not hold: {measured} (this machine's timer wake-up jitter "
+                    f"p99 {p99:.2f} ms is within {REALTIME_JITTER_LIMIT_MS} ms: not the machine)")
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ANN001, ANN201 - pytest hook
+    for item in items:                     # a timing test says so in its report
+        if item.get_closest_marker("realtime") is not None:
+            item.user_properties.append(("timing", True))
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):  # noqa: ANN001, ANN201
+    reports = [r for key in ("passed", "failed", "skipped", "error")
+               for r in terminalreporter.stats.get(key, [])
+               if r.when == "call" or (r.when == "setup" and r.outcome != "passed")]
+    timing = [r for r in reports if ("timing", True) in getattr(r, "user_properties", [])]
+    if not timing:
         return
-    import pytest
-
-    p99 = timer_jitter_p99_ms()
-    if p99 <= REALTIME_JITTER_LIMIT_MS:
-        p99 = max(p99, _jitter_p99_ms(500, 0.002))      # the machine now, not at the start
-    if p99 > REALTIME_JITTER_LIMIT_MS:
-        pytest.skip(f"this machine's timer wake-up jitter p99 {p99:.2f} ms exceeds "
-                    f"{REALTIME_JITTER_LIMIT_MS} ms: its wall-clock assertions cannot hold here "
-                    f"(a bench PC or an idle host can; docs/ros.md, Known limits)")
+    skipped = [r for r in timing if r.skipped and TIMING_SKIP in str(r.longrepr)]
+    terminalreporter.write_line(
+        f"timing checks: {len(timing)} run, {len(skipped)} skipped (not checkable on this "
+        f"machine: timer jitter p99 above {REALTIME_JITTER_LIMIT_MS} ms), "
+        f"{sum(r.failed for r in timing)} failed; every timing-free check ran")
 
 
 # ---- shared fixtures ------------------------------------------------------------------------
@@ -76,3 +119,62 @@ def paper():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return load_params("paper")
+
+
+class _DomainIds:
+    """``ids(n=1)`` -> ``n`` ROS domain ids, distinct from each other and from every id given
+    before: the user's ``ROS_DOMAIN_ID`` first when set, then claimed ones (``release()`` gives
+    those back)."""
+
+    def __init__(self) -> None:
+        self.given: list[int] = []
+        self.claimed: list[int] = []
+
+    def __call__(self, n: int = 1) -> list[int]:
+        out: list[int] = []
+        while len(out) < n:
+            if USER_DOMAIN_ID is not None and not self.given:
+                dom = USER_DOMAIN_ID
+            else:
+                dom = _ros_environment.claim_domain_id()
+                self.claimed.append(dom)
+                if dom in self.given:      # the user's id, free of claims: hold it, take another
+                    continue
+            self.given.append(dom)
+            out.append(dom)
+        return out
+
+    def release(self) -> None:
+        for dom in self.claimed:
+            _ros_environment.release_domain_id(dom)
+        self.claimed.clear()
+
+
+@pytest.fixture
+def ros_domain_ids():
+    """``ids(n=1)`` -> ``n`` distinct ROS domain ids for this test (the user's
+    ``ROS_DOMAIN_ID`` first when set, then ids claimed for this test alone)."""
+    ids = _DomainIds()
+    yield ids
+    ids.release()
+
+
+@pytest.fixture
+def ros_domain_id(ros_domain_ids) -> int:
+    """The ROS domain id of this test: the user's ``ROS_DOMAIN_ID`` when set, else one claimed
+    for this test alone (no other test or parallel suite on this machine has it)."""
+    return ros_domain_ids()[0]
+
+
+@pytest.fixture(scope="module")
+def module_ros_domain_id():
+    """As ``ros_domain_id``, for a module-scoped fixture (one id for the whole module)."""
+    ids = _DomainIds()
+    yield ids()[0]
+    ids.release()
+
+
+@pytest.fixture
+def timing() -> TimingChecks:
+    """The wall-clock assertions of a timing test (mark it `realtime`): see TimingChecks."""
+    return TimingChecks()

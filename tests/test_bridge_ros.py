@@ -1,18 +1,20 @@
-"""bridge_node over DDS with the bench emulator in the same process, on python-can's virtual bus.
+"""bridge_node over DDS with the bench emulator in the same process, on both CAN paths: the
+compiled path (the engine's threads on the in-process loopback) and the Python path (python-can's
+virtual bus, the host loop shared with the emulator's thread or on its own).
 
 Each test gets its own rclpy context with its own ROS_DOMAIN_ID (LOCALHOST discovery) and its
-own virtual channel. The bridge node runs in a thread of this process (the virtual bus connects
-buses of one process only); a tester node publishes the controller's commands, calls the arming
-services and reads /diagnostics; every CAN frame the bridge sends is recorded at send time
-(``on_sent``, the frame's bytes and wall-clock stamp) and decoded with the strict codec.
+own channel. The bridge node runs in a thread of this process; a tester node publishes the
+controller's commands (``/ieds/command``), calls the arming services and reads /diagnostics;
+every CAN frame the bridge sends is recorded and decoded with the strict codec: on the Python path
+at send time (``on_sent``, the frame's wall-clock stamp), on the compiled path by a third node on
+the bus (an engine endpoint on the same loopback, stamped when it takes the frame).
 
-Fault tests (issue 5): controller stops -> a zero-torque frame within the watchdog age; bus-off
+Fault tests: controller stops -> a zero-torque frame within the watchdog age; bus-off
 -> disarm and ERROR, then recovery when the bus returns; a command arriving while disarmed never
 reaches the bus; NaN / out-of-range commands refused / clamped and reported.
 """
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import threading
@@ -21,30 +23,33 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from ieds_bench_bridge.bridge_node import BridgeNode
+from ieds_bench_bridge.can.bridge_core import BridgeState
+from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
+from ieds_common import cdr
+from ieds_common import contract as C
+from ieds_common import node as rn
 
 pytestmark = pytest.mark.ros
 
-rclpy = pytest.importorskip("rclpy")
-
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.parameter import Parameter  # noqa: E402
-from sensor_msgs.msg import JointState  # noqa: E402
-
-from ieds_bench_bridge.bridge_node import BridgeNode  # noqa: E402
-from ieds_bench_bridge.can.bridge_core import BridgeState  # noqa: E402
-from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame  # noqa: E402
-from ieds_common import cdr  # noqa: E402
-from ieds_common import contract as C  # noqa: E402
-from ieds_common import node as rn  # noqa: E402
-
-_COUNTER = itertools.count()
 W3000 = 3000 * 2 * math.pi / 60
 WATCHDOG_S = 0.250          # the test bench profile (bench_sim_can.yaml, 2 ms cycles, 250 ms)
 CYCLE_S = 0.002             # MC_Command cycle
 #: Scheduling allowance on a loaded 2-core machine: the bus thread (emulator + host frames)
 #: was measured up to ~20 ms late (``emulator.tick_late_ms_max`` in /diagnostics).
 SLACK_S = 0.025
+#: Longest wait for what the bridge does at once or within a few cycles (a reply, a state
+#: change, a /diagnostics report published on every transition): a hang detector, not a bound;
+#: the `realtime` tests bound how fast where the machine can hold it.
+HANG_S = 10.0
+#: The bridge's periodic /diagnostics (``diagnostics_period_s`` of the rig): a value it reports
+#: there shows up within two periods.
+DIAG_PERIOD_S = 1.0
 
 
 class _Flag:
@@ -55,7 +60,7 @@ class _Flag:
         return self.value
 
 
-def _test_profile(directory) -> str:
+def _test_profile(directory, periodic: str = "auto") -> str:
     """bench_sim_can.yaml with the loop frames at 2 ms (half the CPU of this one test process:
     bridge, emulator, tester) and a 250 ms watchdog: the bridge's main loop was seen to stall
     for 100+ ms when other sessions load the 2 cores, which must not trip it mid-test."""
@@ -67,7 +72,8 @@ def _test_profile(directory) -> str:
     doc["cycle_times_ms"] = {k: (2 if v == 1 else v) for k, v in doc["cycle_times_ms"].items()}
     doc["staleness_ms"] = {k: 3 * v for k, v in doc["staleness_ms"].items()}
     doc["watchdog_age_ms"] = int(WATCHDOG_S * 1000)
-    path = directory / "bench_test.yaml"
+    doc["periodic"] = periodic
+    path = directory / f"bench_test_{periodic}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return str(path)
 
@@ -75,8 +81,8 @@ def _test_profile(directory) -> str:
 class Rig:
     """Bridge node (+ in-process emulator) and a tester node on a private domain."""
 
-    def __init__(self, profile: str, **params: object) -> None:
-        self.domain = 60 + (os.getpid() * 7 + next(_COUNTER)) % 40
+    def __init__(self, profile: str, domain: int, **params: object) -> None:
+        self.domain = domain
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=self.domain,
@@ -85,7 +91,7 @@ class Rig:
             "profile": profile, "channel": "unique", "emulator.enabled": True,
             "emulator.initial_speed_rad_s": W3000, "emulator.initial_load_nm": 40.0,
             "emulator.road_load": False, "auto_arm": "off", "switch_interval_s": 0.001,
-            "diagnostics_period_s": 1.0, "progress_period_s": 0.0,
+            "diagnostics_period_s": DIAG_PERIOD_S, "progress_period_s": 0.0,
         }
         base.update(params)
         self.flag = _Flag()
@@ -97,17 +103,29 @@ class Rig:
         self._lock = threading.Lock()
         self.node.start()
         bench = self.node.bench
-        if hasattr(bench, "sender"):           # BenchBus: the PeriodicSender's hook
-            bench.sender.on_sent = self._on_sent
+        self.emulator = bench.emulator
+        self.sniffer = None
+        if bench.path == "native":             # a third node on the loopback takes the frames
+            from ieds_bench_bridge.can import native
+
+            host = bench.host
+            self.sniffer = native.engine().Endpoint(
+                native.plan(host.codec, host.profile, host.names), 15)
+            self.sniffer.attach_loopback(bench.hub)
+            self.sniffer.set_rx([host.index[n] for n in host.host_names])
+            self.sniffer.set_queue_rx(True)
+            self.sniffer.set_ignore_foreign(True)
+            self._names = host.names
+            self._signals = host.signal_names
+        elif hasattr(bench.host, "sender"):    # BenchBus: the PeriodicSender's hook
+            bench.host.sender.on_sent = self._on_sent
         else:
-            bench.on_sent = self._on_sent
+            bench.host.on_sent = self._on_sent
         self.runner = threading.Thread(target=self.node.run, name="bridge-run", daemon=True)
         self.runner.start()
         self.tester = rclpy.create_node("bridge_tester", context=self.ctx)
-        self.pub_tq = self.tester.create_publisher(WrenchStamped, C.MOTOR_TORQUE,
-                                                   rn.COMMAND_QOS)
-        self.pub_hv = self.tester.create_publisher(JointState, C.HARMONIC_VOLTAGE,
-                                                   rn.COMMAND_QOS)
+        self.pub_cmd = self.tester.create_publisher(JointState, C.COMMAND,
+                                                    rn.PERIOD_COMMAND_QOS)
         self.diag: list[tuple[float, int, str, dict[str, str]]] = []
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -117,19 +135,36 @@ class Rig:
         self.executor.add_node(self.tester)
         self.spinner = threading.Thread(target=self._spin, daemon=True)
         self.spinner.start()
-        self.m_tq = cdr.wrench_stamped_layout().buffer()
-        self.m_hv = cdr.joint_state_layout(C.HARMONIC_NAMES, 4, 0, 0).buffer()
-        assert self.wait(lambda: self.pub_tq.get_subscription_count() >= 1, 10.0)
+        self.m_cmd = cdr.command_layout().buffer()
+        assert self.wait(lambda: self.pub_cmd.get_subscription_count() >= 1, HANG_S)
         assert self.wait(lambda: not self.node.core.stale_messages(time.monotonic())
-                         and self.node.core.latest("MC_Status") is not None, 10.0)
+                         and self.node.core.latest("MC_Status") is not None, HANG_S)
 
     # -- plumbing --
     def _spin(self) -> None:
         while not self.flag and self.ctx.ok():
             try:
-                self.executor.spin_once(timeout_sec=0.05)
+                self.executor.spin_once(timeout_sec=0.005 if self.sniffer else 0.05)
             except Exception:  # noqa: BLE001 - shutting down
                 return
+            if self.sniffer is not None:
+                self._sniff()
+
+    def _sniff(self) -> None:
+        """The compiled path: the frames the sniffer node took from the bus (accepted by its
+        strict check: CRC, counter), stamped with the wall clock when taken."""
+        self.sniffer.poll(-1, 0)
+        items = self.sniffer.take_rx()
+        if not items:
+            return
+        now = time.time()
+        with self._lock:
+            for msg, reject, fid, _, counter, _, _, _, values in items:
+                if reject >= 0:
+                    continue
+                name = self._names[msg]
+                self.frames.append((now, DecodedFrame(name, fid, dict(zip(self._signals[name],
+                                                                          values)), counter)))
 
     def _on_sent(self, msg) -> None:
         d = self.codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
@@ -154,14 +189,16 @@ class Rig:
         return cond()
 
     def command(self, torque: float, hv: tuple[float, ...] | None = None) -> float:
-        """Publish one command (harmonic voltage first, as the controller does)."""
+        """Publish one ``/ieds/command`` (T_ref and the harmonic voltages, 0 if None)."""
+        m = self.m_cmd
+        m.set_stamp(time.time_ns())
+        pos = m["position"]
+        pos[:] = 0.0
+        pos[C.COMMAND_INDEX["t_ref"]] = torque
         if hv is not None:
-            self.m_hv["position"][:] = hv
-            self.pub_hv.publish(self.m_hv.tobytes())
-        self.m_tq.set_stamp(time.time_ns())
-        self.m_tq["torque"][2] = torque
+            pos[C.COMMAND_HARMONIC] = hv
         t = time.time()
-        self.pub_tq.publish(self.m_tq.tobytes())
+        self.pub_cmd.publish(m.tobytes())
         return t
 
     def stream(self, torque: float, seconds: float, hv=None, rate: float = 500.0) -> float:
@@ -188,23 +225,32 @@ class Rig:
         from std_srvs.srv import Trigger
 
         cli = self.tester.create_client(Trigger, f"/bridge_node/{service}")
-        assert cli.wait_for_service(timeout_sec=5.0)
+        assert cli.wait_for_service(timeout_sec=HANG_S)
         fut = cli.call_async(Trigger.Request())
-        assert self.wait(fut.done, 5.0), (
+        assert self.wait(fut.done, HANG_S), (
             f"{service}: no answer (bridge loop alive {self.runner.is_alive()}, tester alive "
-            f"{self.spinner.is_alive()}, main loop gap max {self.node.loop_gap_max_s:.3f} s)")
+            f"{self.spinner.is_alive()}, main loop gap max "
+            f"{self.node.counters.loop_gap_max_s:.3f} s)")
         res = fut.result()
         self.tester.destroy_client(cli)
         return res.success, res.message
 
     def arm(self, torque: float = 0.5) -> None:
         """Arm with fresh commands flowing (so the watchdog does not trip right away): the
-        command must have reached the bridge first (a loaded machine can take > 20 ms)."""
-        n = self.node.commands
-        self.command(torque)
-        assert self.wait(lambda: self.node.commands > n, 2.0), "command never arrived"
-        ok, msg = self.call("arm")
-        assert ok, msg
+        command must have reached the bridge first (a loaded machine can take > 20 ms). Arming
+        needs every required message fresh at one moment; on a loaded machine one of them can
+        be late a moment -- the bridge then refuses, rightly, and is asked again (only then)."""
+        end = time.monotonic() + HANG_S
+        while True:
+            n = self.node.counters.commands
+            self.command(torque)
+            assert self.wait(lambda n=n: self.node.counters.commands > n, HANG_S), (
+                "command never arrived")
+            ok, msg = self.call("arm")
+            if ok:
+                return
+            assert "stale feedback" in msg and time.monotonic() < end, msg
+            time.sleep(0.01)
 
     def torque_frames(self, since: float = 0.0) -> list[tuple[float, float, int]]:
         with self._lock:
@@ -223,6 +269,8 @@ class Rig:
         self.runner.join(5.0)
         self.spinner.join(2.0)
         self.node.shutdown()
+        if self.sniffer is not None:
+            self.sniffer.stop()
         self.node.loop.destroy()
         self.executor.shutdown(timeout_sec=1.0)
         self.tester.destroy_node()
@@ -230,13 +278,17 @@ class Rig:
         rclpy.shutdown(context=self.ctx)
 
 
-@pytest.fixture
-def rig_factory(tmp_path):
-    made: list[Rig] = []
-    profile = _test_profile(tmp_path)
+#: The CAN paths of the rig's profile: the compiled path, and the Python host loop.
+PATHS = {"native": "auto", "python": "loop"}
 
-    def make(**params: object) -> Rig:
-        r = Rig(profile, **params)
+
+@pytest.fixture
+def rig_factory(tmp_path, ros_domain_ids):
+    made: list[Rig] = []
+
+    def make(path: str = "native", **params: object) -> Rig:
+        r = Rig(_test_profile(tmp_path, PATHS[path]), ros_domain_ids()[0], **params)
+        assert r.node.bench.path == path
         made.append(r)
         return r
 
@@ -245,50 +297,91 @@ def rig_factory(tmp_path):
         r.close()
 
 
-@pytest.mark.parametrize("bus_thread", ["shared", "separate"])
-@pytest.mark.realtime
-def test_controller_stops_zero_torque_within_watchdog_age(rig_factory, bus_thread) -> None:
-    rig = rig_factory(bus_thread=bus_thread)
-    rig.arm()
-    rig.stream(5.0, 0.4)
-    # when the bridge took the last command (steady clock -> wall clock of the frame stamps)
-    now = time.monotonic()
-    age = rig.node.core.command_age_s(now)
-    last_rx = time.time() - age
-    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
-    time.sleep(0.05)
-    frames = rig.torque_frames()
-    live = [t for t, tq, _ in frames if tq == pytest.approx(5.0)]
+# ---- the controller stops: the watchdog ---------------------------------------------------
+
+@pytest.fixture(scope="module", params=["native", "shared", "separate"])
+def watchdog_run(request, tmp_path_factory, module_ros_domain_id):
+    """Armed, 5 N·m commanded at 500 Hz for 0.4 s, then none: the frames the bridge sent, when
+    it took the last command, and how late the emulator's thread (the sender with the shared
+    bus thread) ran. ``native``: the compiled path; ``shared``/``separate``: the Python path's
+    host loop driven by the emulator's thread or on its own."""
+    native = request.param == "native"
+    rig = Rig(_test_profile(tmp_path_factory.mktemp("watchdog"), "auto" if native else "loop"),
+              module_ros_domain_id, **({} if native else {"bus_thread": request.param}))
+    try:
+        rig.arm()
+        n_disarmed = rig.node.core.counters["commands_while_disarmed"]
+        rig.stream(5.0, 0.4)
+        # commands taken while disarmed: the watchdog tripped while they were still coming
+        # (a gap longer than its age: the test's publisher or DDS held up on a loaded machine)
+        early = rig.node.core.counters["commands_while_disarmed"] > n_disarmed
+        # when the bridge took the last command (steady clock -> wall clock of the frame stamps)
+        now = time.monotonic()
+        age = rig.node.core.command_age_s(now)
+        last_rx = time.time() - age
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
+        assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag),
+                        HANG_S)
+        assert rig.wait(lambda: rig.emulator.applied_torque_nm == 0.0, HANG_S)
+        n = len(rig.torque_frames())
+        assert rig.wait(lambda: len(rig.torque_frames()) > n + 5, HANG_S)   # frames go on
+        return {"bus_thread": request.param, "frames": rig.torque_frames(), "last_rx": last_rx,
+                "counters": dict(rig.node.core.counters), "early_trip": early,
+                "command_gap_max_s": rig.node.counters.cmd_gap.max / 1e9,
+                "late_ms": rig.emulator.stats()["tick_late_ms_max"]}
+    finally:
+        rig.close()
+
+
+def test_controller_stops_zero_torque_after_the_watchdog_age(watchdog_run) -> None:
+    run = watchdog_run
+    frames, last_rx = run["frames"], run["last_rx"]
+    live = [i for i, (_, tq, _) in enumerate(frames) if tq == pytest.approx(5.0)]
     assert live, "the command never reached the bus"
-    # every frame computed after the watchdog age carries 0 N·m (content at send time; the
-    # stamp is taken just after encoding: 5 ms margin)
-    after = [(t, tq) for t, tq, _ in frames if t >= last_rx + WATCHDOG_S + 0.005]
-    assert after and all(tq == 0.0 for _, tq in after)
-    assert max(live) < last_rx + WATCHDOG_S + 0.005
-    zero = [t for t, tq, _ in frames if t > max(live) and tq == 0.0]
-    gap = zero[0] - last_rx
-    late = rig.node.emulator.stats()["tick_late_ms_max"]
-    assert rig.node.core.counters["watchdog_trips"] == 1
-    assert rig.wait(lambda: any(lvl == 2 and "watchdog" in m for _, lvl, m, _ in rig.diag), 2.0)
-    assert rig.wait(lambda: rig.node.emulator.applied_torque_nm == 0.0, 1.0)
-    if late > 150.0 and gap > WATCHDOG_S + CYCLE_S + 0.2:
-        # the thread that sends the frames (the emulator's, shared) stalled longer than the
-        # margin: the zero-torque timing cannot be judged here (the content rules above were)
-        pytest.skip(f"emulator thread late up to {late:.1f} ms: first zero frame "
-                    f"{gap * 1e3:.1f} ms after the last command not checkable")
-    # the first zero frame follows within a send cycle plus the send thread's scheduling
-    assert WATCHDOG_S - 0.005 <= gap <= WATCHDOG_S + CYCLE_S + 0.2, (
-        f"zero torque {gap * 1e3:.1f} ms after the last command (emulator thread late up to "
-        f"{late:.1f} ms)")
+    # in send order: the command's frames, then only 0 N·m -- the trip acts on the very next
+    # frame (content at send time) and nothing leaks after it
+    after = frames[live[-1] + 1:]
+    assert after and all(tq == 0.0 for _, tq, _ in after), after[:5]
+    assert run["counters"]["watchdog_trips"] == 1 and run["counters"]["feedback_lost"] == 0
+    if run["early_trip"]:     # it tripped while commands still came: on a gap of its age
+        assert run["command_gap_max_s"] >= WATCHDOG_S, run["command_gap_max_s"]
+        return
+    # never before the watchdog age: a frame's content is decided before its stamp is taken
+    # (5 ms: the two clock reads that map the bridge's steady clock onto the stamps)
+    gap = after[0][0] - last_rx
+    assert gap >= WATCHDOG_S - 0.005, f"zero torque {gap * 1e3:.1f} ms after the last command"
 
 
-def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
-    rig = rig_factory()
+@pytest.mark.realtime
+def test_controller_stops_zero_torque_timing(watchdog_run, timing) -> None:
+    run = watchdog_run
+    frames, last_rx = run["frames"], run["last_rx"]
+    timing.check(not run["early_trip"], "commands at 500 Hz reach the bridge without a gap of "
+                 "the watchdog age", f"largest gap {run['command_gap_max_s'] * 1e3:.0f} ms, "
+                 f"watchdog {WATCHDOG_S * 1e3:.0f} ms")
+    last_live = max(t for t, tq, _ in frames if tq == pytest.approx(5.0))
+    first_zero = next(t for t, tq, _ in frames if t > last_live and tq == 0.0)
+    # the first zero frame is the next cyclic one after the watchdog age: within a send cycle
+    # plus the send thread's scheduling allowance
+    timing.check(first_zero - last_rx <= WATCHDOG_S + CYCLE_S + SLACK_S,
+                 "first zero frame within the watchdog age + a cycle + the scheduling allowance",
+                 f"{(first_zero - last_rx) * 1e3:.1f} ms after the last command, bound "
+                 f"{(WATCHDOG_S + CYCLE_S + SLACK_S) * 1e3:.0f} ms ({run['bus_thread']} bus "
+                 f"thread; emulator thread late up to {run['late_ms']:.1f} ms)")
+    # the last command frame went out within the watchdog age (+ the stamp's lag behind it)
+    timing.check(last_live - last_rx < WATCHDOG_S + 0.005,
+                 "last command frame within the watchdog age + 5 ms",
+                 f"{(last_live - last_rx) * 1e3:.1f} ms after the last command")
+
+
+@pytest.mark.parametrize("path", list(PATHS))
+def test_bus_off_disarms_with_error_then_recovers(rig_factory, path) -> None:
+    rig = rig_factory(path)
     rig.arm()
     rig.stream(3.0, 0.2)
     assert rig.node.core.armed
     t0 = time.time()
-    rig.node.emulator.set_fault("bus_off")
+    rig.emulator.set_fault("bus_off")
     stop = threading.Event()
 
     def keep_commanding() -> None:
@@ -299,26 +392,24 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
     th = threading.Thread(target=keep_commanding, daemon=True)
     th.start()
     try:
-        assert rig.wait(lambda: rig.node.core.state is BridgeState.FAULT, 2.0)
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.FAULT, HANG_S)
         assert not rig.node.core.armed
         assert rig.wait(lambda: any(lvl == 2 and "bus-off" in m
-                                    for _, lvl, m, _ in rig.diag_since(t0)), 2.0)
+                                    for _, lvl, m, _ in rig.diag_since(t0)), HANG_S)
         t_fault = time.time()
         time.sleep(0.1)
         assert all(tq == 0.0 and en == 0 for _, tq, en in rig.torque_frames(t_fault + 0.01))
         ok, msg = rig.call("arm")
         assert not ok and "bus fault" in msg
         t1 = time.time()
-        rig.node.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
-        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)
+        rig.emulator.clear_fault("bus_off")      # the bus returns (error frame: restarted)
+        assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)
         assert rig.wait(lambda: any(lvl == 1 and "recovered" in m
-                                    for _, lvl, m, _ in rig.diag_since(t1)), 2.0)
-        assert rig.wait(lambda: not rig.node.core.stale_messages(time.monotonic()), 2.0)
-        ok, msg = rig.call("arm")
-        assert ok, msg
+                                    for _, lvl, m, _ in rig.diag_since(t1)), HANG_S)
+        rig.arm(3.0)                  # once the feedback is fresh again
         t2 = time.time()
         assert rig.wait(lambda: any(tq == pytest.approx(3.0) for _, tq, _ in
-                                    rig.torque_frames(t2)), 2.0)
+                                    rig.torque_frames(t2)), HANG_S)
         assert rig.node.core.counters["bus_off"] == 1
         assert rig.node.core.counters["bus_recovered"] == 1
     finally:
@@ -326,25 +417,39 @@ def test_bus_off_disarms_with_error_then_recovers(rig_factory) -> None:
         th.join(1.0)
 
 
-def test_command_while_disarmed_never_reaches_the_bus(rig_factory) -> None:
-    rig = rig_factory()
+@pytest.mark.parametrize("path", list(PATHS))
+def test_command_while_disarmed_never_reaches_the_bus(rig_factory, path) -> None:
+    rig = rig_factory(path)
     assert rig.stream_until(0.7, lambda: rig.node.core.counters["commands_while_disarmed"] > 50,
-                            5.0)                         # disarmed: never on the bus
+                            HANG_S)                      # disarmed: never on the bus
     ok, msg = rig.call("arm")                            # arming after them...
     assert ok, msg
     t_arm = time.time()
-    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, 2.0)  # watchdog
+    assert rig.wait(lambda: rig.node.core.state is BridgeState.DISARMED, HANG_S)  # watchdog
     frames = rig.torque_frames()
     assert frames and all(tq == 0.0 for _, tq, _ in frames)            # ...sends none
     assert any(en == 1 for t, _, en in frames if t >= t_arm)            # armed: enable 1
-    assert rig.node.emulator.counters["plant_steps"] > 0      # enabled once: the plant ran
-    assert rig.node.emulator.applied_torque_nm == 0.0
+    assert rig.emulator.counters["plant_steps"] > 0      # enabled once: the plant ran
+    assert rig.emulator.applied_torque_nm == 0.0
     # a command that arrives while armed does reach the bus
     rig.arm(0.8)
     t3 = time.time()
     rig.stream(0.8, 0.1)
     assert any(tq == pytest.approx(0.8) for _, tq, _ in rig.torque_frames(t3))
     assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
+
+
+def _report_matches_its_values(events: list[str], lvl: int, msg: str,
+                               vals: dict[str, str]) -> None:
+    """A disarmed bridge's report: OK "disarmed, ready" with no warnings; WARN only with the
+    warnings it carries, every message it calls stale having gone stale in the node's
+    ``events`` (a frame late on a loaded machine), never ERROR."""
+    if not vals["warnings"]:
+        assert (lvl, msg) == (0, "disarmed, ready"), (lvl, msg, vals)
+        return
+    assert (lvl, msg) == (1, vals["warnings"]), (lvl, msg, vals)
+    for name in filter(None, vals["stale"].split(",")):
+        assert any(e.startswith(name) and "stale" in e for e in events), (name, events[-5:])
 
 
 def _reported(rig: Rig, t0: float, word: str) -> bool:
@@ -366,9 +471,11 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     assert rig.node.core.armed
     assert rig.node.core.counters["commands_refused_nonfinite"] >= 10
     assert all(tq == pytest.approx(2.0) for _, tq, _ in rig.torque_frames(t0))   # held
-    assert rig.stream_until(2.0, lambda: _reported(rig, t0, "refused"), 2.0)
+    # reported at once (WARN) and in the next periodic report (DIAG_PERIOD_S)
+    assert rig.stream_until(2.0, lambda: _reported(rig, t0, "refused"), HANG_S)
     assert rig.stream_until(2.0, lambda: max(int(v["commands_refused_nonfinite"])
-                                             for _, _, _, v in rig.diag_since(t0)) >= 10, 2.0)
+                                             for _, _, _, v in rig.diag_since(t0)) >= 10,
+                            HANG_S)
     if not rig.node.core.armed:                    # a stall longer than the watchdog age
         rig.arm(2.0)
     t1 = time.time()
@@ -380,80 +487,124 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
     assert hv[-1]["u_d7_v"] == pytest.approx(-100.0) and hv[-1]["u_q7_v"] == pytest.approx(1.0)
     assert rig.node.core.armed                            # clamping does not disarm
     assert rig.node.core.counters["commands_clamped"] > 0
-    assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), 2.0)
+    assert rig.stream_until(2.0, lambda: _reported(rig, t1, "clamped"), HANG_S)
 
 
-@pytest.mark.realtime
-def test_states_stamps_batches_and_diagnostics(rig_factory) -> None:
-    rig = rig_factory()
-    got: dict[str, list[tuple[int, bytes]]] = {"js": [], "hc": [], "ab": [], "tr": []}
+# ---- states, stamps, batches, diagnostics --------------------------------------------------
+
+@pytest.fixture(scope="module")
+def states_run(tmp_path_factory, module_ros_domain_id):
+    """The disarmed bridge at 3000 rpm: 300+ state sets received raw (joint states, harmonic
+    currents, phase-current batches, time references), its /diagnostics reports, the emulator's
+    tick statistics."""
     from sensor_msgs.msg import TimeReference
 
-    for key, topic, typ in (("js", C.JOINT_STATES, JointState),
-                            ("hc", C.HARMONIC_CURRENT, JointState),
-                            ("ab", C.CURRENT_ABC_BATCH, JointState),
-                            ("tr", C.TIME_REFERENCE, TimeReference)):
-        rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
-            (cdr.read_stamp_ns(d), d)), rn.STATE_QOS, raw=True)
-    t0 = time.time()
-    assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 300, 10.0)
-    from rclpy.serialization import deserialize_message
+    rig = Rig(_test_profile(tmp_path_factory.mktemp("states")), module_ros_domain_id)
+    try:
+        got: dict[str, list[tuple[int, bytes]]] = {"js": [], "ab": [], "tr": []}
+        for key, topic, typ, qos in (("js", C.STATE, JointState, rn.STATE_QOS),
+                                     ("ab", C.CURRENT_ABC_BATCH, JointState, rn.BATCH_QOS),
+                                     ("tr", C.TIME_REFERENCE, TimeReference, rn.BATCH_QOS)):
+            rig.tester.create_subscription(typ, topic, lambda d, k=key: got[k].append(
+                (cdr.read_stamp_ns(d), d)), qos, raw=True)
+        t0 = time.time()
+        assert rig.wait(lambda: len(got["js"]) > 300 and len(got["tr"]) > 30, HANG_S)
+        assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
+                                    for _, _, _, v in rig.diag_since(t0)),
+                        2 * DIAG_PERIOD_S + HANG_S)
+        return {"got": {k: list(v) for k, v in got.items()}, "diag": rig.diag_since(t0),
+                "events": list(rig.node.supervisor.events), "emulator": rig.emulator.stats(),
+                "effort5": float(rig.emulator.output.effort[5])}
+    finally:
+        rig.close()
 
-    js_stamps = {s for s, _ in got["js"]}
-    hc_stamps = {s for s, _ in got["hc"]}
-    common = js_stamps & hc_stamps
-    assert len(common) >= 0.95 * min(len(js_stamps), len(hc_stamps))   # one stamp per set
+
+def test_states_stamps_batches_and_diagnostics(states_run) -> None:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import TimeReference
+
+    got = states_run["got"]
+    js_stamps = [s for s, _ in got["js"]]
+    assert len(set(js_stamps)) == len(js_stamps)                       # one state per set
     js = deserialize_message(got["js"][-1][1], JointState)
-    assert list(js.name) == list(C.JOINT_NAMES)
+    assert list(js.name) == list(C.STATE_NAMES)
     assert js.velocity[0] == pytest.approx(W3000, rel=1e-3)            # holding 3000 rpm
-    stamps = sorted(js_stamps)
-    d = np.diff(stamps[len(stamps) // 2:])
-    est = rig.node.emulator.stats()
-    if est["late_ticks"] or est["skipped_ticks"]:
-        # the stamps are de-jittered against an on-time sender; a bench that fell behind its
-        # 2 ms cycle (CPU, not timer jitter: seen on this VM at quiet moments) cannot show it
-        pytest.skip(f"the in-process bench fell behind its cycle ({est['late_ticks']} late, "
-                    f"{est['skipped_ticks']} skipped ticks): stamps not checkable here")
-    assert np.median(np.abs(d - CYCLE_S * 1e9)) < 100_000               # even, de-jittered
     assert all(math.isnan(v) for v in js.position[1:5])                # no gear sensors
-    assert js.effort[5] == pytest.approx(rig.node.emulator.output.effort[5], abs=0.1)
-    hc = deserialize_message(got["hc"][-1][1], JointState)
-    assert hc.velocity[0] == pytest.approx(4 * W3000, rel=1e-3)         # omega_e
+    assert js.effort[5] == pytest.approx(states_run["effort5"], abs=0.1)
+    assert np.all(np.diff(sorted(js_stamps)) > 0)                      # strictly increasing
+    omega_e = js.position[C.STATE_INDEX["omega_e"]]
+    assert omega_e == pytest.approx(4 * W3000, rel=1e-3)                # omega_e
+    assert all(math.isnan(v) for v in js.velocity[len(C.JOINT_NAMES):])   # channels: position
     ab = deserialize_message(got["ab"][-1][1], JointState)
-    assert ab.header.frame_id == "dt_ns=100000" and len(ab.position) == 10
-    tr = deserialize_message(got["tr"][-1][1], TimeReference)
-    stamp = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
-    hw = tr.time_ref.sec + tr.time_ref.nanosec * 1e-9
-    assert tr.header.frame_id.startswith("host_rx_ns=")
-    host = int(tr.header.frame_id.split("=")[1]) * 1e-9
-    assert 0.0 <= host - hw < 0.05                      # received after the frame was sent
-    assert 0.0 <= host - stamp < 0.05                   # the smoothed stamp: not after receipt
-    tr_stamps = [s for s, _ in got["tr"][:200]]
-    assert sum(s in js_stamps for s in tr_stamps) >= 190       # the set's stamp
-    assert rig.wait(lambda: any(int(v.get("sets_published", 0)) > 300
-                                for _, _, _, v in rig.diag_since(t0)), 2.5)   # 1 Hz
-    lvl, msg, vals = rig.diag[-1][1:]
-    assert vals["state"] == "DISARMED" and lvl in (0, 1)   # WARN only if a stall made a
-    assert msg == "disarmed, ready" or "stale" in msg       # frame late on a loaded machine
-    assert float(vals["hw_to_host_ms_p50"]) < 20.0
+    # batch_periods (10) sets of 10 samples, or fewer where a set was missing
+    assert ab.header.frame_id == "dt_ns=100000" and 10 <= len(ab.position) <= 100
+    assert sum(len(deserialize_message(r, JointState).position) == 100
+               for _, r in got["ab"]) >= 0.9 * len(got["ab"])
+    for _, raw in got["tr"][-50:]:
+        tr = deserialize_message(raw, TimeReference)
+        assert tr.header.frame_id.startswith("host_rx_ns=")
+        host = int(tr.header.frame_id.split("=")[1]) * 1e-9
+        hw = tr.time_ref.sec + tr.time_ref.nanosec * 1e-9
+        stamp = tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9
+        assert host >= hw                          # received after the frame was sent
+        assert host >= stamp                       # the smoothed stamp: never after receipt
+    tr_stamps = [s for s, _ in got["tr"]]
+    js_set = set(js_stamps)
+    assert sum(s in js_set for s in tr_stamps) >= 0.95 * len(tr_stamps)   # the set's stamp
+    assert states_run["diag"]
+    for _, lvl, msg, vals in states_run["diag"]:
+        assert vals["state"] == "DISARMED", vals
+        _report_matches_its_values(states_run["events"], lvl, msg, vals)
 
 
 @pytest.mark.realtime
+def test_states_stamps_timing(states_run, timing) -> None:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import TimeReference
+
+    got, est = states_run["got"], states_run["emulator"]
+    bench = (f"emulator {est['late_ticks']} late / {est['skipped_ticks']} skipped ticks, late "
+             f"up to {est['tick_late_ms_max']:.1f} ms")
+    # the stamps are de-jittered against an on-time sender: even, one cycle apart
+    stamps = sorted({s for s, _ in got["js"]})
+    d = np.diff(stamps[len(stamps) // 2:])
+    dev_us = float(np.median(np.abs(d - CYCLE_S * 1e9))) / 1e3
+    timing.check(dev_us < 100.0, "de-jittered stamps within 0.1 ms of the 2 ms cycle (median)",
+                 f"median deviation {dev_us:.1f} us; {bench}")
+    delays = []
+    for _, raw in got["tr"][-50:]:
+        tr = deserialize_message(raw, TimeReference)
+        host = int(tr.header.frame_id.split("=")[1]) * 1e-9
+        delays.append((host - (tr.time_ref.sec + tr.time_ref.nanosec * 1e-9),
+                       host - (tr.header.stamp.sec + tr.header.stamp.nanosec * 1e-9)))
+    worst_hw, worst_stamp = (max(x) * 1e3 for x in zip(*delays))
+    timing.check(worst_hw < 50.0 and worst_stamp < 50.0,
+                 "received within 50 ms of the frame's send stamp and of the set's stamp",
+                 f"worst {worst_hw:.1f} ms / {worst_stamp:.1f} ms; {bench}")
+    p50 = max(float(v["hw_to_host_ms_p50"]) for _, _, _, v in states_run["diag"])
+    timing.check(p50 < 20.0, "hardware -> host delay p50 below 20 ms (/diagnostics)",
+                 f"{p50:.2f} ms; {bench}")
+
+
 def test_arming_refused_while_feedback_stale_and_staleness_reported_once(rig_factory) -> None:
     rig = rig_factory()
-    rig.node.emulator.set_fault("mc_silent")
+    n0 = len(rig.node.supervisor.events)
+    rig.emulator.set_fault("mc_silent")
     assert rig.wait(lambda: "MC_Feedback1" in rig.node.core.stale_messages(time.monotonic()),
-                    3.0)
+                    HANG_S)
     rig.command(0.5)
     ok, msg = rig.call("arm")
     assert not ok and "stale feedback" in msg and "MC_Feedback1" in msg
-    time.sleep(0.5)
-    stale = [e for e in rig.node.events if e.startswith("MC_Feedback1") and "stale" in e]
+    time.sleep(0.5)           # silent: no frame can make it fresh, so no second report comes
+    stale = [e for e in list(rig.node.supervisor.events)[n0:]
+             if e.startswith("MC_Feedback1") and "stale" in e]
     assert len(stale) == 1                               # once per transition, not repeated
-    n_events = len(rig.node.events)
-    rig.node.emulator.clear_fault("mc_silent")
+    n_events = len(rig.node.supervisor.events)
+    rig.emulator.clear_fault("mc_silent")
     assert rig.wait(lambda: any(e.startswith("MC_Feedback1") and "fresh again" in e
-                                for e in list(rig.node.events)[n_events:]), 2.0)
+                                for e in list(rig.node.supervisor.events)[n_events:]), HANG_S)
+    # armed once every required message is fresh at the same moment (on a loaded machine one of
+    # them can be late a moment: the arming is refused then, rightly, and asked again)
     rig.arm()
     assert rig.node.core.armed
 

@@ -77,10 +77,12 @@ class StateWriter:
             return a, b, c
         return NAN, NAN, NAN
 
-    def batch(self, stamp_ns: int, members: Iterable[str]) -> tuple[bytes, ...]:
+    def batch(self, stamp_ns: int, members: Iterable[str], periods: int = 1
+              ) -> tuple[bytes, ...]:
         """The batch messages this set finishes (its batch samples, the last one at
-        ``stamp_ns``): none, or one every ``batch_periods`` sets (a short one first when a
-        set is missing, so every batch is contiguous)."""
+        ``stamp_ns``; ``periods`` since the previous set, from the alive counters): none,
+        or one every ``batch_periods`` sets (a short one first when a set is missing, so
+        every batch is contiguous)."""
         if not self.batches or self.batch_message not in members:
             return ()
         core = self.core
@@ -100,7 +102,8 @@ class StateWriter:
         first = stamp_ns - (FD_SAMPLES - 1) * dt_ns     # the last sample is at the stamp
         v = core.values(_BATCH)
         n = FD_SAMPLES
-        return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:])
+        return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:], follows=periods == 1)
+
     def flush(self) -> tuple[bytes, ...]:
         """The samples gathered but not yet sent (end of a run)."""
         rest = self._acc.flush() if self._acc is not None else None
