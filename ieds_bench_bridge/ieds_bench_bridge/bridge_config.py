@@ -47,6 +47,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param("profile_path", "profile", "bench_virtual.yaml",
           "bench profile YAML (bus, DBC, cycle times, safety rules); a bare name is looked up in "
           "the package's config directory"),
+    Param("interface", "interface", "",
+          "CAN interface overriding the profile's ('' = the profile's): the launcher puts a bench "
+          "profile on the in-process virtual bus for sim-can and on ieds_local for sim-can-2p"),
     Param("channel", "channel", "",
           "CAN channel overriding the profile's ('' = the profile's; 'unique' = a fresh virtual "
           "channel name for this process)"),
@@ -192,6 +195,8 @@ def apply_scenario(s: BridgeSettings) -> None:
 def bridge_profile(s: BridgeSettings) -> BenchProfile:
     """The bench profile with the ``channel`` override ('unique': a fresh name)."""
     profile = load_profile(s.profile_path)
+    if s.interface:
+        profile = profile.with_changes(interface=s.interface)
     if s.channel:
         channel: str | int = s.channel
         if s.channel == "unique":

@@ -219,7 +219,8 @@ def checksum_from_mapping(raw: Mapping[str, Any], *, frame_id: int, where: str) 
                            f"(and optionally xorout, default 0)")
         poly, init = _byte("poly", raw["poly"], where), _byte("init", raw["init"], where)
         xorout = _byte("xorout", raw.get("xorout", 0), where)
-        desc = f"crc8 (poly 0x{poly:02X}, init 0x{init:02X}, xorout 0x{xorout:02X})"
+        desc = f"crc8 (poly 0x{poly:02X}, init 0x{init:02X}, xorout 0x{xorout:02X})" + (
+            " over the prefix and the payload" if prefix else "")
         return Checksum("crc8", poly, init, xorout, prefix, prefix, desc)
     for key in ("poly", "init", "xorout"):
         if key in raw:
@@ -243,13 +244,15 @@ def checksum_from_mapping(raw: Mapping[str, Any], *, frame_id: int, where: str) 
                         f"e2e_p01 (data id 0x{data_id:04X}, mode {mode})")
     if "data_id" in raw or "data_id_mode" in raw:
         raise DbcError(f"{where}.data_id: only for algorithm e2e_p01")
+    over = f" over {raw['prefix']} and the payload" if prefix and isinstance(
+        raw.get("prefix"), str) else " over the prefix and the payload" if prefix else ""
     if algo in _NAMED_CRC:
         poly, init, xorout = _NAMED_CRC[algo]
-        return Checksum(algo, poly, init, xorout, prefix, prefix, algo)
+        return Checksum(algo, poly, init, xorout, prefix, prefix, algo + over)
     if algo == "xor8":
-        return Checksum("xor8", 0, 0, 0, prefix, prefix, "xor8")
+        return Checksum("xor8", 0, 0, 0, prefix, prefix, "xor8" + over)
     if algo == "sum_complement8":
-        return Checksum("sum_complement8", 0, 0, 0xFF, prefix, prefix, "sum_complement8")
+        return Checksum("sum_complement8", 0, 0, 0xFF, prefix, prefix, "sum_complement8" + over)
     if prefix:
         raise DbcError(f"{where}.prefix: algorithm none covers nothing")
     return Checksum()

@@ -6,6 +6,7 @@
 /bridge_node:
   ros__parameters:
     profile: bench_socketcan.yaml  # bench profile (bare name: the package's config directory)
+    interface: ""                  # override the profile's interface ("" = the profile's)
     channel: ""                    # override the profile's channel ("unique": a fresh virtual
                                    # channel name for this process)
     can_log_path: ""               # CAN log beside the bag (.asc/.blf or a directory); "" none

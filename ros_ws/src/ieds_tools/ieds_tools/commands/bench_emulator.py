@@ -50,10 +50,13 @@ def _pairs(items: list[str], what: str) -> dict[str, float]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default=None,
+    p.add_argument("--profile", "--bench-profile", dest="profile", default=None,
                    help="bench profile YAML (bus, DBC, cycle times), e.g. bench_socketcan.yaml "
                         "(required on a bus; --reference-bag: bench_sim_can.yaml)")
     p.add_argument("--channel", default=None, help="override the profile's channel (vcan0)")
+    p.add_argument("--interface", default=None,
+                   help="override the profile's interface (e.g. ieds_local for a bench "
+                        "profile written for socketcan or the in-process virtual bus)")
     p.add_argument("--params", default="paper", metavar="SET",
                    help="plant parameters of the emulated bench: paper, consistent, a YAML path")
     p.add_argument("--scale", action="append", default=[], metavar="KEY=FACTOR",
@@ -118,6 +121,8 @@ def build(args: argparse.Namespace):  # noqa: ANN201 - returns a BenchEmulator
     from ieds_bench_bridge.errors import EmulatorError
 
     profile = load_profile(args.profile)
+    if args.interface:
+        profile = profile.with_changes(interface=args.interface)
     if args.channel:
         profile = profile.with_changes(channel=args.channel)
     params = perturbed_params(args.params, overrides=_pairs(args.set, "--set"),

@@ -31,6 +31,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bag-dir", default="bags", help="where --record puts bags (default bags)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing bag of the same name")
+    p.add_argument("--bench-profile", default=None, metavar="PROFILE",
+                   help="the bench the bridge talks to (and the emulator speaks, sim-can and "
+                        "sim-can-2p): a packaged name (bench_vendor_fd.yaml) or a path to a "
+                        "bench profile with its DBC and mapping (docs/can.md, Bringing your "
+                        "own bench)")
+    p.add_argument("--check", action="store_true",
+                   help="check the run (the bench profile, its DBC and mapping, the options) "
+                        "and exit without starting anything")
     p.add_argument("--parameter-set", default=None,
                    help="plant parameter set for plant and controller (paper, consistent, path)")
     p.add_argument("--rt-priority", type=int, default=None, metavar="N",
@@ -86,6 +94,49 @@ def _parse_limits(items: list[str]) -> dict[str, float]:
     return parse_pairs(items, "--limit", LaunchError)
 
 
+def _check(profile, opts) -> int:  # noqa: ANN001 - a launch Profile and RunOptions
+    """``--check``: the per-node options (which checks the scenario, the modes and the bench
+    profile) and the bridge's bench profile with its mapping; nothing starts."""
+    import warnings
+
+    from ieds_bench_bridge.can.profile import load_profile
+    from ieds_tools.commands.can_map import _print_check, check_report
+    from ieds_tools.launch import run_options
+
+    per_node = run_options(opts, profile)
+    bridge = per_node.get("bridge_node")
+    bench = (bridge or {}).get("profile") or _bridge_profile_param(profile)
+    if bench is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prof = load_profile(bench)
+        if bridge and bridge.get("interface"):
+            prof = prof.with_changes(interface=bridge["interface"])
+        _print_check(check_report(prof))
+    print(f"[launch] profile {profile.name}: checked ({', '.join(sorted(per_node))}); nothing "
+          f"started", file=sys.stderr)
+    return 0
+
+
+def _bridge_profile_param(profile) -> str | None:  # noqa: ANN001 - a launch Profile
+    """The bench profile the launch profile's bridge parameter files name (None: no bridge)."""
+    import yaml
+
+    from ieds_tools.launch.profiles import resolve_param_file
+
+    names = [n for n in profile.nodes if n.executable == "bridge_node"]
+    if not names:
+        return None
+    found = None
+    for ref in names[0].parameters:
+        data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
+        for node in data.values():
+            params = (node or {}).get("ros__parameters", {})
+            if isinstance(params, dict) and params.get("profile"):
+                found = str(params["profile"])
+    return found
+
+
 def main(args: argparse.Namespace) -> int:
     import tempfile
 
@@ -111,7 +162,10 @@ def main(args: argparse.Namespace) -> int:
                       rate_hz=args.rate, duration_s=args.duration,
                       record=str(bag) if bag else None, parameter_set=args.parameter_set,
                       rt_priority=args.rt_priority, pin_cpus=args.pin_cpus,
-                      extra=_parse_set(args.set), limits=_parse_limits(args.limit))
+                      extra=_parse_set(args.set), limits=_parse_limits(args.limit),
+                      bench_profile=args.bench_profile)
+    if args.check:
+        return _check(profile, opts)
     if args.log_dir:
         log_dir = Path(args.log_dir)
     elif bag is not None:

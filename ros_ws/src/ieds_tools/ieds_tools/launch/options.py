@@ -44,6 +44,8 @@ class RunOptions:
                                        # where permitted, 0: the normal scheduler)
     limits: dict[str, float] = field(default_factory=dict)   # --limit overrides of the profile
     pin_cpus: str = "auto"             # auto (lockstep: on) | on | off: see Launcher.cpu_pins
+    bench_profile: str | None = None   # the bridge's (and emulator's) bench profile: a packaged
+                                       # name or a path (None: the launch profile's)
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # node -> {param: value}
 
     def conditions(self) -> dict[str, bool]:
@@ -152,6 +154,8 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                 bridge["emulator.scenario"] = opts.scenario
             if opts.parameter_set:
                 bridge["emulator.parameter_set"] = opts.parameter_set
+    if opts.bench_profile is not None:
+        bench_profile_options(opts.bench_profile, profile, out, emus)
     if emus:
         # the bench emulator as a process of its own: one bus channel per run, shared with the
         # bridge; the scenario's operating point and road load; its summary for the grading
@@ -205,6 +209,53 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                               f"({', '.join(sorted(out))})")
         out[node].update(params)
     return out
+
+
+def bench_profile_path(name: str) -> Path:
+    """A bench profile named on the command line: a path, or a packaged name (with or without
+    ``.yaml``, in the bench bridge's config directory); checked here (its DBC, mapping, bus
+    load), so a bad one stops the launch before anything starts."""
+    import warnings
+
+    from ieds_bench_bridge.can.profile import CONFIG_DIR, load_profile
+    from ieds_bench_bridge.errors import IedsBridgeError
+
+    p = Path(name).expanduser()
+    cands = [p] if p.is_absolute() or p.suffix else [p.with_suffix(".yaml")]
+    cands += [CONFIG_DIR / c.name for c in list(cands) if not c.is_absolute()]
+    path = next((c for c in cands if c.is_file()), None)
+    if path is None:
+        raise LaunchError(f"--bench-profile {name!r}: no such profile (looked at "
+                          f"{', '.join(str(c) for c in cands)}; packaged: "
+                          f"{', '.join(sorted(q.name for q in CONFIG_DIR.glob('bench_*.yaml')))})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            load_profile(path)
+    except IedsBridgeError as exc:
+        raise LaunchError(f"--bench-profile {name}: {exc}") from None
+    return path.resolve()
+
+
+def bench_profile_options(name: str, profile: Profile, out: dict[str, dict[str, Any]],
+                          emus: Sequence[str]) -> None:
+    """``--bench-profile``: the bridge and the emulator process get the profile; the bus it
+    runs on is the launch profile's (sim-can: the in-process virtual bus; sim-can-2p:
+    ieds_local between the processes; hil: the bench profile's own interface)."""
+    path = str(bench_profile_path(name))
+    bridge = out.get("bridge_node")
+    if bridge is None and not emus:
+        raise LaunchError(f"--bench-profile: profile {profile.name} has no bridge_node")
+    interface = ""
+    if bridge is not None and _bridge_emulated(profile.node("bridge_node")):
+        interface = "virtual"
+    elif emus:
+        interface = "ieds_local"
+    if bridge is not None:
+        bridge["profile"] = path
+        bridge["interface"] = interface
+    for name_ in emus:
+        out[name_].update({"profile": path, "interface": interface or None})
 
 
 def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
