@@ -156,6 +156,7 @@ class BridgeNode(rn.ManagedNode):
         s = self.cfg
         self.counters = RunCounters()
         set_cycle_s = min(self.profile.cycle_times_s[n] for n in self.members)
+        self._set_cycle_s = set_cycle_s
         self.smoother = StampSmoother(int(round(set_cycle_s * NS))) if s.smooth_stamps else None
         self.supervisor = Supervisor(self.core, self.get_logger(), self.diagnose,
                                      self.profile.watchdog_age_s)
@@ -449,7 +450,12 @@ class BridgeNode(rn.ManagedNode):
         assert self.bench is not None
         self.bench.tick(self.vnow)
         if not self._ls_published:           # every frame of the set lost: the newest values
-            self._on_set(SetInfo(False, int(self.vnow * NS), 0.0, 1, frozenset(),
+            # (or none was due: a bench whose set is slower than the loop, e.g. 4 ms on
+            # classic CAN, holds its newest values between two sets; no set is lost)
+            emu = self.bench.emulator
+            every = max(1, round(self._set_cycle_s / emu.period_s)) if emu else 1
+            held = every > 1 and emu is not None and (emu.ticks - 1) % every != 0
+            self._on_set(SetInfo(held, int(self.vnow * NS), 0.0, 1, frozenset(),
                                  frozenset()))
 
     # ---- supervision and diagnostics -----------------------------------------------------------

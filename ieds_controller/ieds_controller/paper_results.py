@@ -96,7 +96,15 @@ def steady_metrics(*, t_s: np.ndarray, motor_speed_rad_s: np.ndarray,
     sp = fluctuation(_win(t_s, motor_speed_rad_s, window) * RPM_PER_RAD_S)
     hs = fluctuation(_win(t_s, wheel_speed_motor_side_rad_s, window) * RPM_PER_RAD_S)
     f1 = float(np.mean(np.abs(_win(t_s, omega_e_rad_s, thd_window)))) / (2 * math.pi)
-    th = thd(_win(t_full_s, i_a_full_a, thd_window), full_dt_s, f1)
+    i_a = _win(t_full_s, i_a_full_a, thd_window)
+    if i_a.size and np.all(np.isnan(i_a)):      # no phase-current waveform (a classic bench)
+        nan = math.nan
+        th_values = {"thd_pct": nan, "harmonic_5_pct": nan, "harmonic_7_pct": nan,
+                     "fundamental_a": nan}
+    else:
+        th = thd(i_a, full_dt_s, f1)
+        th_values = {"thd_pct": th.thd_pct, "harmonic_5_pct": th.harmonic_pct(5),
+                     "harmonic_7_pct": th.harmonic_pct(7), "fundamental_a": th.fundamental_amp}
     return {
         "torque_fluctuation_pct": tq.rate_pct, "torque_pp_nm": tq.peak_to_peak,
         "torque_mean_nm": tq.mean,
@@ -104,9 +112,7 @@ def steady_metrics(*, t_s: np.ndarray, motor_speed_rad_s: np.ndarray,
         "speed_mean_rpm": sp.mean,
         "half_shaft_speed_fluctuation_pct": hs.rate_pct,
         "half_shaft_speed_pp_rpm": hs.peak_to_peak,
-        "thd_pct": th.thd_pct, "harmonic_5_pct": th.harmonic_pct(5),
-        "harmonic_7_pct": th.harmonic_pct(7), "fundamental_a": th.fundamental_amp,
-        "f1_hz": f1,
+        **th_values, "f1_hz": f1,
     } | ({} if te_full_nm is None else _te_ripple(t_full_s, te_full_nm, full_dt_s, f1, window,
                                                   thd_window))
 

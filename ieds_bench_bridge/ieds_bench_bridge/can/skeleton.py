@@ -288,13 +288,13 @@ def skeleton(db: Database, dbc_name: str) -> str:
              "  required: counter_and_checksum",
              "  messages:"]
     for msg in db.messages:
-        if msg.name not in used:
-            continue
         ctr, chk = prot[msg.name]
         if not (ctr or chk):
-            lines.append(f"    {msg.name}: {{}}   # no counter or checksum found")
+            if msg.name in used:
+                lines.append(f"    {msg.name}: {{}}   # no counter or checksum found")
             continue
-        lines.append(f"    {msg.name}:")
+        lines.append(f"    {msg.name}:" + ("" if msg.name in used else
+                                           "   # no role guessed in it"))
         if ctr:
             width = next(s.length for s in msg.signals if s.name == ctr)
             lines.append(f"      counter: {{signal: {ctr}, width: {width}}}   # guess")

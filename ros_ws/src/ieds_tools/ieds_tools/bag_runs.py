@@ -23,14 +23,20 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
     not carry (controller internals) are NaN. A bench bag (``sim-can``, ``hil``) has no
     full-rate torque: its Te, motor speed and half-shaft torque come from joint_states
     (the loop rate), linearly interpolated onto the phase-current batch's sample times (no new
-    extremes: the peak-to-peak is the loop-rate one). Both contracts: a v2 bag's state and
-    command carry the same signals (:func:`ieds_tools.bags.signals.read_topics`).
+    extremes: the peak-to-peak is the loop-rate one). A bench without a phase-current batch
+    (classic CAN) gives NaN phase currents (no THD) on the loop-rate time base. Both contracts:
+    a v2 bag's state and command carry the same signals
+    (:func:`ieds_tools.bags.signals.read_topics`).
 
     Raises:
-        MissingTopicError: the bag lacks joint states or the phase-current batch.
+        MissingTopicError: the bag lacks joint states, or a plant bag its phase-current batch.
     """
     reader = BagReader(path, recover=recover)
-    reader.require([T.JOINT_STATES, T.CURRENT_ABC_BATCH])
+    reader.require([T.JOINT_STATES])
+    batch = reader.topics.get(T.CURRENT_ABC_BATCH)
+    if (batch is None or not batch.count) and T.TORQUE_BATCH in reader.topics and (
+            reader.topics[T.TORQUE_BATCH].count):
+        reader.require([T.CURRENT_ABC_BATCH])           # a plant bag has both
     cols = [(f"{f}.{j}", f, j) for f in ("velocity", "effort") for j in T.JOINT_NAMES]
     data = read_topics(reader, {T.JOINT_STATES: cols,
                                 T.SPEED_REFERENCE: [("ref", "vector", 0), ("load", "vector", 1)]})
@@ -61,6 +67,18 @@ def run_from_bag(path: str | os.PathLike[str], *, mode: str = "?", scenario: str
         speed_ref = np.full(len(t_s), np.nan)
         load = np.full(len(t_s), np.nan)
     lo, hi = float(t_s[0]) - 0.01, float(t_s[-1]) + 0.01
+    if batch is None or not batch.count:     # a classic bench: no waveforms, the loop rate
+        dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1e-3
+        torque_full = _loop_rate_torque(t_s, t_s, velocity, effort)
+        n = len(t_s)
+        nan = np.full(n, np.nan)
+        return SimRun(scenario=scenario, mode=mode, t_s=t_s, velocity=velocity, effort=effort,
+                      i_dq=np.full((n, 2), np.nan), harmonic_current=np.full((n, 4), np.nan),
+                      speed_ref_rad_s=speed_ref, load_torque_nm=load, torque_ref_nm=nan,
+                      torque_target_nm=nan, pd_correction_nm=nan,
+                      harmonic_v=np.full((n, 4), np.nan), batch_dt_s=dt,
+                      i_abc_full=np.full((n, 3), np.nan), torque_full=torque_full,
+                      tyre_radius_m=tyre_radius_m, full_t0_s=float(t_s[0]))
     ia = extract_waveforms(reader, T.CURRENT_ABC_BATCH, lo, hi)
     names_i = list(ia)
     i_abc_full = np.stack([ia[n].v for n in names_i[:3]], axis=1)

@@ -4,6 +4,7 @@ as v1."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from ieds_tools.bag_runs import run_from_bag
 from ieds_tools.bags.reader import BagReader
@@ -34,3 +35,43 @@ def test_the_shipped_reference_bag_reads_as_v1() -> None:
     assert np.isfinite(run.speed_ref_rad_s).all()
     # a bench bag has no full-rate torque: the loop-rate one on the current's time base
     assert run.torque_full.shape == (run.i_abc_full.shape[0], 3)
+
+
+def test_a_bench_bag_without_a_phase_current_batch(tmp_path) -> None:
+    """A classic-CAN bench records no current_abc_batch: the run is the loop-rate one, its
+    phase currents NaN, and the Section 4.1 metrics carry NaN for the THD only."""
+    import math
+
+    from ieds_common import cdr
+    from ieds_common import contract as C
+    from ieds_controller.paper_results import steady_metrics
+    from ieds_tools.bags.writer import BagWriter
+
+    buf = cdr.state_buffer()
+    nan = math.nan
+    n = 3000
+    with BagWriter(tmp_path / "classic", [C.STATE]) as w:
+        for k in range(n):
+            t = k * 1e-3
+            wm = 314.0 + 2.0 * math.sin(2 * math.pi * 30 * t)
+            vel = (wm, nan, nan, nan, nan, wm / 8.5, wm / 8.5)
+            eff = (40.0, nan, nan, nan, nan, 378.0 + 4.0 * math.sin(2 * math.pi * 30 * t),
+                   nan)
+            stamp = 1_000_000 * (k + 1)
+            w.write_raw(C.STATE, stamp, cdr.fill_state(
+                buf, stamp, (nan,) * 7, vel, eff, (nan, nan), nan, (nan,) * 3, (nan,) * 4,
+                4 * wm))
+    run = run_from_bag(tmp_path / "classic")
+    assert run.t_s.size == n and run.batch_dt_s == pytest.approx(1e-3, rel=1e-9)
+    assert np.isnan(run.i_abc_full).all() and run.i_abc_full.shape == (n, 3)
+    np.testing.assert_allclose(run.torque_full[:, 2], run.effort[:, 5])
+    m = steady_metrics(t_s=run.t_s, motor_speed_rad_s=run.velocity[:, 0],
+                       wheel_speed_motor_side_rad_s=run.velocity[:, 5] * 8.5,
+                       t_full_s=run.t_full_s, half_shaft_full_nm=run.torque_full[:, 2],
+                       i_a_full_a=run.i_abc_full[:, 0], full_dt_s=run.batch_dt_s,
+                       omega_e_rad_s=run.velocity[:, 0] * 4, window=(1.0, 2.0),
+                       thd_window=(1.0, 1.05))
+    assert math.isnan(m["thd_pct"]) and math.isnan(m["harmonic_5_pct"])
+    # the half-shaft torque: 8 N·m peak to peak around 378 N·m (loop-rate samples)
+    assert m["torque_pp_nm"] == pytest.approx(8.0, abs=0.05)
+    assert m["torque_fluctuation_pct"] == pytest.approx(100 * 8.0 / 378.0, rel=0.01)

@@ -102,10 +102,11 @@ def _check(profile, opts) -> int:  # noqa: ANN001 - a launch Profile and RunOpti
     from ieds_bench_bridge.can.profile import load_profile
     from ieds_tools.commands.can_map import _print_check, check_report
     from ieds_tools.launch import run_options
+    from ieds_tools.launch.options import bridge_bench_profile
 
     per_node = run_options(opts, profile)
     bridge = per_node.get("bridge_node")
-    bench = (bridge or {}).get("profile") or _bridge_profile_param(profile)
+    bench = (bridge or {}).get("profile") or bridge_bench_profile(profile)
     if bench is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -116,25 +117,6 @@ def _check(profile, opts) -> int:  # noqa: ANN001 - a launch Profile and RunOpti
     print(f"[launch] profile {profile.name}: checked ({', '.join(sorted(per_node))}); nothing "
           f"started", file=sys.stderr)
     return 0
-
-
-def _bridge_profile_param(profile) -> str | None:  # noqa: ANN001 - a launch Profile
-    """The bench profile the launch profile's bridge parameter files name (None: no bridge)."""
-    import yaml
-
-    from ieds_tools.launch.profiles import resolve_param_file
-
-    names = [n for n in profile.nodes if n.executable == "bridge_node"]
-    if not names:
-        return None
-    found = None
-    for ref in names[0].parameters:
-        data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
-        for node in data.values():
-            params = (node or {}).get("ros__parameters", {})
-            if isinstance(params, dict) and params.get("profile"):
-                found = str(params["profile"])
-    return found
 
 
 def main(args: argparse.Namespace) -> int:

@@ -200,6 +200,16 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                               f"ieds.duration_s={duration or 0.0}"]
         if ctrl is not None and "initial_torque_nm" in ctrl:
             rec["custom_data"].append(f"ieds.initial_torque_nm={ctrl['initial_torque_nm']!r}")
+    if rec is not None and plant is None and "expect_topics" in rec and bridge is not None:
+        from ieds_tools.bags.topics import CURRENT_ABC_BATCH
+
+        if not bench_has_batch(bridge.get("profile") or bridge_bench_profile(profile)):
+            # a bench without a phase-current batch (classic CAN) never publishes it: not
+            # waited for, and not recorded (its idle publisher would hold the progress back)
+            from ieds_tools.bags.topics import CONTRACT_TOPICS as ALL
+
+            rec["expect_topics"] = [t for t in rec["expect_topics"] if t != CURRENT_ABC_BATCH]
+            rec["topics"] = [t for t in rec.get("topics", ALL) if t != CURRENT_ABC_BATCH]
     for spec in profile.nodes:       # the launcher drives their transitions
         if spec.name in out and spec.executable in MANAGED_EXECUTABLES:
             out[spec.name]["lifecycle.autostart"] = False
@@ -209,6 +219,43 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
                               f"({', '.join(sorted(out))})")
         out[node].update(params)
     return out
+
+
+def bridge_bench_profile(profile: Profile) -> str | None:
+    """The bench profile the launch profile's bridge parameter files name (None: no bridge)."""
+    bridges = [n for n in profile.nodes if n.executable == "bridge_node"]
+    if not bridges:
+        return None
+    found = None
+    for ref in bridges[0].parameters:
+        try:
+            data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
+        except (LaunchError, OSError, yaml.YAMLError):
+            continue
+        for node in data.values() if isinstance(data, Mapping) else ():
+            params = (node or {}).get("ros__parameters", {}) if isinstance(node, Mapping) else {}
+            if isinstance(params, Mapping) and params.get("profile"):
+                found = str(params["profile"])
+    return found
+
+
+def bench_has_batch(name: str | None) -> bool:
+    """The bench profile ``name`` has a phase-current batch on its bus (current_abc_batch);
+    True where it cannot be read (the bridge then says why)."""
+    import warnings
+
+    from ieds_bench_bridge.can.profile import load_profile
+    from ieds_bench_bridge.errors import IedsBridgeError
+
+    if name is None:
+        return True
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prof = load_profile(name)
+    except IedsBridgeError:
+        return True
+    return prof.bench_map.message_of("phase_batch_a_0") in prof.cycle_times_s
 
 
 def bench_profile_path(name: str) -> Path:
