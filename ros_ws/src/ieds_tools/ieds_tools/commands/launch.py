@@ -5,8 +5,12 @@ import argparse
 import shutil
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ieds_controller.controller_config import CONTROLLER_MODES
+
+if TYPE_CHECKING:
+    from ieds_tools.launch import Profile, RunOptions
 
 NAME = "launch"
 HELP = "start the ROS nodes of a profile (sim) and run a scenario; optionally record a bag"
@@ -94,7 +98,7 @@ def _parse_limits(items: list[str]) -> dict[str, float]:
     return parse_pairs(items, "--limit", LaunchError)
 
 
-def _check(profile, opts) -> int:  # noqa: ANN001 - a launch Profile and RunOptions
+def _check(profile: Profile, opts: RunOptions) -> int:
     """``--check``: the per-node options (which checks the scenario, the modes and the bench
     profile) and the bridge's bench profile with its mapping; nothing starts."""
     import warnings
