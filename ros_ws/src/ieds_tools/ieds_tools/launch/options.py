@@ -8,7 +8,7 @@ from __future__ import annotations
 import os
 import sys
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,9 +72,9 @@ def effective_mode(opts: RunOptions, profile: Profile) -> tuple[str, str]:
     return opts.mode, ""
 
 
-def _bridge_emulated(spec: NodeSpec) -> bool:
-    """Whether the bridge's parameter files enable the in-process bench emulator."""
-    enabled = False
+def _node_params(spec: NodeSpec) -> Iterator[Mapping[str, Any]]:
+    """The ``ros__parameters`` of a node's parameter files, in their order (unreadable ones
+    skipped: the node says why when it starts)."""
     for ref in spec.parameters:
         try:
             data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
@@ -82,9 +82,17 @@ def _bridge_emulated(spec: NodeSpec) -> bool:
             continue
         for node in data.values() if isinstance(data, Mapping) else ():
             params = (node or {}).get("ros__parameters", {}) if isinstance(node, Mapping) else {}
-            emu = params.get("emulator") if isinstance(params, Mapping) else None
-            if isinstance(emu, Mapping) and "enabled" in emu:
-                enabled = bool(emu["enabled"])
+            if isinstance(params, Mapping):
+                yield params
+
+
+def _bridge_emulated(spec: NodeSpec) -> bool:
+    """Whether the bridge's parameter files enable the in-process bench emulator."""
+    enabled = False
+    for params in _node_params(spec):
+        emu = params.get("emulator")
+        if isinstance(emu, Mapping) and "enabled" in emu:
+            enabled = bool(emu["enabled"])
     return enabled
 
 
@@ -227,15 +235,9 @@ def bridge_bench_profile(profile: Profile) -> str | None:
     if not bridges:
         return None
     found = None
-    for ref in bridges[0].parameters:
-        try:
-            data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
-        except (LaunchError, OSError, yaml.YAMLError):
-            continue
-        for node in data.values() if isinstance(data, Mapping) else ():
-            params = (node or {}).get("ros__parameters", {}) if isinstance(node, Mapping) else {}
-            if isinstance(params, Mapping) and params.get("profile"):
-                found = str(params["profile"])
+    for params in _node_params(bridges[0]):
+        if params.get("profile"):
+            found = str(params["profile"])
     return found
 
 
