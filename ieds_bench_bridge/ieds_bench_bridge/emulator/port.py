@@ -344,8 +344,10 @@ class NativePort:
                                   [int(m) for _, _, _, m in frames])
 
     def flush(self, now_s: float, silent: Callable[[str], bool]) -> int:
-        """Send what is due at ``now_s`` from the calling thread (the engine's thread sends the
-        rest at their times)."""
+        """Driven: send what is due at ``now_s``; with the engine's own thread nothing: it
+        sends every frame at its time (one sender keeps each id's order)."""
+        if not self.driven:
+            return 0
         return int(self.ep.flush_queue(int(round(now_s * NS))))
 
     def next_due_s(self) -> float | None:

@@ -255,13 +255,23 @@ PYBIND11_MODULE(_canio, mod) {
              auto r = flat.unchecked<1>();
              const double* p = r.data(0);
              py::ssize_t left = r.shape(0);
+             std::vector<std::vector<double>> values;
              for (size_t k = 0; k < msgs.size(); ++k) {
                int n = e.plan().at(msgs[k]).n_payload;
                if (left < n) throw std::invalid_argument("queue_frames_flat: too few values");
-               e.queue_frame(msgs[k], std::vector<double>(p, p + n), due.at(k), modes.at(k));
+               values.emplace_back(p, p + n);
                p += n;
                left -= n;
              }
+             if (due.size() < msgs.size() || modes.size() < msgs.size())
+               throw std::invalid_argument("queue_frames_flat: one due time and mode per frame");
+             py::gil_scoped_release rel;
+             int64_t first = INT64_MAX;
+             for (size_t k = 0; k < msgs.size(); ++k) {
+               e.queue_frame(msgs[k], values[k], due[k], modes[k], false);
+               first = std::min(first, due[k]);
+             }
+             e.wake_for(first);           // one wake-up for the whole tick
            })
       .def("queue_frames",
            [](Endpoint& e, const std::vector<int>& msgs,

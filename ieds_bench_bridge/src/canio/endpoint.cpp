@@ -186,6 +186,7 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   std::string err;
   f.wall_s = wall_s();
   f.mono_ns = now_ns;
+  std::lock_guard<std::mutex> sk(send_mu_);
   if (!tr_->send(f, &err)) {
     ++stats_[msg].tx_errors;
     Event e;
@@ -243,7 +244,7 @@ int Endpoint::force(int msg, int64_t now_ns) {
 }
 
 bool Endpoint::send_raw(const Frame& f, std::string* err) {
-  std::lock_guard<std::mutex> lk(tx_mu_);
+  std::lock_guard<std::mutex> lk(send_mu_);
   if (!tr_) {
     *err = "no transport";
     return false;
@@ -259,44 +260,65 @@ bool Endpoint::send_raw(const Frame& f, std::string* err) {
 }
 
 void Endpoint::queue_frame(int msg, const std::vector<double>& values, int64_t due_ns,
-                           int mode) {
+                           int mode, bool wake) {
   const MessagePlan& m = plan_.at(msg);
   if (static_cast<int>(values.size()) != m.n_payload)
     throw std::invalid_argument("queue_frame " + m.name + ": " + std::to_string(m.n_payload) +
                                 " payload values expected");
-  std::lock_guard<std::mutex> lk(tx_mu_);
   Frame f;
   f.id = m.id;
   f.flags = static_cast<uint8_t>((m.extended ? kExtended : 0) | (m.send_fd ? kFd : 0) |
                                  (m.send_fd && m.brs ? kBrs : 0));
   f.len = static_cast<uint8_t>(m.length);
-  if ((mode & kFrozen) && has_last_sealed_[msg]) {
-    f.data = last_sealed_[msg];  // same bytes: same counter, same checksum
-  } else {
-    stats_[msg].clamped += encode_values(m, values.data(), f.data.data(), nullptr);
-    int counter = tx_counter_[msg];
-    if (m.prot.counter >= 0) tx_counter_[msg] = (counter + 1) % m.prot.counter_modulo;
-    seal(m, f.data.data(), counter);
-    last_sealed_[msg] = f.data;
-    has_last_sealed_[msg] = true;
+  {
+    std::lock_guard<std::mutex> lk(tx_mu_);
+    if ((mode & kFrozen) && has_last_sealed_[msg]) {
+      f.data = last_sealed_[msg];  // same bytes: same counter, same checksum
+    } else {
+      stats_[msg].clamped += encode_values(m, values.data(), f.data.data(), nullptr);
+      int counter = tx_counter_[msg];
+      if (m.prot.counter >= 0) tx_counter_[msg] = (counter + 1) % m.prot.counter_modulo;
+      seal(m, f.data.data(), counter);
+      last_sealed_[msg] = f.data;
+      has_last_sealed_[msg] = true;
+    }
   }
   if (mode & kDrop) return;  // encoded (the counter advanced), never sent
   if (mode & kBadCrc) {
     int b = m.prot.checksum_byte >= 0 ? m.prot.checksum_byte : m.length - 1;
     f.data[b] ^= 0x5A;
   }
-  queue_.push(Queued{due_ns, queue_seq_++, msg, f});
+  {
+    std::lock_guard<std::mutex> lk(q_mu_);
+    queue_.push(Queued{due_ns, queue_seq_++, msg, f});
+  }
+  if (wake) wake_for(due_ns);
+}
+
+void Endpoint::wake_for(int64_t due_ns) {
   // the loop's thread sleeps until its announced deadline: wake it for an earlier frame
   if (thread_.joinable() && due_ns < wake_at_ns_.load() && tr_) tr_->wake();
 }
 
 int Endpoint::flush_queue(int64_t now_ns) {
-  std::lock_guard<std::mutex> lk(tx_mu_);
+  std::vector<Queued> due;
+  {
+    std::lock_guard<std::mutex> lk(q_mu_);
+    while (!queue_.empty() && queue_.top().due_ns <= now_ns + 1) {
+      due.push_back(queue_.top());
+      queue_.pop();
+    }
+  }
+  if (due.empty()) return 0;
+  std::vector<bool> silent;
+  {
+    std::lock_guard<std::mutex> lk(tx_mu_);
+    silent = silent_;
+  }
   int n = 0;
-  while (!queue_.empty() && queue_.top().due_ns <= now_ns + 1) {
-    Queued q = queue_.top();
-    queue_.pop();
-    if (silent_[q.msg]) continue;  // fell silent while the frame was in flight
+  std::lock_guard<std::mutex> sk(send_mu_);
+  for (Queued& q : due) {
+    if (silent[q.msg]) continue;  // fell silent while the frame was in flight
     std::string err;
     q.frame.wall_s = wall_s();
     q.frame.mono_ns = now_ns;
@@ -324,6 +346,7 @@ double Endpoint::next_due_s() const {
     if (std::isnan(t)) return -std::numeric_limits<double>::infinity();  // never sent: now
     if (std::isnan(best) || t < best) best = t;
   }
+  std::lock_guard<std::mutex> qk(self->q_mu_);
   if (!queue_.empty()) {
     double q = queue_.top().due_ns * 1e-9;
     if (std::isnan(best) || q < best) best = q;
@@ -605,6 +628,7 @@ std::vector<Event> Endpoint::take_events() {
 
 std::vector<MsgStats> Endpoint::msg_stats() {
   std::lock_guard<std::mutex> a(tx_mu_);
+  std::lock_guard<std::mutex> c(send_mu_);
   std::lock_guard<std::mutex> b(rx_mu_);
   return stats_;
 }
@@ -615,7 +639,7 @@ TxSchedule Endpoint::schedule_copy() {
 }
 
 TransportStats Endpoint::transport_stats() {
-  std::lock_guard<std::mutex> lk(tx_mu_);
+  std::lock_guard<std::mutex> lk(send_mu_);
   return tr_ ? tr_->stats : TransportStats{};
 }
 

@@ -107,7 +107,11 @@ class Endpoint {
   int events(const std::vector<int>& msgs, int64_t now_ns);
   int force(int msg, int64_t now_ns);
   bool send_raw(const Frame& f, std::string* err);
-  void queue_frame(int msg, const std::vector<double>& values, int64_t due_ns, int mode);
+  // Encode now, send at due_ns (the loop's thread, or flush_queue); wake: wake the loop's
+  // thread if it sleeps past due_ns (a batch wakes it once, with wake_for)
+  void queue_frame(int msg, const std::vector<double>& values, int64_t due_ns, int mode,
+                   bool wake = true);
+  void wake_for(int64_t due_ns);
   int flush_queue(int64_t now_ns);
   double next_due_s() const;  // earliest cyclic backstop (NaN: none)
 
@@ -190,6 +194,8 @@ class Endpoint {
       return due_ns != o.due_ns ? due_ns > o.due_ns : seq > o.seq;
     }
   };
+  std::mutex q_mu_;      // the send queue (the emulated ECUs' frames)
+  std::mutex send_mu_;   // the transport's send side, the log, the send counters
   std::priority_queue<Queued, std::vector<Queued>, std::greater<Queued>> queue_;
   uint64_t queue_seq_ = 0;
   std::vector<MsgStats> stats_;    // tx fields under tx_mu_, rx fields under rx_mu_
