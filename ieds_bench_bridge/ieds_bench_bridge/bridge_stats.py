@@ -66,6 +66,7 @@ def run_stats(c: RunCounters, *, profile: Any, bench: BenchSide | None,
         st.update(lockstep)
     if bench is None:
         return st
+    st["watchdog_trips"] = bench.core.counters["watchdog_trips"]
     st["can_path"] = bench.path
     bs = bench.stats()
     codec = bs["codec"]
@@ -87,8 +88,8 @@ def run_stats(c: RunCounters, *, profile: Any, bench: BenchSide | None,
         for k, v in emu.status().items():
             st[f"emulator.{k}"] = ",".join(v) if isinstance(v, list) else v
         est = emu.stats()
-        for k in ("ticks", "late_ticks", "skipped_ticks", "rt_priority", "feedback_sent",
-                  "feedback_dropped", "commands_rejected", "tick_late_ms_p99",
+        for k in ("ticks", "late_ticks", "skipped_ticks", "late_command_pct", "rt_priority",
+                  "feedback_sent", "feedback_dropped", "commands_rejected", "tick_late_ms_p99",
                   "tick_late_ms_max", "port"):
             st[f"emulator.{k}"] = est[k]
     return st

@@ -309,6 +309,7 @@ class BenchEmulator:
             self.port.clear()
             self._last_due: dict[int, float] = {}
             self._mc_enabled_since: float | None = None
+            self._last_tick_s = -math.inf
             self._mc_fault_flags: set[str] = set()
             self._dyn_fault_flags: set[str] = set()
             self._bad_cmd_run = 0
@@ -324,6 +325,7 @@ class BenchEmulator:
                     "ticks", "plant_steps", "late_ticks", "skipped_ticks", "commands_accepted",
                     "commands_rejected", "feedback_sent", "feedback_dropped", "tx_errors",
                     "clamped", "error_frames", "plant_errors", "ignored_while_bus_off",
+                    "command_ticks", "late_commands",
                 ),
                 0,
             )
@@ -517,6 +519,11 @@ class BenchEmulator:
                 self.running = dyn_on or grace
             if mc_on:
                 cmd = self._cmd["MC_Command"]
+                # a tick that runs on a command from before the previous tick (none came in the
+                # last period): a late command, held as an inverter holds it until its timeout
+                self.counters["command_ticks"] += 1
+                if self._cmd_rx_s["MC_Command"] < self._last_tick_s:
+                    self.counters["late_commands"] += 1
                 torque = float(cmd.signals["torque_ref_nm"])
                 hv_frame = self._cmd.get("MC_HarmonicVoltage")
                 if hv_frame is not None and self._fresh(
@@ -540,6 +547,7 @@ class BenchEmulator:
                     self.counters["plant_errors"] += 1
                     self._mc_fault_flags.add("fault_overcurrent")
                     self.running = False
+            self._last_tick_s = now_s
             self._check_limits()
             self._queue_feedback(now_s)
             self.ticks += 1
@@ -849,8 +857,11 @@ class BenchEmulator:
         with self._lock:
             late = self.tick_lateness
             sent = self.sent
+            c = self.counters
             return {
-                **self.counters,
+                **c,
+                "late_command_pct": (100.0 * c["late_commands"] / c["command_ticks"]
+                                     if c["command_ticks"] else 0.0),
                 "feedback_sent": sum(sent.values()),
                 "clamped": self.port.clamped,
                 "sent": sent,

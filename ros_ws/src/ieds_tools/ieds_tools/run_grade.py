@@ -24,7 +24,10 @@ LIMITS: dict[str, tuple[float, tuple[tuple[str, str, str], ...]]] = {
     "deadline_miss_pct": (1.0, (("deadline_miss_pct", "realtime", "deadline misses [%]"),)),
     # periods that ran on a command older than one period (the newest one held, as the
     # inverter behind CAN applies it until its watchdog age)
-    "late_command_pct": (0.5, (("late_command_pct", "realtime", "late commands [%]"),)),
+    "late_command_pct": (0.5, (("late_command_pct", "realtime", "late commands [%]"),
+                               ("emulator.late_command_pct", "realtime",
+                                "late commands at the emulated inverter [%]"))),
+    "watchdog_trips": (0.0, (("watchdog_trips", "realtime", "bridge watchdog trips"),)),
     "command_timeouts": (0.0, (("command_timeouts", "realtime",
                                 "command timeouts (zero-torque fallbacks)"),)),
     "command_age_ms_p99": (1.5, (("command_age_ms_p99", "realtime", "command age p99 [ms]"),)),
