@@ -257,9 +257,12 @@ class BridgeNode(rn.ManagedNode):
                             ("dyno_link", f"dynamometer@{hw}"), ("watchdog", hw)):
             self.diag.board.set_hardware_id(name, hw_id)
         clock = (lambda: self.vnow) if s.lockstep else time.monotonic
+        # the engine's thread one above the node's (it pre-empts the interpreter: its work per
+        # frame is short and on time), the normal scheduler where the node has it
+        fifo = current_fifo_priority()
         self.bench = BenchSide(s, prof, self.core, self._on_set, self.members,
                                can_log_file(s, prof), clock,
-                               rt_priority=current_fifo_priority())
+                               rt_priority=min(fifo + 1, 99) if fifo > 0 else 0)
         self.bench.set_trigger(*rn.guard_trigger(self.guard))
         self._closed = False
         self._started = False

@@ -763,7 +763,8 @@ class BenchEmulator:
         if want is None:
             caller = current_fifo_priority()
             want = caller + 1 if caller > 0 else 0
-        self.port_description = self.port.start(want)
+        # the compiled port's thread sends the feedback at its times: one above the tick
+        self.port_description = self.port.start(min(want + 1, 99) if want > 0 else 0)
         started = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(want, started),
                                         name="ieds-bench-emulator", daemon=True)

@@ -336,6 +336,8 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         # times: at the nominal rate, and not above it (the bus load budget of its side)
         "bridge_frames_per_s": tx_frames / wall,
         "bridge_frames_nominal_per_s": nominal,
+        **{f"bridge_frames_per_s.{n}": (stats1["sent"].get(n, 0) - stats0["sent"].get(n, 0))
+           / wall for n in host_sent},
         "bridge_frames_pct_of_nominal": 100.0 * tx_frames / wall / nominal,
         "bridge_frames_over_budget_pct": max(0.0, 100.0 * tx_frames / wall / nominal - 100.0),
         # every frame the bridge handled: sent + accepted feedback (all the profile's cycles)
