@@ -463,6 +463,8 @@ class FastLoop:
         self._ws_trig: Any = None
         self._triggers: list[Any] = []
         self._guards: list[tuple[Any, Callable[[], Any]]] = []
+        self._sub_handles: list[Any] = []
+        self._guard_items: list[tuple[Any, int, Callable[[], Any]]] = []
         self._executor = SingleThreadedExecutor(context=node.context)
         self._executor.add_node(node)
         self._hk_ns = int(housekeeping_s * NS)
@@ -504,6 +506,9 @@ class FastLoop:
         self._resize()
 
     def _resize(self) -> None:
+        # the handles the wait set takes every pass, looked up once
+        self._sub_handles = [sub.handle for sub in self._subs]
+        self._guard_items = [(g.handle, g.handle.pointer, h) for g, h in self._guards]
         ctx = self.node.context.handle
         self._ws = (_rclpy.WaitSet(len(self._subs), len(self._guards), 0, 0, 0, 0, ctx)
                     if self._subs or self._guards else None)
@@ -540,16 +545,18 @@ class FastLoop:
             time.sleep(timeout_ns / NS)
             return 0
         ws.clear_entities()
-        for sub in self._subs:
-            ws.add_subscription(sub.handle)
-        for guard, _ in self._guards:
-            ws.add_guard_condition(guard.handle)
+        add = ws.add_subscription
+        for handle in self._sub_handles:
+            add(handle)
+        guards = self._guard_items
+        for handle, _, _ in guards:
+            ws.add_guard_condition(handle)
         ws.wait(timeout_ns)
         n = 0
-        if self._guards:
-            fired = set(ws.get_ready_entities("guard_condition"))
-            for guard, handler in self._guards:
-                if guard.handle.pointer in fired:
+        if guards:
+            fired = ws.get_ready_entities("guard_condition")
+            for _, ptr, handler in guards:
+                if ptr in fired:
                     handler()
                     n += 1
         ready = ws.get_ready_entities("subscription")
