@@ -352,6 +352,7 @@ class BenchEmulator:
             self.port.clear()
             self._last_due: dict[int, float] = {}
             self._mc_enabled_since: float | None = None
+            self._last_tick_s = -math.inf
             self._mc_fault_flags: set[str] = set()
             self._dyn_fault_flags: set[str] = set()
             self._bad_cmd_run = 0
@@ -368,6 +369,7 @@ class BenchEmulator:
                     "ticks", "plant_steps", "late_ticks", "skipped_ticks", "commands_accepted",
                     "commands_rejected", "feedback_sent", "feedback_dropped", "tx_errors",
                     "clamped", "error_frames", "plant_errors", "ignored_while_bus_off",
+                    "command_ticks", "late_commands",
                 ),
                 0,
             )
@@ -584,6 +586,11 @@ class BenchEmulator:
                 grace = now_s - (self._mc_enabled_since or now_s) >= self.config.dyn_enable_grace_s
                 self.running = dyn_on or grace
             if mc_on:
+                # a tick that runs on a command from before the previous tick (none came in the
+                # last period): a late command, held as an inverter holds it until its timeout
+                self.counters["command_ticks"] += 1
+                if self._cmd_rx_s[self._torque_msg] < self._last_tick_s:  # type: ignore[index]
+                    self.counters["late_commands"] += 1
                 torque = self._cmd_value("torque_command")
                 hv_msg = self._hv_msg
                 if hv_msg is not None and hv_msg in self._cmd and self._fresh(
@@ -606,6 +613,7 @@ class BenchEmulator:
                     self.counters["plant_errors"] += 1
                     self._mc_fault_flags.add("fault_overcurrent")
                     self.running = False
+            self._last_tick_s = now_s
             self._check_limits()
             self._queue_feedback(now_s)
             self.ticks += 1
@@ -799,7 +807,8 @@ class BenchEmulator:
         if want is None:
             caller = current_fifo_priority()
             want = caller + 1 if caller > 0 else 0
-        self.port_description = self.port.start(want)
+        # the compiled port's thread sends the feedback at its times: one above the tick
+        self.port_description = self.port.start(min(want + 1, 99) if want > 0 else 0)
         started = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(want, started),
                                         name="ieds-bench-emulator", daemon=True)
@@ -893,8 +902,11 @@ class BenchEmulator:
         with self._lock:
             late = self.tick_lateness
             sent = self.sent
+            c = self.counters
             return {
-                **self.counters,
+                **c,
+                "late_command_pct": (100.0 * c["late_commands"] / c["command_ticks"]
+                                     if c["command_ticks"] else 0.0),
                 "feedback_sent": sum(sent.values()),
                 "clamped": self.port.clamped,
                 "sent": sent,
