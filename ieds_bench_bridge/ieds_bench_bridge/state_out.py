@@ -51,31 +51,22 @@ class StateWriter:
         self.batch_message = bench_map.message_of("phase_batch_a_0")
         self._fixed_period_us = bench_map.batch_sample_period_us
         self._has_batch = bench_map.has("phase_batch_a_0")
+        # i_d, i_q, θe, the harmonic currents, the batch's newest sample, the single sample
+        self._state_locs = core.locations((*_STATE_ROLES, *_NEWEST, *PHASE_ROLES))
+        self._batch_locs = core.locations(_BATCH)
         self.m_tref = TimeReferenceBuffer(source) if time_reference else None
         self._acc: cdr.BatchAccumulator | None = None
         self._dt_ns = 0
         self._sets = 0
 
     def state(self, stamp_ns: int) -> bytes:
-        """``/ieds/state`` stamped ``stamp_ns`` from the core's latest values."""
-        core = self.core
-        js = core.joint_states()
-        i_d, i_q, theta, *harmonic = core.values(_STATE_ROLES)
+        """``/ieds/state`` stamped ``stamp_ns`` from the core's latest values; i_abc is the
+        newest phase-current sample: the last of the batch, else the single-sample message
+        (classic bench), else NaN."""
+        js, v, omega_e = self.core.snapshot(self._state_locs)
+        i_abc = v[10:13] if math.isnan(v[7]) else v[7:10]   # the batch's, unless it has none
         return cdr.fill_state(self.m_state, stamp_ns, js.position, js.velocity, js.effort,
-                              (i_d, i_q), theta, self._i_abc(), tuple(harmonic),
-                              core.omega_e_radps())
-
-    def _i_abc(self) -> tuple[float, float, float]:
-        """The newest phase-current sample: the last of the batch, else the single-sample
-        message (classic bench), else NaN."""
-        core = self.core
-        if self._has_batch and core.received("phase_batch_a_0"):
-            a, b, c = core.values(_NEWEST)
-            return a, b, c
-        if core.received("phase_current_a"):
-            a, b, c = core.values(PHASE_ROLES)
-            return a, b, c
-        return NAN, NAN, NAN
+                              (v[0], v[1]), v[2], i_abc, v[3:7], omega_e)
 
     def batch(self, stamp_ns: int, members: Iterable[str], periods: int = 1
               ) -> tuple[bytes, ...]:
@@ -100,7 +91,7 @@ class StateWriter:
             self._acc = cdr.BatchAccumulator(C.ABC_BATCH_NAMES, FD_SAMPLES, self.batch_periods,
                                              dt_ns)
         first = stamp_ns - (FD_SAMPLES - 1) * dt_ns     # the last sample is at the stamp
-        v = core.values(_BATCH)
+        v = core.gather(self._batch_locs)
         n = FD_SAMPLES
         return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:], follows=periods == 1)
 

@@ -383,6 +383,18 @@ class BridgeCore:
             if a in b and v in b)
         self._mux = frozenset(n for n, sp in bench_map.specs.items()
                               if sp.mux_selector is not None)
+        #: role -> (message, signal); a role the bench lacks -> (None, None): NaN
+        self._loc = {r: (x.message, x.signal) for r, x in b.items()}
+        self._js_locs = self.locations(("motor_speed", "torque_estimate", "wheel_speed",
+                                        "shaft_torque", "road_load", "vehicle_speed"))
+        self._msg_of = {r: x.message for r, x in b.items()}
+        # per received message what the core does with it (once per frame: one lookup)
+        self._actions: dict[str, tuple[bool, tuple[Any, ...], bool, bool]] = {}
+        for name in bench_map.specs:
+            angles = tuple((u, b[a].signal, b[v].signal if b[v].message == name else None, v)
+                           for m, u, a, v in self._angles if m == name)
+            self._actions[name] = (name in self._mux, angles, name in self._mc_status,
+                                   name in self._dyn_status)
 
     def value(self, role: str) -> float:
         """The latest received value of ``role`` [SI] (NaN: not received, or not on this
@@ -403,12 +415,34 @@ class BridgeCore:
     def values(self, roles: Sequence[str]) -> list[float]:
         """:meth:`value` of each of ``roles``, at one instant."""
         with self._lock:
-            return [self._value(r) for r in roles]
+            return self._gather(self.locations(roles))
+
+    def locations(self, roles: Sequence[str]) -> tuple[tuple[str | None, str | None], ...]:
+        """``(message, signal)`` of each of ``roles`` (``(None, None)`` where the bench lacks
+        it): what :meth:`gather` takes (a caller computes them once)."""
+        return tuple(self._loc.get(r, (None, None)) for r in roles)
+
+    def gather(self, locs: Sequence[tuple[str | None, str | None]]) -> list[float]:
+        """The latest values at ``locs`` (:meth:`locations`), NaN where none arrived."""
+        with self._lock:
+            return self._gather(locs)
+
+    def _gather(self, locs: Sequence[tuple[str | None, str | None]]) -> list[float]:
+        values = self._values
+        out = []
+        for msg, sig in locs:
+            d = values.get(msg)  # type: ignore[arg-type]
+            v = None if d is None else d.get(sig)
+            out.append(NAN if v is None else v)
+        return out
+
+    def has_frame(self, message: str | None) -> bool:
+        """A frame of ``message`` has arrived."""
+        return message in self._values
 
     def received(self, role: str) -> bool:
         """A frame carrying ``role`` has arrived."""
-        b = self._b.get(role)
-        return b is not None and b.message in self._values
+        return self._msg_of.get(role) in self._values
 
     def _flag(self, role: str, binding: Binding) -> bool:
         """A flag role is on (any value but its ``off`` value; not received: off)."""
@@ -900,19 +934,18 @@ class BridgeCore:
         self.counters["feedback_frames"] += 1
         self._last_rx[name] = now_s
         sig = frame.signals
-        if name in self._mux:       # a page of a multiplexed message: the others stay
+        mux, angles, mc_status, dyn_status = self._actions[name]
+        if mux:                     # a page of a multiplexed message: the others stay
             merged = dict(self._values.get(name, ()))
             merged.update(sig)
             sig = merged
         self._values[name] = sig
-        for msg, unwrapper, angle, speed in self._angles:
-            if msg == name:
-                w = self._value(speed)
-                unwrapper.update(sig[self._b[angle].signal], 0.0 if math.isnan(w) else w,
-                                 now_s)
-        if name in self._mc_status:
+        for unwrapper, angle_sig, speed_sig, speed_role in angles:
+            w = sig[speed_sig] if speed_sig is not None else self._value(speed_role)
+            unwrapper.update(sig[angle_sig], 0.0 if math.isnan(w) else w, now_s)
+        if mc_status:
             self._on_mc_status(now_s)
-        if name in self._dyn_status:
+        if dyn_status:
             self._on_dyn_status()
 
     def _on_mc_status(self, now_s: float) -> None:
@@ -970,22 +1003,32 @@ class BridgeCore:
         position and velocity. Effort = the road-load torque it applies. NaN where the bench
         has no such signal (or none has arrived). The four gear stages have no sensors: NaN.
         """
-        nan = NAN
         with self._lock:
-            val = self._value
-            m_pos = (self._motor_angle.angle if self.received("motor_angle")
-                     and self._motor_angle.angle is not None else nan)
-            w_pos = (self._wheel_angle.angle if self.received("wheel_angle")
-                     and self._wheel_angle.angle is not None else nan)
-            m_vel, m_eff = val("motor_speed"), val("torque_estimate")
-            w_vel, w_eff = val("wheel_speed"), val("shaft_torque")
-            v_eff = val("road_load")
-            if self.received("vehicle_speed"):
-                v_pos = (self._vehicle_angle.angle if self.received("vehicle_angle")
-                         and self._vehicle_angle.angle is not None else nan)
-                v_vel = val("vehicle_speed")
-            else:
-                v_pos, v_vel = w_pos, w_vel
+            return self._joint_states()
+
+    def snapshot(self, locs: Sequence[tuple[str | None, str | None]]
+                 ) -> tuple[JointStateSample, list[float], float]:
+        """At one instant (one lock): :meth:`joint_states`, :meth:`gather` of ``locs`` and
+        :meth:`omega_e_radps` (the state topic's content)."""
+        with self._lock:
+            js = self._joint_states()
+            return js, self._gather(locs), self.config.pole_pairs * js.velocity[0]
+
+    def _joint_states(self) -> JointStateSample:
+        nan = NAN
+        m_vel, m_eff, w_vel, w_eff, v_eff, veh_vel = self._gather(self._js_locs)
+        values = self._values
+        msg_of = self._msg_of
+        m_pos = (self._motor_angle.angle if msg_of.get("motor_angle") in values
+                 and self._motor_angle.angle is not None else nan)
+        w_pos = (self._wheel_angle.angle if msg_of.get("wheel_angle") in values
+                 and self._wheel_angle.angle is not None else nan)
+        if msg_of.get("vehicle_speed") in values:
+            v_pos = (self._vehicle_angle.angle if msg_of.get("vehicle_angle") in values
+                     and self._vehicle_angle.angle is not None else nan)
+            v_vel = veh_vel
+        else:
+            v_pos, v_vel = w_pos, w_vel
         return JointStateSample(
             name=JOINT_NAMES,
             position=(m_pos, nan, nan, nan, nan, w_pos, v_pos),

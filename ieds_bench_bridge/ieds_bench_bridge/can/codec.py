@@ -483,9 +483,11 @@ class BenchCodec:
         self._compiled: dict[str, _Compiled] = {
             name: _Compiled(spec, msgs[name]) for name, spec in self.specs.items()
         }
-        self._compiled_by_id: dict[tuple[int, bool], _Compiled] = {
-            (c.spec.frame_id, c.spec.is_extended): c for c in self._compiled.values()
-        }
+        # by id: 11-bit ids and 29-bit ids apart (a frame's id and its kind name the message)
+        self._compiled_by_id: dict[int, _Compiled] = {
+            c.spec.frame_id: c for c in self._compiled.values() if not c.spec.is_extended}
+        self._compiled_by_ext: dict[int, _Compiled] = {
+            c.spec.frame_id: c for c in self._compiled.values() if c.spec.is_extended}
         self._tx_counter: dict[str, int] = {}
         self._rx_counter: dict[int, int] = {}
         self._lock = threading.Lock()
@@ -762,7 +764,7 @@ class BenchCodec:
             payload = bytes(data)
         except Exception as exc:  # garbage from a driver: still no exception out of here
             return self._reject(-1, RejectReason.UNDECODABLE, f"not a frame: {exc}", None)
-        compiled = self._compiled_by_id.get((fid, bool(is_extended_id)))
+        compiled = (self._compiled_by_ext if is_extended_id else self._compiled_by_id).get(fid)
         if compiled is None:
             kind = "29-bit id" if is_extended_id else "id"
             return self._reject(
