@@ -262,3 +262,30 @@ def test_mapping_file_next_to_the_profile(tmp_path: Path) -> None:
     with pytest.raises(MappingError, match=r"mapping my_map.yaml: roles = \[1, 2\]: must be a "
                                            r"mapping"):
         load_profile(tmp_path / "bench.yaml").with_changes(gear_ratio=8.4)
+
+
+def test_fixed_values_of_signals_no_role_serves(tmp_path: Path) -> None:
+    """A spare field of the torque command: the mapping fixes it, every frame carries it (and
+    a fixed value on a role's signal is refused)."""
+    import cantools
+
+    from ieds_bench_bridge.can.bridge_core import BridgeCore
+
+    text = (CONFIG_DIR / "vendor_example.dbc").read_text().replace(
+        ' SG_ InvCtrl_TqReq : 16|16@1+ (0.1,-3200) [-300|300] "Nm" INV',
+        ' SG_ InvCtrl_TqReq : 16|16@1+ (0.1,-3200) [-300|300] "Nm" INV\n'
+        ' SG_ InvCtrl_Profile : 32|4@1+ (1,0) [0|15] "" INV')
+    (tmp_path / "v.dbc").write_text(text)
+    mapping = copy.deepcopy(VENDOR_MAP)
+    mapping["fixed"] = {"PC_InvCtrl": {"InvCtrl_Profile": 5}}
+    prof = _vendor(None, dbc=str(tmp_path / "v.dbc"), mapping=mapping)
+    core = BridgeCore(prof)
+    sig = core.frame_signals("PC_InvCtrl", 1.0)
+    assert sig["InvCtrl_Profile"] == 5 and sig["InvCtrl_Mode"] == 1       # STANDBY
+    data = prof.codec().encode_frame("PC_InvCtrl", sig).data
+    db = cantools.database.load_file(str(tmp_path / "v.dbc"))
+    assert db.get_message_by_name("PC_InvCtrl").decode(data)["InvCtrl_Profile"] == 5
+    mapping["fixed"] = {"PC_InvCtrl": {"InvCtrl_TqReq": 1}}
+    with pytest.raises(MappingError, match="fixed.PC_InvCtrl.InvCtrl_TqReq: the signal serves "
+                                           "a role"):
+        _vendor(None, dbc=str(tmp_path / "v.dbc"), mapping=mapping)

@@ -39,7 +39,7 @@ def test_listing_and_a_skeleton_whose_guesses_are_the_example_mapping(tmp_path,
     assert skel["host_node"] == "PC"
     agree = [r for r in guessed if r in want and guessed[r]["signal"] == want[r]["signal"]
              and guessed[r]["message"] == want[r]["message"]]
-    assert len(agree) == len(guessed) >= 45, set(guessed) - set(agree)
+    assert len(agree) == len(guessed) == 47, set(guessed) - set(agree)
     for role in ("enable_request", "inverter_state", "dyn_mode", "dyn_state"):
         assert guessed[role]["values"] == want[role]["values"], role
     # every counter and checksum signal found; with the algorithms filled in (and the
