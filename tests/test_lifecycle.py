@@ -57,10 +57,20 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 def _wait_state(lc: LifecycleClient, node: str, state: str, timeout_s: float) -> str:
+    """Ask until ``node`` is in ``state`` or ``timeout_s`` passed; a query left unanswered (a
+    node busy starting on a loaded machine: the client's own 5 s) is asked again."""
+    from ieds_tools.errors import LifecycleError
+
     end = time.monotonic() + timeout_s
     got = ""
     while time.monotonic() < end:
-        got = lc.get_state(node)
+        try:
+            got = lc.get_state(node)
+        except LifecycleError as exc:
+            if time.monotonic() >= end:
+                raise
+            got = str(exc)
+            continue
         if got == state:
             return got
         time.sleep(0.1)
@@ -88,14 +98,8 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(
             assert services.get("/plant_node/get_state") == ["lifecycle_msgs/srv/GetState"]
             assert "lifecycle_msgs/srv/ChangeState" in services["/plant_node/change_state"]
             assert _wait_state(lc, "plant_node", "active", 120.0) == "active"
+            assert set(lc.available_transitions("plant_node")) == {"deactivate", "shutdown"}
             diag = _collect_diagnostics(lc)
-            # the command line does the same (what a user types)
-            cli = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "lifecycle",
-                                  "plant_node", "list", "--domain-id", str(dom), "--json"],
-                                 env=_env(dom), capture_output=True, text=True, timeout=60)
-            assert cli.returncode == 0, cli.stderr
-            assert json.loads(cli.stdout) == {"node": "plant_node", "state": "active",
-                                              "transitions": ["deactivate", "shutdown"]}
             counts: list[int] = []
             sub = lc.node.create_subscription(JointState, C.JOINT_STATES,   # best effort:
                                               lambda m: counts.append(1),  # real time's QoS
@@ -105,6 +109,16 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(
             _spin_count(lc, counts, 0.3)                     # what was on the way
             held = _spin_count(lc, counts, 1.0)
             assert held == 0, f"{held} states published while inactive"
+            # the command line does the same (what a user types) -- while the plant is
+            # inactive, so the run cannot end before a command line starting slowly on a
+            # loaded machine has looked (it once did, 10 s of run being all the window)
+            cli = subprocess.run([sys.executable, "-m", "ieds_tools.cli", "lifecycle",
+                                  "plant_node", "list", "--domain-id", str(dom), "--json"],
+                                 env=_env(dom), capture_output=True, text=True, timeout=60)
+            assert cli.returncode == 0, cli.stderr
+            listed = json.loads(cli.stdout)
+            assert (listed["node"], listed["state"]) == ("plant_node", "inactive"), listed
+            assert set(listed["transitions"]) == {"activate", "cleanup", "shutdown"}, listed
             assert lc.change_state("plant_node", "activate") == "active"
             assert _spin_count(lc, counts, 1.0) > 0          # resumed
             lc.node.destroy_subscription(sub)
