@@ -143,7 +143,10 @@ def fault_run(tmp_path_factory, module_ros_domain_id):
         back_ns = time.monotonic_ns()
         caught_up = log.read_text().count(CAUGHT_UP)      # (a stall before the kill may have)
         ctrl = start("ieds_controller.controller_node", CONTROLLER, env, tmp / "ctrl2.log")
-        assert wait_for_line(log, CAUGHT_UP, HANG_S, after=caught_up), log.read_text()[-3000:]
+        assert wait_for_line(log, CAUGHT_UP, HANG_S, after=caught_up), (
+            "plant:\n" + "\n".join(x for x in log.read_text().splitlines()
+                                    if "IEDS_PROGRESS" not in x)[-3000:]
+            + "\nrestarted controller:\n" + (tmp / "ctrl2.log").read_text()[-3000:])
         time.sleep(HOLD_S)
         plant.send_signal(signal.SIGINT)
         plant_code = plant.wait(HANG_S)
