@@ -151,74 +151,114 @@ def bag(tmp_path_factory):
     return path, _write_bag(path)
 
 
-def test_replay_at_10x_delivers_every_message_qos_and_clock(bag, ros_domain_id):
+#: Longest wait for what comes within a second here (a player's start, its messages, the end
+#: of a clock): a hang detector, not a bound; the timing test bounds the players' speed.
+HANG_S = 20.0
+
+
+@pytest.fixture(scope="module")
+def replay_10x_run(bag, module_ros_domain_id):
+    """The bag played at 10x to a listener (data topics, /clock, a use_sim_time node)."""
     path, recorded = bag
-    domain = ros_domain_id
     data_topics = {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED,
                    T.HARMONIC_CURRENT: T.JOINT_STATE}
-    lis = Listener(domain, data_topics)
+    lis = Listener(module_ros_domain_id, data_topics)
     try:
-        p = _player(path, domain, "--rate", "10", "--wait-subscribers", "10", "--delay", "0.3")
+        p = _player(path, module_ros_domain_id, "--rate", "10", "--wait-subscribers", "10",
+                    "--delay", "0.3")
         out, err = p.communicate(timeout=60)
         assert p.returncode == 0, err
-        summary = json.loads(out)
-        assert summary["sent"] == {t: N for t in data_topics}
-        assert summary["clock_ticks"] == N and not summary["interrupted"]
-        # 2 s of bag at 10x: about 0.2 s of wall time
-        assert 0.15 < summary["wall_s"] < 1.5, summary
-        assert "100.0 %" in err and "msg/s" in err
-        assert lis.wait(lambda: all(len(lis.got[t]) == N for t in data_topics), 10.0), {
-            t: len(v) for t, v in lis.got.items()}
-        for t in data_topics:  # byte for byte, in order
-            assert lis.got[t] == recorded[t], t
-        assert lis.wait(lambda: lis.clock and lis.clock[-1] == T0_NS + (N - 1) * PERIOD_NS, 5)
-        assert np.all(np.diff(lis.clock) > 0) and len(lis.clock) >= 0.9 * N
-        # a use_sim_time node's clock follows the bag
-        assert lis.sim.get_clock().now().nanoseconds == T0_NS + (N - 1) * PERIOD_NS
+        lis.wait(lambda: all(len(lis.got[t]) == N for t in data_topics), HANG_S)
+        lis.wait(lambda: lis.clock and lis.clock[-1] == T0_NS + (N - 1) * PERIOD_NS, HANG_S)
+        return {"summary": json.loads(out), "err": err, "topics": data_topics,
+                "got": {t: list(v) for t, v in lis.got.items()}, "clock": list(lis.clock),
+                "sim_now_ns": lis.sim.get_clock().now().nanoseconds, "recorded": recorded}
     finally:
         lis.close()
 
 
-def test_recorded_qos_and_rate_zero(bag, ros_domain_id):
-    path, recorded = bag
-    domain = ros_domain_id
+def test_replay_at_10x_delivers_every_message_qos_and_clock(replay_10x_run):
+    run = replay_10x_run
+    summary, topics = run["summary"], run["topics"]
+    assert summary["sent"] == {t: N for t in topics}
+    assert summary["clock_ticks"] == N and not summary["interrupted"]
+    assert "100.0 %" in run["err"] and "msg/s" in run["err"]
+    assert {t: len(run["got"][t]) for t in topics} == {t: N for t in topics}
+    for t in topics:  # byte for byte, in order
+        assert run["got"][t] == run["recorded"][t], t
+    clock = run["clock"]
+    assert clock and clock[-1] == T0_NS + (N - 1) * PERIOD_NS
+    assert np.all(np.diff(clock) > 0) and len(clock) >= 0.9 * N
+    # a use_sim_time node's clock follows the bag
+    assert run["sim_now_ns"] == T0_NS + (N - 1) * PERIOD_NS
+
+
+@pytest.fixture(scope="module")
+def replay_loop_run(bag, module_ros_domain_id):
+    """A looping player at 1x on two topics, stopped by SIGINT (its QoS inspected meanwhile),
+    then a player at rate 0 (as fast as possible)."""
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+    path, recorded = bag
+    domain = module_ros_domain_id
     lis = Listener(domain, {T.JOINT_STATES: T.JOINT_STATE, T.MOTOR_TORQUE: T.WRENCH_STAMPED})
+    out: dict = {"recorded": recorded}
     try:
         # --loop so the publishers live long enough to inspect; SIGINT ends it
         p = _player(path, domain, "--rate", "1", "--loop", "--topics", T.JOINT_STATES,
                     T.MOTOR_TORQUE, "--wait-subscribers", "10")
-        assert lis.wait(lambda: len(lis.got[T.JOINT_STATES]) > 5, 20.0), p.stderr
+        assert lis.wait(lambda: len(lis.got[T.JOINT_STATES]) > 5, HANG_S), p.stderr
         q_js = lis.publisher_qos(T.JOINT_STATES, wait_s=5.0)
         q_mt = lis.publisher_qos(T.MOTOR_TORQUE, wait_s=5.0)
-        assert q_js.reliability == ReliabilityPolicy.BEST_EFFORT  # as recorded
-        assert q_mt.reliability == ReliabilityPolicy.RELIABLE  # contract default, as recorded
-        assert q_js.durability == DurabilityPolicy.VOLATILE
-        assert lis.publisher_qos(T.HARMONIC_CURRENT) is None  # filtered out
+        out["qos"] = (q_js.reliability == ReliabilityPolicy.BEST_EFFORT,   # as recorded
+                      q_mt.reliability == ReliabilityPolicy.RELIABLE,  # contract, as recorded
+                      q_js.durability == DurabilityPolicy.VOLATILE,
+                      lis.publisher_qos(T.HARMONIC_CURRENT) is None)  # filtered out
         t_sig = time.monotonic()
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=10)
-        assert time.monotonic() - t_sig < 3.0
-        assert p.returncode == 0, err
-        summary = json.loads(out)
-        assert summary["interrupted"] is True and "interrupted" in err
-        assert 0 < summary["sent"][T.JOINT_STATES] < N
-        # the messages received are the bag's first ones, in order
-        n = len(lis.got[T.JOINT_STATES])
-        assert lis.got[T.JOINT_STATES] == recorded[T.JOINT_STATES][:n]
+        stdout, err = p.communicate(timeout=HANG_S)
+        out["stop_s"] = time.monotonic() - t_sig
+        out["loop"] = (p.returncode, err, json.loads(stdout) if stdout else {})
+        out["loop_got"] = list(lis.got[T.JOINT_STATES])
         # rate 0: as fast as possible; the reliable topic arrives complete (a best-effort one
         # may lose messages at this rate)
         lis.got[T.MOTOR_TORQUE].clear()
         lis.got[T.JOINT_STATES].clear()
         p = _player(path, domain, "--rate", "0", "--topics", T.JOINT_STATES, T.MOTOR_TORQUE,
                     "--wait-subscribers", "10", "--delay", "0.3")
-        out, err = p.communicate(timeout=60)
+        stdout, err = p.communicate(timeout=60)
         assert p.returncode == 0, err
-        summary = json.loads(out)
-        assert summary["wall_s"] < 2.0 and summary["msgs_per_s"] > 1000
-        assert lis.wait(lambda: len(lis.got[T.MOTOR_TORQUE]) == N, 10.0), len(
-            lis.got[T.MOTOR_TORQUE])
-        assert lis.got[T.MOTOR_TORQUE] == recorded[T.MOTOR_TORQUE]
+        lis.wait(lambda: len(lis.got[T.MOTOR_TORQUE]) == N, HANG_S)
+        out["fast"] = json.loads(stdout)
+        out["fast_got"] = list(lis.got[T.MOTOR_TORQUE])
+        return out
     finally:
         lis.close()
+
+
+def test_recorded_qos_and_rate_zero(replay_loop_run):
+    run = replay_loop_run
+    assert all(run["qos"]), run["qos"]
+    code, err, summary = run["loop"]
+    assert code == 0, err
+    assert summary["interrupted"] is True and "interrupted" in err
+    assert 0 < summary["sent"][T.JOINT_STATES] < N
+    # the messages received are the bag's first ones, in order
+    got = run["loop_got"]
+    assert got == run["recorded"][T.JOINT_STATES][:len(got)]
+    assert run["fast_got"] == run["recorded"][T.MOTOR_TORQUE]
+
+
+@pytest.mark.realtime
+def test_replay_speed_timing(replay_10x_run, replay_loop_run, timing):
+    wall = replay_10x_run["summary"]["wall_s"]
+    # 2 s of bag at 10x: 0.2 s of wall time (the player paces itself on the steady clock)
+    timing.check(0.15 < wall < 1.5, "2 s of bag at 10x in 0.15-1.5 s of wall time",
+                 f"{wall:.3f} s")
+    # SIGINT is a flag the player notices within 50 ms; 3 s covers its orderly end
+    stop = replay_loop_run["stop_s"]
+    timing.check(stop < 3.0, "a looping player ends within 3 s of SIGINT", f"{stop:.2f} s")
+    fast = replay_loop_run["fast"]
+    timing.check(fast["wall_s"] < 2.0 and fast["msgs_per_s"] > 1000,
+                 "rate 0: the bag in under 2 s, above 1000 msg/s",
+                 f"{fast['wall_s']:.2f} s, {fast['msgs_per_s']:.0f} msg/s")

@@ -260,29 +260,46 @@ def test_realtime_controller_killed_then_back_timing(fault_run, timing) -> None:
                  f"resume")
 
 
-def test_lockstep_missing_controller_ends_the_run(tmp_path, ros_domain_id) -> None:
-    env = ros_env(ros_domain_id)
+@pytest.fixture(scope="module")
+def lockstep_kill_run(tmp_path_factory, module_ros_domain_id):
+    """Lockstep with ``lockstep_timeout_s`` 1 s: the controller is SIGKILLed once the plant
+    runs; the plant's exit code, log and how long after the kill it ended."""
+    tmp = tmp_path_factory.mktemp("lockstep_kill")
+    env = ros_env(module_ros_domain_id)
+    log = tmp / "plant.log"
     plant = start("ieds_plant.plant_node", {**PLANT, "mode": "lockstep", "duration_s": 600.0,
-                                            "lockstep_timeout_s": 1.0},
-                  env, tmp_path / "plant.log")
+                                            "lockstep_timeout_s": 1.0}, env, log)
     ctrl = start("ieds_controller.controller_node", {**CONTROLLER, "use_sim_time": True},
-                 env, tmp_path / "ctrl.log")
+                 env, tmp / "ctrl.log")
     try:
-        assert wait_for_line(tmp_path / "plant.log", "IEDS_PROGRESS", HANG_S), \
-            (tmp_path / "plant.log").read_text()[-2000:]
+        assert wait_for_line(log, "IEDS_PROGRESS", HANG_S), log.read_text()[-2000:]
         ctrl.kill()
         ctrl.wait()
         t0 = time.monotonic()
-        code = plant.wait(30)              # never a hang
+        code = plant.wait(HANG_S)          # never a hang
         elapsed = time.monotonic() - t0
     finally:
         stop(plant)
         stop(ctrl)
-    log = (tmp_path / "plant.log").read_text()
-    assert code == 3, log[-2000:]
-    assert 0.9 <= elapsed <= 6.0
-    assert "lockstep: no answer to the state at t =" in log
-    assert "is controller_node running" in log
+    return {"code": code, "elapsed_s": elapsed, "log": log.read_text()}
+
+
+def test_lockstep_missing_controller_ends_the_run(lockstep_kill_run) -> None:
+    run = lockstep_kill_run
+    assert run["code"] == 3, run["log"][-2000:]
+    # not before its 1 s timeout (the wait for the answer began at most a period before the
+    # kill; 0.1 s for the kill to be seen here)
+    assert run["elapsed_s"] >= 0.9, run["elapsed_s"]
+    assert "lockstep: no answer to the state at t =" in run["log"]
+    assert "is controller_node running" in run["log"]
+
+
+@pytest.mark.realtime
+def test_lockstep_missing_controller_ends_the_run_timing(lockstep_kill_run, timing) -> None:
+    # the timeout (1 s) and an orderly shutdown (the recorder's wait, rclpy): 6 s
+    elapsed = lockstep_kill_run["elapsed_s"]
+    timing.check(elapsed <= 6.0, "the run ends within 6 s of the kill (lockstep_timeout_s 1 s)",
+                 f"{elapsed:.2f} s")
 
 
 def test_controller_never_starts(tmp_path, ros_domain_id) -> None:

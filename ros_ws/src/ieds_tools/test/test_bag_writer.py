@@ -335,9 +335,8 @@ def test_request_close_in_the_window_around_the_lock_closes_at_once(tmp_path):
     # gives it back) sees no write in progress: it closes at once instead of waiting 5 s
     w = BagWriter(tmp_path / "win", [T.JOINT_STATES])
     with w._lock:
-        t0 = time.monotonic()
-        w.request_close()
-        assert w.closed and time.monotonic() - t0 < 1.0
+        w.request_close()           # (a plain lock: gave up after 5 s, the bag left open)
+        assert w.closed
     assert inspect_bag(tmp_path / "win").complete
 
 
