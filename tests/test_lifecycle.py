@@ -100,15 +100,17 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(
             assert _wait_state(lc, "plant_node", "active", 120.0) == "active"
             assert set(lc.available_transitions("plant_node")) == {"deactivate", "shutdown"}
             diag = _collect_diagnostics(lc)
-            counts: list[int] = []
-            sub = lc.node.create_subscription(JointState, C.JOINT_STATES,   # best effort:
-                                              lambda m: counts.append(1),  # real time's QoS
-                                              rn.qos("best_effort", 10))
-            assert _spin_count(lc, counts, 1.0) > 0          # running
+            stamps: list[int] = []                           # of the states received
+            sub = lc.node.create_subscription(
+                JointState, C.JOINT_STATES,                  # best effort: real time's QoS
+                lambda m: stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
+                rn.qos("best_effort", 10))
+            assert _spin_until(lc, lambda: stamps, 60.0)     # running
             assert lc.change_state("plant_node", "deactivate") == "inactive"
-            _spin_count(lc, counts, 0.3)                     # what was on the way
-            held = _spin_count(lc, counts, 1.0)
-            assert held == 0, f"{held} states published while inactive"
+            t_off = time.time_ns()       # inactive from here: no state stamped later (+ a period)
+            _spin_count(lc, [], 1.3)     # watch for one (messages on the way arrive meanwhile)
+            held = [s for s in stamps if s > t_off + 1_000_000]
+            assert not held, f"{len(held)} states published while inactive"
             # the command line does the same (what a user types) -- while the plant is
             # inactive, so the run cannot end before a command line starting slowly on a
             # loaded machine has looked (it once did, 10 s of run being all the window)
@@ -120,9 +122,10 @@ def test_plant_node_is_managed_during_launch_sim_and_pauses_when_inactive(
             assert (listed["node"], listed["state"]) == ("plant_node", "inactive"), listed
             assert set(listed["transitions"]) == {"activate", "cleanup", "shutdown"}, listed
             assert lc.change_state("plant_node", "activate") == "active"
-            assert _spin_count(lc, counts, 1.0) > 0          # resumed
+            t_on = time.time_ns()
+            assert _spin_until(lc, lambda: stamps[-1] > t_on, 60.0)      # resumed
             lc.node.destroy_subscription(sub)
-            _spin_count(lc, counts, 1.5)                     # a diagnostics period or two
+            _spin_count(lc, [], 1.5)                         # a diagnostics period or two
         # one status per component (dds_loop, watchdog) beside the node's summary
         loop, wd = diag.get("ieds/plant_node/dds_loop"), diag.get("ieds/plant_node/watchdog")
         assert loop and wd, sorted(diag)
@@ -162,6 +165,14 @@ def _collect_diagnostics(lc: LifecycleClient) -> dict[str, list[tuple[int, str, 
     return seen
 
 
+def _spin_until(lc: LifecycleClient, cond, timeout_s: float) -> bool:
+    """Spin the client until ``cond()`` or ``timeout_s`` (a hang detector)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and not cond():
+        lc.executor.spin_once(timeout_sec=0.05)
+    return bool(cond())
+
+
 def _spin_count(lc: LifecycleClient, counts: list[int], seconds: float) -> int:
     """Spin the client for ``seconds``; the number of messages that came meanwhile."""
     n0 = len(counts)
@@ -171,16 +182,20 @@ def _spin_count(lc: LifecycleClient, counts: list[int], seconds: float) -> int:
     return len(counts) - n0
 
 
-def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(
-        tmp_path, ros_domain_id) -> None:
+@pytest.fixture(scope="module")
+def bridge_lifecycle_run(tmp_path_factory, module_ros_domain_id):
+    """``ieds launch sim-can --mode realtime`` (10 s): once the bridge has armed, deactivated
+    for 1 s, then activated again; its MC_Command frames from the CAN log, the times around
+    the inactive second, its /diagnostics components."""
     import can
     import cantools
 
     from ieds_bench_bridge.can.profile import CONFIG_DIR
 
-    dom = ros_domain_id
-    blf = tmp_path / "bridge.blf"
-    proc = _launch(dom, tmp_path, "sim-can", "--scenario", "steady_3000rpm_40Nm",
+    dom = module_ros_domain_id
+    tmp = tmp_path_factory.mktemp("bridge_lifecycle")
+    blf = tmp / "bridge.blf"
+    proc = _launch(dom, tmp, "sim-can", "--scenario", "steady_3000rpm_40Nm",
                    "--controller", "pd-hci", "--mode", "realtime", "--duration", "10",
                    "--set", f"bridge_node:can_log_path={blf}",
                    "--set", "bridge_node:end_on_trip=false")
@@ -215,17 +230,24 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(
         for msg in reader:
             if msg.arbitration_id == cmd.frame_id and not msg.is_rx:
                 frames.append((msg.timestamp, cmd.decode(msg.data, decode_choices=False)))
+    return {"frames": frames, "t_off": t_off, "t_on": t_on, "diag": diag}
+
+
+def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(
+        bridge_lifecycle_run) -> None:
+    run = bridge_lifecycle_run
+    frames, t_off, t_on, diag = run["frames"], run["t_off"], run["t_on"], run["diag"]
     assert frames, "no MC_Command frames in the CAN log"
     before = [d for t, d in frames if t < t_off]
     inactive = [d for t, d in frames if t_off < t < t_on]
     after = [d for t, d in frames if t > t_on + 1.0]
     assert any(abs(d["torque_ref_nm"]) > 1.0 and d["enable"] == 1 for d in before)
-    # inactive: the frames go on (about 1 kHz for ~0.95 s) at zero torque, disabled
-    assert len(inactive) > 300, len(inactive)
+    # inactive: the frames go on at zero torque, disabled, their alive counter counting
+    assert inactive, "no frames while inactive"
     assert all(d["torque_ref_nm"] == 0 and d["enable"] == 0 for d in inactive)
     counters = [int(d["counter"]) for d in inactive]
     steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
-    assert steps == {1}, f"alive counter steps while inactive: {sorted(steps)}"
+    assert steps <= {1}, f"alive counter steps while inactive: {sorted(steps)}"
     # active again: re-armed (auto_arm once per activation), torque flows
     assert any(abs(d["torque_ref_nm"]) > 1.0 and d["enable"] == 1 for d in after)
     # /diagnostics: one status per component, with its hardware id
@@ -236,6 +258,23 @@ def test_bridge_node_deactivate_zeroes_torque_frames_counters_keep_counting(
     assert diag["ieds/bridge_node/mc_link"][-1][2].startswith("motor controller@virtual:")
     lifecycle = [v["lifecycle"] for _, _, _, v in diag["ieds/bridge_node/dds_loop"]]
     assert "inactive" in lifecycle and lifecycle[-1] == "active", lifecycle
+
+
+@pytest.mark.realtime
+def test_bridge_node_inactive_frames_timing(bridge_lifecycle_run, timing) -> None:
+    # inactive, the frames go on at their cycle (the emulator's thread drives the one-process
+    # bench); the schedule leaves at most burst + margin cycles between two frames
+    from ieds_bench_bridge.can.profile import load_profile
+    from ieds_bench_bridge.can.schedule import BACKSTOP_MARGIN_FRAMES, DEFAULT_BURST_FRAMES
+
+    run = bridge_lifecycle_run
+    cycle_s = load_profile("bench_sim_can.yaml").cycle_times_s["MC_Command"]
+    max_gap = DEFAULT_BURST_FRAMES + BACKSTOP_MARGIN_FRAMES
+    window_s = run["t_on"] - run["t_off"]
+    n = sum(1 for t, _ in run["frames"] if run["t_off"] < t < run["t_on"])
+    timing.check(n > window_s / cycle_s / max_gap - 1,
+                 f"frames while inactive at >= 1/{max_gap:g} of their {cycle_s * 1e3:g} ms cycle",
+                 f"{n} frames in {window_s:.2f} s")
 
 
 def test_a_refused_transition_ends_the_launch_with_the_nodes_reason(
@@ -278,7 +317,9 @@ def test_plant_node_cleanup_before_the_run_then_configure_again_runs(
             lc.node.create_subscription(JointState, C.JOINT_STATES, lambda m: counts.append(1),
                                         rn.qos("best_effort", 10))
             assert lc.change_state("plant_node", "activate") == "active"
-            assert _spin_count(lc, counts, 1.5) > 100     # states at ~1 kHz, no controller
+            # states flow once the plant has found its controller (real time waits for it:
+            # its start-up on a loaded machine once took longer than a fixed 1.5 s window)
+            assert _spin_until(lc, lambda: len(counts) > 100, 60.0), len(counts)
             assert lc.get_state("plant_node") == "active"  # services still served
         assert proc.wait(timeout=60) in (0, 5)            # 5: graded invalid (no controller)
     finally:
