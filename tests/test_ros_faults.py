@@ -126,7 +126,9 @@ def fault_run(tmp_path_factory, module_ros_domain_id):
     plant = start("ieds_plant.plant_node", {**PLANT, "mode": "realtime", "duration_s": 120.0,
                                             "wait_for_recorder": True},
                   env, log)
-    rec_topics = "[/ieds/state,/ieds/command,/ieds/bench/load_torque,/diagnostics]"
+    # what the plant publishes (it waits for a subscriber on each) and what it takes
+    rec_topics = ("[/ieds/state,/ieds/command,/ieds/bench/load_torque,/diagnostics,"
+                  "/ieds/motor/current_abc_batch,/ieds/drivetrain/torque_batch]")
     recorder = start("ieds_tools.recorder_node",
                      {"bag_path": str(bag), "topics": rec_topics, "expect_topics": rec_topics},
                      {**env, "IEDS_RT_PRIORITY": "5" if env.get("IEDS_RT_PRIORITY") else ""},

@@ -550,12 +550,15 @@ class PlantNode(rn.ManagedNode):
                 return
             ctrl_ok, _ = self._peers()
             missing = "recorder_node" if ctrl_ok else who
+            unread = [p.topic_name for p in self.recorded if p.get_subscription_count() < 1]
             raise StartupTimeout(
                 f"{missing} did not appear within startup_timeout_s = {s.startup_timeout_s} "
                 f"s (ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE must match; command "
                 f"publishers seen: {self.sub_cmd.get_publisher_count()}; state subscribers "
                 f"{self.pub_state.get_subscription_count()}; recorder ready "
-                f"{self.recorder_progress >= 0})")
+                f"{self.recorder_progress >= 0}"
+                + (f"; published, no subscriber (a recorder records them all): "
+                   f"{', '.join(unread)}" if unread else "") + ")")
         end = time.monotonic() + s.discovery_settle_s
         while time.monotonic() < end and not self.stop:
             self.loop.spin_once(int(0.01 * NS))
