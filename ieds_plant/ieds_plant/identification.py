@@ -6,8 +6,9 @@ offline :class:`~ieds_plant.plant.Plant` on the recording's sample grid (one loo
 sample). Two timing quantities link the recording to the plant:
 
 - ``delay_periods`` (fitted, continuous): the step that produces sample ``i`` applies the command
-  recorded at the fractional index ``i - delay`` (linear interpolation between the two recorded
-  commands around it; before the first sample, the first command). A lockstep loop answering the
+  recorded at the fractional index ``i - delay`` (Keys' cubic convolution of the recorded
+  commands: exact at whole periods and smooth in the delay; before the first sample, the first
+  command). A lockstep loop answering the
   state it has just received gives 1 period; every period a frame waits on the bus (feedback or
   command latency, rounded up to the loop period) adds one.
 - ``start_lag`` (integer, found by a scan, :func:`estimate_start_lag`): the plant is held at its
@@ -33,21 +34,29 @@ starts from it), so every channel counts as its own noise level. ``scipy.optimiz
 a caller-given ``map`` (builtin ``map``; a Dask client's ``map``/``gather`` can be plugged in).
 
 **Uncertainty.** At the optimum, the Jacobian ``J`` of the weighted residuals with respect to all
-unknowns (offset columns exact) gives the sandwich ``cov = A^+ (sum_c f_c s_c^2 J_c^T J_c) A^+``
-with ``A = J^T J``, ``s_c^2`` channel c's residual variance and ``f_c`` its variance inflation
-``1 + 2 sum_l w_l rho_l`` from the residual's autocorrelation (Bartlett weights over
-``COLOUR_LAGS``): a coloured residual (quantisation, unmodelled dynamics) carries fewer
-independent samples than its count. 95 % intervals are ``value +- 1.96 sigma``; correlations
-from ``cov``.
+unknowns (offset columns exact) gives a heteroscedasticity-and-autocorrelation-consistent (HAC)
+sandwich ``cov = A^+ S A^+`` with ``A = J^T J`` and ``S`` the long-run covariance of the scores
+``g_t = sum_c J_{c,t}^T r_{c,t}`` (every channel's term at sample ``t`` summed: the channels'
+cross-correlation counts) with Bartlett weights up to a bandwidth ``L``
+(:func:`long_run_covariance`, :func:`hac_bandwidth`: Andrews' AR(1) plug-in, at least
+``HAC_MIN_LAGS``); recordings are independent blocks. Coloured residuals (quantisation, the
+derivative filter, stale samples, unmodelled dynamics) carry fewer independent samples than their
+count, and a systematic misfit shows up as a strongly coloured score: both widen ``S``. 95 %
+intervals are ``value +- 1.96 sigma``; correlations from ``cov``. Beside it: ``colour`` (the HAC
+standard deviation over the white-noise one, per unknown) and ``misfit`` per channel (the
+residual split into its sample-to-sample noise, from the lag-1 variogram, and the systematic
+rest that the model leaves).
 
 **Identifiability.** A fitted unknown is *not identifiable* when (a) its column of ``J`` is zero
 or lies in a flat direction: the smallest singular value of the column-scaled ``J`` below
 ``FLAT_SV_RATIO`` of the largest with this unknown the largest component of that singular
 vector, or its relative half-interval above ``FLAT_REL_CI``; or (b) its correlation with another
 fitted unknown exceeds ``CORR_LIMIT`` in magnitude *and* its 95 % half-interval exceeds
-``CORR_REL_CI`` of its value (a strong correlation with both intervals tight -- e.g. a shaft
-stiffness and the inertia its mode frequency also depends on -- is kept as a note). The verdict
-carries the reason.
+``CORR_REL_CI`` of its value: "not separately identifiable" from these recordings, another
+manoeuvre is needed (:func:`design_information` predicts what a candidate recording adds). A
+strong correlation with a tight interval (e.g. a shaft stiffness and the inertia its mode
+frequency also depends on) is kept as a note that shows the correlation's cost: the interval
+beside the one the unknown would have were its partner known. The verdict carries the reason.
 """
 from __future__ import annotations
 
@@ -66,9 +75,12 @@ from ieds_plant.plant import Plant
 
 __all__ = [
     "CORR_LIMIT",
+    "CORR_REL_CI",
     "FLAT_REL_CI",
     "FLAT_SV_RATIO",
+    "HAC_MIN_LAGS",
     "Channel",
+    "DesignPrediction",
     "Estimate",
     "FitParameter",
     "FitResult",
@@ -76,9 +88,13 @@ __all__ = [
     "ReplayInputs",
     "ReplayOutput",
     "channel_prediction",
+    "design_information",
     "estimate_start_lag",
     "fit",
     "fit_parameter",
+    "hac_bandwidth",
+    "long_run_covariance",
+    "predict_design",
     "replay",
 ]
 
@@ -88,13 +104,14 @@ CORR_LIMIT = 0.95
 FLAT_SV_RATIO = 1e-6
 #: Relative 95 % half-interval above which a fitted scale factor counts as unconstrained.
 FLAT_REL_CI = 0.5
-#: Inflation of the variance by residual colour is capped at this factor.
-MAX_INFLATION = 400.0
-#: Autocorrelation lags [samples] summed for the colour inflation (0.1 s at 1 kHz).
-COLOUR_LAGS = 100
+#: Smallest bandwidth of the HAC covariance [samples] (0.1 s at 1 kHz: longer than the
+#: derivative filter's window and the colour of a quantised signal).
+HAC_MIN_LAGS = 100
+#: Largest bandwidth as a fraction of a recording's samples.
+HAC_MAX_FRACTION = 0.25
 #: A strongly correlated unknown is still identifiable if its 95 % half-interval stays within
 #: this fraction of its value (the data fix it in spite of the correlation).
-CORR_REL_CI = 0.05
+CORR_REL_CI = 0.01
 _Z95 = 1.959963984540054
 #: Sections whose float fields may be fitted (solver settings are numerics, not physics).
 FITTABLE_SECTIONS = tuple(s for s in SECTIONS if s != "solver")
@@ -290,9 +307,16 @@ class FitResult:
         rms: {channel: RMS residual at the optimum, channel unit}.
         cost: 0.5 * weighted RSS at the optimum.
         n_samples: residual samples used.
-        inflation: the sample-weighted mean variance inflation of the channels (colour).
+        inflation: the mean over the unknowns of the HAC variance over the white-noise one.
         starts: [(start scale factors + delay, final cost)] of the multi-start.
         evaluations: plant replays run.
+        bandwidth: the HAC covariance's Bartlett bandwidth [samples].
+        colour: {unknown: HAC standard deviation / white-noise standard deviation}.
+        misfit: {channel: {"noise": sample-to-sample noise RMS, "systematic": the RMS of the
+            rest}} of the residual (offset removed, channel unit; module docstring).
+        information: (n, n) ``J^T J`` of the weighted residuals in the order of ``names``
+            (the white-noise information, for :func:`predict_design`).
+        weights: {channel: weight} of the final pass (1/RMS of its residual).
     """
 
     parameters: dict[str, Estimate]
@@ -311,6 +335,11 @@ class FitResult:
     inflation: float
     starts: list[tuple[tuple[float, ...], float]] = field(default_factory=list)
     evaluations: int = 0
+    bandwidth: int = 0
+    colour: dict[str, float] = field(default_factory=dict)
+    misfit: dict[str, dict[str, float]] = field(default_factory=dict)
+    information: np.ndarray | None = None
+    weights: dict[str, float] = field(default_factory=dict)
 
     @property
     def identifiable(self) -> bool:
@@ -321,6 +350,25 @@ class FitResult:
     def overrides(self) -> dict[str, float]:
         """{dotted key: fitted value} for :meth:`PlantParams.with_overrides`."""
         return dict(self.group_values)
+
+
+@dataclass(frozen=True)
+class DesignPrediction:
+    """What extra recordings would do to a fit (:func:`predict_design`: white-noise information
+    at the fit's optimum, the same sensors and noise).
+
+    Attributes:
+        names: the unknowns (:attr:`FitResult.names` order).
+        correlation: (n, n) predicted correlation matrix with the extra recordings.
+        std_ratio: {unknown: predicted standard deviation / the fit's own (white-noise)}.
+        max_abs_correlation: the largest |correlation| between two fitted plant parameters or
+            a parameter and the delay (before, after).
+    """
+
+    names: tuple[str, ...]
+    correlation: np.ndarray
+    std_ratio: dict[str, float]
+    max_abs_correlation: tuple[float, float]
 
 
 # ---- parameters ---------------------------------------------------------------------------------
@@ -387,10 +435,31 @@ def _apply(params: PlantParams, fps: Sequence[FitParameter], scales: Sequence[fl
 # ---- replay -------------------------------------------------------------------------------------
 
 
+def _keys_weights(f: np.ndarray) -> np.ndarray:
+    """(N, 4) weights of Keys' cubic convolution (a = -1/2) for samples k-1, k, k+1, k+2 at the
+    fraction ``f`` in [0, 1) past sample k: an interpolant that is exact at the samples and
+    continuously differentiable in the position."""
+    a = -0.5
+    d = np.stack([1.0 + f, f, 1.0 - f, 2.0 - f], axis=1)
+    near = ((a + 2) * d - (a + 3)) * d * d + 1.0
+    far = ((a * d - 5 * a) * d + 8 * a) * d - 4 * a
+    return np.where(d <= 1.0, near, far)
+
+
 def _delayed(x: np.ndarray, delay: float) -> np.ndarray:
-    """``x`` at fractional index ``i - delay`` (linear; the first value before the start)."""
-    idx = np.arange(x.shape[0], dtype=float) - delay
-    return np.interp(idx, np.arange(x.shape[0], dtype=float), x)
+    """``x`` at fractional index ``i - delay`` (the first value before the start).
+
+    Keys' cubic convolution between the recorded samples: exact at whole periods, and, unlike
+    a linear interpolation, continuously differentiable in ``delay`` -- a bench on a tick grid
+    has a whole-period delay, where a linear interpolation has a kink that stalls the fit a
+    little beside the optimum (docs/calibration.md).
+    """
+    n = x.shape[0]
+    pos = np.arange(n, dtype=float) - delay
+    k = np.floor(pos)
+    f = pos - k
+    idx = np.clip(k.astype(int)[:, None] + np.arange(-1, 3)[None, :], 0, n - 1)
+    return np.sum(x[idx] * _keys_weights(f), axis=1)
 
 
 def replay(params: PlantParams, inputs: ReplayInputs, *, delay_periods: float = 1.0,
@@ -511,6 +580,21 @@ class _Problem:
                 out[ch.name].append((y - pred[ch.name])[m])
         return {k: np.concatenate(v) for k, v in out.items()}
 
+    def rows(self) -> tuple[dict[str, np.ndarray], list[tuple[int, int]]]:
+        """Where each entry of :meth:`channel_residuals` sits in time: ``({channel: (m_c,)
+        global sample rows}, [(first row, end row) of each segment])``, the segments one after
+        the other (the residual masks do not depend on the unknowns)."""
+        rows: dict[str, list[np.ndarray]] = {ch.name: [] for ch in self.channels}
+        bounds, start = [], 0
+        for sg in self.segments:
+            n = sg.inputs.n
+            for ch in self.channels:
+                m = sg.mask & np.isfinite(sg.meas.values[ch.name])
+                rows[ch.name].append(start + np.flatnonzero(m))
+            bounds.append((start, start + n))
+            start += n
+        return {k: np.concatenate(v) for k, v in rows.items()}, bounds
+
     def offsets(self, res: dict[str, np.ndarray]) -> dict[str, float]:
         return {ch.name: float(np.mean(res[ch.name])) if ch.offset and res[ch.name].size else 0.0
                 for ch in self.channels}
@@ -593,28 +677,38 @@ def estimate_start_lag(params: PlantParams, inputs: ReplayInputs, meas: Measurem
                        ) -> tuple[int, int]:
     """The plant's hold at the start [samples]: the lag 0..max_lag whose replay of the first
     ``window`` samples matches the measured channels best (weighted by 1/std, offsets
-    removed), within the steady head before the first command step. The angle-dependent
-    excitation (runout, mesh error) fixes it; a run without it gives 0 or an arbitrary small
-    value with no effect on the fit.
+    removed, the first ``max_lag`` samples left out), within the steady head before the first
+    command step. The angle-dependent excitation (runout, mesh error) fixes it; a run without
+    it gives 0 or an arbitrary small value with no effect on the fit.
 
-    One replay without hold, shifted by each lag (exact while the commands of the first
-    samples are steady), ranks the lags; the best ``candidates`` are then replayed exactly,
-    each with 0..``max_zero`` zero-torque periods after the hold (see :func:`replay`).
+    One replay without hold, shifted by each lag (exact while the commands are steady: the
+    window ends at the first command step), ranks the lags; the best ``candidates`` are then
+    replayed exactly, each with 0..``max_zero`` zero-torque periods after the hold (see
+    :func:`replay`). A steady head shorter than ``max_lag + 50`` samples: every lag is
+    replayed exactly over the head and the first 100 samples after it.
 
     Returns:
         ``(start_lag, start_zero)``.
     """
-    n = min(inputs.n, window + max_lag, _steady_head(inputs) + max_lag)
-    n = max(n, min(inputs.n, max_lag + 50))
-    out0 = replay(params, inputs, delay_periods=delay_periods, n=n, plant_of=plant_of)
-    base = {ch.name: channel_prediction(ch, out0, meas.period_s) for ch in meas.channels}
-    ranked = []
-    for lag in range(max_lag + 1):
-        shifted = {k: np.r_[np.full(lag, v[0]), v[:n - lag]] for k, v in base.items()}
-        ranked.append((_head_cost(meas, shifted, n, max_lag), lag))
-    ranked.sort()
+    head = _steady_head(inputs)
+    n = min(inputs.n, window + max_lag, head)
+    if n >= max_lag + 50:
+        # the window ends before the first command step: a shift of the replay is exact there
+        out0 = replay(params, inputs, delay_periods=delay_periods, n=n, plant_of=plant_of)
+        base = {ch.name: channel_prediction(ch, out0, meas.period_s) for ch in meas.channels}
+        ranked = []
+        for lag in range(max_lag + 1):
+            shifted = {k: np.r_[np.full(lag, v[0]), v[:n - lag]] for k, v in base.items()}
+            ranked.append((_head_cost(meas, shifted, n, max_lag), lag))
+        ranked.sort()
+        chosen = [lag for _, lag in ranked[:max(1, candidates)]]
+    else:
+        # too short a steady head to rank by shifting: every lag replayed exactly, the step
+        # response included
+        n = min(inputs.n, max(head, max_lag + 50) + 100)
+        chosen = list(range(max_lag + 1))
     best, best_cost = (0, 0), math.inf
-    for _, lag in ranked[:max(1, candidates)]:
+    for lag in chosen:
         for zero in range(max_zero + 1):
             out = replay(params, inputs, delay_periods=delay_periods, start_lag=lag,
                          start_zero=zero, n=n, plant_of=plant_of)
@@ -625,24 +719,60 @@ def estimate_start_lag(params: PlantParams, inputs: ReplayInputs, meas: Measurem
     return best
 
 
-def _inflation(r: np.ndarray, lags: int | None = None) -> float:
-    """Variance inflation of a mean-like estimate from residuals ``r`` with autocorrelation:
-    ``1 + 2 sum_l (1 - l/(L+1)) rho_l`` (Bartlett weights, L = COLOUR_LAGS), within
-    [1, MAX_INFLATION]."""
-    L = COLOUR_LAGS if lags is None else lags
-    r = np.asarray(r, dtype=float)
-    if r.size < 4:
-        return 1.0
-    r = r - r.mean()
-    den = float(np.dot(r, r))
-    if den <= 0:
-        return 1.0
-    L = min(L, r.size - 2)
-    nfft = 1 << int(math.ceil(math.log2(2 * r.size)))
-    spec = np.fft.rfft(r, nfft)
-    acf = np.fft.irfft(spec * np.conj(spec), nfft)[1:L + 1] / den
+def long_run_covariance(g: np.ndarray, lags: int) -> np.ndarray:
+    """Bartlett long-run covariance of the sum of the rows of ``g``:
+    ``sum_{|l| <= L} (1 - |l|/(L+1)) sum_t g_t g_{t+l}^T`` (Newey-West; no centring: scores
+    at an optimum sum to zero).
+
+    Args:
+        g: (T, n) scores, one row per sample (zero rows: samples without residual).
+        lags: bandwidth L >= 0 [samples].
+
+    Returns:
+        (n, n) symmetric positive semi-definite matrix.
+    """
+    g = np.asarray(g, dtype=float)
+    if g.ndim != 2:
+        raise IdentificationError(f"scores must be (T, n), got {g.shape}")
+    t_n, n = g.shape
+    L = int(max(0, min(lags, t_n - 1)))
+    if L == 0 or t_n < 2:
+        return g.T @ g
+    nfft = 1 << int(math.ceil(math.log2(t_n + L + 1)))
+    spec = np.fft.rfft(g, nfft, axis=0)                            # (F, n)
+    cross = np.fft.irfft(spec[:, None, :] * np.conj(spec[:, :, None]), nfft, axis=0)
+    # cross[l, a, b] = sum_t g[t + l, b] g[t, a]
     w = 1.0 - np.arange(1, L + 1) / (L + 1)
-    return float(min(max(1.0 + 2.0 * float(np.dot(w, acf)), 1.0), MAX_INFLATION))
+    gam = np.tensordot(w, cross[1:L + 1], axes=(0, 0))            # sum_l w_l Gamma_l
+    s = cross[0] + gam + gam.T
+    return 0.5 * (s + s.T)
+
+
+def hac_bandwidth(g: np.ndarray, *, minimum: int = HAC_MIN_LAGS,
+                  maximum: int | None = None) -> int:
+    """Bartlett bandwidth [samples] by Andrews' (1991) AR(1) plug-in over the columns of ``g``
+    (zero rows, samples without residual, left out of the AR fit):
+    ``L = 1.1447 (alpha(1) T)^(1/3)`` with
+    ``alpha(1) = sum 4 rho^2 s^4 / ((1-rho)^6 (1+rho)^2) / sum s^4 / (1-rho)^4``, clipped to
+    ``[minimum, maximum]`` (default maximum ``HAC_MAX_FRACTION`` of T)."""
+    g = np.asarray(g, dtype=float)
+    t_n = g.shape[0]
+    hi = int(maximum if maximum is not None else max(minimum, HAC_MAX_FRACTION * t_n))
+    num = den = 0.0
+    for j in range(g.shape[1]):
+        z = g[:, j]
+        if not np.any(z):
+            continue
+        a, b = z[:-1], z[1:]
+        d = float(np.dot(a, a))
+        if d <= 0:
+            continue
+        rho = min(max(float(np.dot(a, b)) / d, -0.97), 0.97)
+        s2 = float(np.mean((b - rho * a) ** 2))
+        num += 4 * rho ** 2 * s2 ** 2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s2 ** 2 / (1 - rho) ** 4
+    lag = 1.1447 * (num / den * t_n) ** (1 / 3) if den > 0 else 0.0
+    return int(min(max(math.ceil(lag), minimum), hi))
 
 
 def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
@@ -651,7 +781,8 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         start_lag: int | Sequence[int] | None = None, skip: int = 0, starts: int = 1,
         mapper: Callable[..., Iterable[Any]] = map, max_nfev: int = 60,
         plant_of: Callable[[PlantParams], PlantParams] | None = None,
-        progress: Callable[[str], None] | None = None) -> FitResult:
+        progress: Callable[[str], None] | None = None,
+        record_word: str = "recording") -> FitResult:
     """Fit scale factors, the command delay and the sensor offsets (module docstring).
 
     Args:
@@ -670,6 +801,8 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         max_nfev: residual evaluations per local solve.
         plant_of: model parameters -> the plant that runs (see :func:`replay`).
         progress: called with a short status line at each stage.
+        record_word: what a recording is called in the verdicts (``bag``: "not separately
+            identifiable from this bag ... add a bag of another manoeuvre").
 
     Returns:
         A :class:`FitResult`.
@@ -750,25 +883,25 @@ def fit(params: PlantParams, inputs: ReplayInputs | Sequence[ReplayInputs],
         problem.weights[ch.name] = 1.0 / rms if rms > 0 else problem.weights[ch.name]
     say("refining with noise-level weights")
     x, cost, _ = _solve(problem, x, max(10, max_nfev // 2), tol=1e-7)
-    return _uncertainty(problem, x, cost, start_log, evals + problem.evaluations)
+    return _uncertainty(problem, x, cost, start_log, evals + problem.evaluations,
+                        record_word=record_word)
 
 
-def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
-                 start_log: list, evaluations: int) -> FitResult:
-    fps = problem.fps
+def _jacobian(problem: _Problem, x: np.ndarray, off: Mapping[str, float]
+              ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Weighted residual ``r0`` (m,) at ``x`` (offsets ``off`` removed) and its Jacobian (m, n)
+    with respect to the scales, the delay (forward differences, into the bounds) and the
+    offsets (exact: ``-w_c`` on channel c); the offset channels' names."""
+    fps, chans = problem.fps, problem.channels
     k = len(fps)
-    res = problem.channel_residuals(x)
-    off = problem.offsets(res)
-    chans = problem.channels
-    sizes = [res[c.name].size for c in chans]
-    # Jacobian of the weighted full residual (offsets as unknowns): d r / d theta by forward
-    # differences (offsets fixed at their optimum), d r / d offset_c = -w_c on channel c
+
     def full(theta: np.ndarray) -> np.ndarray:
         rr = problem.channel_residuals(theta)
         return np.concatenate([(rr[c.name] - off[c.name]) * problem.weights[c.name]
                                for c in chans])
 
     r0 = full(x)
+    sizes = [int(problem.channel_residuals(x)[c.name].size) for c in chans]
     cols = []
     for j in range(k + 1):
         h = 1e-6 * max(abs(x[j]), 1.0) if j < k else 1e-3
@@ -785,39 +918,78 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
     for name in off_names:
         col = np.zeros(r0.size)
         start = 0
-        for c, s in zip(chans, sizes):
+        for c, size in zip(chans, sizes):
             if c.name == name:
-                col[start:start + s] = -problem.weights[c.name]
-            start += s
+                col[start:start + size] = -problem.weights[c.name]
+            start += size
         cols.append(col)
-    J = np.stack(cols, axis=1)
+    return r0, np.stack(cols, axis=1), off_names
+
+
+def _scores(problem: _Problem, r0: np.ndarray, J: np.ndarray
+            ) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """(T, n) scores ``g_t = sum_c J_{c,t}^T r_{c,t}`` on the segments' sample rows."""
+    rows, bounds = problem.rows()
+    idx = np.concatenate([rows[c.name] for c in problem.channels])
+    g = np.zeros((bounds[-1][1], J.shape[1]))
+    np.add.at(g, idx, J * r0[:, None])
+    return g, bounds
+
+
+def _misfit(problem: _Problem, res: Mapping[str, np.ndarray], off: Mapping[str, float]
+            ) -> dict[str, dict[str, float]]:
+    """Per channel: the residual's sample-to-sample noise (lag-1 variogram over consecutive
+    samples: white noise sigma gives sigma) and the systematic rest, both RMS [channel unit]."""
+    rows, _ = problem.rows()
+    out = {}
+    for c in problem.channels:
+        r = res[c.name] - off[c.name]
+        rw = rows[c.name]
+        nxt = np.flatnonzero(np.diff(rw) == 1)
+        total = float(np.mean(r ** 2)) if r.size else 0.0
+        noise = float(0.5 * np.mean((r[nxt + 1] - r[nxt]) ** 2)) if nxt.size else total
+        noise = min(noise, total)
+        out[c.name] = {"noise": math.sqrt(noise), "systematic": math.sqrt(total - noise)}
+    return out
+
+
+def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
+                 start_log: list, evaluations: int, record_word: str = "recording"
+                 ) -> FitResult:
+    fps = problem.fps
+    k = len(fps)
+    res = problem.channel_residuals(x)
+    off = problem.offsets(res)
+    chans = problem.channels
+    r0, J, off_names = _jacobian(problem, x, off)
     m, n = J.shape
-    # coloured residuals: each channel's variance inflation from its autocorrelation
-    # (1 + 2 sum of Bartlett-weighted autocorrelations up to COLOUR_LAGS), in a sandwich
-    # cov = A^-1 (sum_c f_c s_c^2 J_c^T J_c) A^-1, A = J^T J
-    a_inv = np.linalg.pinv(J.T @ J, rcond=1e-12)
+    # HAC sandwich: cov = A^+ S A^+, A = J^T J, S the Bartlett long-run covariance of the
+    # scores g_t (all channels of sample t), each recording a block of its own
+    a_mat = J.T @ J
+    a_inv = np.linalg.pinv(a_mat, rcond=1e-12)
+    g, bounds = _scores(problem, r0, J)
+    shortest = min(b - a for a, b in bounds)
+    lags = hac_bandwidth(g[:, :k + 1], maximum=max(HAC_MIN_LAGS,
+                                                   int(HAC_MAX_FRACTION * shortest)))
     meat = np.zeros((n, n))
-    start = 0
-    infl = {}
-    dof = max(m - n, 1) / m
-    for c, s in zip(chans, sizes):
-        rc, jc = r0[start:start + s], J[start:start + s]
-        start += s
-        f = _inflation(rc)
-        infl[c.name] = f
-        s2c = float(np.dot(rc, rc)) / max(s * dof, 1.0)
-        meat += f * s2c * (jc.T @ jc)
-    cov = a_inv @ meat @ a_inv
-    inflation = float(sum(infl[c.name] * s for c, s in zip(chans, sizes)) / max(sum(sizes), 1))
+    white = np.zeros((n, n))
+    for a, b in bounds:
+        meat += long_run_covariance(g[a:b], lags)
+        white += g[a:b].T @ g[a:b]
+    dof = m / max(m - n, 1)
+    cov = dof * (a_inv @ meat @ a_inv)
+    cov_white = dof * (a_inv @ white @ a_inv)
     # column scaling for the singular values (each unknown's typical size)
     scale = np.array([1.0] * k + [1.0] + [abs(off[nm]) + 1.0 / problem.weights[nm]
                                           for nm in off_names])
     Js = J * scale
     _, sv, vt = np.linalg.svd(Js, full_matrices=False)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    std_white = np.sqrt(np.clip(np.diag(cov_white), 0.0, None))
     colnorm = np.linalg.norm(J, axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(std, std)
+        ratio = np.where(std_white > 0, std / std_white, 1.0)
     corr[~np.isfinite(corr)] = 0.0
     # an unknown the residuals do not depend on: infinite variance, no correlation
     flat_col = colnorm < 1e-12 * max(float(colnorm.max()), 1e-300)
@@ -827,33 +999,8 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
     corr[flat_col, flat_col] = 1.0
     names = tuple([fp.key for fp in fps] + ["delay"] + [f"offset:{nm}" for nm in off_names])
     flat_dirs = [i for i in range(sv.size) if sv[i] < FLAT_SV_RATIO * sv[0]]
-    verdict: list[tuple[bool, str]] = []
-    for i in range(len(names)):
-        reason = ""
-        if flat_col[i]:
-            reason = "flat direction: the residuals do not depend on it (not excited)"
-        else:
-            for d in flat_dirs:
-                v = np.abs(vt[d])
-                if int(np.argmax(v)) == i:
-                    reason = (f"flat direction: singular value {sv[d]:.3g} vs {sv[0]:.3g} "
-                              "(not excited)")
-                    std[i] = math.inf
-            if not reason and i < k and _Z95 * std[i] > FLAT_REL_CI * max(abs(x[i]), 1e-300):
-                reason = (f"flat direction: 95 % interval +-{100 * _Z95 * std[i] / x[i]:.3g} % "
-                          "of the value (hardly excited)")
-        note = ""
-        if not reason and i <= k:
-            for j in range(k + 1):
-                if j != i and not flat_col[j] and abs(corr[i, j]) > CORR_LIMIT:
-                    rel = _Z95 * std[i] / max(abs(x[i]), 1e-300)
-                    what = f"strongly correlated with {names[j]} (r = {corr[i, j]:+.3f})"
-                    if rel > CORR_REL_CI:
-                        reason = f"{what}: 95 % interval +-{100 * rel:.3g} %"
-                    else:
-                        note = f"{what}, yet fixed to +-{100 * rel:.2g} %"
-                    break
-        verdict.append((not reason, reason or note))
+    verdict = _verdicts(names, k, x, std, corr, flat_col, flat_dirs, sv, vt, record_word,
+                        len(problem.segments))
 
     def est(i: int, value: float, factor: float, nominal: float) -> Estimate:
         sd = float(std[i]) * abs(factor)
@@ -873,11 +1020,110 @@ def _uncertainty(problem: _Problem, x: np.ndarray, cost: float,
     offsets = {nm: est(k + 1 + j, off[nm], 1.0, 0.0) for j, nm in enumerate(off_names)}
     delay = est(k, float(x[k]), 1.0, math.nan)
     rms = {c.name: float(np.sqrt(np.mean((res[c.name] - off[c.name]) ** 2))) for c in chans}
+    finite = np.isfinite(ratio) & ~flat_col
     return FitResult(parameters=parameters, scales=scales, group_values=group, offsets=offsets,
                      delay_periods=delay, start_lags=tuple(sg.start_lag for sg in
                                                            problem.segments),
                      start_zeros=tuple(sg.start_zero for sg in problem.segments),
                      correlation=corr,
                      names=names, singular_values=sv, rms=rms, cost=cost,
-                     n_samples=int(m), inflation=inflation, starts=start_log,
-                     evaluations=evaluations + k + 2)
+                     n_samples=int(m),
+                     inflation=float(np.mean(ratio[finite] ** 2)) if finite.any() else 1.0,
+                     starts=start_log, evaluations=evaluations + k + 2, bandwidth=int(lags),
+                     colour={nm: float(ratio[i]) for i, nm in enumerate(names) if finite[i]},
+                     misfit=_misfit(problem, res, off), information=a_mat,
+                     weights=dict(problem.weights))
+
+
+def _verdicts(names: Sequence[str], k: int, x: np.ndarray, std: np.ndarray, corr: np.ndarray,
+              flat_col: np.ndarray, flat_dirs: Sequence[int], sv: np.ndarray, vt: np.ndarray,
+              record_word: str, n_records: int) -> list[tuple[bool, str]]:
+    """(identifiable, reason or note) of every unknown (module docstring: Identifiability);
+    ``std`` is set to infinity for an unknown in a flat direction."""
+    source = f"this {record_word}" if n_records == 1 else f"these {record_word}s"
+    out: list[tuple[bool, str]] = []
+    for i in range(len(names)):
+        reason = ""
+        if flat_col[i]:
+            reason = "flat direction: the residuals do not depend on it (not excited)"
+        else:
+            for d in flat_dirs:
+                if int(np.argmax(np.abs(vt[d]))) == i:
+                    reason = (f"flat direction: singular value {sv[d]:.3g} vs {sv[0]:.3g} "
+                              "(not excited)")
+                    std[i] = math.inf
+            if not reason and i < k and _Z95 * std[i] > FLAT_REL_CI * max(abs(x[i]), 1e-300):
+                reason = (f"flat direction: 95 % interval +-{100 * _Z95 * std[i] / x[i]:.3g} % "
+                          "of the value (hardly excited)")
+        note = ""
+        if not reason and i <= k:
+            partners = [j for j in range(k + 1) if j != i and not flat_col[j]
+                        and abs(corr[i, j]) > CORR_LIMIT]
+            if partners:
+                j = max(partners, key=lambda q: abs(corr[i, q]))
+                r = float(corr[i, j])
+                rel = _Z95 * std[i] / max(abs(x[i]), 1e-300)
+                cond = rel * math.sqrt(max(1.0 - r * r, 0.0))
+                what = (f"strongly correlated with {names[j]} (r = {r:+.3f}): 95 % interval "
+                        f"+-{100 * rel:.2g} % (+-{100 * cond:.2g} % were {names[j]} known)")
+                if rel > CORR_REL_CI:
+                    reason = (f"not separately identifiable from {source} -- add a "
+                              f"{record_word} of another manoeuvre ({what})")
+                else:
+                    note = what
+        out.append((not reason, reason or note))
+    return out
+
+
+# ---- experiment design --------------------------------------------------------------------------
+
+
+def design_information(params: PlantParams, inputs: ReplayInputs, channels: Sequence[Channel],
+                       parameters: Sequence[FitParameter], result: FitResult, *,
+                       period_s: float,
+                       plant_of: Callable[[PlantParams], PlantParams] | None = None
+                       ) -> np.ndarray:
+    """The information ``J^T J`` a recording of the commands ``inputs`` would add to ``result``:
+    the weighted Jacobian of its channels at the fitted unknowns (the fit's channel weights, its
+    offsets shared), in the order of :attr:`FitResult.names`. ``k + 2`` plant replays.
+
+    Raises:
+        IdentificationError: ``parameters`` are not the ones ``result`` fitted.
+    """
+    fps = tuple(parameters)
+    if tuple(fp.key for fp in fps) != tuple(result.names[:len(fps)]):
+        raise IdentificationError(
+            f"design: parameters {[fp.key for fp in fps]} are not the fit's "
+            f"{list(result.names[:len(fps)])}")
+    meas = Measurements(tuple(channels), {c.name: np.zeros(inputs.n) for c in channels},
+                        period_s)
+    seg = _Segment(inputs, meas, 0, np.ones(inputs.n, dtype=bool))
+    x = np.array([result.scales[fp.key].value for fp in fps] + [result.delay_periods.value])
+    problem = _Problem(params, [seg], tuple(channels), fps, plant_of,
+                       max(10.0, float(x[-1]) + 1.0), weights=dict(result.weights))
+    _, J, _ = _jacobian(problem, x, {c.name: 0.0 for c in channels})
+    return J.T @ J
+
+
+def predict_design(result: FitResult, extra: Sequence[np.ndarray]) -> DesignPrediction:
+    """The correlations and interval ratios of ``result`` with the information of extra
+    recordings added (:func:`design_information`; linearised, white noise)."""
+    if result.information is None:
+        raise IdentificationError("design: the fit carries no information matrix")
+    a0 = np.asarray(result.information, dtype=float)
+    a1 = a0 + sum((np.asarray(e, dtype=float) for e in extra), np.zeros_like(a0))
+    c0 = np.linalg.pinv(a0, rcond=1e-12)
+    c1 = np.linalg.pinv(a1, rcond=1e-12)
+    s0 = np.sqrt(np.clip(np.diag(c0), 1e-300, None))
+    s1 = np.sqrt(np.clip(np.diag(c1), 1e-300, None))
+    corr1 = c1 / np.outer(s1, s1)
+    k1 = sum(1 for nm in result.names if not nm.startswith("offset:"))
+
+    def worst(corr: np.ndarray) -> float:
+        sub = np.abs(corr[:k1, :k1] - np.eye(k1))
+        return float(sub.max()) if k1 > 1 else 0.0
+
+    return DesignPrediction(names=result.names, correlation=corr1,
+                            std_ratio={nm: float(s1[i] / s0[i])
+                                       for i, nm in enumerate(result.names)},
+                            max_abs_correlation=(worst(c0 / np.outer(s0, s0)), worst(corr1)))

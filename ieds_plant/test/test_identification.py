@@ -150,3 +150,118 @@ def test_mismatched_inputs_are_refused(bench):
         I.fit(base, inp, short, [])
     with pytest.raises(IdentificationError, match="fitted twice"):
         I.fit(base, inp, meas, [I.fit_parameter(base, "drivetrain.k_a")] * 2)
+
+
+# ---- intervals: the HAC sandwich against analytic oracles ----------------------------------
+
+
+def _ar1_cov(n: int, rho: float, sigma: float) -> np.ndarray:
+    """Covariance of a stationary AR(1) series with innovation std sigma (analytic)."""
+    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    return sigma ** 2 / (1 - rho ** 2) * rho ** lag
+
+
+def test_long_run_covariance_is_the_bartlett_sum_of_autocovariances():
+    rng = np.random.default_rng(3)
+    g = rng.standard_normal((300, 2))
+    lags = 7
+    direct = g.T @ g
+    for lag in range(1, lags + 1):
+        w = 1 - lag / (lags + 1)
+        gam = g[lag:].T @ g[:-lag]
+        direct = direct + w * (gam + gam.T)
+    np.testing.assert_allclose(I.long_run_covariance(g, lags), direct, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(I.long_run_covariance(g, 0), g.T @ g, rtol=1e-12)
+
+
+def test_hac_interval_of_a_regression_with_ar1_errors_matches_the_analytic_one():
+    """OLS slope of a smooth regressor with AR(1) errors (rho 0.9): the exact variance is
+    (X'X)^-1 X' Sigma X (X'X)^-1; the HAC estimate (Andrews bandwidth) must match it within
+    25 % on average over replications, and its 95 % intervals must cover at least 85 %."""
+    n, rho, sigma = 2000, 0.9, 1.0
+    t = np.linspace(0, 1, n)
+    x = np.stack([np.ones(n), np.sin(2 * np.pi * 3 * t)], axis=1)
+    a_inv = np.linalg.inv(x.T @ x)
+    exact = a_inv @ x.T @ _ar1_cov(n, rho, sigma) @ x @ a_inv
+    rng = np.random.default_rng(11)
+    ratios, hits = [], 0
+    for _ in range(120):
+        e = np.empty(n)
+        e[0] = rng.standard_normal() * sigma / math.sqrt(1 - rho ** 2)
+        for i in range(1, n):
+            e[i] = rho * e[i - 1] + sigma * rng.standard_normal()
+        beta = a_inv @ x.T @ e                      # truth 0
+        r = e - x @ beta
+        g = x * r[:, None]
+        cov = a_inv @ I.long_run_covariance(g, I.hac_bandwidth(g)) @ a_inv
+        ratios.append(math.sqrt(cov[1, 1] / exact[1, 1]))
+        hits += abs(beta[1]) <= 1.96 * math.sqrt(cov[1, 1])
+    assert np.mean(ratios) == pytest.approx(1.0, abs=0.25)
+    assert hits / 120 >= 0.85
+    # the white-noise sandwich would claim far too little
+    white = a_inv @ (x.T @ (x * sigma ** 2 / (1 - rho ** 2))) @ a_inv
+    assert math.sqrt(white[1, 1] / exact[1, 1]) < 0.4
+
+
+def test_hac_bandwidth_grows_with_the_colour():
+    rng = np.random.default_rng(5)
+    white = rng.standard_normal((5000, 1))
+    assert I.hac_bandwidth(white) == I.HAC_MIN_LAGS
+    ar = np.empty(5000)
+    ar[0] = 0.0
+    for i in range(1, 5000):
+        ar[i] = 0.97 * ar[i - 1] + rng.standard_normal()
+    lag = I.hac_bandwidth(ar[:, None])
+    assert I.HAC_MIN_LAGS < lag <= int(I.HAC_MAX_FRACTION * 5000)
+
+
+def test_design_of_a_second_identical_recording_halves_the_variance(bench):
+    """Oracle: the same commands recorded again add the same information: every interval
+    shrinks by 1/sqrt(2), the correlations stay."""
+    base, inp, meas = bench
+    fps = [I.fit_parameter(base, "drivetrain.i_m+i_w+i_v"), I.fit_parameter(base,
+                                                                            "drivetrain.k_a")]
+    res = I.fit(base, inp, meas, fps, start_lag=TRUE["lag"], max_nfev=20)
+    info = I.design_information(base, inp, CHANNELS, fps, res, period_s=1e-3)
+    assert info.shape == (len(res.names),) * 2
+    # the fit's own information, replayed without the start hold: nearly the same
+    np.testing.assert_allclose(np.diag(info)[:3], np.diag(res.information)[:3], rtol=0.05)
+    pred = I.predict_design(res, [res.information])
+    for nm in res.names:
+        assert pred.std_ratio[nm] == pytest.approx(1 / math.sqrt(2), rel=1e-6)
+    assert pred.max_abs_correlation[1] == pytest.approx(pred.max_abs_correlation[0], rel=1e-6)
+    with pytest.raises(IdentificationError, match="not the fit's"):
+        I.design_information(base, inp, CHANNELS, fps[::-1], res, period_s=1e-3)
+
+
+def test_a_structure_error_along_a_correlated_pair_is_not_called_identified(bench):
+    """The bench's rotor inertia alone is 6 % off; fitted with one common scale on rotor,
+    wheels and vehicle, the estimate of k_a is biased along its correlation with the inertia:
+    its interval must either hold the truth or the verdict must say it is not separately
+    identifiable (never a tight interval beside the truth)."""
+    base, inp, _ = bench
+    d = base.drivetrain
+    truth = base.with_overrides({"drivetrain.i_m": d.i_m * 1.06, "drivetrain.k_a": d.k_a * 0.91})
+    out = I.replay(truth, inp, delay_periods=2.0)
+    rng = np.random.default_rng(17)
+    vals = {ch.name: I.channel_prediction(ch, out, 1e-3) for ch in CHANNELS}
+    vals["motor_speed"] = vals["motor_speed"] + 0.2 * rng.standard_normal(N)
+    vals["half_shaft_torque"] = vals["half_shaft_torque"] + rng.standard_normal(N)
+    meas = I.Measurements(CHANNELS, vals, 1e-3)
+    tied = [I.fit_parameter(base, "drivetrain.i_m+i_w+i_v"), I.fit_parameter(base,
+                                                                             "drivetrain.k_a")]
+    res = I.fit(base, inp, meas, tied, start_lag=0, delay0=2.0, record_word="bag")
+    ka = res.parameters["drivetrain.k_a"]
+    true_ka = 0.91 * d.k_a
+    assert (ka.ci95[0] <= true_ka <= ka.ci95[1]) or (
+        not ka.identifiable and "not separately identifiable from this bag" in ka.reason)
+    assert res.misfit["motor_speed"]["systematic"] > res.misfit["motor_speed"]["noise"]
+    # the rotor and the load side apart: the truth, within its interval
+    split = [I.fit_parameter(base, "drivetrain.i_m"), I.fit_parameter(base, "drivetrain.i_w+i_v"),
+             I.fit_parameter(base, "drivetrain.k_a")]
+    res2 = I.fit(base, inp, meas, split, start_lag=0, delay0=2.0)
+    for key, true in (("drivetrain.i_m", 1.06 * d.i_m), ("drivetrain.k_a", true_ka)):
+        e = res2.parameters[key]
+        assert e.value == pytest.approx(true, rel=5e-3)
+        assert e.ci95[0] <= true <= e.ci95[1]
+    assert res2.misfit["motor_speed"]["systematic"] < 0.5 * res2.misfit["motor_speed"]["noise"]
