@@ -96,6 +96,7 @@ __all__ = [
     "long_run_covariance",
     "predict_design",
     "replay",
+    "steady_head",
 ]
 
 #: |correlation| above which two fitted unknowns are reported not identifiable.
@@ -657,7 +658,7 @@ def _head_cost(meas: Measurements, pred: dict[str, np.ndarray], n: int, skip: in
     return cost
 
 
-def _steady_head(inputs: ReplayInputs, frac: float = 0.05) -> int:
+def steady_head(inputs: ReplayInputs, frac: float = 0.05) -> int:
     """Samples before the first command step: the load or the torque reference leaves its
     first value by more than ``frac`` of its range (the whole run if neither does)."""
     first = inputs.n
@@ -690,7 +691,7 @@ def estimate_start_lag(params: PlantParams, inputs: ReplayInputs, meas: Measurem
     Returns:
         ``(start_lag, start_zero)``.
     """
-    head = _steady_head(inputs)
+    head = steady_head(inputs)
     n = min(inputs.n, window + max_lag, head)
     if n >= max_lag + 50:
         # the window ends before the first command step: a shift of the replay is exact there

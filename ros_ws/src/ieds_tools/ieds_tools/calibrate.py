@@ -14,7 +14,8 @@ The bag-facing half of :mod:`ieds_plant.identification`:
    speed, load and road load) and ``ieds.rate_hz`` (must be the plant's loop rate). Never the
    deviations a bench emulator wrote (``ieds.bench.plant``, ``ieds.bench.emulator``): those are
    what the fit has to find. Without metadata: no dyno layout unless the scenario has no road
-   load, initial speed from the first samples, rate from the stamps.
+   load, initial speed from the first speed reference (else the first samples), rate from the
+   stamps.
 3. **Fit** (:func:`ieds_plant.identification.fit`) the chosen keys plus the delay and the offsets
    of motor speed, vehicle speed and half-shaft torque (not acceleration), all bags at once.
 4. **Metrics before/after** with ``ieds compare``'s own code (:func:`~ieds_tools.bags.
@@ -23,15 +24,21 @@ The bag-facing half of :mod:`ieds_plant.identification`:
    offsets. *After*: the fitted values, delay and hold, with the fitted offsets added to the
    model.
 5. **Output**: a parameter file (``base: <set>`` plus only the values that differ from it, with a
-   header naming the bags and the time) written atomically (temp file, checked with
+   header naming the bags and the time, and its evidence: the bags' SHA-256, the intervals,
+   verdicts and misfit, :func:`read_evidence`) written atomically (temp file, checked with
    :func:`~ieds_plant.params.load_params`, then renamed: no partial file on any error); optional
    report directory with overlay plots (before/after) and ``report.md``.
+6. **Suggestion** (``suggest``): which shipped manoeuvre, recorded on the same bench, would
+   separate the fitted parameters best (:func:`suggest_manoeuvres`).
 
-**Inertia keys** (``inertia="scale"``, default): ``drivetrain.i_m``, ``i_w`` or ``i_v`` in the fit
-stand for one common scale factor on all three (the rotor, wheel and vehicle inertias a bench's
-mass error moves together; on a dynamometer bench ``i_w`` and ``i_v`` act only as
-``i_w + i_v/2``, so apart they are not identifiable). The key is reported with its own fitted
-value, the scale and every key it scaled. ``inertia="separate"`` fits each key alone.
+**Inertia keys** (``inertia="rotor-load"``, default): ``drivetrain.i_m``, ``i_w`` or ``i_v`` in
+the fit stand for two scale factors: the rotor ``drivetrain.i_m`` and the load side
+``drivetrain.i_w+i_v`` (wheels and vehicle by one factor: on a dynamometer bench they act only as
+the dyno rotor ``i_w + (i_v - 1)/2``, so apart they are not identifiable). A bench's rotor and
+its dynamometer (or vehicle) are different machines: one common factor on all three
+(``inertia="scale"``) is right only when their errors agree, and otherwise biases the rotor
+inertia and the half-shaft stiffness along their correlated direction (docs/calibration.md).
+``inertia="separate"`` fits each key alone.
 """
 from __future__ import annotations
 
@@ -74,10 +81,18 @@ __all__ = [
 ]
 
 INERTIA_GROUP = ("drivetrain.i_m", "drivetrain.i_w", "drivetrain.i_v")
+#: ``--inertia`` modes: what an inertia key in ``--fit`` stands for (module docstring).
+INERTIA_MODES = ("rotor-load", "scale", "separate")
+ROTOR_INERTIA = "drivetrain.i_m"
+#: The load side's inertia: wheels and vehicle by one factor (on a dynamometer bench they act
+#: only as the dyno rotor ``i_w + (i_v - 1)/2``).
+LOAD_INERTIA = "drivetrain.i_w+i_v"
 #: custom_data keys the calibration must not read (the deviations an emulator applied).
 DEVIATION_KEYS = ("ieds.bench.plant", "ieds.bench.emulator")
 RPM = 60.0 / (2.0 * math.pi)
 LOCKSTEP_DELAY = 1.0  # periods: a lockstep loop answers the state it has just received
+#: Below this R² after the fit on any signal of a bag, the model does not replay the bag.
+REPLAY_R2_MIN = 0.99
 
 
 @dataclass(frozen=True)
@@ -94,6 +109,9 @@ class BenchRecording:
         scenario: scenario name ('' if unknown).
         rate_hz: loop rate of the recording.
         source: where the configuration came from (for the report).
+        accel_window_s: the acceleration's Savitzky-Golay window [s].
+        controller: the controller mode it was recorded with (metadata ``ieds.controller``;
+            ``none`` when not recorded).
     """
 
     path: str
@@ -106,12 +124,29 @@ class BenchRecording:
     rate_hz: float
     source: dict[str, str] = field(default_factory=dict)
     accel_window_s: float = 0.02
+    controller: str = "none"
+
+
+def strip_deviations(bag: str | os.PathLike[str]) -> Path:
+    """Remove the deviation keys (:data:`DEVIATION_KEYS`) from a bag directory's
+    metadata.yaml in place: a bench bag as a user would have it, whose deviations the fit must
+    find (the calibration never reads them anyway)."""
+    meta_path = Path(bag) / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    cd = info.get("custom_data") or {}
+    for key in DEVIATION_KEYS:
+        cd.pop(key, None)
+    info["custom_data"] = cd
+    meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
+    return Path(bag)
 
 
 def _hold(t_src: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Zero-order hold of (t_src, v) at t (the first value before the first sample)."""
     idx = np.searchsorted(t_src, t + 1e-9, side="right") - 1
-    return v[np.clip(idx, 0, v.size - 1)]
+    held: np.ndarray = v[np.clip(idx, 0, v.size - 1)]
+    return held
 
 
 def read_recording(path: str | os.PathLike[str], params: PlantParams, *,
@@ -197,8 +232,19 @@ def read_recording(path: str | os.PathLike[str], params: PlantParams, *,
     if scen is not None:
         w0, l0, road = scen.initial_speed_rad_s, scen.initial_load_nm, scen.road_load
     else:
-        w0 = float(sig.motor_speed.v[0]) / RPM   # the first sample: the bench's start point
+        # the bench's start point: the operating point it was brought to, the first speed
+        # reference (exact); else the first few speed samples (the hold reports that point:
+        # their noise is a speed error that the open-loop replay keeps, a mesh-phase drift
+        # that several seconds of fit turn into a parameter bias)
         l0, road = float(load[0]), not dyno
+        ref = sig.speed_reference
+        if ref is not None and len(ref.v) and np.isfinite(ref.v[0]):
+            w0 = float(ref.v[0])
+            source["initial_speed"] = "the first speed reference"
+        else:
+            first = grid(sig.motor_speed)[:5]
+            w0 = float(np.nanmean(first)) / RPM
+            source["initial_speed"] = "the mean of the first 5 motor-speed samples"
     inputs = I.ReplayInputs(tq, load, w0, l0, road_load=road, harmonic_v=hv)
     vj = 5 if dyno else 6   # the dyno reports the vehicle at its rotor (the wheel node)
     win = max(5, int(round(accel_window_s / period)) | 1)
@@ -213,33 +259,39 @@ def read_recording(path: str | os.PathLike[str], params: PlantParams, *,
     meas = I.Measurements(channels, vals, period)
     return BenchRecording(path=str(path), signals=sig, inputs=inputs, measurements=meas, t_s=t,
                           dyno_bench=dyno, scenario=scen_name, rate_hz=rate, source=source,
-                          accel_window_s=accel_window_s)
+                          accel_window_s=accel_window_s,
+                          controller=str(meta.get("ieds.controller") or "none"))
 
 
-def fit_parameters(params: PlantParams, keys: Iterable[str], *, inertia: str = "scale"
+def fit_parameters(params: PlantParams, keys: Iterable[str], *, inertia: str = "rotor-load"
                    ) -> list[I.FitParameter]:
     """The fitted quantities of ``--fit`` keys (module docstring: inertia keys).
 
     Raises:
         IdentificationError: an unknown key or one that cannot be fitted (named).
-        CalibrationError: ``inertia`` neither scale nor separate.
+        CalibrationError: ``inertia`` not one of :data:`INERTIA_MODES`.
     """
-    if inertia not in ("scale", "separate"):
-        raise CalibrationError(f"inertia must be scale or separate, got {inertia!r}")
+    if inertia not in INERTIA_MODES:
+        raise CalibrationError(f"inertia must be one of {', '.join(INERTIA_MODES)}, got "
+                               f"{inertia!r}")
     out: list[I.FitParameter] = []
     grouped = False
     for key in keys:
         key = key.strip()
         if not key:
             continue
-        if inertia == "scale" and key in INERTIA_GROUP:
+        if inertia != "separate" and key in INERTIA_GROUP:
             if grouped:
                 continue
             grouped = True
-            fp = I.fit_parameter(params, "+".join([key] + [k for k in INERTIA_GROUP
-                                                           if k != key]))
-            out.append(I.FitParameter(key=key, targets=fp.targets, nominal=fp.nominal,
-                                      lower=fp.lower, upper=fp.upper))
+            if inertia == "scale":
+                fp = I.fit_parameter(params, "+".join([key] + [k for k in INERTIA_GROUP
+                                                               if k != key]))
+                out.append(I.FitParameter(key=key, targets=fp.targets, nominal=fp.nominal,
+                                          lower=fp.lower, upper=fp.upper))
+            else:
+                out.append(I.fit_parameter(params, ROTOR_INERTIA))
+                out.append(I.fit_parameter(params, LOAD_INERTIA))
         else:
             out.append(I.fit_parameter(params, key))
     return out
@@ -339,6 +391,81 @@ def write_params_atomic(path: str | os.PathLike[str], doc: dict[str, Any], heade
     return out
 
 
+# ---- evidence -----------------------------------------------------------------------------------
+
+
+def bag_digest(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """SHA-256 of a bag's data files (the storage files, sorted by name; not metadata.yaml,
+    which a copy without the deviation keys changes) and their size.
+
+    Raises:
+        CalibrationError: no data file.
+    """
+    import hashlib
+
+    p = Path(path)
+    files = sorted(f for f in p.iterdir() if f.suffix in (".mcap", ".db3")) if p.is_dir() \
+        else [p]
+    if not files or not all(f.is_file() for f in files):
+        raise CalibrationError(f"bag {p}: no .mcap or .db3 file to hash")
+    h = hashlib.sha256()
+    size = 0
+    for f in files:
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+                size += len(chunk)
+    return {"path": str(p), "sha256": h.hexdigest(), "files": [f.name for f in files],
+            "bytes": size}
+
+
+_EVIDENCE_LINE = "evidence:"
+
+
+def _evidence_block(evidence: dict[str, Any]) -> str:
+    """The evidence as YAML under ``evidence:``, every line a comment of the parameter file."""
+    text = yaml.safe_dump({"evidence": _plain(evidence)}, sort_keys=False,
+                          default_flow_style=None, width=96)
+    return "\n".join(text.splitlines())
+
+
+def read_evidence(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The evidence block of a calibrated parameter file (bags and their SHA-256, fitted values
+    with intervals and verdicts, delay, offsets, correlations, misfit).
+
+    Raises:
+        CalibrationError: the file holds no evidence block.
+    """
+    lines = Path(path).read_text().splitlines()
+    try:
+        first = lines.index(f"# {_EVIDENCE_LINE}")
+    except ValueError:
+        raise CalibrationError(f"{path}: no '# {_EVIDENCE_LINE}' block (not written by "
+                               "ieds calibrate?)") from None
+    block = []
+    for line in lines[first:]:
+        if not line.startswith("#"):
+            break
+        block.append(line[2:] if line.startswith("# ") else line[1:])
+    data = yaml.safe_load("\n".join(block)) or {}
+    return dict(data.get("evidence") or {})
+
+
+def _plain(x: Any) -> Any:
+    """Plain YAML/JSON types (floats rounded to 7 significant digits, non-finite as None)."""
+    if isinstance(x, bool) or x is None or isinstance(x, (int, str)):
+        return x
+    if isinstance(x, float):
+        return float(f"{x:.7g}") if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return _plain(x.item())
+    return str(x)
+
+
 # ---- the whole calibration ----------------------------------------------------------------------
 
 
@@ -358,13 +485,25 @@ class Calibration:
     calibrated: PlantParams
     out: str | None = None
     elapsed_s: float = 0.0
-    inertia: str = "scale"
+    inertia: str = "rotor-load"
     report_dir: str | None = None
     compare_results: list[tuple[Any, Any, BagSignals, BagSignals]] = field(default_factory=list)
+    digests: list[dict[str, Any]] = field(default_factory=list)
+    suggestion: list[dict[str, Any]] | None = None
 
     @property
     def period_s(self) -> float:
         return self.calibrated.solver.loop_period_s
+
+    def correlated_pairs(self, limit: float = 0.5) -> list[dict[str, Any]]:
+        """Pairs of fitted plant parameters and the delay with |correlation| above ``limit``,
+        strongest first."""
+        r = self.result
+        k = len(self.fit_parameters) + 1
+        pairs = [{"a": r.names[i], "b": r.names[j], "r": float(r.correlation[i, j])}
+                 for i in range(k) for j in range(i + 1, k)
+                 if abs(r.correlation[i, j]) > limit]
+        return sorted(pairs, key=lambda q: -abs(q["r"]))
 
     def as_dict(self) -> dict[str, Any]:
         r = self.result
@@ -383,10 +522,12 @@ class Calibration:
                  "meaning": "command stamp -> the plant period that applies it"}
         if d.reason:
             delay["reason"] = d.reason
+        if d.note:
+            delay["note"] = d.note
         offsets = {k: {**e.as_dict(), "unit": UNITS[k]} for k, e in r.offsets.items()}
         for o in offsets.values():
             o.pop("nominal", None)
-        return {
+        out = {
             "bags": self.bags,
             "params": self.params_spec,
             "base": self.base,
@@ -400,24 +541,53 @@ class Calibration:
             "after": self.after[0] if len(self.after) == 1 else self.after,
             "identifiable": r.identifiable,
             "correlation": {"names": list(r.names),
-                            "matrix": np.round(r.correlation, 4).tolist()},
+                            "matrix": np.round(r.correlation, 4).tolist(),
+                            "strong_pairs": self.correlated_pairs(I.CORR_LIMIT)},
             "rms": r.rms,
+            "misfit": {k: {**v, "unit": UNITS[k]} for k, v in r.misfit.items()},
+            "intervals": {"method": "HAC sandwich (Bartlett)",
+                          "bandwidth_samples": r.bandwidth,
+                          "colour": r.colour},
             "variance_inflation": r.inflation,
             "bench": [{"bag": rec.path, "dyno_bench": rec.dyno_bench,
-                       "scenario": rec.scenario, "rate_hz": rec.rate_hz,
-                       "samples": rec.inputs.n, "from": rec.source}
+                       "scenario": rec.scenario, "controller": rec.controller,
+                       "rate_hz": rec.rate_hz, "samples": rec.inputs.n, "from": rec.source}
                       for rec in self.recordings],
+            "bag_sha256": {dg["path"]: dg["sha256"] for dg in self.digests},
             "replays": r.evaluations,
             "elapsed_s": self.elapsed_s,
             "out": self.out,
             "report": self.report_dir,
         }
+        if self.suggestion is not None:
+            out["suggestion"] = self.suggestion
+        return out
+
+    def evidence(self) -> dict[str, Any]:
+        """What the parameter file carries (:func:`read_evidence` reads it back)."""
+        d = self.as_dict()
+        return {
+            "bags": [{k: dg[k] for k in ("path", "sha256", "bytes")} for dg in self.digests],
+            "inertia": self.inertia,
+            "fitted": d["fitted"],
+            "delay_ms": {k: d["delay_ms"][k] for k in ("value", "ci95", "identifiable")
+                         if k in d["delay_ms"]},
+            "offsets": {k: {kk: v[kk] for kk in ("value", "ci95", "unit")}
+                        for k, v in d["offsets"].items()},
+            "identifiable": d["identifiable"],
+            "strong_correlations": d["correlation"]["strong_pairs"],
+            "misfit": d["misfit"],
+            "intervals": {k: d["intervals"][k] for k in ("method", "bandwidth_samples")},
+            "r2_after": {f"bag {i}": {k: v["r2"] for k, v in a.items()}
+                         for i, a in enumerate(self.after)},
+        }
 
 
 def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
-              fit: Iterable[str] = (), inertia: str = "scale", out: str | None = None,
+              fit: Iterable[str] = (), inertia: str = "rotor-load", out: str | None = None,
               report_dir: str | None = None, starts: int = 1,
               mapper: Callable[..., Iterable[Any]] = map, recover: bool = False,
+              suggest: bool | Sequence[str] | None = None,
               progress: Callable[[str], None] | None = None) -> Calibration:
     """Calibrate the plant to the bench of ``bags`` (module docstring).
 
@@ -425,12 +595,16 @@ def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
         bags: one or more bench bags (a shared parameter set, delay and sensor offsets).
         params: the starting parameter set (built-in name or YAML path).
         fit: dotted keys to fit (the delay and the offsets are always fitted).
-        inertia: ``scale`` (inertia keys fit one common factor) or ``separate``.
+        inertia: ``rotor-load`` (an inertia key fits the rotor and the load side), ``scale``
+            (one common factor) or ``separate``.
         out: the parameter file to write (None: none).
         report_dir: write report.md and overlay plots there (None: none).
         starts: multi-start points.
         mapper: ``map``-like callable for the starts.
         recover: read bags cut off mid-write as far as they go (default: refuse them).
+        suggest: rank extra manoeuvres (True: the shipped scenarios not yet in the bags; or
+            the scenario names to weigh); None (default): only when a parameter is not
+            separately identifiable; False: never.
         progress: status lines.
 
     Raises:
@@ -455,12 +629,13 @@ def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
     if len(dyno) != 1:
         raise CalibrationError("the bags mix a dynamometer bench and a road-load bench: "
                                "calibrate them separately")
+    digests = [bag_digest(r.path) for r in recs]
     from ieds_bench_bridge.emulator import dyno_bench_params
 
     plant_of = dyno_bench_params if recs[0].dyno_bench else None
     res = I.fit(nominal, [r.inputs for r in recs], [r.measurements for r in recs], fps,
                 delay0=LOCKSTEP_DELAY, starts=starts, mapper=mapper, plant_of=plant_of,
-                progress=say)
+                progress=say, record_word="bag")
     calibrated = nominal.with_overrides(res.overrides()) if res.overrides() else nominal
     say("metrics before and after")
     before, after, cmp = [], [], []
@@ -475,21 +650,30 @@ def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
         before.append(m0)
         after.append(m1)
         cmp.append((r0, r1, _model_signals(rec, o0, {}, "before"), s1))
+    res = _replay_verdict(res, [str(b) for b in bags], after)
+    calibrated = nominal.with_overrides(res.overrides()) if res.overrides() else nominal
     cal = Calibration(bags=[str(b) for b in bags], params_spec=str(params), base=base,
                       keys=[fp.key for fp in fps], result=res, fit_parameters=fps,
                       before=before, after=after, recordings=recs, calibrated=calibrated,
-                      inertia=inertia, compare_results=cmp)
+                      inertia=inertia, compare_results=cmp, digests=digests)
+    separable = all(e.identifiable or not e.reason.startswith("not separately")
+                    for e in res.parameters.values())
+    if fps and suggest is not False and (suggest or not separable):
+        names = list(suggest) if isinstance(suggest, (list, tuple)) else None
+        cal = dataclasses.replace(cal, suggestion=suggest_manoeuvres(
+            cal, nominal, plant_of, candidates=names, progress=say))
     if out is not None:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
         header = "\n".join([
             f"calibrated by ieds calibrate at {stamp}",
             f"from: {', '.join(str(b) for b in bags)}",
             f"start: {params}; fitted: {', '.join(fp.key for fp in fps) or '(none)'}"
-            + (" (inertia keys: one common scale of i_m, i_w, i_v)"
-               if inertia == "scale" and any(len(fp.targets) > 1 for fp in fps) else ""),
+            f" (inertia: {inertia})",
             f"delay {res.delay_periods.value * cal.period_s * 1e3:.3f} ms and sensor offsets "
             f"{json.dumps({k: round(v, 4) for k, v in offs.items()})} are bench properties, "
-            "not plant parameters: see the report",
+            "not plant parameters: see the evidence below and the report",
+            "",
+            _evidence_block(cal.evidence()),
         ])
         doc = params_document(calibrated, base)
         doc = {"base": doc.pop("base"), "name": Path(out).stem, **doc}
@@ -500,6 +684,83 @@ def calibrate(bags: Sequence[str | os.PathLike[str]], *, params: str = "paper",
         cal = dataclasses.replace(cal, report_dir=str(report_dir))
         write_report(cal, report_dir)
     return cal
+
+
+def _replay_verdict(res: I.FitResult, bags: Sequence[str],
+                    after: Sequence[dict[str, dict[str, float]]]) -> I.FitResult:
+    """A fit whose calibrated model does not replay a bag (an R² after the fit below
+    :data:`REPLAY_R2_MIN` on a signal) has no interval to trust: every fitted parameter is then
+    not identifiable, the reason naming the bag and the signal."""
+    worst = [(min(a.items(), key=lambda kv: kv[1]["r2"]), b) for a, b in zip(after, bags)]
+    bad = [(b, name, m["r2"]) for (name, m), b in worst if not m["r2"] >= REPLAY_R2_MIN]
+    if not bad:
+        return res
+    b, name, r2 = bad[0]
+    why = (f"the calibrated model does not replay bag {b} ({name} R² {r2:.4f} after the fit): "
+           "the intervals assume it does; see misfit")
+    mark = {k: dataclasses.replace(e, identifiable=False, reason=why, note="")
+            for k, e in res.parameters.items()}
+    scales = {k: dataclasses.replace(e, identifiable=False, reason=why, note="")
+              for k, e in res.scales.items()}
+    return dataclasses.replace(res, parameters=mark, scales=scales)
+
+
+# ---- which manoeuvre next -----------------------------------------------------------------------
+
+#: The manoeuvres :func:`suggest_manoeuvres` weighs by default (the shipped scenarios).
+CANDIDATE_MANOEUVRES = ("load_reversal", "runup", "steady_3000rpm_40Nm")
+
+
+def suggest_manoeuvres(cal: Calibration, nominal: PlantParams,
+                       plant_of: Callable[[PlantParams], PlantParams] | None, *,
+                       candidates: Sequence[str] | None = None,
+                       progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Rank manoeuvres by what a bag of each, recorded on the same bench with the same
+    controller mode, would add to this fit: its commands from the offline closed loop
+    (:func:`ieds_controller.simulate.run_scenario`) on the calibrated plant, its information
+    at the fitted point (:func:`~ieds_plant.identification.design_information`), the
+    predicted largest |correlation| among the fitted parameters and the delay, and each
+    interval's predicted ratio (:func:`~ieds_plant.identification.predict_design`).
+
+    Returns:
+        ``[{"scenario", "duration_s", "max_abs_correlation": [now, with it], "ci95_ratio":
+        {key: ratio}, "correlation": {pair: r}}]``, the lowest predicted correlation first.
+    """
+    from ieds_controller.scenarios import load_scenario
+    from ieds_controller.simulate import run_scenario
+
+    say = progress or (lambda s: None)
+    have = {rec.scenario for rec in cal.recordings}
+    names = list(candidates) if candidates else [c for c in CANDIDATE_MANOEUVRES
+                                                 if c not in have]
+    mode = cal.recordings[0].controller
+    if mode not in ("none", "pd", "hci", "pd-hci"):
+        mode = "none"
+    fps = cal.fit_parameters
+    k = len(fps) + 1
+    channels = cal.recordings[0].measurements.channels
+    bench = plant_of(cal.calibrated) if plant_of is not None else cal.calibrated
+    rows: list[dict[str, Any]] = []
+    for name in names:
+        say(f"suggest: weighing a bag of {name} ({mode})")
+        sc = load_scenario(name)
+        run = run_scenario(bench, sc, mode)
+        hv = run.harmonic_v if np.any(run.harmonic_v) else None
+        inputs = I.ReplayInputs(run.torque_ref_nm, run.load_torque_nm, sc.initial_speed_rad_s,
+                                sc.initial_load_nm, road_load=sc.road_load, harmonic_v=hv)
+        info = I.design_information(nominal, inputs, channels, fps, cal.result,
+                                    period_s=cal.period_s, plant_of=plant_of)
+        pred = I.predict_design(cal.result, [info])
+        names_k = pred.names[:k]
+        rows.append({
+            "scenario": sc.name, "duration_s": sc.duration_s,
+            "max_abs_correlation": list(pred.max_abs_correlation),
+            "ci95_ratio": {nm: pred.std_ratio[nm] for nm in names_k},
+            "correlation": {f"{names_k[i]} ~ {names_k[j]}": float(pred.correlation[i, j])
+                            for i in range(k) for j in range(i + 1, k)},
+        })
+    rows.sort(key=lambda r: r["max_abs_correlation"][1])
+    return rows
 
 
 def write_report(cal: Calibration, directory: str | os.PathLike[str]) -> Path:
@@ -521,6 +782,8 @@ def write_report(cal: Calibration, directory: str | os.PathLike[str]) -> Path:
               "|---|---|---|---|---|"]
     for k, e in dd["fitted"].items():
         ok = "yes" if e["identifiable"] else f"**no**: {e.get('reason', '')}"
+        if e.get("note"):
+            ok += f" ({e['note']})"
         lines.append(f"| {k} | {e.get('nominal', float('nan')):.6g} | {e['value']:.6g} | "
                      f"{e['ci95'][0]:.6g} .. {e['ci95'][1]:.6g} | {ok} |")
     dl = dd["delay_ms"]
@@ -538,6 +801,19 @@ def write_report(cal: Calibration, directory: str | os.PathLike[str]) -> Path:
             lines.append(f"| {name} ({UNITS[name]}){f' bag {i}' if len(cal.before) > 1 else ''}"
                          f" | {b[name]['r2']:.5f} | {a[name]['r2']:.5f} | "
                          f"{b[name]['rmse']:.4g} | {a[name]['rmse']:.4g} |")
+    lines += ["", f"Residual after the fit ({dd['intervals']['method']}, bandwidth "
+              f"{dd['intervals']['bandwidth_samples']} samples):", "",
+              "| signal | noise RMS | systematic RMS |", "|---|---|---|"]
+    for name, m in dd["misfit"].items():
+        lines.append(f"| {name} ({m['unit']}) | {m['noise']:.4g} | {m['systematic']:.4g} |")
+    if cal.suggestion:
+        lines += ["", "A further bag (predicted, same bench and controller):", "",
+                  "| manoeuvre | largest abs(r) now | with it | interval ratios |",
+                  "|---|---|---|---|"]
+        for row in cal.suggestion:
+            ratios = ", ".join(f"{k} x{v:.2g}" for k, v in row["ci95_ratio"].items())
+            lines.append(f"| {row['scenario']} | {row['max_abs_correlation'][0]:.3f} | "
+                         f"{row['max_abs_correlation'][1]:.3f} | {ratios} |")
     lines += ["", f"Parameter file: `{cal.out}`." if cal.out else "No parameter file written.",
               "Overlays: " + ", ".join(f"`overlay_before_{i}.png`, `overlay_after_{i}.png`"
                                        for i in range(len(cal.compare_results))) + ".", ""]

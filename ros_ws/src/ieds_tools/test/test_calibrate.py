@@ -1,5 +1,7 @@
 """``ieds calibrate``: the reference bench bag (metadata stripped) and bags recorded here through
-the bench emulator with other deviation sets; bad input.
+the bench emulator with other deviation sets (among them a rotor-only inertia error with noise and
+a fractional latency), the evidence in the parameter file, the manoeuvre suggestion, the
+self-test (two short benches); bad input.
 
 Oracles are independent of the fit: the deviations the emulator is told to apply (the reference
 bench's :data:`REFERENCE_SCALES` and its configuration file; the options given here) and the
@@ -19,7 +21,13 @@ import pytest
 from ieds_plant.errors import IdentificationError
 from ieds_plant.params import load_params
 from ieds_tools.benchmarks.calibrate import REFERENCE_BAG, stripped_copy
-from ieds_tools.calibrate import calibrate, write_params_atomic
+from ieds_tools.calibrate import (
+    LOAD_INERTIA,
+    bag_digest,
+    calibrate,
+    read_evidence,
+    write_params_atomic,
+)
 from ieds_tools.errors import BagError, CalibrationError, MissingTopicError
 
 PERIOD_MS = 1.0
@@ -34,6 +42,32 @@ speed_reference:
 load_torque:
   - {t_s: 0.0, torque_nm: 40.0}
   - {t_s: 0.2, torque_nm: -40.0}
+"""
+
+
+RAMP = """\
+name: calib_test_ramp
+description: speed ramp 2000 -> 2600 rpm in 0.3 s on the dynamometer bench (0.8 s)
+duration_s: 0.8
+road_load: false
+initial: {speed_rpm: 2000.0, load_torque_nm: 20.0}
+speed_reference:
+  - {t_s: 0.0, speed_rpm: 2000.0}
+  - {t_s: 0.2, speed_rpm: 2000.0}
+  - {t_s: 0.5, speed_rpm: 2600.0}
+load_torque:
+  - {t_s: 0.0, torque_nm: 20.0}
+"""
+STEADY = """\
+name: calib_test_steady
+description: steady 3000 rpm, 40 N·m (0.8 s)
+duration_s: 0.8
+road_load: false
+initial: {speed_rpm: 3000.0, load_torque_nm: 40.0}
+speed_reference:
+  - {t_s: 0.0, speed_rpm: 3000.0}
+load_torque:
+  - {t_s: 0.0, torque_nm: 40.0}
 """
 
 
@@ -76,22 +110,29 @@ def test_reference_bag_cli_recovers_the_bench(reference, capsys):
     assert "[calibrate" in cap.err                            # the progress line
     paper = load_params("paper", warn=False).drivetrain
     fitted = d["fitted"]
-    assert set(fitted) == {"drivetrain.i_m", "drivetrain.k_a"}
-    # inertia: the common scale of i_m, i_w, i_v; each value within 1 % and inside its ci95
+    # an inertia key fits the rotor and the load side (wheels + vehicle) apart
+    assert set(fitted) == {"drivetrain.i_m", LOAD_INERTIA, "drivetrain.k_a"}
+    assert d["inertia"] == "rotor-load"
+    # within 0.1 % of what the reference bench applied, inside the 95 % interval
     im = fitted["drivetrain.i_m"]
     true_im = paper.i_m * REFERENCE_SCALES["drivetrain.i_m"]
     assert im["nominal"] == paper.i_m
-    assert abs(im["value"] / true_im - 1) < 0.01
+    assert abs(im["value"] / true_im - 1) < 0.001
     assert im["ci95"][0] <= true_im <= im["ci95"][1]
     assert im["identifiable"] is True
+    load = fitted[LOAD_INERTIA]
     for key in ("drivetrain.i_w", "drivetrain.i_v"):
         true = getattr(paper, key.split(".")[1]) * REFERENCE_SCALES[key]
-        assert abs(im["scaled_keys"][key] / true - 1) < 0.01
+        assert abs(load["scaled_keys"][key] / true - 1) < 0.001
     ka = fitted["drivetrain.k_a"]
     true_ka = paper.k_a * REFERENCE_SCALES["drivetrain.k_a"]
-    assert abs(ka["value"] / true_ka - 1) < 0.01
+    assert abs(ka["value"] / true_ka - 1) < 0.001
     assert ka["ci95"][0] <= true_ka <= ka["ci95"][1]
     assert ka["identifiable"] is True
+    # a strong correlation of rotor inertia and stiffness is shown, with what it costs
+    names = d["correlation"]["names"]
+    r = d["correlation"]["matrix"][names.index("drivetrain.i_m")][names.index("drivetrain.k_a")]
+    assert ("were drivetrain.k_a known" in im.get("note", "")) == (abs(r) > 0.95)
     # sensor offset and delay, against the emulator configuration it was recorded with
     cfg = load_emulator_config(CONFIG_DIR / REFERENCE_CONFIG)
     off = d["offsets"]["half_shaft_torque"]
@@ -116,8 +157,23 @@ def test_reference_bag_cli_recovers_the_bench(reference, capsys):
     assert text.startswith("# calibrated by ieds calibrate") and str(bag) in text
     p = load_params(out)
     assert p.drivetrain.k_a == pytest.approx(ka["value"])
-    assert p.drivetrain.i_v == pytest.approx(im["scaled_keys"]["drivetrain.i_v"])
+    assert p.drivetrain.i_v == pytest.approx(load["scaled_keys"]["drivetrain.i_v"])
     assert p.drivetrain.k_w == paper.k_w                      # not fitted: the base's
+    # ... and its evidence: the bag's hash (of the data, not of the stripped metadata), the
+    # intervals and verdicts as the JSON reported them
+    ev = read_evidence(out)
+    import hashlib
+
+    mcap = next(bag.glob("*.mcap"))
+    assert ev["bags"][0]["sha256"] == hashlib.sha256(mcap.read_bytes()).hexdigest()
+    assert ev["bags"][0]["sha256"] == bag_digest(REFERENCE_BAG)["sha256"]
+    assert d["bag_sha256"][str(bag)] == ev["bags"][0]["sha256"]
+    for key, e in fitted.items():
+        assert ev["fitted"][key]["ci95"] == pytest.approx(e["ci95"], rel=1e-6)
+        assert ev["fitted"][key]["identifiable"] == e["identifiable"]
+    assert ev["identifiable"] is d["identifiable"]
+    assert ev["delay_ms"]["value"] == pytest.approx(d["delay_ms"]["value"], rel=1e-6)
+    assert set(ev["misfit"]) == set(d["misfit"])
 
 
 def _record(tmp: Path, name: str, *opts: str) -> Path:
@@ -168,6 +224,129 @@ def test_generated_bag_unexcited_parameter_is_not_identifiable(tmp_path):
     assert d["offsets"]["half_shaft_torque"]["value"] == pytest.approx(2.0, abs=0.3)
     assert d["delay_ms"]["value"] == pytest.approx(expected_delay_ms(0, 0, 0), abs=0.3)
     assert d["identifiable"] is False
+
+
+ROTOR_ONLY_TRUTH = {"drivetrain.i_m": 1.06, "drivetrain.k_a": 0.91}
+
+
+@pytest.fixture(scope="module")
+def rotor_only_bag(tmp_path_factory):
+    """A bench whose rotor inertia alone is off (+6 %), the half-shaft 9 % softer, a -3 N·m
+    torque-sensor bias, noise on torque and speed and a 1.5 ms feedback latency (between two
+    ticks), the deviations stripped from the metadata."""
+    from ieds_tools.calibrate import strip_deviations
+
+    tmp = tmp_path_factory.mktemp("calib_rotor")
+    bag = strip_deviations(_record(tmp, "rotor", "--scale", "drivetrain.i_m=1.06",
+                                   "--scale", "drivetrain.k_a=0.91", "--bias",
+                                   "dyn_shaft_torque_nm=-3", "--latency-ms", "1.5"))
+    assert "ieds.bench.plant" not in (bag / "metadata.yaml").read_text()
+    paper = load_params("paper", warn=False).drivetrain
+    return bag, {k: f * getattr(paper, k.split(".")[1]) for k, f in ROTOR_ONLY_TRUTH.items()}
+
+
+def test_rotor_only_inertia_error_with_noise_and_a_fractional_latency(rotor_only_bag):
+    """The default fit (rotor and load side apart) is within 1 % with the truth inside its
+    interval."""
+    bag, truth = rotor_only_bag
+    d = calibrate([bag], fit=["drivetrain.i_m", "drivetrain.k_a"]).as_dict()
+    for key, true in truth.items():
+        e = d["fitted"][key]
+        assert abs(e["value"] / true - 1) < 0.01, (key, e)
+        assert e["ci95"][0] <= true <= e["ci95"][1], (key, e)
+    assert d["fitted"][LOAD_INERTIA]["scale"]["value"] == pytest.approx(1.0, abs=0.01)
+    assert d["offsets"]["half_shaft_torque"]["value"] == pytest.approx(-3.0, abs=0.3)
+    assert d["delay_ms"]["value"] == pytest.approx(expected_delay_ms(1.5, 0, 0), abs=0.3)
+    for name, m in d["misfit"].items():          # nothing systematic left beside the noise
+        assert m["systematic"] <= max(0.5 * m["noise"], 1e-3), (name, m)
+
+
+def test_one_common_inertia_scale_on_that_bench_claims_no_tight_interval(rotor_only_bag):
+    """One common scale on rotor, wheels and vehicle cannot be right on that bench: the
+    estimate slides along the inertia-stiffness correlation, and the report must then say
+    so instead of a tight interval beside the truth."""
+    bag, truth = rotor_only_bag
+    tied = calibrate([bag], fit=["drivetrain.i_m", "drivetrain.k_a"], inertia="scale",
+                     suggest=False).as_dict()
+    for key, true in truth.items():
+        e = tied["fitted"][key]
+        assert (e["ci95"][0] <= true <= e["ci95"][1]) or (
+            not e["identifiable"] and "not separately identifiable from this bag" in e["reason"]
+            and "add a bag of another manoeuvre" in e["reason"]), (key, e)
+    assert tied["misfit"]["motor_speed"]["systematic"] > tied["misfit"]["motor_speed"]["noise"]
+
+
+def test_suggestion_ranks_a_manoeuvre_that_separates_the_parameters(tmp_path):
+    """--suggest: a bag of a speed ramp (inertia times acceleration) on the same bench would
+    separate the rotor inertia from the stiffness better than another steady run."""
+    bag = _record(tmp_path, "sugg", "--scale", "drivetrain.k_a=0.95")
+    ramp = tmp_path / "ramp.yaml"
+    ramp.write_text(RAMP)
+    steady = tmp_path / "steady.yaml"
+    steady.write_text(STEADY)
+    cal = calibrate([bag], fit=["drivetrain.i_m", "drivetrain.k_a"],
+                    suggest=[str(ramp), str(steady)])
+    rows = cal.as_dict()["suggestion"]
+    assert [r["scenario"] for r in rows] == ["calib_test_ramp", "calib_test_steady"]
+    ramp_row, steady_row = rows
+    now = ramp_row["max_abs_correlation"][0]
+    assert ramp_row["max_abs_correlation"][1] < now
+    assert steady_row["max_abs_correlation"][1] == pytest.approx(now, abs=0.05)
+    assert ramp_row["ci95_ratio"]["drivetrain.i_m"] < steady_row["ci95_ratio"]["drivetrain.i_m"]
+    assert all(0 < v <= 1 + 1e-9 for v in ramp_row["ci95_ratio"].values())
+
+
+def test_self_test_two_short_benches(tmp_path, capsys):
+    """``ieds calibrate --self-test 2``: two emulated benches with drawn deviations, calibrated;
+    the table, the JSON study, the error-against-interval plot."""
+    from ieds_tools.calibrate_selftest import DeviationRanges, draw_benches
+    from ieds_tools.cli import main
+
+    scen = tmp_path / "calib_test_step.yaml"
+    scen.write_text(SCENARIO)
+    report = tmp_path / "study"
+    rc = main(["calibrate", "--self-test", "2", "--seed", "31", "--scenario", str(scen),
+               "--report", str(report), "--json"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert "bench 2/2" in cap.err and "ETA" in cap.err
+    assert d["benches"] == 2 and len(d["rows"]) == 2 and not d["failed"]
+    draws = draw_benches(2, 31)
+    r = DeviationRanges()
+    paper = load_params("paper", warn=False).drivetrain
+    for row, draw in zip(d["rows"], draws):
+        assert row["draw"]["scales"] == draw.scales            # what the emulator was told
+        assert all(abs(v - 1) <= r.inertia_pct / 100 for k, v in draw.scales.items()
+                   if k != "drivetrain.k_a")
+        assert 0 <= draw.latency_ms <= 3 and 0 <= draw.drop_rate <= 0.01
+        im = row["params"]["drivetrain.i_m"]
+        assert im["truth"] == pytest.approx(paper.i_m * draw.scales["drivetrain.i_m"])
+        assert im["error_pct"] == pytest.approx(100 * (im["value"] / im["truth"] - 1))
+        assert im["covered"] == (im["ci95"][0] <= im["truth"] <= im["ci95"][1])
+        assert abs(im["error_pct"]) < 3 and abs(row["params"]["drivetrain.k_a"]["error_pct"]) < 3
+    hits = [row["params"][k]["covered"] for row in d["rows"]
+            for k in ("drivetrain.i_m", "drivetrain.k_a")]
+    assert d["calibrate_coverage_95"] == pytest.approx(sum(hits) / 4)
+    errs = [abs(row["params"][k]["error_pct"]) for row in d["rows"]
+            for k in ("drivetrain.i_m", "drivetrain.k_a")]
+    assert d["calibrate_error_pct_max"] == pytest.approx(max(errs))
+    s = d["summary"]["drivetrain.k_a"]
+    assert set(s) >= {"bias_pct", "rms_pct", "median_abs_pct", "max_abs_pct", "coverage"}
+    assert (report / "error_vs_interval.png").stat().st_size > 10_000
+    assert "coverage" in (report / "self_test.txt").read_text()
+
+
+def test_self_test_bad_input():
+    from ieds_tools.calibrate_selftest import DeviationRanges, draw_benches
+    from ieds_tools.cli import main
+
+    with pytest.raises(CalibrationError, match=">= 1"):
+        draw_benches(0, 1)
+    with pytest.raises(CalibrationError, match="latency_ms"):
+        DeviationRanges(latency_ms=(3.0, 1.0))
+    assert main(["calibrate", "--self-test", "2", "some_bag"]) != 0
+    assert main(["calibrate"]) != 0
 
 
 # ---- bad input: a clear error naming the cause, no file left behind --------------------------
@@ -263,6 +442,6 @@ def test_multi_start_mapper_runs_on_a_local_dask_cluster():
 
     with _mapper(argparse.Namespace(workers=1, scheduler=None)) as mapper:
         assert mapper is not map
-        assert mapper(operator.neg, [1, 2, 3]) == [-1, -2, -3]
+        assert list(mapper(operator.neg, [1, 2, 3])) == [-1, -2, -3]
     with _mapper(argparse.Namespace(workers=None, scheduler=None)) as mapper:
         assert mapper is map
