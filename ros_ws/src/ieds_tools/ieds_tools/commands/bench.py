@@ -26,6 +26,8 @@ TARGETS: dict[str, tuple[str, float]] = {
     "sweep_scaling_2_workers": (">=", 1.7),           # issue 13, on this 2-core machine
     "sweep_overhead_per_sample_pct": ("<", 5.0),
     "calibrate_reference_s": ("<", 60.0),             # issue 14: one 6 s bag on one core
+    "calibrate_coverage_95": (">=", 0.85),            # 20 emulated benches, i_m and k_a
+    "calibrate_error_pct_max": ("<", 1.5),
     # issue 12: ROS command -> CAN frame, the bridge's frames at (not above) the nominal rate
     "bridge_latency_p99_ms": ("<", 1.0),
     "bridge_frames_pct_of_nominal": (">=", 99.0),
