@@ -58,17 +58,9 @@ speed_reference:
 load_torque:
   - {t_s: 0.0, torque_nm: 20.0}
 """
-STEADY = """\
-name: calib_test_steady
-description: steady 3000 rpm, 40 N·m (0.8 s)
-duration_s: 0.8
-road_load: false
-initial: {speed_rpm: 3000.0, load_torque_nm: 40.0}
-speed_reference:
-  - {t_s: 0.0, speed_rpm: 3000.0}
-load_torque:
-  - {t_s: 0.0, torque_nm: 40.0}
-"""
+#: The step scenario without its step: steady 3000 rpm, 40 N·m.
+STEADY = SCENARIO.replace("calib_test_step", "calib_test_steady").replace(
+    "  - {t_s: 0.2, torque_nm: -40.0}\n", "")
 
 
 def expected_delay_ms(latency_ms: float, jitter_ms: float, command_latency_ms: float) -> float:
