@@ -26,3 +26,9 @@ def test_table_prints_values_and_verdicts(monkeypatch, capsys) -> None:
     assert out[0].split() == ["plant_dt_us", "25"]
     assert out[1].split()[:2] == ["plant_realtime_factor", "51.5"]
     assert out[1].endswith("target >= 50: met")
+
+
+def test_at_most_targets_include_their_bound() -> None:
+    # "at most 30 % of a core": 30.0 meets it, 30.01 does not
+    assert bench.verdict("simcan2p_cpu_pct_bridge", 30.0) == "target <= 30: met"
+    assert bench.verdict("simcan2p_cpu_pct_bridge", 30.01) == "target <= 30: MISSED"

@@ -14,7 +14,7 @@ NAME = "bench"
 HELP = "measure speed targets (plant real-time factor, speedups, ROS/CAN rates) in one run"
 
 
-#: The speed targets: key -> (">=" | "<", bound). The table says met / MISSED.
+#: The speed targets: key -> (">=" | "<=" | "<", bound). The table says met / MISSED.
 TARGETS: dict[str, tuple[str, float]] = {
     "plant_realtime_factor": (">=", 50.0),
     "plant_te_spectrum_cost_ratio": (">=", 0.90),
@@ -30,11 +30,15 @@ TARGETS: dict[str, tuple[str, float]] = {
     "calibrate_coverage_95": (">=", 0.85),            # 20 emulated benches, i_m and k_a
     "calibrate_error_pct_max": ("<", 1.5),
     # ROS command -> CAN frame, the bridge's frames at (not above) the nominal rate
-    "bridge_latency_p99_ms": ("<", 1.0),
-    "bridge_frames_pct_of_nominal": (">=", 99.0),
+    "bridge_latency_p99_ms": ("<", 0.5),
+    "bridge_frames_pct_of_nominal": (">=", 99.5),
     "bridge_frames_over_budget_pct": ("<", 1.0),
     "simcan_realtime_skipped_ticks": ("<", 1.0),       # none: 10 s of real-time sim-can
     "simcan_realtime_late_ticks_pct": ("<", 1.0),
+    # the 1 kHz chain in two processes within the machine's real-time budget: the bridge at
+    # most 30 % of a core, the emulator never skipping a tick
+    "simcan2p_cpu_pct_bridge": ("<=", 30.0),
+    "simcan2p_realtime_skipped_ticks": ("<", 1.0),
     # campaigns: two lockstep runs side by side on 2 cores; the live view costs the loop
     # nothing that breaks its limits
     "campaign_scaling_2_workers": (">=", 1.6),
@@ -47,7 +51,7 @@ def verdict(key: str, value: float) -> str:
     if key not in TARGETS or not isinstance(value, (int, float)):
         return ""
     op, bound = TARGETS[key]
-    ok = value >= bound if op == ">=" else value < bound
+    ok = {">=": value >= bound, "<=": value <= bound, "<": value < bound}[op]
     return f"target {op} {bound:g}: {'met' if ok else 'MISSED'}"
 
 
