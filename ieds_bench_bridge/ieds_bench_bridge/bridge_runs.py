@@ -37,17 +37,21 @@ def run_realtime(node: BridgeNode) -> int | None:
     last_iter = wall0
     reason = "stopped by signal"
     ctx = node.context
+    wait_ns = int(min(s.supervise_period, 0.01) * NS)
     while not node.stop and ctx.ok():
-        loop.spin_once(int(min(s.supervise_period, 0.01) * NS))
+        loop.spin_once(wait_ns)
         now = time.monotonic()
         gap = now - last_iter
         last_iter = now
         if gap > c.loop_gap_max_s:
             c.loop_gap_max_s = gap
-        if now >= next_sup:
-            next_sup = now + s.supervise_period
-            node.serve_safety_services()
-            node.supervise(now)
+        if now < next_sup:
+            continue            # a command or a state set: the callbacks did the period's work
+        # the supervision period (10 ms): everything that is not a period's work -- the core
+        # guards torque by itself between passes (watchdog, staleness, the engine's window)
+        next_sup = now + s.supervise_period
+        node.serve_safety_services()
+        node.supervise(now)
         if now >= next_poll and node.bench is not None:
             next_poll = now + 0.1
             node.bench.poll()

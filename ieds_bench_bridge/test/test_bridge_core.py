@@ -1008,3 +1008,34 @@ def test_health_watchdog_component_errors_when_the_core_trips() -> None:
     assert h["watchdog"].level == ERROR, h["watchdog"]
     assert "watchdog" in h["watchdog"].message and h["watchdog"].values["watchdog_trips"] == 1
     assert h["mc_link"].level == OK                      # the link itself is fine
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from((None, None, *WATCHED)), st.floats(0.0, 2.0),
+                          st.floats(0.0, 2.5)), min_size=1, max_size=30))
+def test_staleness_matches_the_ages_whatever_the_order_of_times(steps) -> None:
+    # the core skips its staleness pass while every message is surely fresh; judged against
+    # the rule applied at every check (age > limit; never received: stale once its limit
+    # has passed since the first check, a flag kept until a check changes it), with
+    # frames received (one message, or all: None) and queries made in any order of time
+    core = BridgeCore(PROFILE)
+    core.stale_messages(0.0)                          # the start of the grace period
+    last: dict[str, float] = {}
+    flag: dict[str, bool | None] = dict.fromkeys(WATCHED)
+
+    def check(now: float) -> None:
+        for n in WATCHED:
+            lim = PROFILE.staleness_s[n]
+            stale = n not in last or now - last[n] > lim
+            if flag[n] is None and stale and now < lim:
+                continue                              # start-up grace
+            flag[n] = stale
+
+    for name, t_rx, t_q in steps:
+        for n in (WATCHED if name is None else (name,)):
+            core.on_feedback(decoded(n), t_rx)
+            last[n] = t_rx
+            check(t_rx)
+        got = set(core.stale_messages(t_q))
+        check(t_q)
+        assert got == {n for n, f in flag.items() if f}, (t_rx, t_q)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import enum
 import math
+import operator
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -116,21 +117,50 @@ class CommandResult:
     reaches_bus: bool = False
 
 
+class Locations(tuple[tuple[str | None, str | None], ...]):
+    """``(message, signal)`` per role (:meth:`BridgeCore.locations`), with the runs of one
+    message that :meth:`BridgeCore.gather` reads at once (a step per message, not per
+    signal: the state topic reads some 50 values per period)."""
+
+    runs: tuple[tuple[str | None, Callable[[Mapping[str, float]], tuple[float, ...]],
+                      tuple[str | None, ...]], ...]
+
+    def __new__(cls, locs: Iterable[tuple[str | None, str | None]]) -> Locations:
+        self = super().__new__(cls, locs)
+        runs: list[tuple[str | None, list[str | None]]] = []
+        for msg, sig in self:
+            if runs and runs[-1][0] == msg:
+                runs[-1][1].append(sig)
+            else:
+                runs.append((msg, [sig]))
+        self.runs = tuple((msg, _getter(tuple(sigs)), tuple(sigs)) for msg, sigs in runs)
+        return self
+
+
+def _getter(sigs: tuple[str | None, ...]) -> Callable[[Mapping[str, float]], tuple[float, ...]]:
+    """A message's values of ``sigs`` as a tuple (KeyError: one is missing)."""
+    if len(sigs) == 1:
+        one = sigs[0]
+        return lambda d: (d[one],)  # type: ignore[index]
+    return operator.itemgetter(*sigs)  # type: ignore[return-value]
+
+
 @dataclass(frozen=True)
 class TxWindow:
     """The host frames as the compiled path sends them (:meth:`BridgeCore.tx_window`).
 
     Attributes:
-        live: signals per host message while armed (zero torque unless a command arrived).
-        safe: signals per host message once disarmed (zero torque, disabled).
+        live: per host message, its signals while armed (zero torque unless a command
+            arrived), in the message's signal order (:meth:`BridgeCore.tx_signals`).
+        safe: the same once disarmed (zero torque, disabled).
         deadline_s: steady-clock time from which the live content must not go out (last
             command, or the arming, + watchdog age) [s]; None while not armed.
         epoch: the arming's number (the core's ``arms`` counter): a window shut by the
             compiled path opens again only with a new arming.
     """
 
-    live: Mapping[str, Mapping[str, Any]]
-    safe: Mapping[str, Mapping[str, Any]]
+    live: Mapping[str, Sequence[Any]]
+    safe: Mapping[str, Sequence[Any]]
     deadline_s: float | None
     epoch: int
 
@@ -311,6 +341,9 @@ class BridgeCore:
         # feedback
         self._last_rx: dict[str, float] = {}
         self._stale: dict[str, bool | None] = {n: None for n in self.config.staleness_s}
+        #: every watched message was fresh at the last check and stays so until then [s]
+        #: (receive times only move on): the staleness pass is skipped before it
+        self._fresh_until_s = -math.inf
         self._events: list[StalenessEvent] = []
         self._values: dict[str, Mapping[str, float]] = {}
         self._mc_faults: tuple[str, ...] = ()
@@ -361,6 +394,9 @@ class BridgeCore:
             self._tx_plan[name] = tuple(
                 (sig.name, by_sig.get(sig.name), fixed.get(sig.name, 0))
                 for sig in spec.signals)
+        self._tx_signals = {n: tuple(sig for sig, _, _ in plan)
+                            for n, plan in self._tx_plan.items()}
+        self._safe_cache: dict[tuple[str, BridgeState], list[Any]] = {}
         self._torque_message = bench_map.message_of("torque_command")
         self._has_harmonic = bench_map.has_all(HARMONIC_VOLTAGE_ROLES) and (
             bench_map.message_of(HARMONIC_VOLTAGE_ROLES[0]) in self.config.host_cycle_times_s)
@@ -417,10 +453,10 @@ class BridgeCore:
         with self._lock:
             return self._gather(self.locations(roles))
 
-    def locations(self, roles: Sequence[str]) -> tuple[tuple[str | None, str | None], ...]:
+    def locations(self, roles: Sequence[str]) -> Locations:
         """``(message, signal)`` of each of ``roles`` (``(None, None)`` where the bench lacks
         it): what :meth:`gather` takes (a caller computes them once)."""
-        return tuple(self._loc.get(r, (None, None)) for r in roles)
+        return Locations(self._loc.get(r, (None, None)) for r in roles)
 
     def gather(self, locs: Sequence[tuple[str | None, str | None]]) -> list[float]:
         """The latest values at ``locs`` (:meth:`locations`), NaN where none arrived."""
@@ -429,11 +465,18 @@ class BridgeCore:
 
     def _gather(self, locs: Sequence[tuple[str | None, str | None]]) -> list[float]:
         values = self._values
-        out = []
-        for msg, sig in locs:
+        if not isinstance(locs, Locations):
+            locs = Locations(locs)
+        out: list[float] = []
+        for msg, take, sigs in locs.runs:
             d = values.get(msg)  # type: ignore[arg-type]
-            v = None if d is None else d.get(sig)
-            out.append(NAN if v is None else v)
+            if d is None:
+                out.extend([NAN] * len(sigs))
+                continue
+            try:
+                out.extend(take(d))
+            except KeyError:            # a page of a multiplexed message not received yet
+                out.extend(d.get(sig, NAN) for sig in sigs)
         return out
 
     def has_frame(self, message: str | None) -> bool:
@@ -494,6 +537,9 @@ class BridgeCore:
                     f"watchdog: {what} {age:.3f} s old >= {cfg.watchdog_age_s:.3f} s: "
                     "zero torque, disarmed"
                 )
+        if now_s < self._fresh_until_s:
+            return                                   # all fresh (the usual case)
+        self._fresh_until_s = -math.inf
         last_rx, stale_now = self._last_rx, self._stale
         for name, limit in cfg.staleness_s.items():
             last = last_rx.get(name)
@@ -515,6 +561,10 @@ class BridgeCore:
                 self.counters["feedback_lost"] += 1
                 lost = "never received" if age is None else f"age {age:.3f} s > {limit:.3f} s"
                 self._disarm(f"feedback lost while armed: {name} {lost}: zero torque, disarmed")
+        if all(v is False for v in stale_now.values()):
+            # 1 ns inside the limits: the comparisons above decide at the boundary
+            self._fresh_until_s = min(last_rx[n] + lim for n, lim in cfg.staleness_s.items()
+                                      ) - 1e-9
 
     def _stale_required(self, now_s: float) -> list[str]:
         out = []
@@ -763,10 +813,15 @@ class BridgeCore:
             return sig
 
     def _content(self, name: str, state: BridgeState, use_cmd: bool) -> dict[str, Any]:
+        """Under the lock: :meth:`_content_values` by signal name."""
+        return dict(zip(self._tx_signals[name], self._content_values(name, state, use_cmd),
+                        strict=True))
+
+    def _content_values(self, name: str, state: BridgeState, use_cmd: bool) -> list[Any]:
         """Under the lock: the signals of host message ``name`` in safety state ``state``
-        (``use_cmd``: the stored command may go out): each signal its role's value (the
-        mapping's raw value for a state or flag), a signal no role serves its fixed value
-        (0 unless the mapping fixes one)."""
+        (``use_cmd``: the stored command may go out), in the message's signal order: each
+        signal its role's value (the mapping's raw value for a state or flag), a signal no
+        role serves its fixed value (0 unless the mapping fixes one)."""
         plan = self._tx_plan.get(name)
         if plan is None:
             raise IedsBridgeError(
@@ -776,10 +831,10 @@ class BridgeCore:
         live = state is BridgeState.ARMED
         estop = state is BridgeState.ESTOP
         mode = self._dyn_mode if live else "OFF"
-        out: dict[str, Any] = {}
-        for sig, b, const in plan:
+        out: list[Any] = []
+        for _sig, b, const in plan:
             if b is None:
-                out[sig] = const
+                out.append(const)
                 continue
             role = b.role
             if role == "torque_command":
@@ -804,7 +859,7 @@ class BridgeCore:
                 v = b.values["on" if live else "off"]
             else:                                    # a feedback role: never in a command
                 v = const
-            out[sig] = v
+            out.append(v)
         return out
 
     def tx_window(self, now_s: float, names: Sequence[str] | None = None) -> TxWindow:
@@ -826,14 +881,29 @@ class BridgeCore:
             armed = self._state is BridgeState.ARMED
             after = BridgeState.DISARMED if armed else self._state
             names = tuple(names if names is not None else self.config.host_cycle_times_s)
-            live = {n: self._content(n, self._state, armed and self._cmd_usable) for n in names}
-            safe = {n: self._content(n, after, False) for n in names}
+            use_cmd = armed and self._cmd_usable
+            live = {n: self._content_values(n, self._state, use_cmd) for n in names}
+            safe = {n: self._safe_values(n, after) for n in names}
             deadline = None
             if armed:
                 usable = self._cmd_usable and self._cmd_s is not None
                 ref_s = self._cmd_s if usable else self._armed_at_s
                 deadline = float(ref_s) + self.config.watchdog_age_s
             return TxWindow(live, safe, deadline, self.counters["arms"])
+
+    def _safe_values(self, name: str, state: BridgeState) -> list[Any]:
+        """Under the lock: a host message's content in a safe (not armed) state -- zero
+        torque, the dynamometer off: a function of the state alone, built once per state."""
+        key = (name, state)
+        v = self._safe_cache.get(key)
+        if v is None:
+            v = self._safe_cache[key] = self._content_values(name, state, False)
+        return v
+
+    def tx_signals(self, name: str) -> tuple[str, ...]:
+        """The signals of host message ``name`` in the order :meth:`tx_window` gives them
+        (the message's, as the DBC lists them)."""
+        return self._tx_signals[name]
 
     def on_tx_expired(self, now_s: float, detail: str) -> None:
         """The compiled path stopped sending the armed content at ``now_s`` (its watchdog
@@ -932,6 +1002,9 @@ class BridgeCore:
             self.counters["foreign_frames"] += 1
             return
         self.counters["feedback_frames"] += 1
+        prev = self._last_rx.get(name)
+        if prev is not None and now_s < prev:
+            self._fresh_until_s = -math.inf     # a receive time back in time: check again
         self._last_rx[name] = now_s
         sig = frame.signals
         mux, angles, mc_status, dyn_status = self._actions[name]

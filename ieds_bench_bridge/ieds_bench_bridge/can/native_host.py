@@ -23,7 +23,7 @@ thread, :meth:`tick` and :meth:`receive` at simulated times).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BusErrorKind
 from ieds_bench_bridge.can.codec import DecodedFrame, _decoded_frame
 from ieds_bench_bridge.can.profile import BenchProfile
+from ieds_bench_bridge.errors import IedsBridgeError
 
 NS = 1_000_000_000
 #: Longest wait of the engine's thread on the bus (a stop is seen within it) [ns].
@@ -58,31 +59,6 @@ class SetInfo:
     periods: int
     members: frozenset[str]
     updated: frozenset[str]
-
-
-class SignalView(Mapping[str, float]):
-    """One message's signals in a state record, by name: a view, not a copy (the record's
-    values of the message start at ``offset``; ``positions`` maps a signal to its place)."""
-
-    __slots__ = ("_pos", "_values", "_off")
-
-    def __init__(self, positions: dict[str, int], values: list[float], offset: int) -> None:
-        self._pos = positions
-        self._values = values
-        self._off = offset
-
-    def __getitem__(self, name: str) -> float:
-        return self._values[self._off + self._pos[name]]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._pos)
-
-    def __len__(self) -> int:
-        return len(self._pos)
-
-    def get(self, name: str, default: Any = None) -> Any:
-        k = self._pos.get(name)
-        return default if k is None else self._values[self._off + k]
 
 
 class NativeHost:
@@ -136,9 +112,14 @@ class NativeHost:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             self.ep.open_log(str(self.log_path))
         self._offsets = list(self.ep.value_offsets)
-        self._positions = [{sig: k for k, sig in enumerate(self.signal_names[n])}
-                           for n in self.names]
+        # per message: its signal names and where its values lie in a record's
+        self._slices = [(self.signal_names[n], off, off + len(self.signal_names[n]))
+                        for n, off in zip(self.names, self._offsets, strict=True)]
         self._ids = [self.codec.specs[n].frame_id for n in self.names]
+        for n in self.host_names:            # the core gives a message's content in this order
+            if core.tx_signals(n) != self.signal_names[n]:
+                raise IedsBridgeError(f"{n}: the core's signal order {core.tx_signals(n)} is not "
+                                  f"the engine's {self.signal_names[n]}")
         self._members: dict[int, frozenset[str]] = {}
         self._updated: dict[tuple[int, ...], frozenset[str]] = {}
         self._fd_index = idx.get("MC_PhaseCurrentFD")
@@ -163,12 +144,9 @@ class NativeHost:
         armed window to the engine (after anything that may change them)."""
         now = self.clock() if now_s is None else now_s
         win = self.core.tx_window(now, names)
-        ep, idx, sigs = self.ep, self.index, self.signal_names
+        ep, idx = self.ep, self.index
         for name, live in win.live.items():
-            order = sigs[name]
-            safe = win.safe[name]
-            n, first = ep.set_content(idx[name], [float(live[s]) for s in order],
-                                      [float(safe[s]) for s in order])
+            n, first = ep.set_content(idx[name], live, win.safe[name])
             if n:
                 self.codec.stats.clamped[f"{name}.{first}"] = (
                     self.codec.stats.clamped.get(f"{name}.{first}", 0) + n)
@@ -223,17 +201,17 @@ class NativeHost:
         return out
 
     def _feed(self, rec: dict[str, Any]) -> SetInfo:
-        names, offs, pos = self.names, self._offsets, self._positions
+        names, slices, ids = self.names, self._slices, self._ids
         values = rec["values"].tolist()
-        rx_ns = rec["rx_ns"]
-        counters = rec["counters"]
+        rx_ns = rec["rx_ns"].tolist()
+        counters = rec["counters"].tolist()
         frames: list[tuple[DecodedFrame, float]] = []
         updated = tuple(rec["updates"].nonzero()[0].tolist())
         for i in updated:
-            name = names[i]
-            frame = _decoded_frame(name, self._ids[i], SignalView(pos[i], values, offs[i]),
-                                   int(counters[i]), 0)
-            frames.append((frame, int(rx_ns[i]) / NS))
+            sigs, a, b = slices[i]
+            frame = _decoded_frame(names[i], ids[i], dict(zip(sigs, values[a:b], strict=True)),
+                                   counters[i], 0)
+            frames.append((frame, rx_ns[i] / NS))
         self.core.on_feedback_batch(frames)
         self._records += 1
         mask = int(rec["seen_mask"])
