@@ -16,7 +16,10 @@ class RingStats:
 
     def __init__(self, bin_width: float = 5_000.0, n_bins: int = 20_000) -> None:
         self.bin = float(bin_width)
-        self.hist = np.zeros(n_bins, dtype=np.int64)
+        # a list, not an array: a list item counts up in a tenth of a numpy element's time
+        # (the 1 kHz loops add some samples every period)
+        self.hist = [0] * int(n_bins)
+        self._last = int(n_bins) - 1
         self.n = 0
         self.max = 0.0
         self.sum = 0.0
@@ -25,7 +28,7 @@ class RingStats:
     def add(self, x: float) -> None:
         """Count one sample."""
         i = int(x / self.bin)
-        last = self.hist.size - 1
+        last = self._last
         i = 0 if i < 0 else last if i > last else i
         self.hist[i] += 1
         if i > self.top:
@@ -43,8 +46,8 @@ class RingStats:
         out = []
         for q in qs:
             i = int(np.searchsorted(cum, q / 100.0 * self.n, side="left"))
-            i = min(i, self.hist.size - 1)
-            out.append(self.max if i == self.hist.size - 1 else min((i + 0.5) * self.bin,
+            i = min(i, self._last)
+            out.append(self.max if i == self._last else min((i + 0.5) * self.bin,
                                                                     self.max))
         return out
 
