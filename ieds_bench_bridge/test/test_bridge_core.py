@@ -888,6 +888,7 @@ def host_loop_run(tmp_path_factory):
             # armed still, unless this loop stalled for the watchdog age on a loaded machine:
             # then the changed load goes out at 0 N·m (the dynamometer follows the arming)
             out["armed_at_change"] = core.armed
+            out["disarm_reason"] = core.last_disarm_reason
             out["sent"] = {name: host.sent[name] - n0[name] for name in host.sent}
             out["events"], out["commands"] = events, commands
             n_dyn = host.sent["DYN_Command"]
@@ -938,7 +939,7 @@ def test_host_loop_one_thread_events_counters_watchdog_bus_off(host_loop_run) ->
     assert any(f.frame["dyn_load_torque_nm"] == pytest.approx(load_nm)
                for f in emu.frames("DYN_Command"))            # and the emulator has it
     if not run["armed_at_change"]:       # disarmed by the watchdog: on a gap of its age
-        assert run["gap_max_s"] > WATCHDOG, run["gap_max_s"]
+        assert run["gap_max_s"] > WATCHDOG, (run["gap_max_s"], run["disarm_reason"])
     # the emulator side accepted every frame: CRC, counters (no gap, none repeated)
     _emulator_took_every_frame(emu)
     torque = emu.torque_frames()
