@@ -888,7 +888,7 @@ def host_loop_run(tmp_path_factory):
             # armed still, unless this loop stalled for the watchdog age on a loaded machine:
             # then the changed load goes out at 0 N·m (the dynamometer follows the arming)
             out["armed_at_change"] = core.armed
-            out["disarm_reason"] = core.last_disarm_reason
+            out["disarm_reason"] = core.diagnostics(time.monotonic())["message"]
             out["sent"] = {name: host.sent[name] - n0[name] for name in host.sent}
             out["events"], out["commands"] = events, commands
             n_dyn = host.sent["DYN_Command"]
