@@ -402,3 +402,12 @@ def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(tmp_path) 
     good = run("ls", "--mode", "lockstep")
     assert good.returncode == 0, good.stderr[-3000:]
     assert "run valid" in good.stderr and verdict("ls")["ieds.run.valid"] == "true"
+    # every run ends with each process's CPU (from /proc), the launcher's own included
+    import json
+
+    for name, res in (("rt", bad), ("ls", good)):
+        assert "[launch] CPU, % of one core" in res.stderr, res.stderr[-2000:]
+        cpu = json.loads((tmp_path / f"{name}.launch" / "cpu.json").read_text())
+        assert set(cpu) == {"plant_node", "controller_node", "recorder_node", "launcher"}
+        assert all(c["pct"] >= 0 and c["window_s"] > 0 for c in cpu.values()), cpu
+        assert cpu["plant_node"]["pct"] > cpu["launcher"]["pct"], cpu

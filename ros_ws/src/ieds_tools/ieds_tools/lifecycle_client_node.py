@@ -37,6 +37,8 @@ TARGET_STATE = {"configure": "inactive", "activate": "active", "deactivate": "in
 #: (``failed to send response (timeout): client will not receive response``, rmw_fastrtps
 #: waits 100 ms for it): on a loaded machine that happens to the first request of a client.
 RESEND_S = 1.0
+#: How often a wait for a service looks again [s].
+POLL_S = 0.01
 
 
 class LifecycleClient:
@@ -71,6 +73,17 @@ class LifecycleClient:
             rclpy.try_shutdown(context=self.ctx)
 
     # -- plumbing --
+    @staticmethod
+    def _wait_service(cli: Any, timeout_s: float) -> bool:
+        """``Client.wait_for_service`` polling every :data:`POLL_S` (rclpy's sleeps 0.25 s
+        between looks: up to a quarter second of a launch's start-up per call)."""
+        end = time.monotonic() + timeout_s
+        while not cli.service_is_ready():
+            if time.monotonic() >= end or not cli.context.ok():
+                return bool(cli.service_is_ready())
+            time.sleep(POLL_S)
+        return True
+
     def _client(self, srv_type: type, service: str) -> Any:
         cli = self._clients.get(service)
         if cli is None:
@@ -83,7 +96,7 @@ class LifecycleClient:
         :data:`RESEND_S` while unanswered, within ``timeout_s``."""
         cli = self._client(srv_type, service)
         end = time.monotonic() + timeout_s
-        if not cli.wait_for_service(timeout_sec=timeout_s):
+        if not self._wait_service(cli, timeout_s):
             raise LifecycleError(f"service {service} not available within {timeout_s:.1f} s "
                                  f"(node not running, or another ROS_DOMAIN_ID?)")
         while True:
@@ -101,7 +114,7 @@ class LifecycleClient:
     def wait_for(self, node: str, timeout_s: float = 10.0) -> None:
         """Wait until ``/<node>/get_state`` is served (raises :class:`LifecycleError`)."""
         cli = self._client(GetState, f"/{node}/get_state")
-        if not cli.wait_for_service(timeout_sec=timeout_s):
+        if not self._wait_service(cli, timeout_s):
             raise LifecycleError(f"{node}: no lifecycle services within {timeout_s:.1f} s "
                                  f"(not running, not a managed node, or another "
                                  f"ROS_DOMAIN_ID?)")

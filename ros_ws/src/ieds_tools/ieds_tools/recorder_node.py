@@ -114,6 +114,12 @@ class RecorderNode(rn.FastLogging, Node):
         self.progress_period = d(self, "progress_period_s", 0.0,
                                  "minimum wall time between progress messages [s]",
                                  lo=0.0, hi=10.0)
+        self.take_interval = d(self, "take_interval_s", 0.002,
+                               "after taking messages, let the next ones gather this long "
+                               "before waking again [s]: one wake-up per burst instead of one "
+                               "per message (a wake-up of the wait set costs about as much as "
+                               "a take); below the lockstep window of the plant", lo=0.0,
+                               hi=0.1)
         if not self.bag_path:
             raise BagError("recorder_node: parameter bag_path is required")
         unknown = [t for t in self.topic_names
@@ -151,7 +157,7 @@ class RecorderNode(rn.FastLogging, Node):
         self.diag.board.update(REC, dg.OK, "waiting for publishers", state="waiting",
                                bag=self.bag_path, waiting_for=",".join(want))
         self.diag.publish_board(0)
-        if want and not lockstep.wait_until(ready, self.ready_timeout, None, self.stop, 0.05):
+        if want and not lockstep.wait_until(ready, self.ready_timeout, None, self.stop, 0.01):
             missing = [t for t in want if not self._pubs_of(t)]
             if self.stop:
                 return
@@ -323,6 +329,8 @@ class RecorderNode(rn.FastLogging, Node):
                         self._update_diagnostics()
                         self.diag.spin(max(prog, 0))
                     loop.housekeeping()
+                if n and self.take_interval:
+                    time.sleep(self.take_interval)   # the next ones gather meanwhile
             # drain what has arrived, then close
             quiet_until = time.monotonic() + self.drain_s
             while time.monotonic() < quiet_until:

@@ -9,3 +9,4 @@
     drain_s: 0.3                   # on SIGINT/SIGTERM: take what arrived, then close
     diagnostics_period_s: 1.0
     progress_period_s: 0.0         # progress at most this often (ieds launch: 0 lockstep, 0.05 rt)
+    take_interval_s: 0.002         # let messages gather this long between wake-ups
