@@ -62,7 +62,8 @@ class FixedLayout:
         size: length of the message in bytes.
     """
 
-    __slots__ = ("msgtype", "template", "fields", "const_mask", "size", "_u8", "_spans")
+    __slots__ = ("msgtype", "template", "fields", "const_mask", "size", "_u8", "_spans",
+                 "_head", "_tail")
 
     def __init__(self, msgtype: str, template: bytes, fields: dict[str, Field],
                  const_mask: Sequence[bool]) -> None:
@@ -82,6 +83,13 @@ class FixedLayout:
                 spans.append((start, i, self.template[start:i]))
                 start = None
         self._spans = spans
+        # the hot path: one comparison of everything from the frame_id to the first numeric
+        # field (a publisher that zeroes its padding, as ours do), then the few constant runs
+        # after it; a mismatch there is checked run by run (rclpy's padding is garbage)
+        first_var = min((off for off, _, _ in self.fields.values() if off > STAMP_OFFSET + 8),
+                        default=self.size)
+        self._head = (STAMP_OFFSET + 8, first_var, self.template[STAMP_OFFSET + 8:first_var])
+        self._tail = [sp for sp in spans if sp[0] >= first_var]
 
     # -- one message (nodes) --------------------------------------------------------------
     def buffer(self) -> CdrBuffer:
@@ -93,6 +101,9 @@ class FixedLayout:
         bytes, which rclpy may append, are allowed)."""
         if len(data) < self.size:
             return False
+        a, b, head = self._head
+        if data[a:b] == head and data[:2] == self.template[:2]:
+            return all(data[s:e] == const for s, e, const in self._tail)
         return all(data[s:e] == const for s, e, const in self._spans)
 
     def read(self, data: bytes, name: str) -> np.ndarray:
