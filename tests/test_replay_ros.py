@@ -85,7 +85,7 @@ class Listener:
             pkg, _, cls = msgtype.partition("/msg/")
             mcls = getattr(__import__(f"{pkg}.msg", fromlist=[cls]), cls)
             # deep history so nothing is overwritten; best effort where the bag recorded it
-            rel = (ReliabilityPolicy.BEST_EFFORT if name == T.JOINT_STATES
+            rel = (ReliabilityPolicy.BEST_EFFORT if name in (T.JOINT_STATES, T.STATE)
                    else ReliabilityPolicy.RELIABLE)
             qos = QoSProfile(depth=5000, reliability=rel)
             self.node.create_subscription(mcls, name, self._cb(name), qos, raw=True)
@@ -225,5 +225,52 @@ def test_recorded_qos_and_rate_zero(bag):
         assert lis.wait(lambda: len(lis.got[T.MOTOR_TORQUE]) == N, 10.0), len(
             lis.got[T.MOTOR_TORQUE])
         assert lis.got[T.MOTOR_TORQUE] == recorded[T.MOTOR_TORQUE]
+    finally:
+        lis.close()
+
+
+def _write_v2_bag(path) -> dict[str, list[bytes]]:
+    """A contract v2 bag as the nodes record it in real time: the state best effort, the
+    command reliable (depth 100), a batch every 10 periods; CDR bytes per topic."""
+    qos = {T.STATE: T.make_qos("best_effort", 100)}
+    topics = [T.STATE, T.COMMAND, T.CURRENT_ABC_BATCH]
+    with BagWriter(path, topics, qos=qos) as w:
+        for k in range(N):
+            st = T0_NS + k * PERIOD_NS
+            w.write(T.STATE, st, T.joint_state_msg(st, T.STATE_NAMES, np.full(18, 0.1 * k),
+                                                   np.r_[np.full(7, 1.0), np.full(11, np.nan)],
+                                                   np.r_[np.zeros(7), np.full(11, np.nan)]))
+            w.write(T.COMMAND, st, T.joint_state_msg(st, T.COMMAND_NAMES, np.full(10, k)))
+            if k % 10 == 0:
+                w.write(T.CURRENT_ABC_BATCH, st, T.batch_msg(
+                    st, PERIOD_NS // 20, T.ABC_BATCH_NAMES, np.arange(200.0), np.zeros(200),
+                    np.ones(200)))
+    out: dict[str, list[bytes]] = {t: [] for t in topics}
+    with BagReader(path) as r:
+        assert r.contract_version == 2
+        for m in r.messages():
+            out[m.topic].append(bytes(m.data))
+    return out
+
+
+def test_a_v2_bag_is_republished_as_v2(tmp_path):
+    """``ieds replay`` of a v2 bag republishes the v2 topics as recorded (a v1 bag's, above,
+    stay v1): byte for byte, the best-effort state to a best-effort subscriber."""
+    path = tmp_path / "v2"
+    recorded = _write_v2_bag(path)
+    domain = _domain(3)
+    topics = {T.STATE: T.JOINT_STATE, T.COMMAND: T.JOINT_STATE,
+              T.CURRENT_ABC_BATCH: T.JOINT_STATE}
+    lis = Listener(domain, topics)
+    try:
+        p = _player(path, domain, "--rate", "10", "--wait-subscribers", "10", "--delay", "0.3")
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+        assert json.loads(out)["sent"] == {t: len(v) for t, v in recorded.items()}
+        assert lis.wait(lambda: all(len(lis.got[t]) == len(recorded[t]) for t in topics),
+                        10.0), {t: len(v) for t, v in lis.got.items()}
+        for t in topics:
+            assert lis.got[t] == recorded[t], t
+        assert lis.got[T.CURRENT_ABC_BATCH] and not lis.got.get(T.JOINT_STATES)
     finally:
         lis.close()
