@@ -18,51 +18,149 @@ import math
 import numpy as np
 from numba import njit
 
-# ---- continuous state y -------------------------------------------------------------------
-TH_M, TH_1, TH_2, TH_3, TH_4, TH_W, TH_V = range(7)
-W_M, W_1, W_2, W_3, W_4, W_W, W_V = range(7, 14)
-I_D, I_Q = 14, 15
-NY = 16
+from ieds_plant.kernel_layout import (  # noqa: F401 - the kernels' indices, re-exported
+    B_IA,
+    B_IB,
+    B_IC,
+    B_TE,
+    B_TSHAFT,
+    B_WM,
+    I_D,
+    I_Q,
+    NB,
+    NO,
+    NP,
+    NU,
+    NY,
+    NZ,
+    O_EFF,
+    O_HARM,
+    O_IABC,
+    O_IDQ,
+    O_IREF,
+    O_POS,
+    O_SAT,
+    O_THE,
+    O_VEL,
+    O_WE,
+    P_AREA,
+    P_B,
+    P_BL1,
+    P_BL2,
+    P_C5,
+    P_C7,
+    P_CA,
+    P_CB1,
+    P_CB2,
+    P_CCOG,
+    P_CD,
+    P_CG1,
+    P_CG2,
+    P_CMID,
+    P_CMOT,
+    P_COGM,
+    P_CW,
+    P_DT_GAIN,
+    P_DT_IBAND,
+    P_ELEC,
+    P_FROLL,
+    P_G,
+    P_GRADE,
+    P_HLPF_A,
+    P_HLPF_W,
+    P_I1,
+    P_I2,
+    P_I3,
+    P_I4,
+    P_IM,
+    P_IMAX,
+    P_IV,
+    P_IW,
+    P_KA,
+    P_KID,
+    P_KIQ,
+    P_KM1,
+    P_KM2,
+    P_KMID,
+    P_KMOT,
+    P_KPD,
+    P_KPQ,
+    P_KW,
+    P_LD,
+    P_LQ,
+    P_LW1,
+    P_LW2,
+    P_MASS,
+    P_NCOG,
+    P_PHI5,
+    P_PHI7,
+    P_PHICOG,
+    P_PN,
+    P_PSI5,
+    P_PSI7,
+    P_PSIF,
+    P_R1,
+    P_R2,
+    P_R3,
+    P_R4,
+    P_RATIO,
+    P_ROAD,
+    P_RS,
+    P_RTYRE,
+    P_S5,
+    P_S7,
+    P_SCOG,
+    P_TCOG,
+    P_TMAX,
+    P_TS,
+    P_VDC,
+    P_VEPS,
+    P_VMARGIN,
+    P_WIND,
+    P_Z1,
+    P_Z3,
+    TE_LW_GEAR,
+    TE_LW_MODULATION,
+    TE_LW_PINION,
+    TH_1,
+    TH_2,
+    TH_3,
+    TH_4,
+    TH_M,
+    TH_V,
+    TH_W,
+    U_LOAD,
+    U_TREF,
+    U_VD5,
+    U_VD7,
+    U_VQ5,
+    U_VQ7,
+    W_1,
+    W_2,
+    W_3,
+    W_4,
+    W_M,
+    W_V,
+    W_W,
+    Z_H1,
+    Z_H_D5,
+    Z_H_D7,
+    Z_H_Q5,
+    Z_H_Q7,
+    Z_ID_REF,
+    Z_INT_D,
+    Z_INT_Q,
+    Z_IQ_REF,
+    Z_SAT,
+    Z_T_SAMPLE,
+    Z_TH0,
+    Z_TIME,
+    Z_U_D,
+    Z_U_Q,
+)
+from ieds_plant.kernel_layout import road_load as _road_load_py
 
-# ---- discrete state z ----------------------------------------------------------------------
-Z_INT_D, Z_INT_Q = 0, 1          # PI integrators [V]
-Z_U_D, Z_U_Q = 2, 3              # voltage held over the PWM period [V]
-Z_H_D5, Z_H_Q5, Z_H_D7, Z_H_Q7 = 4, 5, 6, 7   # low-pass-filtered harmonic-frame currents [A]
-Z_ID_REF, Z_IQ_REF = 8, 9        # current references of this loop period [A]
-Z_T_SAMPLE = 10                  # time to the next inverter sample [s]
-Z_SAT = 11                       # 1 while the voltage limit was active in this period
-Z_TIME = 12                      # plant time [s]
-Z_TH0 = 13                       # 7 angles at the start of the period (period-mean speeds)
-Z_H1 = 20                        # first stage of the harmonic filters (4 values)
-NZ = 24
-
-# ---- packed parameters p -------------------------------------------------------------------
-(P_LD, P_LQ, P_PSIF, P_PN, P_RS, P_TMAX, P_IMAX, P_B,
- P_PSI5, P_PHI5, P_PSI7, P_PHI7, P_TCOG, P_NCOG, P_PHICOG,
- P_VDC, P_VMARGIN, P_TS, P_KPD, P_KID, P_KPQ, P_KIQ, P_DT_GAIN, P_DT_IBAND, P_HLPF_W,
- P_IM, P_I1, P_I2, P_I3, P_I4, P_IW, P_IV,
- P_KMOT, P_KMID, P_KA, P_KW, P_CMOT, P_CMID, P_CA, P_CW,
- P_MASS, P_FROLL, P_AREA, P_CD, P_RTYRE, P_GRADE, P_WIND, P_G, P_VEPS,
- P_R1, P_R2, P_CB1, P_Z1, P_LW1, P_BL1, P_CG1,
- P_R3, P_R4, P_CB2, P_Z3, P_LW2, P_BL2, P_CG2,
- P_RATIO, P_ROAD, P_ELEC, P_KM1, P_KM2, P_C5, P_S5, P_C7, P_S7,
- P_COGM, P_CCOG, P_SCOG, P_HLPF_A) = range(76)
-NP = 76
-# P_LW1/2: bit mask of the stage's revolution-order TE content (0 skips those look-ups):
-TE_LW_PINION, TE_LW_GEAR, TE_LW_MODULATION = 1, 2, 4
-
-# ---- stage tables (n, 11): see ieds_plant.transmission_error (TE_* columns) ----------------
-# 0-2 over one mesh period (phase z_p th_p): stiffness, mesh-order error e_m, de_m/dth_p;
-# 3-6 over one pinion revolution: runout e_p, de_p/dth_p, modulation a_p, da_p/dth_p;
-# 7-10 over one gear revolution: e_g, de_g/dth_g, a_g, da_g/dth_g.
-
-# ---- inputs u (per loop period) -----------------------------------------------------------
-U_TREF, U_VD5, U_VQ5, U_VD7, U_VQ7, U_LOAD = range(6)
-NU = 6
-
-# ---- batch channels (per sub-step) ---------------------------------------------------------
-B_IA, B_IB, B_IC, B_TE, B_WM, B_TSHAFT = range(6)
-NB = 6
+# ---- index names of the flat arrays: ieds_plant.kernel_layout (numba-free) --------
 
 TWO_PI_3 = 2.0 * math.pi / 3.0
 
@@ -265,18 +363,8 @@ def dead_time_cs(p: np.ndarray, i_d: float, i_q: float, c: float,
     return vd, vq
 
 
-@_jit()
-def road_load(p: np.ndarray, w_v: float, load_nm: float) -> float:
-    """Road-load torque at the wheels Tl [N·m] incl. the external load (motor side x ratio)."""
-    tl = load_nm * p[P_RATIO]
-    if p[P_ROAD] != 0.0:
-        v = w_v * p[P_RTYRE]                       # m/s
-        fr = p[P_MASS] * p[P_G] * p[P_FROLL] * math.cos(p[P_GRADE]) * math.tanh(v / p[P_VEPS])
-        fg = p[P_MASS] * p[P_G] * math.sin(p[P_GRADE])
-        vrel = v * 3.6 + p[P_WIND]                  # km/h in the paper's aero term
-        fa = p[P_CD] * p[P_AREA] * vrel * abs(vrel) / 21.15
-        tl += (fr + fg + fa) * p[P_RTYRE]
-    return tl
+#: Road-load torque at the wheels (ieds_plant.kernel_layout.road_load), compiled.
+road_load = _jit()(_road_load_py)
 
 
 @_jit(inline="always")
@@ -562,9 +650,6 @@ def advance(p: np.ndarray, t1: np.ndarray, t2: np.ndarray, y: np.ndarray, z: np.
 
 
 # ---- packed output vector o (one copy per period for the Python side) ----------------------
-O_POS, O_VEL, O_EFF = 0, 7, 14
-O_IDQ, O_THE, O_WE, O_IABC, O_HARM, O_IREF, O_SAT = 21, 23, 24, 25, 28, 32, 34
-NO = 35
 
 
 @_jit()

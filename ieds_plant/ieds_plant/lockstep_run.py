@@ -10,11 +10,14 @@ nothing depends on wall time.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from ieds_common import diagnostics as dg
 from ieds_common.errors import LockstepTimeout
-from ieds_plant.plant import PlantOutput
 from ieds_plant.run_io import PlantPort
+
+if TYPE_CHECKING:
+    from ieds_plant.plant import PlantOutput
 
 NS = 1_000_000_000
 #: Re-publish the first state while it is unanswered, this often [s] (it or its answer may be

@@ -1,5 +1,5 @@
-"""The plant node's own settings (not the plant's parameters): one frozen, validated record,
-ROS-free.
+"""The plant node's own settings: one frozen, validated record, and the plant's parameters
+spelled as ROS parameters; ROS-free.
 
 Every field is a ROS parameter of ``plant_node`` (``config/plant_node.yaml``); its metadata
 (``doc``, ``unit``, ``lo``/``hi``, ``choices``, ``read_only``) becomes the parameter's
@@ -14,9 +14,12 @@ from typing import Any
 
 from ieds_common.contract import BATCH_PERIODS, PERIOD_COMMAND_QOS, PERIOD_DEPTH
 from ieds_common.errors import NodeConfigError
+from ieds_plant.params import SECTIONS, PlantParams
 from ieds_plant.supervisor import FALLBACKS
 
 MODES = ("lockstep", "realtime")
+#: Plant parameters that fix the loop structure: settable only at start.
+READ_ONLY_PLANT = ("solver.dt_s", "solver.loop_period_s")
 RELIABILITIES = ("auto", "reliable", "best_effort")
 #: The bench's command watchdog [ms]: the emulated inverter's own CAN timeout
 #: (``mc_command_timeout_s`` 0.1 of the bench emulator) and the bridge's ``watchdog_age_ms``
@@ -156,3 +159,56 @@ def field_of(param: str) -> str | None:
         if param_name(f.name) == param:
             return f.name
     return None
+
+
+def plant_param_specs(params: PlantParams) -> dict[str, tuple[Any, str, dict[str, Any]]]:
+    """``{"section.field": (ROS default value, description, descriptor options)}`` of every
+    plant parameter, from the field metadata (the node turns the options into a
+    ``ParameterDescriptor``: ``lo``, ``hi``, ``integer``, ``read_only``, ``additional``).
+
+    ``None`` (ROS parameters cannot be null) is spelled 0.0 for a base radius ("from the gear
+    geometry") and -1.0 for the other optional fields ("the documented rule": the ISO split of
+    the transmission error, the helical loaded-TE factor). String fields are string parameters.
+    """
+    out: dict[str, tuple[Any, str, dict[str, Any]]] = {}
+    for sec in SECTIONS:
+        obj = getattr(params, sec)
+        for f in dataclasses.fields(obj):
+            key = f"{sec}.{f.name}"
+            val = getattr(obj, f.name)
+            md = f.metadata
+            unit = md.get("unit", "")
+            desc = f"{md.get('doc', f.name)} [{unit}]"
+            if isinstance(f.default, bool):
+                out[key] = (bool(val), desc, {})
+                continue
+            if isinstance(f.default, str):
+                out[key] = (str(val), desc, {"read_only": key in READ_ONLY_PLANT})
+                continue
+            lo, hi = md.get("lo"), md.get("hi")
+            integer = isinstance(f.default, int)
+            extra = "lower bound excluded" if md.get("lo_open") else ""
+            if val is None or f.default is None:
+                sentinel = _none_sentinel(f.name)
+                val = sentinel if val is None else val
+                desc += (" (0 = compute from the gear geometry)" if sentinel == 0.0
+                         else " (-1 = the documented rule, see docs/model.md)")
+                lo = sentinel
+            val = int(val) if integer else float(val)
+            out[key] = (val, desc, {"lo": lo, "hi": hi, "integer": integer,
+                                    "read_only": key in READ_ONLY_PLANT, "additional": extra})
+    return out
+
+
+def ros_to_plant_value(key: str, value: Any, params: PlantParams) -> Any:
+    """ROS parameter value -> PlantParams field value (0.0 base radius -> None)."""
+    sec, _, name = key.partition(".")
+    default = next(f.default for f in dataclasses.fields(getattr(params, sec)) if f.name == name)
+    if default is None and value == _none_sentinel(name):
+        return None
+    return value
+
+
+def _none_sentinel(field_name: str) -> float:
+    """The ROS spelling of ``None`` for an optional plant field (see plant_param_specs)."""
+    return 0.0 if field_name.startswith("rb_") else -1.0

@@ -16,7 +16,6 @@ Example:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -24,12 +23,15 @@ import numpy as np
 from ieds_common.contract import HARMONIC_NAMES, JOINT_NAMES  # noqa: F401 - re-exported
 from ieds_plant import core
 from ieds_plant.errors import SimulationError
-from ieds_plant.gears import mesh_damping, mesh_stiffness
+from ieds_plant.kernel_layout import (  # noqa: F401 - pack_params, steady_state_torque re-exported
+    MESH_TABLE_SAMPLES,
+    balance,
+    pack_params,
+    steady_state_torque,
+)
+from ieds_plant.kernel_layout import road_load as road_load_py
 from ieds_plant.params import PlantParams
-from ieds_plant.transmission_error import TeSpectrum, te_spectrum, te_table, te_value
-
-#: Rows of the stage tables (one mesh period / one revolution each).
-MESH_TABLE_SAMPLES = 1024
+from ieds_plant.transmission_error import TeSpectrum, te_spectrum, te_value
 
 
 class KernelArrays(NamedTuple):
@@ -94,68 +96,6 @@ class PlantOutput:
                 f"Te={self.effort[0]:.3f} N·m, half_shaft={self.effort[5]:.3f} N·m)")
 
 
-def pack_params(params: PlantParams, *, electrical: bool = True,
-                road_load: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Flatten parameters into the core's array and build the two stage tables.
-
-    Returns:
-        (p, table1, table2): p has ``core.NP`` entries; tables (n, 11) hold the mesh stiffness
-        and the transmission error of each stage (:func:`ieds_plant.transmission_error.te_table`).
-    """
-    m, h, inv, d, v = params.motor, params.harmonics, params.inverter, params.drivetrain, \
-        params.vehicle
-    s1, s2 = params.stage1, params.stage2
-    ms1, ms2 = mesh_stiffness(s1), mesh_stiffness(s2)
-    te1, te2 = te_spectrum(s1), te_spectrum(s2)
-    r1, r2 = s1.base_radii_m
-    r3, r4 = s2.base_radii_m
-    p = np.zeros(core.NP)
-    a = 2.0 * math.pi * inv.bandwidth_hz
-    vals = {
-        core.P_LD: m.ld_h, core.P_LQ: m.lq_h, core.P_PSIF: m.psi_f_wb, core.P_PN: m.pole_pairs,
-        core.P_RS: m.rs_ohm, core.P_TMAX: m.torque_max_nm, core.P_IMAX: m.current_max_a,
-        core.P_B: m.viscous_b_nms,
-        core.P_PSI5: h.psi5_wb, core.P_PHI5: h.phi5_rad, core.P_PSI7: h.psi7_wb,
-        core.P_PHI7: h.phi7_rad, core.P_TCOG: h.cogging_nm, core.P_NCOG: h.cogging_order,
-        core.P_PHICOG: h.phi_cog_rad,
-        core.P_VDC: inv.v_dc_v, core.P_VMARGIN: inv.voltage_margin,
-        core.P_TS: 1.0 / inv.f_sample_hz,
-        # internal-model PI: the loop L s + R becomes a first-order lag of bandwidth a
-        core.P_KPD: a * m.ld_h, core.P_KID: a * m.rs_ohm,
-        core.P_KPQ: a * m.lq_h, core.P_KIQ: a * m.rs_ohm,
-        core.P_DT_GAIN: inv.dead_time_s * inv.f_sample_hz * inv.v_dc_v,
-        core.P_DT_IBAND: inv.dead_time_i_band_a,
-        core.P_HLPF_W: 2.0 * math.pi * inv.harmonic_lpf_hz,
-        core.P_IM: d.i_m, core.P_I1: d.i_1, core.P_I2: d.i_2, core.P_I3: d.i_3, core.P_I4: d.i_4,
-        core.P_IW: d.i_w, core.P_IV: d.i_v,
-        core.P_KMOT: d.k_mot, core.P_KMID: d.k_mid, core.P_KA: d.k_a, core.P_KW: d.k_w,
-        core.P_CMOT: d.c_mot, core.P_CMID: d.c_mid, core.P_CA: d.c_a, core.P_CW: d.c_w,
-        core.P_MASS: v.mass_kg, core.P_FROLL: v.rolling_f, core.P_AREA: v.frontal_area_m2,
-        core.P_CD: v.drag_cd, core.P_RTYRE: v.tyre_radius_m, core.P_GRADE: v.grade_rad,
-        core.P_WIND: v.wind_kmh, core.P_G: v.g_m_s2, core.P_VEPS: v.rolling_v_eps_m_s,
-        core.P_R1: r1, core.P_R2: r2, core.P_CB1: math.cos(math.radians(s1.helix_deg)),
-        core.P_Z1: s1.z_p, core.P_LW1: float(te1.long_wave_mask),
-        core.P_BL1: s1.backlash_um * 1e-6,
-        core.P_CG1: mesh_damping(s1, ms1.mean_n_per_m, d.i_1, d.i_2),
-        core.P_R3: r3, core.P_R4: r4, core.P_CB2: math.cos(math.radians(s2.helix_deg)),
-        core.P_Z3: s2.z_p, core.P_LW2: float(te2.long_wave_mask),
-        core.P_BL2: s2.backlash_um * 1e-6,
-        core.P_CG2: mesh_damping(s2, ms2.mean_n_per_m, d.i_3, d.i_4),
-        core.P_RATIO: params.kinematic_ratio, core.P_ROAD: float(road_load),
-        core.P_ELEC: float(electrical), core.P_KM1: ms1.mean_n_per_m, core.P_KM2: ms2.mean_n_per_m,
-        core.P_C5: math.cos(h.phi5_rad), core.P_S5: math.sin(h.phi5_rad),
-        core.P_C7: math.cos(h.phi7_rad), core.P_S7: math.sin(h.phi7_rad),
-        core.P_COGM: h.cogging_order // m.pole_pairs if h.cogging_order % m.pole_pairs == 0
-        else 0,
-        core.P_CCOG: math.cos(h.phi_cog_rad), core.P_SCOG: math.sin(h.phi_cog_rad),
-        core.P_HLPF_A: 1.0 - math.exp(-2.0 * math.pi * inv.harmonic_lpf_hz / inv.f_sample_hz),
-    }
-    for k, val in vals.items():
-        p[k] = val
-    return (p, te_table(te1, s1.z_p, ms1.table, MESH_TABLE_SAMPLES),
-            te_table(te2, s2.z_p, ms2.table, MESH_TABLE_SAMPLES))
-
-
 def _loaded_pinion_angle(te: TeSpectrum, z_p: int, x_m: float, cos_beta: float, r_p: float,
                          r_g: float, th_g: float) -> float:
     """Pinion angle whose mesh compression is ``x_m`` [m] against the gear at ``th_g`` [rad].
@@ -168,51 +108,6 @@ def _loaded_pinion_angle(te: TeSpectrum, z_p: int, x_m: float, cos_beta: float, 
         e = float(te_value(te, z_p, th_p, th_g))
         th_p = ((x_m + e) / cos_beta + r_g * th_g) / r_p
     return th_p
-
-
-#: The road load of the steady state, evaluated in Python (the core's source, not compiled):
-#: the operating point is computed once per run, and the launcher gets the same torque bit for
-#: bit without loading the compiled core.
-_ROAD_LOAD_PY: Callable[[np.ndarray, float, float], float] = getattr(
-    core.road_load, "py_func", core.road_load)
-
-
-def _balance(params: PlantParams, p: np.ndarray, omega_m_rad_s: float, load_torque_nm: float,
-             road_load_fn: Callable[[np.ndarray, float, float], float]
-             ) -> tuple[np.ndarray, tuple[float, float, float, float, float, float]]:
-    """The steady operating point's speeds (7,) [rad/s] and torque chain (total wheel torque,
-    stage-2 mesh force, intermediate-shaft torque, stage-1 mesh force, motor-shaft torque,
-    motor torque) [N·m, N]: the road load at the wheels passed down the gears."""
-    s1, s2 = params.stage1, params.stage2
-    r1, r2 = s1.base_radii_m
-    r3, r4 = s2.base_radii_m
-    w = np.empty(7)
-    w[0] = w[1] = omega_m_rad_s
-    w[2] = w[3] = omega_m_rad_s * r1 / r2
-    w[4] = w[5] = w[6] = w[3] * r3 / r4
-    t_wheel = road_load_fn(p, float(w[6]), load_torque_nm)  # 2 Tw = 2 Ta = r4 F2 = Tl
-    f2 = t_wheel / r4
-    ts2 = r3 * f2
-    f1 = ts2 / r2
-    ts1 = r1 * f1
-    t_motor = ts1 + params.motor.viscous_b_nms * omega_m_rad_s
-    return w, (t_wheel, f2, ts2, f1, ts1, t_motor)
-
-
-def steady_state_torque(params: PlantParams, omega_m_rad_s: float, load_torque_nm: float,
-                        road_load: bool = True) -> float:
-    """The motor torque of the steady operating point that :meth:`Plant.reset` starts from
-    [N·m], without compiling the core (the launcher gives it to the controller as its start
-    torque: the plant is built only in the plant node).
-
-    Raises:
-        SimulationError: a non-finite speed or load.
-    """
-    for name, val in (("omega_m_rad_s", omega_m_rad_s), ("load_torque_nm", load_torque_nm)):
-        if not math.isfinite(val):
-            raise SimulationError(f"steady_state_torque: {name} must be finite, got {val!r}")
-    p, _, _ = pack_params(params, road_load=road_load)
-    return _balance(params, p, omega_m_rad_s, load_torque_nm, _ROAD_LOAD_PY)[1][-1]
 
 
 class Plant:
@@ -288,8 +183,8 @@ class Plant:
         s1, s2 = self.params.stage1, self.params.stage2
         r1, r2 = s1.base_radii_m
         r3, r4 = s2.base_radii_m
-        w, (t_wheel, f2, ts2, f1, ts1, t_motor) = _balance(
-            self.params, p, omega_m_rad_s, load_torque_nm, _ROAD_LOAD_PY)
+        w, (t_wheel, f2, ts2, f1, ts1, t_motor) = balance(
+            self.params, p, omega_m_rad_s, load_torque_nm, road_load_py)
         y = np.zeros(core.NY)
         y[7:14] = w
         ta, tw = t_wheel / 2, t_wheel / 2

@@ -32,7 +32,7 @@ import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rclpy.parameter import Parameter
@@ -42,89 +42,62 @@ from ieds_common import contract as C
 from ieds_common import diagnostics as dg
 from ieds_common import node as rn
 from ieds_common.errors import LockstepTimeout, NodeConfigError, StartupTimeout
-from ieds_plant import core
 from ieds_plant import supervisor as sv
 from ieds_plant.errors import IedsPlantError, ParameterError
 from ieds_plant.lockstep_run import run_lockstep
-from ieds_plant.node_settings import PlantNodeSettings, field_of, param_name
-from ieds_plant.params import SECTIONS, PlantParams, load_params
-from ieds_plant.plant import Plant, PlantOutput
+from ieds_plant.node_settings import (
+    PlantNodeSettings,
+    field_of,
+    param_name,
+    plant_param_specs,
+    ros_to_plant_value,
+)
+from ieds_plant.params import PlantParams, load_params
 from ieds_plant.realtime_run import run_realtime
 from ieds_plant.run_io import CommandInbox, LoadSchedule
 from ieds_plant.run_stats import RunStats, node_level
 
+if TYPE_CHECKING:   # the compiled core is imported on the preload thread (numba: ~0.5 s)
+    from ieds_plant.plant import Plant, PlantOutput
+
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS, EXIT_LOCKSTEP_TIMEOUT, EXIT_STARTUP = 0, 1, 2, 3, 4
-#: Plant parameters that fix the loop structure: settable only at start.
-READ_ONLY_PLANT = ("solver.dt_s", "solver.loop_period_s")
-#: The core's output vector -> the electrical channels of /ieds/state, in contract order.
-_ELECTRICAL = np.array([core.O_IDQ, core.O_IDQ + 1, core.O_THE, core.O_IABC, core.O_IABC + 1,
-                        core.O_IABC + 2, core.O_HARM, core.O_HARM + 1, core.O_HARM + 2,
-                        core.O_HARM + 3, core.O_WE])
 #: Settings the run reads live (a set takes effect at once).
 _LIVE = ("fallback", "fallback_ramp_nm_per_s", "resume_ramp_nm_per_s", "command_timeout_ms",
          "lockstep_timeout_s")
 
 
 def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
-    """``{"section.field": (ROS default value, ParameterDescriptor)}`` from the field metadata.
-
-    ``None`` (ROS parameters cannot be null) is spelled 0.0 for a base radius ("from the gear
-    geometry") and -1.0 for the other optional fields ("the documented rule": the ISO split of
-    the transmission error, the helical loaded-TE factor). String fields are string parameters.
-    """
-    out: dict[str, tuple[Any, Any]] = {}
-    for sec in SECTIONS:
-        obj = getattr(params, sec)
-        for f in dataclasses.fields(obj):
-            key = f"{sec}.{f.name}"
-            val = getattr(obj, f.name)
-            md = f.metadata
-            unit = md.get("unit", "")
-            desc = f"{md.get('doc', f.name)} [{unit}]"
-            if isinstance(f.default, bool):
-                out[key] = (bool(val), rn.descriptor(desc))
-                continue
-            if isinstance(f.default, str):
-                out[key] = (str(val), rn.descriptor(desc, read_only=key in READ_ONLY_PLANT))
-                continue
-            lo, hi = md.get("lo"), md.get("hi")
-            integer = isinstance(f.default, int)
-            extra = "lower bound excluded" if md.get("lo_open") else ""
-            if val is None or f.default is None:
-                sentinel = _none_sentinel(f.name)
-                val = sentinel if val is None else val
-                desc += (" (0 = compute from the gear geometry)" if sentinel == 0.0
-                         else " (-1 = the documented rule, see docs/model.md)")
-                lo = sentinel
-            val = int(val) if integer else float(val)
-            out[key] = (val, rn.descriptor(desc, lo=lo, hi=hi, integer=integer,
-                                           read_only=key in READ_ONLY_PLANT, additional=extra))
-    return out
-
-
-def ros_to_plant_value(key: str, value: Any, params: PlantParams) -> Any:
-    """ROS parameter value -> PlantParams field value (0.0 base radius -> None)."""
-    sec, _, name = key.partition(".")
-    default = next(f.default for f in dataclasses.fields(getattr(params, sec)) if f.name == name)
-    if default is None and value == _none_sentinel(name):
-        return None
-    return value
-
-
-def _none_sentinel(field_name: str) -> float:
-    """The ROS spelling of ``None`` for an optional plant field (see plant_param_descriptors)."""
-    return 0.0 if field_name.startswith("rb_") else -1.0
+    """``{"section.field": (ROS default value, ParameterDescriptor)}`` of every plant
+    parameter (:func:`ieds_plant.node_settings.plant_param_specs`)."""
+    return {key: (val, rn.descriptor(desc, **kw))
+            for key, (val, desc, kw) in plant_param_specs(params).items()}
 
 
 def _preload_core(params: PlantParams) -> None:
-    """Load the compiled plant core (numba's cache) on a throw-away plant; configure builds
-    the real one. A failure here is left for configure to report."""
+    """Import and load the compiled plant core (numba and its cache) on a throw-away plant
+    while the node starts and waits for its configure; configure builds the real one. A
+    failure here is left for configure to report."""
     try:
+        from ieds_plant.plant import Plant
+
         plant = Plant(params)
         plant.step(plant.reset(100.0, 0.0), None, 0.0)
     except Exception:  # noqa: BLE001, S110 - configure repeats it and reports
         pass
+
+
+_preloads: list[threading.Thread] = []
+
+
+def preload_core(params: PlantParams) -> threading.Thread:
+    """Start :func:`_preload_core` on a thread of its own (once per process)."""
+    if not _preloads:
+        t = threading.Thread(target=_preload_core, args=(params,), daemon=True,
+                             name="ieds-preload")
+        t.start()
+        _preloads.append(t)
+    return _preloads[0]
 
 
 def declare_settings(node: Any) -> PlantNodeSettings:
@@ -189,10 +162,9 @@ class PlantNode(rn.ManagedNode):
         self.recorder_progress = -1
         self._event_log: dict[str, tuple[float, int]] = {}
         # load the compiled core while the launcher discovers us (configure then finds it
-        # loaded: numba's cache and the scipy BLAS it imports take ~1 s here)
-        self._preload = threading.Thread(target=_preload_core, args=(base,), daemon=True,
-                                         name="ieds-preload")
-        self._preload.start()
+        # loaded: numba, its cache and the scipy BLAS it imports take ~1 s here); main()
+        # started it already, before rclpy
+        self._preload = preload_core(base)
 
     # ---- lifecycle -------------------------------------------------------------------------
     def configure_node(self) -> None:
@@ -203,6 +175,8 @@ class PlantNode(rn.ManagedNode):
             raise NodeConfigError(str(exc)) from None
         s = self.settings
         self._preload.join()
+        from ieds_plant.plant import Plant
+
         self.period_s = self.params.solver.loop_period_s
         self.period_ns = int(round(self.period_s * NS))
         self.plant = Plant(self.params)
@@ -291,6 +265,8 @@ class PlantNode(rn.ManagedNode):
         params, self._pending_params = self._pending_params, None
         if params is None:
             return
+        from ieds_plant.plant import Plant
+
         s = self.settings
         y = self.plant.state
         steps = self.plant._steps
@@ -328,10 +304,20 @@ class PlantNode(rn.ManagedNode):
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
         self.diag.board.add("dds_loop", hardware_id=f"dds:ROS_DOMAIN_ID={domain}")
         self.diag.board.add("watchdog")           # the command supervisor
+        from ieds_plant import core
+
         self.m_state = cdr.state_buffer()
         v = self.m_state.views
         self._pos, self._vel, self._eff = v["position"], v["velocity"], v["effort"]
         self._pos_el = self._pos[len(C.JOINT_NAMES):]
+        # the core's output vector -> the state: the joints' three arrays, then the electrical
+        # channels in contract order
+        self._joints = (slice(core.O_POS, core.O_POS + 7), slice(core.O_VEL, core.O_VEL + 7),
+                        slice(core.O_EFF, core.O_EFF + 7))
+        self._electrical = np.array([core.O_IDQ, core.O_IDQ + 1, core.O_THE, core.O_IABC,
+                                     core.O_IABC + 1, core.O_IABC + 2, core.O_HARM,
+                                     core.O_HARM + 1, core.O_HARM + 2, core.O_HARM + 3,
+                                     core.O_WE])
         self.m_clock = cdr.clock_layout().buffer()
         dt_ns = int(round(self.plant.dt_s * NS))
         n, per = self.plant.n_sub, s.batch_periods
@@ -390,10 +376,11 @@ class PlantNode(rn.ManagedNode):
         m = self.m_state
         m.set_stamp(stamp)
         vec = out.vector
-        self._pos[:7] = vec[core.O_POS:core.O_POS + 7]
-        self._vel[:7] = vec[core.O_VEL:core.O_VEL + 7]
-        self._eff[:7] = vec[core.O_EFF:core.O_EFF + 7]
-        np.take(vec, _ELECTRICAL, out=self._pos_el)
+        jp, jv, je = self._joints
+        self._pos[:7] = vec[jp]
+        self._vel[:7] = vec[jv]
+        self._eff[:7] = vec[je]
+        np.take(vec, self._electrical, out=self._pos_el)
         self.pub_state.publish(bytes(m.buf))
 
     def publish_rest(self, out: PlantOutput, stamp: int) -> None:
@@ -585,6 +572,7 @@ class PlantNode(rn.ManagedNode):
 
 def main(argv: list[str] | None = None) -> int:
     """Console script ``plant_node`` (``--ros-args --params-file plant_node.yaml``)."""
+    preload_core(load_params("paper", warn=False))   # any set: it loads compiled code
     return rn.run_node_main("plant_node", PlantNode, argv, [
         ((NodeConfigError, ParameterError), "invalid parameters", EXIT_PARAMS),
         (LockstepTimeout, "error", EXIT_LOCKSTEP_TIMEOUT),

@@ -14,13 +14,16 @@ is a *command timeout* (graded at 0).
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ieds_common.errors import StartupTimeout
 from ieds_plant.lockstep_run import first_period
-from ieds_plant.plant import PlantOutput
 from ieds_plant.run_io import PlantPort
+
+if TYPE_CHECKING:
+    from ieds_plant.plant import PlantOutput
 
 NS = 1_000_000_000
 #: Re-publish an unanswered state at the start this often [ns] (a best-effort state lost on

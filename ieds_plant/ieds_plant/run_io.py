@@ -7,16 +7,18 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ieds_common.contract import COMMAND_HARMONIC, COMMAND_INDEX
 from ieds_common.lockstep import LockstepServer, Spinner, Stop
 from ieds_plant.node_settings import PlantNodeSettings
-from ieds_plant.plant import Plant, PlantOutput
 from ieds_plant.run_stats import RunStats
 from ieds_plant.supervisor import SupervisorEvent, TorqueSupervisor
+
+if TYPE_CHECKING:
+    from ieds_plant.plant import Plant, PlantOutput
 
 _T_REF = COMMAND_INDEX["t_ref"]
 _LOAD = COMMAND_INDEX["load_assumed"]

@@ -132,13 +132,13 @@ class TeSpectrum:
 
     @property
     def long_wave_mask(self) -> int:
-        """Bit mask of the revolution blocks the kernel reads (``core.TE_LW_*``)."""
-        from ieds_plant import core
+        """Bit mask of the revolution blocks the kernel reads (``kernel_layout.TE_LW_*``)."""
+        from ieds_plant import kernel_layout as kl
 
         mod = bool(self.am_index and any(self.mesh_m))
-        return ((core.TE_LW_PINION if self.runout_p_m else 0)
-                | (core.TE_LW_GEAR if self.runout_g_m else 0)
-                | (core.TE_LW_MODULATION if mod else 0))
+        return ((kl.TE_LW_PINION if self.runout_p_m else 0)
+                | (kl.TE_LW_GEAR if self.runout_g_m else 0)
+                | (kl.TE_LW_MODULATION if mod else 0))
 
 
 def helical_loaded_factor(eps_beta: float, harmonic: int) -> float:

@@ -177,6 +177,10 @@ def run_options(opts: RunOptions, profile: Profile) -> dict[str, dict[str, Any]]
         # lockstep: progress after every pass (the plant's flow control waits on it); real
         # time: the plant reads it only at the start and the end
         rec["progress_period_s"] = 0.0 if lockstep else 0.05
+        # lockstep: the plant waited until the recorder had everything; what may still come
+        # after the stop is the nodes' last /diagnostics
+        if lockstep:
+            rec["drain_s"] = 0.1
         from ieds_tools.bags.topics import CLOCK, CONTRACT_TOPICS, DIAGNOSTICS, TORQUE_BATCH
 
         if not lockstep:     # no /clock in real time: do not wait for it, do not record it
@@ -211,13 +215,13 @@ def operating_torque(parameter_set: str, speed_rad_s: float, load_nm: float,
                      road_load: bool) -> float:
     """The motor torque of the plant's initial steady state (what ``Plant.reset`` balances), so
     the controller's first command starts from it -- as the offline runner does. Computed
-    without building the plant (:func:`ieds_plant.plant.steady_state_torque`: no compiled
+    without building the plant (:func:`ieds_plant.kernel_layout.steady_state_torque`: no compiled
     core to load, so the nodes start sooner)."""
     import warnings
 
     from ieds_plant.errors import IedsPlantError
+    from ieds_plant.kernel_layout import steady_state_torque
     from ieds_plant.params import load_params
-    from ieds_plant.plant import steady_state_torque
 
     try:
         with warnings.catch_warnings():
