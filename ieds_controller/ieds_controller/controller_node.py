@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import struct
 import sys
 import time
 from typing import Any
@@ -58,9 +59,14 @@ EXIT_OK, EXIT_ERROR, EXIT_PARAMS = 0, 1, 2
 _SECTIONS = ("pd", "hci", "speed")
 _WHEEL, _VEHICLE = C.STATE_INDEX["wheel"], C.STATE_INDEX["vehicle"]
 _I_D, _OMEGA_E = C.STATE_INDEX["i_d"], C.STATE_INDEX["omega_e"]
-_T_REF, _T_TARGET, _CORR, _LOAD_ASSUMED, _OMEGA_REF, _LOAD_SCENARIO = (
-    C.COMMAND_INDEX[n] for n in ("t_ref", "t_target", "pd_correction", "load_assumed",
-                                 "omega_ref", "load_scenario"))
+#: The harmonic currents within the electrical channels (after the joints).
+_E_HARM = slice(C.STATE_HARMONIC.start - len(C.JOINT_NAMES),
+                C.STATE_HARMONIC.stop - len(C.JOINT_NAMES))
+#: The order the node packs a command's values in: the contract's (checked at import).
+_PACKED = ("t_ref", "t_target", "pd_correction", "load_assumed", "u_d5", "u_q5", "u_d7", "u_q7",
+           "omega_ref", "load_scenario")
+if _PACKED != C.COMMAND_NAMES:          # the contract changed: update _on_state's pack
+    raise ImportError(f"controller_node packs {_PACKED}, the contract has {C.COMMAND_NAMES}")
 
 
 def config_descriptors(cfg: ControllerConfig) -> dict[str, tuple[Any, Any]]:
@@ -209,11 +215,22 @@ class ControllerNode(rn.FastLogging, Node):
         self.diag = rn.Diagnostics(self, "ieds/controller_node")
         self.m_load = cdr.wrench_stamped_layout().buffer()
         self.m_cmd = cdr.command_layout().buffer()
-        self._cmd_pos = self.m_cmd.views["position"]
+        self._cmd_values = struct.Struct(f"<{len(C.COMMAND_NAMES)}d")
+        self._cmd_off = cdr.command_layout().fields["position"][0]
         self._last_cmd = b""
-        self.loop = rn.FastLoop(self)
+        self.loop = rn.FastLoop(self, take_one=True)    # one state per period
         n = len(C.STATE_NAMES)
         self.r_state = rn.JointStateReader(C.STATE_NAMES, n, n, n)
+        # what the step needs of a state in the fixed layout, unpacked in three calls: the
+        # joints' speeds, the electrical channels (i_d .. omega_e) and the motor torque
+        f = self.r_state.layout.fields
+        nj = len(C.JOINT_NAMES)
+        self._vel = struct.Struct(f"<{nj}d")
+        self._vel_off = f["velocity"][0]
+        self._elec = struct.Struct(f"<{n - nj}d")
+        self._elec_off = f["position"][0] + 8 * nj
+        self._eff0 = struct.Struct("<d")
+        self._eff_off = f["effort"][0]
         self.bad = 0
         rel = self.state_reliability
         if rel == "auto":
@@ -226,11 +243,24 @@ class ControllerNode(rn.FastLogging, Node):
 
     # ---- the step --------------------------------------------------------------------------
     def _on_state(self, data: bytes, info: dict | None) -> None:
-        try:
-            st, pos, vel, eff = self.r_state.read(data)
-        except ValueError:
-            self.bad += 1
-            return
+        lay = self.r_state.layout
+        if lay.matches(data):              # the fixed layout: the values straight from the bytes
+            st = cdr.read_stamp_ns(data)
+            vel = self._vel.unpack_from(data, self._vel_off)
+            el = self._elec.unpack_from(data, self._elec_off)
+            te = self._eff0.unpack_from(data, self._eff_off)[0]
+            w_m, w_w, w_v = vel[0], vel[_WHEEL], vel[_VEHICLE]
+            i_dq, hc, w_e = el[0:2], el[_E_HARM], el[-1]
+        else:
+            try:
+                st, pos, vel_a, eff = self.r_state.read(data)
+            except ValueError:
+                self.bad += 1
+                return
+            w_m, w_w, w_v = float(vel_a[0]), float(vel_a[_WHEEL]), float(vel_a[_VEHICLE])
+            hc, w_e, te = tuple(pos[C.STATE_HARMONIC].tolist()), float(pos[_OMEGA_E]), \
+                float(eff[0])
+            i_dq = (float(pos[_I_D]), float(pos[_I_D + 1]))
         if st == self.answered:               # the server sent it again: answer again
             if self._last_cmd:
                 self.pub_cmd.publish(self._last_cmd)
@@ -247,10 +277,6 @@ class ControllerNode(rn.FastLogging, Node):
         self.answered = st
         self.states += 1
         t_s = (st - self.t0) / NS
-        w_m, w_w, w_v = float(vel[0]), float(vel[_WHEEL]), float(vel[_VEHICLE])
-        hc = pos[C.STATE_HARMONIC]
-        w_e = float(pos[_OMEGA_E])
-        i_dq = (float(pos[_I_D]), float(pos[_I_D + 1]))
         sc = self.scenario
         if sc is not None:
             ref, load = sc.speed_ref(t_s), sc.load_torque(t_s)
@@ -261,7 +287,8 @@ class ControllerNode(rn.FastLogging, Node):
             self.ctrl = PdHciController(self.plant_params, config=self.cfg)
             restart = True
         if restart or self.states == 1:
-            self._reset(t_s, w_m, w_w, w_v, hc, w_e, ref, load, i_dq, float(eff[0]), restart)
+            self._reset(t_s, w_m, w_w, w_v, np.asarray(hc), w_e, ref, load, i_dq, te,
+                        restart)
         (t_ref, t_tgt, corr, hv, sat_t, _, _, _, _, _) = self.ctrl.step_values(
             t_s, w_m, w_w, hc, w_e, ref, load, i_dq, w_v)
         if sat_t:
@@ -275,10 +302,9 @@ class ControllerNode(rn.FastLogging, Node):
             self.last_load = load
         m = self.m_cmd
         m.set_stamp(st)
-        p = self._cmd_pos
-        p[_T_REF], p[_T_TARGET], p[_CORR], p[_LOAD_ASSUMED] = t_ref, t_tgt, corr, load
-        p[C.COMMAND_HARMONIC] = hv
-        p[_OMEGA_REF], p[_LOAD_SCENARIO] = ref, load
+        # the values in COMMAND_NAMES order (_PACKED), one pack
+        self._cmd_values.pack_into(m.buf, self._cmd_off, t_ref, t_tgt, corr, load, hv[0], hv[1],
+                                   hv[2], hv[3], ref, load)
         self._last_cmd = bytes(m.buf)
         self.pub_cmd.publish(self._last_cmd)
         self.commands += 1

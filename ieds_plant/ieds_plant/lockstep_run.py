@@ -21,9 +21,10 @@ if TYPE_CHECKING:
 
 NS = 1_000_000_000
 #: Re-publish the first state while it is unanswered, this often [s] (it or its answer may be
-#: lost at the start, before both sides have matched; the controller answers a repeated state
-#: again). Later states need no resend: reliable delivery is established by then.
-RESEND_S = 0.1
+#: lost at the start, before both sides have matched -- reliable delivery would repeat it only
+#: at the next heartbeat, 3 s; the controller answers a repeated state again, the recorder
+#: writes it once). Later states need no resend: reliable delivery is established by then.
+RESEND_S = 0.5
 
 
 def first_period(node: PlantPort) -> PlantOutput:

@@ -83,7 +83,7 @@ class PlantNodeSettings:
     wait_for_recorder: bool = _f(False, "wait for the recorder before the first state; in "
                                  "lockstep also never run more than recorder_window_periods "
                                  "ahead of it (lossless bags)", read_only=True)
-    recorder_window_periods: int = _f(4 * BATCH_PERIODS, "lockstep flow control: periods the "
+    recorder_window_periods: int = _f(8 * BATCH_PERIODS, "lockstep flow control: periods the "
                                       "plant may run ahead of the recorder; at least 2 x "
                                       "batch_periods (the recorder's progress moves a batch at "
                                       "a time) and below the per-period topics' keep-last "

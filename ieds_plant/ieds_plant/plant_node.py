@@ -28,13 +28,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import operator
 import os
+import struct
 import sys
 import threading
 import time
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from rclpy.parameter import Parameter
 
 from ieds_common import cdr, lockstep
@@ -150,8 +151,10 @@ class PlantNode(rn.ManagedNode):
         self.supervisor: sv.TorqueSupervisor | None = None
         self.plant: Plant | None = None
         self.params: PlantParams | None = None
-        # the fast loop exists from the start: it serves the lifecycle services
-        self.loop = rn.FastLoop(self)
+        # the fast loop exists from the start: it serves the lifecycle services. A command
+        # (the trigger) is taken alone: the load and the recorder's progress when a wait needs
+        # them (their full spins), not two empty takes per period
+        self.loop = rn.FastLoop(self, take_all_on_trigger=False, take_one=True)
         self._io: list[Any] = []
         self.active = False
         self._run_started = False
@@ -307,17 +310,18 @@ class PlantNode(rn.ManagedNode):
         from ieds_plant import core
 
         self.m_state = cdr.state_buffer()
-        v = self.m_state.views
-        self._pos, self._vel, self._eff = v["position"], v["velocity"], v["effort"]
-        self._pos_el = self._pos[len(C.JOINT_NAMES):]
-        # the core's output vector -> the state: the joints' three arrays, then the electrical
-        # channels in contract order
-        self._joints = (slice(core.O_POS, core.O_POS + 7), slice(core.O_VEL, core.O_VEL + 7),
-                        slice(core.O_EFF, core.O_EFF + 7))
-        self._electrical = np.array([core.O_IDQ, core.O_IDQ + 1, core.O_THE, core.O_IABC,
-                                     core.O_IABC + 1, core.O_IABC + 2, core.O_HARM,
-                                     core.O_HARM + 1, core.O_HARM + 2, core.O_HARM + 3,
-                                     core.O_WE])
+        # the core's output vector -> the state, packed in three calls: position (the joints,
+        # then the electrical channels in contract order), the joints' velocity and effort
+        nj = len(C.JOINT_NAMES)
+        electrical = [core.O_IDQ, core.O_IDQ + 1, core.O_THE, core.O_IABC, core.O_IABC + 1,
+                      core.O_IABC + 2, core.O_HARM, core.O_HARM + 1, core.O_HARM + 2,
+                      core.O_HARM + 3, core.O_WE]
+        f = self.m_state.layout.fields
+        self._state_pack = [
+            (struct.Struct(f"<{len(idx)}d"), f[name][0], operator.itemgetter(*idx))
+            for name, idx in (("position", [*range(core.O_POS, core.O_POS + nj), *electrical]),
+                              ("velocity", list(range(core.O_VEL, core.O_VEL + nj))),
+                              ("effort", list(range(core.O_EFF, core.O_EFF + nj))))]
         self.m_clock = cdr.clock_layout().buffer()
         dt_ns = int(round(self.plant.dt_s * NS))
         n, per = self.plant.n_sub, s.batch_periods
@@ -327,6 +331,9 @@ class PlantNode(rn.ManagedNode):
         self.ls = lockstep.LockstepServer("plant_node", s.lockstep_timeout_s, self.loop,
                                           self.stop, self.get_logger().warning)
         self.r_cmd = rn.JointStateReader(C.COMMAND_NAMES, len(C.COMMAND_NAMES), 0, 0)
+        self._cmd_layout = self.r_cmd.layout
+        self._cmd_values = struct.Struct(f"<{len(C.COMMAND_NAMES)}d")
+        self._cmd_off = self._cmd_layout.fields["position"][0]
         self.r_wrench = rn.WrenchStampedReader()
         self.recorder_progress = -1
         # the command is the controller's last message of an answer: the trigger
@@ -340,7 +347,7 @@ class PlantNode(rn.ManagedNode):
             # either way: a raw take costs microseconds, an executor pass in housekeeping
             # (20 times a second in real time) 0.1-0.7 ms
             self.sub_rec = self.loop.subscribe(Clock, C.RECORDER_PROGRESS, self._on_progress,
-                                               rn.PROGRESS_QOS)
+                                               rn.PROGRESS_QOS, trigger=True)
         self.recorded = [p for p in (self.pub_state, self.pub_clock, self.pub_ab, self.pub_tb)
                          if p is not None]
         self._io = [*self.recorded, self.diag.pub, self.sub_cmd, self.sub_load] + (
@@ -348,6 +355,10 @@ class PlantNode(rn.ManagedNode):
 
     # handlers: raw CDR bytes in, plain numbers stored
     def _on_command(self, data: bytes, info: dict | None) -> None:
+        if self._cmd_layout.matches(data):      # the fixed layout: the values only
+            self.cmd.put(cdr.read_stamp_ns(data), self._cmd_values.unpack_from(
+                data, self._cmd_off), time.monotonic_ns())
+            return
         try:
             stamp, pos, _, _ = self.r_cmd.read(data)
         except Exception:  # noqa: BLE001 - a malformed message is counted, never fatal
@@ -375,13 +386,11 @@ class PlantNode(rn.ManagedNode):
         """``/ieds/state`` stamped ``stamp`` from the period's output (core layout)."""
         m = self.m_state
         m.set_stamp(stamp)
-        vec = out.vector
-        jp, jv, je = self._joints
-        self._pos[:7] = vec[jp]
-        self._vel[:7] = vec[jv]
-        self._eff[:7] = vec[je]
-        np.take(vec, self._electrical, out=self._pos_el)
-        self.pub_state.publish(bytes(m.buf))
+        vec = out.vector.tolist()
+        buf = m.buf
+        for st, off, pick in self._state_pack:
+            st.pack_into(buf, off, *pick(vec))
+        self.pub_state.publish(bytes(buf))
 
     def publish_rest(self, out: PlantOutput, stamp: int) -> None:
         """The period's samples into the batches; a full batch goes out, and in lockstep

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -47,12 +48,14 @@ class CommandInbox:
         self.count = 0
         self.bad = 0
 
-    def put(self, stamp: int, position: np.ndarray, rx_ns: int) -> bool:
-        """Take one command's values (``position`` of /ieds/command); False (counted in
-        :attr:`bad`) for a non-finite value or a stamp older than the newest."""
+    def put(self, stamp: int, position: Sequence[float], rx_ns: int) -> bool:
+        """Take one command's values (``position`` of /ieds/command, an array or a tuple);
+        False (counted in :attr:`bad`) for a non-finite value or a stamp older than the
+        newest."""
         t_ref = float(position[_T_REF])
         hv = position[COMMAND_HARMONIC]
-        if stamp < self.stamp or not math.isfinite(t_ref) or not np.isfinite(hv).all():
+        # one sum is finite only if every voltage is (a 1e308 overflow is refused too)
+        if stamp < self.stamp or not math.isfinite(t_ref + hv[0] + hv[1] + hv[2] + hv[3]):
             self.bad += 1
             return False
         self.t_ref = t_ref

@@ -22,7 +22,7 @@
     startup_timeout_s: 30.0        # wait for the controller (and recorder)
     discovery_settle_s: 0.0        # extra wait once every peer has matched
     wait_for_recorder: false       # `ieds launch --record` sets it
-    recorder_window_periods: 40    # lockstep flow control (>= 2 batches, < the publishers' depth 100)
+    recorder_window_periods: 80    # lockstep flow control (>= 2 batches, < the publishers' depth 100)
     publish_batches: true          # full-rate current_abc_batch / torque_batch
     batch_periods: 10              # periods per batch message (and per /clock in lockstep)
     state_qos:

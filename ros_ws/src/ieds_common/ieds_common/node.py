@@ -423,6 +423,15 @@ def _drain(sub: Any, handler: Handler) -> int:
         n += 1
 
 
+def _take_one(sub: Any, handler: Handler) -> int:
+    """Take one message of a ready subscription (0 if it had none after all)."""
+    r = sub.handle.take_message(sub.msg_type, sub.raw)
+    if r is None:
+        return 0
+    handler(r[0], r[1])
+    return 1
+
+
 def serve_requests(srv: Any) -> int:
     """Answer every request waiting on service ``srv`` now (its callback, then the response);
     returns how many."""
@@ -452,8 +461,17 @@ class FastLoop:
     why subscriptions are created with :meth:`subscribe` (same handler, ``info = None``).
     """
 
-    def __init__(self, node: Node, housekeeping_s: float = 0.05) -> None:
+    def __init__(self, node: Node, housekeeping_s: float = 0.05,
+                 take_all_on_trigger: bool = True, take_one: bool = False) -> None:
         self.node = node
+        #: after a trigger wake-up take from every hot subscription (True), or from the ready
+        #: trigger subscriptions only (False: the others are taken by the next full spin --
+        #: a take of an empty subscription costs about as much as a message's)
+        self.take_all_on_trigger = take_all_on_trigger
+        #: take one message per ready subscription and spin (a node that gets one message per
+        #: period: no empty take to find out that nothing more is there; more messages keep
+        #: the subscription ready for the next spin), else drain each
+        self.take_one = take_one
         self._subs: list[Any] = []
         self._handlers: dict[int, tuple[Any, Handler]] = {}
         self._ws: Any = None
@@ -509,9 +527,10 @@ class FastLoop:
         """Wait up to ``timeout_ns`` (capped at :data:`MAX_WAIT_NS`) and handle what is ready.
 
         ``triggers_only``: wake only for the trigger subscriptions (the message a peer sends
-        last), then take from every subscription: one wake-up of this thread per burst of
-        messages instead of one per message. A caller that then still misses a message of the
-        burst (DDS does not order topics) calls again with ``triggers_only=False``.
+        last), then take from every subscription (or only the triggers: ``take_all_on_trigger``
+        False): one wake-up of this thread per burst of messages instead of one per message. A
+        caller that then still misses a message of the burst (DDS does not order topics) calls
+        again with ``triggers_only=False``.
         """
         timeout_ns = max(0, min(int(timeout_ns), MAX_WAIT_NS))
         if triggers_only and self._triggers:
@@ -520,21 +539,24 @@ class FastLoop:
             for sub in self._triggers:
                 ws.add_subscription(sub.handle)
             ws.wait(timeout_ns)
-            return self.take_all()
-        ws = self._ws
-        if ws is None:
-            time.sleep(timeout_ns / NS)
-            return 0
-        ws.clear_entities()
-        for sub in self._subs:
-            ws.add_subscription(sub.handle)
-        ws.wait(timeout_ns)
+            if self.take_all_on_trigger:
+                return self.take_all()
+        else:
+            ws = self._ws
+            if ws is None:
+                time.sleep(timeout_ns / NS)
+                return 0
+            ws.clear_entities()
+            for sub in self._subs:
+                ws.add_subscription(sub.handle)
+            ws.wait(timeout_ns)
         ready = ws.get_ready_entities("subscription")
         handlers = self._handlers
+        take = _take_one if self.take_one else _drain
         n = 0
         for ptr in ready:
             sub, h = handlers[ptr]
-            n += _drain(sub, h)
+            n += take(sub, h)
         self.taken += n
         return n
 

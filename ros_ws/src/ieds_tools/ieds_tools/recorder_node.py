@@ -18,7 +18,9 @@ than ``recorder_window_periods`` ahead of it, so the bag is lossless at any loop
 
 Dropped messages are reported: gaps in the publishers' sequence numbers (lost in transport or
 overwritten in a full queue) per topic, plus writes the bag refused, in ``/diagnostics``, in the
-log at close, and in ``recorder.json`` next to ``metadata.yaml``.
+log at close, and in ``recorder.json`` next to ``metadata.yaml``. A message that comes again as
+it was (same stamp, same bytes: a lockstep server re-sending a state nobody answered yet, and
+the answer to it) is written once (``repeats_not_written`` in ``recorder.json``).
 
 ``/diagnostics``: one component, ``ieds/recorder_node/recorder`` (hardware_id: the bag's
 absolute path), published every ``diagnostics_period_s`` and at once when its state changes:
@@ -64,7 +66,7 @@ class TopicState:
     """Per-topic bookkeeping of the recorder."""
 
     __slots__ = ("name", "count", "latest", "last_seq", "lost", "sub", "loop_rate",
-                 "first_seq", "gaps")
+                 "first_seq", "gaps", "last_stamp", "last_data", "repeats")
 
     def __init__(self, name: str, loop_rate: bool) -> None:
         self.name = name
@@ -76,6 +78,9 @@ class TopicState:
         self.loop_rate = loop_rate
         self.first_seq = 0
         self.gaps: list[tuple[int, int]] = []   # (after seq, missing), the first few
+        self.last_stamp = -1
+        self.last_data = b""
+        self.repeats = 0       # a message sent again as it was (same stamp, same bytes)
 
 
 class RecorderNode(rn.FastLogging, Node):
@@ -211,11 +216,15 @@ class RecorderNode(rn.FastLogging, Node):
                 stamp = read_stamp(data)
             except Exception:  # noqa: BLE001 - too short: recorded at time 0, counted
                 stamp = 0
-            writer.write_raw(topic, stamp, data)
-            st.count += 1
-            end = stamp + span(data) if is_batch else stamp    # a batch: the end of its samples
-            if end > st.latest:
-                st.latest = end
+            if stamp == st.last_stamp and data == st.last_data:
+                st.repeats += 1        # a lockstep server re-sent an unanswered state: once
+            else:
+                writer.write_raw(topic, stamp, data)
+                st.count += 1
+                st.last_stamp, st.last_data = stamp, data
+                end = stamp + span(data) if is_batch else stamp  # a batch: its samples' end
+                if end > st.latest:
+                    st.latest = end
             if check_seq and info is not None:
                 seq = info.get("publication_sequence_number") or 0
                 if seq:
@@ -350,6 +359,8 @@ class RecorderNode(rn.FastLogging, Node):
             "bag": str(summary.path), "messages": summary.total, "counts": summary.counts,
             "lost_in_transport": self.lost(), "write_dropped": summary.dropped,
             "gaps": {t: st.gaps for t, st in self.topics.items() if st.gaps},
+            "repeats_not_written": {t: st.repeats for t, st in self.topics.items()
+                                    if st.repeats},
             "write_dropped_by_topic": summary.dropped_by_topic,
             "last_drop_reason": summary.last_drop_reason,
             "offered_qos": self.offered,
