@@ -73,7 +73,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from ieds_controller.errors import SynthesisError
 from ieds_plant.params import PlantParams
@@ -511,6 +510,8 @@ def two_dof_discrete(red: Reduction2Dof, dt_s: float) -> tuple[np.ndarray, np.nd
     Returns:
         ``(Ad (3, 3), Bd (3,), Ed (3,))`` with ``x[k+1] = Ad x[k] + Bd T_m[k] + Ed T_L[k]``.
     """
+    import scipy.linalg  # here, not at the top: 0.35 s of every controller node start-up
+
     a, b, e = two_dof_state_space(red)
     big = np.zeros((5, 5))
     big[:3, :3] = a

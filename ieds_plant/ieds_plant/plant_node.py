@@ -79,6 +79,7 @@ def _preload_core(params: PlantParams) -> None:
     """Import and load the compiled plant core (numba and its cache) on a throw-away plant
     while the node starts and waits for its configure; configure builds the real one. A
     failure here is left for configure to report."""
+    t0 = time.monotonic()
     try:
         from ieds_plant.plant import Plant
 
@@ -86,9 +87,11 @@ def _preload_core(params: PlantParams) -> None:
         plant.step(plant.reset(100.0, 0.0), None, 0.0)
     except Exception:  # noqa: BLE001, S110 - configure repeats it and reports
         pass
+    _preload_s.append(time.monotonic() - t0)
 
 
 _preloads: list[threading.Thread] = []
+_preload_s: list[float] = []      # how long the load took [s]
 
 
 def preload_core(params: PlantParams) -> threading.Thread:
@@ -177,7 +180,11 @@ class PlantNode(rn.ManagedNode):
         except ParameterError as exc:
             raise NodeConfigError(str(exc)) from None
         s = self.settings
+        waited = time.monotonic()
         self._preload.join()
+        waited = time.monotonic() - waited
+        self.get_logger().info(f"compiled core loaded in {sum(_preload_s):.2f} s (configure "
+                               f"waited {waited:.2f} s for it)")
         from ieds_plant.plant import Plant
 
         self.period_s = self.params.solver.loop_period_s

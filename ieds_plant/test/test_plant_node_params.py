@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -247,3 +248,15 @@ def test_local_env_keeps_ros_on_this_machine() -> None:
     e = env.local_ros_env({"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"})
     assert e["ROS_DOMAIN_ID"] == "7" and e["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     assert 1 <= env.pick_domain_id(12345) <= 99
+
+
+def test_local_env_points_fast_dds_at_the_suites_discovery_profile() -> None:
+    """Discovery announced every 0.25 s (a node's services are found within that, not at the
+    next 3 s announcement); a profiles file the user set is kept."""
+    e = env.local_ros_env({"PATH": "/bin"}, domain_id=42)
+    xml = Path(e[env.PROFILES_ENV])
+    assert xml == env.DISCOVERY_PROFILES and xml.is_file()
+    text = xml.read_text()
+    assert 'is_default_profile="true"' in text and "<nanosec>250000000</nanosec>" in text
+    assert env.local_ros_env({env.PROFILES_ENV: "/mine.xml"})[env.PROFILES_ENV] == "/mine.xml"
+    assert env.PROFILES_ENV not in env.local_ros_env({"FASTDDS_DEFAULT_PROFILES_FILE": "/x.xml"})

@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DOMAIN_ENV = "ROS_DOMAIN_ID"
 #: Domain ids the launcher picks from when the user set none (Fast DDS on Linux: 0..232).
 LAUNCH_DOMAIN_RANGE = (1, 99)
+#: Fast DDS's profiles file (its 2.x name; 3.x reads ``FASTDDS_DEFAULT_PROFILES_FILE``).
+PROFILES_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: The suite's participant defaults: discovery announced every 0.25 s instead of 3 s.
+DISCOVERY_PROFILES = Path(__file__).resolve().parent / "config" / "fastdds_discovery.xml"
 RT_PRIORITY_ENV = "IEDS_RT_PRIORITY"
 CPU_AFFINITY_ENV = "IEDS_CPU_AFFINITY"
 
@@ -30,19 +34,35 @@ def local_ros_env(env: Mapping[str, str] | None = None, domain_id: int | None = 
                   ) -> dict[str, str]:
     """A copy of ``env`` (default ``os.environ``) that keeps ROS on this machine.
 
-    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST`` and ``ROS_DOMAIN_ID`` to
-    ``domain_id`` (or one derived from the pid); values the user set are kept.
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST``, ``ROS_DOMAIN_ID`` to
+    ``domain_id`` (or one derived from the pid) and the Fast DDS profiles file to the suite's
+    (:data:`DISCOVERY_PROFILES`); values the user set are kept.
     """
     out = dict(os.environ if env is None else env)
     out.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    _default_profiles(out)
     if not out.get(DOMAIN_ENV):
         out[DOMAIN_ENV] = str(pick_domain_id() if domain_id is None else int(domain_id))
     return out
 
 
+def _default_profiles(env: MutableMapping[str, str]) -> None:
+    """Point Fast DDS at the suite's participant defaults unless a profiles file is set.
+
+    Why: on LOCALHOST discovery a participant that starts after another is found only at the
+    other's next periodic announcement (Fast DDS: every 3 s), so the launcher found a node's
+    lifecycle services 0.5-2.9 s after the node was up; announcing every 0.25 s bounds it.
+    """
+    if not (env.get(PROFILES_ENV) or env.get("FASTDDS_DEFAULT_PROFILES_FILE")) \
+            and DISCOVERY_PROFILES.is_file():
+        env[PROFILES_ENV] = str(DISCOVERY_PROFILES)
+
+
 def ensure_local_discovery() -> None:
-    """Default ``ROS_AUTOMATIC_DISCOVERY_RANGE`` to ``LOCALHOST`` before ``rclpy.init``."""
+    """Before ``rclpy.init``: default ``ROS_AUTOMATIC_DISCOVERY_RANGE`` to ``LOCALHOST`` and
+    the Fast DDS profiles file to the suite's (:func:`local_ros_env`)."""
     os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    _default_profiles(os.environ)
 
 
 def apply_cpu_affinity(cpus: str | None = None) -> set[int]:

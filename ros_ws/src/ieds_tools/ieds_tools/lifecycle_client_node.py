@@ -36,7 +36,7 @@ TARGET_STATE = {"configure": "inactive", "activate": "active", "deactivate": "in
 #: Fast DDS drops a response when the server has not yet matched the client's response reader
 #: (``failed to send response (timeout): client will not receive response``, rmw_fastrtps
 #: waits 100 ms for it): on a loaded machine that happens to the first request of a client.
-RESEND_S = 1.0
+RESEND_S = 0.25
 #: How often a wait for a service looks again [s].
 POLL_S = 0.01
 
@@ -112,12 +112,19 @@ class LifecycleClient:
 
     # -- the services --
     def wait_for(self, node: str, timeout_s: float = 10.0) -> None:
-        """Wait until ``/<node>/get_state`` is served (raises :class:`LifecycleError`)."""
-        cli = self._client(GetState, f"/{node}/get_state")
-        if not self._wait_service(cli, timeout_s):
-            raise LifecycleError(f"{node}: no lifecycle services within {timeout_s:.1f} s "
-                                 f"(not running, not a managed node, or another "
-                                 f"ROS_DOMAIN_ID?)")
+        """Wait until the node's lifecycle services are served (raises
+        :class:`LifecycleError`). The clients of all three are made at once, so their
+        discovery runs side by side instead of one call after the other."""
+        clients = [self._client(GetState, f"/{node}/get_state"),
+                   self._client(ChangeState, f"/{node}/change_state"),
+                   self._client(GetAvailableTransitions,
+                                f"/{node}/get_available_transitions")]
+        end = time.monotonic() + timeout_s
+        for cli in clients:
+            if not self._wait_service(cli, max(0.0, end - time.monotonic())):
+                raise LifecycleError(f"{node}: no lifecycle services within {timeout_s:.1f} s "
+                                     f"(not running, not a managed node, or another "
+                                     f"ROS_DOMAIN_ID?)")
 
     def get_state(self, node: str, timeout_s: float = 5.0) -> str:
         """The node's current state label (``unconfigured``, ``inactive``, ``active``...)."""

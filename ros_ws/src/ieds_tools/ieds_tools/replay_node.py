@@ -206,7 +206,9 @@ def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback
           summary: ReplaySummary, *, domain_id: int | None, wait_subscribers_s: float,
           delay_s: float, ack_timeout_s: float, queue: int, progress: bool, out: TextIO,
           progress_every_s: float) -> ReplaySummary:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from ieds_common.environment import ensure_local_discovery
+
+    ensure_local_discovery()
     if domain_id is not None:
         os.environ["ROS_DOMAIN_ID"] = str(int(domain_id))
     import rclpy
@@ -368,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     from ieds_tools.errors import IedsToolsError
-    from ieds_tools.replay.playback import add_playback_arguments
+    from ieds_tools.playback_args import add_playback_arguments
 
     p = argparse.ArgumentParser(prog="replay_node", description=__doc__.splitlines()[0])
     p.add_argument("bag")

@@ -16,7 +16,7 @@ import json
 import sys
 
 from ieds_controller.controller_config import CONTROLLER_MODES
-from ieds_tools.replay.playback import add_playback_arguments
+from ieds_tools.playback_args import add_playback_arguments
 
 NAME = "replay"
 HELP = (
