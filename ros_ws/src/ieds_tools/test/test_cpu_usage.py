@@ -58,7 +58,10 @@ def test_a_running_thread_is_named_with_its_share() -> None:
     assert first is not None and last is not None
     use = cpu_usage.usage(first, last)
     assert use.threads and use.threads[0][1] == max(p for _, p in use.threads)
-    assert sum(p for _, p in use.threads) <= use.pct + 3 * 100.0 / (CLK_TCK * use.window_s)
+    # each thread's user and system times are rounded to a tick on their own, and the threads
+    # are read after the process line: up to two ticks per thread, and the reads' own time, over
+    tick_pct = 100.0 / (CLK_TCK * use.window_s)
+    assert sum(p for _, p in use.threads) <= use.pct + (2 * len(use.threads) + 3) * tick_pct
     assert "%" in use.text()
 
 

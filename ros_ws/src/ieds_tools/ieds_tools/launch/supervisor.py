@@ -46,6 +46,15 @@ CPU_SAMPLE_S = 0.5
 CPU_FILE = "cpu.json"
 
 
+def _exited(pid: int) -> bool:
+    """Whether child ``pid`` has exited, without reaping it (its ``/proc`` entry, CPU times
+    included, stays until it is)."""
+    try:
+        return os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+    except ChildProcessError:
+        return False
+
+
 def _write_cpu(path: Path, cpu: Mapping[str, ProcessCpu]) -> None:
     """``{process: {"pct", "window_s", "threads": {name: pct}}}`` as JSON (best effort)."""
     import json
@@ -379,6 +388,8 @@ class Launcher:
                 if self.timeout_s is not None and now - t0 > self.timeout_s:
                     code, message = 124, f"timed out after {self.timeout_s:.0f} s"
                     break
+                if marked and any(_exited(p.proc.pid) for p in procs.values()):
+                    meter.sample()       # an exited child, before it is reaped: its last times
                 prim = procs[self.profile.primary]
                 rc_prim = prim.poll()
                 dead = [(n, p.poll()) for n, p in procs.items()
