@@ -142,7 +142,7 @@ def _getter(sigs: tuple[str | None, ...]) -> Callable[[Mapping[str, float]], tup
     if len(sigs) == 1:
         one = sigs[0]
         return lambda d: (d[one],)  # type: ignore[index]
-    return operator.itemgetter(*sigs)  # type: ignore[return-value]
+    return operator.itemgetter(*sigs)
 
 
 @dataclass(frozen=True)
@@ -331,7 +331,7 @@ class BridgeCore:
         self._start_s: float | None = None
         # the latest accepted command, and whether it arrived while armed
         self._torque_nm = 0.0
-        self._harmonic_v = (0.0, 0.0, 0.0, 0.0)
+        self._harmonic_v: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
         self._cmd_s: float | None = None
         self._cmd_usable = False
         self._armed_at_s = 0.0
@@ -476,7 +476,7 @@ class BridgeCore:
             try:
                 out.extend(take(d))
             except KeyError:            # a page of a multiplexed message not received yet
-                out.extend(d.get(sig, NAN) for sig in sigs)
+                out.extend(d.get(sig or "", NAN) for sig in sigs)
         return out
 
     def has_frame(self, message: str | None) -> bool:
@@ -527,8 +527,8 @@ class BridgeCore:
         self._touch(now_s)
         cfg = self.config
         if self._state is BridgeState.ARMED:
-            usable = self._cmd_usable and self._cmd_s is not None
-            ref_s = self._cmd_s if usable else self._armed_at_s
+            cmd_s = self._cmd_s
+            ref_s = cmd_s if self._cmd_usable and cmd_s is not None else self._armed_at_s
             age = now_s - ref_s
             if age >= cfg.watchdog_age_s:
                 self.counters["watchdog_trips"] += 1
@@ -541,25 +541,27 @@ class BridgeCore:
             return                                   # all fresh (the usual case)
         self._fresh_until_s = -math.inf
         last_rx, stale_now = self._last_rx, self._stale
+        start_s = now_s if self._start_s is None else self._start_s
         for name, limit in cfg.staleness_s.items():
             last = last_rx.get(name)
-            age = None if last is None else now_s - last
-            stale = age is None or age > limit
+            rx_age = None if last is None else now_s - last
+            stale = rx_age is None or rx_age > limit
             prev = stale_now[name]
             if prev is False and not stale:
                 continue  # fresh, as before (the usual case: nothing to report or check)
-            if prev is None and stale and now_s - self._start_s < limit:
+            if prev is None and stale and now_s - start_s < limit:
                 continue  # start-up grace: not received yet, not late yet
             if prev is None or prev != stale:
                 self._stale[name] = stale
                 self._events.append(
-                    StalenessEvent(name, cfg.frame_ids[name], stale, age, limit, now_s)
+                    StalenessEvent(name, cfg.frame_ids[name], stale, rx_age, limit, now_s)
                 )
             if stale and self._state is BridgeState.ARMED and (
                 name in cfg.arming.required_feedback
             ):
                 self.counters["feedback_lost"] += 1
-                lost = "never received" if age is None else f"age {age:.3f} s > {limit:.3f} s"
+                lost = ("never received" if rx_age is None
+                        else f"age {rx_age:.3f} s > {limit:.3f} s")
                 self._disarm(f"feedback lost while armed: {name} {lost}: zero torque, disarmed")
         if all(v is False for v in stale_now.values()):
             # 1 ns inside the limits: the comparisons above decide at the boundary
@@ -886,8 +888,8 @@ class BridgeCore:
             safe = {n: self._safe_values(n, after) for n in names}
             deadline = None
             if armed:
-                usable = self._cmd_usable and self._cmd_s is not None
-                ref_s = self._cmd_s if usable else self._armed_at_s
+                cmd_s = self._cmd_s
+                ref_s = cmd_s if self._cmd_usable and cmd_s is not None else self._armed_at_s
                 deadline = float(ref_s) + self.config.watchdog_age_s
             return TxWindow(live, safe, deadline, self.counters["arms"])
 

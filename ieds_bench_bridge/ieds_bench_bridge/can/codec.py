@@ -276,7 +276,7 @@ class CodecStats:
         }
 
 
-def _bump(counts: dict, key: Any, n: int = 1) -> None:
+def _bump(counts: dict[Any, int], key: Any, n: int = 1) -> None:
     counts[key] = counts.get(key, 0) + n
 
 
@@ -593,7 +593,7 @@ class BenchCodec:
                     + (f"; {' and '.join(prot)} {'are' if len(prot) > 1 else 'is'} filled by "
                        f"the codec)" if prot else ")")
                 )
-            missing = known - given
+            missing = set(known - given)
             if present is not None:             # the other pages of a multiplexed message
                 missing = {s.name for s, here in zip(spec.signals, present)
                            if here and s.name in missing}

@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -203,6 +203,7 @@ class BenchEmulator:
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._pending_error_frame: str | None = None
         self.plant = Plant(self.params)
         self.period_s = self.plant.loop_period_s
         self.initial = (float(initial_speed_rad_s), float(initial_load_nm), bool(road_load))
@@ -357,7 +358,7 @@ class BenchEmulator:
             self._dyn_fault_flags: set[str] = set()
             self._bad_cmd_run = 0
             self._dyn_integral = 0.0
-            self._pending_error_frame: str | None = None
+            self._pending_error_frame = None
             self._page_k: dict[str, int] = {}
             self.applied_torque_nm = 0.0
             self.applied_harmonic_v = np.zeros(4)
@@ -401,7 +402,7 @@ class BenchEmulator:
         if bus is None:
             raise EmulatorError("the bench emulator is not started, or runs the compiled "
                                 "port (no python-can bus)")
-        return bus
+        return cast("can.BusABC", bus)
 
     @property
     def sent(self) -> dict[str, int]:
