@@ -4,6 +4,8 @@ machine runs (CPU time, not wall time, is compared)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -40,28 +42,27 @@ def test_process_and_busiest_thread_match_the_kernels_accounting() -> None:
 
 
 def test_a_running_thread_is_named_with_its_share() -> None:
-    stop = threading.Event()
+    """A process with one busy thread: that thread, by its name, carries the process's share.
 
-    def spin() -> None:
-        while not stop.is_set():
-            _burn(0.01)
-
-    t = threading.Thread(target=spin, daemon=True)
-    t.start()
+    The spinner is a child process: a spinning thread of this process would hold the GIL, and
+    the meter's reads of ``/proc`` (one file per thread) would then take milliseconds each, so
+    the thread lines would not be read at the moment of the process line."""
+    child = subprocess.Popen([sys.executable, "-c", "while True:\n    pass"])
     try:
-        first = snapshot(os.getpid())
+        time.sleep(0.1)                       # the interpreter started: it only spins now
+        first = snapshot(child.pid)
         time.sleep(0.3)
-        last = snapshot(os.getpid())
+        last = snapshot(child.pid)
     finally:
-        stop.set()
-        t.join()
+        child.kill()
+        child.wait()
     assert first is not None and last is not None
     use = cpu_usage.usage(first, last)
-    assert use.threads and use.threads[0][1] == max(p for _, p in use.threads)
-    # each thread's user and system times are rounded to a tick on their own, and the threads
-    # are read after the process line: up to two ticks per thread, and the reads' own time, over
     tick_pct = 100.0 / (CLK_TCK * use.window_s)
-    assert sum(p for _, p in use.threads) <= use.pct + (2 * len(use.threads) + 3) * tick_pct
+    assert use.threads[0][0] == "python" and use.pct > 10 * tick_pct
+    # to two ticks of each snapshot's rounding, per thread
+    assert use.threads[0][1] == pytest.approx(use.pct, abs=(2 * len(use.threads) + 2) * tick_pct)
+    assert sum(p for _, p in use.threads[1:]) <= (2 * len(use.threads) + 2) * tick_pct
     assert "%" in use.text()
 
 
