@@ -174,6 +174,26 @@ def module_ros_domain_id():
     ids.release()
 
 
+def _ros_env(domain: int, rt_priority: int = 0) -> dict[str, str]:
+    """A copy of ``os.environ`` for a ROS process of a test: LOCALHOST, the test's ``domain``,
+    unbuffered output and, when ``rt_priority`` is not 0, that SCHED_FIFO priority for the nodes.
+    """
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["PYTHONUNBUFFERED"] = "1"
+    if rt_priority:
+        env["IEDS_RT_PRIORITY"] = str(rt_priority)
+    return env
+
+
+@pytest.fixture(scope="session")
+def ros_env():
+    """``ros_env(domain, rt_priority=0)`` -> the environment of a ROS process the test starts
+    on ``domain`` (the ``ros_domain_id`` fixture's): one copy of it for every test module."""
+    return _ros_env
+
+
 @pytest.fixture
 def timing() -> TimingChecks:
     """The wall-clock assertions of a timing test (mark it `realtime`): see TimingChecks."""

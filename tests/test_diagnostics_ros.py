@@ -3,7 +3,6 @@
 a plain rclpy subscriber in this process reads it; the log has no line per update."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -19,16 +18,7 @@ TORQUE = "/ieds/command/motor_torque"
 NAME = "ieds/recorder_node/recorder"
 
 
-def ros_env(domain: int) -> dict[str, str]:
-    """LOCALHOST and the test's domain (the ``ros_domain_id`` fixture)."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def test_recorder_publishes_its_component(tmp_path: Path, ros_domain_id: int) -> None:
+def test_recorder_publishes_its_component(tmp_path: Path, ros_domain_id: int, ros_env) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import WrenchStamped
     from rclpy.context import Context

@@ -9,7 +9,6 @@ message and exit code 3; one that never appears, after ``startup_timeout_s`` wit
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -39,18 +38,6 @@ SMOOTH = 5
 
 def smooth(x: np.ndarray) -> np.ndarray:
     return np.convolve(x, np.ones(SMOOTH) / SMOOTH, mode="valid")
-
-
-def ros_env(domain: int, rt_priority: int = 0) -> dict[str, str]:
-    """LOCALHOST, the test's domain (the ``ros_domain_id`` fixture) and an optional SCHED_FIFO
-    priority for the nodes."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONUNBUFFERED"] = "1"
-    if rt_priority:
-        env["IEDS_RT_PRIORITY"] = str(rt_priority)
-    return env
 
 
 def _fifo_allowed() -> bool:
@@ -113,7 +100,7 @@ HOLD_S = 1.5
 
 
 @pytest.fixture(scope="module")
-def fault_run(tmp_path_factory, module_ros_domain_id):
+def fault_run(tmp_path_factory, module_ros_domain_id, ros_env):
     """Real time: plant, recorder and controller; the controller is SIGKILLed after 1.5 s of
     progress and started again 1 s later; the run ends (SIGINT) :data:`HOLD_S` after the torque
     has caught up with it -- not at a fixed time, which a controller starting slowly on a
@@ -262,7 +249,7 @@ def test_realtime_controller_killed_then_back_timing(fault_run, timing) -> None:
 
 
 @pytest.fixture(scope="module")
-def lockstep_kill_run(tmp_path_factory, module_ros_domain_id):
+def lockstep_kill_run(tmp_path_factory, module_ros_domain_id, ros_env):
     """Lockstep with ``lockstep_timeout_s`` 1 s: the controller is SIGKILLed once the plant
     runs; the plant's exit code, log and how long after the kill it ended."""
     tmp = tmp_path_factory.mktemp("lockstep_kill")
@@ -303,7 +290,7 @@ def test_lockstep_missing_controller_ends_the_run_timing(lockstep_kill_run, timi
                  f"{elapsed:.2f} s")
 
 
-def test_controller_never_starts(tmp_path, ros_domain_id) -> None:
+def test_controller_never_starts(tmp_path, ros_domain_id, ros_env) -> None:
     prof = tmp_path / "plant_only.yaml"
     prof.write_text("profile: plant_only\nprimary: plant_node\nnodes:\n"
                     "  - {name: plant_node, package: ieds_plant, executable: plant_node,\n"

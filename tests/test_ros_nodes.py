@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -44,15 +43,6 @@ I_T_REF, I_OMEGA_REF, U_D5 = 0, 8, 4
 N_BATCH = 10
 
 
-def ros_env(domain: int) -> dict[str, str]:
-    """LOCALHOST and the test's domain (the ``ros_domain_id`` fixture)."""
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
 def ieds_launch(args: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "ieds_tools.cli", "launch", "sim",
                              "--no-progress", *args], env=env, stdout=subprocess.PIPE,
@@ -78,7 +68,7 @@ def write_scenario(path: Path, **changes) -> Path:
 
 
 @pytest.fixture(scope="module")
-def lockstep_bag(tmp_path_factory, module_ros_domain_id):
+def lockstep_bag(tmp_path_factory, module_ros_domain_id, ros_env):
     tmp = tmp_path_factory.mktemp("ros_nodes")
     sc = write_scenario(tmp / "scenario.yaml")
     env = ros_env(module_ros_domain_id)
@@ -182,7 +172,7 @@ def test_lockstep_bag_reruns_exactly_and_reads_like_the_offline_tools(lockstep_b
     assert cmp.metrics["a"]["thd_ia"]["gaps"] == 0
 
 
-def test_lockstep_runs_are_reproducible(lockstep_bag, ros_domain_id) -> None:
+def test_lockstep_runs_are_reproducible(lockstep_bag, ros_domain_id, ros_env) -> None:
     bag, _, sc, tmp = lockstep_bag
     env = ros_env(ros_domain_id)
     p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--duration",
@@ -199,7 +189,7 @@ def test_lockstep_runs_are_reproducible(lockstep_bag, ros_domain_id) -> None:
         assert len(xb) == 701 and xa == xb, topic     # bit for bit
 
 
-def test_lockstep_bag_equals_the_offline_runner(tmp_path, ros_domain_id) -> None:
+def test_lockstep_bag_equals_the_offline_runner(tmp_path, ros_domain_id, ros_env) -> None:
     """The nodes run the same controller as the library: bit-identical to ``run_scenario``
     (so the bag's Section 4.1 metrics equal ``ieds simulate``'s, not just within 5 %)."""
     import warnings
@@ -236,7 +226,7 @@ def test_lockstep_bag_equals_the_offline_runner(tmp_path, ros_domain_id) -> None
     assert [s for s, _, _ in js[1:]] == [int(round(t * 1e9)) for t in run.t_s[:n]]
 
 
-def test_sigint_leaves_a_complete_bag(tmp_path, ros_domain_id) -> None:
+def test_sigint_leaves_a_complete_bag(tmp_path, ros_domain_id, ros_env) -> None:
     sc = write_scenario(tmp_path / "scenario.yaml", duration_s=30.0)
     env = ros_env(ros_domain_id)
     p = ieds_launch(["--scenario", str(sc), "--controller", LOOP_CONTROLLER, "--mode",
@@ -270,7 +260,7 @@ def test_sigint_leaves_a_complete_bag(tmp_path, ros_domain_id) -> None:
     assert rep["messages"] == sum(counts.values())
 
 
-def test_pingpong_baseline_runs(ros_domain_id) -> None:
+def test_pingpong_baseline_runs(ros_domain_id, ros_env) -> None:
     """The benchmark's transport baseline (bare rclpy ping-pong, two processes)."""
     from ieds_tools.benchmarks.ros import pingpong
 
