@@ -34,6 +34,7 @@ from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_common import cdr
 from ieds_common import contract as C
 from ieds_common import node as rn
+from ieds_common.lockstep import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -181,12 +182,7 @@ class Rig:
 
     @staticmethod
     def wait(cond: Callable[[], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if cond():
-                return True
-            time.sleep(0.01)
-        return cond()
+        return wait_until(cond, timeout, poll_s=0.01)
 
     def command(self, torque: float, hv: tuple[float, ...] | None = None) -> float:
         """Publish one ``/ieds/command`` (T_ref and the harmonic voltages, 0 if None)."""

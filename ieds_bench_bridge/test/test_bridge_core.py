@@ -37,6 +37,7 @@ from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 from ieds_bench_bridge.can.profile import load_profile
 from ieds_bench_bridge.can.schedule import BACKSTOP_MARGIN_FRAMES, DEFAULT_BURST_FRAMES
 from ieds_bench_bridge.errors import IedsBridgeError
+from ieds_common.lockstep import wait_until
 
 # the pure-logic tests pin the hardware staleness ages (20 ms at 1 kHz), whatever the YAML says
 PROFILE = load_profile("bench_virtual.yaml").with_changes(
@@ -669,12 +670,7 @@ class Emulator:
 
 
 def _wait(cond, timeout_s: float = HANG_S) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.002)
-    return cond()
+    return wait_until(cond, timeout_s, poll_s=0.002)
 
 
 def _zero_after_the_last_live_frame(torque: list[tuple[float, float, int]],
