@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ieds_common.paramfile import read_yaml_mapping
+from ieds_common.paramfile import packaged_names, packaged_or_path, read_yaml_mapping
 from ieds_controller.errors import ScenarioError
 
 __all__ = [
@@ -308,7 +308,7 @@ def scenario_from_dict(data: Any, *, source: str = "<dict>") -> Scenario:
 
 def builtin_scenarios() -> list[str]:
     """Names of the packaged scenarios."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    return packaged_names(SCENARIO_DIR)
 
 
 def load_scenario(spec: str | Path) -> Scenario:
@@ -317,14 +317,9 @@ def load_scenario(spec: str | Path) -> Scenario:
     Raises:
         ScenarioError: unknown name / unreadable file / invalid YAML / invalid content.
     """
-    spec_s = str(spec)
-    path = Path(spec_s)
-    if not path.is_file():
-        cand = SCENARIO_DIR / f"{spec_s}.yaml"
-        if cand.is_file():
-            path = cand
-        else:
-            raise ScenarioError(f"scenario {spec_s!r} is neither a packaged scenario "
-                                f"({', '.join(builtin_scenarios())}) nor a readable file")
+    path = packaged_or_path(spec, SCENARIO_DIR)
+    if path is None:
+        raise ScenarioError(f"scenario {str(spec)!r} is neither a packaged scenario "
+                            f"({', '.join(builtin_scenarios())}) nor a readable file")
     data = read_yaml_mapping(path, ScenarioError, "scenario")
     return scenario_from_dict(data, source=str(path))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,26 @@ def read_yaml_mapping(path: str | Path, error: type[Exception], what: str = "fil
                 raise error(f"{p}: {key} must hold a mapping")
             return dict(inner or {})
     return dict(data)
+
+
+def packaged_names(folder: Path) -> list[str]:
+    """The names of the packaged YAML files in ``folder`` (``<name>.yaml``), sorted."""
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def packaged_or_path(spec: str | os.PathLike[str], folder: Path) -> Path | None:
+    """The YAML file ``spec`` names: a file path as it is, else the packaged
+    ``folder/<spec>.yaml``.
+
+    Returns:
+        The file, or None when ``spec`` is neither (the caller raises its own error, naming
+        :func:`packaged_names`).
+    """
+    path = Path(spec)
+    if path.is_file():
+        return path
+    packaged = folder / f"{spec}.yaml"
+    return packaged if packaged.is_file() else None
 
 
 def check_keys(data: Mapping[str, Any], allowed: Iterable[str], error: type[Exception],

@@ -198,7 +198,9 @@ class Campaign:
 
 
 def packaged_campaigns() -> list[str]:
-    return sorted(p.stem for p in CAMPAIGN_DIR.glob("*.yaml"))
+    from ieds_common.paramfile import packaged_names
+
+    return packaged_names(CAMPAIGN_DIR)
 
 
 def load_campaign(spec: str | os.PathLike[str]) -> Campaign:
@@ -207,14 +209,12 @@ def load_campaign(spec: str | os.PathLike[str]) -> Campaign:
     Raises:
         CampaignError: naming the file, the case and what is wrong, before anything runs.
     """
-    from ieds_common.paramfile import read_yaml_mapping
+    from ieds_common.paramfile import packaged_or_path, read_yaml_mapping
 
-    path = Path(spec)
-    if not path.is_file():
-        path = CAMPAIGN_DIR / f"{spec}.yaml"
-        if not path.is_file():
-            raise CampaignError(f"no campaign file {str(spec)!r} (packaged campaigns: "
-                                f"{', '.join(packaged_campaigns()) or 'none'})")
+    path = packaged_or_path(spec, CAMPAIGN_DIR)
+    if path is None:
+        raise CampaignError(f"no campaign file {str(spec)!r} (packaged campaigns: "
+                            f"{', '.join(packaged_campaigns()) or 'none'})")
     data = read_yaml_mapping(path, CampaignError, "campaign file")
     src = str(path)
     _check_keys(data, ("name", "description", "defaults", "cases"), src)

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ieds_common.paramfile import check_keys, read_yaml_mapping
+from ieds_common.paramfile import check_keys, packaged_names, packaged_or_path, read_yaml_mapping
 from ieds_tools.errors import LaunchError
 from ieds_tools.run_grade import RunLimits
 
@@ -67,17 +67,15 @@ class Profile:
 
 
 def builtin_profiles() -> list[str]:
-    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+    return packaged_names(PROFILE_DIR)
 
 
 def load_profile(spec: str | os.PathLike[str]) -> Profile:
     """Load a packaged profile by name (``sim``) or a YAML path."""
-    path = Path(spec)
-    if not path.is_file():
-        path = PROFILE_DIR / f"{spec}.yaml"
-        if not path.is_file():
-            raise LaunchError(f"unknown launch profile {str(spec)!r} (packaged: "
-                              f"{', '.join(builtin_profiles()) or 'none'})")
+    path = packaged_or_path(spec, PROFILE_DIR)
+    if path is None:
+        raise LaunchError(f"unknown launch profile {str(spec)!r} (packaged: "
+                          f"{', '.join(builtin_profiles()) or 'none'})")
     data = read_yaml_mapping(path, LaunchError, "launch profile")
     src = str(path)
     if not isinstance(data.get("nodes"), list):
