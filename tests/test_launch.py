@@ -48,14 +48,23 @@ def test_sim_profile_nodes_and_parameter_files() -> None:
         load_profile("nope")
 
 
-def test_profile_validation(tmp_path) -> None:
+#: Profiles that load_profile refuses: (the profile's one node, what the error says).
+BAD_NODES = [
+    ("{name: a, package: ieds_plant}", "lacks executable"),
+    ("{name: a, package: p, executable: e, parameters: [nocolon.yaml]}", "package:path"),
+    ("{name: a, package: p, executable: e, kind: shell}",
+     "kind 'shell' must be one of ros, command"),
+    ("{name: a, package: p, executable: e, args: [--x]}", "only a node of kind command"),
+    ("{name: a, package: p, executable: e, kind: command, parameters: ['p:x.yaml']}",
+     "takes args, not ROS parameter files"),
+]
+
+
+@pytest.mark.parametrize(("node", "error"), BAD_NODES)
+def test_profile_validation(tmp_path, node: str, error: str) -> None:
     bad = tmp_path / "p.yaml"
-    bad.write_text("profile: x\nnodes:\n  - {name: a, package: ieds_plant}\n")
-    with pytest.raises(LaunchError, match="lacks executable"):
-        load_profile(bad)
-    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
-                   "parameters: [nocolon.yaml]}\n")
-    with pytest.raises(LaunchError, match="package:path"):
+    bad.write_text(f"profile: x\nnodes:\n  - {node}\n")
+    with pytest.raises(LaunchError, match=error):
         load_profile(bad)
 
 
@@ -95,19 +104,7 @@ def test_two_process_sim_can_profile() -> None:
     assert run_options(opts, prof)["bench_emulator"]["channel"] != channel   # one per run
 
 
-def test_command_node_validation(tmp_path) -> None:
-    bad = tmp_path / "p.yaml"
-    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, kind: shell}\n")
-    with pytest.raises(LaunchError, match="kind 'shell' must be one of ros, command"):
-        load_profile(bad)
-    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
-                   "args: [--x]}\n")
-    with pytest.raises(LaunchError, match="only a node of kind command"):
-        load_profile(bad)
-    bad.write_text("profile: x\nnodes:\n  - {name: a, package: p, executable: e, "
-                   "kind: command, parameters: ['p:x.yaml']}\n")
-    with pytest.raises(LaunchError, match="takes args, not ROS parameter files"):
-        load_profile(bad)
+def test_command_options() -> None:
     assert command_options({"a": 1, "b": True, "c": False, "d": None}) == ["--a", "1", "--b"]
 
 
