@@ -353,6 +353,14 @@ class TopicSpec:
     meaning: str = ""
 
 
+#: The topics v2 kept as v1 had them (the last rows of both tables).
+_IN_V1_AND_V2 = (
+    TopicSpec(LOAD_TORQUE, WRENCH_STAMPED, COMMAND_QOS, rate="on change", role="command",
+              meaning="torque.z = dynamometer load torque, motor side [N*m]"),
+    TopicSpec(DIAGNOSTICS, DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS, rate="1 Hz",
+              role="diagnostics", meaning="health of every node"),
+)
+
 # State topics: reliable -- in lockstep the state the controller answers must arrive; the
 # recorder passes the QoS its publishers actually offer when the run chooses best-effort for
 # real time.
@@ -374,10 +382,7 @@ CONTRACT_TOPICS: dict[str, TopicSpec] = {
         TopicSpec(TORQUE_BATCH, JOINT_STATE, BATCH_QOS, rate="every N periods", role="batch",
                   meaning="full-rate Te, omega_m, 2*Ta samples of N periods; "
                           "frame_id dt_ns=<n>"),
-        TopicSpec(LOAD_TORQUE, WRENCH_STAMPED, COMMAND_QOS, rate="on change", role="command",
-                  meaning="torque.z = dynamometer load torque, motor side [N*m]"),
-        TopicSpec(DIAGNOSTICS, DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS, rate="1 Hz",
-                  role="diagnostics", meaning="health of every node"),
+        *_IN_V1_AND_V2,
     )
 }
 
@@ -405,10 +410,7 @@ CONTRACT_TOPICS_V1: dict[str, TopicSpec] = {
                   meaning="d5,q5,d7,q7 harmonic-frame voltages [V]"),
         TopicSpec(SPEED_REFERENCE, VECTOR3_STAMPED, COMMAND_QOS, role="command",
                   meaning="x=motor speed reference [rad/s], y=scenario load torque [N*m]"),
-        TopicSpec(LOAD_TORQUE, WRENCH_STAMPED, COMMAND_QOS, rate="on change", role="command",
-                  meaning="torque.z = dynamometer load torque, motor side [N*m]"),
-        TopicSpec(DIAGNOSTICS, DIAGNOSTIC_ARRAY, DIAGNOSTICS_QOS, rate="1 Hz",
-                  role="diagnostics", meaning="health of every node"),
+        *_IN_V1_AND_V2,
     )
 }
 
