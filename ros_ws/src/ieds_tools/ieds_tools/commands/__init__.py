@@ -13,6 +13,22 @@ def add_doc_arguments(p: argparse.ArgumentParser, example: str) -> None:
                    help="exit 1 if FILE's generated block differs from a fresh computation")
 
 
+def add_live_argument(p: argparse.ArgumentParser, what: str, more: str) -> None:
+    """``--live [PORT]`` of a command whose ROS traffic the live view can serve to Foxglove.
+
+    Args:
+        p: the command's parser.
+        what: what is served (``"the run"``), for the help.
+        more: the end of the help: how this command serves it.
+    """
+    from ieds_tools.live.server import DEFAULT_PORT
+
+    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve {what} to Foxglove on ws://127.0.0.1:PORT (default "
+                        f"{DEFAULT_PORT}; 0: any free port){more}")
+
+
 def print_or_sync_doc(args: argparse.Namespace, block: str, begin: str, end: str,
                       command: str) -> int:
     """Print ``block``, or write it into / check it against ``--write`` / ``--check`` FILE.

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ieds_controller.controller_config import CONTROLLER_MODES
+from ieds_tools.commands import add_live_argument
 
 if TYPE_CHECKING:
     from ieds_tools.launch import Profile, RunOptions
@@ -65,13 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "temporary directory)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop everything after this wall time (exit 124)")
-    from ieds_tools.live.server import DEFAULT_PORT
-
-    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
-                   metavar="PORT",
-                   help=f"serve the run to Foxglove on ws://127.0.0.1:PORT (default "
-                        f"{DEFAULT_PORT}; 0: any free port) from a process of its own "
-                        f"(docs/ros.md, Live view)")
+    add_live_argument(p, "the run", " from a process of its own (docs/ros.md, Live view)")
     p.add_argument("--verbose", action="store_true", help="echo all node output")
     p.add_argument("--no-progress", action="store_true", help="no progress line")
 

@@ -16,6 +16,7 @@ import json
 import sys
 
 from ieds_controller.controller_config import CONTROLLER_MODES
+from ieds_tools.commands import add_live_argument
 from ieds_tools.playback_args import add_playback_arguments
 
 NAME = "replay"
@@ -50,13 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "after the controller did)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object (re-run report, or the playback summary)")
-    from ieds_tools.live.server import DEFAULT_PORT
-
-    p.add_argument("--live", type=int, nargs="?", const=DEFAULT_PORT, default=None,
-                   metavar="PORT",
-                   help=f"serve the replay to Foxglove on ws://127.0.0.1:PORT (default "
-                        f"{DEFAULT_PORT}; 0: any free port); playback starts when a client "
-                        f"subscribes (--wait-subscribers S: at most S s)")
+    add_live_argument(p, "the replay", "; playback starts when a client subscribes "
+                                       "(--wait-subscribers S: at most S s)")
 
 
 def _rerun(args: argparse.Namespace) -> int:
