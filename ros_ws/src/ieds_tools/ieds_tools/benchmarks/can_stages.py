@@ -169,25 +169,24 @@ def run(quick: bool = False) -> dict[str, float]:
             tick.append((names.index(spec.name), [d.signals[s.name] for s in spec.signals]))
         fb_payload.append(tick)
 
-    def native_rx() -> float:
+    def send_feedback() -> None:
+        """The sender engine sends every feedback frame; back when the host's sockets hold them."""
         t_ns = eng.monotonic_ns()
         for tick in fb_payload:
             for i, values in tick:
                 sender.queue_frame(i, values, t_ns, native.QUEUE_NORMAL)
         sender.flush_queue(t_ns + 1)
         time.sleep(0.01)                       # every datagram in the receiver's sockets
+
+    def native_rx() -> float:
+        send_feedback()
         t0 = time.thread_time()
         host.ep.poll(-1, 0)
         dt = time.thread_time() - t0
         return dt / n_frames * 1e6
 
     def native_set() -> float:
-        t_ns = eng.monotonic_ns()
-        for tick in fb_payload:
-            for i, values in tick:
-                sender.queue_frame(i, values, t_ns, native.QUEUE_NORMAL)
-        sender.flush_queue(t_ns + 1)
-        time.sleep(0.01)
+        send_feedback()
         host.ep.poll(-1, 0)
         t0 = time.thread_time()
         infos = host.take_sets()
