@@ -137,6 +137,14 @@ void Endpoint::push_event(Event e) {
   if (events_.size() < kMaxEvents) events_.push_back(std::move(e));
 }
 
+void Endpoint::push_event(int kind, int64_t mono_ns, std::string detail) {
+  Event e;
+  e.kind = kind;
+  e.mono_ns = mono_ns;
+  e.detail = std::move(detail);
+  push_event(std::move(e));
+}
+
 // tx_mu_ held
 bool Endpoint::window_open(int64_t now_ns, std::string* why) {
   if (!armed_ || expired_epoch_ == epoch_) return false;
@@ -168,11 +176,7 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   if (was_armed && !live) {  // the window shuts: latched until a new epoch
     expired_epoch_ = epoch_;
     ++expiries_;
-    Event e;
-    e.kind = Event::kExpired;
-    e.mono_ns = now_ns;
-    e.detail = why;
-    push_event(std::move(e));
+    push_event(Event::kExpired, now_ns, why);
   }
   Frame f;
   f.id = m.id;
@@ -189,11 +193,7 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   std::lock_guard<std::mutex> sk(send_mu_);
   if (!tr_->send(f, &err)) {
     ++stats_[msg].tx_errors;
-    Event e;
-    e.kind = Event::kTxError;
-    e.mono_ns = now_ns;
-    e.detail = m.name + ": " + err;
-    push_event(std::move(e));
+    push_event(Event::kTxError, now_ns, m.name + ": " + err);
     return false;
   }
   ++stats_[msg].sent;
@@ -513,11 +513,7 @@ int Endpoint::poll(int64_t now_ns, int64_t timeout_ns) {
     int n = tr_->recv(buf, 64, total ? 0 : timeout_ns, &err);
     if (n < 0) {
       ++loop_errors_;
-      Event e;
-      e.kind = Event::kRxError;
-      e.mono_ns = now_ns;
-      e.detail = err;
-      push_event(std::move(e));
+      push_event(Event::kRxError, now_ns, err);
       return total;
     }
     if (n == 0) return total;
@@ -554,11 +550,7 @@ void Endpoint::loop(int64_t max_wait_ns) {
     if (stop_.load()) break;
     if (n < 0) {
       ++loop_errors_;
-      Event e;
-      e.kind = Event::kRxError;
-      e.mono_ns = now;
-      e.detail = err;
-      push_event(std::move(e));
+      push_event(Event::kRxError, now, err);
       timespec ts{0, 10000000};
       nanosleep(&ts, nullptr);
       continue;
