@@ -734,45 +734,45 @@ class BridgeCore:
 
     def on_load_torque(self, torque_motor_side_nm: float, now_s: float) -> CommandResult:
         """Dynamometer in torque mode: motor-side load torque [N·m] times the gear ratio."""
-        with self._lock:
-            self._update(now_s)
-            if not _finite((torque_motor_side_nm,)):
-                self.counters["commands_refused_nonfinite"] += 1
-                self.last_refusal = f"load torque {torque_motor_side_nm} not finite"
-                return CommandResult(False, reason=self.last_refusal)
-            notes: list[str] = []
-            before = (self._dyn_mode, self._dyn_torque_nm)
-            self._dyn_torque_nm = _clamp(
-                "dyn_load_torque_nm", torque_motor_side_nm * self.config.gear_ratio,
-                self.config.dyn_torque_limit_nm, notes,
-            )
-            self._dyn_mode = "TORQUE"
-            if notes:
-                self.counters["commands_clamped"] += 1
-                self.last_clamp = "; ".join(notes)
-            changed = self._mark_changed(before != (self._dyn_mode, self._dyn_torque_nm))
-            result = CommandResult(True, tuple(notes), reaches_bus=self.armed)
-        self._notify_change(changed)
-        return result
+        return self._dyn_command("TORQUE", "load torque", torque_motor_side_nm, now_s)
 
     def on_dyn_speed(self, speed_radps: float, now_s: float) -> CommandResult:
         """Dynamometer in speed mode: wheel speed set-point [rad/s]."""
+        return self._dyn_command("SPEED", "dyn speed", speed_radps, now_s)
+
+    def _dyn_command(self, mode: str, what: str, value: float, now_s: float) -> CommandResult:
+        """Store the dynamometer's command: ``mode`` and its value, clamped to its limit.
+
+        Args:
+            mode: ``"TORQUE"`` (``value``: motor-side load torque [N·m], stored times the gear
+                ratio) or ``"SPEED"`` (``value``: wheel speed set-point [rad/s]).
+            what: the command's name in a refusal.
+            value: the command's value (see ``mode``).
+            now_s: the caller's monotonic time [s].
+        """
         with self._lock:
             self._update(now_s)
-            if not _finite((speed_radps,)):
+            if not _finite((value,)):
                 self.counters["commands_refused_nonfinite"] += 1
-                self.last_refusal = f"dyn speed {speed_radps} not finite"
+                self.last_refusal = f"{what} {value} not finite"
                 return CommandResult(False, reason=self.last_refusal)
             notes: list[str] = []
-            before = (self._dyn_mode, self._dyn_speed_radps)
-            self._dyn_speed_radps = _clamp(
-                "dyn_speed_setpoint_radps", speed_radps, self.config.dyn_speed_limit_radps, notes
-            )
-            changed = self._mark_changed(before != ("SPEED", self._dyn_speed_radps))
-            self._dyn_mode = "SPEED"
+            if mode == "TORQUE":
+                before = (self._dyn_mode, self._dyn_torque_nm)
+                self._dyn_torque_nm = after = _clamp(
+                    "dyn_load_torque_nm", value * self.config.gear_ratio,
+                    self.config.dyn_torque_limit_nm, notes,
+                )
+            else:
+                before = (self._dyn_mode, self._dyn_speed_radps)
+                self._dyn_speed_radps = after = _clamp(
+                    "dyn_speed_setpoint_radps", value, self.config.dyn_speed_limit_radps, notes
+                )
+            self._dyn_mode = mode
             if notes:
                 self.counters["commands_clamped"] += 1
                 self.last_clamp = "; ".join(notes)
+            changed = self._mark_changed(before != (mode, after))
             result = CommandResult(True, tuple(notes), reaches_bus=self.armed)
         self._notify_change(changed)
         return result
