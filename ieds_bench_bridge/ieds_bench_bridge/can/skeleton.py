@@ -137,6 +137,20 @@ def _values(role: str, sig: Signal) -> dict[str, str | int] | None:
     return out
 
 
+_Role = tuple[str, str]
+#: Feedback quantities whose role is told by where the value comes from: a name pattern of a
+#: role of its own first, then the dynamometer's role (a signal of the dynamometer's node, or
+#: a name pattern), else the inverter's role. Roles are (role, why).
+_BY_SOURCE: dict[str, tuple[tuple[str, _Role], tuple[str, _Role], _Role]] = {
+    "torque": ((r"(road|load)", ("road_load", "a load torque")),
+               (r"(shaft|flange)", ("shaft_torque", "a torque from the dynamometer")),
+               ("torque_estimate", "a torque from the inverter")),
+    "angle": ((r"(theta|elec|the)", ("theta_e", "an electrical angle")),
+              (r"(whl|wheel)", ("wheel_angle", "an angle from the dynamometer")),
+              ("motor_angle", "a rotor angle")),
+}
+
+
 def _role_for(msg: Message, sig: Signal, command: bool, dyno: bool) -> tuple[str, str] | None:
     """(role, why) for one signal, or None."""
     name = sig.name.lower()
@@ -172,12 +186,14 @@ def _role_for(msg: Message, sig: Signal, command: bool, dyno: bool) -> tuple[str
         if dyno or re.search(r"(whl|wheel|dyn)", name):
             return "wheel_speed", "a speed from the dynamometer"
         return "motor_speed", "a speed from the inverter"
-    if q == "torque":
-        if re.search(r"(road|load)", name):
-            return "road_load", "a load torque"
-        if dyno or re.search(r"(shaft|flange)", name):
-            return "shaft_torque", "a torque from the dynamometer"
-        return "torque_estimate", "a torque from the inverter"
+    rule = _BY_SOURCE.get(q)
+    if rule is not None:                    # torque, angle
+        (own, own_role), (dyn, dyn_role), inverter_role = rule
+        if re.search(own, name):
+            return own_role
+        if dyno or re.search(dyn, name):
+            return dyn_role
+        return inverter_role
     if q == "current":
         if harm:
             return f"harmonic_current_{harm.group(1)}{harm.group(2)}", "a d/q 5/7 current"
@@ -191,12 +207,6 @@ def _role_for(msg: Message, sig: Signal, command: bool, dyno: bool) -> tuple[str
         return None
     if q == "voltage" and re.search(r"(dc|bus|link|vdc|udc)", name):
         return "dc_bus_voltage", "a DC-bus voltage"
-    if q == "angle":
-        if re.search(r"(theta|elec|the)", name):
-            return "theta_e", "an electrical angle"
-        if dyno or re.search(r"(whl|wheel)", name):
-            return "wheel_angle", "an angle from the dynamometer"
-        return "motor_angle", "a rotor angle"
     if q == "temperature" and not dyno:
         return "inverter_temperature", "a temperature"
     if sig.choices and re.search(r"(state|status)", name):
