@@ -439,6 +439,19 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory, path) -> None
     assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
 
 
+def test_live_parameters_set_on_the_running_bridge(rig_factory) -> None:
+    """A live parameter set while the bridge runs reaches its settings; a bad ``auto_arm`` is
+    refused with the reason and changes nothing (the parameter callback is the bridge's own,
+    not the state-set handler of the same name it once was)."""
+    rig = rig_factory("native")
+    res = rig.node.set_parameters([Parameter("duration_s", value=1000.0)])
+    assert [r.successful for r in res] == [True], res
+    assert rig.node.cfg.duration_s == 1000.0
+    res = rig.node.set_parameters([Parameter("auto_arm", value="sometimes")])
+    assert not res[0].successful and "auto_arm" in res[0].reason, res
+    assert rig.node.cfg.auto_arm == "off"
+
+
 def _report_matches_its_values(events: list[str], lvl: int, msg: str,
                                vals: dict[str, str]) -> None:
     """A disarmed bridge's report: OK "disarmed, ready" with no warnings; WARN only with the

@@ -192,10 +192,10 @@ class BridgeNode(rn.ManagedNode):
                 kw = {k: v for k, v in (("lo", p.lo), ("hi", p.hi)) if v is not None}
                 values[p.attr] = rn.declare(self, p.name, p.default, p.description,
                                             read_only=read_only, **kw)
-        self.add_on_set_parameters_callback(self._on_set)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         return BridgeSettings(values)
 
-    def _on_set(self, params: list[Any]) -> Any:
+    def _on_set_parameters(self, params: list[Any]) -> Any:
         for p in params:
             if p.name == "auto_arm":
                 try:
