@@ -63,7 +63,7 @@ soak: setup
 
 lint: setup
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy    # pyproject [tool.mypy]: strict on the ROS-free cores
+	$(VENV)/bin/mypy    # pyproject [tool.mypy]: every module, strict by default
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache

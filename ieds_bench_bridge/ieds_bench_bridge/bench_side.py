@@ -35,7 +35,7 @@ from ieds_bench_bridge.can.bus import BenchBus, HostLoop, ReceivedFrame, open_bu
 from ieds_bench_bridge.can.native_host import NativeHost, SetInfo
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator import BenchEmulator, perturbed_params
-from ieds_bench_bridge.errors import BridgeConfigError
+from ieds_bench_bridge.errors import BridgeConfigError, IedsBridgeError
 
 OnSet = Callable[[SetInfo], None]
 
@@ -205,9 +205,14 @@ class BenchSide:
                      f"its thread at SCHED_FIFO {self.host.rt_priority}" if self.host.rt_priority
                      else "its thread on the normal scheduler")
             return f"compiled CAN path ({self.why}; {self.host.bus_name}, {where})"
-        mode = ("shared with the emulator's thread" if self.shared
-                else self.host.sender.mode if isinstance(self.host, BenchBus)
-                else "one Python loop thread")
+        if self.shared:
+            mode = "shared with the emulator's thread"
+        elif isinstance(self.host, BenchBus):
+            if self.host.sender is None:        # made by start()
+                raise IedsBridgeError("BenchSide.describe: the bus is not started")
+            mode = self.host.sender.mode
+        else:
+            mode = "one Python loop thread"
         return f"Python CAN path ({self.why}; {mode})"
 
     # ---- running ------------------------------------------------------------------------------

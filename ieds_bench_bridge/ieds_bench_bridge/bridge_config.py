@@ -12,7 +12,7 @@ import os
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ieds_bench_bridge.can.profile import CONFIG_DIR, BenchProfile, load_profile
 from ieds_bench_bridge.emulator import (
@@ -167,6 +167,9 @@ class BridgeSettings:
     def __getattr__(self, name: str) -> Any:
         # only reached for a name that is not a parameter (the type checker sees Any)
         raise AttributeError(f"BridgeSettings has no parameter attribute {name!r}")
+
+    if TYPE_CHECKING:   # the type checker sees any value assignable (apply_scenario's)
+        def __setattr__(self, name: str, value: Any) -> None: ...
 
 
 def parse_pairs(items: list[str], what: str) -> dict[str, float]:

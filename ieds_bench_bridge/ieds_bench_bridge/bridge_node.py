@@ -38,7 +38,7 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from ieds_bench_bridge import bridge_runs
 from ieds_bench_bridge.bench_side import BenchSide
@@ -72,6 +72,9 @@ from ieds_common import cdr, lockstep
 from ieds_common import contract as C
 from ieds_common import node as rn
 from ieds_common.environment import current_fifo_priority
+
+if TYPE_CHECKING:
+    from rclpy.publisher import Publisher
 
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS, EXIT_TRIP = 0, 1, 2, 3
@@ -176,7 +179,7 @@ class BridgeNode(rn.ManagedNode):
         self._ls_published = False
         self.cmd_stamp = -1
         self.cmd_torque = 0.0
-        self.cmd_hv = (0.0, 0.0, 0.0, 0.0)
+        self.cmd_hv: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
         self.cmd_load = 0.0
         self.last_load = math.nan
 
@@ -448,7 +451,8 @@ class BridgeNode(rn.ManagedNode):
         if self.counters.steps % self.cfg.batch_periods == 0:
             m = self.m_clock
             m.set_stamp(self.ls_stamp)
-            self.pub_clock.publish(m.tobytes())
+            # pub_clock is made in lockstep, the only mode that ticks: no None check here
+            cast("Publisher", self.pub_clock).publish(m.tobytes())
         self._ls_published = False
         assert self.bench is not None
         self.bench.tick(self.vnow)

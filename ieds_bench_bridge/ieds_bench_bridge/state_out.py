@@ -12,7 +12,7 @@ such signal.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Collection
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore
 from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES, PHASE_ROLES
@@ -68,7 +68,7 @@ class StateWriter:
         return cdr.fill_state(self.m_state, stamp_ns, js.position, js.velocity, js.effort,
                               (v[0], v[1]), v[2], i_abc, v[3:7], omega_e)
 
-    def batch(self, stamp_ns: int, members: Iterable[str], periods: int = 1
+    def batch(self, stamp_ns: int, members: Collection[str], periods: int = 1
               ) -> tuple[bytes, ...]:
         """The batch messages this set finishes (its batch samples, the last one at
         ``stamp_ns``; ``periods`` since the previous set, from the alive counters): none,

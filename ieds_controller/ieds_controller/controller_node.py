@@ -35,9 +35,9 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.utilities import ok as rclpy_ok
 
 from ieds_common import cdr, stats
 from ieds_common import contract as C
@@ -339,7 +339,7 @@ class ControllerNode(rn.FastLogging, Node):
     def run(self) -> int:
         loop = self.loop
         next_diag = time.monotonic() + self.diag_period
-        while not self.stop and rclpy.ok(context=self.context):
+        while not self.stop and rclpy_ok(context=self.context):
             loop.spin_once(rn.MAX_WAIT_NS)
             now = time.monotonic()
             if now >= next_diag:

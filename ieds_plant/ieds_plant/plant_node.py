@@ -34,7 +34,7 @@ import struct
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from rclpy.parameter import Parameter
 
@@ -55,10 +55,12 @@ from ieds_plant.node_settings import (
 )
 from ieds_plant.params import PlantParams, load_params
 from ieds_plant.realtime_run import run_realtime
-from ieds_plant.run_io import CommandInbox, LoadSchedule
+from ieds_plant.run_io import CommandInbox, LoadSchedule, PlantPort
 from ieds_plant.run_stats import RunStats, node_level
 
 if TYPE_CHECKING:   # the compiled core is imported on the preload thread (numba: ~0.5 s)
+    from rclpy.publisher import Publisher
+
     from ieds_plant.plant import Plant, PlantOutput
 
 NS = cdr.NS
@@ -189,9 +191,9 @@ class PlantNode(rn.ManagedNode):
 
         self.period_s = self.params.solver.loop_period_s
         self.period_ns = int(round(self.period_s * NS))
-        self.plant = Plant(self.params)
-        self._warm_up()
-        self._make_io()
+        self.plant = plant = Plant(self.params)
+        self._warm_up(plant)
+        self._make_io(plant)
         self.supervisor = sv.TorqueSupervisor(
             self.period_s, s.command_timeout_ms * 1e-3, s.fallback, s.fallback_ramp_nm_per_s,
             s.resume_ramp_nm_per_s)
@@ -277,9 +279,12 @@ class PlantNode(rn.ManagedNode):
             return
         from ieds_plant.plant import Plant
 
+        old = self.plant
+        if old is None:                 # the run loops call this: configured
+            raise IedsPlantError("plant_node: new plant parameters to apply without a plant")
         s = self.settings
-        y = self.plant.state
-        steps = self.plant._steps
+        y = old.state
+        steps = old._steps
         plant = Plant(params)
         plant.reset(s.initial_speed_rad_s, s.initial_load_nm, s.road_load)
         plant.set_state(y)
@@ -288,15 +293,15 @@ class PlantNode(rn.ManagedNode):
         self.get_logger().info("plant parameters changed: plant rebuilt at t = "
                                f"{plant.t_s:.4f} s (current-loop states restart)")
 
-    def _warm_up(self) -> None:
+    def _warm_up(self, plant: Plant) -> None:
         """Compile the numba core (cached) before the clock starts, then reset."""
         s = self.settings
-        t_motor = self.plant.reset(s.initial_speed_rad_s, s.initial_load_nm, s.road_load)
-        self.plant.step(t_motor, None, s.initial_load_nm)
-        self.plant.reset(s.initial_speed_rad_s, s.initial_load_nm, s.road_load)
+        t_motor = plant.reset(s.initial_speed_rad_s, s.initial_load_nm, s.road_load)
+        plant.step(t_motor, None, s.initial_load_nm)
+        plant.reset(s.initial_speed_rad_s, s.initial_load_nm, s.road_load)
 
     # ---- publishers, subscriptions, layouts -------------------------------------------------
-    def _make_io(self) -> None:
+    def _make_io(self, plant: Plant) -> None:
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
@@ -330,8 +335,8 @@ class PlantNode(rn.ManagedNode):
                               ("velocity", list(range(core.O_VEL, core.O_VEL + nj))),
                               ("effort", list(range(core.O_EFF, core.O_EFF + nj))))]
         self.m_clock = cdr.clock_layout().buffer()
-        dt_ns = int(round(self.plant.dt_s * NS))
-        n, per = self.plant.n_sub, s.batch_periods
+        dt_ns = int(round(plant.dt_s * NS))
+        n, per = plant.n_sub, s.batch_periods
         self.acc_ab = cdr.BatchAccumulator(C.ABC_BATCH_NAMES, n, per, dt_ns)
         self.acc_tb = cdr.BatchAccumulator(C.TORQUE_BATCH_NAMES, n, per, dt_ns)
         self._clock_count = 0
@@ -413,28 +418,36 @@ class PlantNode(rn.ManagedNode):
                 self.pub_ab.publish(data)
                 sent = True
             for data in self.acc_tb.add(first, b[:, 3], b[:, 4], b[:, 5]):
-                self.pub_tb.publish(data)
+                # made with pub_ab (publish_batches): no second None check here
+                cast("Publisher", self.pub_tb).publish(data)
         else:
             self._clock_count += 1
             sent = self._clock_count % self.settings.batch_periods == 0
-        if sent and self.pub_clock is not None:
-            self._publish_clock(stamp)
+        if sent and (pub_clock := self.pub_clock) is not None:
+            self._publish_clock(pub_clock, stamp)
 
-    def _publish_clock(self, stamp: int) -> None:
+    def _publish_clock(self, pub_clock: Publisher, stamp: int) -> None:
         self.m_clock.set_stamp(stamp)
-        self.pub_clock.publish(self.m_clock.tobytes())
+        pub_clock.publish(self.m_clock.tobytes())
 
     def flush(self, stamp: int) -> None:
         """The end of the run: the short batches left, and ``/clock`` at the last stamp."""
-        if self.pub_ab is not None:
+        if self.pub_ab is not None and self.pub_tb is not None:
             for acc, pub in ((self.acc_ab, self.pub_ab), (self.acc_tb, self.pub_tb)):
                 data = acc.flush()
                 if data is not None:
                     pub.publish(data)
         if self.pub_clock is not None:
-            self._publish_clock(stamp)
+            self._publish_clock(self.pub_clock, stamp)
 
     # ---- diagnostics -----------------------------------------------------------------------
+    def _sup(self) -> sv.TorqueSupervisor:
+        """The command supervisor (made by configure; the run's reports need it)."""
+        sup = self.supervisor
+        if sup is None:
+            raise IedsPlantError("plant_node: no command supervisor before configure")
+        return sup
+
     def _summary(self, full: bool = True) -> dict[str, Any]:
         l50, l99 = self.ls.wait_stats.percentiles((50, 99)) if full else (0.0, 0.0)
         extra = {"commands_received": self.cmd.count, "bad_messages": self.cmd.bad,
@@ -443,25 +456,25 @@ class PlantNode(rn.ManagedNode):
         if full:
             extra.update({"lockstep_wait_ms_p50": l50 * 1e-6,
                           "lockstep_wait_ms_p99": l99 * 1e-6})
-        return self.stats.summary(self.settings.mode, self.period_s, self.supervisor, extra,
-                                  full)
+        return self.stats.summary(self.settings.mode, self.period_s, self._sup(), extra, full)
 
     def diagnose(self, stamp: int, level: int | None = None, message: str | None = None,
                  extra: dict[str, Any] | None = None, full: bool = True) -> None:
         """The node's status and its two components on ``/diagnostics`` now."""
         st = self._summary(full)
+        sup = self._sup()
         if level is None:
-            level, message = node_level(self.supervisor)
+            level, message = node_level(sup)
         if extra:
             st.update(extra)
         self.diag.publish(stamp, level, message or "", st)
-        self.stats.update_components(self.diag.board, st, self.supervisor)
+        self.stats.update_components(self.diag.board, st, sup)
         self.diag.spin(stamp, force=True)
 
     def event(self, ev: sv.SupervisorEvent, stamp: int, k: int) -> None:
         """Report a supervisor state change in /diagnostics at once (not at the next 1 Hz)."""
         pub_ns = time.monotonic_ns()
-        sup = self.supervisor
+        sup = self._sup()
         extra = {"event": ev.kind, "event_steady_ns": ev.now_ns,
                  "last_command_steady_ns": ev.last_rx_ns,
                  "detect_latency_ms": (ev.now_ns - ev.last_rx_ns) / 1e6,
@@ -567,6 +580,14 @@ class PlantNode(rn.ManagedNode):
             self.loop.spin_once(int(0.01 * NS))
         self.get_logger().info(f"peers ready after {time.monotonic() - t0:.3f} s")
 
+    def _port(self) -> PlantPort:
+        """This node as its run loops see it (:class:`~ieds_plant.run_io.PlantPort`): active,
+        so configured -- the plant and the supervisor exist (None only before configure and
+        after a cleanup, which during a run leaves them and ends the run)."""
+        if self.plant is None or self.supervisor is None:
+            raise IedsPlantError("plant_node: the run started without a configured plant")
+        return cast(PlantPort, self)
+
     def run(self) -> int:
         """Serve the lifecycle services until active, then run (lockstep or real time) until
         the duration, a signal, or a lifecycle cleanup/shutdown ends it."""
@@ -578,11 +599,12 @@ class PlantNode(rn.ManagedNode):
         self._wait_for_peers()
         if self.stop:
             return EXIT_OK
+        port = self._port()
         if not self.settings.lockstep:
-            run_realtime(self)
+            run_realtime(port)
             return EXIT_OK
         try:
-            run_lockstep(self)
+            run_lockstep(port)
         except LockstepTimeout:
             rn.wait_all_acked([self.diag.pub], 1.0)
             raise

@@ -48,7 +48,7 @@ class CommandInbox:
         self.count = 0
         self.bad = 0
 
-    def put(self, stamp: int, position: Sequence[float], rx_ns: int) -> bool:
+    def put(self, stamp: int, position: Sequence[float] | np.ndarray, rx_ns: int) -> bool:
         """Take one command's values (``position`` of /ieds/command, an array or a tuple);
         False (counted in :attr:`bad`) for a non-finite value or a stamp older than the
         newest."""

@@ -28,8 +28,8 @@ from ieds_bench_bridge.can.localbus import channel_directory
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.errors import ProfileError
 
-try:
-    from ieds_bench_bridge.can import _canio
+try:   # a compiled extension without a stub: the type checker takes it as Any
+    import ieds_bench_bridge.can._canio as _canio
 except ImportError as _exc:  # not built (no compiler at install time): the Python path
     _canio = None
     IMPORT_ERROR = f"{type(_exc).__name__}: {_exc}"

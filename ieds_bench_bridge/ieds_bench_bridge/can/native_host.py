@@ -299,7 +299,8 @@ class NativeHost:
         """Counters with the keys of :meth:`HostLoop.stats <ieds_bench_bridge.can.bus.
         HostLoop.stats>` (the codec's in its ``as_dict`` layout), plus the engine's own."""
         st = self.ep.stats()
-        accepted, rejected, by_id, lost, sent, live = {}, {}, {}, {}, {}, {}
+        accepted, by_id, lost, sent, live = {}, {}, {}, {}, {}
+        rejected: dict[str, int] = {}
         for name, m in zip(self.names, st["messages"]):
             fid = f"0x{self.codec.specs[name].frame_id:03X}"
             if m["accepted"]:

@@ -377,7 +377,8 @@ class NativePort:
 
     def codec_stats(self) -> dict[str, Any]:
         st = self.ep.stats()
-        accepted, rejected, by_id, lost = {}, {}, {}, {}
+        accepted, by_id, lost = {}, {}, {}
+        rejected: dict[str, int] = {}
         for name, m in zip(self.names, st["messages"]):
             fid = f"0x{self.codec.specs[name].frame_id:03X}"
             if m["accepted"]:

@@ -26,7 +26,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import rclpy
@@ -39,11 +39,12 @@ from rcl_interfaces.msg import (
 )
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.impl.logging_severity import LoggingSeverity
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.utilities import try_shutdown
 
 from ieds_common import contract
 from ieds_common.cdr import (
@@ -71,7 +72,7 @@ def msg_type(type_name: str) -> type:
     """The rclpy message class of ``pkg/msg/Type``."""
     pkg, _, name = type_name.partition("/msg/")
     module = __import__(f"{pkg}.msg", fromlist=[name])
-    return getattr(module, name)  # type: ignore[no-any-return]
+    return getattr(module, name)
 
 
 # --- QoS: the rclpy adapter of the contract's table -------------------------------------------
@@ -847,9 +848,21 @@ class ManagedNode(FastLogging, LifecycleNode):
         return False
 
 
-def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[str] | None,
+class RunnableNode(Protocol):
+    """What :func:`run_node_main` needs of a node: ``run()`` returning the exit code, and
+    rclpy's ``destroy_node()``."""
+
+    def run(self) -> int: ...
+
+    def destroy_node(self) -> None: ...
+
+
+_N = TypeVar("_N", bound=RunnableNode)
+
+
+def run_node_main(name: str, make: Callable[[StopFlag], _N], argv: Sequence[str] | None,
                   errors: Sequence[tuple[type | tuple[type, ...], str, int]],
-                  cleanup: Callable[[Node], None] | None = None) -> int:
+                  cleanup: Callable[[_N], None] | None = None) -> int:
     """The ``main()`` of every node: init, build, run, map errors to exit codes, clean up.
 
     Args:
@@ -891,5 +904,5 @@ def run_node_main(name: str, make: Callable[[StopFlag], Node], argv: Sequence[st
             elif hasattr(node, "loop"):
                 node.loop.destroy()
             node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return code

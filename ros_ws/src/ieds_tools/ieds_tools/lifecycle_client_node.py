@@ -20,7 +20,9 @@ from typing import Any
 
 import rclpy
 from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
+from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.utilities import try_shutdown
 
 from ieds_common.environment import ensure_local_discovery
 from ieds_tools.errors import LifecycleError
@@ -51,7 +53,7 @@ class LifecycleClient:
 
     def __init__(self, domain_id: int, name: str = "ieds_lifecycle_client") -> None:
         ensure_local_discovery()
-        self.ctx = rclpy.Context()
+        self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=int(domain_id),
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.ctx)
@@ -70,7 +72,7 @@ class LifecycleClient:
         if self.ctx.ok():
             self.executor.shutdown(timeout_sec=0.5)
             self.node.destroy_node()
-            rclpy.try_shutdown(context=self.ctx)
+            try_shutdown(context=self.ctx)
 
     # -- plumbing --
     @staticmethod

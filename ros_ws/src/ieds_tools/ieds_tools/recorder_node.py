@@ -41,8 +41,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rclpy.node import Node
+from rclpy.utilities import ok as rclpy_ok
 
 from ieds_common import cdr, lockstep
 from ieds_common import contract as C
@@ -205,6 +205,8 @@ class RecorderNode(rn.FastLogging, Node):
 
     def _handler(self, st: TopicState):  # noqa: ANN202 - closure
         writer = self.writer
+        if writer is None:       # start() opens the bag before it subscribes
+            raise BagError("recorder_node: a subscription before the bag is open")
         topic = st.name
         check_seq = topic not in _MULTI_PUBLISHER
         read_stamp = cdr.read_stamp_ns
@@ -314,7 +316,7 @@ class RecorderNode(rn.FastLogging, Node):
         dropped = writer.dropped
         self._update_diagnostics()
         try:
-            while not self.stop and rclpy.ok(context=self.context):
+            while not self.stop and rclpy_ok(context=self.context):
                 n = loop.spin_once(rn.MAX_WAIT_NS)
                 now = time.monotonic()
                 prog = self._current_progress()

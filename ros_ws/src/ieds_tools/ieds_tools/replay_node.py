@@ -28,7 +28,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -96,6 +96,10 @@ def _msg_class(msgtype: str) -> type | None:
         return getattr(module, name)
     except (ImportError, AttributeError):
         return None
+
+
+def _no_clock_publisher(data: bytes) -> None:
+    raise ReplayError("replay: a /clock event without a /clock publisher")
 
 
 class _Stop:
@@ -212,12 +216,14 @@ def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback
     if domain_id is not None:
         os.environ["ROS_DOMAIN_ID"] = str(int(domain_id))
     import rclpy
+    from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
+    from rclpy.utilities import try_shutdown
 
     from ieds_common.node import to_rclpy, wait_all_acked
 
     stop = _Stop()
-    context = rclpy.Context()
+    context = Context()
     rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
@@ -271,7 +277,7 @@ def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback
         stop.restore()
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        try_shutdown(context=context)
     return summary
 
 
@@ -290,7 +296,9 @@ def _publish_loop(reader: BagReader, plans: Sequence[playback.TopicPlan],
     sched = playback.WallSchedule(opts.rate, start, time.monotonic_ns())
     publish = {t: p.publish for t, p in pubs.items()}
     sent = summary.sent
-    clock_publish = clock_pub.publish if clock_pub is not None else None
+    # /clock events come only with opts.clock, which made the clock publisher
+    clock_publish: Callable[[bytes], None] = (clock_pub.publish if clock_pub is not None
+                                              else _no_clock_publisher)
     rate0 = opts.rate == 0
     n = 0
     loop = 0

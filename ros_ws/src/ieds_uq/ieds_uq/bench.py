@@ -44,7 +44,8 @@ def run(quick: bool = False) -> dict[str, float]:
     table = sample_table(spec)
     warm_up(ctx)
     rounds = 1 if quick else 3
-    bare, compute, in_tasks, startup = [], {1: [], 2: []}, [], {}
+    bare, in_tasks, startup = [], [], {}
+    compute: dict[int, list[float]] = {1: [], 2: []}
     clusters = {}
     try:
         for n in (1, 2):

@@ -41,8 +41,8 @@ PAPER_ORDERS = (11, 34)
 _SKIP_METRICS = ("realtime_factor",)
 
 
-def ishigami(x1: float, x2: float, x3: float, a: float = 7.0, b: float = 0.1) -> float:
-    """The Ishigami function."""
+def ishigami(x1: float, x2: float, x3: float, *, a: float = 7.0, b: float = 0.1) -> float:
+    """The Ishigami function (``a`` and ``b`` by keyword: a sample's values are x1..x3)."""
     return math.sin(x1) + a * math.sin(x2) ** 2 + b * x3**4 * math.sin(x1)
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from rclpy.utilities import try_shutdown
 
 from ieds_bench_bridge.bridge_node import BridgeNode
 from ieds_bench_bridge.can.bus import open_bus
@@ -80,7 +81,7 @@ def bench_publisher_main(argv: Sequence[str] | None = None) -> int:
             time.sleep(d)
     print(f"published {k}", flush=True)
     node.destroy_node()
-    rclpy.try_shutdown()
+    try_shutdown()
     return 0
 
 
@@ -102,7 +103,7 @@ def _first_frames(can_log: Path) -> list[tuple[int, float]]:
     from the bridge's CAN log (the frames it sent, stamped when sent, on either CAN path)."""
     import can
 
-    from ieds_bench_bridge.can.codec import BenchCodec
+    from ieds_bench_bridge.can.codec import BenchCodec, DecodedFrame
 
     codec = BenchCodec()
     seen: list[tuple[int, float]] = []
@@ -112,7 +113,7 @@ def _first_frames(can_log: Path) -> list[tuple[int, float]]:
             continue
         codec.reset()
         d = codec.decode(msg.arbitration_id, msg.data, is_fd=msg.is_fd)
-        key = int(round(d.signals["torque_ref_nm"] * 100)) if d.accepted else 0
+        key = int(round(d.signals["torque_ref_nm"] * 100)) if isinstance(d, DecodedFrame) else 0
         if key and key != last:
             seen.append((key, msg.timestamp))
         last = key
@@ -277,6 +278,9 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     rt_priority = (os.sched_getparam(0).sched_priority
                    if os.sched_getscheduler(0) == os.SCHED_FIFO else 0)   # what was applied
     node.start()
+    bench = node.bench
+    if bench is None:                     # configure (in start) makes it
+        raise RuntimeError("bridge node started without its bench side")
     penv = env.local_ros_env(domain_id=env_domain)
     penv["ROS_DOMAIN_ID"] = str(env_domain)
     replayer = None
@@ -296,11 +300,11 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
         stderr=subprocess.STDOUT, text=True)
     runner = threading.Thread(target=node.run, daemon=True)
     runner.start()
-    stats0 = node.bench.stats()
+    stats0 = bench.stats()
     t0 = time.monotonic()
     out, _ = proc.communicate(timeout=duration_s + 60)
     wall = time.monotonic() - t0
-    stats1 = node.bench.stats()
+    stats1 = bench.stats()
     frames = (stats1["codec"]["total_accepted"] - stats0["codec"]["total_accepted"]
               + sum(stats1["sent"].values()) - sum(stats0["sent"].values()))
     flag.value = True
@@ -308,7 +312,6 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     if replayer is not None:
         replayer.terminate()
         replayer.communicate(timeout=10)
-    bench = node.bench
     sched_stats = bench.stats().get("schedule")
     node.shutdown()                       # closes the CAN log: every frame sent, with its stamp
     seen = _first_frames(can_log)
@@ -354,7 +357,7 @@ def measure_latency(duration_s: float = 10.0, rate_hz: float = 1000.0, *,
     }
     node.loop.destroy()
     node.destroy_node()
-    rclpy.try_shutdown()
+    try_shutdown()
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark publisher failed: {out}")
     return res

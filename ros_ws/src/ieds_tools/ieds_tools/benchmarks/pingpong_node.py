@@ -13,10 +13,10 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.utilities import try_shutdown
 
 from ieds_common import cdr, lockstep
 from ieds_common import contract as C
@@ -139,7 +139,7 @@ def pingpong(role: str, variant: str = "raw", n: int = 5000, reliability: str = 
         if ex is not None:
             ex.shutdown(timeout_sec=0.1)
         node.destroy_node()
-        rclpy.try_shutdown()
+        try_shutdown()
     return rate
 
 

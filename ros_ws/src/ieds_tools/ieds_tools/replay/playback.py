@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import struct
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
 
 from ieds_common.contract import QosSpec, contract_qos, qos_from_offers
@@ -173,7 +173,7 @@ def window_ns(reader: BagReader, options: ReplayOptions) -> tuple[int | None, in
 
 def replay_events(
     reader: BagReader, plans: Sequence[TopicPlan], options: ReplayOptions
-) -> Iterator[ReplayEvent]:
+) -> Generator[ReplayEvent, None, None]:
     """Everything to publish, in bag-time order, streaming (one message at a time).
 
     ``/clock`` (when ``options.clock``) is emitted before the first message of every new bag
