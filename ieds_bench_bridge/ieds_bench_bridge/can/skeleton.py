@@ -186,7 +186,7 @@ def _role_for(msg: Message, sig: Signal, command: bool, dyno: bool) -> tuple[str
         if dyno or re.search(r"(whl|wheel|dyn)", name):
             return "wheel_speed", "a speed from the dynamometer"
         return "motor_speed", "a speed from the inverter"
-    rule = _BY_SOURCE.get(q)
+    rule = None if q is None else _BY_SOURCE.get(q)
     if rule is not None:                    # torque, angle
         (own, own_role), (dyn, dyn_role), inverter_role = rule
         if re.search(own, name):
