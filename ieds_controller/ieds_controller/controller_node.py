@@ -140,15 +140,7 @@ class ControllerNode(rn.FastLogging, Node):
                               "dynamometer command) when it changes", read_only=True)
         # controller configuration, every field a parameter
         base = load_controller_config()
-        self._cfg_keys: list[str] = []
-        for key, (val, desc) in config_descriptors(base).items():
-            rn.coerce_override(self, key, val)
-            try:
-                self.declare_parameter(key, val, desc)
-            except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
-                raise NodeConfigError(f"parameter {key}: {exc} (expected a {type(val).__name__} "
-                                  f"like {val!r})") from None
-            self._cfg_keys.append(key)
+        self._cfg_keys = rn.declare_descriptors(self, config_descriptors(base))
         try:
             self.cfg = ControllerConfig.from_flat(self._cfg_values({}))
             self.plant_params = load_params(self.plant_set, warn=False)

@@ -141,15 +141,7 @@ class PlantNode(rn.ManagedNode):
             raise NodeConfigError(str(exc)) from None
         for msg in base.ratio_mismatches():
             self.get_logger().warning(msg)
-        self._plant_keys: list[str] = []
-        for key, (val, desc) in plant_param_descriptors(base).items():
-            rn.coerce_override(self, key, val)
-            try:
-                self.declare_parameter(key, val, desc)
-            except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
-                raise NodeConfigError(f"parameter {key}: {exc} (expected a "
-                                      f"{type(val).__name__} like {val!r})") from None
-            self._plant_keys.append(key)
+        self._plant_keys = rn.declare_descriptors(self, plant_param_descriptors(base))
         self._base = base
         self._pending_params: PlantParams | None = None
         self.add_on_set_parameters_callback(self._on_set)

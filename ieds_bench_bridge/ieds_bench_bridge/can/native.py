@@ -20,7 +20,7 @@ Paths (profile key ``periodic``):
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ieds_bench_bridge.can.codec import BenchCodec
@@ -181,3 +181,34 @@ def attach(endpoint: Any, profile: BenchProfile, hub: Any = None) -> str:
         endpoint.attach_socketcan(str(profile.channel), profile.fd)
         return f"socketcan:{profile.channel}"
     raise ProfileError(f"interface {profile.interface!r}: not reachable on the compiled path")
+
+
+def receive_counters(codec: BenchCodec, names: Sequence[str], messages: Sequence[Mapping[str, Any]]
+                     ) -> tuple[dict[str, int], dict[str, int], dict[str, dict[str, int]],
+                                dict[str, int]]:
+    """The engine's receive counters in the codec's ``as_dict`` layout.
+
+    Args:
+        codec: the codec whose message ids name the rows.
+        names: the engine's messages, in its order.
+        messages: the engine's per-message stats (``stats()["messages"]``), in that order.
+
+    Returns:
+        ``(accepted, rejected, rejected_by_id, lost)``: frames accepted and lost per id
+        (``"0x12F"``), rejects per reason and per id and reason; ids with none are left out.
+    """
+    accepted: dict[str, int] = {}
+    lost: dict[str, int] = {}
+    by_id: dict[str, dict[str, int]] = {}
+    rejected: dict[str, int] = {}
+    for name, m in zip(names, messages, strict=False):
+        fid = f"0x{codec.specs[name].frame_id:03X}"
+        if m["accepted"]:
+            accepted[fid] = m["accepted"]
+        if m["lost"]:
+            lost[fid] = m["lost"]
+        if m["rejected"]:
+            by_id[fid] = dict(m["rejected"])
+            for reason, n in m["rejected"].items():
+                rejected[reason] = rejected.get(reason, 0) + n
+    return accepted, rejected, by_id, lost

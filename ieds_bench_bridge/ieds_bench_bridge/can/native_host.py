@@ -299,18 +299,11 @@ class NativeHost:
         """Counters with the keys of :meth:`HostLoop.stats <ieds_bench_bridge.can.bus.
         HostLoop.stats>` (the codec's in its ``as_dict`` layout), plus the engine's own."""
         st = self.ep.stats()
-        accepted, by_id, lost, sent, live = {}, {}, {}, {}, {}
-        rejected: dict[str, int] = {}
+        accepted, rejected, by_id, lost = native.receive_counters(self.codec, self.names,
+                                                                  st["messages"])
+        sent: dict[str, int] = {}
+        live: dict[str, int] = {}
         for name, m in zip(self.names, st["messages"]):
-            fid = f"0x{self.codec.specs[name].frame_id:03X}"
-            if m["accepted"]:
-                accepted[fid] = m["accepted"]
-            if m["lost"]:
-                lost[fid] = m["lost"]
-            if m["rejected"]:
-                by_id[fid] = dict(m["rejected"])
-                for reason, n in m["rejected"].items():
-                    rejected[reason] = rejected.get(reason, 0) + n
             if name in self.host_names:
                 sent[name] = m["sent"]
                 live[name] = m["live_sent"]

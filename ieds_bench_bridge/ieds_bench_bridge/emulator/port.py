@@ -377,18 +377,8 @@ class NativePort:
 
     def codec_stats(self) -> dict[str, Any]:
         st = self.ep.stats()
-        accepted, by_id, lost = {}, {}, {}
-        rejected: dict[str, int] = {}
-        for name, m in zip(self.names, st["messages"]):
-            fid = f"0x{self.codec.specs[name].frame_id:03X}"
-            if m["accepted"]:
-                accepted[fid] = m["accepted"]
-            if m["lost"]:
-                lost[fid] = m["lost"]
-            if m["rejected"]:
-                by_id[fid] = dict(m["rejected"])
-                for reason, n in m["rejected"].items():
-                    rejected[reason] = rejected.get(reason, 0) + n
+        accepted, rejected, by_id, lost = native.receive_counters(self.codec, self.names,
+                                                                  st["messages"])
         return {"accepted": accepted, "rejected": rejected, "rejected_by_id": by_id,
                 "lost_frames": lost, "encoded": self.sent, "clamped": {},
                 "total_accepted": sum(accepted.values()),

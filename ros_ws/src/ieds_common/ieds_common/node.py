@@ -65,6 +65,7 @@ from ieds_common.diagnostics import (
     diagnostic_statuses_cdr,
 )
 from ieds_common.environment import apply_cpu_affinity, apply_rt_priority, ensure_local_discovery
+from ieds_common.errors import NodeConfigError
 from ieds_common.lifecycle_states import ACTIVE, FINALIZED, INACTIVE, UNCONFIGURED
 
 
@@ -240,6 +241,26 @@ def coerce_override(node: Node, name: str, default: Any) -> None:
 
     if p.type_ == Parameter.Type.INTEGER:
         table[name] = Parameter(name, Parameter.Type.DOUBLE, float(p.value))
+
+
+def declare_descriptors(node: Node, descriptors: Mapping[str, tuple[Any, Any]]) -> list[str]:
+    """Declare every ``name -> (default, ParameterDescriptor)`` of a parameter table (the
+    plant's and the controller's dataclass fields) and return the names, in order.
+
+    Raises:
+        NodeConfigError: an override of the wrong type or outside a range, naming the
+            parameter, the error and the expected type with the default as an example.
+    """
+    keys: list[str] = []
+    for key, (val, desc) in descriptors.items():
+        coerce_override(node, key, val)
+        try:
+            node.declare_parameter(key, val, desc)
+        except Exception as exc:  # noqa: BLE001 - type/range errors of a params file
+            raise NodeConfigError(f"parameter {key}: {exc} (expected a {type(val).__name__} "
+                                  f"like {val!r})") from None
+        keys.append(key)
+    return keys
 
 
 def declare(node: Node, name: str, default: Any, description: str, **kw: Any) -> Any:
