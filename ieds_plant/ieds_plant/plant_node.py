@@ -32,7 +32,6 @@ import operator
 import os
 import struct
 import sys
-import threading
 import time
 from typing import TYPE_CHECKING, Any, cast
 
@@ -54,6 +53,7 @@ from ieds_plant.node_settings import (
     ros_to_plant_value,
 )
 from ieds_plant.params import PlantParams, load_params
+from ieds_plant.preload import preload_core, preload_seconds
 from ieds_plant.realtime_run import run_realtime
 from ieds_plant.run_io import CommandInbox, LoadSchedule, PlantPort
 from ieds_plant.run_stats import RunStats, node_level
@@ -75,35 +75,6 @@ def plant_param_descriptors(params: PlantParams) -> dict[str, tuple[Any, Any]]:
     parameter (:func:`ieds_plant.node_settings.plant_param_specs`)."""
     return {key: (val, rn.descriptor(desc, **kw))
             for key, (val, desc, kw) in plant_param_specs(params).items()}
-
-
-def _preload_core(params: PlantParams) -> None:
-    """Import and load the compiled plant core (numba and its cache) on a throw-away plant
-    while the node starts and waits for its configure; configure builds the real one. A
-    failure here is left for configure to report."""
-    t0 = time.monotonic()
-    try:
-        from ieds_plant.plant import Plant
-
-        plant = Plant(params)
-        plant.step(plant.reset(100.0, 0.0), None, 0.0)
-    except Exception:  # noqa: BLE001, S110 - configure repeats it and reports
-        pass
-    _preload_s.append(time.monotonic() - t0)
-
-
-_preloads: list[threading.Thread] = []
-_preload_s: list[float] = []      # how long the load took [s]
-
-
-def preload_core(params: PlantParams) -> threading.Thread:
-    """Start :func:`_preload_core` on a thread of its own (once per process)."""
-    if not _preloads:
-        t = threading.Thread(target=_preload_core, args=(params,), daemon=True,
-                             name="ieds-preload")
-        t.start()
-        _preloads.append(t)
-    return _preloads[0]
 
 
 def declare_settings(node: Any) -> PlantNodeSettings:
@@ -177,7 +148,7 @@ class PlantNode(rn.ManagedNode):
         waited = time.monotonic()
         self._preload.join()
         waited = time.monotonic() - waited
-        self.get_logger().info(f"compiled core loaded in {sum(_preload_s):.2f} s (configure "
+        self.get_logger().info(f"compiled core loaded in {preload_seconds():.2f} s (configure "
                                f"waited {waited:.2f} s for it)")
         from ieds_plant.plant import Plant
 
