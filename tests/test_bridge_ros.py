@@ -430,8 +430,10 @@ def test_command_while_disarmed_never_reaches_the_bus(rig_factory, path) -> None
     # a command that arrives while armed does reach the bus
     rig.arm(0.8)
     t3 = time.time()
-    rig.stream(0.8, 0.1)
-    assert any(tq == pytest.approx(0.8) for _, tq, _ in rig.torque_frames(t3))
+    # commands keep coming until the frame is seen: bridge, emulator and this streaming loop
+    # share one process, so the frame can trail the command by more than a fixed stream's length
+    assert rig.stream_until(0.8, lambda: any(tq == pytest.approx(0.8) for _, tq, _ in
+                                             rig.torque_frames(t3)), HANG_S)
     assert not any(tq == pytest.approx(0.7) for _, tq, _ in rig.torque_frames())
 
 
