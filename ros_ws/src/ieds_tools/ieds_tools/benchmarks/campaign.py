@@ -11,10 +11,10 @@ first run to the last verdict (the wall time less the cluster's start, which is
 ``campaign_scaling_2_workers_wall`` the whole calls.
 
 **Live view cost** (``live_*``): a real-time ``sim`` run (PD-HCI, steady, 5 s; 3 s with
-``quick``; the normal scheduler, ``--rt-priority 0``) without and with ``--live`` and a
-client subscribed to every channel, taking turns; the plant's deadline misses and command age
-p99 of each, and the messages the live view forwarded. The run limits (deadline misses
-< 1 %) must hold with the live view as without it.
+``quick``; SCHED_FIFO where permitted, as every real-time run) without and with ``--live``
+and a client subscribed to every channel, taking turns; the plant's deadline misses and
+command age p99 of each, each run's exit code (0: valid, 5: a run limit broken) and the
+messages the live view forwarded. The run limits must hold with the live view as without it.
 """
 from __future__ import annotations
 
@@ -111,7 +111,7 @@ def _realtime_run(duration_s: float, live: bool, domain: int) -> dict[str, float
     with tempfile.TemporaryDirectory(prefix="ieds-bench-live-") as tmp:
         cmd = [sys.executable, "-m", "ieds_tools.cli", "launch", "sim", "--mode", "realtime",
                "--scenario", SCENARIO, "--controller", "pd-hci", "--duration", str(duration_s),
-               "--rt-priority", "0", "--no-progress", "--log-dir", tmp]
+               "--no-progress", "--log-dir", tmp]
         if live:
             cmd += ["--live", "0"]
         p = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
@@ -158,6 +158,7 @@ def live_cost(duration_s: float, rounds: int) -> dict[str, float]:
         res[f"live_rt_command_age_ms_p99_{key}"] = min(x["command_age_ms_p99"] for x in runs)
     res["live_rt_messages_forwarded"] = max(x["received"] for x in out["with"])
     res["live_rt_exit_code_with"] = max(x["exit"] for x in out["with"])
+    res["live_rt_exit_code_without"] = max(x["exit"] for x in out["without"])
     return res
 
 

@@ -43,6 +43,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     # nothing that breaks its limits
     "campaign_scaling_2_workers": (">=", 1.6),
     "live_rt_deadline_miss_pct_with": ("<", 1.0),
+    "live_rt_exit_code_with": ("<=", 0.0),          # the real-time run with --live valid
 }
 
 
