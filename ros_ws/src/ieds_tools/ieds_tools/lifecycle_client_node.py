@@ -94,23 +94,36 @@ class LifecycleClient:
 
     def _call(self, srv_type: type, service: str, request: Any, timeout_s: float,
               resend: bool = True) -> Any:
-        """Call ``service``; ``resend``: send the (idempotent) request again every
-        :data:`RESEND_S` while unanswered, within ``timeout_s``."""
+        """Call ``service``; ``resend``: send the (idempotent) request again while unanswered
+        (after :data:`RESEND_S`, then twice as long each time), within ``timeout_s``. Every
+        request sent stays pending and the first answer to any of them counts: a node that
+        takes longer than the resend interval to answer (a busy real-time loop) is still heard.
+        """
         cli = self._client(srv_type, service)
         end = time.monotonic() + timeout_s
         if not self._wait_service(cli, timeout_s):
             raise LifecycleError(f"service {service} not available within {timeout_s:.1f} s "
                                  f"(node not running, or another ROS_DOMAIN_ID?)")
-        while True:
-            fut = cli.call_async(request)
-            left = end - time.monotonic()
-            self.executor.spin_until_future_complete(
-                fut, timeout_sec=max(0.0, min(left, RESEND_S) if resend else left))
-            if fut.done():
-                return fut.result()
-            cli.remove_pending_request(fut)
-            if not resend or time.monotonic() >= end:
-                raise LifecycleError(f"service {service}: no answer within {timeout_s:.1f} s")
+        futures: list[Any] = []
+        wait_s = RESEND_S
+        try:
+            while True:
+                fut = cli.call_async(request)
+                futures.append(fut)
+                left = end - time.monotonic()
+                self.executor.spin_until_future_complete(
+                    fut, timeout_sec=max(0.0, min(left, wait_s) if resend else left))
+                for f in futures:
+                    if f.done():
+                        return f.result()
+                if not resend or time.monotonic() >= end:
+                    raise LifecycleError(f"service {service}: no answer within "
+                                         f"{timeout_s:.1f} s")
+                wait_s *= 2.0
+        finally:
+            for f in futures:
+                if not f.done():
+                    cli.remove_pending_request(f)
 
     # -- the services --
     def wait_for(self, node: str, timeout_s: float = 10.0) -> None:
