@@ -41,6 +41,7 @@ from ieds_bench_bridge.can.mapping import (
     MC_FAULTS,
     BenchMap,
     Binding,
+    latest_value,
 )
 from ieds_bench_bridge.can.profile import ArmingRules, BenchProfile, default_bench_map
 from ieds_bench_bridge.can.schedule import TxSchedule
@@ -439,13 +440,7 @@ class BridgeCore:
             return self._value(role)
 
     def _value(self, role: str) -> float:
-        b = self._b.get(role)
-        if b is None:
-            return NAN
-        values = self._values.get(b.message)
-        if values is None:
-            return NAN
-        v = values.get(b.signal)
+        v = latest_value(self._b, role, self._values)
         return NAN if v is None else v
 
     def values(self, roles: Sequence[str]) -> list[float]:

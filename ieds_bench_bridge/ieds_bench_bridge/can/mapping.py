@@ -380,6 +380,24 @@ class BenchMap:
         return sig.minimum, sig.maximum
 
 
+def latest_value(bindings: Mapping[str, Binding], role: str,
+                 latest: Mapping[str, Mapping[str, float]]) -> float | None:
+    """The newest value of ``role`` [SI], looked up in ``latest`` (the newest signals of each
+    message): how the bridge core reads its feedback and the emulator its commands.
+
+    Returns:
+        The value, or None where the bench lacks the role, no frame of its message has come,
+        or the frames that came lack its signal (a page of a multiplexed message not yet).
+    """
+    b = bindings.get(role)
+    if b is None:
+        return None
+    values = latest.get(b.message)
+    if values is None:
+        return None
+    return values.get(b.signal)
+
+
 # ---- resolving ---------------------------------------------------------------------------------
 
 _TOP_KEYS = {"host_node", "limits", "protection", "roles", "fixed", "description"}

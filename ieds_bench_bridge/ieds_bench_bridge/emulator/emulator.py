@@ -54,7 +54,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -71,7 +71,13 @@ from ieds_bench_bridge.can.bus import (
 )
 from ieds_bench_bridge.can.codec import DecodedFrame
 from ieds_bench_bridge.can.dbc import MessageSpec
-from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_VOLTAGE_ROLES, ROLES, Binding
+from ieds_bench_bridge.can.mapping import (
+    BATCH_ROLES,
+    HARMONIC_VOLTAGE_ROLES,
+    ROLES,
+    Binding,
+    latest_value,
+)
 from ieds_bench_bridge.can.profile import BenchProfile
 from ieds_bench_bridge.emulator.config import (
     DYN_STATES,
@@ -347,7 +353,8 @@ class BenchEmulator:
             self.running = not self.config.hold_until_enabled
             self.ticks = 0
             self.plant_steps = 0
-            self._cmd: dict[str, DecodedFrame] = {}
+            #: the newest accepted command signals per message
+            self._cmd: dict[str, Mapping[str, float]] = {}
             self._cmd_rx_s: dict[str, float] = {}
             self._pending_cmds: list[_Timed] = []
             self.port.clear()
@@ -451,13 +458,7 @@ class BenchEmulator:
     def _cmd_value(self, role: str, default: float = 0.0) -> float:
         """The newest accepted command value of ``role`` (``default``: none yet, or not on
         this bench)."""
-        b = self._b.get(role)
-        if b is None:
-            return default
-        frame = self._cmd.get(b.message)
-        if frame is None:
-            return default
-        v = frame.signals.get(b.signal)
+        v = latest_value(self._b, role, self._cmd)
         return default if v is None else float(v)
 
     def _cmd_is(self, role: str, state: str) -> bool:
@@ -468,7 +469,7 @@ class BenchEmulator:
         return int(round(self._cmd_value(role))) == b.values.get(state)
 
     def _apply_cmd(self, frame: DecodedFrame, now_s: float) -> None:
-        self._cmd[frame.name] = frame
+        self._cmd[frame.name] = frame.signals
         self._cmd_rx_s[frame.name] = now_s
         enable = self._b["enable_request"]
         if frame.name == enable.message and not self._cmd_is("enable_request", "armed"):
