@@ -99,20 +99,24 @@ class SignalSpec:
             raise DbcError(f"signal {self.name}: float_bits {self.float_bits}: 0, 32 or 64")
 
     @property
+    def physical_range(self) -> tuple[float, float]:
+        """Smallest and largest encodable physical value [unit]: the raw range's ends
+        converted, in turned order when the scale is negative."""
+        if self.float_bits:
+            return self.float_min, self.float_max
+        at_raw_min = self.raw_min * self.scale + self.offset
+        at_raw_max = self.raw_max * self.scale + self.offset
+        return (at_raw_min, at_raw_max) if self.scale > 0 else (at_raw_max, at_raw_min)
+
+    @property
     def minimum(self) -> float:
         """Smallest encodable physical value [unit]."""
-        if self.float_bits:
-            return self.float_min
-        lo = self.raw_min * self.scale + self.offset
-        return lo if self.scale > 0 else self.raw_max * self.scale + self.offset
+        return self.physical_range[0]
 
     @property
     def maximum(self) -> float:
         """Largest encodable physical value [unit]."""
-        if self.float_bits:
-            return self.float_max
-        hi = self.raw_max * self.scale + self.offset
-        return hi if self.scale > 0 else self.raw_min * self.scale + self.offset
+        return self.physical_range[1]
 
     @property
     def resolution(self) -> float:

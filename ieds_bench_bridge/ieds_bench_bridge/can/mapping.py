@@ -376,8 +376,7 @@ class BenchMap:
     def role_range(self, role: str) -> tuple[float, float]:
         """The SI range of ``role``'s signal."""
         b = self.binding(role)
-        sig = self.specs[b.message].signal(b.signal)
-        return sig.minimum, sig.maximum
+        return self.specs[b.message].signal(b.signal).physical_range
 
 
 def latest_value(bindings: Mapping[str, Binding], role: str,
