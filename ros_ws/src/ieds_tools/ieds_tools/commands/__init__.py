@@ -13,6 +13,20 @@ def add_doc_arguments(p: argparse.ArgumentParser, example: str) -> None:
                    help="exit 1 if FILE's generated block differs from a fresh computation")
 
 
+def add_params_argument(p: argparse.ArgumentParser, what: str = "parameter set") -> None:
+    """``--params SET`` of a command that loads a plant parameter set
+    (:func:`ieds_plant.params.load_params`: a packaged set by name, or a YAML path).
+
+    Args:
+        p: the command's parser.
+        what: what the set is to this command (``"starting parameter set"``), for the help.
+    """
+    from ieds_plant.params import BUILTIN_SETS
+
+    p.add_argument("--params", default="paper", metavar="SET",
+                   help=f"{what}: {', '.join(BUILTIN_SETS)} or a YAML path (default: paper)")
+
+
 def add_live_argument(p: argparse.ArgumentParser, what: str, more: str) -> None:
     """``--live [PORT]`` of a command whose ROS traffic the live view can serve to Foxglove.
 

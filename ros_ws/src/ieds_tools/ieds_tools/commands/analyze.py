@@ -12,14 +12,15 @@ import json
 import sys
 import warnings
 
+from ieds_tools.commands import add_params_argument
+
 NAME = "analyze"
 HELP = ("drivetrain analysis: natural frequencies, Campbell diagram, critical speeds, 2-DOF "
         "reduction, transfer function (paper's Tables 4-5 beside ours)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", default="paper", metavar="paper|consistent|FILE",
-                   help="parameter set (default: paper)")
+    add_params_argument(p)
     p.add_argument("--out", metavar="DIR", default=None,
                    help="write campbell.png, mode_shapes.png, pole_zero.png into DIR (created)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")

@@ -32,6 +32,7 @@ import time
 from typing import Any
 
 from ieds_controller.controller_config import CONTROLLER_MODES
+from ieds_tools.commands import add_params_argument
 
 NAME = "bench-emulator"
 #: Plant perturbations of the reference bench: +3 % inertia, -5 % half-shaft stiffness.
@@ -57,8 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", default=None,
                    help="override the profile's interface (e.g. ieds_local for a bench "
                         "profile written for socketcan or the in-process virtual bus)")
-    p.add_argument("--params", default="paper", metavar="SET",
-                   help="plant parameters of the emulated bench: paper, consistent, a YAML path")
+    add_params_argument(p, "plant parameters of the emulated bench")
     p.add_argument("--scale", action="append", default=[], metavar="KEY=FACTOR",
                    help="perturb a plant parameter, e.g. drivetrain.i_m=1.03 or "
                         "drivetrain.k_a=-5%% (repeatable)")

@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from ieds_tools.commands import add_params_argument
+
 NAME = "calibrate"
 HELP = ("calibrate the plant to a bench from its bags: replay the recorded commands, fit "
         "parameters + delay + sensor offsets with 95 %% intervals, write a parameter file")
@@ -21,8 +23,7 @@ HELP = ("calibrate the plant to a bench from its bags: replay the recorded comma
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bags", nargs="*", metavar="BAG",
                    help="bench bag(s): rosbag2 dir, .mcap or .db3 (several: one shared fit)")
-    p.add_argument("--params", default="paper", metavar="SET",
-                   help="starting parameter set: paper, consistent or a YAML path (paper)")
+    add_params_argument(p, "starting parameter set")
     p.add_argument("--fit", default="", metavar="KEY[,KEY...]",
                    help="dotted keys to fit, e.g. drivetrain.i_m,drivetrain.k_a; a+b+c ties keys "
                         "to one scale factor (the delay and the offsets are always fitted)")

@@ -21,6 +21,8 @@ import time
 import warnings
 from pathlib import Path
 
+from ieds_tools.commands import add_params_argument
+
 NAME = "demo"
 HELP = "run the paper's analysis and scenarios over ROS, record bags, write bags/report/"
 
@@ -32,7 +34,7 @@ MODES = ("none", "pd", "hci", "pd-hci")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="bags/report", help="report directory (default bags/report)")
     p.add_argument("--bag-dir", default="bags", help="where the bags go (default bags)")
-    p.add_argument("--params", default="paper", help="parameter set or YAML file")
+    add_params_argument(p)
     p.add_argument("--skip-ros", action="store_true",
                    help="analysis and offline runs only (no ROS processes)")
 

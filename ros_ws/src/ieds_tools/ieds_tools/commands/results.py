@@ -6,14 +6,14 @@ import sys
 import time
 import warnings
 
-from ieds_tools.commands import add_doc_arguments, print_or_sync_doc
+from ieds_tools.commands import add_doc_arguments, add_params_argument, print_or_sync_doc
 
 NAME = "results"
 HELP = "compute the ablation / literal / ripple-mode tables of docs/results.md"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--params", default="paper", help="parameter set or YAML file")
+    add_params_argument(p)
     add_doc_arguments(p, "docs/results.md")
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ieds_controller.controller_config import CONTROLLER_MODES
+from ieds_tools.commands import add_params_argument
 
 NAME = "simulate"
 HELP = "run a scenario offline (plant + controller cores), table vs the paper, plots, JSON"
@@ -45,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                     "load_reversal, runup) or a scenario YAML file")
     p.add_argument("--controller", nargs="+", default=["none", "pd-hci"],
                    help="controller mode(s): none pd hci pd-hci, or 'all' (default: none pd-hci)")
-    p.add_argument("--params", default="paper", help="plant parameter set or YAML file")
+    add_params_argument(p, "plant parameter set")
     p.add_argument("--controller-config", default=None, help="controller YAML (default packaged)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: 'metrics' of the last mode, 'runs' of all")
