@@ -19,6 +19,7 @@ and write a CAN log (ASC or BLF) beside the bag.
 """
 from __future__ import annotations
 
+import abc
 import copy
 import math
 import threading
@@ -27,7 +28,7 @@ import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import can
 
@@ -57,6 +58,25 @@ CAN_ERR_CRTL_TX_WARNING = 0x08
 CAN_ERR_CRTL_RX_PASSIVE = 0x10
 CAN_ERR_CRTL_TX_PASSIVE = 0x20
 CAN_ERR_CRTL_ACTIVE = 0x40
+
+
+class StartStop(abc.ABC):
+    """What runs between ``start()`` and ``stop()`` (a bus, a loop thread, the emulator) is
+    also a context manager: ``with x:`` starts it and stops it, on an exception too."""
+
+    @abc.abstractmethod
+    def start(self) -> Self:
+        """Start running; returns the object itself."""
+
+    @abc.abstractmethod
+    def stop(self) -> None:
+        """Stop running (idempotent)."""
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
 
 def open_bus(profile: BenchProfile, **overrides: Any) -> can.BusABC:
@@ -554,7 +574,7 @@ class PeriodicSender:
         self.start()
 
 
-class BenchBus:
+class BenchBus(StartStop):
     """The host side on a bus: receive into codec + core, send the core's frames, log.
 
     Args:
@@ -601,7 +621,7 @@ class BenchBus:
             raise IedsBridgeError("BenchBus is not started")
         return self._bus
 
-    def start(self) -> BenchBus:
+    def start(self) -> Self:
         """Open the bus, start receiving, logging and periodic sending."""
         if self._bus is None:
             self._bus = open_bus(self.profile)
@@ -701,15 +721,8 @@ class BenchBus:
             self._bus.shutdown()
             self._bus = None
 
-    def __enter__(self) -> BenchBus:
-        return self.start()
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-
-
-class HostLoop:
+class HostLoop(StartStop):
     """The host side on a bus in one loop: the default hardware path and the one-process bench.
 
     Each pass sends the host frames the core's schedule says are due
@@ -861,7 +874,7 @@ class HostLoop:
 
     # ---- own thread ---------------------------------------------------------------------------
 
-    def start(self) -> HostLoop:
+    def start(self) -> Self:
         """Run the loop in a thread of its own (idempotent)."""
         if self._thread is None or not self._thread.is_alive():
             self._stop.clear()
@@ -933,11 +946,6 @@ class HostLoop:
                 self.bus.shutdown()
                 self.bus = None
 
-    def __enter__(self) -> HostLoop:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
 
 def bus_stats(codec: Any, listener: Any, log: Any, log_path: Any, *, sent: dict[str, int],

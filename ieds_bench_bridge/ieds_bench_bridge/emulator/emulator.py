@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Self, cast
 
 import can
 import numpy as np
@@ -68,6 +68,7 @@ from ieds_bench_bridge.can.bus import (
     CAN_ERR_CRTL,
     CAN_ERR_CRTL_ACTIVE,
     CAN_ERR_RESTARTED,
+    StartStop,
 )
 from ieds_bench_bridge.can.codec import DecodedFrame
 from ieds_bench_bridge.can.dbc import MessageSpec
@@ -124,7 +125,7 @@ class _Timed:
     frame: DecodedFrame
 
 
-class BenchEmulator:
+class BenchEmulator(StartStop):
     """The emulated motor controller + dynamometer on a bus (module docstring).
 
     Args:
@@ -797,7 +798,7 @@ class BenchEmulator:
 
     # ---- thread -------------------------------------------------------------------------------
 
-    def start(self) -> BenchEmulator:
+    def start(self) -> Self:
         """Open the bus (unless given) and run the steady-clock loop in a thread (its
         SCHED_FIFO priority: ``rt_priority`` of the constructor)."""
         from ieds_common.environment import current_fifo_priority
@@ -866,12 +867,6 @@ class BenchEmulator:
             self._thread.join(timeout=2.0)
             self._thread = None
         self.port.stop()
-
-    def __enter__(self) -> BenchEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # ---- reporting ----------------------------------------------------------------------------
 
