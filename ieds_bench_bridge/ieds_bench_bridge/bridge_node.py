@@ -345,12 +345,11 @@ class BridgeNode(rn.ManagedNode):
             self._report_refusal(result)
 
     def _on_load(self, data: bytes, info: dict | None) -> None:
-        try:
-            _, _, torque = self.r_wrench.read(data)
-            tz = float(torque[2])
-        except Exception:  # noqa: BLE001
+        load = self.r_wrench.load_torque(data)
+        if load is None:
             self.counters.bad_messages += 1
             return
+        _, tz = load
         self.counters.loads += 1
         self.last_load = tz
         result = self.core.on_load_torque(tz, self.now())

@@ -342,15 +342,11 @@ class PlantNode(rn.ManagedNode):
         self.cmd.put(stamp, pos, time.monotonic_ns())
 
     def _on_load(self, data: bytes, info: dict | None) -> None:
-        try:
-            stamp, _, torque = self.r_wrench.read(data)
-            tz = float(torque[2])
-        except Exception:  # noqa: BLE001
+        load = self.r_wrench.load_torque(data)
+        if load is None or not math.isfinite(load[1]):
             self.cmd.bad += 1
             return
-        if not math.isfinite(tz):
-            self.cmd.bad += 1
-            return
+        stamp, tz = load
         self.loads.add(stamp, tz)
 
     def _on_progress(self, data: bytes, info: dict | None) -> None:

@@ -96,6 +96,9 @@ def test_vector_wrench_clock_layouts() -> None:
     ref.header.stamp.sec = 2
     stamp, force, torque = rn.WrenchStampedReader().read(serialize_message(ref))
     assert stamp == 2 * cdr.NS and torque[2] == -3.0
+    # the load topic's reading: stamp and torque z, None (counted by the node) when unreadable
+    assert rn.WrenchStampedReader().load_torque(serialize_message(ref)) == (2 * cdr.NS, -3.0)
+    assert rn.WrenchStampedReader().load_torque(b"\x00\x01") is None
     c = cdr.clock_layout().buffer()
     c.set_stamp(12 * cdr.NS + 5)
     m = deserialize_message(c.tobytes(), Clock)

@@ -194,6 +194,19 @@ class WrenchStampedReader:
         return (m.header.stamp.sec * NS + m.header.stamp.nanosec,
                 np.array([f.x, f.y, f.z]), np.array([t.x, t.y, t.z]))
 
+    def load_torque(self, data: bytes) -> tuple[int, float] | None:
+        """(stamp_ns, torque z [N·m]) of a load-torque message (the contract's load topic
+        carries the external load as the wrench's torque about z).
+
+        Returns:
+            None for a message that cannot be read: the nodes count it, it is never fatal.
+        """
+        try:
+            stamp, _, torque = self.read(data)
+            return stamp, float(torque[2])
+        except Exception:  # noqa: BLE001 - any malformed message, whatever it raises
+            return None
+
 
 
 # --- parameters ------------------------------------------------------------------------------
