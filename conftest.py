@@ -198,3 +198,28 @@ def ros_env():
 def timing() -> TimingChecks:
     """The wall-clock assertions of a timing test (mark it `realtime`): see TimingChecks."""
     return TimingChecks()
+
+
+# ---- shared test data -----------------------------------------------------------------------
+# Plain helpers, not fixtures: the test modules that feed the bridge's safety core import them
+# (``from conftest import bench_feedback``), as pytest registers this file as ``conftest``.
+
+
+def bench_feedback() -> dict[str, dict[str, float]]:
+    """The feedback signals of a healthy bench on the shipped DBC (physical values, a fresh
+    dict per call): the motor at 314 rad/s delivering 40 N·m, the motor controller running
+    and armed without a fault at 650 V and 40 °C, the dynamometer at 36.9 rad/s holding the
+    half shafts' 340 N·m (40 N·m through the 8.5 gear ratio). What the safety-core tests feed
+    before they arm (ieds_bench_bridge/test/test_bridge_core.py, tests/test_bridge_events.py).
+    """
+    return {
+        "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 40.0, "motor_angle_rad": 1.0},
+        "MC_Status": {
+            "mc_state": 3, "mc_armed": 1, "fault_overcurrent": 0, "fault_overvoltage": 0,
+            "fault_undervoltage": 0, "fault_overtemp": 0, "fault_overspeed": 0,
+            "fault_position_sensor": 0, "fault_cmd_timeout": 0, "fault_cmd_crc": 0,
+            "dc_bus_voltage_v": 650.0, "inverter_temp_c": 40,
+        },
+        "DYN_Feedback": {"dyn_shaft_torque_nm": 340.0, "wheel_speed_radps": 36.9,
+                         "wheel_angle_rad": 2.0},
+    }

@@ -15,6 +15,7 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 
+from conftest import bench_feedback
 from ieds_bench_bridge.bridge_node import BridgeNode
 from ieds_bench_bridge.can.bridge_core import BridgeCore
 from ieds_bench_bridge.can.bus import HostLoop, open_bus
@@ -36,17 +37,10 @@ HANG_S = 10.0
 #: Frames a message has earned and not spent right after a frame went out (the backstop level
 #: of can/schedule.py, less the frame): a command event needs one.
 AFTER_A_FRAME = DEFAULT_BURST_FRAMES + BACKSTOP_MARGIN_FRAMES - 1.0
-FEEDBACK = {
-    "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 0.0, "motor_angle_rad": 1.0},
-    "MC_Status": {
-        "mc_state": 3, "mc_armed": 1, "fault_overcurrent": 0, "fault_overvoltage": 0,
-        "fault_undervoltage": 0, "fault_overtemp": 0, "fault_overspeed": 0,
-        "fault_position_sensor": 0, "fault_cmd_timeout": 0, "fault_cmd_crc": 0,
-        "dc_bus_voltage_v": 650.0, "inverter_temp_c": 40,
-    },
-    "DYN_Feedback": {"dyn_shaft_torque_nm": 0.0, "wheel_speed_radps": 36.9,
-                     "wheel_angle_rad": 2.0},
-}
+#: The healthy bench's feedback with no torque on the shafts.
+FEEDBACK = bench_feedback()
+FEEDBACK["MC_Feedback1"]["te_nm"] = 0.0
+FEEDBACK["DYN_Feedback"]["dyn_shaft_torque_nm"] = 0.0
 
 
 def _profile_yaml(directory, periodic: str) -> str:

@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import bench_feedback
 from ieds_bench_bridge.can.bridge_core import (
     JOINT_NAMES,
     BridgeCore,
@@ -47,15 +48,7 @@ CODEC = BenchCodec(PROFILE.dbc_path)
 WATCHDOG = PROFILE.watchdog_age_s  # 50 ms
 
 FEEDBACK = {
-    "MC_Feedback1": {"motor_speed_radps": 314.0, "te_nm": 40.0, "motor_angle_rad": 1.0},
-    "MC_Status": {
-        "mc_state": 3, "mc_armed": 1, "fault_overcurrent": 0, "fault_overvoltage": 0,
-        "fault_undervoltage": 0, "fault_overtemp": 0, "fault_overspeed": 0,
-        "fault_position_sensor": 0, "fault_cmd_timeout": 0, "fault_cmd_crc": 0,
-        "dc_bus_voltage_v": 650.0, "inverter_temp_c": 40,
-    },
-    "DYN_Feedback": {"dyn_shaft_torque_nm": 340.0, "wheel_speed_radps": 36.9,
-                     "wheel_angle_rad": 2.0},
+    **bench_feedback(),
     "DYN_VehicleSim": {"vehicle_speed_radps": 36.8, "vehicle_angle_rad": 1.5},
     "DYN_Status": {"dyn_state": 2, "dyn_fault_overspeed": 0, "dyn_fault_overtorque": 0,
                    "dyn_fault_cmd_timeout": 0, "dyn_fault_drive": 0, "dyn_road_load_nm": 12.5},
