@@ -6,6 +6,7 @@
   <description>Uncertainty quantification and parameter sweeps of the IEDS model on a Dask cluster (ROS-free).</description>
   <maintainer email="ieds-hil@example.org">IEDS HIL developers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>ieds_common</exec_depend>
   <exec_depend>ieds_plant</exec_depend>
   <exec_depend>ieds_controller</exec_depend>
   <test_depend>python3-pytest</test_depend>

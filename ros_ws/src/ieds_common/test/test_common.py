@@ -3,6 +3,7 @@ helper, the fixed CDR layouts one message at a time, and the lockstep server's w
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from ieds_common import cdr, contract
 from ieds_common.contract import CONTRACT_TOPICS, QosSpec, qos_from_offers, topic_spec
 from ieds_common.errors import ContractError, LockstepTimeout
 from ieds_common.lockstep import LockstepServer, loads_agree, wait_until
-from ieds_common.paramfile import check_keys, check_number, read_yaml_mapping
+from ieds_common.paramfile import check_keys, check_number, load_yaml, read_yaml_mapping
 from ieds_common.stats import RingStats
 
 
@@ -162,6 +163,30 @@ def test_parameter_file_helper(tmp_path) -> None:
     for bad in (True, math.nan, 4.0, "1"):
         with pytest.raises(_Err, match=r"k = .*: must be a number in \[0, 3\]"):
             check_number("k", bad, 0.0, 3.0, _Err)
+
+
+def test_load_yaml_reads_every_tracked_yaml_file_as_pyyaml_does() -> None:
+    """libyaml's parser where the wheel has it, the same documents as PyYAML's own
+    ``safe_load`` (the oracle) on every YAML file of the repository, tags and errors alike."""
+    import yaml
+
+    from ieds_common import paramfile
+
+    if yaml.__with_libyaml__:
+        assert paramfile._LOADER is yaml.CSafeLoader
+    root = Path(__file__).resolve().parents[4]
+    files = [f for d in ("ieds_plant", "ieds_controller", "ieds_bench_bridge", "ros_ws", "bags")
+             for f in sorted((root / d).rglob("*.yaml"))]
+    assert len(files) >= 20, files
+    for path in files:
+        text = path.read_text(encoding="utf-8")
+        assert load_yaml(text) == yaml.safe_load(text), path
+    for text in ("a: 1e3\nb: 0x1F\nc: yes\nd: ~\ne: 2026-12-22\n", "x: !!float 3\n"):
+        assert load_yaml(text) == yaml.safe_load(text), text
+    with pytest.raises(yaml.YAMLError):
+        load_yaml("x: [1\n")
+    with pytest.raises(yaml.YAMLError):             # safe: no Python objects
+        load_yaml("x: !!python/object/apply:os.system ['true']\n")
 
 
 def test_one_message_layout_matches_reads_and_refuses() -> None:

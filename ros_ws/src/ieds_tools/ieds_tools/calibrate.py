@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from ieds_common.paramfile import load_yaml
 from ieds_plant import identification as I
 from ieds_plant.params import BUILTIN_SETS, PlantParams, load_params
 from ieds_tools.bags import topics as T
@@ -132,7 +133,7 @@ def strip_deviations(bag: str | os.PathLike[str]) -> Path:
     metadata.yaml in place: a bench bag as a user would have it, whose deviations the fit must
     find (the calibration never reads them anyway)."""
     meta_path = Path(bag) / "metadata.yaml"
-    meta = yaml.safe_load(meta_path.read_text())
+    meta = load_yaml(meta_path.read_text())
     info = meta["rosbag2_bagfile_information"]
     cd = info.get("custom_data") or {}
     for key in DEVIATION_KEYS:
@@ -334,7 +335,7 @@ def _base_of(spec: str) -> str:
     if spec in BUILTIN_SETS:
         return spec
     try:
-        data = yaml.safe_load(Path(spec).read_text()) or {}
+        data = load_yaml(Path(spec).read_text()) or {}
     except (OSError, yaml.YAMLError):
         return "paper"
     b = data.get("base") if isinstance(data, dict) else None
@@ -446,7 +447,7 @@ def read_evidence(path: str | os.PathLike[str]) -> dict[str, Any]:
         if not line.startswith("#"):
             break
         block.append(line[2:] if line.startswith("# ") else line[1:])
-    data = yaml.safe_load("\n".join(block)) or {}
+    data = load_yaml("\n".join(block)) or {}
     return dict(data.get("evidence") or {})
 
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from ieds_common.paramfile import load_yaml
 from ieds_uq.errors import SpecError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -364,7 +365,7 @@ def load_spec(path: str | Path | None = None) -> SweepSpec:
     if not p.is_file():
         raise SpecError(f"sweep spec {str(p)!r} is not a readable file")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml(p.read_text())
     except yaml.YAMLError as exc:
         raise SpecError(f"{p}: invalid YAML: {exc}") from None
     return spec_from_dict(data, source=str(p), base_dir=p.resolve().parent)

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import yaml
 
+from ieds_common.paramfile import load_yaml
 from ieds_tools.errors import BagError, NotABagError
 
 __all__ = [
@@ -342,7 +343,7 @@ def read_metadata(path: str | os.PathLike[str]) -> dict | None:
     if not meta.is_file():
         return None
     try:
-        doc = yaml.safe_load(meta.read_text())
+        doc = load_yaml(meta.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise BagError(f"cannot read {meta}: {exc}") from exc
     info = (doc or {}).get("rosbag2_bagfile_information")

@@ -28,6 +28,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from ieds_common.contract import CONTRACT_KEY, CONTRACT_VERSION, V2_ONLY_TOPICS
+from ieds_common.paramfile import load_yaml
 from ieds_tools.bags.topics import (
     CONTRACT_TOPICS,
     TYPESTORE,
@@ -399,7 +400,7 @@ def update_custom_data(bag_dir: str | Path, entries: Mapping[str, str]) -> None:
 
     meta = Path(bag_dir) / "metadata.yaml"
     try:
-        data = yaml.safe_load(meta.read_text())
+        data = load_yaml(meta.read_text())
         info = data["rosbag2_bagfile_information"]
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise BagError(f"{meta}: cannot update custom_data ({exc})") from None

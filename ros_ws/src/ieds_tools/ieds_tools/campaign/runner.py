@@ -228,9 +228,9 @@ def _run_info(code: int, msg: str, run_dir: Path, wall: float, log: Path,
     info = RunInfo(code, msg.removeprefix("[launch] "), str(bag) if bag.is_dir() else "",
                    None, "", wall, str(log), str(run_dir / "launch"), reused)
     if bag.is_dir() and (bag / "metadata.yaml").is_file():
-        import yaml
+        from ieds_common.paramfile import load_yaml
 
-        meta = yaml.safe_load((bag / "metadata.yaml").read_text()) or {}
+        meta = load_yaml((bag / "metadata.yaml").read_text()) or {}
         custom = (meta.get("rosbag2_bagfile_information") or {}).get("custom_data") or {}
         if "ieds.run.valid" in custom:
             info.valid = custom["ieds.run.valid"] == "true"

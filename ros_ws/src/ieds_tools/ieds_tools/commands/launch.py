@@ -72,8 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _parse_set(items: list[str]) -> dict[str, dict[str, object]]:
-    import yaml
-
+    from ieds_common.paramfile import load_yaml
     from ieds_tools.launch import LaunchError
 
     out: dict[str, dict[str, object]] = {}
@@ -82,7 +81,7 @@ def _parse_set(items: list[str]) -> dict[str, dict[str, object]]:
         key, eq, val = rest.partition("=")
         if not sep or not eq or not node or not key:
             raise LaunchError(f"--set {item!r}: expected NODE:PARAM=VALUE")
-        out.setdefault(node, {})[key] = yaml.safe_load(val)
+        out.setdefault(node, {})[key] = load_yaml(val)
     return out
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import yaml
 
+from ieds_common.paramfile import load_yaml
 from ieds_controller.controller_config import CONTROLLER_MODES
 from ieds_tools.errors import LaunchError
 from ieds_tools.launch.profiles import (
@@ -77,7 +78,7 @@ def _node_params(spec: NodeSpec) -> Iterator[Mapping[str, Any]]:
     skipped: the node says why when it starts)."""
     for ref in spec.parameters:
         try:
-            data = yaml.safe_load(resolve_param_file(ref).read_text()) or {}
+            data = load_yaml(resolve_param_file(ref).read_text()) or {}
         except (LaunchError, OSError, yaml.YAMLError):
             continue
         for node in data.values() if isinstance(data, Mapping) else ():
