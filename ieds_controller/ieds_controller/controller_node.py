@@ -204,6 +204,7 @@ class ControllerNode(rn.FastLogging, Node):
         cp = self.create_publisher
         self.pub_load = cp(WrenchStamped, C.LOAD_TORQUE, rn.COMMAND_QOS)
         self.pub_cmd = cp(JointState, C.COMMAND, rn.PERIOD_COMMAND_QOS)
+        self._publish_cmd = rn.raw_publish(self.pub_cmd)       # run() ends before destroy
         self.diag = rn.Diagnostics(self, "ieds/controller_node")
         self.m_load = cdr.wrench_stamped_layout().buffer()
         self.m_cmd = cdr.command_layout().buffer()
@@ -255,7 +256,7 @@ class ControllerNode(rn.FastLogging, Node):
             i_dq = (float(pos[_I_D]), float(pos[_I_D + 1]))
         if st == self.answered:               # the server sent it again: answer again
             if self._last_cmd:
-                self.pub_cmd.publish(self._last_cmd)
+                self._publish_cmd(self._last_cmd)
             return
         c0 = time.perf_counter_ns()
         restart = False
@@ -298,7 +299,7 @@ class ControllerNode(rn.FastLogging, Node):
         self._cmd_values.pack_into(m.buf, self._cmd_off, t_ref, t_tgt, corr, load, hv[0], hv[1],
                                    hv[2], hv[3], ref, load)
         self._last_cmd = bytes(m.buf)
-        self.pub_cmd.publish(self._last_cmd)
+        self._publish_cmd(self._last_cmd)
         self.commands += 1
         self.t_ref = t_ref
         self.compute.add(time.perf_counter_ns() - c0)

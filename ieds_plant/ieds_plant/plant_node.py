@@ -272,6 +272,7 @@ class PlantNode(rn.ManagedNode):
         s = self.settings
         cp = self.create_publisher
         self.pub_state = cp(JointState, C.STATE, rn.qos(s.reliability, s.state_depth))
+        self._publish_state = rn.raw_publish(self.pub_state)   # the loops end before cleanup
         self.pub_clock = cp(Clock, C.CLOCK, rn.CLOCK_QOS) if s.lockstep else None
         self.pub_ab = cp(JointState, C.CURRENT_ABC_BATCH, rn.BATCH_QOS) if s.publish_batches \
             else None
@@ -361,7 +362,7 @@ class PlantNode(rn.ManagedNode):
         buf = m.buf
         for st, off, pick in self._state_pack:
             st.pack_into(buf, off, *pick(vec))
-        self.pub_state.publish(bytes(buf))
+        self._publish_state(bytes(buf))
 
     def publish_rest(self, out: PlantOutput, stamp: int) -> None:
         """The period's samples into the batches; a full batch goes out, and in lockstep

@@ -26,7 +26,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar, cast
 
 import numpy as np
 import rclpy
@@ -468,6 +468,14 @@ def _take_one(sub: Any, handler: Handler) -> int:
         return 0
     handler(r[0], r[1])
     return 1
+
+
+def raw_publish(pub: Any) -> Callable[[bytes], None]:
+    """``pub.publish`` for serialized bytes, without rclpy's per-call wrapper (its destroy
+    guard and type dispatch: 3.3 of the 5 µs a publish costs from Python here). Only for a
+    loop that ends before its node destroys the publisher (the lockstep and real-time loops of
+    the plant and the controller): a call after that is undefined, not an exception."""
+    return cast("Callable[[bytes], None]", pub.handle.publish_raw)
 
 
 def serve_requests(srv: Any) -> int:
