@@ -217,13 +217,20 @@ class Rig:
             time.sleep(0.002)
         return cond()
 
-    def call(self, service: str) -> tuple[bool, str]:
+    def call(self, service: str, feed: float | None = None) -> tuple[bool, str]:
+        """Call a Trigger service of the bridge; ``feed``: keep commanding this torque until the
+        answer is in, as a controller does at its loop rate (a new client's discovery and the
+        round trip can take longer than the watchdog age on a loaded machine)."""
         from std_srvs.srv import Trigger
 
+        def until(cond: Callable[[], bool]) -> bool:
+            return (self.wait(cond, HANG_S) if feed is None
+                    else self.stream_until(feed, cond, HANG_S))
+
         cli = self.tester.create_client(Trigger, f"/bridge_node/{service}")
-        assert cli.wait_for_service(timeout_sec=HANG_S)
+        assert until(cli.service_is_ready)
         fut = cli.call_async(Trigger.Request())
-        assert self.wait(fut.done, HANG_S), (
+        assert until(fut.done), (
             f"{service}: no answer (bridge loop alive {self.runner.is_alive()}, tester alive "
             f"{self.spinner.is_alive()}, main loop gap max "
             f"{self.node.counters.loop_gap_max_s:.3f} s)")
@@ -233,16 +240,18 @@ class Rig:
 
     def arm(self, torque: float = 0.5) -> None:
         """Arm with fresh commands flowing (so the watchdog does not trip right away): the
-        command must have reached the bridge first (a loaded machine can take > 20 ms). Arming
-        needs every required message fresh at one moment; on a loaded machine one of them can
-        be late a moment -- the bridge then refuses, rightly, and is asked again (only then)."""
+        command must have reached the bridge first (a loaded machine can take > 20 ms), and
+        commands keep coming while the arm request is on its way (the watchdog counts from the
+        last command, not from the arming: a 230 ms round trip once left 20 ms). Arming needs
+        every required message fresh at one moment; on a loaded machine one of them can be late
+        a moment -- the bridge then refuses, rightly, and is asked again (only then)."""
         end = time.monotonic() + HANG_S
         while True:
             n = self.node.counters.commands
             self.command(torque)
             assert self.wait(lambda n=n: self.node.counters.commands > n, HANG_S), (
                 "command never arrived")
-            ok, msg = self.call("arm")
+            ok, msg = self.call("arm", feed=torque)
             if ok:
                 return
             assert "stale feedback" in msg and time.monotonic() < end, msg
