@@ -19,6 +19,7 @@ import time
 import numpy as np
 import pytest
 import websockets
+from websockets.exceptions import ConnectionClosed
 
 from ieds_tools.bags import topics as T
 from ieds_tools.bags.writer import BagWriter
@@ -114,6 +115,8 @@ async def _client(port: int, topic: str, n: int, timeout_s: float):
                 msg = await asyncio.wait_for(ws.recv(), 0.5)
             except TimeoutError:
                 continue
+            except ConnectionClosed:
+                break                  # the replay is over: the asserts judge what came
             if isinstance(msg, bytes):
                 opcode, sub_id, _recv_ns = struct.unpack_from("<BIQ", msg)
                 assert (opcode, sub_id) == (0x01, 42)
@@ -160,7 +163,9 @@ def test_replay_live_serves_joint_states_a_protocol_client_decodes(tmp_path):
     assert js["schema"].splitlines()[:2] == ["std_msgs/Header header", "string[] name"]
     assert by_topic[T.DIAGNOSTICS]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"
     decoded = [CdrReader(b).joint_state() for b in payloads]
-    assert len(decoded) == N, "".join(err)
+    came = {d["stamp_ns"] for d in decoded}
+    missing = [k for k, r in enumerate(rows) if r["stamp_ns"] not in came]
+    assert len(decoded) == N, f"{len(decoded)} of {N} came, missing {missing}:\n{''.join(err)}"
     for got, want in zip(decoded, rows):
         assert got["stamp_ns"] == want["stamp_ns"]
         assert got["name"] == want["name"]

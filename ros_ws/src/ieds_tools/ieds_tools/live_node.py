@@ -16,8 +16,10 @@ its own (``ieds launch … --live``, ``ieds replay BAG --live``; :mod:`ieds_tool
   run's state; end of input stops the node (the parent is gone).
 - Events on stdout: ``IEDS_LIVE {"event": "listening", "port": P, "url": ...}``, a Foxglove
   client's ``{"event": "client_subscribed", "topic": T}`` / ``client_left``, the ROS side's
-  ``subscribed`` / ``unsubscribed``; at exit ``IEDS_SUMMARY`` with the messages forwarded
-  per topic.
+  ``subscribed`` / ``unsubscribed``, and ``matched`` once a subscription has matched a
+  publisher (the reader's side of the match: a best-effort reader drops what a writer sent
+  before it, so a replay waits for this, not only for its own publishers' match); at exit
+  ``IEDS_SUMMARY`` with the messages forwarded per topic.
 """
 from __future__ import annotations
 
@@ -41,6 +43,8 @@ from ieds_tools.live.server import DEFAULT_PORT, LiveServer, parse_topics
 QUEUE_DEPTH = 1000
 #: Niceness added to the process.
 NICE = 10
+#: How often unmatched subscriptions are checked for a publisher [ns].
+MATCH_CHECK_NS = 10_000_000
 
 
 def event(kind: str, **fields: Any) -> None:
@@ -63,6 +67,8 @@ class LiveNode(rn.FastLogging, Node):
         self.loop = rn.FastLoop(self)
         self.subs: dict[str, Any] = {}
         self.forwarded: dict[str, int] = {t: 0 for t in self.topics}
+        self.matched: set[str] = set()
+        self._next_match_check = 0
         self.eof = False
         self.keep = subscribe_all
         for t in self.topics if subscribe_all else ():
@@ -107,6 +113,7 @@ class LiveNode(rn.FastLogging, Node):
             event("subscribed", topic=arg)
         elif kind == "unsub" and arg in self.subs and not self.keep:
             sub = self.subs.pop(arg)
+            self.matched.discard(arg)
             self.loop.remove(sub)
             self.destroy_subscription(sub)
             event("unsubscribed", topic=arg)
@@ -119,9 +126,23 @@ class LiveNode(rn.FastLogging, Node):
         elif kind == "eof":
             self.eof = True
 
+    def _check_matched(self) -> None:
+        """``matched`` once per subscription that has matched a publisher (every
+        :data:`MATCH_CHECK_NS` while one has not)."""
+        now = time.monotonic_ns()
+        if len(self.matched) == len(self.subs) or now < self._next_match_check:
+            return
+        self._next_match_check = now + MATCH_CHECK_NS
+        for topic, sub in self.subs.items():
+            if topic not in self.matched and sub.get_publisher_count() > 0:
+                self.matched.add(topic)
+                event("matched", topic=topic)
+
     def run(self) -> int:
         while not self.stop and not self.eof:
-            self.loop.spin_once(20_000_000)
+            self.loop.spin_once(MATCH_CHECK_NS if len(self.matched) < len(self.subs)
+                                else 20_000_000)
+            self._check_matched()
             while True:
                 try:
                     kind, arg = self.requests.get_nowait()

@@ -28,7 +28,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -137,8 +137,10 @@ def run_replay(
     recover: bool = False,
     domain_id: int | None = None,
     wait_subscribers_s: float = 0.0,
+    ready: Callable[[Collection[str]], bool] | None = None,
     delay_s: float = 0.0,
     ack_timeout_s: float = 10.0,
+    linger_s: float = 0.0,
     queue: int = 1000,
     progress: bool = True,
     stream: TextIO | None = None,
@@ -154,10 +156,17 @@ def run_replay(
         domain_id: ``ROS_DOMAIN_ID`` for this process (``None``: keep the environment's).
         wait_subscribers_s: before playing, wait up to this long [s] until every data topic
             has a subscriber (0: do not wait).
+        ready: then wait, up to ``wait_subscribers_s`` again (at least 1 s), until
+            ``ready(topics)`` is true for the topics published: the subscribers' side of the
+            match (:meth:`~ieds_tools.live.process.LiveProcess.all_matched`), which a
+            best-effort subscriber needs before the first message.
         delay_s: then wait this long [s] (discovery of late subscribers).
         ack_timeout_s: at the end, wait up to this long [s] for the reliable publishers' last
             messages to be acknowledged (returns as soon as they are; Fast DDS repairs lost
             samples on its periodic heartbeat, 3 s, so keep this above that).
+        linger_s: then keep the publishers this long [s] before they go: a best-effort
+            subscriber (the live view) that has not taken the tail yet drops it once the
+            writer is gone (seen on a loaded machine: the last 1-3 of 300 lost).
         queue: publisher history depth of the volatile keep-last topics: at least this many
             messages (the recorded depth if larger). A burst at rate 0 can overflow the
             receiving side's shared-memory queue; the lost samples are resent from this history
@@ -199,16 +208,17 @@ def run_replay(
             raise ReplayError(f"bag {bag}: nothing to publish (no message on the topics "
                               f"chosen, and --no-clock)")
         return _play(reader, plans, opts, summary, domain_id=domain_id,
-                     wait_subscribers_s=wait_subscribers_s, delay_s=delay_s,
-                     ack_timeout_s=ack_timeout_s, queue=queue, progress=progress, out=out,
-                     progress_every_s=progress_every_s)
+                     wait_subscribers_s=wait_subscribers_s, ready=ready, delay_s=delay_s,
+                     ack_timeout_s=ack_timeout_s, linger_s=linger_s, queue=queue,
+                     progress=progress, out=out, progress_every_s=progress_every_s)
     finally:
         reader.close()
 
 
 def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback.ReplayOptions,
           summary: ReplaySummary, *, domain_id: int | None, wait_subscribers_s: float,
-          delay_s: float, ack_timeout_s: float, queue: int, progress: bool, out: TextIO,
+          ready: Callable[[Collection[str]], bool] | None, delay_s: float,
+          ack_timeout_s: float, linger_s: float, queue: int, progress: bool, out: TextIO,
           progress_every_s: float) -> ReplaySummary:
     from ieds_common.environment import ensure_local_discovery
 
@@ -262,6 +272,14 @@ def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback
             if missing:
                 print(f"replay: no subscriber after {wait_subscribers_s:g} s on "
                       f"{', '.join(missing)}; playing anyway", file=out, flush=True)
+        if ready is not None and pubs:
+            wait_s = max(wait_subscribers_s, 1.0)
+            end = time.monotonic() + wait_s
+            while not stop and time.monotonic() < end and not ready(list(pubs)):
+                time.sleep(0.01)
+            if not ready(list(pubs)):
+                print(f"replay: the subscribers had not matched the publishers on their side "
+                      f"after {wait_s:g} s; playing anyway", file=out, flush=True)
         if delay_s > 0:
             _sleep_until(time.monotonic_ns() + int(delay_s * NS), stop)
         _publish_loop(reader, [p for p in plans if p.name in pubs], opts, pubs, clock_pub,
@@ -273,6 +291,8 @@ def _play(reader: BagReader, plans: Sequence[playback.TopicPlan], opts: playback
         # interrupted: the user wants out; the unacknowledged tail gets a short grace only
         summary.acked = wait_all_acked(reliable, min(ack_timeout_s, INTERRUPT_ACK_S)
                                     if summary.interrupted else ack_timeout_s)
+        if linger_s > 0:
+            _sleep_until(time.monotonic_ns() + int(linger_s * NS), stop)
     finally:
         stop.restore()
         if node is not None:
@@ -363,11 +383,14 @@ def options_from_args(args: Any) -> playback.ReplayOptions:
                                   clock_hz=args.clock_hz, start_s=args.start, stop_s=args.stop)
 
 
-def play_from_args(args: Any) -> int:
-    """Run a replay from parsed arguments; prints the JSON summary with ``args.json``."""
+def play_from_args(args: Any, ready: Callable[[Collection[str]], bool] | None = None,
+                   linger_s: float = 0.0) -> int:
+    """Run a replay from parsed arguments (``ready``, ``linger_s``: see :func:`run_replay`);
+    prints the JSON summary with ``args.json``."""
     summary = run_replay(args.bag, options_from_args(args), recover=args.recover,
                          domain_id=args.domain_id, wait_subscribers_s=args.wait_subscribers,
-                         delay_s=args.delay, queue=args.queue, progress=not args.quiet)
+                         ready=ready, delay_s=args.delay, queue=args.queue,
+                         linger_s=linger_s, progress=not args.quiet)
     if getattr(args, "json", False):
         print(json.dumps(summary.as_dict(), indent=2), flush=True)
     return 0

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -116,6 +116,14 @@ class LiveProcess:
             return str(self._wait("client_subscribed", timeout_s)["topic"])
         except TimeoutError:
             return None
+
+    def all_matched(self, topics: Iterable[str]) -> bool:
+        """Every one of ``topics`` that the live node subscribed has matched a publisher on
+        the node's side (its ``matched`` event); topics it does not subscribe do not count."""
+        with self._cond:
+            subscribed = {ev.get("topic") for ev in self.events if ev.get("event") == "subscribed"}
+            matched = {ev.get("topic") for ev in self.events if ev.get("event") == "matched"}
+        return all(t in matched for t in topics if t in subscribed)
 
     def status(self, message: str, level: str = "info") -> None:
         """Show the run's state in Foxglove (``info``, ``warning``, ``error``)."""
@@ -222,9 +230,12 @@ def replay_with_live(args: Any) -> int:
         topic = live.wait_subscribed(wait if wait > 0 else None)
         if topic is None:
             print(f"[live] no client after {wait:g} s; playing anyway", file=sys.stderr)
-        # the live node subscribes every topic: the player waits until each has matched
+        # the live node subscribes every topic: the player waits until each has matched, on
+        # its side and on the live node's (best effort: what comes before that is dropped)
         args.wait_subscribers = DISCOVERY_S
-        code = int(play_from_args(args))
+        # the publishers stay while the live node takes the tail (best effort: a sample whose
+        # writer is gone is dropped), then the status says it is over
+        code = int(play_from_args(args, ready=live.all_matched, linger_s=LINGER_S))
         live.status(message + "; replay done", level)
         time.sleep(LINGER_S)
     _report(live)
