@@ -181,6 +181,25 @@ def test_watchdog_when_no_command_follows_arming() -> None:
     assert "no command since arming" in core.diagnostics(1.05)["message"]
 
 
+def test_an_expiry_of_the_previous_arming_does_not_disarm_the_next() -> None:
+    """The compiled path's expiry is read a supervision period after it happened: the
+    engine's window of arming 1 shut, the core re-armed (arming 2) before it read the event.
+    The event belongs to arming 1; an expiry of arming 2 still disarms."""
+    core = armed_core(1.0)
+    assert core.tx_window(1.0).epoch == 1
+    feed_all(core, 1.06)
+    core.frames_due(1.06)                    # the core's own watchdog: no command since arming
+    assert core.state is BridgeState.DISARMED
+    feed_all(core, 1.07)
+    assert core.arm(1.07) and core.tx_window(1.07).epoch == 2
+    core.on_command(0.5, None, 1.071)
+    core.on_tx_expired(1.051, "watchdog: no command for 1000 us past its deadline", 1)
+    assert core.armed and core.counters["watchdog_trips"] == 1
+    core.on_tx_expired(1.072, "watchdog: no command for 1000 us past its deadline", 2)
+    assert core.state is BridgeState.DISARMED and core.counters["watchdog_trips"] == 2
+    assert "(compiled path)" in core.diagnostics(1.072)["message"]
+
+
 def test_nan_refused_and_does_not_feed_the_watchdog() -> None:
     core = armed_core(1.0)
     assert core.on_command(10.0, None, 1.0).accepted

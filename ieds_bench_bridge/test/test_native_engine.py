@@ -200,6 +200,7 @@ def test_live_window_shuts_on_the_deadline_and_on_stale_feedback(fd_bench, tmp_p
     assert torque(now + 50_000_000) == (0.0, 0)       # at the deadline: safe content
     (ev,) = ep.take_events()
     assert ev[0] == native.EVENT_EXPIRED and ev[2].startswith("watchdog")
+    assert ev[6] == 1                                 # the arming whose window shut
     ep.set_window(1, True, now + 10**10)              # same epoch: stays shut
     assert torque(now + 60_000_000) == (0.0, 0)
     ep.set_window(2, True, now + 10**10)              # a new arming

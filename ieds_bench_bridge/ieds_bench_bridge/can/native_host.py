@@ -239,11 +239,11 @@ class NativeHost:
         from ieds_bench_bridge.can.bus import classify_error_frame
 
         now = self.clock()
-        for kind, mono_ns, detail, fid, data, _flags in self.ep.take_events():
+        for kind, mono_ns, detail, fid, data, _flags, epoch in self.ep.take_events():
             t = mono_ns / NS if mono_ns > 0 else now
             if kind == native.EVENT_EXPIRED:
                 self.expiries.append(detail)
-                self.core.on_tx_expired(t, detail)
+                self.core.on_tx_expired(t, detail, epoch)
                 self.sync(now)
             elif kind == native.EVENT_TX_ERROR:
                 self.tx_errors += 1

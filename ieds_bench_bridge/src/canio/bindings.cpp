@@ -323,7 +323,7 @@ PYBIND11_MODULE(_canio, mod) {
                out.append(py::make_tuple(
                    ev.kind, ev.mono_ns, ev.detail, ev.frame.id,
                    py::bytes(reinterpret_cast<const char*>(ev.frame.data.data()), ev.frame.len),
-                   ev.frame.flags));
+                   ev.frame.flags, ev.epoch));
              return out;
            })
       .def("stats", [](Endpoint& e) {

@@ -176,7 +176,12 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   if (was_armed && !live) {  // the window shuts: latched until a new epoch
     expired_epoch_ = epoch_;
     ++expiries_;
-    push_event(Event::kExpired, now_ns, why);
+    Event e;
+    e.kind = Event::kExpired;
+    e.mono_ns = now_ns;
+    e.detail = std::move(why);
+    e.epoch = epoch_;  // the owner may have armed again before it reads this
+    push_event(std::move(e));
   }
   Frame f;
   f.id = m.id;

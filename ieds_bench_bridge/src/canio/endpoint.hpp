@@ -59,6 +59,7 @@ struct Event {
   int64_t mono_ns = 0;
   std::string detail;
   Frame frame;
+  uint64_t epoch = 0;  // kExpired: the arming (window epoch) whose window shut
 };
 
 // Flags of queue_frame (the emulated ECUs' feedback faults; they combine).
