@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 
 import can
 import numpy as np
@@ -685,6 +686,17 @@ def _wait(cond, timeout_s: float = HANG_S) -> bool:
     return wait_until(cond, timeout_s, poll_s=0.002)
 
 
+def _wait_for_a_frame_after_the_trip(sent: Callable[[], int]) -> bool:
+    """Wait until an MC_Command has been counted as sent after the core was seen disarmed.
+
+    The watchdog trips inside the content of the frame being sent (``frame_signals`` at send
+    time), so the core reads disarmed while that frame is still on its way to the counter and
+    the bus: without this wait a test that then waits for "every frame sent has arrived" can
+    stop the buses before the trip's frame exists. Bounded by the sender's 1 ms cycle."""
+    n = sent()
+    return _wait(lambda: sent() > n)
+
+
 def _zero_after_the_last_live_frame(torque: list[tuple[float, float, int]],
                                     live_nm: float) -> None:
     """The watchdog's rule in wire order: command frames, then only 0 N·m / enable 0 (the trip
@@ -767,6 +779,7 @@ def bench_bus_run(tmp_path_factory):
             worker.join()
             wall_s = time.monotonic() - t0
             assert _wait(lambda: not core.armed)
+            assert _wait_for_a_frame_after_the_trip(lambda: host.sender.sent["MC_Command"])
             message = core.diagnostics(time.monotonic())["message"]
             # every frame the host sent has reached the emulator before the buses close
             assert _wait(lambda: emu.codec.stats.accepted.get(0x0A0, 0)
@@ -906,6 +919,7 @@ def host_loop_run(tmp_path_factory):
             out["dyn_call_s"] = (t_before, time.time())
             assert _wait(lambda: len(emu.frames("DYN_Command")) == host.sent["DYN_Command"])
             assert _wait(lambda: not core.armed)                # no command: the watchdog
+            assert _wait_for_a_frame_after_the_trip(lambda: host.sent["MC_Command"])
             emu.bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
                                      dlc=8))
             assert _wait(lambda: core.state is BridgeState.FAULT)
