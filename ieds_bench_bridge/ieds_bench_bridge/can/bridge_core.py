@@ -902,17 +902,17 @@ class BridgeCore:
         (the message's, as the DBC lists them)."""
         return self._tx_signals[name]
 
-    def on_tx_expired(self, now_s: float, detail: str, epoch: int | None = None) -> None:
+    def on_tx_expired(self, now_s: float, detail: str, epoch: int) -> None:
         """The compiled path stopped sending the armed content at ``now_s`` (its watchdog
         deadline passed, or required feedback went stale, before this core saw it): the same
         trip as :meth:`_update`'s.
 
         ``epoch``: the arming whose window shut (:attr:`TxWindow.epoch`). The event is read a
         supervision period later; an arming's expiry read after the next arming is that
-        arming's past, not a trip of the new one (None: the current arming's).
+        arming's past, not a trip of the new one.
         """
         with self._lock:
-            if epoch is not None and epoch != self.counters["arms"]:
+            if epoch != self.counters["arms"]:
                 return
             self._update(now_s)
             if self._state is not BridgeState.ARMED:

@@ -137,11 +137,12 @@ void Endpoint::push_event(Event e) {
   if (events_.size() < kMaxEvents) events_.push_back(std::move(e));
 }
 
-void Endpoint::push_event(int kind, int64_t mono_ns, std::string detail) {
+void Endpoint::push_event(int kind, int64_t mono_ns, std::string detail, uint64_t epoch) {
   Event e;
   e.kind = kind;
   e.mono_ns = mono_ns;
   e.detail = std::move(detail);
+  e.epoch = epoch;
   push_event(std::move(e));
 }
 
@@ -176,12 +177,8 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
   if (was_armed && !live) {  // the window shuts: latched until a new epoch
     expired_epoch_ = epoch_;
     ++expiries_;
-    Event e;
-    e.kind = Event::kExpired;
-    e.mono_ns = now_ns;
-    e.detail = std::move(why);
-    e.epoch = epoch_;  // the owner may have armed again before it reads this
-    push_event(std::move(e));
+    // the epoch: the owner may have armed again before it reads this
+    push_event(Event::kExpired, now_ns, std::move(why), epoch_);
   }
   Frame f;
   f.id = m.id;

@@ -159,8 +159,9 @@ class Endpoint {
   bool window_open(int64_t now_ns, std::string* why);
   bool send_msg(int msg, int64_t now_ns);  // tx_mu_ held
   void push_event(Event e);
-  // An event without a frame (a tx/rx error, the window's expiry): kind, when, why.
-  void push_event(int kind, int64_t mono_ns, std::string detail);
+  // An event without a frame (a tx/rx error, the window's expiry): kind, when, why, and for
+  // an expiry the arming (window epoch) whose window shut.
+  void push_event(int kind, int64_t mono_ns, std::string detail, uint64_t epoch = 0);
   void loop(int64_t max_wait_ns);
 
   std::vector<MessagePlan> plan_;
