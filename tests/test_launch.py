@@ -429,3 +429,44 @@ def test_runs_are_graded_and_a_run_beyond_its_limits_never_reports_ok(
         assert set(cpu) == {"plant_node", "controller_node", "recorder_node", "launcher"}
         assert all(c["pct"] >= 0 and c["window_s"] > 0 for c in cpu.values()), cpu
         assert cpu["plant_node"]["pct"] > cpu["launcher"]["pct"], cpu
+
+
+def _contract_messages(bag: Path) -> dict[str, list[bytes]]:
+    """Every message of a bag by topic, read with the ``mcap`` package (not our reader)."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list[bytes]] = {}
+    for f in sorted(bag.glob("*.mcap")):
+        with open(f, "rb") as fh:
+            for _, channel, message in make_reader(fh).iter_messages(log_time_order=False):
+                out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+@pytest.mark.ros
+def test_forked_nodes_run_the_same_lockstep_run_as_new_processes(tmp_path, ros_domain_id) -> None:
+    """``--spawn fork`` (nodes forked from the launcher after one import) records the same
+    bytes on every topic but /diagnostics (wall-clock figures) as ``--spawn exec``, and a
+    forked node's failure still fails the run with its exit code and reason."""
+    def run(name: str, *extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "ieds_tools.cli", "launch", "sim", "--scenario",
+             "load_reversal", "--controller", "pd-hci", "--duration", "0.3", "--record", name,
+             "--bag-dir", str(tmp_path), "--no-progress", "--mode", "lockstep", *extra],
+            env=_ros_env(ros_domain_id), capture_output=True, text=True, timeout=240)
+
+    runs = {spawn: run(spawn, "--spawn", spawn) for spawn in ("exec", "fork")}
+    for spawn, res in runs.items():
+        assert res.returncode == 0, (spawn, res.stderr[-3000:])
+        assert "run valid" in res.stderr, res.stderr[-2000:]
+    a, b = (_contract_messages(tmp_path / s) for s in ("exec", "fork"))
+    assert set(a) == set(b) and "/ieds/state" in a and "/ieds/command" in a
+    for topic in a:
+        if topic != "/diagnostics":
+            assert a[topic] == b[topic], topic
+    assert len(a["/ieds/state"]) == 301
+    cmdline = (tmp_path / "fork.launch" / "plant_node.log").read_text().splitlines()[0]
+    assert "ieds_plant.plant_node" in cmdline         # the log says what ran, as with exec
+    bad = run("bad", "--spawn", "fork", "--set", "plant_node:solver.dt_s=-1.0")
+    assert bad.returncode == 2, bad.stderr[-3000:]
+    assert "plant_node" in bad.stderr and "dt_s" in bad.stderr, bad.stderr[-3000:]

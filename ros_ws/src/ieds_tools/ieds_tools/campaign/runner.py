@@ -25,6 +25,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -41,12 +42,17 @@ from ieds_tools.campaign.evaluate import (
     evaluate_case,
 )
 from ieds_tools.campaign.spec import TIMEOUT_MARGIN_S, Campaign, Case, digest, input_files_digest
-from ieds_tools.errors import CampaignError
+from ieds_tools.errors import CampaignError, LaunchError
 
 #: ROS domain ids the campaign gives its runs (Fast DDS on Linux; the suite's range).
 DOMAIN_RANGE = (0, 101)
-#: Rough cost of one run: process start and bring-up [s], lockstep speed [steps/s].
-STARTUP_S, LOCKSTEP_STEPS_PER_S = 9.0, 2000.0
+#: Rough cost of one run: process start and bring-up [s] (forked from the fork server;
+#: about 3 s more as new processes), lockstep speed by profile [steps/s] (the 2-core VM:
+#: 3 000 steady sim, 1 200 sim-can, recorded), for the ETA and the order of the runs.
+STARTUP_S = 1.0
+LOCKSTEP_STEPS_PER_S = {"sim": 3000.0, "sim-can": 1200.0}
+#: ``exec``: every run a new ``ieds launch`` process (the default ``fork``: :func:`fork_server`).
+SPAWN_ENV = "IEDS_CAMPAIGN_SPAWN"
 
 
 class DomainPool:
@@ -157,7 +163,8 @@ def plan(campaign: Campaign, version: str) -> list[RunPlan]:
             runs[key].cases.append(case)
             continue
         steps = case.plant_time_s * (case.rate_hz or 1000.0)
-        est = STARTUP_S + (steps / LOCKSTEP_STEPS_PER_S if case.lockstep else case.plant_time_s)
+        rate = LOCKSTEP_STEPS_PER_S.get(case.profile, min(LOCKSTEP_STEPS_PER_S.values()))
+        est = STARTUP_S + (steps / rate if case.lockstep else case.plant_time_s)
         runs[key] = RunPlan(case.id, key, [case], case.lockstep, est)
     return list(runs.values())
 
@@ -188,9 +195,13 @@ def launch_command(case: Case, run_dir: Path, pin_cpus: str = "auto") -> list[st
     return cmd
 
 
-def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto") -> RunInfo:
+def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
+                server: Any = None) -> RunInfo:
     """Run ``ieds launch`` for ``case`` on ROS domain ``domain``; output to
-    ``run_dir/launch.log``. Never raises for a failed run (its exit code says it)."""
+    ``run_dir/launch.log``. Never raises for a failed run (its exit code says it).
+
+    The run is forked from ``server`` (a :class:`~ieds_tools.launch.forkserver.ForkServer`:
+    the node modules imported once, ``--spawn fork``), or started as a new process (None)."""
     from ieds_common.environment import DOMAIN_ENV, local_ros_env
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -201,18 +212,20 @@ def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto") 
     env[DOMAIN_ENV] = str(domain)
     log = run_dir / "launch.log"
     timeout = case.timeout_s or (TIMEOUT_MARGIN_S + 20.0 * case.plant_time_s)
+    cmd = launch_command(case, run_dir, pin_cpus) + (["--spawn", "fork"] if server else [])
     t0 = time.perf_counter()
     with open(log, "w") as fh:
-        fh.write("$ " + " ".join(launch_command(case, run_dir, pin_cpus)) +
-                 f"\n# ROS_DOMAIN_ID={domain}\n")
+        fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain}"
+                 + (" (forked from the campaign's fork server)" if server else "") + "\n")
         fh.flush()
-        try:
-            proc = subprocess.run(launch_command(case, run_dir, pin_cpus), env=env,
-                                  stdout=fh, stderr=subprocess.STDOUT, text=True,
-                                  timeout=timeout)
-            code = proc.returncode
-        except subprocess.TimeoutExpired:
-            code = 124
+        if server is not None:
+            code = server.run(cmd[3:], env, log, timeout)
+        else:
+            try:
+                code = subprocess.run(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                      text=True, timeout=timeout).returncode
+            except subprocess.TimeoutExpired:
+                code = 124
     wall = time.perf_counter() - t0
     text = log.read_text(errors="replace").splitlines()
     status = [ln for ln in text if ln.startswith("[launch] ok") or "FAILED" in ln[:40]
@@ -220,6 +233,42 @@ def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto") 
     msg = status[-1] if status else (f"timed out after {timeout:.0f} s" if code == 124
                                      else (text[-1] if text else ""))
     return _run_info(code, msg, run_dir, wall, log)
+
+
+_SERVER: list[Any] = []          # a Dask worker's fork server (None: none could start)
+_SERVER_LOCK = threading.Lock()
+
+
+def start_fork_server() -> Any:
+    """A new :class:`~ieds_tools.launch.forkserver.ForkServer` (about 1.3 s: the imports each
+    run would otherwise repeat in four processes); None with ``IEDS_CAMPAIGN_SPAWN=exec`` or
+    where it cannot start (said on stderr: the runs are then new processes)."""
+    if os.environ.get(SPAWN_ENV, "fork") == "exec":
+        return None
+    from ieds_tools.launch.forkserver import ForkServer
+
+    try:
+        return ForkServer()
+    except (OSError, ValueError, LaunchError) as exc:
+        print(f"[campaign] no fork server ({exc}): each run starts its processes",
+              file=sys.stderr)
+        return None
+
+
+def worker_fork_server() -> Any:
+    """This process's fork server for the runs of the Dask tasks it runs: started at the
+    first, kept for the process's life (a local cluster's workers live as long as their
+    campaign)."""
+    with _SERVER_LOCK:
+        if _SERVER and _SERVER[0] is not None and not _SERVER[0].alive():
+            _SERVER.clear()
+        if not _SERVER:
+            _SERVER.append(start_fork_server())
+            if _SERVER[0] is not None:
+                import atexit
+
+                atexit.register(_SERVER[0].close)
+        return _SERVER[0]
 
 
 def _run_info(code: int, msg: str, run_dir: Path, wall: float, log: Path,
@@ -241,8 +290,9 @@ def _run_info(code: int, msg: str, run_dir: Path, wall: float, log: Path,
 
 
 def run_and_evaluate(run: RunPlan, out_dir: str, domain: int, pin_cpus: str,
-                     version: str) -> list[dict[str, Any]]:
-    """One run and its cases' verdicts (the Dask task; also run in-process)."""
+                     version: str, server: Any = "worker") -> list[dict[str, Any]]:
+    """One run and its cases' verdicts (the Dask task, whose runs go through
+    :func:`worker_fork_server`; also run in-process with ``server`` the campaign's)."""
     out = Path(out_dir)
     run_dir = out / run.run_id
     if run.reuse:
@@ -250,7 +300,9 @@ def run_and_evaluate(run: RunPlan, out_dir: str, domain: int, pin_cpus: str,
         info = _run_info(int(meta["returncode"]), str(meta.get("message", "")), run_dir,
                          float(meta.get("wall_s", 0.0)), run_dir / "launch.log", reused=True)
     else:
-        info = execute_run(run.lead, run_dir, domain, pin_cpus)
+        if server == "worker":
+            server = worker_fork_server()
+        info = execute_run(run.lead, run_dir, domain, pin_cpus, server)
         (run_dir / "run.json").write_text(json.dumps(
             {"key": run.key, "code_version": version, "domain": domain, **asdict(info)},
             indent=2))
@@ -410,16 +462,22 @@ def run_campaign(campaign: Campaign, out_dir: str | os.PathLike[str], *, workers
                                  collect, stopped, startup)
     else:
         serial = [r for r in todo if r in parallel] + serial
-    for run in serial:                          # one at a time: real time, hil, reused bags
-        if stopped:
-            break
-        dom = pool.acquire()
-        try:
-            prog.start(run.run_id)
-            pin = "auto"
-            collect(run, run_and_evaluate(run, str(out), dom, pin, version))
-        finally:
-            pool.release(dom)
+    server, started_server = None, False        # the runs of this process: one fork server
+    try:
+        for run in serial:                      # one at a time: real time, hil, reused bags
+            if stopped:
+                break
+            if not started_server and not run.reuse:
+                server, started_server = start_fork_server(), True
+            dom = pool.acquire()
+            try:
+                prog.start(run.run_id)
+                collect(run, run_and_evaluate(run, str(out), dom, "auto", version, server))
+            finally:
+                pool.release(dom)
+    finally:
+        if server is not None:
+            server.close()
     for run in todo:                            # --stop-on-fail: what was not run
         for c in run.cases:
             if c.id not in results:
@@ -463,7 +521,9 @@ def _run_on_dask(runs: Sequence[RunPlan], out: Path, pool: DomainPool, version: 
         slots = max(1, sum(client.nthreads().values()))
         startup[0] = time.perf_counter() - t0
         pin = "off" if slots > 1 else "auto"
-        queue = list(runs)
+        # the longest first (LPT): the last run to finish is then a short one, not a long one
+        # alone on one worker while the others idle
+        queue = sorted(runs, key=lambda r: -r.estimate_s)
         inflight: dict[Any, tuple[RunPlan, int]] = {}
         ac = dist.as_completed()
 

@@ -59,6 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pin-cpus", default="auto", choices=("auto", "on", "off"),
                    help="put the plant (or bridge) and the controller on CPUs of their own "
                         "(auto: in lockstep, where it is 1.7x faster on 2 cores)")
+    p.add_argument("--spawn", default="auto", choices=("auto", "exec", "fork"),
+                   help="start each node as a new Python (exec) or fork it from the launcher "
+                        "after importing the nodes once (fork: 0.5 s faster, 0.7 s less CPU "
+                        "per run); auto: fork in lockstep, exec in real time (docs/ros.md, "
+                        "Before the first step)")
     p.add_argument("--set", action="append", default=[], metavar="NODE:PARAM=VALUE",
                    help="extra parameter override, e.g. plant_node:fallback=hold (repeatable)")
     p.add_argument("--log-dir", default=None,
@@ -143,7 +148,7 @@ def main(args: argparse.Namespace) -> int:
                       record=str(bag) if bag else None, parameter_set=args.parameter_set,
                       rt_priority=args.rt_priority, pin_cpus=args.pin_cpus,
                       extra=_parse_set(args.set), limits=_parse_limits(args.limit),
-                      bench_profile=args.bench_profile)
+                      bench_profile=args.bench_profile, spawn=args.spawn)
     if args.check:
         return _check(profile, opts)
     if args.log_dir:

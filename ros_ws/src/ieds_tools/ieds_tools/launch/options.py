@@ -48,6 +48,8 @@ class RunOptions:
     bench_profile: str | None = None   # the bridge's (and emulator's) bench profile: a packaged
                                        # name or a path (None: the launch profile's)
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)   # node -> {param: value}
+    spawn: str = "auto"                # auto (lockstep: fork) | exec (a new Python per node) |
+                                       # fork (from the launcher: launch.forkserver)
 
     def conditions(self) -> dict[str, bool]:
         return {"record": self.record is not None}

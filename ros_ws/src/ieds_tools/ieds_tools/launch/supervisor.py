@@ -21,6 +21,7 @@ import yaml
 
 from ieds_tools.cpu_usage import CpuMeter, ProcessCpu
 from ieds_tools.errors import LaunchError
+from ieds_tools.launch.forkserver import ForkedProcess, module_of, preload, spawn
 from ieds_tools.launch.options import RunOptions, effective_mode, node_command, run_options
 from ieds_tools.launch.profiles import (
     EMULATOR_COMMAND,
@@ -44,6 +45,8 @@ LAUNCHER = "launcher"
 CPU_SAMPLE_S = 0.5
 #: The run's CPU per process, written into the log directory (benchmarks read it).
 CPU_FILE = "cpu.json"
+#: How nodes are started (``--spawn``; :meth:`Launcher.forks`).
+SPAWN_MODES = ("auto", "exec", "fork")
 
 
 def _exited(pid: int) -> bool:
@@ -113,7 +116,7 @@ class _Proc:
     """A running node: process, output pump, last summary/progress."""
 
     def __init__(self, spec: NodeSpec, cmd: list[str], env: dict[str, str], log: Path,
-                 echo: Callable[[str, str], None]) -> None:
+                 echo: Callable[[str, str], None], fork: bool = False) -> None:
         self.spec = spec
         self.log_path = log
         self.summary: dict[str, Any] | None = None
@@ -123,11 +126,19 @@ class _Proc:
         self._echo = echo
         self._log = open(log, "w", buffering=1)  # noqa: SIM115 - closed in join()
         self._log.write("$ " + " ".join(cmd) + "\n")
-        self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     text=True, bufsize=1, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
+        self.proc: subprocess.Popen[str] | ForkedProcess
+        if fork and module_of(cmd) is not None:
+            self.proc = spawn(cmd, env, spec.name)
+        else:
+            self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         text=True, bufsize=1, start_new_session=True,
+                                         preexec_fn=_die_with_parent)
         self._thread = threading.Thread(target=self._pump, daemon=True)
+
+    def start_pump(self) -> None:
+        """Start copying the node's output (after every node is forked: no thread may run
+        while the launcher forks)."""
         self._thread.start()
 
     def _pump(self) -> None:
@@ -171,7 +182,8 @@ class _Proc:
                 pass
 
     def join(self, timeout: float | None = None) -> None:
-        self._thread.join(timeout)
+        if self._thread.ident is not None:
+            self._thread.join(timeout)
         self._log.close()
 
 
@@ -209,6 +221,9 @@ class Launcher:
             import dataclasses
 
             opts = self.opts = dataclasses.replace(opts, mode=mode)
+        if opts.spawn not in SPAWN_MODES:
+            raise LaunchError(f"--spawn must be one of {', '.join(SPAWN_MODES)}, got "
+                              f"{opts.spawn!r}")
         self.overrides = run_options(opts, profile)
         self.rt_priority, self.rt_note = self._resolve_rt_priority()
         try:
@@ -331,6 +346,15 @@ class Launcher:
             env.pop("IEDS_CPU_AFFINITY", None)
         return env
 
+    def forks(self) -> bool:
+        """Whether the nodes are forked from this process (``--spawn``: ``fork``; ``auto``:
+        in lockstep, unless this process runs threads -- a fork would copy their locks) rather
+        than started as new Pythons. Real-time runs start new processes by default: on a bench
+        each node is then what ``ps`` shows, and no page is shared copy-on-write."""
+        if self.opts.spawn == "auto":
+            return self.opts.mode == "lockstep" and threading.active_count() == 1
+        return self.opts.spawn == "fork"
+
     # -- run --
     def _on_signal(self, signum: int, frame: object) -> None:
         self._signal = signum
@@ -348,11 +372,16 @@ class Launcher:
         t0 = time.monotonic()
         code, message = 0, ""
         cpu: dict[str, ProcessCpu] = {}
+        fork = self.forks()
+        if fork:
+            preload(m for m in map(module_of, cmds.values()) if m is not None)
         try:
             # the primary last: it waits for the others anyway
             for s in sorted(specs, key=lambda s: s.name == self.profile.primary):
                 procs[s.name] = _Proc(s, cmds[s.name], self.node_env(s),
-                                      self.log_dir / f"{s.name}.log", self._echo)
+                                      self.log_dir / f"{s.name}.log", self._echo, fork)
+            for p in procs.values():
+                p.start_pump()
             managed = [s.name for s in specs
                        if s.kind == "ros" and s.executable in MANAGED_EXECUTABLES]
             bringup = _BringUp(int(self.env["ROS_DOMAIN_ID"]), managed, self._echo)

@@ -1,0 +1,145 @@
+"""The fork server (``ieds_tools.launch.forkserver``): a forked child runs a module as
+``python -m`` would (``__main__``, argv, its own environment, session, signal dispositions and
+exit code), forks are refused while threads run, and the server runs commands, reports their
+exit codes and kills one at its timeout. The forks run in a Python of their own (pytest's
+process may hold threads of other tests)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from ieds_tools.errors import LaunchError
+from ieds_tools.launch.forkserver import ForkServer, module_of
+
+HELPER = textwrap.dedent("""\
+    import json, os, sys, time
+    if sys.argv[1:2] == ["sleep"]:
+        print("sleeping", flush=True)
+        time.sleep(60)
+    print(json.dumps({"name": __name__, "argv": sys.argv, "env": dict(os.environ),
+                      "own_session": os.getsid(0) == os.getpid(),
+                      "comm": open("/proc/self/comm").read().strip()}))
+    sys.exit(int(sys.argv[1]) if sys.argv[1:2] and sys.argv[1].isdigit() else 0)
+    """)
+
+
+def _helper(tmp_path: Path) -> Path:
+    (tmp_path / "fs_helper.py").write_text(HELPER)
+    return tmp_path
+
+
+def _in_fresh_python(tmp_path: Path, script: str) -> dict:
+    """Run ``script`` (it prints one JSON line last) in a new interpreter that can import the
+    helper module."""
+    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
+               f"{os.environ.get('PYTHONPATH', '')}")
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_module_of_takes_python_dash_m_commands_only() -> None:
+    assert module_of([sys.executable, "-m", "ieds_plant.plant_node", "--ros-args"]) == \
+        "ieds_plant.plant_node"
+    assert module_of(["/usr/bin/env", "-m", "x"]) is None
+    assert module_of([sys.executable, "script.py"]) is None
+
+
+def test_a_forked_child_runs_the_module_as_python_dash_m_would(tmp_path) -> None:
+    res = _in_fresh_python(tmp_path, """
+        import json, os, signal, sys
+        from ieds_tools.launch.forkserver import spawn
+        os.environ["LEAKED"] = "1"                      # the parent's, not the child's
+        signal.signal(signal.SIGTERM, lambda *a: None)  # a parent handler must not stay
+        env = {"PATH": os.environ["PATH"], "ONLY_CHILD": "yes"}
+        p = spawn([sys.executable, "-m", "fs_helper", "7", "b"], env, "fs_helper")
+        child = json.loads(p.stdout.readline())
+        rc = p.wait(30)
+        q = spawn([sys.executable, "-m", "fs_helper", "sleep"], env, "sleeper")
+        assert q.stdout.readline().strip() == "sleeping"
+        q.send_signal(signal.SIGTERM)
+        print(json.dumps({"child": child, "rc": rc, "term_rc": q.wait(30)}))
+        """)
+    child = res["child"]
+    assert child["name"] == "__main__"
+    assert Path(child["argv"][0]).name == "fs_helper.py" and child["argv"][1:] == ["7", "b"]
+    assert child["env"].get("ONLY_CHILD") == "yes" and "LEAKED" not in child["env"]
+    assert child["own_session"] is True
+    assert child["comm"] == "fs_helper"
+    assert res["rc"] == 7
+    assert res["term_rc"] == -15          # SIGTERM's default action, not the parent's handler
+
+
+def test_a_fork_is_refused_while_threads_run_or_for_other_commands(tmp_path) -> None:
+    res = _in_fresh_python(tmp_path, """
+        import json, sys, threading
+        from ieds_tools.errors import LaunchError
+        from ieds_tools.launch.forkserver import spawn
+        errors = []
+        try:
+            spawn(["/bin/true"], {}, "x")
+        except LaunchError as exc:
+            errors.append(str(exc))
+        stop = threading.Event()
+        t = threading.Thread(target=stop.wait, name="busy-thread")
+        t.start()
+        try:
+            spawn([sys.executable, "-m", "fs_helper"], {}, "x")
+        except LaunchError as exc:
+            errors.append(str(exc))
+        stop.set()
+        print(json.dumps(errors))
+        """)
+    assert len(res) == 2
+    assert "python -m commands only" in res[0] and "/bin/true" in res[0]
+    assert "busy-thread" in res[1] and "--spawn exec" in res[1]
+
+
+def test_spawn_in_this_process_names_the_threads_it_refuses_for() -> None:
+    import threading
+
+    import ieds_tools.launch.forkserver as fs
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, name="pytest-side-thread")
+    t.start()
+    try:
+        with pytest.raises(LaunchError, match="pytest-side-thread"):
+            fs.spawn([sys.executable, "-m", "fs_helper"], {}, "x")
+    finally:
+        stop.set()
+        t.join()
+
+
+def test_the_server_runs_commands_reports_exit_codes_and_kills_at_the_timeout(tmp_path) -> None:
+    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
+               f"{os.environ.get('PYTHONPATH', '')}")
+    server = ForkServer(modules=("ieds_tools.cli",), env=env)
+    try:
+        assert server.preload_s > 0
+        log = tmp_path / "a.log"
+        assert server.run(["campaign", "--list"], env, log) == 0
+        assert "paper" in log.read_text()
+        bad = tmp_path / "b.log"
+        code = server.run(["campaign", str(tmp_path / "missing.yaml")], env, bad)
+        assert code != 0
+        assert "missing.yaml" in bad.read_text()
+        slow = tmp_path / "c.log"
+        assert server.run(["sleep"], env, slow, timeout_s=1.0, module="fs_helper") == 124
+        assert "sleeping" in slow.read_text()
+        again = tmp_path / "d.log"                   # still serving after the kill
+        assert server.run(["3"], env, again, module="fs_helper") == 3
+        assert json.loads(again.read_text())["name"] == "__main__"
+        with pytest.raises(LaunchError, match="cannot open the log"):
+            server.run(["campaign", "--list"], env, tmp_path / "no" / "such" / "dir.log")
+        assert server.alive()
+    finally:
+        server.close()
+    assert not server.alive()
