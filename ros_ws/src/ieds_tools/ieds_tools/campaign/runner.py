@@ -2,11 +2,14 @@
 
 - **Runs**: cases with the same run inputs (profile, scenario, controller, mode, duration,
   rate, parameter set, overrides, run limits) share one run and its bag; each run is an
-  ``ieds launch`` subprocess (``--record``, ``--log-dir``), as ``ieds demo`` starts them.
+  ``ieds launch`` (``--record``, ``--log-dir``) forked from a fork server
+  (:mod:`ieds_tools.launch.forkserver`: one per process that runs them, the campaign's or a
+  Dask worker's; the node modules imported once), or a new process with
+  ``IEDS_CAMPAIGN_SPAWN=exec``.
 - **Parallel where it can be**: lockstep runs (sim, sim-can) are deterministic and run on the
   sweep's Dask engine (:func:`ieds_uq.engine.start_local_cluster`, or an existing cluster with
-  ``scheduler``), at most one per worker thread, each on a ROS domain of its own from a
-  :class:`DomainPool` (0-101). Real-time and hil runs run afterwards, one at a time, in this
+  ``scheduler``), at most one per worker thread, longest first, each on a ROS domain of its
+  own from a :class:`DomainPool` (0-101). Real-time and hil runs run afterwards, one at a time, in this
   process. Two lockstep runs side by side do not pin their nodes to CPUs (``--pin-cpus off``):
   both would put their plants on the same CPU.
 - **Directory**: ``OUT/<case>/result.json`` per case; a run lives in the directory of its
