@@ -34,11 +34,13 @@ def _helper(tmp_path: Path) -> Path:
     return tmp_path
 
 
-def _in_fresh_python(tmp_path: Path, script: str) -> dict:
+def _in_fresh_python(tmp_path: Path, script: str, domain: int | None = None) -> dict:
     """Run ``script`` (it prints one JSON line last) in a new interpreter that can import the
-    helper module."""
+    helper module (on ROS domain ``domain``, LOCALHOST, when given)."""
     env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
                f"{os.environ.get('PYTHONPATH', '')}")
+    if domain is not None:
+        env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -54,12 +56,14 @@ def test_module_of_takes_python_dash_m_commands_only() -> None:
 
 def test_a_forked_child_runs_the_module_as_python_dash_m_would(tmp_path) -> None:
     res = _in_fresh_python(tmp_path, """
-        import json, os, signal, sys
+        import io, json, os, signal, sys
         from ieds_tools.launch.forkserver import spawn
         os.environ["LEAKED"] = "1"                      # the parent's, not the child's
         signal.signal(signal.SIGTERM, lambda *a: None)  # a parent handler must not stay
         env = {"PATH": os.environ["PATH"], "ONLY_CHILD": "yes"}
+        real, sys.stdout = sys.stdout, io.StringIO()    # as pytest's capture replaces it
         p = spawn([sys.executable, "-m", "fs_helper", "7", "b"], env, "fs_helper")
+        sys.stdout = real
         child = json.loads(p.stdout.readline())
         rc = p.wait(30)
         q = spawn([sys.executable, "-m", "fs_helper", "sleep"], env, "sleeper")
@@ -100,6 +104,40 @@ def test_a_fork_is_refused_while_threads_run_or_for_other_commands(tmp_path) -> 
     assert len(res) == 2
     assert "python -m commands only" in res[0] and "/bin/true" in res[0]
     assert "busy-thread" in res[1] and "--spawn exec" in res[1]
+
+
+@pytest.mark.ros
+def test_no_fork_once_dds_ran_in_the_process(tmp_path, ros_domain_id) -> None:
+    """Fast DDS keeps threads (``dds.shm.wdog``) and shared-memory state for the process's
+    life: after one rclpy context came and went, a fork is refused with that reason, and the
+    launcher's ``auto`` starts new processes instead."""
+    res = _in_fresh_python(tmp_path, """
+        import json, sys
+        import rclpy
+        from ieds_tools.errors import LaunchError
+        from ieds_tools.launch import RunOptions, load_profile
+        from ieds_tools.launch.forkserver import fork_hazards, spawn
+        from ieds_tools.launch.supervisor import Launcher
+        before = fork_hazards()
+        launcher = Launcher(load_profile("sim"), RunOptions(mode="lockstep"), ".")
+        forks_before = launcher.forks()
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        rclpy.create_node("fork_hazard_probe", context=ctx).destroy_node()
+        rclpy.shutdown(context=ctx)
+        try:
+            spawn([sys.executable, "-m", "fs_helper"], {}, "x")
+            err = ""
+        except LaunchError as exc:
+            err = str(exc)
+        print(json.dumps({"before": before, "forks_before": forks_before,
+                          "after": fork_hazards(), "forks_after": launcher.forks(),
+                          "err": err}))
+        """, ros_domain_id)
+    assert res["before"] == [] and res["forks_before"] is True
+    assert any("DDS started in this process" in h for h in res["after"]), res
+    assert res["forks_after"] is False
+    assert "DDS started" in res["err"] and "--spawn exec" in res["err"]
 
 
 def test_spawn_in_this_process_names_the_threads_it_refuses_for() -> None:

@@ -9,9 +9,9 @@
 - **Parallel where it can be**: lockstep runs (sim, sim-can) are deterministic and run on the
   sweep's Dask engine (:func:`ieds_uq.engine.start_local_cluster`, or an existing cluster with
   ``scheduler``), at most one per worker thread, longest first, each on a ROS domain of its
-  own from a :class:`DomainPool` (0-101). Real-time and hil runs run afterwards, one at a time, in this
-  process. Two lockstep runs side by side do not pin their nodes to CPUs (``--pin-cpus off``):
-  both would put their plants on the same CPU.
+  own from a :class:`DomainPool` (0-101). Real-time and hil runs run afterwards, one at a
+  time, in this process. Two lockstep runs side by side do not pin their nodes to CPUs
+  (``--pin-cpus off``): both would put their plants on the same CPU.
 - **Directory**: ``OUT/<case>/result.json`` per case; a run lives in the directory of its
   first case: ``bag/`` (rosbag2), ``launch/`` (node logs), ``launch.log``, ``run.json``.
 - **Resume**: a case whose ``result.json`` has the same key (hash of the case, its run's

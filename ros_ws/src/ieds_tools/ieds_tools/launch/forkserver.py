@@ -17,9 +17,10 @@ what keeps two side-by-side runs from sharing two cores. Here the imports are do
 
 The fork happens before any thread, DDS participant or rclpy context exists in the forking
 process (the launcher forks all its nodes before it starts their output pumps and its
-lifecycle client); :func:`spawn` refuses otherwise. A forked node differs from an exec'd one
-in what ``ps`` shows (the parent's command line; the process name is the node's) and nothing
-else the suite relies on: the lockstep runs give the same bag either way (tested).
+lifecycle client); :func:`spawn` refuses otherwise (:func:`fork_hazards`). A forked node
+differs from an exec'd one in what ``ps`` shows (the parent's command line; the process name
+is the node's) and nothing else the suite relies on: the lockstep runs give the same bag
+either way (tested).
 """
 from __future__ import annotations
 
@@ -78,6 +79,33 @@ def _other_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t is not threading.current_thread()]
 
 
+def _os_thread_names() -> list[str]:
+    """The names of this process's threads as the kernel has them (C++ threads included)."""
+    out = []
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/comm") as fh:
+                    out.append(fh.read().strip())
+            except OSError:
+                pass
+    except OSError:
+        pass
+    return out
+
+
+def fork_hazards() -> list[str]:
+    """Why this process may not fork nodes (empty: it may): Python threads other than this
+    one (a fork copies the locks they hold), or DDS started in it before (Fast DDS keeps
+    threads and shared-memory state for the process's life, e.g. ``dds.shm.wdog``, which a
+    child would inherit half-alive). numpy's and numba's worker pools are fork-safe."""
+    out = [f"thread {name}" for name in _other_threads()]
+    dds = sorted({n for n in _os_thread_names() if n.startswith("dds.")})
+    if dds:
+        out.append(f"DDS started in this process ({', '.join(dds)})")
+    return out
+
+
 def _die_with_parent() -> None:
     try:
         import ctypes
@@ -119,9 +147,10 @@ def _become(env: Mapping[str, str], name: str) -> None:
         signal.signal(sig, signal.SIG_DFL)
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)       # as the interpreter starts
     atexit._clear()
-    for stream in (sys.stdout, sys.stderr):
-        if hasattr(stream, "reconfigure"):
-            stream.reconfigure(line_buffering=True, write_through=True)
+    # streams of our own on fds 0-2: the parent's objects may be anything (pytest's capture)
+    sys.stdin = sys.__stdin__ = open(0, closefd=False)  # noqa: SIM115
+    sys.stdout = sys.__stdout__ = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
+    sys.stderr = sys.__stderr__ = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
     _set_process_name(name)
 
 
@@ -151,6 +180,7 @@ def _run_main(module: str, args: Sequence[str]) -> int:
     import traceback
 
     sys.argv = [module, *args]
+    sys.modules.pop(module, None)       # imported by the preload: run afresh as __main__
     try:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
         return 0
@@ -209,16 +239,16 @@ def spawn(cmd: Sequence[str], env: Mapping[str, str], name: str) -> ForkedProces
     command would, in a session of its own, with stdout and stderr into a pipe.
 
     Raises:
-        LaunchError: ``cmd`` is not such a command, or this process has threads (a fork would
-            copy the locks they hold).
+        LaunchError: ``cmd`` is not such a command, or :func:`fork_hazards` says this process
+            may not fork.
     """
     module = module_of(cmd)
     if module is None:
         raise LaunchError(f"--spawn fork starts python -m commands only, not {list(cmd)!r}")
-    others = _other_threads()
-    if others:
-        raise LaunchError(f"--spawn fork: this process already runs threads ({', '.join(others)})"
-                          f"; a fork would copy their locks (use --spawn exec)")
+    hazards = fork_hazards()
+    if hazards:
+        raise LaunchError(f"--spawn fork: this process cannot fork its nodes safely "
+                          f"({'; '.join(hazards)}); use --spawn exec")
     for stream in (sys.stdout, sys.stderr):
         stream.flush()
     r, w = os.pipe()
@@ -336,7 +366,6 @@ def _serve_one(req: Mapping[str, Any], reply: IO[str]) -> None:
             os.dup2(log.fileno(), 2)
             os.close(null)
             os.setsid()
-            sys.stdout = sys.__stdout__
             _become(req["env"], "ieds")
             code = _run_main(req.get("module") or CLI_MODULE, req["argv"])
         finally:
@@ -356,8 +385,8 @@ def serve(modules: Sequence[str]) -> int:
     reply = sys.stdout
     sys.stdout = sys.stderr         # nothing the imports print may go into the replies
     t = preload(modules)
-    if _other_threads():
-        reply.write(json.dumps({"error": f"threads after the imports: {_other_threads()}"})
+    if fork_hazards():
+        reply.write(json.dumps({"error": f"cannot fork after the imports: {fork_hazards()}"})
                     + "\n")
         return 1
     reply.write(json.dumps({"ready": t}) + "\n")

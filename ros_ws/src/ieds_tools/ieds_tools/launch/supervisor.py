@@ -21,7 +21,13 @@ import yaml
 
 from ieds_tools.cpu_usage import CpuMeter, ProcessCpu
 from ieds_tools.errors import LaunchError
-from ieds_tools.launch.forkserver import ForkedProcess, module_of, preload, spawn
+from ieds_tools.launch.forkserver import (
+    ForkedProcess,
+    fork_hazards,
+    module_of,
+    preload,
+    spawn,
+)
 from ieds_tools.launch.options import RunOptions, effective_mode, node_command, run_options
 from ieds_tools.launch.profiles import (
     EMULATOR_COMMAND,
@@ -348,11 +354,12 @@ class Launcher:
 
     def forks(self) -> bool:
         """Whether the nodes are forked from this process (``--spawn``: ``fork``; ``auto``:
-        in lockstep, unless this process runs threads -- a fork would copy their locks) rather
+        in lockstep, unless :func:`~ieds_tools.launch.forkserver.fork_hazards` says this process
+        may not fork: threads, or DDS started in it by an earlier run) rather
         than started as new Pythons. Real-time runs start new processes by default: on a bench
         each node is then what ``ps`` shows, and no page is shared copy-on-write."""
         if self.opts.spawn == "auto":
-            return self.opts.mode == "lockstep" and threading.active_count() == 1
+            return self.opts.mode == "lockstep" and not fork_hazards()
         return self.opts.spawn == "fork"
 
     # -- run --
