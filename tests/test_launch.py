@@ -104,6 +104,22 @@ def test_two_process_sim_can_profile() -> None:
     assert run_options(opts, prof)["bench_emulator"]["channel"] != channel   # one per run
 
 
+def test_spawn_choices_are_the_launchers() -> None:
+    import argparse
+
+    from ieds_tools.commands.launch import add_arguments
+    from ieds_tools.launch.supervisor import SPAWN_MODES
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    (spawn,) = [a for a in p._actions if "--spawn" in a.option_strings]
+    assert tuple(spawn.choices or ()) == SPAWN_MODES and spawn.default == "auto"
+    with pytest.raises(LaunchError, match="--spawn must be one of"):
+        from ieds_tools.launch.supervisor import Launcher
+
+        Launcher(load_profile("sim"), RunOptions(spawn="vfork"), Path("."))
+
+
 def test_command_options() -> None:
     assert command_options({"a": 1, "b": True, "c": False, "d": None}) == ["--a", "1", "--b"]
 

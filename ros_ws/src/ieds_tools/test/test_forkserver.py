@@ -22,6 +22,8 @@ HELPER = textwrap.dedent("""\
     if sys.argv[1:2] == ["sleep"]:
         print("sleeping", flush=True)
         time.sleep(60)
+    if sys.argv[1:2] == ["interrupt"]:
+        raise KeyboardInterrupt
     print(json.dumps({"name": __name__, "argv": sys.argv, "env": dict(os.environ),
                       "own_session": os.getsid(0) == os.getpid(),
                       "comm": open("/proc/self/comm").read().strip()}))
@@ -69,7 +71,10 @@ def test_a_forked_child_runs_the_module_as_python_dash_m_would(tmp_path) -> None
         q = spawn([sys.executable, "-m", "fs_helper", "sleep"], env, "sleeper")
         assert q.stdout.readline().strip() == "sleeping"
         q.send_signal(signal.SIGTERM)
-        print(json.dumps({"child": child, "rc": rc, "term_rc": q.wait(30)}))
+        k = spawn([sys.executable, "-m", "fs_helper", "interrupt"], env, "interrupted")
+        out = k.stdout.read()
+        print(json.dumps({"child": child, "rc": rc, "term_rc": q.wait(30), "kbi_rc": k.wait(30),
+                          "kbi_out": out}))
         """)
     child = res["child"]
     assert child["name"] == "__main__"
@@ -79,6 +84,8 @@ def test_a_forked_child_runs_the_module_as_python_dash_m_would(tmp_path) -> None
     assert child["comm"] == "fs_helper"
     assert res["rc"] == 7
     assert res["term_rc"] == -15          # SIGTERM's default action, not the parent's handler
+    assert res["kbi_rc"] == -2            # an uncaught KeyboardInterrupt ends it by SIGINT
+    assert "KeyboardInterrupt" in res["kbi_out"]
 
 
 def test_a_fork_is_refused_while_threads_run_or_for_other_commands(tmp_path) -> None:
@@ -156,12 +163,14 @@ def test_spawn_in_this_process_names_the_threads_it_refuses_for() -> None:
         t.join()
 
 
-def test_the_server_runs_commands_reports_exit_codes_and_kills_at_the_timeout(tmp_path) -> None:
+def test_the_server_runs_commands_reports_exit_codes_and_stops_one_at_its_timeout(
+        tmp_path) -> None:
     env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
                f"{os.environ.get('PYTHONPATH', '')}")
-    server = ForkServer(modules=("ieds_tools.cli",), env=env)
+    server = ForkServer(modules=("ieds_tools.cli", "no_such_module_here"), env=env)
     try:
         assert server.preload_s > 0
+        assert server.skipped == ["no_such_module_here"]     # skipped, said, still serving
         log = tmp_path / "a.log"
         assert server.run(["campaign", "--list"], env, log) == 0
         assert "paper" in log.read_text()
@@ -169,15 +178,102 @@ def test_the_server_runs_commands_reports_exit_codes_and_kills_at_the_timeout(tm
         code = server.run(["campaign", str(tmp_path / "missing.yaml")], env, bad)
         assert code != 0
         assert "missing.yaml" in bad.read_text()
-        slow = tmp_path / "c.log"
+        slow = tmp_path / "c.log"                 # SIGINT at the timeout: 124
         assert server.run(["sleep"], env, slow, timeout_s=1.0, module="fs_helper") == 124
-        assert "sleeping" in slow.read_text()
-        again = tmp_path / "d.log"                   # still serving after the kill
-        assert server.run(["3"], env, again, module="fs_helper") == 3
+        assert "sleeping" in slow.read_text() and "KeyboardInterrupt" in slow.read_text()
+        again = tmp_path / "d.log"                # still serving after the stop
+        assert server.run(["3"], env, again, module="fs_helper", timeout_s=60.0) == 3
         assert json.loads(again.read_text())["name"] == "__main__"
-        with pytest.raises(LaunchError, match="cannot open the log"):
-            server.run(["campaign", "--list"], env, tmp_path / "no" / "such" / "dir.log")
         assert server.alive()
+        with pytest.raises(LaunchError, match="bad request"):   # a protocol error closes it
+            server.run(["campaign", "--list"], env, tmp_path / "no" / "such" / "dir.log")
+        assert not server.alive()
     finally:
         server.close()
     assert not server.alive()
+
+
+def test_an_interrupted_client_stops_the_command_and_the_server(tmp_path) -> None:
+    """Ctrl-C (here: any exception) while the client waits: the command gets SIGINT, the server
+    is closed -- nothing keeps running behind a campaign that was stopped."""
+    import signal
+    import time
+
+    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
+               f"{os.environ.get('PYTHONPATH', '')}")
+    server = ForkServer(modules=("ieds_tools.cli",), env=env)
+    log = tmp_path / "slow.log"
+
+    def interrupt(*_: object) -> None:
+        raise RuntimeError("interrupted")
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 1.0)
+        with pytest.raises(RuntimeError, match="interrupted"):
+            server.run(["sleep"], env, log, module="fs_helper")
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+        server.close()
+    assert not server.alive()
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and "KeyboardInterrupt" not in log.read_text():
+        time.sleep(0.05)
+    assert "sleeping" in log.read_text() and "KeyboardInterrupt" in log.read_text()
+
+
+def test_two_replies_that_arrive_together_are_both_taken() -> None:
+    """A command that ends at once: the server's two replies can reach the pipe together; the
+    second must come from what was read, not from a wait for more (which would time out)."""
+    r, w = os.pipe()
+    try:
+        os.write(w, b'{"pid": 12}\n{"returncode": 3}\n{"ret')
+        server = ForkServer.__new__(ForkServer)      # the reader alone, without a process
+        server._fd, server._buf = r, b""
+        server._proc = None  # type: ignore[assignment]
+        assert server._read(5.0) == {"pid": 12}
+        assert server._read(0.001) == {"returncode": 3}
+        assert server._read(0.001) is None             # half a line: not a reply yet
+        os.write(w, b'urncode": 0}\n')
+        assert server._read(5.0) == {"returncode": 0}
+    finally:
+        os.close(r)
+        os.close(w)
+
+
+@pytest.mark.ros
+def test_the_campaign_runs_a_run_as_a_new_process_when_its_fork_server_fails(
+        tmp_path, ros_domain_id) -> None:
+    """A fork server that fails (here: it stops answering) costs the run nothing: the runner
+    closes it, says so in the run's log and starts the run as a new process."""
+    from ieds_tools.campaign import load_campaign
+    from ieds_tools.campaign.runner import execute_run
+
+    path = tmp_path / "c.yaml"
+    path.write_text(textwrap.dedent("""\
+        name: fallback
+        defaults: {profile: sim, scenario: steady_3000rpm_40Nm, controller: none}
+        cases:
+          - id: bad-params
+            set: {plant_node: {solver.dt_s: -1.0}}
+        """))
+    case = load_campaign(path).cases[0]
+
+    class Failing:
+        closed = False
+
+        def alive(self) -> bool:
+            return not self.closed
+
+        def run(self, *args, **kwargs) -> int:
+            self.closed = True
+            raise LaunchError("the fork server (pid 1) did not report the end of command 2")
+
+    server = Failing()
+    info = execute_run(case, tmp_path / "run", ros_domain_id, "off",
+                       server)  # type: ignore[arg-type]
+    text = (tmp_path / "run" / "launch.log").read_text()
+    assert "did not report the end" in text and "starts again as a new process" in text
+    assert info.returncode == 2, text[-2000:]         # the run itself: refused parameters
+    assert "dt_s" in text

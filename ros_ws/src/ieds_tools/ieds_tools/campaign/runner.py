@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from ieds_tools.campaign.evaluate import (
     ERROR,
@@ -46,6 +46,9 @@ from ieds_tools.campaign.evaluate import (
 )
 from ieds_tools.campaign.spec import TIMEOUT_MARGIN_S, Campaign, Case, digest, input_files_digest
 from ieds_tools.errors import CampaignError, LaunchError
+
+if TYPE_CHECKING:
+    from ieds_tools.launch.forkserver import ForkServer
 
 #: ROS domain ids the campaign gives its runs (Fast DDS on Linux; the suite's range).
 DOMAIN_RANGE = (0, 101)
@@ -199,12 +202,20 @@ def launch_command(case: Case, run_dir: Path, pin_cpus: str = "auto") -> list[st
 
 
 def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
-                server: Any = None) -> RunInfo:
+                            server: ForkServer | None = None) -> RunInfo:
     """Run ``ieds launch`` for ``case`` on ROS domain ``domain``; output to
     ``run_dir/launch.log``. Never raises for a failed run (its exit code says it).
 
-    The run is forked from ``server`` (a :class:`~ieds_tools.launch.forkserver.ForkServer`:
-    the node modules imported once, ``--spawn fork``), or started as a new process (None)."""
+    Args:
+        case: the run's lead case.
+        run_dir: the run's directory.
+        domain: its ROS domain id.
+        pin_cpus: ``--pin-cpus``.
+        server: fork the run from this fork server (the node modules imported once; the
+            launcher then forks its nodes in lockstep), or start it as a new process (None,
+            or a server that has stopped: said in the log). A server that fails is closed and
+            the run started as a new process.
+    """
     from ieds_common.environment import DOMAIN_ENV, local_ros_env
 
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -215,15 +226,22 @@ def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
     env[DOMAIN_ENV] = str(domain)
     log = run_dir / "launch.log"
     timeout = case.timeout_s or (TIMEOUT_MARGIN_S + 20.0 * case.plant_time_s)
-    cmd = launch_command(case, run_dir, pin_cpus) + (["--spawn", "fork"] if server else [])
+    cmd = launch_command(case, run_dir, pin_cpus)
     t0 = time.perf_counter()
-    with open(log, "w") as fh:
-        fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain}"
-                 + (" (forked from the campaign's fork server)" if server else "") + "\n")
-        fh.flush()
-        if server is not None:
+    code = None
+    if server is not None and server.alive():
+        with open(log, "w") as fh:
+            fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain} (forked from the "
+                     f"fork server)\n")
+        try:
             code = server.run(cmd[3:], env, log, timeout)
-        else:
+        except LaunchError as exc:
+            with open(log, "a") as fh:
+                fh.write(f"# {exc}; the run starts again as a new process\n")
+    if code is None:
+        with open(log, "a" if log.exists() and server is not None else "w") as fh:
+            fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain}\n")
+            fh.flush()
             try:
                 code = subprocess.run(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
                                       text=True, timeout=timeout).returncode
@@ -238,11 +256,12 @@ def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
     return _run_info(code, msg, run_dir, wall, log)
 
 
-_SERVER: list[Any] = []          # a Dask worker's fork server (None: none could start)
-_SERVER_LOCK = threading.Lock()
+#: ``run_and_evaluate``'s ``server`` in a Dask task: the worker thread's own fork server.
+WORKER_SERVER = "worker"
+_SERVERS = threading.local()     # a worker thread's fork server (None: none could start)
 
 
-def start_fork_server() -> Any:
+def start_fork_server() -> ForkServer | None:
     """A new :class:`~ieds_tools.launch.forkserver.ForkServer` (about 1.3 s: the imports each
     run would otherwise repeat in four processes); None with ``IEDS_CAMPAIGN_SPAWN=exec`` or
     where it cannot start (said on stderr: the runs are then new processes)."""
@@ -258,20 +277,23 @@ def start_fork_server() -> Any:
         return None
 
 
-def worker_fork_server() -> Any:
-    """This process's fork server for the runs of the Dask tasks it runs: started at the
-    first, kept for the process's life (a local cluster's workers live as long as their
-    campaign)."""
-    with _SERVER_LOCK:
-        if _SERVER and _SERVER[0] is not None and not _SERVER[0].alive():
-            _SERVER.clear()
-        if not _SERVER:
-            _SERVER.append(start_fork_server())
-            if _SERVER[0] is not None:
-                import atexit
+def worker_fork_server() -> ForkServer | None:
+    """This thread's fork server for the runs of the Dask tasks it runs: started at the first,
+    again after one stopped, kept for the thread's life (a local cluster's workers live as
+    long as their campaign; a worker with several threads has one per thread, so its runs
+    stay side by side)."""
+    server: ForkServer | None = getattr(_SERVERS, "server", None)
+    if server is not None and server.alive():
+        return server
+    if getattr(_SERVERS, "tried", False) and server is None:
+        return None                  # could not start before: not again for every run
+    server = start_fork_server()
+    _SERVERS.server, _SERVERS.tried = server, True
+    if server is not None:
+        import atexit
 
-                atexit.register(_SERVER[0].close)
-        return _SERVER[0]
+        atexit.register(server.close)
+    return server
 
 
 def _run_info(code: int, msg: str, run_dir: Path, wall: float, log: Path,
@@ -293,9 +315,11 @@ def _run_info(code: int, msg: str, run_dir: Path, wall: float, log: Path,
 
 
 def run_and_evaluate(run: RunPlan, out_dir: str, domain: int, pin_cpus: str,
-                     version: str, server: Any = "worker") -> list[dict[str, Any]]:
-    """One run and its cases' verdicts (the Dask task, whose runs go through
-    :func:`worker_fork_server`; also run in-process with ``server`` the campaign's)."""
+                     version: str, server: ForkServer | None | str = WORKER_SERVER,
+                     ) -> list[dict[str, Any]]:
+    """One run and its cases' verdicts: the Dask task (``server`` :data:`WORKER_SERVER`: the
+    runs go through :func:`worker_fork_server`), also run in-process with the campaign's
+    ``server``."""
     out = Path(out_dir)
     run_dir = out / run.run_id
     if run.reuse:
@@ -303,9 +327,8 @@ def run_and_evaluate(run: RunPlan, out_dir: str, domain: int, pin_cpus: str,
         info = _run_info(int(meta["returncode"]), str(meta.get("message", "")), run_dir,
                          float(meta.get("wall_s", 0.0)), run_dir / "launch.log", reused=True)
     else:
-        if server == "worker":
-            server = worker_fork_server()
-        info = execute_run(run.lead, run_dir, domain, pin_cpus, server)
+        fork = worker_fork_server() if isinstance(server, str) else server
+        info = execute_run(run.lead, run_dir, domain, pin_cpus, fork)
         (run_dir / "run.json").write_text(json.dumps(
             {"key": run.key, "code_version": version, "domain": domain, **asdict(info)},
             indent=2))

@@ -59,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pin-cpus", default="auto", choices=("auto", "on", "off"),
                    help="put the plant (or bridge) and the controller on CPUs of their own "
                         "(auto: in lockstep, where it is 1.7x faster on 2 cores)")
-    p.add_argument("--spawn", default="auto", choices=("auto", "exec", "fork"),
+    p.add_argument("--spawn", default="auto", choices=("auto", "exec", "fork"),  # SPAWN_MODES
                    help="start each node as a new Python (exec) or fork it from the launcher "
                         "after importing the nodes once (fork: 0.5 s faster, 0.7 s less CPU "
                         "per run); auto: fork in lockstep, exec in real time (docs/ros.md, "

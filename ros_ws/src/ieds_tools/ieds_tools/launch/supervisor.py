@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -23,6 +23,7 @@ from ieds_tools.cpu_usage import CpuMeter, ProcessCpu
 from ieds_tools.errors import LaunchError
 from ieds_tools.launch.forkserver import (
     ForkedProcess,
+    die_with_parent,
     fork_hazards,
     module_of,
     preload,
@@ -106,18 +107,6 @@ class LaunchResult:
         return r.summary if r else None
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the launcher dies (Linux ``PR_SET_PDEATHSIG``),
-    so a killed launcher leaves no node behind -- a managed node would otherwise wait for its
-    configure forever."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass                      # not Linux: Ctrl-C still stops the nodes (_stop_all)
-
-
 class _Proc:
     """A running node: process, output pump, last summary/progress."""
 
@@ -139,7 +128,7 @@ class _Proc:
             self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                          text=True, bufsize=1, start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+                                         preexec_fn=die_with_parent)
         self._thread = threading.Thread(target=self._pump, daemon=True)
 
     def start_pump(self) -> None:
@@ -362,6 +351,28 @@ class Launcher:
             return self.opts.mode == "lockstep" and not fork_hazards()
         return self.opts.spawn == "fork"
 
+    def _preload(self, cmds: Iterable[Sequence[str]]) -> bool:
+        """Import the modules of the nodes' commands ``cmds`` for forking them; False (new
+        processes) where that is not possible under ``--spawn auto``.
+
+        Raises:
+            LaunchError: under ``--spawn fork``, a module cannot be imported or the imports
+                left this process unable to fork.
+        """
+        mods = [m for m in map(module_of, cmds) if m is not None]
+        try:
+            preload(mods)
+        except Exception as exc:  # noqa: BLE001 - the node would fail the same way
+            if self.opts.spawn == "fork":
+                raise LaunchError(f"--spawn fork: cannot import the nodes' modules "
+                                  f"({type(exc).__name__}: {exc})") from None
+            return False
+        hazards = fork_hazards()
+        if hazards and self.opts.spawn == "fork":
+            raise LaunchError(f"--spawn fork: after importing the nodes' modules this process "
+                              f"cannot fork ({'; '.join(hazards)}); use --spawn exec")
+        return not hazards
+
     # -- run --
     def _on_signal(self, signum: int, frame: object) -> None:
         self._signal = signum
@@ -379,10 +390,8 @@ class Launcher:
         t0 = time.monotonic()
         code, message = 0, ""
         cpu: dict[str, ProcessCpu] = {}
-        fork = self.forks()
-        if fork:
-            preload(m for m in map(module_of, cmds.values()) if m is not None)
         try:
+            fork = self._preload(cmds.values()) if self.forks() else False
             # the primary last: it waits for the others anyway
             for s in sorted(specs, key=lambda s: s.name == self.profile.primary):
                 procs[s.name] = _Proc(s, cmds[s.name], self.node_env(s),
