@@ -83,10 +83,12 @@ def test_recorder_publishes_its_component(tmp_path: Path, ros_domain_id: int, ro
             "bytes", "progress_s", "progress_lag_s", "last_message_age_s", "bag"} <= set(kv)
     assert kv["state"] == "writing" and int(kv["messages"]) > 0
     assert kv["lost_in_transport"] == "0" and kv["write_dropped"] == "0"
-    # published at the period (0.2 s), not per message: spacing of the periodic statuses
+    # published at the period (0.2 s), not per message (the probe sends one every ~20 ms): on
+    # average at least 0.1 s apart as received. The average, not each gap: a probe held up
+    # by a loaded machine takes two periods' statuses close together (seen: 0.063 s).
     times = [t for t, _ in writing]
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    assert min(gaps) > 0.1, gaps
+    span = times[-1] - times[0]
+    assert len(times) - 1 <= span / 0.1 + 1, [round(b - a, 3) for a, b in zip(times, times[1:])]
     # the final status says the bag is closed
     closed = [s for _, s in got if s.message == "bag closed"]
     assert closed and {k.key: k.value for k in closed[-1].values}["state"] == "closed"
