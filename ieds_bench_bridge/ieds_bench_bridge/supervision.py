@@ -13,6 +13,10 @@ from ieds_common import diagnostics as dg
 
 #: While a message flaps between stale and fresh, at most one log line per message this often [s].
 STALENESS_LOG_INTERVAL_S = 2.0
+#: A message never received yet is waited for quietly (one INFO line for all of them) this
+#: long after the first such report, then a WARN names those still missing [s]. At every start
+#: the bench's first frames come a few tens of ms after the bridge's staleness limits.
+FIRST_FRAMES_WARN_S = 2.0
 #: Core counters whose change is a safety transition (logged and reported at once).
 TRANSITION_COUNTERS = ("arms", "watchdog_trips", "feedback_lost", "mc_fault_disarms", "estops",
                        "bus_off", "bus_recovered")
@@ -56,6 +60,9 @@ class Supervisor:
         self._last_arm_log = 0.0
         self._stale_log: dict[str, tuple[float, int]] = {}   # message -> (last line, skipped)
         self._stale_diag_s = -math.inf
+        self._awaiting: dict[str, StalenessEvent] = {}   # never received, waited for quietly
+        self._awaiting_since: float | None = None
+        self._awaiting_said: set[str] = set()             # said at INFO already
 
     def _counts(self) -> tuple[int, ...]:
         return tuple(self.core.counters[k] for k in TRANSITION_COUNTERS)
@@ -73,6 +80,7 @@ class Supervisor:
         core = self.core
         for ev in core.staleness_events(now_s):
             self._staleness(ev)
+        self._first_frames(now_s)
         state = core.state
         counts = self._counts()
         if state is not self._last_state or counts != self._last_counts:
@@ -101,7 +109,17 @@ class Supervisor:
         third of the bridge's CPU)."""
         text = ev.describe()
         self.events.append(text)
-        name = text.split(" ", 1)[0]
+        name = ev.name
+        if ev.stale and ev.age_s is None:                # not yet heard from: see _first_frames
+            self._awaiting[name] = ev
+            if self._awaiting_since is None:
+                self._awaiting_since = ev.now_s
+            self._diagnose_staleness(ev.now_s)
+            return
+        if not ev.stale and (self._awaiting.pop(name, None) is not None
+                             or name not in self._stale_log):
+            self._diagnose_staleness(ev.now_s)   # its first frame, or fresh after no stale line
+            return
         last_s, skipped = self._stale_log.get(name, (-math.inf, 0))
         if ev.now_s - last_s >= STALENESS_LOG_INTERVAL_S:
             line = text + (f" ({skipped} more stale/fresh changes in {ev.now_s - last_s:.1f} s)"
@@ -110,9 +128,35 @@ class Supervisor:
             self._stale_log[name] = (ev.now_s, 0)
         else:
             self._stale_log[name] = (last_s, skipped + 1)
-        if ev.now_s - self._stale_diag_s >= 0.1:
-            self._stale_diag_s = ev.now_s
-            self.diagnose(ev.now_s, None)
+        self._diagnose_staleness(ev.now_s)
+
+    def _diagnose_staleness(self, now_s: float) -> None:
+        if now_s - self._stale_diag_s >= 0.1:
+            self._stale_diag_s = now_s
+            self.diagnose(now_s, None)
+
+    def _first_frames(self, now_s: float) -> None:
+        """Messages never received yet: one INFO line naming the new ones (every start waits
+        a moment for the bench's first frames), and a WARN naming those still missing
+        :data:`FIRST_FRAMES_WARN_S` after the first was reported (then logged as any stale
+        message: once, rate-limited). ``/diagnostics`` and arming see them stale throughout."""
+        if not self._awaiting:
+            self._awaiting_since = None
+            self._awaiting_said.clear()
+            return
+        new = sorted(n for n in self._awaiting if n not in self._awaiting_said)
+        if new:
+            self.log.info("waiting for the bench's first frames of " + ", ".join(
+                f"{n} (0x{self._awaiting[n].frame_id:03X})" for n in new))
+            self._awaiting_said.update(new)
+        since = self._awaiting_since if self._awaiting_since is not None else now_s
+        if now_s - since >= FIRST_FRAMES_WARN_S:
+            for name in sorted(self._awaiting):
+                ev = self._awaiting.pop(name)
+                self.log.warning(f"{ev.describe()} ({now_s - since:.1f} s after the first "
+                                 f"frames were waited for)")
+                self._stale_log[name] = (now_s, 0)
+            self._awaiting_since = None
 
     def _maybe_auto_arm(self, now_s: float, mode: str, fresh_now: Callable[[], float] | None,
                         recorder_ready: bool) -> None:
