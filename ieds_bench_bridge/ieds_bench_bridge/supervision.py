@@ -149,7 +149,8 @@ class Supervisor:
             self.log.info("waiting for the bench's first frames of " + ", ".join(
                 f"{n} (0x{self._awaiting[n].frame_id:03X})" for n in new))
             self._awaiting_said.update(new)
-        since = self._awaiting_since if self._awaiting_since is not None else now_s
+        since = self._awaiting_since
+        assert since is not None            # set with the first message waited for
         if now_s - since >= FIRST_FRAMES_WARN_S:
             for name in sorted(self._awaiting):
                 ev = self._awaiting.pop(name)

@@ -36,11 +36,16 @@ def _helper(tmp_path: Path) -> Path:
     return tmp_path
 
 
+def _helper_env(tmp_path: Path) -> dict[str, str]:
+    """This environment, with the helper module importable."""
+    return dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
+                f"{os.environ.get('PYTHONPATH', '')}")
+
+
 def _in_fresh_python(tmp_path: Path, script: str, domain: int | None = None) -> dict:
     """Run ``script`` (it prints one JSON line last) in a new interpreter that can import the
     helper module (on ROS domain ``domain``, LOCALHOST, when given)."""
-    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
-               f"{os.environ.get('PYTHONPATH', '')}")
+    env = _helper_env(tmp_path)
     if domain is not None:
         env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(script)], env=env,
@@ -165,8 +170,7 @@ def test_spawn_in_this_process_names_the_threads_it_refuses_for() -> None:
 
 def test_the_server_runs_commands_reports_exit_codes_and_stops_one_at_its_timeout(
         tmp_path) -> None:
-    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
-               f"{os.environ.get('PYTHONPATH', '')}")
+    env = _helper_env(tmp_path)
     server = ForkServer(modules=("ieds_tools.cli", "no_such_module_here"), env=env)
     try:
         assert server.preload_s > 0
@@ -199,8 +203,7 @@ def test_an_interrupted_client_stops_the_command_and_the_server(tmp_path) -> Non
     import signal
     import time
 
-    env = dict(os.environ, PYTHONPATH=f"{_helper(tmp_path)}{os.pathsep}"
-               f"{os.environ.get('PYTHONPATH', '')}")
+    env = _helper_env(tmp_path)
     server = ForkServer(modules=("ieds_tools.cli",), env=env)
     log = tmp_path / "slow.log"
 

@@ -57,7 +57,8 @@ DOMAIN_RANGE = (0, 101)
 #: 3 000 steady sim, 1 200 sim-can, recorded), for the ETA and the order of the runs.
 STARTUP_S = 1.0
 LOCKSTEP_STEPS_PER_S = {"sim": 3000.0, "sim-can": 1200.0}
-#: ``exec``: every run a new ``ieds launch`` process (the default ``fork``: :func:`fork_server`).
+#: ``exec``: every run a new ``ieds launch`` process (the default ``fork``:
+#: :func:`start_fork_server`).
 SPAWN_ENV = "IEDS_CAMPAIGN_SPAWN"
 
 
@@ -202,7 +203,7 @@ def launch_command(case: Case, run_dir: Path, pin_cpus: str = "auto") -> list[st
 
 
 def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
-                            server: ForkServer | None = None) -> RunInfo:
+                server: ForkServer | None = None) -> RunInfo:
     """Run ``ieds launch`` for ``case`` on ROS domain ``domain``; output to
     ``run_dir/launch.log``. Never raises for a failed run (its exit code says it).
 
@@ -227,21 +228,20 @@ def execute_run(case: Case, run_dir: Path, domain: int, pin_cpus: str = "auto",
     log = run_dir / "launch.log"
     timeout = case.timeout_s or (TIMEOUT_MARGIN_S + 20.0 * case.plant_time_s)
     cmd = launch_command(case, run_dir, pin_cpus)
+    forked = server is not None and server.alive()
+    log.write_text("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain}"
+                   + (" (forked from the fork server)" if forked else "") + "\n")
     t0 = time.perf_counter()
     code = None
-    if server is not None and server.alive():
-        with open(log, "w") as fh:
-            fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain} (forked from the "
-                     f"fork server)\n")
+    if forked:
+        assert server is not None
         try:
             code = server.run(cmd[3:], env, log, timeout)
         except LaunchError as exc:
             with open(log, "a") as fh:
                 fh.write(f"# {exc}; the run starts again as a new process\n")
     if code is None:
-        with open(log, "a" if log.exists() and server is not None else "w") as fh:
-            fh.write("$ " + " ".join(cmd) + f"\n# ROS_DOMAIN_ID={domain}\n")
-            fh.flush()
+        with open(log, "a") as fh:
             try:
                 code = subprocess.run(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT,
                                       text=True, timeout=timeout).returncode

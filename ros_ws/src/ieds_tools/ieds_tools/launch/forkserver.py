@@ -65,19 +65,15 @@ def module_of(cmd: Sequence[str]) -> str | None:
     return None
 
 
-def preload(modules: Iterable[str]) -> float:
+def preload(modules: Iterable[str]) -> None:
     """Import ``modules`` (and load the plant's compiled core when the plant is one of them)
     in this process.
-
-    Returns:
-        The seconds it took.
 
     Raises:
         ImportError: a module cannot be imported (as ``python -m`` would fail).
     """
     import importlib
 
-    t0 = time.monotonic()
     for mod in dict.fromkeys(modules):
         importlib.import_module(mod)
         if mod == PLANT_MODULE:
@@ -85,7 +81,6 @@ def preload(modules: Iterable[str]) -> float:
             from ieds_plant.preload import preload_core
 
             preload_core(load_params("paper", warn=False)).join()
-    return time.monotonic() - t0
 
 
 def _other_threads() -> list[str]:
@@ -164,6 +159,15 @@ def _fork() -> int:
     if pid != 0:
         gc.unfreeze()
     return pid
+
+
+def _stdio_to(out_fd: int) -> None:
+    """In a fresh child: stdin from /dev/null, stdout and stderr into ``out_fd``."""
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.dup2(out_fd, 1)
+    os.dup2(out_fd, 2)
+    os.close(null)
 
 
 def _become(env: Mapping[str, str], name: str) -> None:
@@ -349,11 +353,7 @@ def spawn(cmd: Sequence[str], env: Mapping[str, str], name: str) -> ForkedProces
             os.close(r)
             os.setsid()
             die_with_parent()
-            null = os.open(os.devnull, os.O_RDONLY)
-            os.dup2(null, 0)
-            os.dup2(w, 1)
-            os.dup2(w, 2)
-            os.close(null)
+            _stdio_to(w)
             os.close(w)
         except BaseException:  # noqa: BLE001 - nothing to report to yet
             os._exit(1)
@@ -422,7 +422,7 @@ class ForkServer:
                 return None
             chunk = os.read(self._fd, 65536)
             if not chunk:
-                code = self._proc.poll() if getattr(self, "_proc", None) else None
+                code = self._proc.poll() if self._proc is not None else None
                 raise LaunchError(f"the fork server exited (exit code {code})")
             self._buf += chunk
         line, _, self._buf = self._buf.partition(b"\n")
@@ -539,15 +539,10 @@ def _serve_one(req: Any, reply: IO[str]) -> None:
         reply.flush()
         return
     pid = _fork()
-    if pid == 0:
+    if pid == 0:                                        # the child: never returns
         try:
-            signal.signal(signal.SIGINT, signal.default_int_handler)
             die_with_parent()
-            null = os.open(os.devnull, os.O_RDONLY)
-            os.dup2(null, 0)
-            os.dup2(log.fileno(), 1)
-            os.dup2(log.fileno(), 2)
-            os.close(null)
+            _stdio_to(log.fileno())
         except BaseException:  # noqa: BLE001 - nothing to report to yet
             os._exit(1)
         _child(env, "ieds", module, argv)
