@@ -489,6 +489,10 @@ def test_nan_and_out_of_range_commands_refused_or_clamped_and_reported(rig_facto
         time.sleep(0.002)
     rig.stream(2.0, 0.05, hv=(0.0, 0.0, 0.0, 0.0))
     assert rig.node.core.armed
+    # ROS direct: the engine took the good commands and published the states itself, and
+    # handed the NaN ones to the node, whose core refused them
+    assert rig.node.direct is not None
+    assert rig.node.bench.host.ep.stats()["states_published"] > 0
     assert rig.node.core.counters["commands_refused_nonfinite"] >= 10
     assert all(tq == pytest.approx(2.0) for _, tq, _ in rig.torque_frames(t0))   # held
     # reported at once (WARN) and in the next periodic report (DIAG_PERIOD_S)

@@ -98,6 +98,10 @@ PARAMETERS: tuple[Param, ...] = (
     Param("smooth_stamps", "smooth_stamps", True,
           "stamp the state sets with the de-jittered host receive time (lower envelope, one set "
           "period apart; StampSmoother) instead of the raw receive time"),
+    Param("ros_direct", "ros_direct", True,
+          "real time on the compiled CAN path: the engine takes /ieds/command and publishes "
+          "/ieds/state itself (the interpreter out of the 1 kHz period; docs/can.md, ROS "
+          "direct); false: this node's Python thread does, once per set"),
     Param("mode", "mode", "realtime",
           "realtime: the bus and the bench keep wall-clock time (hardware, or the emulator's own "
           "thread); lockstep (in-process emulator only): this node ticks the emulator one loop "

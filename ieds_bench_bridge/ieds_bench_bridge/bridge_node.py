@@ -38,9 +38,9 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any
 
-from ieds_bench_bridge import bridge_runs
+from ieds_bench_bridge import bridge_direct, bridge_runs
 from ieds_bench_bridge.bench_side import BenchSide
 from ieds_bench_bridge.bridge_config import (
     LIVE,
@@ -73,9 +73,6 @@ from ieds_common import contract as C
 from ieds_common import node as rn
 from ieds_common.environment import current_fifo_priority
 
-if TYPE_CHECKING:
-    from rclpy.publisher import Publisher
-
 NS = cdr.NS
 EXIT_OK, EXIT_ERROR, EXIT_PARAMS, EXIT_TRIP = 0, 1, 2, 3
 _T_REF, _LOAD = C.COMMAND_INDEX["t_ref"], C.COMMAND_INDEX["load_assumed"]
@@ -100,6 +97,8 @@ class BridgeNode(rn.ManagedNode):
         # the fast loop exists from the start: it serves the lifecycle services
         self.loop = rn.FastLoop(self, housekeeping_s=0.01)
         self.bench: BenchSide | None = None
+        self.direct: Any = None                  # ROS direct (bridge_direct), when it runs
+        self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
         self._io_made = False
         self.active = False
         self._started = False
@@ -128,11 +127,13 @@ class BridgeNode(rn.ManagedNode):
             self._start()
         self.supervisor.armed_once = False          # auto_arm once: once per activation
         self.active = True
+        bridge_direct.enable(self)
 
     def deactivate_node(self) -> None:
         """Torque to zero (disarm); the cyclic frames go on with zero torque and counting
         counters, commands are ignored and no states are published until activated."""
         self.active = False
+        bridge_direct.enable(self)
         if self.core.armed:
             self.core.disarm(self.now(), "deactivated (lifecycle)")
         self.supervise(self.now())
@@ -168,6 +169,7 @@ class BridgeNode(rn.ManagedNode):
                                   batches=s.publish_batches, time_reference=s.publish_time_ref)
         self._mono_to_wall_ns = time.time_ns() - time.monotonic_ns()
         self.refused_logged: dict[str, float] = {}
+        self.finished = False
         self.recorder_ready = False
         self.recorder_progress = -1
         self.last_error = ""
@@ -232,9 +234,6 @@ class BridgeNode(rn.ManagedNode):
                                           self.stop, self.get_logger().warning)
         self.r_cmd = rn.JointStateReader(C.COMMAND_NAMES, len(C.COMMAND_NAMES), 0, 0)
         self.r_wrench = rn.WrenchStampedReader()
-        self.command_stamps: list[tuple[int, int]] | None = None  # benchmark: (key, stamp)
-        self.sub_command = self.loop.subscribe(JointState, C.COMMAND, self._on_command,
-                                               rn.PERIOD_COMMAND_QOS)
         from geometry_msgs.msg import WrenchStamped
 
         self.sub_load = self.loop.subscribe(WrenchStamped, C.LOAD_TORQUE, self._on_load,
@@ -271,6 +270,21 @@ class BridgeNode(rn.ManagedNode):
         self.bench.set_trigger(*rn.guard_trigger(self.guard))
         self._closed = False
         self._started = False
+        self._command_input()
+
+    def _command_input(self) -> None:
+        """``/ieds/command``: taken by the engine itself (ROS direct, which publishes the
+        states too) where it can, else by this node's loop."""
+        from sensor_msgs.msg import JointState as Js
+
+        self.direct_refusal = bridge_direct.refusal(self)
+        if self.direct_refusal is None:
+            self.sub_command = rn.raw_subscription(self, Js, C.COMMAND, rn.PERIOD_COMMAND_QOS)
+            self.direct = bridge_direct.attach(self, rn.rcl_functions(), self.sub_command.pointer,
+                                               self.pub_state.handle.pointer)
+        else:
+            self.sub_command = self.loop.subscribe(Js, C.COMMAND, self._on_command,
+                                                   rn.PERIOD_COMMAND_QOS)
 
     def _start(self) -> None:
         """Start receiving and the cyclic frames (and the emulator's own clock)."""
@@ -287,7 +301,10 @@ class BridgeNode(rn.ManagedNode):
             + (", emulator in-process" if self.bench.emulator else "")
             + (" (lockstep: ticked on the controller's answers, simulated clock)"
                if self.cfg.lockstep else "")
-            + (f", CAN log {log}" if log else ""))
+            + (f", CAN log {log}" if log else "")
+            + ("; ROS direct: the engine takes /ieds/command and publishes /ieds/state"
+               if self.direct is not None else f"; states and commands by Python "
+               f"({self.direct_refusal})"))
         src = prof.bench_map.source
         self.get_logger().info(f"bench mapping: {Path(src).name if src != 'inline' else src}, "
                                f"{len(prof.bench_map.bindings)} roles")
@@ -301,7 +318,13 @@ class BridgeNode(rn.ManagedNode):
             return
         self._closed = True
         self._started = False
-        self.bench.close()
+        self.bench.close()                       # ROS direct detached first
+        if self.direct is not None:
+            self.direct = None
+            self.sub_command.destroy_when_not_in_use()
+        else:
+            self.loop.remove(self.sub_command)
+            self.destroy_subscription(self.sub_command)
 
     # ---- commands in ---------------------------------------------------------------------------
     def _report_refusal(self, result: Any) -> None:
@@ -357,7 +380,9 @@ class BridgeNode(rn.ManagedNode):
             self._report_refusal(result)
 
     def _on_recorder(self, data: bytes, info: dict | None) -> None:
-        self.recorder_ready = True
+        if not self.recorder_ready:
+            self.recorder_ready = True
+            bridge_direct.enable(self)
         self.recorder_progress = max(self.recorder_progress, cdr.read_stamp_ns(data))
 
     def now(self) -> float:
@@ -409,7 +434,10 @@ class BridgeNode(rn.ManagedNode):
     # ---- states out ----------------------------------------------------------------------------
     def _on_sets_queued(self) -> None:
         if self.bench is not None and not self._closed:
-            self.bench.take_sets()
+            if self.direct is not None:
+                bridge_direct.serve(self)
+            else:
+                self.bench.take_sets()
 
     def _on_set(self, info: SetInfo) -> None:
         """A state set (any thread: the compiled path's sets come through this node's loop,
@@ -441,34 +469,13 @@ class BridgeNode(rn.ManagedNode):
             c.publish_errors += 1
             self.last_error = f"publish: {exc}"
 
-    def republish(self) -> None:
-        """Lockstep: the state of the pending period again (same stamp, newest values)."""
-        self.pub_state.publish(self.writer.state(self.ls_stamp))
-
-    def ls_tick(self) -> None:
-        """Lockstep: /clock (every batch_periods), one emulator tick, the new period's set."""
-        if self.counters.steps % self.cfg.batch_periods == 0:
-            m = self.m_clock
-            m.set_stamp(self.ls_stamp)
-            # pub_clock is made in lockstep, the only mode that ticks: no None check here
-            cast("Publisher", self.pub_clock).publish(m.tobytes())
-        self._ls_published = False
-        assert self.bench is not None
-        self.bench.tick(self.vnow)
-        if not self._ls_published:           # every frame of the set lost: the newest values
-            # (or none was due: a bench whose set is slower than the loop, e.g. 4 ms on
-            # classic CAN, holds its newest values between two sets; no set is lost)
-            emu = self.bench.emulator
-            every = max(1, round(self._set_cycle_s / emu.period_s)) if emu else 1
-            held = every > 1 and emu is not None and (emu.ticks - 1) % every != 0
-            self._on_set(SetInfo(held, int(self.vnow * NS), 0.0, 1, frozenset(),
-                                 frozenset()))
-
     # ---- supervision and diagnostics -----------------------------------------------------------
     def supervise(self, now: float) -> None:
         """Staleness, state changes, auto-arm; the frames' content follows the core."""
         s = self.cfg
-        self.supervisor.supervise(now, s.auto_arm, self.active, self.now,
+        bridge_direct.drain(self)
+        self.supervisor.supervise(now, "off" if self.finished else s.auto_arm, self.active,
+                                  self.now,
                                   self.recorder_ready or not s.wait_for_recorder)
         if self.bench is not None and not self._closed and self.bench.path == "native":
             self.bench.host.sync(self.now())     # type: ignore[union-attr]
@@ -503,13 +510,6 @@ class BridgeNode(rn.ManagedNode):
         h = self.health.dds_loop(values, self.lifecycle_state)
         board.update("dds_loop", h.level, h.message, **h.values)
         self.diag.spin(stamp, force=True)
-
-    def progress(self, t_s: float, rate: float) -> None:
-        """The ``IEDS_PROGRESS`` line the launcher reads."""
-        emu = self.bench is not None and self.bench.emulator is not None
-        mode = ("sim-can-lockstep" if self.cfg.lockstep else "sim-can") if emu else "hil"
-        print(f"IEDS_PROGRESS node=bridge_node t={t_s:.3f} duration={self.cfg.duration_s:.3f} "
-              f"rate={rate:.0f} mode={mode} state={self.core.state.name}", flush=True)
 
     def run_time_s(self) -> float:
         """Run time so far [s]: lockstep: sim time of the published states; plant time of the
@@ -547,6 +547,8 @@ class BridgeNode(rn.ManagedNode):
     def finish(self, reason: str) -> None:
         """Disarm, final diagnostics and the summary line."""
         now = self.now()
+        self.finished = True                     # no states, no commands, no auto-arm
+        bridge_direct.enable(self)
         if self.core.armed:
             self.core.disarm(now, f"end of run: {reason}")
         self.supervise(now)

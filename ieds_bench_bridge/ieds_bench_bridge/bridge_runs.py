@@ -6,13 +6,16 @@ publishers and its methods.
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
+from ieds_bench_bridge.can.native_host import SetInfo
 from ieds_common import cdr
 from ieds_common.errors import LockstepTimeout
 from ieds_common.lifecycle_states import ACTIVE, INACTIVE, UNCONFIGURED
 
 if TYPE_CHECKING:
+    from rclpy.publisher import Publisher
+
     from ieds_bench_bridge.bridge_node import BridgeNode
 
 NS = cdr.NS
@@ -62,7 +65,7 @@ def run_realtime(node: BridgeNode) -> int | None:
             next_prog = now + s.progress_period
             rate = (c.sets - last_sets) / max(now - last_wall, 1e-9)
             last_sets, last_wall = c.sets, now
-            node.progress(node.run_time_s(), rate)
+            progress(node, node.run_time_s(), rate)
         if s.duration_s > 0 and node.run_time_s() >= s.duration_s:
             reason = "duration reached"
             break
@@ -104,7 +107,7 @@ def run_lockstep(node: BridgeNode) -> int | None:
             node.finish("stopped by signal")
             return EXIT_OK
         node.ls_stamp = period_ns
-        node.ls_tick()
+        ls_tick(node)
         wall0 = time.monotonic()
         next_diag = wall0 + s.diag_period
         next_prog = wall0 + (s.progress_period or 1e9)
@@ -137,14 +140,14 @@ def run_lockstep(node: BridgeNode) -> int | None:
             if s.wait_for_recorder:
                 node.ls.wait_recorder(node.ls_stamp, lambda: node.recorder_progress,
                                       s.recorder_window * period_ns)
-            node.ls_tick()
+            ls_tick(node)
             wall = time.monotonic()
             if wall >= next_diag:
                 next_diag = wall + s.diag_period
                 node.diagnose(node.vnow)
             if wall >= next_prog:
                 next_prog = wall + s.progress_period
-                node.progress(node.run_time_s(), c.steps / max(wall - wall0, 1e-9))
+                progress(node, node.run_time_s(), c.steps / max(wall - wall0, 1e-9))
             loop.housekeeping()
     except LockstepTimeout as exc:
         node.get_logger().error(str(exc))
@@ -201,7 +204,7 @@ def wait_answer(node: BridgeNode, stamp: int) -> None:
     dead controller)."""
     def resend() -> None:
         node.counters.republished += 1
-        node.republish()
+        republish(node)
 
     node.ls.wait_answer(stamp, lambda: {"command": node.cmd_stamp}, resend=resend)
     if node.stop:
@@ -210,3 +213,35 @@ def wait_answer(node: BridgeNode, stamp: int) -> None:
     # a little later)
     node.ls.sync_load(stamp, lambda: node.last_load, lambda: node.cmd_load, 1.0)
 
+
+def republish(node: BridgeNode) -> None:
+    """Lockstep: the state of the pending period again (same stamp, newest values)."""
+    node.pub_state.publish(node.writer.state(node.ls_stamp))
+
+
+def ls_tick(node: BridgeNode) -> None:
+    """Lockstep: /clock (every batch_periods), one emulator tick, the new period's set."""
+    if node.counters.steps % node.cfg.batch_periods == 0:
+        m = node.m_clock
+        m.set_stamp(node.ls_stamp)
+        # pub_clock is made in lockstep, the only mode that ticks: no None check here
+        cast("Publisher", node.pub_clock).publish(m.tobytes())
+    node._ls_published = False
+    assert node.bench is not None
+    node.bench.tick(node.vnow)
+    if not node._ls_published:           # every frame of the set lost: the newest values
+        # (or none was due: a bench whose set is slower than the loop, e.g. 4 ms on
+        # classic CAN, holds its newest values between two sets; no set is lost)
+        emu = node.bench.emulator
+        every = max(1, round(node._set_cycle_s / emu.period_s)) if emu else 1
+        held = every > 1 and emu is not None and (emu.ticks - 1) % every != 0
+        node._on_set(SetInfo(held, int(node.vnow * NS), 0.0, 1, frozenset(),
+                             frozenset()))
+
+
+def progress(node: BridgeNode, t_s: float, rate: float) -> None:
+    """The ``IEDS_PROGRESS`` line the launcher reads."""
+    emu = node.bench is not None and node.bench.emulator is not None
+    mode = ("sim-can-lockstep" if node.cfg.lockstep else "sim-can") if emu else "hil"
+    print(f"IEDS_PROGRESS node=bridge_node t={t_s:.3f} duration={node.cfg.duration_s:.3f} "
+          f"rate={rate:.0f} mode={mode} state={node.core.state.name}", flush=True)

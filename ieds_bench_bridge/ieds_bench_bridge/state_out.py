@@ -12,7 +12,9 @@ such signal.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection
+from collections.abc import Callable, Collection
+
+import numpy as np
 
 from ieds_bench_bridge.can.bridge_core import BridgeCore
 from ieds_bench_bridge.can.mapping import BATCH_ROLES, HARMONIC_CURRENT_ROLES, PHASE_ROLES
@@ -26,7 +28,8 @@ _BATCH_A = tuple(trio[0] for trio in BATCH_ROLES)
 _BATCH_B = tuple(trio[1] for trio in BATCH_ROLES)
 _BATCH_C = tuple(trio[2] for trio in BATCH_ROLES)
 _BATCH = _BATCH_A + _BATCH_B + _BATCH_C
-_NEWEST = (_BATCH_A[-1], _BATCH_B[-1], _BATCH_C[-1])
+#: the batch's newest sample (i_a, i_b, i_c): the state's i_abc
+NEWEST_ROLES = (_BATCH_A[-1], _BATCH_B[-1], _BATCH_C[-1])
 _STATE_ROLES = ("i_d", "i_q", "theta_e", *HARMONIC_CURRENT_ROLES)
 
 
@@ -52,12 +55,14 @@ class StateWriter:
         self._fixed_period_us = bench_map.batch_sample_period_us
         self._has_batch = bench_map.has("phase_batch_a_0")
         # i_d, i_q, θe, the harmonic currents, the batch's newest sample, the single sample
-        self._state_locs = core.locations((*_STATE_ROLES, *_NEWEST, *PHASE_ROLES))
+        self._state_locs = core.locations((*_STATE_ROLES, *NEWEST_ROLES, *PHASE_ROLES))
         self._batch_locs = core.locations(_BATCH)
         self.m_tref = TimeReferenceBuffer(source) if time_reference else None
         self._acc: cdr.BatchAccumulator | None = None
         self._dt_ns = 0
         self._sets = 0
+        self._batch_idx = np.zeros(0, dtype=np.int64)
+        self._period_idx = -1
 
     def state(self, stamp_ns: int) -> bytes:
         """``/ieds/state`` stamped ``stamp_ns`` from the core's latest values; i_abc is the
@@ -68,19 +73,33 @@ class StateWriter:
         return cdr.fill_state(self.m_state, stamp_ns, js.position, js.velocity, js.effort,
                               (v[0], v[1]), v[2], i_abc, v[3:7], omega_e)
 
-    def batch(self, stamp_ns: int, members: Collection[str], periods: int = 1
-              ) -> tuple[bytes, ...]:
+    def read_values(self, index_of: Callable[[str, str], int]) -> None:
+        """Take the batch samples from a set's values (:meth:`batch` ``values``: the
+        engine's, ROS direct) instead of the core; ``index_of(message, signal)`` is where a
+        signal lies in them."""
+        self._batch_idx = np.array([index_of(m, s) if m is not None and s is not None else -1
+                                    for m, s in self._batch_locs], dtype=np.int64)
+        m, s = self.core.locations(("phase_batch_sample_period",))[0]
+        self._period_idx = index_of(m, s) if m is not None and s is not None else -1
+
+    def batch(self, stamp_ns: int, members: Collection[str], periods: int = 1,
+              values: np.ndarray | None = None) -> tuple[bytes, ...]:
         """The batch messages this set finishes (its batch samples, the last one at
         ``stamp_ns``; ``periods`` since the previous set, from the alive counters): none,
         or one every ``batch_periods`` sets (a short one first when a set is missing, so
-        every batch is contiguous)."""
+        every batch is contiguous). ``values``: the set's values (:meth:`read_values`), else
+        the core's latest."""
         if not self.batches or self.batch_message not in members:
             return ()
         core = self.core
-        if not core.received("phase_batch_a_0"):
+        if values is None and not core.received("phase_batch_a_0"):
             return ()
-        period_us = (self._fixed_period_us if self._fixed_period_us is not None
-                     else core.value("phase_batch_sample_period"))
+        if self._fixed_period_us is not None:
+            period_us: float = self._fixed_period_us
+        elif values is not None:
+            period_us = float(values[self._period_idx]) if self._period_idx >= 0 else NAN
+        else:
+            period_us = core.value("phase_batch_sample_period")
         dt_ns = int(period_us) * 1000
         out: tuple[bytes, ...] = ()
         if self._acc is None or dt_ns != self._dt_ns:
@@ -91,7 +110,11 @@ class StateWriter:
             self._acc = cdr.BatchAccumulator(C.ABC_BATCH_NAMES, FD_SAMPLES, self.batch_periods,
                                              dt_ns)
         first = stamp_ns - (FD_SAMPLES - 1) * dt_ns     # the last sample is at the stamp
-        v = core.gather(self._batch_locs)
+        if values is None:
+            v = core.gather(self._batch_locs)
+        else:
+            idx = self._batch_idx
+            v = np.where(idx >= 0, values[np.maximum(idx, 0)], NAN).tolist()
         n = FD_SAMPLES
         return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:], follows=periods == 1)
 

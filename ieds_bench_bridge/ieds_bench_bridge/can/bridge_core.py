@@ -57,6 +57,9 @@ HARMONIC_NAMES = ("d5", "q5", "d7", "q7")
 
 #: The command roles that carry the controller's command (their frames go out on arrival).
 COMMAND_ROLES = ("torque_command", *HARMONIC_VOLTAGE_ROLES)
+#: The angles the core unwraps, each with the speed that picks its revolution.
+ANGLE_ROLES = (("motor_angle", "motor_speed"), ("wheel_angle", "wheel_speed"),
+               ("vehicle_angle", "vehicle_speed"))
 #: The dynamometer's command roles (their frames go out when their content changes).
 DYN_COMMAND_ROLES = ("dyn_load_torque", "dyn_speed_setpoint", "dyn_mode", "dyn_enable")
 NAN = math.nan
@@ -375,6 +378,9 @@ class BridgeCore:
             ),
             0,
         )
+        #: called first in every decision, under the lock: the compiled path that takes the
+        #: commands itself (ROS direct) hands over what it took (:meth:`on_engine_report`)
+        self.engine_feed: Callable[[], None] | None = None
         self._bus_error_counts: dict[str, int] = {}
         self._diag_seen: dict[str, int] = {}
         self.last_clamp = ""
@@ -412,12 +418,10 @@ class BridgeCore:
         self._dyn_fault_roles = tuple((f, b[f"dyn_fault_{f}"]) for f in DYN_FAULTS
                                       if f"dyn_fault_{f}" in b)
         #: messages that move an angle: (message, unwrapper, angle role, speed role)
-        self._angles = tuple(
-            (b[a].message, u, a, v) for u, a, v in (
-                (self._motor_angle, "motor_angle", "motor_speed"),
-                (self._wheel_angle, "wheel_angle", "wheel_speed"),
-                (self._vehicle_angle, "vehicle_angle", "vehicle_speed"))
-            if a in b and v in b)
+        unwrappers = (self._motor_angle, self._wheel_angle, self._vehicle_angle)
+        self._angles = tuple((b[a].message, u, a, v)
+                             for u, (a, v) in zip(unwrappers, ANGLE_ROLES, strict=True)
+                             if a in b and v in b)
         self._mux = frozenset(n for n, sp in bench_map.specs.items()
                               if sp.mux_selector is not None)
         #: role -> (message, signal); a role the bench lacks -> (None, None): NaN
@@ -519,6 +523,8 @@ class BridgeCore:
 
     def _update(self, now_s: float) -> None:
         """Watchdog and staleness at ``now_s`` (called by every public method)."""
+        if self.engine_feed is not None:
+            self.engine_feed()
         self._touch(now_s)
         cfg = self.config
         if self._state is BridgeState.ARMED:
@@ -727,6 +733,56 @@ class BridgeCore:
                 self.counters["commands_while_disarmed"] += 1
             return CommandResult(True, tuple(notes), reaches_bus=armed)
 
+    def on_engine_report(self, taken: int, disarmed: int,
+                         last: tuple[Sequence[float], float, int, bool] | None,
+                         rx_s: Mapping[str, float]) -> None:
+        """What the compiled path did since the last report, when it takes the commands
+        itself (ROS direct, docs/can.md): it takes only commands this core would accept as
+        they stand (finite, within the limits: nothing to clamp) and hands every other one
+        over (:meth:`on_command`), so the effect here is :meth:`on_command`'s.
+
+        Args:
+            taken: commands it took (accepted), ``disarmed`` of them while not armed.
+            last: the newest command on the bus: (torque, d5, q5, d7, q7), its receive time
+                [s, steady clock], the arming it went out in (the window's epoch) and whether
+                it went into the live content; None: none since the last report.
+            rx_s: the newest receive time of each message [s] (its staleness).
+        """
+        with self._lock:
+            c = self.counters
+            c["commands_accepted"] += taken
+            c["commands_while_disarmed"] += disarmed
+            if last is not None:
+                values, cmd_s, epoch, live = last
+                if self._cmd_s is None or cmd_s >= self._cmd_s:
+                    self._torque_nm = float(values[0])
+                    self._harmonic_v = tuple(float(v) for v in values[1:5])
+                    self._cmd_s = cmd_s
+                    self._cmd_usable = (live and epoch == c["arms"]
+                                        and self._state is BridgeState.ARMED)
+            last_rx = self._last_rx
+            for name, t in rx_s.items():
+                if name in self._stale and t > last_rx.get(name, -math.inf):
+                    last_rx[name] = t
+
+    @property
+    def has_harmonic(self) -> bool:
+        """The bench carries the harmonic voltages (else they go out as nothing, 0 V)."""
+        return self._has_harmonic
+
+    @property
+    def status_messages(self) -> frozenset[str]:
+        """The messages with the motor controller's and the dynamometer's state and faults."""
+        return self._mc_status | self._dyn_status
+
+    def command_now(self) -> tuple[tuple[float, ...], float | None]:
+        """The stored command, as it goes out while armed: ((torque [N·m], d5, q5, d7, q7
+        [V]), its receive time [s] or None)."""
+        with self._lock:
+            if self.engine_feed is not None:
+                self.engine_feed()
+            return (self._torque_nm, *self._harmonic_v), self._cmd_s
+
     def on_load_torque(self, torque_motor_side_nm: float, now_s: float) -> CommandResult:
         """Dynamometer in torque mode: motor-side load torque [N·m] times the gear ratio."""
         return self._dyn_command("TORQUE", "load torque", torque_motor_side_nm, now_s)
@@ -790,6 +846,8 @@ class BridgeCore:
     def command_age_s(self, now_s: float) -> float | None:
         """Age of the last accepted command [s] (None if none yet)."""
         with self._lock:
+            if self.engine_feed is not None:
+                self.engine_feed()
             return None if self._cmd_s is None else now_s - self._cmd_s
 
     # ---- frames out ---------------------------------------------------------------------------

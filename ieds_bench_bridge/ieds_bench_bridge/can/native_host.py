@@ -130,6 +130,9 @@ class NativeHost:
         self.expiries: list[str] = []
         self.last_error = ""
         self._records = 0
+        #: ROS direct (:class:`~ieds_bench_bridge.direct.DirectPath`): the engine takes the
+        #: commands and publishes the states itself
+        self.direct: Any = None
         if not driven:                    # driven: changed frames go with the next tick
             core.on_change = self._on_change
         self.sync(clock())
@@ -159,7 +162,44 @@ class NativeHost:
         (within the schedule's rate limit). Returns the frames sent."""
         now = self.clock()
         self.sync(now, self.event_names)
+        if self.direct is not None:        # laid over the content the engine holds
+            _, cmd_s = self.core.command_now()
+            return int(self.direct.apply(self._now_ns(cmd_s if cmd_s is not None else now)))
         return int(self.ep.events(self._event_idx, self._now_ns(now)))
+
+    def value_index(self, message: str, signal: str) -> int:
+        """Where ``message.signal`` lies in the engine's values (a record's ``values``)."""
+        i = self.index[message]
+        try:
+            return int(self._offsets[i]) + self.signal_names[message].index(signal)
+        except ValueError:
+            raise IedsBridgeError(f"{message} has no signal {signal!r} "
+                                  f"({', '.join(self.signal_names[message])})") from None
+
+    def members_of(self, mask: int) -> frozenset[str]:
+        """The set members of a record's ``seen_mask``."""
+        members = self._members.get(mask)
+        if members is None:
+            members = self._members[mask] = frozenset(
+                n for k, n in enumerate(self.members) if mask >> k & 1)
+        return members
+
+    def take_records(self) -> list[dict[str, Any]]:
+        """ROS direct: the queued sets as the engine's records (no wait), the core given the
+        newest values of every message that any of them updated."""
+        ep = self.ep
+        recs = []
+        rec = ep.wait_set(0.0)
+        while rec is not None:
+            recs.append(rec)
+            rec = ep.wait_set(0.0)
+        if recs:
+            last = recs[-1]
+            updates = recs[0]["updates"].copy()
+            for r in recs[1:]:
+                updates += r["updates"]
+            self._feed(dict(last, updates=updates))
+        return recs
 
     def _on_change(self, name: str) -> None:
         """The core's ``on_change``: a changed message goes out at once."""
@@ -214,11 +254,7 @@ class NativeHost:
             frames.append((frame, rx_ns[i] / NS))
         self.core.on_feedback_batch(frames)
         self._records += 1
-        mask = int(rec["seen_mask"])
-        members = self._members.get(mask)
-        if members is None:
-            members = self._members[mask] = frozenset(
-                n for k, n in enumerate(self.members) if mask >> k & 1)
+        members = self.members_of(int(rec["seen_mask"]))
         upd = self._updated.get(updated)
         if upd is None:
             upd = self._updated[updated] = frozenset(names[i] for i in updated)
@@ -285,6 +321,8 @@ class NativeHost:
 
     def stop(self) -> None:
         """Stop the engine's thread (the bus and the log close with the endpoint)."""
+        if self.direct is not None:
+            self.direct.detach()
         self.ep.set_trigger(0, 0)
         self.ep.stop()
 
@@ -324,6 +362,10 @@ class NativeHost:
             "log_path": str(self.log_path) if self.log_path is not None else "",
             "expiries": st["expiries"], "sets_dropped": st["sets_dropped"],
             "tx_dropped": st["tx_dropped"], "rx_invalid": st["rx_invalid"],
+            "ros_direct": self.direct is not None or st["states_published"] > 0,
+            "states_published_by_engine": st["states_published"],
+            "engine_publish_errors": st["publish_errors"],
+            "engine_take_errors": st["take_errors"],
             "schedule": {n: dict(zip(("event_sent", "event_deferred", "cyclic_sent"), s))
                          for n, s in zip(self.host_names, st["schedule"])},
         }

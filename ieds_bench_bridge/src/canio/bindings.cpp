@@ -96,11 +96,95 @@ py::object record_to_py(const SetRecord& r) {
   d["mono_ns"] = r.mono_ns;
   d["wall_s"] = r.wall_s;
   d["periods"] = r.periods;
+  d["stamp_ns"] = r.stamp_ns;
   d["values"] = py::array_t<double>(r.values.size(), r.values.data());
   d["rx_ns"] = py::array_t<int64_t>(r.rx_ns.size(), r.rx_ns.data());
   d["updates"] = py::array_t<uint32_t>(r.updates.size(), r.updates.data());
   d["counters"] = py::array_t<int>(r.counters.size(), r.counters.data());
   return d;
+}
+
+Source source_from(const py::handle& h) {
+  auto t = h.cast<py::tuple>();
+  Source s;
+  s.kind = t[0].cast<int>();
+  s.idx = t[1].cast<int>();
+  s.factor = t.size() > 2 ? t[2].cast<double>() : 1.0;
+  return s;
+}
+
+StatePlan state_plan_from(const py::dict& d, int n_values) {
+  StatePlan p;
+  p.tmpl = bytes_of(d, "template");
+  p.stamp_offset = d["stamp_offset"].cast<int>();
+  auto check = [&](const Source& s) {
+    if (s.kind < kSrcNan || s.kind > kSrcScaled ||
+        ((s.kind == kSrcValue || s.kind == kSrcScaled) && (s.idx < 0 || s.idx >= n_values)))
+      throw std::invalid_argument("state plan: source (" + std::to_string(s.kind) + ", " +
+                                  std::to_string(s.idx) + ") outside the values");
+  };
+  for (auto item : d["slots"].cast<py::list>()) {
+    auto t = item.cast<py::tuple>();
+    StateSlot s;
+    s.offset = t[0].cast<int>();
+    s.cond = t[1].cast<int>();
+    s.cond_msg = t[2].cast<int>();
+    s.cond_src = source_from(t[3]);
+    s.a = source_from(t[4]);
+    s.b = source_from(t[5]);
+    check(s.cond_src);
+    check(s.a);
+    check(s.b);
+    p.slots.push_back(s);
+  }
+  for (auto item : d["angles"].cast<py::list>()) {
+    auto t = item.cast<py::tuple>();
+    p.angles.push_back(AngleSpec{t[0].cast<int>(), t[1].cast<int>(), t[2].cast<int>()});
+  }
+  for (const auto& s : p.slots) {
+    for (const Source* x : {&s.cond_src, &s.a, &s.b})
+      if (x->kind == kSrcAngle && (x->idx < 0 || x->idx >= static_cast<int>(p.angles.size())))
+        throw std::invalid_argument("state plan: angle source outside the angles");
+  }
+  p.smooth = get<bool>(d, "smooth", true);
+  p.period_ns = get<int64_t>(d, "period_ns", 1000000);
+  p.alpha = get<double>(d, "alpha", 0.02);
+  p.resync_ns = get<int64_t>(d, "resync_ns", 5000000);
+  p.mono_to_wall_ns = get<int64_t>(d, "mono_to_wall_ns", 0);
+  return p;
+}
+
+CommandPlan command_plan_from(const py::dict& d) {
+  CommandPlan p;
+  p.tmpl = bytes_of(d, "template");
+  for (auto item : d["spans"].cast<py::list>()) {
+    auto t = item.cast<py::tuple>();
+    int a = t[0].cast<int>(), b = t[1].cast<int>();
+    if (a < 0 || b < a || b > static_cast<int>(p.tmpl.size()))
+      throw std::invalid_argument("command plan: span outside the message");
+    p.spans.emplace_back(a, b);
+  }
+  p.stamp_offset = d["stamp_offset"].cast<int>();
+  p.pos_offset = d["pos_offset"].cast<int>();
+  p.n_pos = d["n_pos"].cast<int>();
+  p.i_torque = d["i_torque"].cast<int>();
+  auto h = d["i_harmonic"].cast<std::vector<int>>();
+  if (h.size() != 4) throw std::invalid_argument("command plan: 4 harmonic voltages");
+  for (int k = 0; k < 4; ++k) p.i_harmonic[k] = h[k];
+  p.has_harmonic = d["has_harmonic"].cast<bool>();
+  p.torque_limit = d["torque_limit"].cast<double>();
+  p.harmonic_limit = d["harmonic_limit"].cast<double>();
+  p.watchdog_ns = d["watchdog_ns"].cast<int64_t>();
+  p.event_msgs = d["event_msgs"].cast<std::vector<int>>();
+  for (auto item : d["signals"].cast<py::list>())
+    p.signals.push_back(item.cast<std::vector<std::pair<int, int>>>());
+  if (p.stamp_offset < 0 || p.stamp_offset + 8 > static_cast<int>(p.tmpl.size()))
+    throw std::invalid_argument("command plan: stamp outside the message");
+  return p;
+}
+
+py::bytes to_bytes(const std::vector<uint8_t>& v) {
+  return py::bytes(reinterpret_cast<const char*>(v.data()), v.size());
 }
 
 Frame frame_from(uint32_t id, py::bytes data, int flags) {
@@ -307,7 +391,69 @@ PYBIND11_MODULE(_canio, mod) {
              d["received"] = got;
              return d;
            })
-      .def("close_set", &Endpoint::close_set)
+      .def("ros_set_api", &Endpoint::ros_set_api, py::arg("take"), py::arg("publish"),
+           py::arg("set_callback"))
+      .def("ros_set_state",
+           [](Endpoint& e, const py::dict& plan, uintptr_t publisher) {
+             int n = 0;
+             for (const auto& m : e.plan()) n += m.n_payload;
+             e.ros_set_state(state_plan_from(plan, n), publisher);
+           },
+           py::arg("plan"), py::arg("publisher"))
+      .def("ros_set_command",
+           [](Endpoint& e, const py::dict& plan, uintptr_t subscription) {
+             CommandPlan p = command_plan_from(plan);
+             py::gil_scoped_release rel;  // the callback may run at once (messages waiting)
+             e.ros_set_command(std::move(p), subscription);
+           },
+           py::arg("plan"), py::arg("subscription"))
+      .def("ros_enable", &Endpoint::ros_enable, py::arg("states"), py::arg("commands"))
+      .def("ros_detach", &Endpoint::ros_detach, R())
+      .def("set_wake", &Endpoint::set_wake, py::arg("msgs"), py::arg("every_sets"))
+      .def("set_record_stamps", &Endpoint::set_record_stamps)
+      .def("apply_command",
+           [](Endpoint& e, const std::vector<double>& v, int64_t rx_ns, int64_t stamp_ns,
+              bool owner, int64_t send_ns) {
+             if (v.size() != 5)
+               throw std::invalid_argument("apply_command: torque and 4 harmonic voltages");
+             std::array<double, 5> a{{v[0], v[1], v[2], v[3], v[4]}};
+             py::gil_scoped_release rel;
+             return e.apply_command(a, rx_ns, stamp_ns, owner, send_ns);
+           },
+           py::arg("values"), py::arg("rx_ns"), py::arg("stamp_ns"), py::arg("owner"),
+           py::arg("send_ns") = -1)
+      .def("take_commands",
+           [](Endpoint& e) {
+             CommandReport r = e.take_commands();
+             py::dict d;
+             d["taken"] = r.taken;
+             d["disarmed"] = r.disarmed;
+             d["forwarded"] = r.forwarded;
+             d["last"] = r.have_last ? py::object(py::make_tuple(
+                                           std::vector<double>(r.last.begin(), r.last.end()),
+                                           r.last_rx_ns, r.last_stamp_ns, r.last_epoch,
+                                           r.last_armed))
+                                     : py::object(py::none());
+             d["gaps_ns"] = r.gaps_ns;
+             d["latency_ns"] = r.latency_ns;
+             d["stamps"] = r.stamps;
+             return d;
+           })
+      .def("take_forwarded",
+           [](Endpoint& e) {
+             py::list out;
+             for (auto& s : e.take_forwarded()) out.append(py::bytes(s));
+             return out;
+           })
+      .def("rx_times", &Endpoint::rx_times)
+      .def("state_bytes", [](Endpoint& e, int64_t stamp) { return to_bytes(e.state_bytes(stamp)); })
+      .def("take_built_states",
+           [](Endpoint& e) {
+             py::list out;
+             for (auto& b : e.take_built_states()) out.append(to_bytes(b));
+             return out;
+           })
+      .def("close_set", &Endpoint::close_set, R())
       .def("take_rx",
            [](Endpoint& e) {
              py::list out;
@@ -361,6 +507,9 @@ PYBIND11_MODULE(_canio, mod) {
         d["expiries"] = e.expiries();
         d["loop_errors"] = e.loop_errors();
         d["triggers"] = e.triggers();
+        d["states_published"] = e.states_published();
+        d["publish_errors"] = e.publish_errors();
+        d["take_errors"] = e.take_errors();
         d["loop_passes"] = e.loop_passes();
         d["loop_zero_waits"] = e.loop_zero_waits();
         d["log_frames"] = e.log_frames();

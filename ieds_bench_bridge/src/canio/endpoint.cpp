@@ -40,9 +40,11 @@ Endpoint::Endpoint(std::vector<MessagePlan> plan, int max_counter_delta)
   has_last_sealed_.assign(n, false);
   silent_.assign(n, false);
   stats_.resize(n);
+  wake_msg_.assign(n, false);
 }
 
 Endpoint::~Endpoint() {
+  ros_detach();
   stop();
   if (log_) log_->stop();
   if (tr_) tr_->close();
@@ -111,19 +113,27 @@ int Endpoint::set_content(int msg, const std::vector<double>& live,
                                 " payload values expected");
   Content c;
   c.have = true;
+  c.live_vals = live;
   int n = encode_values(m, live.data(), c.live.data(), clamped);
   n += encode_values(m, safe.data(), c.safe.data(), n ? nullptr : clamped);
   std::lock_guard<std::mutex> lk(tx_mu_);
-  content_[msg] = c;
+  content_[msg] = std::move(c);
   stats_[msg].clamped += n;
+  refresh_live(msg);  // a command the engine applied in this arming stays on top
   return n;
 }
 
 void Endpoint::set_window(uint64_t epoch, bool armed, int64_t deadline_ns) {
   std::lock_guard<std::mutex> lk(tx_mu_);
+  bool changed = epoch != epoch_ || armed != armed_;
   epoch_ = epoch;
   armed_ = armed;
-  deadline_ns_ = deadline_ns;
+  // the owner's deadline comes from the commands it has read; one the engine applied since is
+  // newer (ROS direct): the later deadline of the same arming holds
+  bool held = cmd_valid_ && cmd_epoch_ == epoch && armed;
+  deadline_ns_ = held ? std::max(deadline_ns, cmd_deadline_ns_) : deadline_ns;
+  if (changed && have_cmd_plan_)
+    for (int msg : cmd_plan_.event_msgs) refresh_live(msg);
 }
 
 void Endpoint::set_silent(const std::vector<int>& msgs) {
@@ -384,6 +394,17 @@ void Endpoint::emit_set(bool complete) {
   r.periods = ref_periods_;
   ref_periods_ = 1;
   fill_snapshot(&r);
+  if (have_state_plan_ && states_on_.load()) {  // ROS direct: the set's /ieds/state
+    int64_t host = last_mono_ + state_plan_.mono_to_wall_ns;
+    r.stamp_ns = state_plan_.smooth ? smooth_stamp(host, r.periods) : host;
+    std::vector<uint8_t> buf;
+    if (!spare_states_.empty()) {
+      buf = std::move(spare_states_.back());
+      spare_states_.pop_back();
+    }
+    build_state(r.stamp_ns, &buf);
+    pending_states_.push_back(std::move(buf));
+  }
   std::fill(updates_.begin(), updates_.end(), 0);
   seen_ = 0;
   (complete ? sets_complete_ : sets_incomplete_)++;
@@ -468,6 +489,8 @@ void Endpoint::handle_one(Frame& f) {
   rx_ns_[msg].store(f.mono_ns, std::memory_order_relaxed);
   rx_wall_[msg] = f.wall_s;
   ++updates_[msg];
+  if (have_state_plan_) update_angles(msg, f.mono_ns);
+  if (wake_msg_[msg]) wake_now_ = true;
   queue_item(-1, counter, lost, vals);
   if (msg == set_ref_ && m.prot.counter >= 0) {
     if (ref_counter_ >= 0) {
@@ -495,12 +518,17 @@ void Endpoint::handle_rx(Frame* frames, int n) {
   for (int i = 0; i < n; ++i) handle_one(frames[i]);
   int (*fn)(void*);
   void* arg;
+  bool wake;
   {
     std::lock_guard<std::mutex> lk(rx_mu_);
     fn = trigger_fn_;
     arg = trigger_arg_;
+    wake = wake_now_ || (set_seq_ != before &&
+                         (wake_every_ <= 1 || records_.size() >= static_cast<size_t>(wake_every_)));
+    wake_now_ = false;
   }
-  if (fn && set_seq_ != before) {
+  publish_pending();
+  if (fn && wake) {
     fn(arg);
     ++triggers_;
   }
@@ -596,9 +624,12 @@ bool Endpoint::wait_set(int64_t timeout_ns, SetRecord* out) {
 }
 
 bool Endpoint::close_set() {
-  std::lock_guard<std::mutex> lk(rx_mu_);
-  if (!seen_) return false;
-  emit_set(false);
+  {
+    std::lock_guard<std::mutex> lk(rx_mu_);
+    if (!seen_) return false;
+    emit_set(false);
+  }
+  publish_pending();
   return true;
 }
 

@@ -24,6 +24,7 @@
 
 #include "canio.hpp"
 #include "canlog.hpp"
+#include "rosdirect.hpp"
 #include "transport.hpp"
 
 namespace canio {
@@ -35,6 +36,7 @@ struct SetRecord {
   int64_t mono_ns = 0;      // host receive time of the set's last frame (steady clock)
   double wall_s = 0.0;      // its interface stamp
   int periods = 1;          // periods since the previous set (reference member's counter)
+  int64_t stamp_ns = 0;     // ROS direct: the stamp /ieds/state went out with (0: not sent)
   std::vector<double> values;     // every received message's latest payload values
   std::vector<int64_t> rx_ns;     // per message: last accepted frame (-1: never)
   std::vector<uint32_t> updates;  // per message: frames accepted since the previous record
@@ -130,6 +132,33 @@ class Endpoint {
   std::vector<RxItem> take_rx();
   std::vector<Event> take_events();
 
+  // ---- ROS direct (rosdirect.hpp, endpoint_ros.cpp) ----
+  void ros_set_api(uintptr_t take, uintptr_t publish, uintptr_t set_callback);
+  void ros_set_state(StatePlan plan, uintptr_t publisher);  // publisher 0: build, do not send
+  void ros_set_command(CommandPlan plan, uintptr_t subscription);  // 0: none
+  void ros_enable(bool states, bool commands);  // commands off: every command forwarded
+  void ros_detach();  // no more callbacks into the engine (before the subscription goes)
+  // Wake the owner (trigger) only: every `every_sets` sets, at once after a frame of `msgs`,
+  // or when a command was forwarded (default: every set).
+  void set_wake(const std::vector<int>& msgs, int every_sets);
+  // A command into the frames (v: torque, d5, q5, d7, q7): while the window is open the
+  // command's messages get it, the deadline moves to rx_ns + watchdog and they go out now (the
+  // schedule's rate limit applies). owner: pushed back by the owner after its decision (not
+  // counted as taken). Older than the newest applied: ignored. Returns the frames sent.
+  // send_ns: the sending time (-1: now; a driven endpoint's simulated time)
+  int apply_command(const std::array<double, 5>& v, int64_t rx_ns, int64_t stamp_ns, bool owner,
+                    int64_t send_ns = -1);
+  CommandReport take_commands();
+  std::vector<std::string> take_forwarded();
+  std::vector<int64_t> rx_times();  // per message: last accepted frame (-1: never)
+  std::vector<uint8_t> state_bytes(int64_t stamp_ns);  // the state as it would go out
+  // without a publisher: the states built per set (tests), else empty
+  std::vector<std::vector<uint8_t>> take_built_states();
+  void set_record_stamps(bool on);
+  uint64_t states_published() const { return states_published_; }
+  uint64_t publish_errors() const { return publish_errors_; }
+  uint64_t take_errors() const { return take_errors_; }
+
   // ---- statistics ----
   const std::vector<MessagePlan>& plan() const { return plan_; }
   std::vector<MsgStats> msg_stats();
@@ -163,6 +192,15 @@ class Endpoint {
   // an expiry the arming (window epoch) whose window shut.
   void push_event(int kind, int64_t mono_ns, std::string detail, uint64_t epoch = 0);
   void loop(int64_t max_wait_ns);
+  // ROS direct (endpoint_ros.cpp)
+  static void on_new_command(const void* user, size_t n);
+  void take_dds_commands();
+  void refresh_live(int msg);                           // tx_mu_ held
+  void update_angles(int msg, int64_t mono_ns);         // rx_mu_ held
+  double source_value(const Source& s) const;           // rx_mu_ held
+  void build_state(int64_t stamp_ns, std::vector<uint8_t>* out) const;  // rx_mu_ held
+  int64_t smooth_stamp(int64_t host_ns, int periods);   // rx_mu_ held
+  void publish_pending();
 
   std::vector<MessagePlan> plan_;
   int max_delta_;
@@ -179,6 +217,7 @@ class Endpoint {
   struct Content {
     bool have = false;
     std::array<uint8_t, kMaxData> live{}, safe{};
+    std::vector<double> live_vals;  // the owner's live values (a command is laid over them)
   };
   std::vector<Content> content_;
   std::vector<int> tx_counter_;
@@ -233,6 +272,41 @@ class Endpoint {
 
   std::mutex ev_mu_;
   std::vector<Event> events_;
+
+  // ROS direct
+  RclTakeSerialized rcl_take_ = nullptr;
+  RclPublishSerialized rcl_publish_ = nullptr;
+  RclSetOnNewMessage rcl_set_cb_ = nullptr;
+  bool have_state_plan_ = false;
+  StatePlan state_plan_;                    // rx_mu_
+  std::vector<Unwrapped> unwrapped_;        // rx_mu_
+  const void* state_pub_ = nullptr;
+  std::atomic<bool> states_on_{false}, commands_on_{false};
+  int64_t smooth_last_ = INT64_MIN;         // rx_mu_
+  std::vector<std::vector<uint8_t>> pending_states_;  // rx_mu_: built, to publish
+  std::vector<std::vector<uint8_t>> spare_states_;    // rx_mu_: buffers to reuse
+  std::vector<std::vector<uint8_t>> built_states_;    // rx_mu_: no publisher (tests)
+  std::vector<bool> wake_msg_;              // rx_mu_
+  int wake_every_ = 1;
+  bool wake_now_ = false;                   // rx_mu_
+  std::atomic<uint64_t> states_published_{0}, publish_errors_{0}, take_errors_{0};
+  // commands (cmd_mu_, taken before tx_mu_)
+  std::mutex cmd_mu_;
+  const void* cmd_sub_ = nullptr;
+  bool have_cmd_plan_ = false;
+  CommandPlan cmd_plan_;
+  std::vector<int> cmd_slot_;               // message -> index into cmd_plan_.event_msgs (-1)
+  CommandReport report_;
+  std::vector<std::string> forwarded_;
+  int64_t last_taken_rx_ns_ = -1;
+  bool record_stamps_ = false;
+  std::vector<uint8_t> take_buf_;
+  // the command laid over the live content (tx_mu_): valid in arming cmd_epoch_ only
+  bool cmd_valid_ = false;
+  uint64_t cmd_epoch_ = 0;
+  std::array<double, 5> cmd_vals_{};
+  int64_t cmd_rx_ns_ = INT64_MIN;
+  int64_t cmd_deadline_ns_ = INT64_MIN;
 
   std::thread thread_;
   std::atomic<bool> stop_{false};

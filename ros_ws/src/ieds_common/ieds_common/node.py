@@ -672,6 +672,49 @@ class FastLoop:
         self._executor.shutdown(timeout_sec=0.1)
 
 
+def _librcl() -> Any:
+    """This process's librcl (ctypes, not loaded again)."""
+    import ctypes
+
+    path = next((line.split()[-1] for line in Path("/proc/self/maps").read_text().splitlines()
+                 if line.rstrip().endswith("/librcl.so")), None)
+    if path is None:
+        raise RuntimeError("librcl.so is not loaded in this process")
+    return ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
+
+
+def _address(fn: Any) -> int:
+    import ctypes
+
+    return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
+
+
+def rcl_functions() -> tuple[int, int, int]:
+    """Addresses of ``rcl_take_serialized_message``, ``rcl_publish_serialized_message`` and
+    ``rcl_subscription_set_on_new_message_callback``: compiled code (the CAN engine's ROS
+    direct mode) takes and publishes on entities this process's rclpy created.
+
+    Raises:
+        RuntimeError: librcl is not loaded in this process, or lacks one of them.
+    """
+    lib = _librcl()
+    try:
+        return (_address(lib.rcl_take_serialized_message),
+                _address(lib.rcl_publish_serialized_message),
+                _address(lib.rcl_subscription_set_on_new_message_callback))
+    except AttributeError as exc:
+        raise RuntimeError(f"librcl lacks {exc}") from None
+
+
+def raw_subscription(node: Node, msg_cls: type, topic: str, qos_profile: QoSProfile) -> Any:
+    """An rcl subscription on ``node`` that no executor waits on (it is not in the node's
+    list): for compiled code that takes from it (its ``pointer``). Destroy it with
+    ``destroy_when_not_in_use()`` before the node."""
+    with node.handle:
+        return _rclpy.Subscription(node.handle, msg_cls, topic,
+                                   qos_profile.get_c_qos_profile())
+
+
 def guard_trigger(guard: Any) -> tuple[int, int]:
     """``(address of rcl_trigger_guard_condition, address of guard's rcl guard condition)``:
     C code (the compiled CAN path's thread) wakes a :class:`FastLoop` with ``fn(arg)``, no
@@ -680,14 +723,7 @@ def guard_trigger(guard: Any) -> tuple[int, int]:
     Raises:
         RuntimeError: librcl is not loaded in this process (no rclpy).
     """
-    import ctypes
-
-    path = next((line.split()[-1] for line in Path("/proc/self/maps").read_text().splitlines()
-                 if line.rstrip().endswith("/librcl.so")), None)
-    if path is None:
-        raise RuntimeError("librcl.so is not loaded in this process")
-    fn = ctypes.CDLL(path, mode=os.RTLD_NOLOAD).rcl_trigger_guard_condition
-    return int(ctypes.cast(fn, ctypes.c_void_p).value or 0), int(guard.handle.pointer)
+    return _address(_librcl().rcl_trigger_guard_condition), int(guard.handle.pointer)
 
 
 def wait_all_acked(publishers: Iterable[Any], timeout_s: float) -> bool:
