@@ -14,6 +14,8 @@ if TYPE_CHECKING:
     from ieds_bench_bridge.bridge_node import BridgeNode
 
 NS = cdr.NS
+#: The receipt of a command the engine handed over [ns, steady clock] (its info key).
+RX_NS = "ieds_rx_ns"
 
 
 def refusal(node: BridgeNode) -> str | None:
@@ -63,8 +65,8 @@ def serve(node: BridgeNode) -> None:
     d = node.direct
     assert d is not None
     forwarded, sets = d.take()
-    for data in forwarded:
-        node._on_command(data, None)
+    for rx_ns, data in forwarded:
+        node._on_command(data, {RX_NS: rx_ns})
     for ds in sets:
         _on_set(node, ds)
     drain(node)

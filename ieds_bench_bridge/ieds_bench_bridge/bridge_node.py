@@ -337,7 +337,8 @@ class BridgeNode(rn.ManagedNode):
             self.diagnose(now)
 
     def _on_command(self, data: bytes, info: dict | None) -> None:
-        t0 = time.monotonic_ns()
+        t0 = info.get(bridge_direct.RX_NS) if info else None     # handed over by the engine
+        t0 = time.monotonic_ns() if t0 is None else t0
         try:
             stamp, pos, _, _ = self.r_cmd.read(data)
             tz = float(pos[_T_REF])

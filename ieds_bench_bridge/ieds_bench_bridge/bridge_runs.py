@@ -40,15 +40,21 @@ def run_realtime(node: BridgeNode) -> int | None:
     last_iter = wall0
     reason = "stopped by signal"
     ctx = node.context
-    wait_ns = int(min(s.supervise_period, 0.01) * NS)
+    period = min(s.supervise_period, 0.01)
+    wait_ns = int(period * NS)
+    # ROS direct: the engine wakes this thread every batch period (about the supervision
+    # period); a supervision pass due within a quarter period goes with that wake-up, so the
+    # thread wakes once per period, not twice (each wake-up costs the wait set and the kernel)
+    slack = 0.25 * period if node.direct is not None else 0.0
     while not node.stop and ctx.ok():
-        loop.spin_once(wait_ns)
+        loop.spin_once(wait_ns if node.direct is None else
+                       max(0, int((next_sup - time.monotonic()) * NS)))
         now = time.monotonic()
         gap = now - last_iter
         last_iter = now
         if gap > c.loop_gap_max_s:
             c.loop_gap_max_s = gap
-        if now < next_sup:
+        if now < next_sup - slack:
             continue            # a command or a state set: the callbacks did the period's work
         # the supervision period (10 ms): everything that is not a period's work -- the core
         # guards torque by itself between passes (watchdog, staleness, the engine's window)

@@ -240,9 +240,10 @@ class DirectPath:
         self.latency_ns.extend(rep["latency_ns"])
         self.stamps.extend(rep["stamps"])
 
-    def take(self) -> tuple[list[bytes], list[DirectSet]]:
-        """The commands handed over and the sets published since the last call; the core has
-        taken the newest set's frames (and every status frame)."""
+    def take(self) -> tuple[list[tuple[int, bytes]], list[DirectSet]]:
+        """The commands handed over (their receipt [ns, steady clock], the message) and the
+        sets published since the last call; the core has taken the newest set's frames (and
+        every status frame)."""
         host = self.host
         fwd = list(host.ep.take_forwarded())
         recs = host.take_records()
@@ -254,10 +255,10 @@ class DirectPath:
                                  host.members_of(mask), int(rec["stamp_ns"]), rec["values"]))
         return fwd, out
 
-    def apply(self, rx_ns: int) -> int:
+    def apply(self, values: tuple[float, ...], rx_ns: int) -> int:
         """The node decided a handed-over command (:meth:`BridgeCore.on_command`): the core's
-        stored command goes into the frames (returns the frames sent)."""
-        values, _ = self.core.command_now()
+        stored command (torque, d5, q5, d7, q7), received at ``rx_ns``, goes into the frames
+        unless the engine took a newer one since (returns the frames sent)."""
         return int(self.host.ep.apply_command(list(values), int(rx_ns), 0, True))
 
     def detach(self) -> None:

@@ -165,3 +165,45 @@ def test_rearm_does_not_revive_the_previous_armings_torque(tmp_path) -> None:
     assert max(abs(t) for t in torques) > 30.0          # the first arming's commands went out
     # armed again for 70 periods without a command since: every frame carries 0 N·m
     assert torques[-50:] == [0.0] * 50
+
+
+def test_a_command_after_the_watchdog_deadline_does_not_restart_torque(tmp_path) -> None:
+    """The engine's window at a command's receipt: past the deadline it is shut (the core's
+    watchdog trips before it takes a command), even when no frame went out in between."""
+    prof = _profile("bench_sim_can.yaml")
+    core, host, emu, _, clock, set_cycle = _bench(prof, tmp_path / "direct.asc")
+    plan = state_plan(host, core, smooth=True, period_ns=int(round(set_cycle * NS)),
+                      mono_to_wall_ns=0)
+    path = DirectPath(host, NO_RCL, subscription=0, publisher=0, state=plan, wake_every=10)
+    path.enable(True, True)
+
+    def command(torque: float) -> None:
+        t_ns = int(round(clock["t"] * NS))
+        host.ep.apply_command([torque, 0.0, 0.0, 0.0, 0.0], t_ns, 0, False, t_ns)
+
+    for k in range(60):
+        if k == 20:
+            assert core.arm(clock["t"]).ok
+            host.sync(clock["t"])
+        command(30.0)
+        clock["t"] += PERIOD_S
+        emu.tick(clock["t"])
+    # the controller stalls longer than the watchdog age, no frame in between, then resumes
+    clock["t"] += core.config.watchdog_age_s + 0.002
+    command(30.0)
+    assert host.ep.take_commands()["last"][4] is False      # not into the live content
+    for _ in range(20):
+        command(30.0)
+        clock["t"] += PERIOD_S
+        emu.tick(clock["t"])
+    path.feed(force=True)
+    assert core.state is BridgeState.DISARMED
+    assert core.counters["watchdog_trips"] == 1
+    host.close()
+    emu.stop()
+    spec = prof.codec().specs["MC_Command"]
+    torques = [prof.codec().decode(fid, data).signals["torque_ref_nm"]
+               for rx, fid, data in _frames(tmp_path / "direct.asc")
+               if not rx and fid == spec.frame_id]
+    assert max(torques) == pytest.approx(30.0, abs=0.1)
+    assert torques[-15:] == [0.0] * 15              # the 21 commands after the stall: none

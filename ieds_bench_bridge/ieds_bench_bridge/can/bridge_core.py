@@ -717,16 +717,19 @@ class BridgeCore:
                 return CommandResult(False, reason=self.last_refusal)
             notes: list[str] = []
             lim_t, lim_v = self.config.torque_limit_nm, self.config.harmonic_limit_v
-            self._torque_nm = _clamp("torque_nm", torque_nm, lim_t, notes)
-            self._harmonic_v = tuple(
-                _clamp(f"u_{n}_v", v, lim_v, notes)
-                for n, v in zip(HARMONIC_NAMES, harmonic, strict=True)
-            )
+            torque = _clamp("torque_nm", torque_nm, lim_t, notes)
+            harmonic = tuple(_clamp(f"u_{n}_v", v, lim_v, notes)
+                             for n, v in zip(HARMONIC_NAMES, harmonic, strict=True))
             if notes:
                 self.counters["commands_clamped"] += 1
                 self.last_clamp = "; ".join(notes)
-            self._cmd_s = now_s
             self.counters["commands_accepted"] += 1
+            if self._cmd_s is not None and now_s < self._cmd_s:
+                # received before the stored one (the compiled path took a newer command
+                # while this one waited for a decision): it is past, nothing changes
+                return CommandResult(True, tuple(notes), reaches_bus=False)
+            self._torque_nm, self._harmonic_v = torque, harmonic
+            self._cmd_s = now_s
             armed = self._state is BridgeState.ARMED
             self._cmd_usable = armed
             if not armed:

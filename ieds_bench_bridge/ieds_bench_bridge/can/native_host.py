@@ -133,6 +133,7 @@ class NativeHost:
         #: ROS direct (:class:`~ieds_bench_bridge.direct.DirectPath`): the engine takes the
         #: commands and publishes the states itself
         self.direct: Any = None
+        self._status_idx: list[int] | None = None
         if not driven:                    # driven: changed frames go with the next tick
             core.on_change = self._on_change
         self.sync(clock())
@@ -163,8 +164,9 @@ class NativeHost:
         now = self.clock()
         self.sync(now, self.event_names)
         if self.direct is not None:        # laid over the content the engine holds
-            _, cmd_s = self.core.command_now()
-            return int(self.direct.apply(self._now_ns(cmd_s if cmd_s is not None else now)))
+            values, cmd_s = self.core.command_now()
+            return int(self.direct.apply(values,
+                                         self._now_ns(cmd_s if cmd_s is not None else now)))
         return int(self.ep.events(self._event_idx, self._now_ns(now)))
 
     def value_index(self, message: str, signal: str) -> int:
@@ -194,11 +196,21 @@ class NativeHost:
             recs.append(rec)
             rec = ep.wait_set(0.0)
         if recs:
-            last = recs[-1]
+            core = self.core
+            before = (core.state, core.counters["arms"])
+            status = self._status_idx
+            if status is None:
+                status = self._status_idx = [self.index[n] for n in core.status_messages
+                                             if n in self.index]
+            for r in recs[:-1]:             # a status frame's every value (a transient fault)
+                if any(r["updates"][i] for i in status):
+                    self._feed(r)
             updates = recs[0]["updates"].copy()
             for r in recs[1:]:
                 updates += r["updates"]
-            self._feed(dict(last, updates=updates))
+            self._feed(dict(recs[-1], updates=updates))
+            if (core.state, core.counters["arms"]) != before:
+                self.sync()                 # a fault or an e-stop disarmed: frames follow now
         return recs
 
     def _on_change(self, name: str) -> None:
@@ -387,7 +399,10 @@ class _Closed:
         def noop(*args: Any, **kwargs: Any) -> Any:
             if name in ("wait_set",):
                 return None
-            if name in ("take_events", "take_rx"):
+            if name in ("take_events", "take_rx", "take_forwarded", "rx_times"):
                 return []
+            if name == "take_commands":
+                return {"taken": 0, "disarmed": 0, "forwarded": 0, "last": None,
+                        "gaps_ns": [], "latency_ns": [], "stamps": []}
             return 0
         return noop

@@ -113,7 +113,7 @@ Source source_from(const py::handle& h) {
   return s;
 }
 
-StatePlan state_plan_from(const py::dict& d, int n_values) {
+StatePlan state_plan_from(const py::dict& d, int n_values, int n_messages) {
   StatePlan p;
   p.tmpl = bytes_of(d, "template");
   p.stamp_offset = d["stamp_offset"].cast<int>();
@@ -132,6 +132,9 @@ StatePlan state_plan_from(const py::dict& d, int n_values) {
     s.cond_src = source_from(t[3]);
     s.a = source_from(t[4]);
     s.b = source_from(t[5]);
+    if (s.cond == kCondRx && (s.cond_msg < 0 || s.cond_msg >= n_messages))
+      throw std::invalid_argument("state plan: condition on message " +
+                                  std::to_string(s.cond_msg) + " outside the plan");
     check(s.cond_src);
     check(s.a);
     check(s.b);
@@ -397,7 +400,8 @@ PYBIND11_MODULE(_canio, mod) {
            [](Endpoint& e, const py::dict& plan, uintptr_t publisher) {
              int n = 0;
              for (const auto& m : e.plan()) n += m.n_payload;
-             e.ros_set_state(state_plan_from(plan, n), publisher);
+             e.ros_set_state(state_plan_from(plan, n, static_cast<int>(e.plan().size())),
+                             publisher);
            },
            py::arg("plan"), py::arg("publisher"))
       .def("ros_set_command",
@@ -442,7 +446,7 @@ PYBIND11_MODULE(_canio, mod) {
       .def("take_forwarded",
            [](Endpoint& e) {
              py::list out;
-             for (auto& s : e.take_forwarded()) out.append(py::bytes(s));
+             for (auto& [t, s] : e.take_forwarded()) out.append(py::make_tuple(t, py::bytes(s)));
              return out;
            })
       .def("rx_times", &Endpoint::rx_times)

@@ -130,6 +130,7 @@ void Endpoint::set_window(uint64_t epoch, bool armed, int64_t deadline_ns) {
   armed_ = armed;
   // the owner's deadline comes from the commands it has read; one the engine applied since is
   // newer (ROS direct): the later deadline of the same arming holds
+  if (!armed) cmd_valid_ = false;  // disarmed: the engine's command is gone for good
   bool held = cmd_valid_ && cmd_epoch_ == epoch && armed;
   deadline_ns_ = held ? std::max(deadline_ns, cmd_deadline_ns_) : deadline_ns;
   if (changed && have_cmd_plan_)

@@ -149,7 +149,7 @@ class Endpoint {
   int apply_command(const std::array<double, 5>& v, int64_t rx_ns, int64_t stamp_ns, bool owner,
                     int64_t send_ns = -1);
   CommandReport take_commands();
-  std::vector<std::string> take_forwarded();
+  std::vector<std::pair<int64_t, std::string>> take_forwarded();  // (receipt, message)
   std::vector<int64_t> rx_times();  // per message: last accepted frame (-1: never)
   std::vector<uint8_t> state_bytes(int64_t stamp_ns);  // the state as it would go out
   // without a publisher: the states built per set (tests), else empty
@@ -297,7 +297,8 @@ class Endpoint {
   CommandPlan cmd_plan_;
   std::vector<int> cmd_slot_;               // message -> index into cmd_plan_.event_msgs (-1)
   CommandReport report_;
-  std::vector<std::string> forwarded_;
+  std::vector<std::pair<int64_t, std::string>> forwarded_;
+  std::atomic<int> in_callback_{0};
   int64_t last_taken_rx_ns_ = -1;
   bool record_stamps_ = false;
   std::vector<uint8_t> take_buf_;

@@ -54,6 +54,7 @@ void Endpoint::ros_set_state(StatePlan plan, uintptr_t publisher) {
 }
 
 void Endpoint::ros_set_command(CommandPlan plan, uintptr_t subscription) {
+  const void* sub = nullptr;
   {
     std::lock_guard<std::mutex> ck(cmd_mu_);
     if (plan.pos_offset < 0 ||
@@ -66,7 +67,7 @@ void Endpoint::ros_set_command(CommandPlan plan, uintptr_t subscription) {
     if (plan.signals.size() != plan.event_msgs.size())
       throw std::invalid_argument("command plan: one signal list per command message");
     std::lock_guard<std::mutex> lk(tx_mu_);
-    cmd_slot_.assign(plan_.size(), -1);
+    std::vector<int> slots(plan_.size(), -1);
     for (size_t k = 0; k < plan.event_msgs.size(); ++k) {
       int msg = plan.event_msgs[k];
       if (msg < 0 || msg >= static_cast<int>(plan_.size()) || sched_of_[msg] < 0)
@@ -75,14 +76,15 @@ void Endpoint::ros_set_command(CommandPlan plan, uintptr_t subscription) {
       for (auto [pos, src] : plan.signals[k])
         if (pos < 0 || pos >= plan_[msg].n_payload || src < 0 || src > 4)
           throw std::invalid_argument("command plan: signal of " + plan_[msg].name);
-      cmd_slot_[msg] = static_cast<int>(k);
+      slots[msg] = static_cast<int>(k);
     }
+    cmd_slot_ = std::move(slots);
     cmd_plan_ = std::move(plan);
     have_cmd_plan_ = true;
-    cmd_sub_ = reinterpret_cast<const void*>(subscription);
+    cmd_sub_ = sub = reinterpret_cast<const void*>(subscription);
   }
-  if (cmd_sub_ && rcl_set_cb_ && rcl_take_) {
-    if (rcl_set_cb_(cmd_sub_, &Endpoint::on_new_command, this) != kRclOk)
+  if (sub && rcl_set_cb_ && rcl_take_) {
+    if (rcl_set_cb_(sub, &Endpoint::on_new_command, this) != kRclOk)
       throw std::runtime_error("rcl_subscription_set_on_new_message_callback failed");
   }
 }
@@ -100,10 +102,15 @@ void Endpoint::ros_detach() {
   }
   // the middleware holds its lock while it calls back: an unregistered callback is not running
   if (sub && rcl_set_cb_) rcl_set_cb_(sub, nullptr, nullptr);
-  std::lock_guard<std::mutex> ck(cmd_mu_);
-  cmd_sub_ = nullptr;
+  {
+    std::lock_guard<std::mutex> ck(cmd_mu_);
+    cmd_sub_ = nullptr;  // a callback still running takes nothing more
+  }
   states_on_.store(false);
   commands_on_.store(false);
+  while (in_callback_.load() > 0) std::this_thread::yield();  // whatever the middleware does
+  std::lock_guard<std::mutex> lk(rx_mu_);
+  state_pub_ = nullptr;
 }
 
 void Endpoint::set_wake(const std::vector<int>& msgs, int every_sets) {
@@ -121,7 +128,10 @@ void Endpoint::set_record_stamps(bool on) {
 // ---- commands -----------------------------------------------------------------------------
 
 void Endpoint::on_new_command(const void* user, size_t) {
-  static_cast<Endpoint*>(const_cast<void*>(user))->take_dds_commands();
+  auto* e = static_cast<Endpoint*>(const_cast<void*>(user));
+  e->in_callback_.fetch_add(1);
+  e->take_dds_commands();
+  e->in_callback_.fetch_sub(1);
 }
 
 void Endpoint::take_dds_commands() {
@@ -142,7 +152,7 @@ void Endpoint::take_dds_commands() {
         ++take_errors_;
         break;
       }
-      t0 = monotonic_ns();
+      t0 = monotonic_ns();  // the receipt (handed over with the command)
       const CommandPlan& p = cmd_plan_;
       const uint8_t* d = sm.buffer;
       size_t n = sm.buffer_length;
@@ -171,7 +181,7 @@ void Endpoint::take_dds_commands() {
       if (forward) {
         ++report_.forwarded;
         if (forwarded_.size() < kMaxForwarded)
-          forwarded_.emplace_back(reinterpret_cast<const char*>(d), n);
+          forwarded_.emplace_back(t0, std::string(reinterpret_cast<const char*>(d), n));
       }
     }
     if (forward) {
@@ -205,7 +215,16 @@ int Endpoint::apply_command(const std::array<double, 5>& v, int64_t rx_ns, int64
       std::lock_guard<std::mutex> lk(tx_mu_);
       if (rx_ns < cmd_rx_ns_) return 0;  // a newer one is on the bus already
       cmd_rx_ns_ = rx_ns;
-      open = armed_ && expired_epoch_ != epoch_;
+      // the window at the command's receipt: past the deadline (or feedback lost) it is shut
+      // for good -- the core's watchdog trips before it takes a command
+      bool was_open = armed_ && expired_epoch_ != epoch_;
+      std::string why;
+      open = window_open(rx_ns, &why);
+      if (was_open && !open) {
+        expired_epoch_ = epoch_;
+        ++expiries_;
+        push_event(Event::kExpired, rx_ns, std::move(why), epoch_);
+      }
       epoch = epoch_;
       if (open) {  // the core's rule: a command that came while armed goes out
         cmd_valid_ = true;
@@ -264,15 +283,16 @@ CommandReport Endpoint::take_commands() {
   std::lock_guard<std::mutex> ck(cmd_mu_);
   CommandReport out = report_;
   report_.taken = report_.disarmed = report_.forwarded = 0;
+  report_.have_last = false;
   report_.gaps_ns.clear();
   report_.latency_ns.clear();
   report_.stamps.clear();
   return out;
 }
 
-std::vector<std::string> Endpoint::take_forwarded() {
+std::vector<std::pair<int64_t, std::string>> Endpoint::take_forwarded() {
   std::lock_guard<std::mutex> ck(cmd_mu_);
-  std::vector<std::string> out;
+  std::vector<std::pair<int64_t, std::string>> out;
   out.swap(forwarded_);
   return out;
 }
@@ -378,15 +398,17 @@ std::vector<uint8_t> Endpoint::state_bytes(int64_t stamp_ns) {
 
 void Endpoint::publish_pending() {
   std::vector<std::vector<uint8_t>> todo;
+  const void* pub;
   {
     std::lock_guard<std::mutex> lk(rx_mu_);
     if (pending_states_.empty()) return;
     todo.swap(pending_states_);
+    pub = state_pub_;
   }
   for (auto& b : todo) {
-    if (state_pub_ && rcl_publish_) {
+    if (pub && rcl_publish_) {
       SerializedMessage sm{b.data(), b.size(), b.capacity(), kAllocator};
-      if (rcl_publish_(state_pub_, &sm, nullptr) == kRclOk)
+      if (rcl_publish_(pub, &sm, nullptr) == kRclOk)
         ++states_published_;
       else
         ++publish_errors_;
@@ -396,7 +418,7 @@ void Endpoint::publish_pending() {
   }
   std::lock_guard<std::mutex> lk(rx_mu_);
   for (auto& b : todo) {
-    if (!state_pub_ && built_states_.size() < kMaxBuilt) built_states_.push_back(b);
+    if (!pub && built_states_.size() < kMaxBuilt) built_states_.push_back(b);
     spare_states_.push_back(std::move(b));
   }
 }
