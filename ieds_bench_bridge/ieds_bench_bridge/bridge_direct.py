@@ -45,7 +45,7 @@ def attach(node: BridgeNode, rcl: tuple[int, int, int], subscription: int,
     direct = DirectPath(host, RclFunctions(*rcl), subscription=subscription,
                         publisher=publisher, state=plan, wake_every=s.batch_periods,
                         record_stamps=node.command_stamps is not None)
-    node.writer.read_values(host.value_index)
+    direct.use_values(node.writer.read_values(host.value_index))
     return direct
 
 

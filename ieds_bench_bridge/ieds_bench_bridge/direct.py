@@ -166,7 +166,7 @@ class DirectSet:
     Attributes:
         complete, host_ns, hw_s, periods, members: as :class:`SetInfo`.
         stamp_ns: the stamp ``/ieds/state`` went out with (0: none went out).
-        values: every message's latest payload values (the engine's order).
+        values: the values :meth:`DirectPath.use_values` picked, at this set.
     """
 
     complete: bool
@@ -205,6 +205,8 @@ class DirectPath:
         ep.set_record_stamps(bool(record_stamps))
         self._rx_names = [(n, host.index[n]) for n in self.core.config.staleness_s
                           if n in host.index]
+        #: the values each set brings back (engine indices, -1: NaN): :meth:`use_values`
+        self.pick: list[int] = []
         self._last_feed = -math.inf
         self.commands_taken = 0
         self.gaps_ns: list[int] = []
@@ -213,6 +215,11 @@ class DirectPath:
         self.core.engine_feed = self.feed
         ep.ros_set_command(command_plan(host, self.core), int(subscription))
         host.direct = self
+
+    def use_values(self, pick: list[int]) -> None:
+        """The values of each published set :meth:`take` returns (:attr:`DirectSet.values`),
+        e.g. the batch samples (:meth:`StateWriter.read_values`)."""
+        self.pick = list(pick)
 
     def enable(self, states: bool, commands: bool) -> None:
         """States out and commands taken (both off: the node is inactive or waits)."""
@@ -246,13 +253,12 @@ class DirectPath:
         every status frame)."""
         host = self.host
         fwd = list(host.ep.take_forwarded())
-        recs = host.take_records()
-        out = []
-        for rec in recs:
-            mask = int(rec["seen_mask"])
-            out.append(DirectSet(bool(rec["complete"]), int(rec["mono_ns"]),
-                                 float(rec["wall_s"]), int(rec["periods"]),
-                                 host.members_of(mask), int(rec["stamp_ns"]), rec["values"]))
+        sets, picked, merged, watched = host.ep.take_sets_compact(self.pick,
+                                                                  host.status_indices)
+        host.feed_records(watched, merged)
+        out = [DirectSet(complete, mono_ns, wall_s, periods, host.members_of(mask), stamp,
+                         picked[k])
+               for k, (complete, mono_ns, wall_s, periods, mask, stamp) in enumerate(sets)]
         return fwd, out
 
     def apply(self, values: tuple[float, ...], rx_ns: int) -> int:

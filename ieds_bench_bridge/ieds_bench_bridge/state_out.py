@@ -61,7 +61,6 @@ class StateWriter:
         self._acc: cdr.BatchAccumulator | None = None
         self._dt_ns = 0
         self._sets = 0
-        self._batch_idx = np.zeros(0, dtype=np.int64)
         self._period_idx = -1
 
     def state(self, stamp_ns: int) -> bytes:
@@ -73,14 +72,17 @@ class StateWriter:
         return cdr.fill_state(self.m_state, stamp_ns, js.position, js.velocity, js.effort,
                               (v[0], v[1]), v[2], i_abc, v[3:7], omega_e)
 
-    def read_values(self, index_of: Callable[[str, str], int]) -> None:
-        """Take the batch samples from a set's values (:meth:`batch` ``values``: the
-        engine's, ROS direct) instead of the core; ``index_of(message, signal)`` is where a
-        signal lies in them."""
-        self._batch_idx = np.array([index_of(m, s) if m is not None and s is not None else -1
-                                    for m, s in self._batch_locs], dtype=np.int64)
+    def read_values(self, index_of: Callable[[str, str], int]) -> list[int]:
+        """Take the batch samples from a row of a set's values (:meth:`batch` ``values``,
+        ROS direct) instead of the core. ``index_of(message, signal)`` is where a signal
+        lies in the engine's values; returns the engine indices the row holds (-1: NaN):
+        the batch samples, then the sample period."""
+        pick = [index_of(m, s) if m is not None and s is not None else -1
+                for m, s in self._batch_locs]
         m, s = self.core.locations(("phase_batch_sample_period",))[0]
-        self._period_idx = index_of(m, s) if m is not None and s is not None else -1
+        pick.append(index_of(m, s) if m is not None and s is not None else -1)
+        self._period_idx = len(pick) - 1
+        return pick
 
     def batch(self, stamp_ns: int, members: Collection[str], periods: int = 1,
               values: np.ndarray | None = None) -> tuple[bytes, ...]:
@@ -97,7 +99,7 @@ class StateWriter:
         if self._fixed_period_us is not None:
             period_us: float = self._fixed_period_us
         elif values is not None:
-            period_us = float(values[self._period_idx]) if self._period_idx >= 0 else NAN
+            period_us = float(values[self._period_idx])
         else:
             period_us = core.value("phase_batch_sample_period")
         dt_ns = int(period_us) * 1000
@@ -113,8 +115,7 @@ class StateWriter:
         if values is None:
             v = core.gather(self._batch_locs)
         else:
-            idx = self._batch_idx
-            v = np.where(idx >= 0, values[np.maximum(idx, 0)], NAN).tolist()
+            v = values[:self._period_idx].tolist()
         n = FD_SAMPLES
         return out + self._acc.add(first, v[:n], v[n:2 * n], v[2 * n:], follows=periods == 1)
 

@@ -186,32 +186,27 @@ class NativeHost:
                 n for k, n in enumerate(self.members) if mask >> k & 1)
         return members
 
-    def take_records(self) -> list[dict[str, Any]]:
-        """ROS direct: the queued sets as the engine's records (no wait), the core given the
-        newest values of every message that any of them updated."""
-        ep = self.ep
-        recs = []
-        rec = ep.wait_set(0.0)
-        while rec is not None:
-            recs.append(rec)
-            rec = ep.wait_set(0.0)
-        if recs:
-            core = self.core
-            before = (core.state, core.counters["arms"])
-            status = self._status_idx
-            if status is None:
-                status = self._status_idx = [self.index[n] for n in core.status_messages
-                                             if n in self.index]
-            for r in recs[:-1]:             # a status frame's every value (a transient fault)
-                if any(r["updates"][i] for i in status):
-                    self._feed(r)
-            updates = recs[0]["updates"].copy()
-            for r in recs[1:]:
-                updates += r["updates"]
-            self._feed(dict(recs[-1], updates=updates))
-            if (core.state, core.counters["arms"]) != before:
-                self.sync()                 # a fault or an e-stop disarmed: frames follow now
-        return recs
+    @property
+    def status_indices(self) -> list[int]:
+        """The engine's indices of the status messages (faults, states)."""
+        if self._status_idx is None:
+            self._status_idx = [self.index[n] for n in self.core.status_messages
+                                if n in self.index]
+        return self._status_idx
+
+    def feed_records(self, watched: Sequence[dict[str, Any]], merged: dict[str, Any] | None
+                     ) -> None:
+        """ROS direct: the core takes every record with a status frame (a transient fault
+        bit) and the newest with the updates of all queued sets; a change of its state goes
+        to the frames at once (a fault or an e-stop disarmed)."""
+        core = self.core
+        before = (core.state, core.counters["arms"])
+        for rec in watched:
+            self._feed(rec)
+        if merged is not None:
+            self._feed(merged)
+        if (core.state, core.counters["arms"]) != before:
+            self.sync()
 
     def _on_change(self, name: str) -> None:
         """The core's ``on_change``: a changed message goes out at once."""

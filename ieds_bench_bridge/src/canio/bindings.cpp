@@ -5,6 +5,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <cstring>
 #include <stdexcept>
 
 #include "canio.hpp"
@@ -450,6 +451,26 @@ PYBIND11_MODULE(_canio, mod) {
              return out;
            })
       .def("rx_times", &Endpoint::rx_times)
+      .def("take_sets_compact",
+           [](Endpoint& e, const std::vector<int>& pick, const std::vector<int>& watch) {
+             std::vector<SetRecord> briefs, watched;
+             std::vector<double> picked;
+             SetRecord merged;
+             size_t n = e.take_sets_compact(pick, watch, &briefs, &picked, &merged, &watched);
+             py::list sets;
+             for (const auto& b : briefs)
+               sets.append(py::make_tuple(b.complete, b.mono_ns, b.wall_s, b.periods,
+                                          b.seen_mask, b.stamp_ns));
+             py::array_t<double> arr({static_cast<py::ssize_t>(n),
+                                      static_cast<py::ssize_t>(pick.size())});
+             if (!picked.empty())
+               std::memcpy(arr.mutable_data(), picked.data(), picked.size() * sizeof(double));
+             py::list w;
+             for (const auto& r : watched) w.append(record_to_py(r));
+             return py::make_tuple(sets, arr, n ? record_to_py(merged) : py::object(py::none()),
+                                   w);
+           },
+           py::arg("pick"), py::arg("watch"))
       .def("state_bytes", [](Endpoint& e, int64_t stamp) { return to_bytes(e.state_bytes(stamp)); })
       .def("take_built_states",
            [](Endpoint& e) {

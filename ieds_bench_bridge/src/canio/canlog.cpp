@@ -197,7 +197,7 @@ void CanLog::blf_flush_container() {
   uLongf bound = compressBound(static_cast<uLong>(take));
   std::vector<uint8_t> z(bound);
   if (compress2(z.data(), &bound, buffer_.data(), static_cast<uLong>(take),
-                Z_DEFAULT_COMPRESSION) != Z_OK) {
+                Z_BEST_SPEED) != Z_OK) {  // written while the loop runs: speed over size
     ++errors_;
     buffer_.erase(buffer_.begin(), buffer_.begin() + take);
     return;

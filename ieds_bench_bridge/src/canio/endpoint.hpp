@@ -127,6 +127,13 @@ class Endpoint {
 
   // ---- owner side ----
   bool wait_set(int64_t timeout_ns, SetRecord* out);
+  // ROS direct: every queued set at once, compact -- per set its facts (`briefs`) and the
+  // values at `pick` (NaN for -1), row after row; the newest record with the updates of all
+  // (`merged`), and in full every earlier one that updated a message of `watch` (its
+  // status frames). Returns the number of sets.
+  size_t take_sets_compact(const std::vector<int>& pick, const std::vector<int>& watch,
+                           std::vector<SetRecord>* briefs, std::vector<double>* picked,
+                           SetRecord* merged, std::vector<SetRecord>* watched);
   bool latest(SetRecord* out);  // a snapshot now (no set)
   bool close_set();             // queue the set in progress as incomplete (false: none)
   std::vector<RxItem> take_rx();

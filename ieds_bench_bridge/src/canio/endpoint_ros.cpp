@@ -303,6 +303,45 @@ std::vector<int64_t> Endpoint::rx_times() {
   return out;
 }
 
+size_t Endpoint::take_sets_compact(const std::vector<int>& pick, const std::vector<int>& watch,
+                                   std::vector<SetRecord>* briefs, std::vector<double>* picked,
+                                   SetRecord* merged, std::vector<SetRecord>* watched) {
+  std::deque<SetRecord> recs;
+  {
+    std::lock_guard<std::mutex> lk(rx_mu_);
+    recs.swap(records_);
+  }
+  briefs->clear();
+  picked->clear();
+  watched->clear();
+  if (recs.empty()) return 0;
+  picked->reserve(recs.size() * pick.size());
+  std::vector<uint32_t> updates(recs.front().updates.size(), 0);
+  for (size_t r = 0; r < recs.size(); ++r) {
+    SetRecord& rec = recs[r];
+    SetRecord b;
+    b.seq = rec.seq;
+    b.complete = rec.complete;
+    b.seen_mask = rec.seen_mask;
+    b.mono_ns = rec.mono_ns;
+    b.wall_s = rec.wall_s;
+    b.periods = rec.periods;
+    b.stamp_ns = rec.stamp_ns;
+    briefs->push_back(std::move(b));
+    for (int i : pick) picked->push_back(i >= 0 ? rec.values[i] : kNan);
+    for (size_t m = 0; m < updates.size(); ++m) updates[m] += rec.updates[m];
+    if (r + 1 < recs.size())
+      for (int m : watch)
+        if (rec.updates[m]) {
+          watched->push_back(rec);
+          break;
+        }
+  }
+  *merged = std::move(recs.back());
+  merged->updates = std::move(updates);
+  return recs.size();
+}
+
 // ---- states -------------------------------------------------------------------------------
 
 // rx_mu_ held
