@@ -507,7 +507,8 @@ class BridgeNode(rn.ManagedNode):
         board = self.diag.board
         bus = values if self.bench is not None and not self._closed else None
         for name, h in self.health.evaluate(diag, bus).items():
-            board.update(name, h.level, h.message, **h.values)
+            (board.update_quiet if h.quiet else board.update)(name, h.level, h.message,
+                                                              **h.values)
         h = self.health.dds_loop(values, self.lifecycle_state)
         board.update("dds_loop", h.level, h.message, **h.values)
         self.diag.spin(stamp, force=True)

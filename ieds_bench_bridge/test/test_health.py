@@ -66,3 +66,16 @@ def test_dds_loop_warns_on_incomplete_sets_and_reports_the_lifecycle() -> None:
     h = hb.dds_loop({**st, "incomplete_sets": 2}, "inactive")
     assert h.level == OK and h.message == "inactive (lifecycle)" and h.values["lifecycle"] == \
         "inactive"
+
+
+def test_a_link_waiting_for_its_first_frames_is_a_quiet_warn() -> None:
+    hb = BridgeHealth()
+    waiting = hb.evaluate(_core(stale="MC_Feedback1,MC_Status", **{
+        "age_s.MC_Feedback1": "never", "age_s.MC_Status": "never"}), _bus())
+    assert waiting["mc_link"].level == WARN and waiting["mc_link"].quiet
+    assert waiting["mc_link"].message == "waiting for the first frames: MC_Feedback1, MC_Status"
+    # one of them came and went stale: a stale link, said as such
+    lost = hb.evaluate(_core(stale="MC_Feedback1,MC_Status", **{
+        "age_s.MC_Feedback1": 0.05, "age_s.MC_Status": "never"}), _bus())
+    assert lost["mc_link"].level == WARN and not lost["mc_link"].quiet
+    assert lost["mc_link"].message.startswith("stale feedback: ")

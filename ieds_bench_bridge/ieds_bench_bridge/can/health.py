@@ -46,6 +46,8 @@ class Health:
     level: int
     message: str
     values: dict[str, Any] = field(default_factory=dict)
+    #: another line already says it (the supervisor's wait for the first frames): not logged
+    quiet: bool = False
 
 
 def _split(text: Any) -> list[str]:
@@ -130,6 +132,9 @@ class BridgeHealth:
         vals["faults"] = ",".join(own_faults)
         if own_faults:
             return Health(ERROR, ", ".join(own_faults), vals)
+        if mine and all(v.get(f"age_s.{n}") == "never" for n in mine):
+            return Health(WARN, "waiting for the first frames: " + ", ".join(mine), vals,
+                          quiet=True)
         if mine:
             return Health(WARN, "stale feedback: " + ", ".join(mine), vals)
         return Health(OK, "feedback fresh", vals)

@@ -177,7 +177,7 @@ class LogLine:
 class _Component:
     __slots__ = ("name", "full_name", "hardware_id", "stale_after_s", "level", "message",
                  "cls", "values", "updated_s", "updates", "last_line_s", "last_line_level",
-                 "suppressed")
+                 "suppressed", "muted")
 
     def __init__(self, name: str, full_name: str, hardware_id: str,
                  stale_after_s: float | None, now: float) -> None:
@@ -191,6 +191,7 @@ class _Component:
         self.values: Mapping[str, Any] = {}
         self.updated_s = now          # staleness counts from the declaration
         self.updates = 0
+        self.muted = False            # its state came from update_quiet: no line said it
         self.last_line_s = -math.inf
         self.last_line_level = OK
         self.suppressed = 0
@@ -227,6 +228,7 @@ class DiagnosticsBoard:
         self._lines: list[LogLine] = []
         self.transitions: list[Transition] = []
         self.changed = False
+        self._mute = False
 
     # ---- components ----------------------------------------------------------------------
     def full_name(self, name: str) -> str:
@@ -304,6 +306,17 @@ class DiagnosticsBoard:
         c.updates += 1
         return self._set(c, level, message, now, first)
 
+    def update_quiet(self, name: str, level: int, message: str, /, **values: Any
+                     ) -> Transition | None:
+        """:meth:`update` without a log line for the transition, nor for the return to OK
+        after it: a state another line already says (e.g. a bridge waiting for the bench's
+        first frames, which its supervisor logs). ``/diagnostics`` has it as any other."""
+        self._mute = True
+        try:
+            return self.update(name, level, message, **values)
+        finally:
+            self._mute = False
+
     def _set(self, c: _Component, level: int, message: str, now: float,
              first: bool) -> Transition | None:
         """Store the state; a transition (and its log line) if level or class changed."""
@@ -318,8 +331,12 @@ class DiagnosticsBoard:
         self.transitions.append(tr)
         del self.transitions[:-100]
         self.changed = True
-        # a component that starts OK says nothing; every other transition is one line
-        if not (first and level == OK):
+        # a component that starts OK says nothing, nor one muted or back to OK from a muted
+        # state; every other transition is one line
+        mute = self._mute
+        back = c.muted and level == OK
+        c.muted = mute
+        if not (first and level == OK) and not mute and not back:
             self._line(c, tr, now)
         return tr
 

@@ -183,3 +183,19 @@ def test_changed_flag_and_bad_arguments() -> None:
     # values named like the arguments are values
     b.update("a", dg.OK, "fine", name="x", level=3, message="m")
     assert b.statuses()[0].values == {"name": "x", "level": 3, "message": "m"}
+
+
+def test_a_quiet_update_and_its_return_to_ok_log_nothing() -> None:
+    clk = FakeClock()
+    b = DiagnosticsBoard("ieds/x", clock=clk, log_interval_s=0.0)
+    b.add("mc_link")
+    b.update("mc_link", dg.OK, "feedback fresh")
+    clk.t += 1.0
+    assert b.update_quiet("mc_link", dg.WARN, "waiting for the first frames: A") is not None
+    assert b.statuses()[0].level == dg.WARN            # published as any other state
+    clk.t += 1.0
+    assert b.update("mc_link", dg.OK, "feedback fresh") is not None
+    assert b.log_lines() == []
+    clk.t += 1.0
+    b.update("mc_link", dg.WARN, "stale feedback: A")  # a real loss is said
+    assert b.log_lines() == [dg.LogLine(dg.WARN, "mc_link: OK -> WARN: stale feedback: A")]
