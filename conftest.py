@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from typing import Any
 
 from ieds_common import environment as _ros_environment
 
@@ -223,3 +224,20 @@ def bench_feedback() -> dict[str, dict[str, float]]:
         "DYN_Feedback": {"dyn_shaft_torque_nm": 340.0, "wheel_speed_radps": 36.9,
                          "wheel_angle_rad": 2.0},
     }
+
+
+class DrivenHost:
+    """The emulator's host hooks onto a compiled-path ``NativeHost`` driven at simulated
+    times (the lockstep bench tests, ``from conftest import DrivenHost``): the host's due
+    frames before each tick, the state sets the tick's feedback completed after it
+    (``sets``)."""
+
+    def __init__(self, host: Any) -> None:
+        self.host = host
+        self.sets: list[Any] = []
+
+    def before_tick(self, now_s: float) -> None:
+        self.host.tick(now_s)
+
+    def after_tick(self, now_s: float) -> None:
+        self.sets.extend(self.host.receive(now_s))

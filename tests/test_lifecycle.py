@@ -198,7 +198,11 @@ def bridge_lifecycle_run(tmp_path_factory, module_ros_domain_id):
     proc = _launch(dom, tmp, "sim-can", "--scenario", "steady_3000rpm_40Nm",
                    "--controller", "pd-hci", "--mode", "realtime", "--duration", "10",
                    "--set", f"bridge_node:can_log_path={blf}",
-                   "--set", "bridge_node:end_on_trip=false")
+                   "--set", "bridge_node:end_on_trip=false",
+                   # a watchdog trip at the start (a process starting cold on a fresh clone
+                   # held the commands up 0.1-0.3 s once in CI) re-arms: this test is of the
+                   # lifecycle, the watchdog has its own (tests/test_bridge_ros.py)
+                   "--set", "bridge_node:auto_arm=always")
     try:
         with LifecycleClient(dom, "lifecycle_test_client") as lc:
             lc.wait_for("bridge_node", 60.0)

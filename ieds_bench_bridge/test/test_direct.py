@@ -13,6 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
+from conftest import DrivenHost
 from ieds_bench_bridge.bridge_config import set_reference
 from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState
@@ -36,18 +37,6 @@ def _profile(name: str):
         return load_profile(name).with_changes(channel=f"dr-{uuid.uuid4().hex[:6]}")
 
 
-class _Driven:
-    def __init__(self, host: NativeHost) -> None:
-        self.host = host
-        self.sets: list = []
-
-    def before_tick(self, now_s: float) -> None:
-        self.host.tick(now_s)
-
-    def after_tick(self, now_s: float) -> None:
-        self.sets.extend(self.host.receive(now_s))
-
-
 def _bench(prof, log: Path | None = None):
     clock = {"t": 1000.0}
     core = BridgeCore(prof)
@@ -57,7 +46,7 @@ def _bench(prof, log: Path | None = None):
     hub = _canio.LoopbackHub()
     host = NativeHost(prof, core, state_set=members, set_ref=set_reference(members, prof),
                       log_path=log, hub=hub, clock=lambda: clock["t"], driven=True)
-    driven = _Driven(host)
+    driven = DrivenHost(host)
     emu = BenchEmulator(prof, hub=hub, driven=True, host=driven, clock=lambda: clock["t"],
                         initial_speed_rad_s=314.159, initial_load_nm=40.0)
     emu.port.start()

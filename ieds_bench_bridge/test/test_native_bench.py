@@ -19,6 +19,7 @@ import cantools
 import numpy as np
 import pytest
 
+from conftest import DrivenHost
 from ieds_bench_bridge.bridge_config import set_reference
 from ieds_bench_bridge.can import native
 from ieds_bench_bridge.can.bridge_core import BridgeCore, BridgeState
@@ -46,20 +47,6 @@ def _state_set(prof) -> tuple[frozenset[str], str]:
     return members, set_reference(members, prof)
 
 
-class _Driven:
-    """The emulator's host hooks onto a NativeHost driven at simulated times."""
-
-    def __init__(self, host: NativeHost) -> None:
-        self.host = host
-        self.sets: list = []
-
-    def before_tick(self, now_s: float) -> None:
-        self.host.tick(now_s)
-
-    def after_tick(self, now_s: float) -> None:
-        self.sets.extend(self.host.receive(now_s))
-
-
 def _bench(path: str, prof, log: Path | None, on_frame=None, **emu_kw):
     """(core, host, emulator) of one path on ``prof`` in lockstep at a simulated clock."""
     clock = {"t": 1000.0}
@@ -76,7 +63,7 @@ def _bench(path: str, prof, log: Path | None, on_frame=None, **emu_kw):
         hub = _canio.LoopbackHub()
         host = NativeHost(prof, core, state_set=members, set_ref=ref, log_path=log, hub=hub,
                           clock=now, driven=True)
-        emu = BenchEmulator(prof, hub=hub, driven=True, host=_Driven(host), clock=now,
+        emu = BenchEmulator(prof, hub=hub, driven=True, host=DrivenHost(host), clock=now,
                             **emu_kw)
     emu.port.start()
     return core, host, emu, clock
