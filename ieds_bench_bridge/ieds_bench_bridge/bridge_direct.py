@@ -101,6 +101,8 @@ def drain(node: BridgeNode) -> None:
     d = node.direct
     if d is None:
         return
+    if (node.command_stamps is not None) != d.recording:   # asked for after the start
+        d.record_stamps(node.command_stamps is not None)
     d.feed(force=True)
     c = node.counters
     c.commands += d.commands_taken

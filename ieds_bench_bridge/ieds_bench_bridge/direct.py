@@ -202,7 +202,8 @@ class DirectPath:
         ep.ros_set_state(state, int(publisher))
         wake = sorted({host.index[n] for n in self.core.status_messages if n in host.index})
         ep.set_wake(wake, int(wake_every))
-        ep.set_record_stamps(bool(record_stamps))
+        self.recording = False
+        self.record_stamps(record_stamps)
         self._rx_names = [(n, host.index[n]) for n in self.core.config.staleness_s
                           if n in host.index]
         #: the values each set brings back (engine indices, -1: NaN): :meth:`use_values`
@@ -220,6 +221,12 @@ class DirectPath:
         """The values of each published set :meth:`take` returns (:attr:`DirectSet.values`),
         e.g. the batch samples (:meth:`StateWriter.read_values`)."""
         self.pick = list(pick)
+
+    def record_stamps(self, on: bool) -> None:
+        """Keep (round(100 torque), stamp) of every command that goes out armed (the
+        latency benchmark), from now on."""
+        self.recording = bool(on)
+        self.host.ep.set_record_stamps(self.recording)
 
     def enable(self, states: bool, commands: bool) -> None:
         """States out and commands taken (both off: the node is inactive or waits)."""

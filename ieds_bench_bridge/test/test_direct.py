@@ -196,3 +196,28 @@ def test_a_command_after_the_watchdog_deadline_does_not_restart_torque(tmp_path)
                if not rx and fid == spec.frame_id]
     assert max(torques) == pytest.approx(30.0, abs=0.1)
     assert torques[-15:] == [0.0] * 15              # the 21 commands after the stall: none
+
+
+def test_command_stamps_recorded_when_asked_after_the_start(tmp_path) -> None:
+    """The latency benchmark asks for the armed commands' (round(100 torque), stamp) once the
+    node runs: recorded from then on, the disarmed ones not."""
+    prof = _profile("bench_sim_can.yaml")
+    core, host, emu, _, clock, set_cycle = _bench(prof)
+    plan = state_plan(host, core, smooth=True, period_ns=int(round(set_cycle * NS)),
+                      mono_to_wall_ns=0)
+    path = DirectPath(host, NO_RCL, subscription=0, publisher=0, state=plan, wake_every=10)
+    path.enable(True, True)
+    path.record_stamps(True)
+    for k in range(40):
+        if k == 20:
+            assert core.arm(clock["t"]).ok
+            host.sync(clock["t"])
+        t_ns = int(round(clock["t"] * NS))
+        host.ep.apply_command([10.0 + 0.01 * k, 0.0, 0.0, 0.0, 0.0], t_ns, 1000 + k, False,
+                              t_ns)
+        clock["t"] += PERIOD_S
+        emu.tick(clock["t"])
+    path.feed(force=True)
+    host.close()
+    emu.stop()
+    assert path.stamps == [(round(100 * (10.0 + 0.01 * k)), 1000 + k) for k in range(20, 40)]
