@@ -8,12 +8,10 @@ from typing import TYPE_CHECKING
 
 from ieds_bench_bridge.can.native_host import NativeHost
 from ieds_bench_bridge.direct import DirectPath, DirectSet, RclFunctions, state_plan
-from ieds_common import cdr
 
 if TYPE_CHECKING:
     from ieds_bench_bridge.bridge_node import BridgeNode
 
-NS = cdr.NS
 #: The receipt of a command the engine handed over [ns, steady clock] (its info key).
 RX_NS = "ieds_rx_ns"
 
@@ -39,9 +37,7 @@ def attach(node: BridgeNode, rcl: tuple[int, int, int], subscription: int,
     s = node.cfg
     host = node.bench.host if node.bench is not None else None
     assert isinstance(host, NativeHost)
-    plan = state_plan(host, node.core, smooth=node.smoother is not None,
-                      period_ns=int(round(node._set_cycle_s * NS)),
-                      mono_to_wall_ns=node._mono_to_wall_ns)
+    plan = state_plan(host, node.core, node.smoother, mono_to_wall_ns=node._mono_to_wall_ns)
     direct = DirectPath(host, RclFunctions(*rcl), subscription=subscription,
                         publisher=publisher, state=plan, wake_every=s.batch_periods,
                         record_stamps=node.command_stamps is not None)

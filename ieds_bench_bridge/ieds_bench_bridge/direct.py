@@ -30,6 +30,7 @@ import numpy as np
 from ieds_bench_bridge.can.bridge_core import ANGLE_ROLES, HARMONIC_VOLTAGE_ROLES, BridgeCore
 from ieds_bench_bridge.can.mapping import HARMONIC_CURRENT_ROLES, PHASE_ROLES
 from ieds_bench_bridge.can.native_host import NativeHost
+from ieds_bench_bridge.stamps import StampSmoother
 from ieds_bench_bridge.state_out import NEWEST_ROLES as _NEWEST
 from ieds_common import cdr
 from ieds_common import contract as C
@@ -63,12 +64,12 @@ def _value_source(host: NativeHost, core: BridgeCore, role: str,
     return (SRC_SCALED, idx, float(factor))
 
 
-def state_plan(host: NativeHost, core: BridgeCore, *, smooth: bool, period_ns: int,
-               mono_to_wall_ns: int, alpha: float = 0.02, resync_periods: float = 5.0
-               ) -> dict[str, Any]:
+def state_plan(host: NativeHost, core: BridgeCore, smoother: StampSmoother | None, *,
+               mono_to_wall_ns: int) -> dict[str, Any]:
     """The engine's plan of ``/ieds/state``: where each double of the message comes from
     (:meth:`StateWriter.state <ieds_bench_bridge.state_out.StateWriter.state>` and
-    :meth:`BridgeCore.joint_states`, rule for rule)."""
+    :meth:`BridgeCore.joint_states`, rule for rule), and its stamps: ``smoother``'s rule
+    (its period, share and resync; None: the raw receive time)."""
     lay = cdr.state_layout()
     tmpl = cdr.state_buffer().tobytes()
     b = core.map.bindings
@@ -94,7 +95,8 @@ def state_plan(host: NativeHost, core: BridgeCore, *, smooth: bool, period_ns: i
     nan = _NAN_SRC
     m_pos, w_pos = angle_src.get("motor_angle", nan), angle_src.get("wheel_angle", nan)
     joints = cdr.STATE_JOINTS
-    j = list(range(len(C.STATE_NAMES)))[joints]
+    pos_idx = list(range(len(C.STATE_NAMES)))
+    j = pos_idx[joints]
     # the seven joints: motor, four gear stages (no sensors: NaN), wheel, vehicle
     for field, motor, wheel in (("position", m_pos, w_pos),
                                 ("velocity", src["motor_speed"], src["wheel_speed"]),
@@ -112,7 +114,6 @@ def state_plan(host: NativeHost, core: BridgeCore, *, smooth: bool, period_ns: i
         else:
             put(field, j[6], own, COND_RX, host.index[veh_msg], nan, wheel)
     put("effort", j[6], src["road_load"])
-    pos_idx = list(range(len(C.STATE_NAMES)))
     for k, role in zip(pos_idx[cdr.STATE_I_DQ], ("i_d", "i_q"), strict=True):
         put("position", k, src[role])
     put("position", C.STATE_INDEX["theta_e"], src["theta_e"])
@@ -126,9 +127,10 @@ def state_plan(host: NativeHost, core: BridgeCore, *, smooth: bool, period_ns: i
     put("position", C.STATE_INDEX["omega_e"],
         _value_source(host, core, "motor_speed", float(core.config.pole_pairs)))
     return {"template": tmpl, "stamp_offset": cdr.STAMP_OFFSET, "slots": slots,
-            "angles": angles, "smooth": bool(smooth), "period_ns": int(period_ns),
-            "alpha": float(alpha), "resync_ns": int(resync_periods * period_ns),
-            "mono_to_wall_ns": int(mono_to_wall_ns)}
+            "angles": angles, "mono_to_wall_ns": int(mono_to_wall_ns),
+            **({"smooth": False} if smoother is None else {
+                "smooth": True, "period_ns": smoother.period_ns, "alpha": smoother.alpha,
+                "resync_ns": smoother.resync_ns})}
 
 
 def command_plan(host: NativeHost, core: BridgeCore) -> dict[str, Any]:

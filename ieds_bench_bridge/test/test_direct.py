@@ -59,7 +59,7 @@ def test_engine_state_is_the_state_writers_message(profile) -> None:
     core, host, emu, driven, clock, set_cycle = _bench(prof)
     period_ns = int(round(set_cycle * NS))
     offset = 1_797_000_000 * NS + 12_345
-    host.ep.ros_set_state(state_plan(host, core, smooth=True, period_ns=period_ns,
+    host.ep.ros_set_state(state_plan(host, core, StampSmoother(period_ns),
                                      mono_to_wall_ns=offset), 0)
     host.ep.ros_enable(True, False)
     writer = StateWriter(core, 10, "test")
@@ -94,8 +94,8 @@ def _command_run(profile: str, log: Path, direct: bool, rearm: bool = False,
     core, host, emu, _, clock, set_cycle = _bench(prof, log)
     path = None
     if direct:
-        plan = state_plan(host, core, smooth=True, period_ns=int(round(set_cycle * NS)),
-                          mono_to_wall_ns=0)
+        plan = state_plan(host, core, StampSmoother(int(round(set_cycle * NS))),
+                      mono_to_wall_ns=0)
         path = DirectPath(host, NO_RCL, subscription=0, publisher=0, state=plan, wake_every=10)
         path.enable(True, True)
     for k in range(periods):
@@ -161,7 +161,7 @@ def test_a_command_after_the_watchdog_deadline_does_not_restart_torque(tmp_path)
     watchdog trips before it takes a command), even when no frame went out in between."""
     prof = _profile("bench_sim_can.yaml")
     core, host, emu, _, clock, set_cycle = _bench(prof, tmp_path / "direct.asc")
-    plan = state_plan(host, core, smooth=True, period_ns=int(round(set_cycle * NS)),
+    plan = state_plan(host, core, StampSmoother(int(round(set_cycle * NS))),
                       mono_to_wall_ns=0)
     path = DirectPath(host, NO_RCL, subscription=0, publisher=0, state=plan, wake_every=10)
     path.enable(True, True)
@@ -203,7 +203,7 @@ def test_command_stamps_recorded_when_asked_after_the_start(tmp_path) -> None:
     node runs: recorded from then on, the disarmed ones not."""
     prof = _profile("bench_sim_can.yaml")
     core, host, emu, _, clock, set_cycle = _bench(prof)
-    plan = state_plan(host, core, smooth=True, period_ns=int(round(set_cycle * NS)),
+    plan = state_plan(host, core, StampSmoother(int(round(set_cycle * NS))),
                       mono_to_wall_ns=0)
     path = DirectPath(host, NO_RCL, subscription=0, publisher=0, state=plan, wake_every=10)
     path.enable(True, True)

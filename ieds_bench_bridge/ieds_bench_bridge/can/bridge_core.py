@@ -521,10 +521,14 @@ class BridgeCore:
         if error:
             self._error = error
 
-    def _update(self, now_s: float) -> None:
-        """Watchdog and staleness at ``now_s`` (called by every public method)."""
+    def _pull_engine(self) -> None:
+        """Under the lock: what the compiled path took since (:attr:`engine_feed`)."""
         if self.engine_feed is not None:
             self.engine_feed()
+
+    def _update(self, now_s: float) -> None:
+        """Watchdog and staleness at ``now_s`` (called by every public method)."""
+        self._pull_engine()
         self._touch(now_s)
         cfg = self.config
         if self._state is BridgeState.ARMED:
@@ -782,8 +786,7 @@ class BridgeCore:
         """The stored command, as it goes out while armed: ((torque [N·m], d5, q5, d7, q7
         [V]), its receive time [s] or None)."""
         with self._lock:
-            if self.engine_feed is not None:
-                self.engine_feed()
+            self._pull_engine()
             return (self._torque_nm, *self._harmonic_v), self._cmd_s
 
     def on_load_torque(self, torque_motor_side_nm: float, now_s: float) -> CommandResult:
@@ -849,8 +852,7 @@ class BridgeCore:
     def command_age_s(self, now_s: float) -> float | None:
         """Age of the last accepted command [s] (None if none yet)."""
         with self._lock:
-            if self.engine_feed is not None:
-                self.engine_feed()
+            self._pull_engine()
             return None if self._cmd_s is None else now_s - self._cmd_s
 
     # ---- frames out ---------------------------------------------------------------------------

@@ -178,10 +178,7 @@ bool Endpoint::window_open(int64_t now_ns, std::string* why) {
 }
 
 // tx_mu_ held
-bool Endpoint::send_msg(int msg, int64_t now_ns) {
-  const MessagePlan& m = plan_[msg];
-  const Content& c = content_[msg];
-  if (!c.have || !tr_) return false;
+bool Endpoint::live_at(int64_t now_ns) {
   bool was_armed = armed_ && expired_epoch_ != epoch_;
   std::string why;
   bool live = window_open(now_ns, &why);
@@ -191,6 +188,29 @@ bool Endpoint::send_msg(int msg, int64_t now_ns) {
     // the epoch: the owner may have armed again before it reads this
     push_event(Event::kExpired, now_ns, std::move(why), epoch_);
   }
+  return live;
+}
+
+void Endpoint::wake_owner() {
+  int (*fn)(void*);
+  void* arg;
+  {
+    std::lock_guard<std::mutex> lk(rx_mu_);
+    fn = trigger_fn_;
+    arg = trigger_arg_;
+  }
+  if (fn) {
+    fn(arg);
+    ++triggers_;
+  }
+}
+
+// tx_mu_ held
+bool Endpoint::send_msg(int msg, int64_t now_ns) {
+  const MessagePlan& m = plan_[msg];
+  const Content& c = content_[msg];
+  if (!c.have || !tr_) return false;
+  bool live = live_at(now_ns);
   Frame f;
   f.id = m.id;
   f.flags = static_cast<uint8_t>((m.extended ? kExtended : 0) | (m.send_fd ? kFd : 0) |
@@ -517,22 +537,15 @@ void Endpoint::handle_one(Frame& f) {
 void Endpoint::handle_rx(Frame* frames, int n) {
   uint64_t before = set_seq_;
   for (int i = 0; i < n; ++i) handle_one(frames[i]);
-  int (*fn)(void*);
-  void* arg;
   bool wake;
   {
     std::lock_guard<std::mutex> lk(rx_mu_);
-    fn = trigger_fn_;
-    arg = trigger_arg_;
     wake = wake_now_ || (set_seq_ != before &&
                          (wake_every_ <= 1 || records_.size() >= static_cast<size_t>(wake_every_)));
     wake_now_ = false;
   }
   publish_pending();
-  if (fn && wake) {
-    fn(arg);
-    ++triggers_;
-  }
+  if (wake) wake_owner();
 }
 
 int Endpoint::poll(int64_t now_ns, int64_t timeout_ns) {

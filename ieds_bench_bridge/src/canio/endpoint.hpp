@@ -193,6 +193,9 @@ class Endpoint {
   void emit_set(bool complete);
   void fill_snapshot(SetRecord* out);
   bool window_open(int64_t now_ns, std::string* why);
+  // window_open at now_ns, and the expiry it may be (latched, kExpired): tx_mu_ held
+  bool live_at(int64_t now_ns);
+  void wake_owner();  // the owner's trigger, if any
   bool send_msg(int msg, int64_t now_ns);  // tx_mu_ held
   void push_event(Event e);
   // An event without a frame (a tx/rx error, the window's expiry): kind, when, why, and for

@@ -185,17 +185,7 @@ void Endpoint::take_dds_commands() {
       }
     }
     if (forward) {
-      int (*fn)(void*);
-      void* arg;
-      {
-        std::lock_guard<std::mutex> lk(rx_mu_);
-        fn = trigger_fn_;
-        arg = trigger_arg_;
-      }
-      if (fn) {
-        fn(arg);
-        ++triggers_;
-      }
+      wake_owner();
       continue;
     }
     apply_command(v, t0, stamp, false);
@@ -217,14 +207,7 @@ int Endpoint::apply_command(const std::array<double, 5>& v, int64_t rx_ns, int64
       cmd_rx_ns_ = rx_ns;
       // the window at the command's receipt: past the deadline (or feedback lost) it is shut
       // for good -- the core's watchdog trips before it takes a command
-      bool was_open = armed_ && expired_epoch_ != epoch_;
-      std::string why;
-      open = window_open(rx_ns, &why);
-      if (was_open && !open) {
-        expired_epoch_ = epoch_;
-        ++expiries_;
-        push_event(Event::kExpired, rx_ns, std::move(why), epoch_);
-      }
+      open = live_at(rx_ns);
       epoch = epoch_;
       if (open) {  // the core's rule: a command that came while armed goes out
         cmd_valid_ = true;
