@@ -99,7 +99,7 @@ def drain(node: BridgeNode) -> None:
         return
     if (node.command_stamps is not None) != d.recording:   # asked for after the start
         d.record_stamps(node.command_stamps is not None)
-    d.feed(force=True)
+    d.feed()
     c = node.counters
     c.commands += d.commands_taken
     d.commands_taken = 0

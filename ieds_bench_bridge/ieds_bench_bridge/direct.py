@@ -20,8 +20,6 @@ What the engine does per period, and what stays with the safety core:
 """
 from __future__ import annotations
 
-import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,8 +37,6 @@ NS = cdr.NS
 SRC_NAN, SRC_VALUE, SRC_ANGLE, SRC_SCALED = 0, 1, 2, 3
 COND_NONE, COND_RX, COND_NAN = 0, 1, 2
 _NAN_SRC = (SRC_NAN, -1, 1.0)
-#: Wait at least this long between two reads of the engine's commands by the core [s].
-FEED_MIN_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -210,7 +206,6 @@ class DirectPath:
                           if n in host.index]
         #: the values each set brings back (engine indices, -1: NaN): :meth:`use_values`
         self.pick: list[int] = []
-        self._last_feed = -math.inf
         self.commands_taken = 0
         self.gaps_ns: list[int] = []
         self.latency_ns: list[int] = []
@@ -234,13 +229,10 @@ class DirectPath:
         """States out and commands taken (both off: the node is inactive or waits)."""
         self.host.ep.ros_enable(bool(states), bool(commands))
 
-    def feed(self, force: bool = False) -> None:
+    def feed(self) -> None:
         """The core's :attr:`~BridgeCore.engine_feed`: the commands taken and the receive
-        times since the last read (at most every :data:`FEED_MIN_S`)."""
-        now = time.monotonic()
-        if not force and now - self._last_feed < FEED_MIN_S:
-            return
-        self._last_feed = now
+        times since the last read, at every decision (a decision on older receive times
+        could call a message stale that the next read finds fresh)."""
         ep = self.host.ep
         rep = ep.take_commands()
         rx = ep.rx_times()

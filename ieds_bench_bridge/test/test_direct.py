@@ -118,7 +118,7 @@ def _command_run(profile: str, log: Path, direct: bool, rearm: bool = False,
         clock["t"] = t + PERIOD_S
         emu.tick(clock["t"])
     if path is not None:
-        path.feed(force=True)
+        path.feed()
     counters = dict(core.counters)
     state = core.state
     host.close()
@@ -185,7 +185,7 @@ def test_a_command_after_the_watchdog_deadline_does_not_restart_torque(tmp_path)
         command(30.0)
         clock["t"] += PERIOD_S
         emu.tick(clock["t"])
-    path.feed(force=True)
+    path.feed()
     assert core.state is BridgeState.DISARMED
     assert core.counters["watchdog_trips"] == 1
     host.close()
@@ -217,7 +217,7 @@ def test_command_stamps_recorded_when_asked_after_the_start(tmp_path) -> None:
                               t_ns)
         clock["t"] += PERIOD_S
         emu.tick(clock["t"])
-    path.feed(force=True)
+    path.feed()
     host.close()
     emu.stop()
     assert path.stamps == [(round(100 * (10.0 + 0.01 * k)), 1000 + k) for k in range(20, 40)]
